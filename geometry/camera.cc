@@ -1,0 +1,130 @@
+#include "geometry/camera.h"
+
+#include <Eigen/LU>
+#include <algorithm>
+#include <cmath>
+#include <sstream>
+#include <stdexcept>
+
+namespace cfrp::geometry {
+
+PinholeCamera::PinholeCamera(const CameraIntrinsics& k) : k_(k) {
+  std::vector<std::string> errors;
+  if (k.width <= 0 || k.height <= 0) {
+    errors.push_back("image size must be positive (got " + std::to_string(k.width) + "x" +
+                     std::to_string(k.height) + ")");
+  }
+  const double vals[] = {k.fx, k.fy, k.cx, k.cy, k.distortion.k1, k.distortion.k2,
+                         k.distortion.p1, k.distortion.p2, k.distortion.k3};
+  bool finite = true;
+  for (double v : vals) finite = finite && std::isfinite(v);
+  if (!finite) errors.push_back("intrinsics must be finite");
+  if (!(k.fx > 0) || !(k.fy > 0)) errors.push_back("focal lengths fx, fy must be > 0 px");
+  if (finite && k.width > 0 && k.height > 0 &&
+      (k.cx < -k.width || k.cx > 2.0 * k.width || k.cy < -k.height || k.cy > 2.0 * k.height)) {
+    errors.push_back("principal point (cx, cy) lies far outside the image");
+  }
+  if (finite && errors.empty()) {
+    // The distortion must be monotonic (not fold back) out to the image corners.
+    const double r_corner =
+        std::hypot(std::max(k.cx + 0.5, k.width - 0.5 - k.cx) / k.fx,
+                   std::max(k.cy + 0.5, k.height - 0.5 - k.cy) / k.fy) * 1.2;
+    const Distortion& d = k.distortion;
+    for (int i = 1; i <= 200; ++i) {
+      const double r = r_corner * i / 200.0, r2 = r * r;
+      // d/dr of r (1 + k1 r² + k2 r⁴ + k3 r⁶)
+      const double dr = 1 + 3 * d.k1 * r2 + 5 * d.k2 * r2 * r2 + 7 * d.k3 * r2 * r2 * r2;
+      if (dr <= 0.05) {
+        errors.push_back("radial distortion folds the image inside its corners (k1 k2 k3 too strong)");
+        break;
+      }
+    }
+  }
+  if (!errors.empty()) {
+    std::string msg = "invalid camera intrinsics: ";
+    for (std::size_t i = 0; i < errors.size(); ++i) msg += (i ? "; " : "") + errors[i];
+    throw std::invalid_argument(msg);
+  }
+}
+
+PinholeCamera PinholeCamera::undistorted() const {
+  CameraIntrinsics k = k_;
+  k.distortion = Distortion{};
+  return PinholeCamera(k);
+}
+
+Eigen::Vector2d PinholeCamera::distort(const Eigen::Vector2d& xy) const {
+  const Distortion& d = k_.distortion;
+  const double x = xy.x(), y = xy.y();
+  const double r2 = x * x + y * y;
+  const double radial = 1 + r2 * (d.k1 + r2 * (d.k2 + r2 * d.k3));
+  return {x * radial + 2 * d.p1 * x * y + d.p2 * (r2 + 2 * x * x),
+          y * radial + d.p1 * (r2 + 2 * y * y) + 2 * d.p2 * x * y};
+}
+
+std::optional<Eigen::Vector2d> PinholeCamera::undistort(const Eigen::Vector2d& target) const {
+  if (!target.allFinite()) return std::nullopt;
+  if (k_.distortion.is_zero()) return target;
+  const Distortion& d = k_.distortion;
+  Eigen::Vector2d xy = target;  // initial guess
+  for (int it = 0; it < 30; ++it) {
+    const double x = xy.x(), y = xy.y();
+    const double r2 = x * x + y * y;
+    const double radial = 1 + r2 * (d.k1 + r2 * (d.k2 + r2 * d.k3));
+    const double dradial = d.k1 + r2 * (2 * d.k2 + 3 * d.k3 * r2);  // d radial / d r²
+    const Eigen::Vector2d f = distort(xy) - target;
+    if (f.norm() < 1e-15) return xy;
+    Eigen::Matrix2d J;
+    J(0, 0) = radial + x * dradial * 2 * x + 2 * d.p1 * y + d.p2 * 6 * x;
+    J(0, 1) = x * dradial * 2 * y + 2 * d.p1 * x + d.p2 * 2 * y;
+    J(1, 0) = y * dradial * 2 * x + d.p1 * 2 * x + 2 * d.p2 * y;
+    J(1, 1) = radial + y * dradial * 2 * y + d.p1 * 6 * y + 2 * d.p2 * x;
+    const Eigen::Vector2d step = J.partialPivLu().solve(f);
+    if (!step.allFinite()) return std::nullopt;
+    xy -= step;
+    if (step.norm() < 1e-14) break;
+  }
+  if ((distort(xy) - target).norm() > 1e-10) return std::nullopt;
+  return xy;
+}
+
+std::optional<Eigen::Vector2d> PinholeCamera::project(const Eigen::Vector3d& p) const {
+  if (!p.allFinite() || !(p.z() > 0)) return std::nullopt;
+  return to_pixel(distort(Eigen::Vector2d(p.x() / p.z(), p.y() / p.z())));
+}
+
+std::optional<Eigen::Vector3d> PinholeCamera::unproject(const Eigen::Vector2d& uv) const {
+  const auto xy = undistort(to_normalized(uv));
+  if (!xy) return std::nullopt;
+  return Eigen::Vector3d(xy->x(), xy->y(), 1.0).normalized();
+}
+
+std::vector<Eigen::Vector3f> PinholeCamera::ray_table() const {
+  std::vector<Eigen::Vector3f> rays(static_cast<std::size_t>(k_.width) * k_.height);
+  for (int v = 0; v < k_.height; ++v) {
+    for (int u = 0; u < k_.width; ++u) {
+      const auto r = unproject(Eigen::Vector2d(u, v));
+      rays[static_cast<std::size_t>(v) * k_.width + u] =
+          r ? r->cast<float>() : Eigen::Vector3f(NAN, NAN, NAN);
+    }
+  }
+  return rays;
+}
+
+double PinholeCamera::horizontal_fov_rad() const {
+  return std::atan((k_.cx + 0.5) / k_.fx) + std::atan((k_.width - 0.5 - k_.cx) / k_.fx);
+}
+
+double PinholeCamera::vertical_fov_rad() const {
+  return std::atan((k_.cy + 0.5) / k_.fy) + std::atan((k_.height - 0.5 - k_.cy) / k_.fy);
+}
+
+std::string describe(const CameraIntrinsics& k) {
+  std::ostringstream s;
+  s << k.width << "x" << k.height << " px, fx " << k.fx << " fy " << k.fy << " cx " << k.cx
+    << " cy " << k.cy << ", k1 " << k.distortion.k1 << " k2 " << k.distortion.k2 << " p1 "
+    << k.distortion.p1 << " p2 " << k.distortion.p2 << " k3 " << k.distortion.k3;
+  return s.str();
+}
+
+}  // namespace cfrp::geometry

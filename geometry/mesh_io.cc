@@ -1,0 +1,2 @@
+// Placeholder until the loader lands; see geometry/mesh.h for the contract.
+#include "geometry/mesh.h"
