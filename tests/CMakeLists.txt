@@ -1,1 +1,4 @@
-# tests
+add_subdirectory(geometry)
+add_subdirectory(config)
+add_subdirectory(sim)
+add_subdirectory(mapping)
