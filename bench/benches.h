@@ -1,0 +1,14 @@
+// Entry points of cfrp-bench subcommands. Each parses its own arguments (argv[0] is the
+// subcommand name), prints a table to stdout, writes JSON where --json FILE is given, and returns
+// the process exit code (2 for usage errors).
+#pragma once
+
+namespace cfrp::bench {
+
+int run_render(int argc, char** argv);     // render_bench.cc: simulator render throughput
+int run_projector(int argc, char** argv);  // projector_bench.cc: SurfaceProjector backends
+
+// "model name" of the CPU from /proc/cpuinfo, for the JSON records.
+const char* cpu_name();
+
+}  // namespace cfrp::bench

@@ -1,0 +1,59 @@
+// cfrp-bench: benchmarks with JSON output; peers are measured in the same run.
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <string>
+
+#include "bench/benches.h"
+
+namespace cfrp::bench {
+
+const char* cpu_name() {
+  static const std::string name = [] {
+    std::ifstream in("/proc/cpuinfo");
+    std::string line;
+    while (std::getline(in, line)) {
+      if (line.rfind("model name", 0) == 0) {
+        const auto colon = line.find(':');
+        if (colon != std::string::npos) return line.substr(colon + 2);
+      }
+    }
+    return std::string("unknown");
+  }();
+  return name.c_str();
+}
+
+}  // namespace cfrp::bench
+
+namespace {
+
+struct Command {
+  const char* name;
+  int (*run)(int, char**);
+  const char* help;
+};
+
+constexpr Command kCommands[] = {
+    {"render", cfrp::bench::run_render, "simulator render throughput (frames/s)"},
+    {"projector", cfrp::bench::run_projector, "surface projector backends (fps per part)"},
+};
+
+void usage() {
+  std::fprintf(stderr, "usage: cfrp-bench COMMAND [options]   (COMMAND --help for its options)\n");
+  for (const auto& c : kCommands) std::fprintf(stderr, "  %-10s %s\n", c.name, c.help);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc < 2 || std::strcmp(argv[1], "--help") == 0 || std::strcmp(argv[1], "-h") == 0) {
+    usage();
+    return argc < 2 ? 2 : 0;
+  }
+  for (const auto& c : kCommands) {
+    if (std::strcmp(argv[1], c.name) == 0) return c.run(argc - 1, argv + 1);
+  }
+  std::fprintf(stderr, "cfrp-bench: unknown command '%s'\n", argv[1]);
+  usage();
+  return 2;
+}
