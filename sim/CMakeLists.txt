@@ -1,1 +1,4 @@
-# sim
+cfrp_module(cfrp_sim
+  SOURCES sensor.cc ray_caster.cc renderer.cc scan_path.cc
+  DEPS cfrp_geometry ${OpenCV_LIBS})
+target_link_libraries(cfrp_sim PRIVATE embree)

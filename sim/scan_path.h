@@ -30,7 +30,7 @@ struct Trajectory {
 enum class PathKind {
   kCoverage,  // boustrophedon strips, sensor perpendicular to the surface
   kRotate,    // hold over one spot and rotate about the optical axis
-  kSixDof,    // a smooth generic 6-DoF motion around the coverage path (tilt ±15°, stand-off ±2 cm)
+  kSixDof,    // the coverage path plus smooth 6-DoF motion: tilt ±8°, yaw ±15°, stand-off ±1 cm
 };
 
 struct ScanPathConfig {
