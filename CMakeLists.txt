@@ -21,6 +21,7 @@ find_package(tomlplusplus REQUIRED)
 find_package(CLI11 CONFIG REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
 find_package(Threads REQUIRED)
+find_package(ZLIB REQUIRED)
 
 # Third-party include directories are SYSTEM so their warnings do not reach our -Werror list.
 add_library(cfrp_thirdparty INTERFACE)

@@ -1,0 +1,18 @@
+// Subcommands of the cfrp-inspect CLI. Each registers itself on the CLI11 app; the callbacks
+// throw cfrp::tools::UsageError for bad arguments (exit code 2) and other exceptions for
+// failures (exit code 1), caught in main().
+#pragma once
+
+#include <CLI/CLI.hpp>
+#include <stdexcept>
+
+namespace cfrp::tools {
+
+class UsageError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+void add_sim_commands(CLI::App& app);
+
+}  // namespace cfrp::tools

@@ -1,0 +1,24 @@
+// cfrp-inspect: the command-line tool (simulated work-cell, and later calibration, viewing,
+// replay and reports).
+#include <cstdio>
+#include <exception>
+
+#include "tools/commands.h"
+
+int main(int argc, char** argv) {
+  CLI::App app{"cfrp-inspect: CFRP inspection tools (simulated work-cell, evaluation, reports)"};
+  app.require_subcommand(1);
+  cfrp::tools::add_sim_commands(app);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;
+  } catch (const cfrp::tools::UsageError& e) {
+    std::fprintf(stderr, "cfrp-inspect: %s\n", e.what());
+    return 2;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "cfrp-inspect: error: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}

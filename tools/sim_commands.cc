@@ -1,0 +1,181 @@
+// `cfrp-inspect sim parts` and `cfrp-inspect sim render`.
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <memory>
+#include <optional>
+#include <string>
+
+#include "geometry/mesh.h"
+#include "sim/fibre_field.h"
+#include "sim/parts.h"
+#include "sim/recording.h"
+#include "tools/commands.h"
+
+namespace cfrp::tools {
+namespace {
+
+namespace fs = std::filesystem;
+
+struct PartArg {
+  std::string label;
+  geometry::TriangleMesh mesh;
+};
+
+PartArg load_part(const std::string& part, const std::string& units) {
+  if (auto m = sim::make_named_part(part)) return {part, std::move(*m)};
+  if (!fs::exists(part)) {
+    std::string names;
+    for (const auto& n : sim::part_names()) names += (names.empty() ? "" : ", ") + n;
+    throw UsageError("--part '" + part + "' is neither a procedural part (" + names +
+                     ") nor an existing mesh file");
+  }
+  double unit_m;
+  try {
+    unit_m = geometry::parse_length_unit(units);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(std::string("--units: ") + e.what());
+  }
+  geometry::MeshLoadOptions opt;
+  opt.unit_m = unit_m;
+  auto loaded = geometry::load_mesh(part, opt);
+  if (loaded.report.degenerate_faces_dropped > 0) {
+    std::printf("note: %zu degenerate faces dropped from %s\n",
+                loaded.report.degenerate_faces_dropped, part.c_str());
+  }
+  return {part, std::move(loaded.mesh)};
+}
+
+std::unique_ptr<sim::FibreField> load_field(const std::string& field,
+                                            const geometry::TriangleMesh& mesh) {
+  if (fs::exists(field) && fs::is_regular_file(field)) return sim::load_fibre_field(field, mesh);
+  try {
+    return sim::make_fibre_field(sim::fibre_field_preset(field));
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(std::string("--field: ") + e.what() + " (or give a field file)");
+  }
+}
+
+void run_parts(const std::string& out) {
+  std::error_code ec;
+  fs::create_directories(out, ec);
+  if (ec) throw std::runtime_error("cannot create " + out + ": " + ec.message());
+  for (const auto& name : sim::part_names()) {
+    const auto mesh = *sim::make_named_part(name);
+    geometry::write_stl(mesh, fs::path(out) / (name + ".stl"), 1e-3);
+    geometry::write_ply(mesh, fs::path(out) / (name + ".ply"), 1e-3);
+    const auto s = mesh.bounds().size() * 1e3;
+    std::printf("%-16s %7zu faces  %6.1f x %6.1f x %6.1f mm  -> %s/%s.{stl,ply} (mm)\n",
+                name.c_str(), mesh.num_faces(), s.x(), s.y(), s.z(), out.c_str(), name.c_str());
+  }
+}
+
+struct RenderArgs {
+  std::string part = "three_hills";
+  std::string units = "mm";
+  std::string field = "ud0";
+  std::string path = "coverage";
+  double speed_mps = 0.1;
+  double standoff_mm = 150;
+  int frames = 0;
+  double seconds = 0;
+  double start_s = 0;
+  int side = 1;
+  std::uint64_t seed = 1;
+  int truth_stride = 1;
+  int threads = 2;
+  double lobe_sigma_rad = 0.2;
+  int leds = 8;
+  std::string out;
+};
+
+void run_render(const RenderArgs& a) {
+  if (a.frames < 0 || a.seconds < 0) throw UsageError("--frames and --seconds must be >= 0");
+  if (a.frames > 0 && a.seconds > 0) throw UsageError("give --frames or --seconds, not both");
+  if (a.threads < 1 || a.threads > 64) throw UsageError("--threads must be in [1, 64]");
+  PartArg part = load_part(a.part, a.units);
+  const auto field = load_field(a.field, part.mesh);
+  sim::RecordingRequest req;
+  req.part_label = part.label;
+  req.mesh = &part.mesh;
+  req.field = field.get();
+  req.field_label = a.field;
+  try {
+    req.path.kind = sim::parse_path_kind(a.path);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(std::string("--path: ") + e.what());
+  }
+  req.path.speed_mps = a.speed_mps;
+  req.path.standoff_m = a.standoff_mm * 1e-3;
+  req.path.side = a.side;
+  req.sensor.standoff_m = req.path.standoff_m;
+  req.sensor.lobe_sigma_rad = a.lobe_sigma_rad;
+  req.sensor.ring.count = a.leds;
+  req.sensor.ring.radius_m = req.path.standoff_m * std::tan(30.0 * 3.14159265358979 / 180.0);
+  req.seed = a.seed;
+  req.truth_stride = a.truth_stride;
+  req.threads = a.threads;
+  req.start_s = a.start_s;
+  const double fps = req.sensor.fps_hz;
+  req.frames = a.frames > 0 ? a.frames
+               : a.seconds > 0 ? std::max(1, static_cast<int>(std::floor(a.seconds * fps)))
+                               : 2 * a.leds;
+  std::printf("rendering %d frames of %s (%zu faces), field %s, path %s at %.3f m/s ...\n",
+              req.frames, part.label.c_str(), part.mesh.num_faces(), a.field.c_str(),
+              a.path.c_str(), a.speed_mps);
+  std::fflush(stdout);
+  const auto sum = sim::record_scan(req, a.out, [](int done, int total) {
+    if (done % 16 == 0 || done == total) {
+      std::fprintf(stderr, "\r  %d / %d frames", done, total);
+      if (done == total) std::fprintf(stderr, "\n");
+    }
+  });
+  std::printf("recorded scan in %s\n", a.out.c_str());
+  std::printf("  frames        %d (%.0f fps, %d LEDs), ground truth for %d\n", sum.frames, fps,
+              a.leds, sum.truth_frames);
+  std::printf("  scan span     %.3f s of a %.1f s path; %zu robot poses\n", sum.scan_seconds,
+              sum.path_seconds, sum.poses);
+  std::printf("  part in view  %.1f %% of pixels (mean)\n", 100.0 * sum.hit_fraction);
+  std::printf("  intensity     mean %.0f DN, max %.0f DN of %d\n", sum.mean_dn, sum.max_dn,
+              (1 << req.sensor.bit_depth) - 1);
+  std::printf("  render        %.2f s (%.1f frames/s)\n", sum.render_seconds,
+              sum.frames / std::max(1e-9, sum.render_seconds));
+  std::printf("  files         recording.json sensor.toml calibration.json part.ply frames.csv "
+              "poses.csv frames/ truth/\n");
+}
+
+}  // namespace
+
+void add_sim_commands(CLI::App& app) {
+  auto* sim = app.add_subcommand("sim", "the simulated work-cell");
+  sim->require_subcommand(1);
+
+  auto* parts = sim->add_subcommand("parts", "write the procedural parts as STL and PLY (mm)");
+  auto parts_out = std::make_shared<std::string>();
+  parts->add_option("--out", *parts_out, "output directory")->required();
+  parts->callback([parts_out] { run_parts(*parts_out); });
+
+  auto* render = sim->add_subcommand("render", "render a recorded scan (frames, poses, truth)");
+  auto a = std::make_shared<RenderArgs>();
+  render->add_option("--part", a->part, "procedural part name or mesh file")->capture_default_str();
+  render->add_option("--units", a->units, "unit of a mesh file: m, mm, cm, in")->capture_default_str();
+  render->add_option("--field", a->field, "fibre field preset (ud0, ud45, weave, twill, ...) or file")
+      ->capture_default_str();
+  render->add_option("--path", a->path, "coverage | rotate | 6dof")->capture_default_str();
+  render->add_option("--speed-mps", a->speed_mps, "sensor speed along the path")->capture_default_str();
+  render->add_option("--standoff-mm", a->standoff_mm, "sensor stand-off")->capture_default_str();
+  auto* frames = render->add_option("--frames", a->frames, "frames to render (default 2 sets)");
+  render->add_option("--seconds", a->seconds, "seconds of scan to render")->excludes(frames);
+  render->add_option("--start-s", a->start_s, "path time of the first exposure")->capture_default_str();
+  render->add_option("--side", a->side, "+1 or -1: side of the thin axis to scan")->capture_default_str();
+  render->add_option("--seed", a->seed, "random seed")->capture_default_str();
+  render->add_option("--truth-stride", a->truth_stride, "ground truth every k-th frame (0: none)")
+      ->capture_default_str();
+  render->add_option("--threads", a->threads, "render threads")->capture_default_str();
+  render->add_option("--lobe-sigma-rad", a->lobe_sigma_rad, "specular lobe width")->capture_default_str();
+  render->add_option("--leds", a->leds, "LEDs in the ring")->capture_default_str();
+  render->add_option("--out", a->out, "output directory")->required();
+  render->callback([a] { run_render(*a); });
+}
+
+}  // namespace cfrp::tools
