@@ -9,12 +9,12 @@
 // Whatever the format, triangles go through one builder: vertices are scaled to metres, checked
 // to be finite, degenerate faces (repeated position or area below the threshold) are dropped and
 // counted, identical positions are merged (first-use order), and the file's face order is kept.
-#include <assimp/Importer.hpp>
 #include <assimp/postprocess.h>
 #include <assimp/scene.h>
 
 #include <algorithm>
 #include <array>
+#include <assimp/Importer.hpp>
 #include <bit>
 #include <cctype>
 #include <charconv>
@@ -139,8 +139,7 @@ class MeshBuilder {
                         std::to_string(c) + " is not finite (NaN, inf or out of float range)");
       }
     }
-    const Eigen::Vector3d a = p[0].cast<double>(), b = p[1].cast<double>(),
-                          c = p[2].cast<double>();
+    const Eigen::Vector3d a = p[0].cast<double>(), b = p[1].cast<double>(), c = p[2].cast<double>();
     const double area = 0.5 * (b - a).cross(c - a).norm();
     if (p[0] == p[1] || p[1] == p[2] || p[0] == p[2] || !(area >= options_.min_face_area_m2)) {
       ++dropped_;
@@ -262,8 +261,8 @@ LoadedMesh load_ascii_stl(const fs::path& path, const std::vector<char>& data,
   };
   const auto expect = [&](std::string_view keyword) {
     const std::string_view tok = cur.next();
-    if (tok.empty()) fail(path, at("file ends early (truncated), expected '" +
-                                   std::string(keyword) + "'"));
+    if (tok.empty())
+      fail(path, at("file ends early (truncated), expected '" + std::string(keyword) + "'"));
     if (!iequals(tok, keyword)) {
       fail(path, at("expected '" + std::string(keyword) + "', got " + quote(tok)));
     }
@@ -296,8 +295,8 @@ LoadedMesh load_ascii_stl(const fs::path& path, const std::vector<char>& data,
       const std::string_view after = cur.next();
       if (after.empty()) break;
       if (!iequals(after, "solid")) {
-        fail(path, at("expected 'solid' or the end of the file after 'endsolid', got " +
-                      quote(after)));
+        fail(path,
+             at("expected 'solid' or the end of the file after 'endsolid', got " + quote(after)));
       }
       cur.skip_line();
       continue;
@@ -366,16 +365,17 @@ LoadedMesh load_stl(const fs::path& path, const std::vector<char>& data,
                    "STL (truncated?)");
   }
   if (looks_like_text(data)) {
-    fail(path, "not an STL file: text that does not start with 'solid', and not binary (the "
-               "size does not match a triangle count)");
+    fail(path,
+         "not an STL file: text that does not start with 'solid', and not binary (the "
+         "size does not match a triangle count)");
   }
   if (expected > data.size()) {
     fail(path, "truncated binary STL: the header says " + std::to_string(count) +
                    " triangles, which needs " + std::to_string(expected) +
                    " bytes, but the file has " + std::to_string(data.size()) + " bytes");
   }
-  fail(path, "binary STL size mismatch: the header says " + std::to_string(count) +
-                 " triangles (" + std::to_string(expected) + " bytes) but the file has " +
+  fail(path, "binary STL size mismatch: the header says " + std::to_string(count) + " triangles (" +
+                 std::to_string(expected) + " bytes) but the file has " +
                  std::to_string(data.size()) + " bytes (trailing data or a corrupt count)");
 }
 
@@ -385,9 +385,9 @@ LoadedMesh load_stl(const fs::path& path, const std::vector<char>& data,
 struct PlyElement {
   std::string name;
   double count = 0;
-  double fixed_bytes = 0;    // scalar properties plus list count fields, per element
-  double min_tokens = 0;     // ASCII tokens per element, at least
-  double list_min_bytes = 0; // for a face list, 3 indices at least
+  double fixed_bytes = 0;     // scalar properties plus list count fields, per element
+  double min_tokens = 0;      // ASCII tokens per element, at least
+  double list_min_bytes = 0;  // for a face list, 3 indices at least
 };
 
 struct PlyHeader {
@@ -399,10 +399,9 @@ struct PlyHeader {
 
 int ply_type_bytes(std::string_view t) {
   static const std::pair<std::string_view, int> kTypes[] = {
-      {"char", 1},  {"int8", 1},   {"uchar", 1},   {"uint8", 1},   {"short", 2},
-      {"int16", 2}, {"ushort", 2}, {"uint16", 2},  {"int", 4},     {"int32", 4},
-      {"uint", 4},  {"uint32", 4}, {"float", 4},   {"float32", 4}, {"double", 8},
-      {"float64", 8}};
+      {"char", 1},   {"int8", 1},    {"uchar", 1},  {"uint8", 1},  {"short", 2}, {"int16", 2},
+      {"ushort", 2}, {"uint16", 2},  {"int", 4},    {"int32", 4},  {"uint", 4},  {"uint32", 4},
+      {"float", 4},  {"float32", 4}, {"double", 8}, {"float64", 8}};
   for (const auto& [name, bytes] : kTypes) {
     if (t == name) return bytes;
   }
@@ -450,8 +449,8 @@ PlyHeader check_ply_header(const fs::path& path, const std::vector<char>& data) 
     }
     if (w.empty() || w[0] == "comment" || w[0] == "obj_info") continue;
     if (w[0] == "format") {
-      if (w.size() != 3 || (w[1] != "ascii" && w[1] != "binary_little_endian" &&
-                            w[1] != "binary_big_endian")) {
+      if (w.size() != 3 ||
+          (w[1] != "ascii" && w[1] != "binary_little_endian" && w[1] != "binary_big_endian")) {
         bad("unknown format " + quote(line));
       }
       h.format = w[1];
@@ -529,7 +528,8 @@ PlyHeader check_ply_header(const fs::path& path, const std::vector<char>& data) 
     }
     if (tokens < needed) {
       fail(path, "truncated ASCII PLY: the header declares elements needing at least " +
-                     std::to_string(static_cast<std::uint64_t>(needed)) + " numbers, the body has " +
+                     std::to_string(static_cast<std::uint64_t>(needed)) +
+                     " numbers, the body has " +
                      std::to_string(static_cast<std::uint64_t>(tokens)));
     }
   } else {
@@ -537,8 +537,7 @@ PlyHeader check_ply_header(const fs::path& path, const std::vector<char>& data) 
     for (const PlyElement& e : h.elements) needed += e.count * (e.fixed_bytes + e.list_min_bytes);
     if (body_bytes < needed) {
       fail(path, "truncated binary PLY: the header declares elements needing at least " +
-                     std::to_string(static_cast<std::uint64_t>(needed)) +
-                     " bytes, the body has " +
+                     std::to_string(static_cast<std::uint64_t>(needed)) + " bytes, the body has " +
                      std::to_string(static_cast<std::uint64_t>(body_bytes)));
     }
   }
@@ -694,8 +693,7 @@ void write_ply(const TriangleMesh& mesh, const std::filesystem::path& path, doub
       "ply\nformat binary_little_endian 1.0\ncomment cfrp-inspect mesh, unit " +
       std::to_string(unit_m) + " m\nelement vertex " + std::to_string(mesh.num_vertices()) +
       "\nproperty float x\nproperty float y\nproperty float z\nelement face " +
-      std::to_string(mesh.num_faces()) +
-      "\nproperty list uchar int vertex_indices\nend_header\n";
+      std::to_string(mesh.num_faces()) + "\nproperty list uchar int vertex_indices\nend_header\n";
   out.reserve(out.size() + mesh.num_vertices() * 12 + mesh.num_faces() * 13);
   for (const Eigen::Vector3f& v_m : mesh.vertices()) {
     const Eigen::Vector3f v = to_file_unit(path, v_m, unit_m);

@@ -49,11 +49,13 @@ Pose3 from_translation_quaternion(const Eigen::Vector3d& t, const Eigen::Quatern
 }
 
 Pose3 from_xyz_wxyz(const std::array<double, 7>& v) {
-  return from_translation_quaternion({v[0], v[1], v[2]}, Eigen::Quaterniond(v[3], v[4], v[5], v[6]));
+  return from_translation_quaternion({v[0], v[1], v[2]},
+                                     Eigen::Quaterniond(v[3], v[4], v[5], v[6]));
 }
 
 Pose3 from_xyz_xyzw(const std::array<double, 7>& v) {
-  return from_translation_quaternion({v[0], v[1], v[2]}, Eigen::Quaterniond(v[6], v[3], v[4], v[5]));
+  return from_translation_quaternion({v[0], v[1], v[2]},
+                                     Eigen::Quaterniond(v[6], v[3], v[4], v[5]));
 }
 
 std::array<double, 7> to_xyz_wxyz(const Pose3& T) {
@@ -84,22 +86,23 @@ KukaXyzAbc to_kuka(const Pose3& T) {
   k.x_mm = T.translation().x() / kMmToM;
   k.y_mm = T.translation().y() / kMmToM;
   k.z_mm = T.translation().z() / kMmToM;
-  // R = Rz(A) Ry(B) Rx(C): R(2,0) = -sin B.
+  // R = Rz(A) Ry(B) Rx(C): R(2,0) = -sin B, (R(2,1), R(2,2)) = cos B (sin C, cos C).
   const double sb = std::clamp(-R(2, 0), -1.0, 1.0);
   const double cb = std::hypot(R(0, 0), R(1, 0));
-  double a, b, c;
-  if (cb > 1e-9) {
-    a = std::atan2(R(1, 0), R(0, 0));
-    b = std::atan2(sb, cb);
-    c = std::atan2(R(2, 1), R(2, 2));
-  } else {
-    // Gimbal lock: only A - C (B = +90) or A + C (B = -90) is defined; put it all in A.
-    b = sb > 0 ? kPi / 2 : -kPi / 2;
-    c = 0.0;
-    a = std::atan2(-R(0, 1), R(1, 1));
-  }
+  const bool locked = !(cb > 1e-12);
+  const double b = locked ? (sb > 0 ? kPi / 2 : -kPi / 2) : std::atan2(sb, cb);
+  // C from the last row; near gimbal lock its error grows like eps / cos B, so A is not read
+  // from the first column but solved from Rz(A) = R Rx(C)^T Ry(B)^T: the error of C then turns
+  // into a rotation about Ry(B)·x ≈ ∓z that A absorbs, and the round trip R → ABC → R stays
+  // accurate to ~1e-15 rad however close B is to ±90° (reading A from the first column lost
+  // 1e-7 rad at 1e-7° from the lock). At the lock (cos B below 1e-12, snapping costs < 4e-12
+  // rad) only A ∓ C is defined: C = 0 and the whole rotation about Z goes into A.
+  const double c = locked ? 0.0 : std::atan2(R(2, 1), R(2, 2));
+  const Eigen::Matrix3d Rz = R * Eigen::AngleAxisd(c, Eigen::Vector3d::UnitX()).inverse() *
+                             Eigen::AngleAxisd(b, Eigen::Vector3d::UnitY()).inverse();
+  const double a = std::atan2(Rz(1, 0), Rz(0, 0));
   k.a_deg = rad_to_deg(a);
-  k.b_deg = rad_to_deg(b);
+  k.b_deg = locked ? (sb > 0 ? 90.0 : -90.0) : rad_to_deg(b);
   k.c_deg = rad_to_deg(c);
   if (k.a_deg <= -180.0) k.a_deg += 360.0;
   if (k.c_deg <= -180.0) k.c_deg += 360.0;

@@ -42,8 +42,8 @@ std::string binary_stl(const std::vector<Tri>& tris, const std::string& header_t
                        std::int64_t count = -1) {
   std::string s = header_text;
   s.resize(80, ' ');
-  append_u32(s, count >= 0 ? static_cast<std::uint32_t>(count)
-                           : static_cast<std::uint32_t>(tris.size()));
+  append_u32(
+      s, count >= 0 ? static_cast<std::uint32_t>(count) : static_cast<std::uint32_t>(tris.size()));
   for (const Tri& t : tris) {
     const Eigen::Vector3f n = (t[1] - t[0]).cross(t[2] - t[0]).normalized();
     for (int k = 0; k < 3; ++k) append_f32(s, n[k]);
@@ -148,16 +148,15 @@ TEST_F(MeshIoTest, TruncatedBinaryStl) {
   std::vector<Tri> tris;
   for (int i = 0; i < 10; ++i) {
     const float x = static_cast<float>(i);
-    tris.push_back(Tri{Eigen::Vector3f(x, 0, 0), Eigen::Vector3f(x + 1, 0, 0),
-                       Eigen::Vector3f(x, 1, 0)});
+    tris.push_back(
+        Tri{Eigen::Vector3f(x, 0, 0), Eigen::Vector3f(x + 1, 0, 0), Eigen::Vector3f(x, 1, 0)});
   }
   for (const std::string header : {"binary exported", "solid plate_holes"}) {
     std::string bytes = binary_stl(tris, header);
     bytes.resize(bytes.size() - 20);  // last triangle cut in half
     expect_error(write("cut_" + header.substr(0, 5) + ".stl", bytes), "truncated binary STL");
     bytes.resize(84 + 3);  // header, count and 3 bytes of the first triangle
-    expect_error(write("cut_early_" + header.substr(0, 5) + ".stl", bytes),
-                 "truncated binary STL");
+    expect_error(write("cut_early_" + header.substr(0, 5) + ".stl", bytes), "truncated binary STL");
   }
 }
 
@@ -259,12 +258,12 @@ TEST_F(MeshIoTest, IndicesOutOfRange) {
 }
 
 TEST_F(MeshIoTest, GarbageAsciiStl) {
-  expect_error(write("banana.stl",
-                     "solid x\n facet normal 0 0 1\n  outer loop\n   vertex 1 2 banana\n"),
-               "line 4");
-  expect_error(write("banana2.stl",
-                     "solid x\n facet normal 0 0 1\n  outer loop\n   vertex 1 2 banana\n"),
-               "expected a number");
+  expect_error(
+      write("banana.stl", "solid x\n facet normal 0 0 1\n  outer loop\n   vertex 1 2 banana\n"),
+      "line 4");
+  expect_error(
+      write("banana2.stl", "solid x\n facet normal 0 0 1\n  outer loop\n   vertex 1 2 banana\n"),
+      "expected a number");
   expect_error(write("keyword.stl", "solid x\n facet normal 0 0 1\n  outer lop\n"),
                "expected 'loop'");
   expect_error(write("junk_after.stl", ascii_stl(tetrahedron()) + "trailing junk\n"),
@@ -365,21 +364,23 @@ TEST_F(MeshIoTest, UnitsScaleVertices) {
 }
 
 TEST_F(MeshIoTest, PlyAndObjThroughAssimp) {
-  const LoadedMesh ply = load_mesh(write("square.ply", ply_ascii(kSquareVerts, 4, kSquareFaces, 2)));
+  const LoadedMesh ply =
+      load_mesh(write("square.ply", ply_ascii(kSquareVerts, 4, kSquareFaces, 2)));
   EXPECT_EQ(ply.report.format, "ply");
   ASSERT_EQ(ply.mesh.num_faces(), 2u);
   EXPECT_EQ(ply.mesh.num_vertices(), 4u);
   EXPECT_TRUE(ply.mesh.vertex(1, 1).isApprox(Eigen::Vector3f(1e-3f, 1e-3f, 0)));
 
-  const LoadedMesh obj = load_mesh(
-      write("square.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n"));
+  const LoadedMesh obj =
+      load_mesh(write("square.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n"));
   EXPECT_EQ(obj.report.format, "obj");
   ASSERT_EQ(obj.mesh.num_faces(), 2u);
   EXPECT_EQ(obj.mesh.num_vertices(), 4u);  // assimp de-indexes OBJ; positions are merged again
   EXPECT_TRUE(obj.mesh.vertex(1, 1).isApprox(Eigen::Vector3f(1e-3f, 1e-3f, 0)));
 
   // A quad is triangulated; faces_in_file counts the file's polygons.
-  const LoadedMesh quad = load_mesh(write("quad.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n"));
+  const LoadedMesh quad =
+      load_mesh(write("quad.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n"));
   EXPECT_EQ(quad.report.faces_in_file, 1u);
   EXPECT_EQ(quad.mesh.num_faces(), 2u);
   EXPECT_NEAR(quad.mesh.total_area(), 1e-6, 1e-12);
@@ -518,8 +519,9 @@ class MeshIoRealDataTest : public ::testing::TestWithParam<RealMesh> {};
 TEST_P(MeshIoRealDataTest, CountsAndBoundingBox) {
   const RealMesh& r = GetParam();
   const fs::path p = data_dir() / "meshes" / r.file;
-  if (!fs::exists(p)) GTEST_SKIP() << "real mesh data not found at " << p
-                                   << " (set CFRP_DATA_DIR to the shared data directory)";
+  if (!fs::exists(p))
+    GTEST_SKIP() << "real mesh data not found at " << p
+                 << " (set CFRP_DATA_DIR to the shared data directory)";
   MeshLoadOptions opt;
   opt.unit_m = r.unit_m;
   const LoadedMesh m = load_mesh(p, opt);
@@ -552,7 +554,8 @@ TEST_P(MeshIoRealDataTest, CountsAndBoundingBox) {
 INSTANTIATE_TEST_SUITE_P(
     Shared, MeshIoRealDataTest,
     ::testing::Values(
-        RealMesh{"1002_tray_bottom.STL", "stl-ascii", 4520, 1e-3, {355.6, 3.175, 355.6}, 1e-3, true},
+        RealMesh{
+            "1002_tray_bottom.STL", "stl-ascii", 4520, 1e-3, {355.6, 3.175, 355.6}, 1e-3, true},
         RealMesh{"plate_holes.STL", "stl-binary", 1252, 1e-3, {203.2, 304.8, 12.7}, 1e-3, true},
         // The README rounds: featuretype is 1.375 in thick, the teapot 63.17 × 39.31 × 29.48.
         RealMesh{"featuretype.STL", "stl-binary", 3476, 0.0254, {5.0, 2.5, 1.375}, 1e-4, false},
