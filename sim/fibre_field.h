@@ -10,6 +10,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <cstdint>
 #include <filesystem>
 #include <memory>
 #include <string>
@@ -53,8 +54,14 @@ struct FibreFieldConfig {
   double texture_contrast = 0.1;   // amplitude of filament striations in A
   MisalignmentPatch patch;
   std::uint64_t seed = 1;
+
+  // Every violation (non-finite values, tow width ≤ 0, gap ≥ tow width, negative std, ...), one
+  // message each; empty when valid.
+  std::vector<std::string> validate() const;
 };
 
+// The procedural field (model and conventions: docs/fibre-field.md). Throws std::invalid_argument
+// with all of config.validate()'s messages.
 std::unique_ptr<FibreField> make_fibre_field(const FibreFieldConfig& config);
 
 // Named presets for the command line: "ud0", "ud45", "ud90", "ud<angle>", "weave" (0/90 plain),
