@@ -1,1 +1,21 @@
-# mapping
+# mapping: SurfaceProjector (SIMD rasterizer, Embree reference, published baselines).
+cfrp_module(cfrp_mapping
+  SOURCES
+    surface_projector.cc
+    raster_projector.cc
+    embree_projector.cc
+    internal/raster_frame.cc
+    internal/raster_common.cc
+    internal/raster_scalar.cc
+    internal/raster_sse2.cc
+    internal/raster_avx2.cc
+    internal/baseline_projectors.cc
+  DEPS cfrp_geometry)
+target_link_libraries(cfrp_mapping PRIVATE embree)
+# Only this file may contain AVX2/FMA code; it runs after a run-time CPU check. No contraction
+# to FMA anywhere, so the AVX2 and SSE2 kernels round identically.
+set_source_files_properties(internal/raster_avx2.cc PROPERTIES
+  COMPILE_OPTIONS "-mavx2;-mfma;-ffp-contract=off")
+set_source_files_properties(internal/raster_sse2.cc internal/raster_scalar.cc
+  internal/raster_frame.cc internal/baseline_projectors.cc PROPERTIES
+  COMPILE_OPTIONS "-ffp-contract=off")

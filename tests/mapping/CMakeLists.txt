@@ -1,1 +1,2 @@
 # tests for mapping
+cfrp_test(mapping_projector_test SOURCES raster_projector_test.cc DEPS cfrp_mapping)

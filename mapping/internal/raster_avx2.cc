@@ -1,0 +1,67 @@
+// AVX2 kernels: 8 pixels per step. This file alone is compiled with -mavx2 -mfma
+// -ffp-contract=off (mapping/CMakeLists.txt); it is only called after cpu_has_avx2_fma().
+// See raster_kernels.inc.
+#include <immintrin.h>
+
+#include <cstdint>
+#include <cstring>
+#include <limits>
+
+#include "mapping/internal/raster_setup.h"
+
+#define CFRP_AVX2 __attribute__((target("avx2,fma")))
+
+namespace cfrp::mapping::internal::avx2 {
+namespace {
+
+struct Avx2 {
+  static constexpr int kLanes = 8;
+  using F = __m256;
+  using I = __m256i;
+  CFRP_AVX2 static F fset(float a) { return _mm256_set1_ps(a); }
+  CFRP_AVX2 static I iset(std::int32_t a) { return _mm256_set1_epi32(a); }
+  CFRP_AVX2 static I iota() { return _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7); }
+  CFRP_AVX2 static F floadu(const float* p) { return _mm256_loadu_ps(p); }
+  CFRP_AVX2 static void fstoreu(float* p, F v) { _mm256_storeu_ps(p, v); }
+  CFRP_AVX2 static I iloadu(const std::int32_t* p) {
+    return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p));
+  }
+  CFRP_AVX2 static void istoreu(std::int32_t* p, I v) {
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(p), v);
+  }
+  CFRP_AVX2 static F fadd(F a, F b) { return _mm256_add_ps(a, b); }
+  CFRP_AVX2 static F fsub(F a, F b) { return _mm256_sub_ps(a, b); }
+  CFRP_AVX2 static F fmul(F a, F b) { return _mm256_mul_ps(a, b); }
+  CFRP_AVX2 static F fdiv(F a, F b) { return _mm256_div_ps(a, b); }
+  CFRP_AVX2 static F fsqrt(F a) { return _mm256_sqrt_ps(a); }
+  CFRP_AVX2 static F fcmpgt(F a, F b) { return _mm256_cmp_ps(a, b, _CMP_GT_OQ); }
+  CFRP_AVX2 static F fand(F a, F b) { return _mm256_and_ps(a, b); }
+  CFRP_AVX2 static F fandnot(F a, F b) { return _mm256_andnot_ps(a, b); }
+  CFRP_AVX2 static I iadd(I a, I b) { return _mm256_add_epi32(a, b); }
+  CFRP_AVX2 static I ior(I a, I b) { return _mm256_or_si256(a, b); }
+  CFRP_AVX2 static I icmpgt(I a, I b) { return _mm256_cmpgt_epi32(a, b); }
+  CFRP_AVX2 static I icmpeq(I a, I b) { return _mm256_cmpeq_epi32(a, b); }
+  CFRP_AVX2 static F itof(I a) { return _mm256_cvtepi32_ps(a); }
+  CFRP_AVX2 static F fmask_of(I a) { return _mm256_castsi256_ps(a); }
+  CFRP_AVX2 static F fblend(F a, F b, F m) { return _mm256_blendv_ps(a, b, m); }
+  CFRP_AVX2 static I iblend(I a, I b, F m) {
+    return _mm256_castps_si256(
+        _mm256_blendv_ps(_mm256_castsi256_ps(a), _mm256_castsi256_ps(b), m));
+  }
+  CFRP_AVX2 static int movemask(F m) { return _mm256_movemask_ps(m); }
+};
+
+#include "mapping/internal/raster_kernels.inc"
+
+}  // namespace
+
+CFRP_AVX2 void rasterize(const RasterTriangle* tris, std::size_t n, const RasterTarget& target) {
+  rasterize_impl<Avx2>(tris, n, target);
+}
+
+CFRP_AVX2 void resolve(const RasterTarget& target, const ResolveFrame& frame,
+                       const ResolveInput& input, const ResolveOutput& out) {
+  resolve_impl<Avx2>(target, frame, input, out);
+}
+
+}  // namespace cfrp::mapping::internal::avx2

@@ -1,0 +1,132 @@
+#include "mapping/internal/raster_common.h"
+
+#include <Eigen/Geometry>
+#include <algorithm>
+#include <cstring>
+
+namespace cfrp::mapping::internal {
+
+MeshTables::MeshTables(const geometry::TriangleMesh& mesh) {
+  const std::size_t nf = mesh.num_faces();
+  planes.assign(4 * nf, 0.0);
+  resolve.assign(nf, ResolveTriangle{});
+  vertex_normals.assign(9 * nf, 0.0f);
+  usable.assign(nf, 0);
+  vertices.resize(3 * mesh.num_vertices());
+  for (std::size_t i = 0; i < mesh.num_vertices(); ++i) {
+    for (int k = 0; k < 3; ++k) vertices[3 * i + k] = mesh.vertices()[i][k];
+  }
+  faces.resize(3 * nf);
+  const auto& vn = mesh.vertex_normals();
+  for (std::size_t f = 0; f < nf; ++f) {
+    const Eigen::Vector3i& idx = mesh.faces()[f];
+    for (int k = 0; k < 3; ++k) faces[3 * f + k] = idx[k];
+    const Eigen::Vector3d v0 = mesh.vertices()[idx[0]].cast<double>();
+    const Eigen::Vector3d e1 = mesh.vertices()[idx[1]].cast<double>() - v0;
+    const Eigen::Vector3d e2 = mesh.vertices()[idx[2]].cast<double>() - v0;
+    const Eigen::Vector3d N = e1.cross(e2);
+    const double n2 = N.squaredNorm();
+    const double scale = std::max({e1.squaredNorm(), e2.squaredNorm(), (e2 - e1).squaredNorm()});
+    for (int c = 0; c < 3; ++c) {
+      for (int k = 0; k < 3; ++k) vertex_normals[9 * f + 3 * c + k] = vn[idx[c]][k];
+    }
+    // Zero-area faces (and slivers with no well-defined plane) are never seen.
+    if (!(n2 > 1e-24 * scale * scale) || !(n2 > 0)) continue;
+    usable[f] = 1;
+    const Eigen::Vector3d n = N / std::sqrt(n2);
+    planes[4 * f + 0] = n.x();
+    planes[4 * f + 1] = n.y();
+    planes[4 * f + 2] = n.z();
+    planes[4 * f + 3] = n.dot(v0);
+    // Dual basis: g1 · e1 = 1, g1 · e2 = 0, g2 · e1 = 0, g2 · e2 = 1, both in the plane.
+    const Eigen::Vector3d g1 = e2.cross(N) / n2;
+    const Eigen::Vector3d g2 = N.cross(e1) / n2;
+    for (int k = 0; k < 3; ++k) {
+      resolve[f].p0[k] = static_cast<float>(v0[k]);
+      resolve[f].g1[k] = static_cast<float>(g1[k]);
+      resolve[f].g2[k] = static_cast<float>(g2[k]);
+    }
+  }
+}
+
+void ZBuffer::prepare(int width, int height) {
+  const int stride = (width + 15) & ~15;
+  const std::size_t n = static_cast<std::size_t>(stride) * height;
+  if (w_.size() < n) {
+    w_.resize(n);
+    id_.resize(n);
+  }
+  target_.w = w_.data();
+  target_.id = id_.data();
+  target_.stride = stride;
+  target_.width = width;
+  target_.height = height;
+  std::memset(w_.data(), 0, n * sizeof(float));  // ids need no clearing: w = 0 marks empty
+}
+
+ProjectionStatus begin_frame(const geometry::PinholeCamera& camera,
+                             const geometry::Pose3& T_part_camera, ProjectionMode mode,
+                             double near_m, ProjectionBuffers& out, CameraFrame& frame) {
+  const geometry::CameraIntrinsics& k = camera.intrinsics();
+  const int w = std::clamp(k.width, 0, kMaxImageSide);
+  const int h = std::clamp(k.height, 0, kMaxImageSide);
+  out.resize(w, h, mode);
+  out.valid = false;
+  out.intrinsics = k;
+  out.intrinsics.distortion = geometry::Distortion{};
+  out.near_m = near_m;
+  out.T_part_camera = T_part_camera;
+  ProjectionStatus status = ProjectionStatus::kOk;
+  if (k.width > kMaxImageSide || k.height > kMaxImageSide) {
+    status = ProjectionStatus::kInvalidCamera;
+  } else if (!geometry::is_valid_pose(T_part_camera, 1e-6)) {
+    status = ProjectionStatus::kInvalidPose;
+  }
+  if (status != ProjectionStatus::kOk) {
+    out.clear_to_no_hit();
+    return status;
+  }
+  frame.init(k, T_part_camera, near_m);
+  return status;
+}
+
+void resolve_frame(bool use_avx2, const ZBuffer& zbuffer, const CameraFrame& frame,
+                   const MeshTables& tables, ProjectionBuffers& out) {
+  ResolveOutput ro;
+  ro.id = out.triangle_id.data();
+  ro.depth = out.depth_m.data();
+  switch (out.mode) {
+    case ProjectionMode::kDepthOnly:
+      ro.level = ResolveLevel::kDepth;
+      break;
+    case ProjectionMode::kSurface:
+      ro.level = ResolveLevel::kSurface;
+      break;
+    case ProjectionMode::kSurfaceWithNormals:
+      ro.level = ResolveLevel::kNormals;
+      break;
+  }
+  if (ro.level != ResolveLevel::kDepth) {
+    ro.px = out.point_x.data();
+    ro.py = out.point_y.data();
+    ro.pz = out.point_z.data();
+    ro.b1 = out.bary1.data();
+    ro.b2 = out.bary2.data();
+  }
+  if (ro.level == ResolveLevel::kNormals) {
+    ro.nx = out.normal_x.data();
+    ro.ny = out.normal_y.data();
+    ro.nz = out.normal_z.data();
+  }
+  ResolveInput in;
+  in.triangles = tables.resolve.data();
+  in.vertex_normals = tables.vertex_normals.data();
+  if (use_avx2) {
+    avx2::resolve(zbuffer.target(), frame.resolve, in, ro);
+  } else {
+    sse2::resolve(zbuffer.target(), frame.resolve, in, ro);
+  }
+  out.valid = true;
+}
+
+}  // namespace cfrp::mapping::internal

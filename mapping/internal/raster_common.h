@@ -1,0 +1,51 @@
+// Private to mapping/: pieces shared by RasterProjector and the baseline rasterizers — per-face
+// tables (plane, resolve constants, vertex normals), the internal z-buffer, frame validation
+// and the resolve dispatch.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include "geometry/camera.h"
+#include "geometry/mesh.h"
+#include "geometry/pose.h"
+#include "mapping/internal/raster_frame.h"
+#include "mapping/internal/raster_setup.h"
+#include "mapping/surface_projector.h"
+
+namespace cfrp::mapping::internal {
+
+struct MeshTables {
+  std::vector<double> planes;              // 4 per face: unit outward normal n, d = n · v0
+  std::vector<ResolveTriangle> resolve;    // per face
+  std::vector<float> vertex_normals;       // 9 per face
+  std::vector<std::uint8_t> usable;        // 0 for zero-area (degenerate) faces
+  std::vector<float> vertices;             // 3 per mesh vertex (part frame)
+  std::vector<std::int32_t> faces;         // 3 per face
+
+  explicit MeshTables(const geometry::TriangleMesh& mesh);
+};
+
+// Inverse-depth z-buffer with padded rows. prepare() only allocates when the image grows.
+class ZBuffer {
+ public:
+  void prepare(int width, int height);
+  const RasterTarget& target() const { return target_; }
+
+ private:
+  std::vector<float> w_;
+  std::vector<std::int32_t> id_;
+  RasterTarget target_;
+};
+
+// Validates the view, sizes `out` and records the view in it. On a non-kOk status `out` is
+// filled with "no hit".
+ProjectionStatus begin_frame(const geometry::PinholeCamera& camera,
+                             const geometry::Pose3& T_part_camera, ProjectionMode mode,
+                             double near_m, ProjectionBuffers& out, CameraFrame& frame);
+
+// Resolve pass: z-buffer → ProjectionBuffers (ids, depth, points, barycentrics, normals).
+void resolve_frame(bool use_avx2, const ZBuffer& zbuffer, const CameraFrame& frame,
+                   const MeshTables& tables, ProjectionBuffers& out);
+
+}  // namespace cfrp::mapping::internal

@@ -1,0 +1,97 @@
+// Private to mapping/: the per-frame constants and per-triangle screen setup shared by the raster
+// projector, its SIMD kernels and the baseline rasterizers (so all of them produce the same
+// pixels).
+//
+// Screen space: fixed point with kSubpixelBits fractional bits; pixel (x, y) is sampled at
+// (x << 8, y << 8). A triangle covers a sample when all three edge functions
+//   E_ab(P) = dx (Py - ya) - dy (Px - xa),  (dx, dy) = b - a,
+// are > 0, or = 0 on a top-left edge (dy < 0, or dy = 0 and dx > 0, with image y pointing down
+// and the vertices ordered so that the signed area is positive). Shared edges are thus covered
+// exactly once. Exact in int64: vertex coordinates are kept within kGuardBandPx by clipping.
+//
+// This header holds only plain data and declarations: the SIMD translation units include it and
+// must not pull in inline code compiled for another instruction set.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+
+namespace cfrp::mapping::internal {
+
+constexpr int kSubpixelBits = 8;
+constexpr std::int64_t kSubpixelScale = std::int64_t{1} << kSubpixelBits;
+constexpr double kGuardBandPx = 1 << 20;  // |u|, |v| beyond this are clipped away
+constexpr int kMaxClipTriangles = 8;      // fan triangles from one clipped triangle
+
+// One triangle ready for scan conversion.
+struct RasterTriangle {
+  std::int64_t x[3], y[3];  // fixed-point pixel coordinates, positive signed area
+  float w_a, w_b, w_c;      // inverse depth 1/Z = w_a u + w_b v + w_c (u, v in pixels)
+  std::int32_t id;          // face index
+  std::int32_t row_begin, row_end;  // pixel rows [begin, end), clipped to the image
+};
+
+// The internal z-buffer: inverse depth (0 = empty; larger = closer) and triangle id, rows of
+// `stride` entries (stride ≥ width rounded up to 16, so SIMD groups never leave a row).
+struct RasterTarget {
+  float* w = nullptr;
+  std::int32_t* id = nullptr;
+  int stride = 0;
+  int width = 0;
+  int height = 0;
+};
+
+// Per-face constants of the resolve pass (part frame, float): barycentrics of a point p on the
+// face are b1 = g1 · (p - p0), b2 = g2 · (p - p0), with g1, g2 the dual basis of the edges.
+struct ResolveTriangle {
+  float p0[3];
+  float g1[3];
+  float g2[3];
+};
+
+// Per-frame constants of the resolve pass: the ray of pixel (u, v) in the part frame is
+// o + Z (d0 + u du + v dv), Z = camera depth.
+struct ResolveFrame {
+  float o[3], d0[3], du[3], dv[3];
+};
+
+enum class ResolveLevel : int { kDepth = 0, kSurface = 1, kNormals = 2 };
+
+struct ResolveOutput {
+  std::int32_t* id = nullptr;
+  float* depth = nullptr;
+  float* px = nullptr;
+  float* py = nullptr;
+  float* pz = nullptr;
+  float* b1 = nullptr;
+  float* b2 = nullptr;
+  float* nx = nullptr;
+  float* ny = nullptr;
+  float* nz = nullptr;
+  ResolveLevel level = ResolveLevel::kDepth;
+};
+
+struct ResolveInput {
+  const ResolveTriangle* triangles = nullptr;  // indexed by face id
+  const float* vertex_normals = nullptr;       // 9 floats per face: n0, n1, n2 (kNormals)
+};
+
+// SIMD kernels (raster_sse2.cc, raster_avx2.cc); identical results bit for bit.
+namespace sse2 {
+void rasterize(const RasterTriangle* tris, std::size_t n, const RasterTarget& target);
+void resolve(const RasterTarget& target, const ResolveFrame& frame, const ResolveInput& input,
+             const ResolveOutput& out);
+}  // namespace sse2
+namespace avx2 {
+void rasterize(const RasterTriangle* tris, std::size_t n, const RasterTarget& target);
+void resolve(const RasterTarget& target, const ResolveFrame& frame, const ResolveInput& input,
+             const ResolveOutput& out);
+}  // namespace avx2
+// Scalar scanline (one pixel at a time), for the scanline-all baseline.
+namespace scalar {
+void rasterize(const RasterTriangle* tris, std::size_t n, const RasterTarget& target);
+}  // namespace scalar
+
+bool cpu_has_avx2_fma();
+
+}  // namespace cfrp::mapping::internal

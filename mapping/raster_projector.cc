@@ -1,0 +1,312 @@
+#include "mapping/raster_projector.h"
+
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+#include <stdexcept>
+
+#include "mapping/internal/raster_common.h"
+
+namespace cfrp::mapping {
+
+using internal::CamVertex;
+using internal::RasterTriangle;
+
+namespace {
+
+constexpr std::size_t kBatchCapacity = 1024;  // RasterTriangles per kernel call
+
+struct Cluster {
+  float box_c[3], box_e[3];  // AABB centre and half extents (part frame)
+  float axis[3];             // normal cone axis (unit)
+  float cone_cos, cone_sin;  // every face normal n has n · axis ≥ cone_cos
+  bool cone_valid;           // false when the cone is wider than a hemisphere
+  float radius;              // bounding sphere about box_c
+  std::uint32_t tri_begin, tri_end;    // into the cluster-ordered triangle arrays
+  std::uint32_t vert_begin, vert_end;  // into the cluster vertex array
+};
+
+// Interleaves the low 10 bits of x, y, z.
+std::uint32_t morton3(std::uint32_t x, std::uint32_t y, std::uint32_t z) {
+  auto spread = [](std::uint32_t v) {
+    v &= 0x3ff;
+    v = (v | (v << 16)) & 0x030000ff;
+    v = (v | (v << 8)) & 0x0300f00f;
+    v = (v | (v << 4)) & 0x030c30c3;
+    v = (v | (v << 2)) & 0x09249249;
+    return v;
+  };
+  return spread(x) | (spread(y) << 1) | (spread(z) << 2);
+}
+
+}  // namespace
+
+std::vector<std::string> RasterProjectorConfig::validate() const {
+  std::vector<std::string> errors;
+  if (!(std::isfinite(near_m) && near_m > 0)) {
+    errors.push_back("near_m must be finite and > 0 (got " + std::to_string(near_m) + ")");
+  }
+  if (cluster_size < 16 || cluster_size > 4096) {
+    errors.push_back("cluster_size must be in [16, 4096] (got " + std::to_string(cluster_size) +
+                     ")");
+  }
+  if (backend == RasterBackend::kAvx2 && !internal::cpu_has_avx2_fma()) {
+    errors.push_back("backend avx2 requested but this CPU lacks AVX2/FMA (use sse2 or auto)");
+  }
+  return errors;
+}
+
+struct RasterProjector::Impl {
+  explicit Impl(const geometry::TriangleMesh& mesh, const RasterProjectorConfig& c)
+      : config(c), tables(mesh) {}
+
+  RasterProjectorConfig config;
+  bool avx2 = false;
+  internal::MeshTables tables;
+  std::vector<Cluster> clusters;
+  // Cluster-ordered triangles.
+  std::vector<std::int32_t> tri_face;
+  std::vector<std::array<std::uint16_t, 3>> tri_local;
+  std::vector<double> tri_plane;  // 4 per triangle
+  std::vector<float> cluster_vertices;  // 3 per cluster vertex
+  std::size_t max_cluster_vertices = 0;
+  double preprocessing_ms = 0;
+
+  // Per-frame scratch (allocated once).
+  internal::CameraFrame frame;
+  internal::ZBuffer zbuffer;
+  std::vector<CamVertex> vcache;
+  std::vector<RasterTriangle> batch;
+  ProjectionStats stats;
+
+  void build_clusters(const geometry::TriangleMesh& mesh);
+  void flush(std::size_t& n) {
+    if (n == 0) return;
+    if (avx2) {
+      internal::avx2::rasterize(batch.data(), n, zbuffer.target());
+    } else {
+      internal::sse2::rasterize(batch.data(), n, zbuffer.target());
+    }
+    n = 0;
+  }
+};
+
+void RasterProjector::Impl::build_clusters(const geometry::TriangleMesh& mesh) {
+  const std::size_t nf = mesh.num_faces();
+  const auto& box = mesh.bounds();
+  const Eigen::Vector3d lo = box.min;
+  const Eigen::Vector3d ext = (box.max - box.min).cwiseMax(Eigen::Vector3d::Constant(1e-9));
+  // Sort key: dominant normal direction (6 buckets), then Morton code of the centroid.
+  std::vector<std::pair<std::uint64_t, std::int32_t>> keys;
+  keys.reserve(nf);
+  for (std::size_t f = 0; f < nf; ++f) {
+    if (!tables.usable[f]) continue;
+    const double* n = &tables.planes[4 * f];
+    int axis = 0;
+    for (int k = 1; k < 3; ++k) {
+      if (std::abs(n[k]) > std::abs(n[axis])) axis = k;
+    }
+    const std::uint64_t bucket = static_cast<std::uint64_t>(2 * axis + (n[axis] < 0 ? 1 : 0));
+    Eigen::Vector3d c = Eigen::Vector3d::Zero();
+    for (int k = 0; k < 3; ++k) c += mesh.vertex(static_cast<int>(f), k).cast<double>();
+    c /= 3.0;
+    std::uint32_t q[3];
+    for (int k = 0; k < 3; ++k) {
+      q[k] = static_cast<std::uint32_t>(std::clamp((c[k] - lo[k]) / ext[k] * 1023.0, 0.0, 1023.0));
+    }
+    keys.emplace_back((bucket << 32) | morton3(q[0], q[1], q[2]), static_cast<std::int32_t>(f));
+  }
+  std::sort(keys.begin(), keys.end());
+
+  const std::size_t cs = static_cast<std::size_t>(config.cluster_size);
+  tri_face.reserve(keys.size());
+  tri_local.reserve(keys.size());
+  tri_plane.reserve(4 * keys.size());
+  std::vector<std::int32_t> remap(mesh.num_vertices(), -1);
+  std::vector<std::int32_t> touched;
+  std::size_t i = 0;
+  while (i < keys.size()) {
+    const std::uint64_t bucket = keys[i].first >> 32;
+    std::size_t j = i;
+    while (j < keys.size() && j - i < cs && (keys[j].first >> 32) == bucket) ++j;
+    Cluster cl{};
+    cl.tri_begin = static_cast<std::uint32_t>(tri_face.size());
+    cl.vert_begin = static_cast<std::uint32_t>(cluster_vertices.size() / 3);
+    Eigen::Vector3d bmin = Eigen::Vector3d::Constant(1e300), bmax = -bmin;
+    Eigen::Vector3d nsum = Eigen::Vector3d::Zero();
+    touched.clear();
+    for (std::size_t k = i; k < j; ++k) {
+      const std::int32_t f = keys[k].second;
+      std::array<std::uint16_t, 3> loc{};
+      for (int c = 0; c < 3; ++c) {
+        const std::int32_t v = tables.faces[3 * f + c];
+        if (remap[v] < 0) {
+          remap[v] = static_cast<std::int32_t>(touched.size());
+          touched.push_back(v);
+          for (int a = 0; a < 3; ++a) cluster_vertices.push_back(tables.vertices[3 * v + a]);
+          const Eigen::Vector3d p = mesh.vertices()[v].cast<double>();
+          bmin = bmin.cwiseMin(p);
+          bmax = bmax.cwiseMax(p);
+        }
+        loc[c] = static_cast<std::uint16_t>(remap[v]);
+      }
+      tri_face.push_back(f);
+      tri_local.push_back(loc);
+      for (int a = 0; a < 4; ++a) tri_plane.push_back(tables.planes[4 * f + a]);
+      nsum += Eigen::Vector3d(tables.planes[4 * f], tables.planes[4 * f + 1],
+                              tables.planes[4 * f + 2]);
+    }
+    for (const std::int32_t v : touched) remap[v] = -1;
+    cl.tri_end = static_cast<std::uint32_t>(tri_face.size());
+    cl.vert_end = static_cast<std::uint32_t>(cluster_vertices.size() / 3);
+    max_cluster_vertices = std::max<std::size_t>(max_cluster_vertices, touched.size());
+    const Eigen::Vector3d c = 0.5 * (bmin + bmax), e = 0.5 * (bmax - bmin);
+    for (int a = 0; a < 3; ++a) {
+      // Rounded outwards so the float box still contains every vertex.
+      cl.box_c[a] = static_cast<float>(c[a]);
+      cl.box_e[a] = static_cast<float>(e[a] * (1 + 1e-6) + 1e-7);
+    }
+    cl.radius = static_cast<float>(e.norm() * (1 + 1e-6) + 2e-7);
+    const double nn = nsum.norm();
+    cl.cone_valid = false;
+    if (nn > 0) {
+      const Eigen::Vector3d axis = nsum / nn;
+      double cmin = 1.0;
+      for (std::uint32_t t = cl.tri_begin; t < cl.tri_end; ++t) {
+        const double* n = &tri_plane[4 * t];
+        cmin = std::min(cmin, axis.x() * n[0] + axis.y() * n[1] + axis.z() * n[2]);
+      }
+      cmin -= 1e-6;  // margin for the float copy
+      if (cmin > 0) {
+        cl.cone_valid = true;
+        for (int a = 0; a < 3; ++a) cl.axis[a] = static_cast<float>(axis[a]);
+        cl.cone_cos = static_cast<float>(cmin);
+        cl.cone_sin = static_cast<float>(std::sqrt(std::max(0.0, 1.0 - cmin * cmin)));
+      }
+    }
+    clusters.push_back(cl);
+    i = j;
+  }
+}
+
+RasterProjector::RasterProjector(const geometry::TriangleMesh& mesh,
+                                 const RasterProjectorConfig& config) {
+  const auto errors = config.validate();
+  if (!errors.empty()) {
+    std::string msg = "RasterProjectorConfig invalid:";
+    for (const auto& e : errors) msg += "\n  " + e;
+    throw std::invalid_argument(msg);
+  }
+  const auto t0 = std::chrono::steady_clock::now();
+  impl_ = std::make_unique<Impl>(mesh, config);
+  impl_->avx2 = config.backend == RasterBackend::kAvx2 ||
+                (config.backend == RasterBackend::kAuto && internal::cpu_has_avx2_fma());
+  impl_->build_clusters(mesh);
+  impl_->vcache.resize(impl_->max_cluster_vertices);
+  impl_->batch.resize(kBatchCapacity);
+  impl_->preprocessing_ms =
+      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+RasterProjector::~RasterProjector() = default;
+
+std::string RasterProjector::name() const {
+  switch (impl_->config.backend) {
+    case RasterBackend::kAuto:
+      return "raster";
+    case RasterBackend::kSse2:
+      return "raster-sse2";
+    case RasterBackend::kAvx2:
+      return "raster-avx2";
+  }
+  return "raster";
+}
+
+ProjectionStats RasterProjector::last_stats() const { return impl_->stats; }
+double RasterProjector::preprocessing_ms() const { return impl_->preprocessing_ms; }
+bool RasterProjector::uses_avx2() const { return impl_->avx2; }
+std::size_t RasterProjector::num_clusters() const { return impl_->clusters.size(); }
+
+ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
+                                          const geometry::Pose3& T_part_camera,
+                                          ProjectionMode mode, ProjectionBuffers& out) {
+  Impl& m = *impl_;
+  m.stats = ProjectionStats{};
+  const ProjectionStatus status =
+      internal::begin_frame(camera, T_part_camera, mode, m.config.near_m, out, m.frame);
+  if (status != ProjectionStatus::kOk) return status;
+  const internal::CameraFrame& f = m.frame;
+  m.zbuffer.prepare(f.width, f.height);
+
+  // Frustum planes n · p ≥ k in the part frame (camera-frame planes through the centre, one
+  // pixel of margin, and the near plane), from n_cam · p_cam ≥ k_cam.
+  const double margin = 1.0;
+  const double cam_planes[5][4] = {
+      {f.fx, 0, f.cx + 0.5 + margin, 0},
+      {-f.fx, 0, f.width - 0.5 + margin - f.cx, 0},
+      {0, f.fy, f.cy + 0.5 + margin, 0},
+      {0, -f.fy, f.height - 0.5 + margin - f.cy, 0},
+      {0, 0, 1, f.near},
+  };
+  double planes[5][4];
+  for (int p = 0; p < 5; ++p) {
+    double n[3];
+    for (int i = 0; i < 3; ++i) {
+      n[i] = f.R[i][0] * cam_planes[p][0] + f.R[i][1] * cam_planes[p][1] +
+             f.R[i][2] * cam_planes[p][2];
+    }
+    const double len = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+    for (int i = 0; i < 3; ++i) planes[p][i] = n[i] / len;
+    planes[p][3] = (cam_planes[p][3] + n[0] * f.t[0] + n[1] * f.t[1] + n[2] * f.t[2]) / len;
+  }
+
+  std::size_t nbatch = 0;
+  for (const Cluster& cl : m.clusters) {
+    ++m.stats.clusters_tested;
+    bool outside = false;
+    for (int p = 0; p < 5 && !outside; ++p) {
+      const double reach = planes[p][0] * cl.box_c[0] + planes[p][1] * cl.box_c[1] +
+                           planes[p][2] * cl.box_c[2] + std::abs(planes[p][0]) * cl.box_e[0] +
+                           std::abs(planes[p][1]) * cl.box_e[1] +
+                           std::abs(planes[p][2]) * cl.box_e[2];
+      outside = reach < planes[p][3];
+    }
+    if (outside) continue;
+    if (cl.cone_valid) {
+      // Back-facing cluster: every normal n and every point p satisfy n · (p - camera) > 0,
+      // which holds when angle(axis, c - camera) < 90° - cone angle - asin(r / |c - camera|).
+      const double v[3] = {cl.box_c[0] - f.t[0], cl.box_c[1] - f.t[1], cl.box_c[2] - f.t[2]};
+      const double dist = std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+      if (dist > cl.radius) {
+        const double sb = cl.radius / dist, cb = std::sqrt(1 - sb * sb);
+        const double cos_sum = cl.cone_cos * cb - cl.cone_sin * sb;
+        const double sin_sum = cl.cone_sin * cb + cl.cone_cos * sb;
+        const double cos_axis = (cl.axis[0] * v[0] + cl.axis[1] * v[1] + cl.axis[2] * v[2]) / dist;
+        if (cos_sum > 0 && cos_axis > sin_sum + 1e-6) continue;
+      }
+    }
+    ++m.stats.clusters_drawn;
+    const std::uint32_t nv = cl.vert_end - cl.vert_begin;
+    const float* cv = m.cluster_vertices.data() + 3 * static_cast<std::size_t>(cl.vert_begin);
+    for (std::uint32_t v = 0; v < nv; ++v) f.transform(cv + 3 * v, m.vcache[v]);
+    for (std::uint32_t t = cl.tri_begin; t < cl.tri_end; ++t) {
+      const double* plane = &m.tri_plane[4 * static_cast<std::size_t>(t)];
+      const double d_cam = f.plane_offset(plane);
+      if (!(d_cam < 0)) continue;  // back-facing or edge-on
+      ++m.stats.triangles_setup;
+      const auto& loc = m.tri_local[t];
+      const int n = internal::setup_triangle(f, m.vcache[loc[0]], m.vcache[loc[1]],
+                                             m.vcache[loc[2]], plane, d_cam, m.tri_face[t],
+                                             m.batch.data() + nbatch);
+      nbatch += static_cast<std::size_t>(n);
+      m.stats.triangles_rasterized += static_cast<std::size_t>(n);
+      if (nbatch + internal::kMaxClipTriangles > kBatchCapacity) m.flush(nbatch);
+    }
+  }
+  m.flush(nbatch);
+  internal::resolve_frame(m.avx2, m.zbuffer, f, m.tables, out);
+  return ProjectionStatus::kOk;
+}
+
+}  // namespace cfrp::mapping
