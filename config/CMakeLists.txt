@@ -1,1 +1,10 @@
-# config
+# cfrp_config: TOML -> typed, validated config structs; strict (unknown keys are errors); reload
+# diffing. Public headers: document.h, table.h, config_error.h.
+cfrp_module(cfrp_config
+  SOURCES
+    config_error.cc
+    document.cc
+    table.cc
+    internal/nesting_scan.cc
+    internal/state.cc
+  DEPS tomlplusplus::tomlplusplus)
