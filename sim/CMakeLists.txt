@@ -1,4 +1,5 @@
 cfrp_module(cfrp_sim
   SOURCES sensor.cc ray_caster.cc renderer.cc scan_path.cc recording.cc parts.cc fibre_field.cc
-  DEPS cfrp_geometry ${OpenCV_LIBS})
+          sim_config.cc
+  DEPS cfrp_geometry cfrp_config ${OpenCV_LIBS})
 target_link_libraries(cfrp_sim PRIVATE embree nlohmann_json::nlohmann_json ZLIB::ZLIB)

@@ -73,7 +73,12 @@ void Renderer::render_rows(const geometry::Pose3& T_part_camera, int led,
   const double scale_e = st.peak_fraction * st.full_well_e / (1.0 + st.kd_over_ks);
   const double ambient_e = st.ambient_fraction * st.full_well_e;
   const double inv_two_sigma2 = 1.0 / (2.0 * st.lobe_sigma_rad * st.lobe_sigma_rad);
+  // Geometric fall-off relative to the nominal geometry (on-axis point at the stand-off, LED on
+  // the nominal ring): F = (r0/r)² · (cos_e / cos_e0)^e, so F = 1 there.
   const double d0 = sn.standoff_m;
+  const double r0 = std::hypot(d0 - sn.ring.ring_z_m, sn.ring.radius_m);
+  const double cos_e0 = (d0 - sn.ring.ring_z_m) / r0;
+  const double emission0 = std::pow(cos_e0, sn.ring.emission_exponent);
 
   const Eigen::Matrix3d R = T_part_camera.linear();
   const Eigen::Vector3d cam_origin = T_part_camera.translation();
@@ -146,7 +151,7 @@ void Renderer::render_rows(const geometry::Pose3& T_part_camera, int led,
               const double emission =
                   std::pow(std::max(0.0, axis_part.dot(-l)), sn.ring.emission_exponent);
               const double cos_vig = std::max(0.0, axis_part.dot(dir));
-              const double falloff = (d0 * d0) / (r * r) * emission *
+              const double falloff = (r0 * r0) / (r * r) * (emission / emission0) *
                                      std::pow(cos_vig, st.vignetting_exponent);
               const double fibre_term =
                   std::exp(-hf * hf * inv_two_sigma2) +

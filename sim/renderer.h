@@ -8,9 +8,10 @@
 //   I = G_i · F_i · [ c · A · ( exp(−(h·f)² / (2σ²)) + k_d · sqrt(1 − (l·f)²) )
 //                     + (1 − c) · ρ_m · max(0, n·l) ] + b
 //
-// with F_i = (d₀/|P_i − X|)² · cos^e(LED emission angle) · cos^k(vignetting) and G_i the true
-// gain; the specular scale puts a perfectly specular pixel at `peak_fraction` of full scale at the
-// stand-off d₀. Electrons get shot + read noise (EMVA 1288), are quantised to `bit_depth` and
+// with F_i = (r₀/|P_i − X|)² · (cos ε / cos ε₀)^e · cos^k(vignetting) (ε: LED emission angle off
+// the optical axis; r₀, ε₀: the nominal LED seen from the on-axis point at the stand-off d₀) and
+// G_i the true gain; the specular scale puts a perfectly specular on-axis pixel at the stand-off
+// at `peak_fraction` of full scale. Electrons get shot + read noise (EMVA 1288), are quantised to `bit_depth` and
 // clipped. A pixel whose ray misses the part sees only the ambient b.
 //
 // Thread-compatible; render() uses `threads` worker threads internally and is deterministic for

@@ -64,7 +64,7 @@ void run_parts(const std::string& out) {
     const auto mesh = *sim::make_named_part(name);
     geometry::write_stl(mesh, fs::path(out) / (name + ".stl"), 1e-3);
     geometry::write_ply(mesh, fs::path(out) / (name + ".ply"), 1e-3);
-    const auto s = mesh.bounds().size() * 1e3;
+    const Eigen::Vector3d s = mesh.bounds().size() * 1e3;
     std::printf("%-16s %7zu faces  %6.1f x %6.1f x %6.1f mm  -> %s/%s.{stl,ply} (mm)\n",
                 name.c_str(), mesh.num_faces(), s.x(), s.y(), s.z(), out.c_str(), name.c_str());
   }

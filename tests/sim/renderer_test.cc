@@ -1,0 +1,257 @@
+// Physics and convention checks of the simulator's image formation (MODELS.md A, B).
+#include "sim/renderer.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <complex>
+
+#include "geometry/pose.h"
+#include "sim/fibre_field.h"
+#include "sim/ray_caster.h"
+#include "sim/sensor.h"
+
+namespace cfrp::sim {
+namespace {
+
+using geometry::deg_to_rad;
+using geometry::Pose3;
+using geometry::rad_to_deg;
+
+// A flat square plate at Z = 0 (normal +Z), `half` metres from the centre to each side,
+// subdivided so that vertex normals are exact.
+geometry::TriangleMesh flat_plate(double half, int n = 4) {
+  std::vector<Eigen::Vector3f> v;
+  std::vector<Eigen::Vector3i> f;
+  for (int j = 0; j <= n; ++j) {
+    for (int i = 0; i <= n; ++i) {
+      v.emplace_back(static_cast<float>(-half + 2 * half * i / n),
+                     static_cast<float>(-half + 2 * half * j / n), 0.0f);
+    }
+  }
+  for (int j = 0; j < n; ++j) {
+    for (int i = 0; i < n; ++i) {
+      const int a = j * (n + 1) + i, b = a + 1, c = a + n + 1, d = c + 1;
+      f.emplace_back(a, b, d);
+      f.emplace_back(a, d, c);
+    }
+  }
+  return geometry::TriangleMesh(std::move(v), std::move(f));
+}
+
+// Camera 0.15 m above the origin looking down (-Z), image +X along part +X.
+Pose3 camera_above(double height) {
+  return geometry::look_at({0, 0, height}, {0, 0, 0}, Eigen::Vector3d::UnitX());
+}
+
+FibreFieldConfig plain_ud(double angle_deg) {
+  FibreFieldConfig c;
+  c.type = FibreFieldType::kUnidirectional;
+  c.angle_deg = angle_deg;
+  c.waviness_std_deg = 0;
+  c.gap_width_mm = 0;
+  c.texture_contrast = 0;
+  c.crimp_deg = 0;
+  return c;
+}
+
+double axial_error_deg(double a_deg, double b_deg) {
+  double d = std::fmod(std::abs(a_deg - b_deg), 180.0);
+  return std::min(d, 180.0 - d);
+}
+
+// Static closed form of MODELS.md B over a patch of pixels around the image centre: S₂ summed
+// over the patch (complex sums, not angles), LED azimuths measured in the part's XY plane from
+// each surface point.
+double estimate_angle_deg(const std::vector<cv::Mat>& images, const FrameTruth& truth,
+                          const Sensor& sensor, const Pose3& T_part_camera, int half_patch) {
+  std::complex<double> s2 = 0;
+  const int w = truth.width, h = truth.height;
+  for (int v = h / 2 - half_patch; v <= h / 2 + half_patch; ++v) {
+    for (int u = w / 2 - half_patch; u <= w / 2 + half_patch; ++u) {
+      const std::size_t idx = static_cast<std::size_t>(v) * w + u;
+      if (truth.face[idx] < 0) continue;
+      const Eigen::Vector3d X = truth.point[idx].cast<double>();
+      for (std::size_t i = 0; i < images.size(); ++i) {
+        const Eigen::Vector3d P = T_part_camera * sensor.nominal.led_positions_camera[i];
+        const double phi = std::atan2(P.y() - X.y(), P.x() - X.x());
+        s2 += static_cast<double>(images[i].at<std::uint16_t>(v, u)) *
+              std::complex<double>(std::cos(2 * phi), std::sin(2 * phi));
+      }
+    }
+  }
+  return rad_to_deg(0.5 * std::atan2(-s2.imag(), -s2.real()));
+}
+
+class RendererTest : public ::testing::Test {
+ protected:
+  RendererTest() : mesh_(flat_plate(0.2)), caster_(mesh_), sensor_(make_sensor(SensorConfig{})) {}
+
+  std::vector<cv::Mat> render_set(const FibreField& field, const Pose3& T, bool noise,
+                                  FrameTruth* truth) {
+    Renderer r(caster_, field, sensor_);
+    RenderOptions o;
+    o.noise = noise;
+    std::vector<cv::Mat> images(static_cast<std::size_t>(sensor_.nominal.ring.count));
+    for (int i = 0; i < sensor_.nominal.ring.count; ++i) {
+      r.render(T, i, static_cast<std::uint64_t>(i), o, images[static_cast<std::size_t>(i)],
+               i == 0 ? truth : nullptr);
+    }
+    return images;
+  }
+
+  geometry::TriangleMesh mesh_;
+  RayCaster caster_;
+  Sensor sensor_;
+};
+
+TEST_F(RendererTest, SecondHarmonicRecoversFibreAngleOnFlatPatch) {
+  const Pose3 T = camera_above(0.15);
+  for (double angle : {0.0, 17.0, 45.0, 60.0, 90.0, 111.0, 135.0, 172.0}) {
+    const auto field = make_fibre_field(plain_ud(angle));
+    FrameTruth truth;
+    const auto images = render_set(*field, T, /*noise=*/true, &truth);
+    const double est = estimate_angle_deg(images, truth, sensor_, T, 10);
+    EXPECT_LT(axial_error_deg(est, angle), 1.0) << "true " << angle << " estimated " << est;
+  }
+}
+
+TEST_F(RendererTest, BrightestWhenLightIsPerpendicularToFibres) {
+  // Fibres along part X: LEDs at camera azimuth ±90° (light from ±Y) must be brighter than those
+  // at 0° / 180° (light along the fibres).
+  const Pose3 T = camera_above(0.15);
+  const auto field = make_fibre_field(plain_ud(0.0));
+  const auto images = render_set(*field, T, /*noise=*/false, nullptr);
+  const int u = sensor_.nominal.camera.width / 2, v = sensor_.nominal.camera.height / 2;
+  const int n = sensor_.nominal.ring.count;  // 8: LED 0 at 0°, 2 at 90°, 4 at 180°, 6 at 270°
+  ASSERT_EQ(n, 8);
+  const auto I = [&](int i) { return images[static_cast<std::size_t>(i)].at<std::uint16_t>(v, u); };
+  EXPECT_GT(I(2), 1.3 * I(0));
+  EXPECT_GT(I(6), 1.3 * I(4));
+  // Peak within the configured 70–80 % of full scale, never clipped.
+  const double full = std::pow(2.0, sensor_.nominal.bit_depth) - 1;
+  EXPECT_GT(I(2), 0.65 * full);
+  EXPECT_LT(I(2), 0.85 * full);
+}
+
+TEST_F(RendererTest, GapsShowOnlyResinAndAreDarker) {
+  FibreFieldConfig c = plain_ud(30.0);
+  const auto fibre = make_fibre_field(c);
+  const Pose3 T = camera_above(0.15);
+  const auto lit = render_set(*fibre, T, false, nullptr);
+  // Modulation across LEDs on fibre is strong; resin (coverage 0) is isotropic: compare the
+  // spread of the 8 values at the centre pixel for a field of pure resin built as a gap-only
+  // field is not available, so check the resin term through a field with coverage 0.
+  struct ResinField : FibreField {
+    FibreSample sample(const Eigen::Vector3d&, const Eigen::Vector3d&, int) const override {
+      FibreSample s;
+      s.coverage = 0;
+      return s;
+    }
+  } resin;
+  const auto dull = render_set(resin, T, false, nullptr);
+  const int u = sensor_.nominal.camera.width / 2, v = sensor_.nominal.camera.height / 2;
+  double fmin = 1e9, fmax = 0, rmin = 1e9, rmax = 0;
+  for (int i = 0; i < 8; ++i) {
+    const double a = lit[static_cast<std::size_t>(i)].at<std::uint16_t>(v, u);
+    const double b = dull[static_cast<std::size_t>(i)].at<std::uint16_t>(v, u);
+    fmin = std::min(fmin, a), fmax = std::max(fmax, a);
+    rmin = std::min(rmin, b), rmax = std::max(rmax, b);
+  }
+  EXPECT_GT((fmax - fmin) / fmax, 0.3);   // fibre: strongly modulated
+  EXPECT_LT((rmax - rmin) / rmax, 0.15);  // resin: nearly isotropic (gain spread only)
+  EXPECT_LT(rmax, fmax);
+}
+
+TEST_F(RendererTest, TruthLiesOnThePlateAndIsDeterministicAcrossThreads) {
+  const Pose3 T = geometry::look_at({0.02, -0.03, 0.14}, {0, 0, 0}, Eigen::Vector3d::UnitY());
+  const auto field = make_fibre_field(plain_ud(45.0));
+  Renderer r(caster_, *field, sensor_);
+  RenderOptions one, two;
+  one.threads = 1;
+  two.threads = 2;
+  cv::Mat a, b;
+  FrameTruth ta, tb;
+  r.render(T, 3, 7, one, a, &ta);
+  r.render(T, 3, 7, two, b, &tb);
+  EXPECT_EQ(cv::norm(a, b, cv::NORM_INF), 0.0);
+  ASSERT_EQ(ta.face.size(), tb.face.size());
+  int hits = 0;
+  for (std::size_t i = 0; i < ta.face.size(); ++i) {
+    ASSERT_EQ(ta.face[i], tb.face[i]);
+    if (ta.face[i] < 0) continue;
+    ++hits;
+    EXPECT_NEAR(ta.point[i].z(), 0.0f, 1e-7f);
+    EXPECT_NEAR(ta.normal[i].z(), 1.0f, 1e-6f);
+    EXPECT_NEAR(std::abs(ta.fibre[i].dot(Eigen::Vector3f(1, 1, 0).normalized())), 1.0f, 1e-5f);
+  }
+  EXPECT_EQ(hits, static_cast<int>(ta.face.size()));  // the plate fills the view
+  // A different frame index draws different noise.
+  cv::Mat c;
+  r.render(T, 3, 8, one, c, nullptr);
+  EXPECT_GT(cv::norm(a, c, cv::NORM_L1), 0.0);
+}
+
+TEST_F(RendererTest, PixelRaysFollowTheDistortedCameraModel) {
+  // The truth point of pixel (u, v) must project back to (u, v) through the camera model.
+  const Pose3 T = camera_above(0.15);
+  const auto field = make_fibre_field(plain_ud(0.0));
+  FrameTruth truth;
+  render_set(*field, T, false, &truth);
+  const geometry::PinholeCamera cam(sensor_.nominal.camera);
+  for (int v : {0, 57, 199, 399}) {
+    for (int u : {0, 401, 799}) {
+      const std::size_t idx = static_cast<std::size_t>(v) * truth.width + u;
+      ASSERT_GE(truth.face[idx], 0);
+      const auto uv = cam.project(T.inverse() * truth.point[idx].cast<double>());
+      ASSERT_TRUE(uv.has_value());
+      EXPECT_NEAR(uv->x(), u, 2e-3);
+      EXPECT_NEAR(uv->y(), v, 2e-3);
+    }
+  }
+}
+
+TEST_F(RendererTest, RejectsInvalidPoseAndLed) {
+  const auto field = make_fibre_field(plain_ud(0.0));
+  Renderer r(caster_, *field, sensor_);
+  cv::Mat img;
+  Pose3 bad = camera_above(0.15);
+  bad.translation().x() = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_THROW(r.render(bad, 0, 0, {}, img, nullptr), std::invalid_argument);
+  EXPECT_THROW(r.render(camera_above(0.15), 8, 0, {}, img, nullptr), std::invalid_argument);
+}
+
+TEST(SensorTest, InvalidConfigListsEveryViolation) {
+  SensorConfig c;
+  c.ring.count = 2;
+  c.fps_hz = -1;
+  c.lobe_sigma_rad = 0;
+  try {
+    make_sensor(c);
+    FAIL() << "expected std::invalid_argument";
+  } catch (const std::invalid_argument& e) {
+    const std::string msg = e.what();
+    EXPECT_NE(msg.find("leds.count"), std::string::npos) << msg;
+    EXPECT_NE(msg.find("fps_hz"), std::string::npos) << msg;
+    EXPECT_NE(msg.find("lobe_sigma_rad"), std::string::npos) << msg;
+  }
+}
+
+TEST(SensorTest, TrueLedsDifferFromNominalWithinTheConfiguredSpread) {
+  SensorConfig c;
+  const Sensor s = make_sensor(c);
+  ASSERT_EQ(s.truth.led_gains.size(), 8u);
+  double max_dev = 0;
+  for (std::size_t i = 0; i < 8; ++i) {
+    EXPECT_LE(std::abs(s.truth.led_gains[i] - 1.0), c.led_gain_spread);
+    max_dev = std::max(max_dev, std::abs(s.truth.led_gains[i] - 1.0));
+    EXPECT_LT((s.truth.led_positions_camera[i] - s.nominal.led_positions_camera[i]).norm(), 0.005);
+  }
+  EXPECT_GT(max_dev, 0.0);
+  // LED zenith seen from the surface at the stand-off ≈ 30°.
+  const double zenith = std::atan2(c.ring.radius_m, c.standoff_m);
+  EXPECT_NEAR(rad_to_deg(zenith), 30.0, 0.1);
+}
+
+}  // namespace
+}  // namespace cfrp::sim
