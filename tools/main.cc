@@ -3,6 +3,7 @@
 #include <cstdio>
 #include <exception>
 
+#include "config/config_error.h"
 #include "tools/commands.h"
 
 int main(int argc, char** argv) {
@@ -13,6 +14,9 @@ int main(int argc, char** argv) {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
     return app.exit(e) == 0 ? 0 : 2;
+  } catch (const cfrp::config::ConfigError& e) {
+    std::fprintf(stderr, "cfrp-inspect: configuration error:\n%s\n", e.what());
+    return 2;
   } catch (const cfrp::tools::UsageError& e) {
     std::fprintf(stderr, "cfrp-inspect: %s\n", e.what());
     return 2;

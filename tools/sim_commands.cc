@@ -10,6 +10,7 @@
 #include "sim/fibre_field.h"
 #include "sim/parts.h"
 #include "sim/recording.h"
+#include "sim/sim_config.h"
 #include "tools/commands.h"
 
 namespace cfrp::tools {
@@ -74,25 +75,51 @@ struct RenderArgs {
   std::string part = "three_hills";
   std::string units = "mm";
   std::string field = "ud0";
-  std::string path = "coverage";
-  double speed_mps = 0.1;
-  double standoff_mm = 150;
+  std::string config;  // sim.toml; flags given on the command line override it
+  std::optional<std::string> path;
+  std::optional<double> speed_mps, standoff_mm, lobe_sigma_rad, pose_noise_mm, pose_noise_deg;
+  std::optional<int> side, leds;
   int frames = 0;
   double seconds = 0;
   double start_s = 0;
-  int side = 1;
   std::uint64_t seed = 1;
   int truth_stride = 1;
   int threads = 2;
-  double lobe_sigma_rad = 0.2;
-  int leds = 8;
   std::string out;
 };
+
+// Defaults ← sim.toml (if given) ← command-line flags.
+sim::SimConfig resolve_config(const RenderArgs& a) {
+  sim::SimConfig c;
+  if (!a.config.empty()) c = sim::load_sim_config(a.config, c);
+  if (a.path) {
+    try {
+      c.path.kind = sim::parse_path_kind(*a.path);
+    } catch (const std::invalid_argument& e) {
+      throw UsageError(std::string("--path: ") + e.what());
+    }
+  }
+  if (a.speed_mps) c.path.speed_mps = *a.speed_mps;
+  if (a.side) c.path.side = *a.side;
+  if (a.standoff_mm) {
+    // Moving the working distance keeps the LED zenith angle: the ring scales with it.
+    const double zenith = std::atan2(c.sensor.ring.radius_m, c.sensor.standoff_m);
+    c.path.standoff_m = c.sensor.standoff_m = *a.standoff_mm * 1e-3;
+    c.sensor.ring.radius_m = c.sensor.standoff_m * std::tan(zenith);
+  }
+  if (a.lobe_sigma_rad) c.sensor.lobe_sigma_rad = *a.lobe_sigma_rad;
+  if (a.leds) c.sensor.ring.count = *a.leds;
+  if (a.pose_noise_mm) c.cell.pose_noise_m = *a.pose_noise_mm * 1e-3;
+  if (a.pose_noise_deg) c.cell.pose_noise_deg = *a.pose_noise_deg;
+  return c;
+}
 
 void run_render(const RenderArgs& a) {
   if (a.frames < 0 || a.seconds < 0) throw UsageError("--frames and --seconds must be >= 0");
   if (a.frames > 0 && a.seconds > 0) throw UsageError("give --frames or --seconds, not both");
   if (a.threads < 1 || a.threads > 64) throw UsageError("--threads must be in [1, 64]");
+  if (a.truth_stride < 0) throw UsageError("--truth-stride must be >= 0");
+  const sim::SimConfig config = resolve_config(a);
   PartArg part = load_part(a.part, a.units);
   const auto field = load_field(a.field, part.mesh);
   sim::RecordingRequest req;
@@ -100,29 +127,21 @@ void run_render(const RenderArgs& a) {
   req.mesh = &part.mesh;
   req.field = field.get();
   req.field_label = a.field;
-  try {
-    req.path.kind = sim::parse_path_kind(a.path);
-  } catch (const std::invalid_argument& e) {
-    throw UsageError(std::string("--path: ") + e.what());
-  }
-  req.path.speed_mps = a.speed_mps;
-  req.path.standoff_m = a.standoff_mm * 1e-3;
-  req.path.side = a.side;
-  req.sensor.standoff_m = req.path.standoff_m;
-  req.sensor.lobe_sigma_rad = a.lobe_sigma_rad;
-  req.sensor.ring.count = a.leds;
-  req.sensor.ring.radius_m = req.path.standoff_m * std::tan(30.0 * 3.14159265358979 / 180.0);
+  req.sensor = config.sensor;
+  req.path = config.path;
+  req.cell = config.cell;
   req.seed = a.seed;
   req.truth_stride = a.truth_stride;
   req.threads = a.threads;
   req.start_s = a.start_s;
   const double fps = req.sensor.fps_hz;
+  const int leds = req.sensor.ring.count;
   req.frames = a.frames > 0 ? a.frames
                : a.seconds > 0 ? std::max(1, static_cast<int>(std::floor(a.seconds * fps)))
-                               : 2 * a.leds;
+                               : 2 * leds;
   std::printf("rendering %d frames of %s (%zu faces), field %s, path %s at %.3f m/s ...\n",
               req.frames, part.label.c_str(), part.mesh.num_faces(), a.field.c_str(),
-              a.path.c_str(), a.speed_mps);
+              a.path.value_or("coverage").c_str(), req.path.speed_mps);
   std::fflush(stdout);
   const auto sum = sim::record_scan(req, a.out, [](int done, int total) {
     if (done % 16 == 0 || done == total) {
@@ -132,7 +151,7 @@ void run_render(const RenderArgs& a) {
   });
   std::printf("recorded scan in %s\n", a.out.c_str());
   std::printf("  frames        %d (%.0f fps, %d LEDs), ground truth for %d\n", sum.frames, fps,
-              a.leds, sum.truth_frames);
+              leds, sum.truth_frames);
   std::printf("  scan span     %.3f s of a %.1f s path; %zu robot poses\n", sum.scan_seconds,
               sum.path_seconds, sum.poses);
   std::printf("  part in view  %.1f %% of pixels (mean)\n", 100.0 * sum.hit_fraction);
@@ -161,19 +180,22 @@ void add_sim_commands(CLI::App& app) {
   render->add_option("--units", a->units, "unit of a mesh file: m, mm, cm, in")->capture_default_str();
   render->add_option("--field", a->field, "fibre field preset (ud0, ud45, weave, twill, ...) or file")
       ->capture_default_str();
-  render->add_option("--path", a->path, "coverage | rotate | 6dof")->capture_default_str();
-  render->add_option("--speed-mps", a->speed_mps, "sensor speed along the path")->capture_default_str();
-  render->add_option("--standoff-mm", a->standoff_mm, "sensor stand-off")->capture_default_str();
+  render->add_option("--config", a->config, "sim.toml: sensor, hidden truth, path, cell (docs/sim-config.md)");
+  render->add_option("--path", a->path, "coverage | rotate | 6dof (default coverage)");
+  render->add_option("--speed-mps", a->speed_mps, "sensor speed along the path (default 0.1)");
+  render->add_option("--standoff-mm", a->standoff_mm, "working distance (default 150)");
   auto* frames = render->add_option("--frames", a->frames, "frames to render (default 2 sets)");
   render->add_option("--seconds", a->seconds, "seconds of scan to render")->excludes(frames);
   render->add_option("--start-s", a->start_s, "path time of the first exposure")->capture_default_str();
-  render->add_option("--side", a->side, "+1 or -1: side of the thin axis to scan")->capture_default_str();
+  render->add_option("--side", a->side, "+1 or -1: side of the thin axis to scan (default +1)");
   render->add_option("--seed", a->seed, "random seed")->capture_default_str();
   render->add_option("--truth-stride", a->truth_stride, "ground truth every k-th frame (0: none)")
       ->capture_default_str();
   render->add_option("--threads", a->threads, "render threads")->capture_default_str();
-  render->add_option("--lobe-sigma-rad", a->lobe_sigma_rad, "specular lobe width")->capture_default_str();
-  render->add_option("--leds", a->leds, "LEDs in the ring")->capture_default_str();
+  render->add_option("--lobe-sigma-rad", a->lobe_sigma_rad, "specular lobe width (default 0.2)");
+  render->add_option("--leds", a->leds, "LEDs in the ring (default 8)");
+  render->add_option("--pose-noise-mm", a->pose_noise_mm, "reported pose noise (default 0.05)");
+  render->add_option("--pose-noise-deg", a->pose_noise_deg, "reported pose noise (default 0.01)");
   render->add_option("--out", a->out, "output directory")->required();
   render->callback([a] { run_render(*a); });
 }
