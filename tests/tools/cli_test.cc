@@ -161,3 +161,24 @@ TEST(CliTest, RendersRealTrayMeshWithFieldFileIntoACompleteRecording) {
 }
 
 }  // namespace
+
+namespace {
+
+TEST(CliTest, RendersEveryProceduralPartOnEveryPath) {
+  for (const char* part : {"three_hills", "spherical_bump", "complex_part"}) {
+    for (const char* path : {"coverage", "rotate", "6dof"}) {
+      const fs::path d = temp_dir(std::string("all_") + part + "_" + path);
+      const ProcessResult r = run(std::string("sim render --part ") + part + " --path " + path +
+                                  " --field twill --frames 1 --start-s 3 --truth-stride 0 --out " +
+                                  d.string());
+      ASSERT_EQ(r.exit_code, 0) << part << " " << path << "\n" << r.output;
+      const cv::Mat img = cv::imread((d / "frames" / "000000.png").string(), cv::IMREAD_UNCHANGED);
+      ASSERT_FALSE(img.empty()) << part << " " << path;
+      double mn, mx;
+      cv::minMaxLoc(img, &mn, &mx);
+      EXPECT_GT(mx, 1000.0) << part << " " << path << ": the part is not in view";
+    }
+  }
+}
+
+}  // namespace
