@@ -7,6 +7,15 @@
 #include <stdexcept>
 
 namespace cfrp::geometry {
+namespace {
+
+// k1 r² + k2 r⁴ + k3 r⁶, and d/dr of r (1 + k1 r² + k2 r⁴ + k3 r⁶), both in terms of r².
+double radial_poly(const Distortion& d, double r2) { return r2 * (d.k1 + r2 * (d.k2 + r2 * d.k3)); }
+double radial_derivative(const Distortion& d, double r2) {
+  return 1 + r2 * (3 * d.k1 + r2 * (5 * d.k2 + r2 * 7 * d.k3));
+}
+
+}  // namespace
 
 PinholeCamera::PinholeCamera(const CameraIntrinsics& k) : k_(k) {
   std::vector<std::string> errors;
@@ -14,8 +23,8 @@ PinholeCamera::PinholeCamera(const CameraIntrinsics& k) : k_(k) {
     errors.push_back("image size must be positive (got " + std::to_string(k.width) + "x" +
                      std::to_string(k.height) + ")");
   }
-  const double vals[] = {k.fx, k.fy, k.cx, k.cy, k.distortion.k1, k.distortion.k2,
-                         k.distortion.p1, k.distortion.p2, k.distortion.k3};
+  const Distortion& dist = k.distortion;
+  const double vals[] = {k.fx, k.fy, k.cx, k.cy, dist.k1, dist.k2, dist.p1, dist.p2, dist.k3};
   bool finite = true;
   for (double v : vals) finite = finite && std::isfinite(v);
   if (!finite) errors.push_back("intrinsics must be finite");
@@ -25,17 +34,18 @@ PinholeCamera::PinholeCamera(const CameraIntrinsics& k) : k_(k) {
     errors.push_back("principal point (cx, cy) lies far outside the image");
   }
   if (finite && errors.empty()) {
-    // The distortion must be monotonic (not fold back) out to the image corners.
-    const double r_corner =
-        std::hypot(std::max(k.cx + 0.5, k.width - 0.5 - k.cx) / k.fx,
-                   std::max(k.cy + 0.5, k.height - 0.5 - k.cy) / k.fy) * 1.2;
-    const Distortion& d = k.distortion;
-    for (int i = 1; i <= 200; ++i) {
-      const double r = r_corner * i / 200.0, r2 = r * r;
-      // d/dr of r (1 + k1 r² + k2 r⁴ + k3 r⁶)
-      const double dr = 1 + 3 * d.k1 * r2 + 5 * d.k2 * r2 * r2 + 7 * d.k3 * r2 * r2 * r2;
-      if (dr <= 0.05) {
-        errors.push_back("radial distortion folds the image inside its corners (k1 k2 k3 too strong)");
+    // The radial distortion must be monotonic (not fold back) out to beyond the image corners:
+    // walk r outwards in the undistorted image until r_d(r) = r (1 + k1 r² + k2 r⁴ + k3 r⁶)
+    // passes 1.01 × the corners' distorted radius, and require dr_d/dr > 0.05 on the way. (A bound
+    // on r alone misses barrel lenses whose r_d peaks below the corner radius: the corners would
+    // then have no ray at all.) While dr_d/dr > 0.05, r_d ≥ 0.05 r, so the walk ends.
+    const double r_corner = std::hypot(std::max(k.cx + 0.5, k.width - 0.5 - k.cx) / k.fx,
+                                       std::max(k.cy + 0.5, k.height - 0.5 - k.cy) / k.fy);
+    const double step = r_corner / 400.0;
+    for (double r = 0; r * (1 + radial_poly(k.distortion, r * r)) < 1.01 * r_corner; r += step) {
+      if (radial_derivative(k.distortion, r * r) <= 0.05) {
+        errors.push_back(
+            "radial distortion folds the image inside its corners (k1 k2 k3 too strong)");
         break;
       }
     }
@@ -73,7 +83,7 @@ std::optional<Eigen::Vector2d> PinholeCamera::undistort(const Eigen::Vector2d& t
     const double radial = 1 + r2 * (d.k1 + r2 * (d.k2 + r2 * d.k3));
     const double dradial = d.k1 + r2 * (2 * d.k2 + 3 * d.k3 * r2);  // d radial / d r²
     const Eigen::Vector2d f = distort(xy) - target;
-    if (f.norm() < 1e-15) return xy;
+    if (f.norm() < 1e-15) break;
     Eigen::Matrix2d J;
     J(0, 0) = radial + x * dradial * 2 * x + 2 * d.p1 * y + d.p2 * 6 * x;
     J(0, 1) = x * dradial * 2 * y + 2 * d.p1 * x + d.p2 * 2 * y;
@@ -84,7 +94,15 @@ std::optional<Eigen::Vector2d> PinholeCamera::undistort(const Eigen::Vector2d& t
     xy -= step;
     if (step.norm() < 1e-14) break;
   }
-  if ((distort(xy) - target).norm() > 1e-10) return std::nullopt;
+  if (!xy.allFinite() || (distort(xy) - target).norm() > 1e-10) return std::nullopt;
+  // Newton may also converge to a preimage beyond the fold of the radial polynomial (for barrel
+  // distortion, r_d(r) turns back and even changes sign far out), which no real ray has: the
+  // solution is valid only if r_d is increasing all the way from the centre to it.
+  const double r = xy.norm();
+  for (int i = 1; i <= 16; ++i) {
+    const double ri = r * i / 16.0;
+    if (radial_derivative(d, ri * ri) <= 0) return std::nullopt;
+  }
   return xy;
 }
 

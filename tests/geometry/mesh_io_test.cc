@@ -307,6 +307,59 @@ TEST_F(MeshIoTest, TruncatedPly) {
   expect_error(write("noise_after_magic.ply", "ply\n" + noise), "PLY header");
 }
 
+// Seeded random mutations (byte changes, bit flips, truncation, inserted hostile tokens) of
+// valid STL/PLY/OBJ files: each either loads into a valid mesh or throws MeshError naming the
+// file — never a crash, another exception type, or a mesh with non-finite vertices.
+TEST_F(MeshIoTest, MutatedFilesLoadOrThrowMeshError) {
+  std::string ply_bin =
+      "ply\nformat binary_little_endian 1.0\nelement vertex 5\nproperty float x\n"
+      "property float y\nproperty float z\nelement face 3\n"
+      "property list uchar int vertex_indices\nend_header\n";
+  for (float v : {0.f, 0.f, 0.f, 1.f, 0.f, 0.f, 0.f, 1.f, 0.f, 1.f, 1.f, 0.f, 2.f, 2.f, 1.f}) {
+    append_f32(ply_bin, v);
+  }
+  for (const auto& f : {std::array<std::uint32_t, 3>{0, 1, 2}, {1, 3, 2}, {2, 3, 4}}) {
+    ply_bin.push_back(3);
+    for (std::uint32_t i : f) append_u32(ply_bin, i);
+  }
+  const std::vector<std::pair<std::string, std::string>> seeds = {
+      {".stl", binary_stl(tetrahedron(), "solid seed")},
+      {".stl", ascii_stl(tetrahedron())},
+      {".ply", ply_ascii(kSquareVerts, 4, kSquareFaces, 2)},
+      {".ply", ply_bin},
+      {".obj",
+       "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nv 2 2 1\nf 1 2 3\nf 2 4 3\nf 3/1 4/1 5/1\n"
+       "f 1 2 4 5\n"}};
+  const char* tokens[] = {" -1 ", " 99999999 ", " nan ", "\n", " 4294967295 ", "3 ", " 1e40 "};
+  std::mt19937 rng(99);
+  int loaded = 0, rejected = 0;
+  for (int it = 0; it < 1500; ++it) {
+    const auto& [ext, seed] = seeds[rng() % seeds.size()];
+    std::string d = seed;
+    const unsigned kind = rng() % 4;
+    for (unsigned m = 0, n = 1 + rng() % 8; m < n && !d.empty(); ++m) {
+      const std::size_t p = rng() % d.size();
+      if (kind == 0) d[p] = static_cast<char>(rng() & 0xff);
+      if (kind == 1) d[p] = static_cast<char>(d[p] ^ (1 << (rng() % 8)));
+      if (kind == 2) d.resize(p);
+      if (kind == 3) d.insert(p, tokens[rng() % 7]);
+    }
+    const fs::path path = write("mutant_" + std::to_string(it) + ext, d);
+    try {
+      const LoadedMesh m = load_mesh(path);
+      ASSERT_GT(m.mesh.num_faces(), 0u);
+      for (const auto& v : m.mesh.vertices()) ASSERT_TRUE(v.allFinite()) << path;
+      ++loaded;
+    } catch (const MeshError& e) {
+      ASSERT_THAT(e.what(), HasSubstr(path.filename().string()));
+      ++rejected;
+    }
+    fs::remove(path);
+  }
+  EXPECT_GT(loaded, 50);
+  EXPECT_GT(rejected, 500);
+}
+
 // --- good files ------------------------------------------------------------------------------
 
 TEST_F(MeshIoTest, BinaryStlWithSolidHeaderIsBinary) {
