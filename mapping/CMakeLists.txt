@@ -10,7 +10,10 @@ cfrp_module(cfrp_mapping
     internal/raster_sse2.cc
     internal/raster_avx2.cc
     internal/baseline_projectors.cc
-  DEPS cfrp_geometry)
+    registration.cc
+    fibre_estimator.cc
+    fibre_mapping.cc
+  DEPS cfrp_geometry ${OpenCV_LIBS})
 target_link_libraries(cfrp_mapping PRIVATE embree)
 # Only this file may contain AVX2/FMA code; it runs after a run-time CPU check. No contraction
 # to FMA anywhere, so the AVX2 and SSE2 kernels round identically.

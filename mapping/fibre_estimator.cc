@@ -1,0 +1,103 @@
+#include "mapping/fibre_estimator.h"
+
+#include <Eigen/Cholesky>
+#include <cmath>
+
+namespace cfrp::mapping {
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+
+double wrap_axial(double a) {
+  a = std::fmod(a, kPi);
+  return a < 0 ? a + kPi : a;
+}
+
+}  // namespace
+
+double HarmonicFit::angle_rad() const { return wrap_axial(0.5 * std::atan2(-a2s, -a2c)); }
+
+double HarmonicFit::modulation() const {
+  return a0 > 0 ? std::hypot(a2c, a2s) / a0 : 0.0;
+}
+
+HarmonicSolver HarmonicSolver::for_azimuths(std::span<const float> phi) {
+  HarmonicSolver s;
+  s.n = static_cast<int>(phi.size());
+  if (s.n < 5 || s.n > kMaxImages) return s;
+  // Normal equations AᵀA (5×5) with rows [1, cos φ, sin φ, cos 2φ, sin 2φ].
+  Eigen::Matrix<double, 5, Eigen::Dynamic, 0, 5, kMaxImages> At(5, s.n);
+  for (int i = 0; i < s.n; ++i) {
+    const double p = phi[static_cast<std::size_t>(i)];
+    At.col(i) << 1.0, std::cos(p), std::sin(p), std::cos(2 * p), std::sin(2 * p);
+  }
+  const Eigen::Matrix<double, 5, 5> AtA = At * At.transpose();
+  const Eigen::LDLT<Eigen::Matrix<double, 5, 5>> ldlt(AtA);
+  // Conditioning check: the smallest pivot relative to the largest.
+  const auto d = ldlt.vectorD().cwiseAbs();
+  if (ldlt.info() != Eigen::Success || !(d.minCoeff() > 1e-6 * d.maxCoeff())) return s;
+  const Eigen::Matrix<double, 5, Eigen::Dynamic, 0, 5, kMaxImages> P = ldlt.solve(At);
+  for (int r = 0; r < 5; ++r) {
+    for (int i = 0; i < s.n; ++i) s.rows[r][i] = static_cast<float>(P(r, i));
+  }
+  s.ok = true;
+  return s;
+}
+
+HarmonicFit HarmonicSolver::apply(std::span<const float> I) const {
+  HarmonicFit f;
+  if (!ok || static_cast<int>(I.size()) != n) return f;
+  double a[5] = {0, 0, 0, 0, 0};
+  for (int r = 0; r < 5; ++r) {
+    for (int i = 0; i < n; ++i) a[r] += static_cast<double>(rows[r][i]) * I[static_cast<std::size_t>(i)];
+  }
+  f = {a[0], a[1], a[2], a[3], a[4], true};
+  return f;
+}
+
+HarmonicFit fit_harmonics(std::span<const float> I, std::span<const float> phi) {
+  if (I.size() != phi.size()) return {};
+  return HarmonicSolver::for_azimuths(phi).apply(I);
+}
+
+HarmonicFit static_closed_form(std::span<const float> I, std::span<const float> phi) {
+  HarmonicFit f;
+  if (I.size() != phi.size() || I.size() < 3) return f;
+  double s0 = 0, c2 = 0, s2 = 0;
+  for (std::size_t i = 0; i < I.size(); ++i) {
+    s0 += I[i];
+    c2 += I[i] * std::cos(2.0 * phi[i]);
+    s2 += I[i] * std::sin(2.0 * phi[i]);
+  }
+  const double n = static_cast<double>(I.size());
+  // For uniform azimuths a₀ = S₀/N and a₂ = 2 S₂/N.
+  f = {s0 / n, 0, 0, 2 * c2 / n, 2 * s2 / n, true};
+  return f;
+}
+
+void tangent_basis(const Eigen::Vector3d& n, Eigen::Vector3d& t1, Eigen::Vector3d& t2) {
+  Eigen::Vector3d ref = Eigen::Vector3d::UnitX();
+  if (std::abs(n.x()) > 0.99) ref = Eigen::Vector3d::UnitY();
+  t1 = (ref - ref.dot(n) * n).normalized();
+  t2 = n.cross(t1);
+}
+
+double half_vector_azimuth(const Eigen::Vector3d& X, const Eigen::Vector3d& light,
+                           const Eigen::Vector3d& camera_centre, const Eigen::Vector3d& t1,
+                           const Eigen::Vector3d& t2) {
+  const Eigen::Vector3d h = (light - X).normalized() + (camera_centre - X).normalized();
+  return std::atan2(h.dot(t2), h.dot(t1));
+}
+
+double xy_azimuth_deg(const Eigen::Vector3d& d) {
+  double a = std::atan2(d.y(), d.x()) * 180.0 / kPi;
+  a = std::fmod(a, 180.0);
+  return a < 0 ? a + 180.0 : a;
+}
+
+double axial_difference_rad(double a, double b) {
+  const double d = wrap_axial(a - b);
+  return std::min(d, kPi - d);
+}
+
+}  // namespace cfrp::mapping

@@ -1,0 +1,71 @@
+// Fibre orientation from N intensities of one surface point lit by N LEDs (MODELS.md B).
+//
+// A fibre is a glossy cylinder: it shines when the half vector h between light and view is
+// perpendicular to it, so the intensity as a function of the azimuth φ of h in the tangent plane
+// is π-periodic with its maxima at φ = ψ ± 90° (ψ: fibre azimuth). Per sample:
+//
+//   I(φ_i) ≈ a₀ + a₁c cos φ_i + a₁s sin φ_i + a₂c cos 2φ_i + a₂s sin 2φ_i     (least squares)
+//   ψ̂ = ½ atan2(−a₂s, −a₂c)          (the minus: bright LEDs are perpendicular to the fibres)
+//   modulation m = |a₂| / a₀          (~0 on resin, gaps and stitching: a confidence)
+//
+// φ_i is the azimuth of the half vector of image i *at the pose of image i*, in the tangent
+// basis (t₁, t₂) of the point (tangent_basis()), so the sensor may move and turn within a set.
+// With uniform azimuths and a static sensor the fit reduces to the closed form
+// ψ̂ = ½ atan2(−Im S₂, −Re S₂), S₂ = Σ I_i e^{2jφ_i} (static_closed_form()).
+// Angles are axial: ψ̂ ∈ [0, π).
+//
+// Thread-safe free functions and value types; no allocation.
+#pragma once
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+#include <span>
+
+namespace cfrp::mapping {
+
+struct HarmonicFit {
+  double a0 = 0, a1c = 0, a1s = 0, a2c = 0, a2s = 0;
+  bool ok = false;  // false: the azimuths do not determine the 2nd harmonic (too few, clustered)
+
+  double angle_rad() const;   // ψ̂ ∈ [0, π)
+  double modulation() const;  // |a₂| / a₀ (0 when a₀ ≤ 0)
+};
+
+// Least-squares fit of the 0th–2nd harmonics; intensities.size() == azimuths_rad.size() ≥ 5.
+HarmonicFit fit_harmonics(std::span<const float> intensities, std::span<const float> azimuths_rad);
+
+// Closed form with the second circular harmonic only (static sensor, uniform azimuths).
+HarmonicFit static_closed_form(std::span<const float> intensities,
+                               std::span<const float> azimuths_rad);
+
+// Precomputed least-squares rows for a fixed set of azimuths: a = P · I with P = (AᵀA)⁻¹Aᵀ.
+// Lets many pixels that share one light geometry (a tile of a set) skip the per-pixel solve.
+struct HarmonicSolver {
+  static constexpr int kMaxImages = 32;
+  int n = 0;
+  bool ok = false;
+  float rows[5][kMaxImages] = {};  // a0, a1c, a1s, a2c, a2s
+
+  // Builds P for the azimuths; ok = false when they do not determine all five coefficients.
+  static HarmonicSolver for_azimuths(std::span<const float> azimuths_rad);
+  HarmonicFit apply(std::span<const float> intensities) const;
+};
+
+// Tangent basis at a point with unit normal n: t₁ = part +X projected onto the tangent plane
+// (part +Y where n is within ~8° of ±X), t₂ = n × t₁. Fibre azimuths ψ are measured from t₁
+// towards t₂; the 3D fibre direction is cos ψ t₁ + sin ψ t₂.
+void tangent_basis(const Eigen::Vector3d& n, Eigen::Vector3d& t1, Eigen::Vector3d& t2);
+
+// Azimuth of the half vector between the directions to the light and to the camera, in the
+// tangent basis of the point X (all in the part frame).
+double half_vector_azimuth(const Eigen::Vector3d& X, const Eigen::Vector3d& light,
+                           const Eigen::Vector3d& camera_centre, const Eigen::Vector3d& t1,
+                           const Eigen::Vector3d& t2);
+
+// Azimuth of a fibre direction in the part's XY plane, in degrees in [0, 180).
+double xy_azimuth_deg(const Eigen::Vector3d& direction);
+
+// |a − b| for axial angles (period π), in [0, π/2].
+double axial_difference_rad(double a, double b);
+
+}  // namespace cfrp::mapping

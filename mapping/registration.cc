@@ -1,0 +1,181 @@
+#include "mapping/registration.h"
+
+#include <cmath>
+#include <stdexcept>
+
+namespace cfrp::mapping {
+
+struct Registration::Slot {
+  cv::Mat image;  // CV_32FC1 copy (the caller's buffer may be reused)
+  geometry::Pose3 T_part_camera;
+  geometry::Pose3 T_camera_part;
+  int led = 0;
+  std::uint64_t frame_id = 0;
+  ProjectionBuffers buffers;
+};
+
+const char* to_string(SetStatus s) {
+  switch (s) {
+    case SetStatus::kOk: return "ok";
+    case SetStatus::kNotEnoughFrames: return "not enough frames";
+    case SetStatus::kBadImage: return "bad image";
+    case SetStatus::kBadPose: return "bad pose";
+    case SetStatus::kProjectorError: return "projector error";
+  }
+  return "?";
+}
+
+std::vector<std::string> RegistrationConfig::validate() const {
+  std::vector<std::string> e;
+  if (set_size < 5 || set_size > 32) e.push_back("set_size must be in [5, 32]");
+  if (!(occlusion_tolerance_m > 0 && occlusion_tolerance_m < 0.1)) {
+    e.push_back("occlusion_tolerance_mm must be in (0, 100)");
+  }
+  if (border_px < 1 || border_px > 64) e.push_back("border_px must be in [1, 64]");
+  return e;
+}
+
+Registration::Registration(const geometry::TriangleMesh& mesh,
+                           const geometry::PinholeCamera& camera, const RegistrationConfig& config)
+    : mesh_(mesh), camera_(camera), pinhole_(camera.undistorted()), config_(config) {
+  const auto errors = config.validate();
+  if (!errors.empty()) {
+    std::string msg = "invalid registration config:";
+    for (const auto& e : errors) msg += "\n  " + e;
+    throw std::invalid_argument(msg);
+  }
+  projector_ = make_surface_projector(config.projector, mesh);
+  for (int i = 0; i < config.set_size; ++i) slots_.push_back(std::make_unique<Slot>());
+}
+
+Registration::~Registration() = default;
+
+SetStatus Registration::add_frame(const PosedImage& f) {
+  ++counters_.frames;
+  const int w = camera_.width(), h = camera_.height();
+  if (f.image.cols != w || f.image.rows != h ||
+      (f.image.type() != CV_16UC1 && f.image.type() != CV_32FC1)) {
+    ++counters_.rejected_bad_image;
+    filled_ = 0;
+    return SetStatus::kBadImage;
+  }
+  if (!geometry::is_valid_pose(f.T_part_camera)) {
+    ++counters_.rejected_bad_pose;
+    filled_ = 0;
+    return SetStatus::kBadPose;
+  }
+  Slot& s = *slots_[next_];
+  f.image.convertTo(s.image, CV_32FC1);
+  if (f.image.type() == CV_32FC1 && !cv::checkRange(s.image)) {
+    ++counters_.rejected_bad_image;
+    filled_ = 0;
+    return SetStatus::kBadImage;
+  }
+  s.T_part_camera = f.T_part_camera;
+  s.T_camera_part = f.T_part_camera.inverse();
+  s.led = f.led;
+  s.frame_id = f.frame_id;
+  if (projector_->project(pinhole_, f.T_part_camera, ProjectionMode::kSurfaceWithNormals,
+                          s.buffers) != ProjectionStatus::kOk) {
+    ++counters_.rejected_projector;
+    filled_ = 0;
+    return SetStatus::kProjectorError;
+  }
+  next_ = (next_ + 1) % slots_.size();
+  filled_ = std::min(filled_ + 1, slots_.size());
+  return SetStatus::kOk;
+}
+
+namespace {
+
+// Bilinear sample of a CV_32FC1 image at (u, v) (pixel centres at integers).
+inline float bilinear(const cv::Mat& img, float u, float v) {
+  const int u0 = static_cast<int>(std::floor(u)), v0 = static_cast<int>(std::floor(v));
+  const float a = u - static_cast<float>(u0), b = v - static_cast<float>(v0);
+  const float* r0 = img.ptr<float>(v0);
+  const float* r1 = img.ptr<float>(v0 + 1);
+  return (1 - b) * ((1 - a) * r0[u0] + a * r0[u0 + 1]) + b * ((1 - a) * r1[u0] + a * r1[u0 + 1]);
+}
+
+}  // namespace
+
+SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* where) {
+  const int n = config_.set_size;
+  if (filled_ < slots_.size()) return SetStatus::kNotEnoughFrames;
+  // Slots in time order: oldest at next_.
+  const Slot* set[32];
+  for (int i = 0; i < n; ++i) set[i] = slots_[(next_ + static_cast<std::size_t>(i)) % slots_.size()].get();
+  const Slot& ref = *set[n / 2];
+  const int w = pinhole_.width(), h = pinhole_.height();
+  const std::size_t np = static_cast<std::size_t>(w) * h;
+  out.width = w;
+  out.height = h;
+  out.n = n;
+  out.reference_frame_id = ref.frame_id;
+  out.values.resize(np * n);
+  out.valid.assign(np, 0);
+  out.triangle_id.resize(np);
+  out.point.resize(np);
+  out.normal.resize(np);
+  out.T_part_camera.resize(n);
+  out.led.resize(n);
+  out.frame_id.resize(n);
+  for (int i = 0; i < n; ++i) {
+    out.T_part_camera[i] = set[i]->T_part_camera;
+    out.led[i] = set[i]->led;
+    out.frame_id[i] = set[i]->frame_id;
+  }
+  if (where) where->uv.assign(np * n, Eigen::Vector2f(NAN, NAN));
+
+  const auto& k = camera_.intrinsics();
+  const auto& d = k.distortion;
+  const float umax = static_cast<float>(w - 1 - config_.border_px);
+  const float vmax = static_cast<float>(h - 1 - config_.border_px);
+  const float umin = static_cast<float>(config_.border_px), vmin = umin;
+  const float tol = static_cast<float>(config_.occlusion_tolerance_m);
+  Eigen::Matrix3f R[32];
+  Eigen::Vector3f t[32];
+  for (int i = 0; i < n; ++i) {
+    R[i] = set[i]->T_camera_part.linear().cast<float>();
+    t[i] = set[i]->T_camera_part.translation().cast<float>();
+  }
+  std::size_t num_valid = 0;
+  const ProjectionBuffers& rb = ref.buffers;
+  for (std::size_t p = 0; p < np; ++p) {
+    out.triangle_id[p] = rb.triangle_id[p];
+    if (rb.triangle_id[p] < 0) continue;
+    const Eigen::Vector3f X = rb.point(p);
+    out.point[p] = X;
+    out.normal[p] = rb.normal(p);
+    bool ok = true;
+    float* vals = &out.values[p * n];
+    for (int i = 0; i < n && ok; ++i) {
+      const Eigen::Vector3f Xc = R[i] * X + t[i];
+      if (!(Xc.z() > 0)) { ok = false; break; }
+      const double x = Xc.x() / Xc.z(), y = Xc.y() / Xc.z();
+      // Occlusion: depth buffer of image i at the undistorted pinhole pixel (nearest).
+      const long ui = std::lround(k.fx * x + k.cx), vi = std::lround(k.fy * y + k.cy);
+      if (ui < 0 || vi < 0 || ui >= w || vi >= h) { ok = false; break; }
+      const std::size_t q = static_cast<std::size_t>(vi) * w + static_cast<std::size_t>(ui);
+      if (Xc.z() > set[i]->buffers.depth_m[q] + tol) { ok = false; break; }
+      // Sample the distorted image.
+      const double r2 = x * x + y * y;
+      const double radial = 1 + r2 * (d.k1 + r2 * (d.k2 + r2 * d.k3));
+      const double xd = x * radial + 2 * d.p1 * x * y + d.p2 * (r2 + 2 * x * x);
+      const double yd = y * radial + d.p1 * (r2 + 2 * y * y) + 2 * d.p2 * x * y;
+      const float u = static_cast<float>(k.fx * xd + k.cx), v = static_cast<float>(k.fy * yd + k.cy);
+      if (!(u >= umin && u <= umax && v >= vmin && v <= vmax)) { ok = false; break; }
+      vals[i] = bilinear(set[i]->image, u, v);
+      if (where) where->uv[p * n + i] = Eigen::Vector2f(u, v);
+    }
+    if (ok) {
+      out.valid[p] = 1;
+      ++num_valid;
+    }
+  }
+  out.num_valid = num_valid;
+  ++counters_.sets;
+  return SetStatus::kOk;
+}
+
+}  // namespace cfrp::mapping

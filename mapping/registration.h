@@ -1,0 +1,114 @@
+// Model-based registration of N images taken in 6-DoF motion (DESIGN.md §1).
+//
+// Sliding window: each new frame closes the set of the last N frames. The reference is the frame
+// at index N/2 of the set. Every pixel of the reference's (undistorted pinhole) grid is
+// back-projected onto the mesh through the surface projector; each 3D point X is then forward-
+// projected into every image i of the set with that image's pose and the full (distorted) camera
+// model, tested for occlusion against image i's depth buffer (camera Z of X ≤ depth + tolerance)
+// and sampled bilinearly. The result is an N-channel virtual image V with a validity mask M
+// (valid = seen and sampled inside all N images) and, per pixel, the 3D point, normal and
+// triangle id of the reference. Each frame is projected once, when it arrives (its surface
+// buffers serve both as reference and as occluder).
+//
+// Units: metres, pixels. Threading: thread-compatible; one Registration per stage thread.
+#pragma once
+
+#include <cstdint>
+#include <deque>
+#include <memory>
+#include <opencv2/core.hpp>
+#include <string>
+#include <vector>
+
+#include "geometry/camera.h"
+#include "geometry/mesh.h"
+#include "geometry/pose.h"
+#include "mapping/surface_projector.h"
+
+namespace cfrp::mapping {
+
+struct RegistrationConfig {
+  int set_size = 8;                          // N, 5…32
+  double occlusion_tolerance_m = 0.001;      // depth test slack
+  std::string projector = "raster";          // SurfaceProjector backend
+  int border_px = 1;                         // samples closer than this to the image edge: invalid
+  std::vector<std::string> validate() const;
+};
+
+// One frame as the synchronizer delivers it.
+struct PosedImage {
+  cv::Mat image;                  // CV_16UC1 (or CV_32FC1), the camera's distorted image
+  geometry::Pose3 T_part_camera;  // at the exposure midpoint
+  int led = 0;                    // LED that lit it
+  std::uint64_t frame_id = 0;
+};
+
+enum class SetStatus {
+  kOk,
+  kNotEnoughFrames,  // fewer than N frames so far
+  kBadImage,         // wrong size or type, or NaN intensities
+  kBadPose,          // non-finite or non-rigid pose
+  kProjectorError,
+};
+const char* to_string(SetStatus s);
+
+// The virtual image of one set, row-major over the reference grid; values are pixel-major:
+// value(p, i) = values[p * n + i].
+struct RegisteredSet {
+  int width = 0, height = 0, n = 0;
+  std::uint64_t reference_frame_id = 0;
+  std::vector<float> values;
+  std::vector<std::uint8_t> valid;
+  std::vector<std::int32_t> triangle_id;
+  std::vector<Eigen::Vector3f> point;   // part frame
+  std::vector<Eigen::Vector3f> normal;  // part frame, interpolated vertex normal
+  // Per image of the set: pose, LED, frame id (for the estimator's light geometry).
+  std::vector<geometry::Pose3> T_part_camera;
+  std::vector<int> led;
+  std::vector<std::uint64_t> frame_id;
+  std::size_t num_valid = 0;
+
+  float value(std::size_t p, int i) const { return values[p * static_cast<std::size_t>(n) + i]; }
+};
+
+// Where the registration sampled pixel p of the reference grid in image i (diagnostics and
+// evaluation): distorted pixel coordinates, NaN when not sampled.
+struct SampleLocations {
+  std::vector<Eigen::Vector2f> uv;  // [p * n + i]
+};
+
+struct RegistrationCounters {
+  std::uint64_t frames = 0, sets = 0;
+  std::uint64_t rejected_bad_image = 0, rejected_bad_pose = 0, rejected_projector = 0;
+};
+
+class Registration {
+ public:
+  // Throws std::invalid_argument listing every problem of config or camera.
+  Registration(const geometry::TriangleMesh& mesh, const geometry::PinholeCamera& camera,
+               const RegistrationConfig& config);
+  ~Registration();
+
+  // Adds a frame (projects it once). A rejected frame clears the window (the next set needs N
+  // good consecutive frames) and is counted.
+  SetStatus add_frame(const PosedImage& frame);
+  // Registers the last N frames into `out` (buffers reused). `where`, if given, receives the
+  // sample locations.
+  SetStatus register_latest(RegisteredSet& out, SampleLocations* where = nullptr);
+
+  const RegistrationCounters& counters() const { return counters_; }
+  const RegistrationConfig& config() const { return config_; }
+
+ private:
+  struct Slot;
+  const geometry::TriangleMesh& mesh_;
+  geometry::PinholeCamera camera_;
+  geometry::PinholeCamera pinhole_;
+  RegistrationConfig config_;
+  std::unique_ptr<SurfaceProjector> projector_;
+  std::vector<std::unique_ptr<Slot>> slots_;  // ring of N
+  std::size_t next_ = 0, filled_ = 0;
+  RegistrationCounters counters_;
+};
+
+}  // namespace cfrp::mapping
