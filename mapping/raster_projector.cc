@@ -59,11 +59,12 @@ std::vector<std::string> RasterProjectorConfig::validate() const {
 
 struct RasterProjector::Impl {
   explicit Impl(const geometry::TriangleMesh& mesh, const RasterProjectorConfig& c)
-      : config(c), tables(mesh) {}
+      : config(c), tables(mesh), slots(mesh.num_faces()) {}
 
   RasterProjectorConfig config;
   bool avx2 = false;
   internal::MeshTables tables;
+  internal::FrameTriangles slots;
   std::vector<Cluster> clusters;
   // Cluster-ordered triangles.
   std::vector<std::int32_t> tri_face;
@@ -262,6 +263,7 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
   }
 
   std::size_t nbatch = 0;
+  m.slots.clear(mode == ProjectionMode::kSurfaceWithNormals);
   for (const Cluster& cl : m.clusters) {
     ++m.stats.clusters_tested;
     bool outside = false;
@@ -291,21 +293,27 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
     const float* cv = m.cluster_vertices.data() + 3 * static_cast<std::size_t>(cl.vert_begin);
     for (std::uint32_t v = 0; v < nv; ++v) f.transform(cv + 3 * v, m.vcache[v]);
     for (std::uint32_t t = cl.tri_begin; t < cl.tri_end; ++t) {
+      const auto& loc = m.tri_local[t];
+      // All three vertices beyond the same side of the sample grid: no sample.
+      if (m.vcache[loc[0]].outcode & m.vcache[loc[1]].outcode & m.vcache[loc[2]].outcode) continue;
       const double* plane = &m.tri_plane[4 * static_cast<std::size_t>(t)];
       const double d_cam = f.plane_offset(plane);
       if (!(d_cam < 0)) continue;  // back-facing or edge-on
       ++m.stats.triangles_setup;
-      const auto& loc = m.tri_local[t];
       const int n = internal::setup_triangle(f, m.vcache[loc[0]], m.vcache[loc[1]],
-                                             m.vcache[loc[2]], plane, d_cam, m.tri_face[t],
+                                             m.vcache[loc[2]], plane, d_cam, 0,
                                              m.batch.data() + nbatch);
+      if (n > 0) {
+        const std::int32_t slot = m.slots.add(m.tri_face[t], m.tables);
+        for (int i = 0; i < n; ++i) m.batch[nbatch + static_cast<std::size_t>(i)].id = slot;
+      }
       nbatch += static_cast<std::size_t>(n);
       m.stats.triangles_rasterized += static_cast<std::size_t>(n);
       if (nbatch + internal::kMaxClipTriangles > kBatchCapacity) m.flush(nbatch);
     }
   }
   m.flush(nbatch);
-  internal::resolve_frame(m.avx2, m.zbuffer, f, m.tables, out);
+  internal::resolve_frame(m.avx2, m.zbuffer, f, m.slots, out);
   return ProjectionStatus::kOk;
 }
 

@@ -1,5 +1,6 @@
 #include "mapping/registration.h"
 
+#include <algorithm>
 #include <cmath>
 #include <stdexcept>
 
@@ -99,11 +100,9 @@ inline float bilinear(const cv::Mat& img, float u, float v) {
 
 }  // namespace
 
-SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* where) {
+void Registration::begin_set(RegisteredSet& out, const Slot** set, SampleLocations* where) const {
   const int n = config_.set_size;
-  if (filled_ < slots_.size()) return SetStatus::kNotEnoughFrames;
   // Slots in time order: oldest at next_.
-  const Slot* set[32];
   for (int i = 0; i < n; ++i) set[i] = slots_[(next_ + static_cast<std::size_t>(i)) % slots_.size()].get();
   const Slot& ref = *set[n / 2];
   const int w = pinhole_.width(), h = pinhole_.height();
@@ -125,8 +124,23 @@ SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* whe
     out.led[i] = set[i]->led;
     out.frame_id[i] = set[i]->frame_id;
   }
+  const ProjectionBuffers& rb = ref.buffers;
+  for (std::size_t p = 0; p < np; ++p) {
+    out.triangle_id[p] = rb.triangle_id[p];
+    if (rb.triangle_id[p] < 0) continue;
+    out.point[p] = rb.point(p);
+    out.normal[p] = rb.normal(p);
+  }
   if (where) where->uv.assign(np * n, Eigen::Vector2f(NAN, NAN));
+}
 
+SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* where) {
+  const int n = config_.set_size;
+  if (filled_ < slots_.size()) return SetStatus::kNotEnoughFrames;
+  const Slot* set[32];
+  begin_set(out, set, where);
+  const int w = pinhole_.width(), h = pinhole_.height();
+  const std::size_t np = static_cast<std::size_t>(w) * h;
   const auto& k = camera_.intrinsics();
   const auto& d = k.distortion;
   const float umax = static_cast<float>(w - 1 - config_.border_px);
@@ -140,13 +154,9 @@ SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* whe
     t[i] = set[i]->T_camera_part.translation().cast<float>();
   }
   std::size_t num_valid = 0;
-  const ProjectionBuffers& rb = ref.buffers;
   for (std::size_t p = 0; p < np; ++p) {
-    out.triangle_id[p] = rb.triangle_id[p];
-    if (rb.triangle_id[p] < 0) continue;
-    const Eigen::Vector3f X = rb.point(p);
-    out.point[p] = X;
-    out.normal[p] = rb.normal(p);
+    if (out.triangle_id[p] < 0) continue;
+    const Eigen::Vector3f X = out.point[p];
     bool ok = true;
     float* vals = &out.values[p * n];
     for (int i = 0; i < n && ok; ++i) {
@@ -171,6 +181,66 @@ SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* whe
     if (ok) {
       out.valid[p] = 1;
       ++num_valid;
+    }
+  }
+  out.num_valid = num_valid;
+  ++counters_.sets;
+  return SetStatus::kOk;
+}
+
+SetStatus Registration::register_latest_planar(RegisteredSet& out, SampleLocations* where) {
+  const int n = config_.set_size;
+  if (filled_ < slots_.size()) return SetStatus::kNotEnoughFrames;
+  const Slot* set[32];
+  begin_set(out, set, where);
+  const Slot& ref = *set[n / 2];
+  const int w = pinhole_.width(), h = pinhole_.height();
+  const std::size_t np = static_cast<std::size_t>(w) * h;
+  // Median depth of the reference view: the plane the baseline assumes.
+  std::vector<float> depths;
+  depths.reserve(np / 16 + 1);
+  for (std::size_t p = 0; p < np; p += 16) {
+    if (out.triangle_id[p] >= 0) depths.push_back(ref.buffers.depth_m[p]);
+  }
+  if (depths.empty()) {
+    out.num_valid = 0;
+    ++counters_.sets;
+    return SetStatus::kOk;
+  }
+  std::nth_element(depths.begin(), depths.begin() + static_cast<long>(depths.size() / 2), depths.end());
+  const double z0 = depths[depths.size() / 2];
+  const auto& k = camera_.intrinsics();
+  Eigen::Vector2d shift[32];
+  for (int i = 0; i < n; ++i) {
+    const Eigen::Vector3d d =
+        ref.T_part_camera.linear().transpose() * (set[i]->T_part_camera.translation() - ref.T_part_camera.translation());
+    shift[i] = Eigen::Vector2d(-k.fx * d.x() / z0, -k.fy * d.y() / z0);
+  }
+  const float lo = static_cast<float>(config_.border_px);
+  const float umax = static_cast<float>(w - 1 - config_.border_px);
+  const float vmax = static_cast<float>(h - 1 - config_.border_px);
+  std::size_t num_valid = 0;
+  for (int v = 0; v < h; ++v) {
+    for (int u = 0; u < w; ++u) {
+      const std::size_t p = static_cast<std::size_t>(v) * w + u;
+      if (out.triangle_id[p] < 0) continue;
+      // Where the reference pixel lies in the distorted reference image.
+      const Eigen::Vector2d uv_ref = camera_.to_pixel(camera_.distort(pinhole_.to_normalized({u, v})));
+      bool ok = true;
+      for (int i = 0; i < n && ok; ++i) {
+        const float su = static_cast<float>(uv_ref.x() + shift[i].x());
+        const float sv = static_cast<float>(uv_ref.y() + shift[i].y());
+        if (!(su >= lo && su <= umax && sv >= lo && sv <= vmax)) {
+          ok = false;
+          break;
+        }
+        out.values[p * n + i] = bilinear(set[i]->image, su, sv);
+        if (where) where->uv[p * n + i] = Eigen::Vector2f(su, sv);
+      }
+      if (ok) {
+        out.valid[p] = 1;
+        ++num_valid;
+      }
     }
   }
   out.num_valid = num_valid;

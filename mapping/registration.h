@@ -95,12 +95,18 @@ class Registration {
   // Registers the last N frames into `out` (buffers reused). `where`, if given, receives the
   // sample locations.
   SetStatus register_latest(RegisteredSet& out, SampleLocations* where = nullptr);
+  // The published planar-translation baseline: image i is sampled at the reference pixel
+  // shifted by the camera translation relative to the reference, seen on a plane at the median
+  // reference depth (no rotation, no parallax, no occlusion test). Same outputs as above.
+  SetStatus register_latest_planar(RegisteredSet& out, SampleLocations* where = nullptr);
 
   const RegistrationCounters& counters() const { return counters_; }
   const RegistrationConfig& config() const { return config_; }
 
  private:
   struct Slot;
+  // Fills the per-set fields of `out` shared by both methods; returns the set in time order.
+  void begin_set(RegisteredSet& out, const Slot** set, SampleLocations* where) const;
   const geometry::TriangleMesh& mesh_;
   geometry::PinholeCamera camera_;
   geometry::PinholeCamera pinhole_;

@@ -53,7 +53,7 @@ void rasterize_rect(const RasterTriangle* tris, std::size_t n, const RasterTarge
 class BaselineProjector final : public SurfaceProjector {
  public:
   BaselineProjector(BaselineKind kind, const geometry::TriangleMesh& mesh, double near_m)
-      : kind_(kind), near_m_(near_m), tables_(mesh) {
+      : kind_(kind), near_m_(near_m), tables_(mesh), slots_(mesh.num_faces()) {
     const auto t0 = std::chrono::steady_clock::now();
     verts_.resize(mesh.num_vertices());
     batch_.resize(kBatchCapacity);
@@ -77,6 +77,7 @@ class BaselineProjector final : public SurfaceProjector {
       frame_.transform(&tables_.vertices[3 * v], verts_[v]);
     }
     std::size_t nb = 0;
+    slots_.clear(mode == ProjectionMode::kSurfaceWithNormals);
     const std::size_t nf = tables_.usable.size();
     for (std::size_t f = 0; f < nf; ++f) {
       if (!tables_.usable[f]) continue;
@@ -84,14 +85,17 @@ class BaselineProjector final : public SurfaceProjector {
       const double d_cam = frame_.plane_offset(plane);
       if (!(d_cam < 0)) continue;
       const std::int32_t* idx = &tables_.faces[3 * f];
-      nb += static_cast<std::size_t>(setup_triangle(frame_, verts_[idx[0]], verts_[idx[1]],
-                                                    verts_[idx[2]], plane, d_cam,
-                                                    static_cast<std::int32_t>(f),
-                                                    batch_.data() + nb));
+      const int n = setup_triangle(frame_, verts_[idx[0]], verts_[idx[1]], verts_[idx[2]], plane,
+                                   d_cam, 0, batch_.data() + nb);
+      if (n > 0) {
+        const std::int32_t slot = slots_.add(static_cast<std::int32_t>(f), tables_);
+        for (int i = 0; i < n; ++i) batch_[nb + static_cast<std::size_t>(i)].id = slot;
+      }
+      nb += static_cast<std::size_t>(n);
       if (nb + kMaxClipTriangles > kBatchCapacity) flush(nb);
     }
     flush(nb);
-    resolve_frame(false, zbuffer_, frame_, tables_, out);
+    resolve_frame(false, zbuffer_, frame_, slots_, out);
     return ProjectionStatus::kOk;
   }
 
@@ -108,6 +112,7 @@ class BaselineProjector final : public SurfaceProjector {
   BaselineKind kind_;
   double near_m_;
   MeshTables tables_;
+  FrameTriangles slots_;
   CameraFrame frame_;
   ZBuffer zbuffer_;
   std::vector<CamVertex> verts_;

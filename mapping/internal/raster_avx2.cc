@@ -8,6 +8,8 @@
 #include <limits>
 
 #include "mapping/internal/raster_setup.h"
+#define CFRP_COUNT_ROW
+#define CFRP_COUNT_TRI(g, r)
 
 #define CFRP_AVX2 __attribute__((target("avx2,fma")))
 
@@ -20,6 +22,9 @@ struct Avx2 {
   using I = __m256i;
   CFRP_AVX2 static F fset(float a) { return _mm256_set1_ps(a); }
   CFRP_AVX2 static I iset(std::int32_t a) { return _mm256_set1_epi32(a); }
+  CFRP_AVX2 static I iramp(std::int32_t a) {
+    return _mm256_setr_epi32(0, a, 2 * a, 3 * a, 4 * a, 5 * a, 6 * a, 7 * a);
+  }
   CFRP_AVX2 static I iota() { return _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7); }
   CFRP_AVX2 static F floadu(const float* p) { return _mm256_loadu_ps(p); }
   CFRP_AVX2 static void fstoreu(float* p, F v) { _mm256_storeu_ps(p, v); }
@@ -37,6 +42,11 @@ struct Avx2 {
   CFRP_AVX2 static F fcmpgt(F a, F b) { return _mm256_cmp_ps(a, b, _CMP_GT_OQ); }
   CFRP_AVX2 static F fand(F a, F b) { return _mm256_and_ps(a, b); }
   CFRP_AVX2 static F fandnot(F a, F b) { return _mm256_andnot_ps(a, b); }
+  CFRP_AVX2 static I iand(I a, I b) { return _mm256_and_si256(a, b); }
+  CFRP_AVX2 static I imask_of(F a) { return _mm256_castps_si256(a); }
+  CFRP_AVX2 static I igather(const std::int32_t* base, I idx) {
+    return _mm256_i32gather_epi32(base, idx, 4);
+  }
   CFRP_AVX2 static I iadd(I a, I b) { return _mm256_add_epi32(a, b); }
   CFRP_AVX2 static I ior(I a, I b) { return _mm256_or_si256(a, b); }
   CFRP_AVX2 static I icmpgt(I a, I b) { return _mm256_cmpgt_epi32(a, b); }

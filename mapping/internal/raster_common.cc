@@ -50,7 +50,8 @@ MeshTables::MeshTables(const geometry::TriangleMesh& mesh) {
 }
 
 void ZBuffer::prepare(int width, int height) {
-  const int stride = (width + 15) & ~15;
+  // Padded so that SIMD groups starting at any column ≤ width - 1 stay inside the row.
+  const int stride = (width + 16 + 15) & ~15;
   const std::size_t n = static_cast<std::size_t>(stride) * height;
   if (w_.size() < n) {
     w_.resize(n);
@@ -91,7 +92,7 @@ ProjectionStatus begin_frame(const geometry::PinholeCamera& camera,
 }
 
 void resolve_frame(bool use_avx2, const ZBuffer& zbuffer, const CameraFrame& frame,
-                   const MeshTables& tables, ProjectionBuffers& out) {
+                   const FrameTriangles& triangles, ProjectionBuffers& out) {
   ResolveOutput ro;
   ro.id = out.triangle_id.data();
   ro.depth = out.depth_m.data();
@@ -118,9 +119,7 @@ void resolve_frame(bool use_avx2, const ZBuffer& zbuffer, const CameraFrame& fra
     ro.ny = out.normal_y.data();
     ro.nz = out.normal_z.data();
   }
-  ResolveInput in;
-  in.triangles = tables.resolve.data();
-  in.vertex_normals = tables.vertex_normals.data();
+  const ResolveInput in = triangles.input();
   if (use_avx2) {
     avx2::resolve(zbuffer.target(), frame.resolve, in, ro);
   } else {

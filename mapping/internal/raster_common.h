@@ -26,6 +26,37 @@ struct MeshTables {
   explicit MeshTables(const geometry::TriangleMesh& mesh);
 };
 
+// The faces rasterized in the current frame, in slots 0..size-1 (capacity = all faces, so
+// adding never allocates). The z-buffer holds slots; the resolve pass maps them to face ids.
+class FrameTriangles {
+ public:
+  explicit FrameTriangles(std::size_t num_faces)
+      : tris_(num_faces), normals_(9 * num_faces), face_(num_faces) {}
+  void clear(bool with_normals) {
+    size_ = 0;
+    with_normals_ = with_normals;
+  }
+  std::int32_t add(std::int32_t face, const MeshTables& tables) {
+    const std::size_t s = size_++;
+    tris_[s] = tables.resolve[static_cast<std::size_t>(face)];
+    face_[s] = face;
+    if (with_normals_) {
+      const float* src = &tables.vertex_normals[9 * static_cast<std::size_t>(face)];
+      for (int k = 0; k < 9; ++k) normals_[9 * s + k] = src[k];
+    }
+    return static_cast<std::int32_t>(s);
+  }
+  std::size_t size() const { return size_; }
+  ResolveInput input() const { return {tris_.data(), normals_.data(), face_.data()}; }
+
+ private:
+  std::vector<ResolveTriangle> tris_;
+  std::vector<float> normals_;
+  std::vector<std::int32_t> face_;
+  std::size_t size_ = 0;
+  bool with_normals_ = false;
+};
+
 // Inverse-depth z-buffer with padded rows. prepare() only allocates when the image grows.
 class ZBuffer {
  public:
@@ -46,6 +77,6 @@ ProjectionStatus begin_frame(const geometry::PinholeCamera& camera,
 
 // Resolve pass: z-buffer → ProjectionBuffers (ids, depth, points, barycentrics, normals).
 void resolve_frame(bool use_avx2, const ZBuffer& zbuffer, const CameraFrame& frame,
-                   const MeshTables& tables, ProjectionBuffers& out);
+                   const FrameTriangles& triangles, ProjectionBuffers& out);
 
 }  // namespace cfrp::mapping::internal

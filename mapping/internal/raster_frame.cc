@@ -1,5 +1,7 @@
 #include "mapping/internal/raster_frame.h"
 
+#include <emmintrin.h>
+
 #include <algorithm>
 #include <cmath>
 #include <utility>
@@ -155,6 +157,7 @@ void CameraFrame::init(const geometry::CameraIntrinsics& k, const geometry::Pose
 
 void CameraFrame::snap(CamVertex& v) const {
   v.flags = 0;
+  v.outcode = 0;
   v.X = v.Y = 0;
   if (!(v.p[2] >= near)) {
     v.flags = kBehindNear;
@@ -166,8 +169,13 @@ void CameraFrame::snap(CamVertex& v) const {
     v.flags = kOutsideGuard;
     return;
   }
-  v.X = std::llrint(u * static_cast<double>(kSubpixelScale));
-  v.Y = std::llrint(w * static_cast<double>(kSubpixelScale));
+  // Round to nearest (cvtsd2si in the default rounding mode; llrint without the libm call).
+  v.X = _mm_cvtsd_si64(_mm_set_sd(u * static_cast<double>(kSubpixelScale)));
+  v.Y = _mm_cvtsd_si64(_mm_set_sd(w * static_cast<double>(kSubpixelScale)));
+  const std::int64_t xmax = std::int64_t{width - 1} * kSubpixelScale;
+  const std::int64_t ymax = std::int64_t{height - 1} * kSubpixelScale;
+  v.outcode = (v.X < 0 ? 1u : 0u) | (v.X > xmax ? 2u : 0u) | (v.Y < 0 ? 4u : 0u) |
+              (v.Y > ymax ? 8u : 0u);
 }
 
 int setup_triangle(const CameraFrame& f, const CamVertex& a, const CamVertex& b,

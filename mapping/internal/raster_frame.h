@@ -18,6 +18,7 @@ struct CamVertex {
   double p[3];           // camera frame (m)
   std::int64_t X, Y;     // fixed-point pixel position (valid when flags == 0)
   std::uint32_t flags;   // kBehindNear | kOutsideGuard
+  std::uint32_t outcode; // beyond the sample grid: 1 left, 2 right, 4 above, 8 below (0 if flagged)
 };
 constexpr std::uint32_t kBehindNear = 1;
 constexpr std::uint32_t kOutsideGuard = 2;

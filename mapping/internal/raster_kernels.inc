@@ -5,14 +5,26 @@
 // compiled with -ffp-contract=off), so results do not depend on the vector width.
 //
 // S provides: kLanes; F (float vector), I (int32 vector); and static functions
-//   fset(float) iset(int) iota() floadu(p) fstoreu(p, v) iloadu(p) istoreu(p, v)
+//   fset(float) iset(int) iota() iramp(a) = (0, a, 2a, ...) floadu(p) fstoreu(p, v) iloadu(p) istoreu(p, v)
 //   fadd fsub fmul fdiv fsqrt fcmpgt(a, b) fand fandnot(a, b)=~a&b for floats
 //   icmpgt icmpeq iandnot(a, b)=~a&b itof(I) fmask_of(I) imask_of(F)
 //   fblend(a, b, m) = m ? b : a   iblend(a, b, mF) = mF ? b : a   movemask(F) -> int
+//   iand imask_of(F) igather(base, idx) = (base[idx_i])_i
 
 // The including file provides <cstdint>, <cstring>, <limits> and raster_setup.h.
 
 namespace {
+
+// Local helpers instead of std:: templates: inline code shared between translation units
+// compiled for different instruction sets must not be merged by the linker.
+inline std::int64_t min3(std::int64_t a, std::int64_t b, std::int64_t c) {
+  const std::int64_t m = a < b ? a : b;
+  return m < c ? m : c;
+}
+inline std::int64_t max3(std::int64_t a, std::int64_t b, std::int64_t c) {
+  const std::int64_t m = a > b ? a : b;
+  return m > c ? m : c;
+}
 
 // Exact floor division, b > 0.
 inline std::int64_t floor_div(std::int64_t a, std::int64_t b) {
@@ -21,48 +33,42 @@ inline std::int64_t floor_div(std::int64_t a, std::int64_t b) {
   return q;
 }
 
-// One edge's bound on a row: lower (x ≥ -q), upper (x ≤ q) or horizontal (row all/none).
+// One edge's bound on a row: x ≥ -q (lower edge) or x ≤ q (upper edge), q = floor(M / den),
+// 0 ≤ r < den, stepped exactly by (sq, sr) per row (Bresenham-style, no division per row).
 struct EdgeWalk {
-  enum Kind : int { kLower, kUpper, kFlat } kind;
-  std::int64_t q, r, den, sq, sr;  // q = floor(M / den), 0 ≤ r < den; per-row step (sq, sr)
-  std::int64_t m, ms;              // kFlat: M and its step
+  std::int64_t q, r, den, sq, sr;
 };
+constexpr std::int64_t kFar = std::int64_t{1} << 40;  // neutral bound (far outside any image)
+constexpr int kFixedGroups = 4;
+constexpr std::int64_t kSmallExtentPx = 64;  // int32 per-sample edge functions below this size  // triangles up to this many SIMD groups wide: fixed groups per row
 
-// Edge a→b of a positive-area triangle; M(y) = dx (256 y - ya) + dy xa + bias, and the sample
-// (x, y) is inside the edge iff -256 dy x + M(y) ≥ 0.
-inline void init_edge(EdgeWalk& e, std::int64_t xa, std::int64_t ya, std::int64_t xb,
-                      std::int64_t yb, std::int32_t row) {
-  const std::int64_t dx = xb - xa, dy = yb - ya;
-  const std::int64_t bias = (dy < 0 || (dy == 0 && dx > 0)) ? 0 : -1;  // top-left rule
+// Edge a→b of a positive-area triangle, dy ≠ 0: M(y) = dx (256 y - ya) + dy xa + bias; the sample
+// (x, y) is inside the edge iff -256 dy x + M(y) ≥ 0, i.e. x ≥ -floor(M / 256|dy|) for dy < 0
+// (a left edge) and x ≤ floor(M / 256|dy|) for dy > 0.
+inline void init_edge(EdgeWalk& e, std::int64_t dx, std::int64_t dy, std::int64_t xa,
+                      std::int64_t ya, std::int32_t row) {
+  const std::int64_t bias = dy < 0 ? 0 : -1;  // top-left rule: left edges are inclusive
   const std::int64_t M = dx * (std::int64_t{row} * kSubpixelScale - ya) + dy * xa + bias;
   const std::int64_t step = dx * kSubpixelScale;
-  if (dy == 0) {
-    e.kind = EdgeWalk::kFlat;
-    e.m = M;
-    e.ms = step;
-    e.q = e.r = e.den = e.sq = e.sr = 0;
-    return;
-  }
-  e.kind = dy < 0 ? EdgeWalk::kLower : EdgeWalk::kUpper;
   e.den = (dy < 0 ? -dy : dy) * kSubpixelScale;
   e.q = floor_div(M, e.den);
   e.r = M - e.q * e.den;
   e.sq = floor_div(step, e.den);
   e.sr = step - e.sq * e.den;
-  e.m = e.ms = 0;
+}
+
+inline void neutral_edge(EdgeWalk& e) {
+  e.q = kFar;
+  e.r = e.sq = e.sr = 0;
+  e.den = 1;
 }
 
 inline void step_edge(EdgeWalk& e) {
-  if (e.kind == EdgeWalk::kFlat) {
-    e.m += e.ms;
-    return;
-  }
   e.q += e.sq;
   e.r += e.sr;
-  if (e.r >= e.den) {
-    ++e.q;
-    e.r -= e.den;
-  }
+  const std::int64_t carry = -static_cast<std::int64_t>(e.r >= e.den);  // 0 or all ones
+  e.q -= carry;
+  e.r -= e.den & carry;
 }
 
 // Depth-tests and writes samples x0..x1 (inclusive) of one row.
@@ -86,39 +92,155 @@ inline void fill_span(float* wrow, std::int32_t* idrow, int x0, int x1, float a,
   }
 }
 
+// Small triangles: every row tests the same `groups` groups starting at column c0 (unaligned),
+// masked to [lo, hi]; a constant trip count per triangle keeps the branches predictable.
+template <class S>
+inline void fill_fixed(float* wrow, std::int32_t* idrow, int c0, int groups, int lo, int hi,
+                       float a, float crow, std::int32_t id) {
+  constexpr int L = S::kLanes;
+  const typename S::F va = S::fset(a), vc = S::fset(crow);
+  const typename S::I vid = S::iset(id);
+  const typename S::I vlo = S::iset(lo), vhi = S::iset(hi);
+  typename S::I lane = S::iadd(S::iset(c0), S::iota());
+  const typename S::I step = S::iset(L);
+  for (int g = 0; g < groups; ++g) {
+    const int gx = c0 + g * L;
+    const typename S::I out = S::ior(S::icmpgt(vlo, lane), S::icmpgt(lane, vhi));
+    const typename S::F w = S::fadd(S::fmul(va, S::itof(lane)), vc);
+    const typename S::F cur = S::floadu(wrow + gx);
+    const typename S::F m = S::fandnot(S::fmask_of(out), S::fcmpgt(w, cur));
+    S::fstoreu(wrow + gx, S::fblend(cur, w, m));
+    S::istoreu(idrow + gx, S::iblend(S::iloadu(idrow + gx), vid, m));
+    lane = S::iadd(lane, step);
+  }
+}
+
 template <class S>
 void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarget& target) {
   const std::int64_t last_col = target.width - 1;
   for (std::size_t k = 0; k < n; ++k) {
     const RasterTriangle& t = tris[k];
-    EdgeWalk e[3];
-    init_edge(e[0], t.x[0], t.y[0], t.x[1], t.y[1], t.row_begin);
-    init_edge(e[1], t.x[1], t.y[1], t.x[2], t.y[2], t.row_begin);
-    init_edge(e[2], t.x[2], t.y[2], t.x[0], t.y[0], t.row_begin);
-    for (std::int32_t y = t.row_begin; y < t.row_end; ++y) {
-      std::int64_t lo = 0, hi = last_col;
-      for (int i = 0; i < 3; ++i) {
-        switch (e[i].kind) {
-          case EdgeWalk::kLower:
-            lo = -e[i].q > lo ? -e[i].q : lo;
-            break;
-          case EdgeWalk::kUpper:
-            hi = e[i].q < hi ? e[i].q : hi;
-            break;
-          case EdgeWalk::kFlat:
-            if (e[i].m < 0) hi = -1;
-            break;
+    std::int32_t row_begin = t.row_begin, row_end = t.row_end;
+    // Horizontal edges only limit the rows: a top edge (dx > 0) includes its row, a bottom
+    // edge (dx < 0) excludes it. The others bound x from below (dy < 0) or above (dy > 0).
+    std::int64_t dxs[3], dys[3];
+    for (int i = 0; i < 3; ++i) {
+      const int j = i == 2 ? 0 : i + 1;
+      dxs[i] = t.x[j] - t.x[i];
+      dys[i] = t.y[j] - t.y[i];
+      if (dys[i] == 0) {
+        const std::int64_t r = (t.y[i] + kSubpixelScale - 1) >> kSubpixelBits;  // ceil
+        if (dxs[i] > 0) {
+          row_begin = r > row_begin ? static_cast<std::int32_t>(r) : row_begin;
+        } else {
+          row_end = r < row_end ? static_cast<std::int32_t>(r) : row_end;
         }
       }
+    }
+    if (row_begin >= row_end) continue;
+    float crow = 0;
+    const float wb = t.w_b, wc = t.w_c;
+    // Pixel columns of the bounding box.
+    const std::int64_t bx0 = (min3(t.x[0], t.x[1], t.x[2]) + kSubpixelScale - 1) >> kSubpixelBits;
+    const std::int64_t bx1 = max3(t.x[0], t.x[1], t.x[2]) >> kSubpixelBits;
+    const int c0 = static_cast<int>(bx0 > 0 ? bx0 : 0);
+    const int c1 = static_cast<int>(bx1 < last_col ? bx1 : last_col);
+    const int groups = (c1 - c0) / S::kLanes + 1;
+    // Small triangles: edge functions per sample in int32 SIMD lanes. Exact: with vertex extents
+    // ≤ kSmallExtentPx the values within the scanned block stay below 2^30 in magnitude.
+    const std::int64_t ext_x = max3(t.x[0], t.x[1], t.x[2]) - min3(t.x[0], t.x[1], t.x[2]);
+    const std::int64_t ext_y = max3(t.y[0], t.y[1], t.y[2]) - min3(t.y[0], t.y[1], t.y[2]);
+    if (ext_x <= kSmallExtentPx * kSubpixelScale && ext_y <= kSmallExtentPx * kSubpixelScale) {
+      typename S::I e_row[3], e_dy[3], e_dx[3];
+      const typename S::I iota = S::iota();
+      for (int i = 0; i < 3; ++i) {
+        const std::int64_t bias = (dys[i] < 0 || (dys[i] == 0 && dxs[i] > 0)) ? 0 : -1;
+        // E_i(x, y) + bias at (c0, row_begin), and its steps per column and per row.
+        const std::int64_t e0 = dxs[i] * (std::int64_t{t.row_begin} * kSubpixelScale - t.y[i]) -
+                                dys[i] * (std::int64_t{c0} * kSubpixelScale - t.x[i]) + bias;
+        const std::int32_t a = static_cast<std::int32_t>(-dys[i] * kSubpixelScale);
+        e_row[i] = S::iadd(S::iset(static_cast<std::int32_t>(e0)), S::iramp(a));
+        e_dy[i] = S::iset(static_cast<std::int32_t>(dxs[i] * kSubpixelScale));
+        e_dx[i] = S::iset(a * S::kLanes);
+      }
+      const typename S::I minus1 = S::iset(-1);
+      const typename S::I vid = S::iset(t.id);
+      const typename S::F va = S::fset(t.w_a);
+      const typename S::I step = S::iset(S::kLanes);
+      const typename S::I lane0 = S::iadd(S::iset(c0), iota);
+      for (std::int32_t y = t.row_begin; y < t.row_end; ++y) {
+        const std::size_t row = static_cast<std::size_t>(y) * target.stride;
+        float* wrow = target.w + row;
+        std::int32_t* idrow = target.id + row;
+        const typename S::F vc = S::fset(wb * static_cast<float>(y) + wc);
+        typename S::I e0 = e_row[0], e1 = e_row[1], e2 = e_row[2], lane = lane0;
+        for (int g = 0; g < groups; ++g) {
+          const int gx = c0 + g * S::kLanes;
+          const typename S::I inside = S::icmpgt(S::ior(S::ior(e0, e1), e2), minus1);
+          const typename S::F w = S::fadd(S::fmul(va, S::itof(lane)), vc);
+          const typename S::F cur = S::floadu(wrow + gx);
+          const typename S::F m = S::fand(S::fmask_of(inside), S::fcmpgt(w, cur));
+          S::fstoreu(wrow + gx, S::fblend(cur, w, m));
+          S::istoreu(idrow + gx, S::iblend(S::iloadu(idrow + gx), vid, m));
+          e0 = S::iadd(e0, e_dx[0]);
+          e1 = S::iadd(e1, e_dx[1]);
+          e2 = S::iadd(e2, e_dx[2]);
+          lane = S::iadd(lane, step);
+        }
+        e_row[0] = S::iadd(e_row[0], e_dy[0]);
+        e_row[1] = S::iadd(e_row[1], e_dy[1]);
+        e_row[2] = S::iadd(e_row[2], e_dy[2]);
+      }
+      continue;
+    }
+    EdgeWalk lower[2], upper[2];
+    int nl = 0, nu = 0;
+    for (int i = 0; i < 3; ++i) {
+      if (dys[i] < 0) {
+        init_edge(lower[nl++], dxs[i], dys[i], t.x[i], t.y[i], row_begin);
+      } else if (dys[i] > 0) {
+        init_edge(upper[nu++], dxs[i], dys[i], t.x[i], t.y[i], row_begin);
+      }
+    }
+    // A positive-area triangle has at least one edge of each kind.
+    if (nl == 0 || nu == 0) continue;
+    if (nl == 1) neutral_edge(lower[1]);
+    if (nu == 1) neutral_edge(upper[1]);
+    CFRP_COUNT_TRI(groups, row_end - row_begin);
+    if (groups <= kFixedGroups) {
+      for (std::int32_t y = row_begin; y < row_end; ++y) {
+        CFRP_COUNT_ROW;
+        std::int64_t lo = -lower[0].q > -lower[1].q ? -lower[0].q : -lower[1].q;
+        std::int64_t hi = upper[0].q < upper[1].q ? upper[0].q : upper[1].q;
+        lo = lo > c0 ? lo : c0;
+        hi = hi < c1 ? hi : c1;
+        crow = wb * static_cast<float>(y) + wc;
+        const std::size_t row = static_cast<std::size_t>(y) * target.stride;
+        fill_fixed<S>(target.w + row, target.id + row, c0, groups, static_cast<int>(lo),
+                      static_cast<int>(hi), t.w_a, crow, t.id);
+        step_edge(lower[0]);
+        step_edge(lower[1]);
+        step_edge(upper[0]);
+        step_edge(upper[1]);
+      }
+      continue;
+    }
+    for (std::int32_t y = row_begin; y < row_end; ++y) {
+      CFRP_COUNT_ROW;
+      std::int64_t lo = -lower[0].q > -lower[1].q ? -lower[0].q : -lower[1].q;
+      std::int64_t hi = upper[0].q < upper[1].q ? upper[0].q : upper[1].q;
+      lo = lo > 0 ? lo : 0;
+      hi = hi < last_col ? hi : last_col;
       if (lo <= hi) {
-        const float crow = t.w_b * static_cast<float>(y) + t.w_c;
+        crow = wb * static_cast<float>(y) + wc;
         const std::size_t row = static_cast<std::size_t>(y) * target.stride;
         fill_span<S>(target.w + row, target.id + row, static_cast<int>(lo),
                      static_cast<int>(hi), t.w_a, crow, t.id);
       }
-      step_edge(e[0]);
-      step_edge(e[1]);
-      step_edge(e[2]);
+      step_edge(lower[0]);
+      step_edge(lower[1]);
+      step_edge(upper[0]);
+      step_edge(upper[1]);
     }
   }
 }
@@ -175,10 +297,10 @@ void resolve_impl(const RasterTarget& target, const ResolveFrame& fr, const Reso
       const F valid = S::fcmpgt(w, zero);
       const int vm = S::movemask(valid);
       const F z = S::fdiv(one, w);  // +inf where empty
-      store_i<S>(out.id + o, S::iblend(minus_one, ids, valid), count);
-      store_f<S>(out.depth + o, z, count);
-      if (!surface) continue;
       if (vm == 0) {
+        store_i<S>(out.id + o, minus_one, count);
+        store_f<S>(out.depth + o, z, count);
+        if (!surface) continue;
         store_f<S>(out.px + o, nan, count);
         store_f<S>(out.py + o, nan, count);
         store_f<S>(out.pz + o, nan, count);
@@ -191,42 +313,66 @@ void resolve_impl(const RasterTarget& target, const ResolveFrame& fr, const Reso
         }
         continue;
       }
+      alignas(64) std::int32_t idbuf[L];
+      S::istoreu(idbuf, ids);
+      if (!surface) {
+        // Slots → face ids, one distinct slot at a time.
+        I faces = minus_one;
+        int remaining = vm;
+        while (remaining != 0) {
+          const std::int32_t id = idbuf[__builtin_ctz(static_cast<unsigned>(remaining))];
+          const F m = S::fand(S::fmask_of(S::icmpeq(ids, S::iset(id))), valid);
+          remaining &= ~S::movemask(m);
+          faces = S::iblend(faces, S::iset(in.slot_face[id]), m);
+        }
+        store_i<S>(out.id + o, faces, count);
+        store_f<S>(out.depth + o, z, count);
+        continue;
+      }
+      store_f<S>(out.depth + o, z, count);
       // p = o + Z (d_row + u du)
       const F u = S::itof(S::iadd(S::iset(gx), iota));
       const F px = S::fadd(ox, S::fmul(z, S::fadd(drx, S::fmul(u, dux))));
       const F py = S::fadd(oy, S::fmul(z, S::fadd(dry, S::fmul(u, duy))));
       const F pz = S::fadd(oz, S::fmul(z, S::fadd(drz, S::fmul(u, duz))));
       F b1 = nan, b2 = nan, nx = nan, ny = nan, nz = nan;
-      alignas(64) std::int32_t idbuf[L];
-      S::istoreu(idbuf, ids);
-      int remaining = vm;
-      while (remaining != 0) {
-        const int lane = __builtin_ctz(static_cast<unsigned>(remaining));
-        const std::int32_t id = idbuf[lane];
-        const F m = S::fand(S::fmask_of(S::icmpeq(ids, S::iset(id))), valid);
-        remaining &= ~S::movemask(m);
+      // Barycentrics (and the interpolated normal) of face `id` for all lanes.
+      auto face_terms = [&](std::int32_t id, F& c1, F& c2, F* n) {
         const ResolveTriangle& rt = in.triangles[id];
         const F qx = S::fsub(px, S::fset(rt.p0[0]));
         const F qy = S::fsub(py, S::fset(rt.p0[1]));
         const F qz = S::fsub(pz, S::fset(rt.p0[2]));
-        const F c1 = S::fadd(S::fadd(S::fmul(S::fset(rt.g1[0]), qx), S::fmul(S::fset(rt.g1[1]), qy)),
-                             S::fmul(S::fset(rt.g1[2]), qz));
-        const F c2 = S::fadd(S::fadd(S::fmul(S::fset(rt.g2[0]), qx), S::fmul(S::fset(rt.g2[1]), qy)),
-                             S::fmul(S::fset(rt.g2[2]), qz));
-        b1 = S::fblend(b1, c1, m);
-        b2 = S::fblend(b2, c2, m);
+        c1 = S::fadd(S::fadd(S::fmul(S::fset(rt.g1[0]), qx), S::fmul(S::fset(rt.g1[1]), qy)),
+                     S::fmul(S::fset(rt.g1[2]), qz));
+        c2 = S::fadd(S::fadd(S::fmul(S::fset(rt.g2[0]), qx), S::fmul(S::fset(rt.g2[1]), qy)),
+                     S::fmul(S::fset(rt.g2[2]), qz));
         if (normals) {
           const float* vn = in.vertex_normals + 9 * static_cast<std::size_t>(id);
           const F c0 = S::fsub(S::fsub(one, c1), c2);
           for (int k = 0; k < 3; ++k) {
-            const F v = S::fadd(S::fadd(S::fmul(c0, S::fset(vn[k])), S::fmul(c1, S::fset(vn[3 + k]))),
-                                S::fmul(c2, S::fset(vn[6 + k])));
-            if (k == 0) nx = S::fblend(nx, v, m);
-            if (k == 1) ny = S::fblend(ny, v, m);
-            if (k == 2) nz = S::fblend(nz, v, m);
+            n[k] = S::fadd(S::fadd(S::fmul(c0, S::fset(vn[k])), S::fmul(c1, S::fset(vn[3 + k]))),
+                           S::fmul(c2, S::fset(vn[6 + k])));
           }
         }
+      };
+      I faces = minus_one;
+      int remaining = vm;
+      while (remaining != 0) {
+        const std::int32_t id = idbuf[__builtin_ctz(static_cast<unsigned>(remaining))];
+        const F m = S::fand(S::fmask_of(S::icmpeq(ids, S::iset(id))), valid);
+        remaining &= ~S::movemask(m);
+        faces = S::iblend(faces, S::iset(in.slot_face[id]), m);
+        F c1, c2, n[3];
+        face_terms(id, c1, c2, n);
+        b1 = S::fblend(b1, c1, m);
+        b2 = S::fblend(b2, c2, m);
+        if (normals) {
+          nx = S::fblend(nx, n[0], m);
+          ny = S::fblend(ny, n[1], m);
+          nz = S::fblend(nz, n[2], m);
+        }
       }
+      store_i<S>(out.id + o, faces, count);
       store_f<S>(out.px + o, S::fblend(nan, px, valid), count);
       store_f<S>(out.py + o, S::fblend(nan, py, valid), count);
       store_f<S>(out.pz + o, S::fblend(nan, pz, valid), count);

@@ -6,6 +6,9 @@
 #include <limits>
 
 #include "mapping/internal/raster_setup.h"
+long g_rows = 0, g_tris = 0, g_groups = 0, g_big = 0;
+#define CFRP_COUNT_ROW ++g_rows
+#define CFRP_COUNT_TRI(g, r) (++g_tris, g_groups += (g) * (r), g_big += (g) > kFixedGroups)
 
 namespace cfrp::mapping::internal {
 
@@ -33,6 +36,7 @@ struct Scalar {
   }
   static F fset(float a) { return a; }
   static I iset(std::int32_t a) { return a; }
+  static I iramp(std::int32_t) { return 0; }
   static I iota() { return 0; }
   static F floadu(const float* p) { return *p; }
   static void fstoreu(float* p, F v) { *p = v; }
@@ -46,6 +50,9 @@ struct Scalar {
   static F fcmpgt(F a, F b) { return from_bits(a > b ? ~0u : 0u); }
   static F fand(F a, F b) { return from_bits(bits(a) & bits(b)); }
   static F fandnot(F a, F b) { return from_bits(~bits(a) & bits(b)); }
+  static I iand(I a, I b) { return a & b; }
+  static I imask_of(F a) { return static_cast<I>(bits(a)); }
+  static I igather(const std::int32_t* base, I idx) { return base[idx]; }
   static I iadd(I a, I b) { return a + b; }
   static I ior(I a, I b) { return a | b; }
   static I icmpgt(I a, I b) { return a > b ? -1 : 0; }

@@ -27,12 +27,13 @@ constexpr int kMaxClipTriangles = 8;      // fan triangles from one clipped tria
 struct RasterTriangle {
   std::int64_t x[3], y[3];  // fixed-point pixel coordinates, positive signed area
   float w_a, w_b, w_c;      // inverse depth 1/Z = w_a u + w_b v + w_c (u, v in pixels)
-  std::int32_t id;          // face index
+  std::int32_t id;          // slot of the face in this frame's FrameTriangles (written to the z-buffer)
   std::int32_t row_begin, row_end;  // pixel rows [begin, end), clipped to the image
 };
 
 // The internal z-buffer: inverse depth (0 = empty; larger = closer) and triangle id, rows of
-// `stride` entries (stride ≥ width rounded up to 16, so SIMD groups never leave a row).
+// `stride` entries (stride ≥ width + 16, so a SIMD group starting at any column stays in the
+// row's storage).
 struct RasterTarget {
   float* w = nullptr;
   std::int32_t* id = nullptr;
@@ -71,9 +72,12 @@ struct ResolveOutput {
   ResolveLevel level = ResolveLevel::kDepth;
 };
 
+// Indexed by the slot stored in the z-buffer: the faces rasterized in this frame, compact, so
+// the resolve pass reads a small hot table instead of the whole mesh.
 struct ResolveInput {
-  const ResolveTriangle* triangles = nullptr;  // indexed by face id
-  const float* vertex_normals = nullptr;       // 9 floats per face: n0, n1, n2 (kNormals)
+  const ResolveTriangle* triangles = nullptr;  // per slot
+  const float* vertex_normals = nullptr;       // 9 floats per slot: n0, n1, n2 (kNormals only)
+  const std::int32_t* slot_face = nullptr;     // per slot: face index (the output id)
 };
 
 // SIMD kernels (raster_sse2.cc, raster_avx2.cc); identical results bit for bit.

@@ -6,6 +6,8 @@
 #include <limits>
 
 #include "mapping/internal/raster_setup.h"
+#define CFRP_COUNT_ROW
+#define CFRP_COUNT_TRI(g, r)
 
 namespace cfrp::mapping::internal::sse2 {
 namespace {
@@ -16,6 +18,7 @@ struct Sse2 {
   using I = __m128i;
   static F fset(float a) { return _mm_set1_ps(a); }
   static I iset(std::int32_t a) { return _mm_set1_epi32(a); }
+  static I iramp(std::int32_t a) { return _mm_setr_epi32(0, a, 2 * a, 3 * a); }
   static I iota() { return _mm_setr_epi32(0, 1, 2, 3); }
   static F floadu(const float* p) { return _mm_loadu_ps(p); }
   static void fstoreu(float* p, F v) { _mm_storeu_ps(p, v); }
@@ -29,6 +32,13 @@ struct Sse2 {
   static F fcmpgt(F a, F b) { return _mm_cmpgt_ps(a, b); }
   static F fand(F a, F b) { return _mm_and_ps(a, b); }
   static F fandnot(F a, F b) { return _mm_andnot_ps(a, b); }
+  static I iand(I a, I b) { return _mm_and_si128(a, b); }
+  static I imask_of(F a) { return _mm_castps_si128(a); }
+  static I igather(const std::int32_t* base, I idx) {
+    alignas(16) std::int32_t i[4];
+    _mm_store_si128(reinterpret_cast<__m128i*>(i), idx);
+    return _mm_setr_epi32(base[i[0]], base[i[1]], base[i[2]], base[i[3]]);
+  }
   static I iadd(I a, I b) { return _mm_add_epi32(a, b); }
   static I ior(I a, I b) { return _mm_or_si128(a, b); }
   static I icmpgt(I a, I b) { return _mm_cmpgt_epi32(a, b); }

@@ -1,3 +1,4 @@
 # tests for mapping
 cfrp_test(mapping_projector_test SOURCES raster_projector_test.cc DEPS cfrp_mapping)
 cfrp_test(mapping_fibre_estimator_test SOURCES fibre_estimator_test.cc DEPS cfrp_mapping)
+cfrp_test(mapping_embree_agreement_test SOURCES embree_agreement_test.cc DEPS cfrp_mapping cfrp_sim)
