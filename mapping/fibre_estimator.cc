@@ -75,6 +75,47 @@ HarmonicFit static_closed_form(std::span<const float> I, std::span<const float> 
   return f;
 }
 
+double HalfVectorFit::angle_rad() const { return wrap_axial(0.5 * std::atan2(-c[5], -c[4])); }
+
+double HalfVectorFit::modulation() const {
+  return mean_i > 0 ? std::hypot(c[4], c[5]) * mean_ht2 / mean_i : 0.0;
+}
+
+HalfVectorFit fit_half_vector_model(std::span<const float> I, std::span<const Eigen::Vector2f> h) {
+  HalfVectorFit f;
+  const std::size_t n = I.size();
+  if (n != h.size() || n < 6) return f;
+  Eigen::Matrix<double, 6, 6> AtA = Eigen::Matrix<double, 6, 6>::Zero();
+  Eigen::Matrix<double, 6, 1> Atb = Eigen::Matrix<double, 6, 1>::Zero();
+  double sum_i = 0, sum_h2 = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const double hx = h[i].x(), hy = h[i].y();
+    const double h2 = hx * hx + hy * hy;
+    Eigen::Matrix<double, 6, 1> row;
+    row << 1.0, hx, hy, h2, hx * hx - hy * hy, 2 * hx * hy;
+    AtA.selfadjointView<Eigen::Lower>().rankUpdate(row);
+    Atb += row * static_cast<double>(I[i]);
+    sum_i += I[i];
+    sum_h2 += h2;
+  }
+  AtA.triangularView<Eigen::Upper>() = AtA.transpose();
+  // Normalise columns so the conditioning test does not depend on the scale of h.
+  Eigen::Matrix<double, 6, 1> scale;
+  for (int k = 0; k < 6; ++k) scale[k] = AtA(k, k) > 0 ? 1.0 / std::sqrt(AtA(k, k)) : 0.0;
+  const Eigen::Matrix<double, 6, 6> M = scale.asDiagonal() * AtA * scale.asDiagonal();
+  const Eigen::LDLT<Eigen::Matrix<double, 6, 6>> ldlt(M);
+  const auto d = ldlt.vectorD().cwiseAbs();
+  if (ldlt.info() != Eigen::Success || scale.minCoeff() == 0 || !(d.minCoeff() > 1e-9 * d.maxCoeff())) {
+    return f;
+  }
+  const Eigen::Matrix<double, 6, 1> x = scale.asDiagonal() * ldlt.solve(scale.asDiagonal() * Atb);
+  for (int k = 0; k < 6; ++k) f.c[k] = x[k];
+  f.mean_ht2 = sum_h2 / static_cast<double>(n);
+  f.mean_i = sum_i / static_cast<double>(n);
+  f.ok = x.allFinite();
+  return f;
+}
+
 void tangent_basis(const Eigen::Vector3d& n, Eigen::Vector3d& t1, Eigen::Vector3d& t2) {
   Eigen::Vector3d ref = Eigen::Vector3d::UnitX();
   if (std::abs(n.x()) > 0.99) ref = Eigen::Vector3d::UnitY();

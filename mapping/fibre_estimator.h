@@ -51,6 +51,28 @@ struct HarmonicSolver {
   HarmonicFit apply(std::span<const float> intensities) const;
 };
 
+// The estimator used in motion: a linear model in the tangent components (hx, hy) of the unit
+// half vectors, after the intensities are corrected for the known LED fall-off. To first order
+// in the specular cone exp(−(h·f)²/2σ²) ≈ 1 − (h·f)²/2σ², with f = (cos ψ, sin ψ) in the tangent
+// plane, (h·f)² = ½|h_t|² + ½[(hx² − hy²) cos 2ψ + 2 hx hy sin 2ψ], so
+//
+//   I_i ≈ c₀ + c₁ hx + c₂ hy + c₃ |h_t|² + β (hx² − hy²) + γ (2 hx hy)
+//   ψ̂ = ½ atan2(−γ, −β),   modulation = |(β, γ)| · mean|h_t|² / mean I
+//
+// For a static sensor looking straight down (|h_t| equal for all LEDs) this is the harmonic fit
+// above; when the view is tilted or the sensor turns, it keeps using the true |h_t| of every
+// image instead of its azimuth alone (the 1st-harmonic terms absorb what the fall-off
+// correction leaves). Needs N ≥ 6 samples with spread half vectors.
+struct HalfVectorFit {
+  double c[6] = {0, 0, 0, 0, 0, 0};  // c₀ c₁ c₂ c₃ β γ
+  double mean_ht2 = 0, mean_i = 0;
+  bool ok = false;
+  double angle_rad() const;   // ψ̂ ∈ [0, π)
+  double modulation() const;
+};
+HalfVectorFit fit_half_vector_model(std::span<const float> intensities,
+                                    std::span<const Eigen::Vector2f> half_vectors_tangent);
+
 // Tangent basis at a point with unit normal n: t₁ = part +X projected onto the tangent plane
 // (part +Y where n is within ~8° of ±X), t₂ = n × t₁. Fibre azimuths ψ are measured from t₁
 // towards t₂; the 3D fibre direction is cos ψ t₁ + sin ψ t₂.

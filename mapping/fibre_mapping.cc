@@ -52,25 +52,30 @@ void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
   out.rejected_ill_conditioned = out.rejected_inclination = out.rejected_distance = 0;
 
   // Light positions and camera centres per image, in the part frame.
-  Eigen::Vector3d light[32], centre[32];
-  double inv_gain[32];
+  Eigen::Vector3d light[32], centre[32], axis[32];
+  double inv_gain[32], falloff0[32];
   const int ref = n / 2;
   for (int i = 0; i < n; ++i) {
     const geometry::Pose3& T =
         cfg.kind == FibreEstimatorKind::kMotion ? set.T_part_camera[i] : set.T_part_camera[ref];
-    light[i] = T * cfg.led_positions_camera[static_cast<std::size_t>(set.led[i])];
+    const Eigen::Vector3d& P = cfg.led_positions_camera[static_cast<std::size_t>(set.led[i])];
+    light[i] = T * P;
     centre[i] = T.translation();
+    axis[i] = T.linear().col(2);
     inv_gain[i] = cfg.led_gains.empty() ? 1.0 : 1.0 / cfg.led_gains[static_cast<std::size_t>(set.led[i])];
+    const Eigen::Vector3d d0 = Eigen::Vector3d(0, 0, cfg.standoff_m) - P;
+    falloff0[i] = std::pow(d0.z() / d0.norm(), cfg.emission_exponent) / d0.squaredNorm();
   }
   const Eigen::Vector3d ref_centre = set.T_part_camera[ref].translation();
   const Eigen::Vector3d ref_axis = set.T_part_camera[ref].linear().col(2);
 
-  // Pass 1: per-pixel harmonic coefficients.
+  // Pass 1: per-pixel model coefficients.
   auto& coef = out.scratch_coefficients;
   auto& fit_ok = out.scratch_fit_ok;
   coef.resize(np);
   fit_ok.assign(np, 0);
-  float I[32], phi[32];
+  float I[32];
+  Eigen::Vector2f ht[32];
   for (std::size_t p = 0; p < np; ++p) {
     if (!set.valid[p]) continue;
     const Eigen::Vector3d X = set.point[p].cast<double>();
@@ -84,9 +89,15 @@ void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
     for (int i = 0; i < n; ++i) {
       const float v = set.value(p, i);
       saturated = saturated || v >= cfg.saturation_dn;
-      I[i] = static_cast<float>(v * inv_gain[i]);
-      sum += I[i];
-      phi[i] = static_cast<float>(half_vector_azimuth(X, light[i], centre[i], t1, t2));
+      const Eigen::Vector3d to_led = light[i] - X;
+      const double r2 = to_led.squaredNorm();
+      const Eigen::Vector3d l = to_led / std::sqrt(r2);
+      const double cos_e = std::max(1e-3, -axis[i].dot(l));
+      const double falloff = std::pow(cos_e, cfg.emission_exponent) / r2 / falloff0[i];
+      I[i] = static_cast<float>(v * inv_gain[i] / falloff);
+      sum += v;
+      const Eigen::Vector3d hv = (l + (centre[i] - X).normalized()).normalized();
+      ht[i] = Eigen::Vector2f(static_cast<float>(hv.dot(t1)), static_cast<float>(hv.dot(t2)));
     }
     if (saturated) {
       ++out.rejected_saturated;
@@ -96,13 +107,15 @@ void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
       ++out.rejected_dark;
       continue;
     }
-    const HarmonicFit f = fit_harmonics({I, static_cast<std::size_t>(n)}, {phi, static_cast<std::size_t>(n)});
+    const HalfVectorFit f = fit_half_vector_model({I, static_cast<std::size_t>(n)},
+                                                  {ht, static_cast<std::size_t>(n)});
     if (!f.ok) {
       ++out.rejected_ill_conditioned;
       continue;
     }
-    coef[p] << static_cast<float>(f.a0), static_cast<float>(f.a1c), static_cast<float>(f.a1s),
-        static_cast<float>(f.a2c), static_cast<float>(f.a2s);
+    for (int k = 0; k < 6; ++k) coef[p][k] = static_cast<float>(f.c[k]);
+    coef[p][6] = static_cast<float>(f.mean_ht2);
+    coef[p][7] = static_cast<float>(f.mean_i);
     fit_ok[p] = 1;
   }
 
@@ -114,7 +127,8 @@ void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
     for (int u = 0; u < w; ++u) {
       const std::size_t p = static_cast<std::size_t>(v) * w + u;
       if (!fit_ok[p]) continue;
-      Eigen::Matrix<double, 5, 1> a = Eigen::Matrix<double, 5, 1>::Zero();
+      Eigen::Matrix<double, 8, 1> a = Eigen::Matrix<double, 8, 1>::Zero();
+      int count = 0;
       for (int dv = -r; dv <= r; ++dv) {
         const int vv = v + dv;
         if (vv < 0 || vv >= h) continue;
@@ -122,10 +136,18 @@ void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
           const int uu = u + du;
           if (uu < 0 || uu >= w) continue;
           const std::size_t q = static_cast<std::size_t>(vv) * w + uu;
-          if (fit_ok[q]) a += coef[q].cast<double>();
+          if (fit_ok[q]) {
+            a += coef[q].cast<double>();
+            ++count;
+          }
         }
       }
-      HarmonicFit f{a[0], a[1], a[2], a[3], a[4], true};
+      a /= count;
+      HalfVectorFit f;
+      for (int k = 0; k < 6; ++k) f.c[k] = a[k];
+      f.mean_ht2 = a[6];
+      f.mean_i = a[7];
+      f.ok = true;
       const double m = f.modulation();
       if (m < cfg.min_modulation) {
         ++out.rejected_low_modulation;

@@ -4,11 +4,14 @@
 // distance (DESIGN.md §1).
 //
 // Estimators:
-//   kMotion  least-squares harmonic fit on the half-vector azimuths of each LED at the pose of
-//            the image it lit (the default; the sensor may move and turn within a set)
+//   kMotion  the half-vector model (fibre_estimator.h, fit_half_vector_model) with the light and
+//            view directions of each LED at the pose of the image it lit (the default; the
+//            sensor may move and turn within a set)
 //   kStatic  the same fit with every image's light geometry taken at the reference pose (the
 //            static-sensor assumption, as a baseline)
-// Intensities are divided by the flat-field gain of their LED (sensor calibration) first.
+// Intensities are divided by the flat-field gain of their LED (sensor calibration) and by the
+// LED's geometric fall-off at the point, (r₀/r)² (cos ε / cos ε₀)^e, from the nominal sensor
+// model (r₀, ε₀: the LED seen from the on-axis point at the stand-off) first.
 // Harmonic coefficients may be averaged over a (2r+1)² neighbourhood of valid pixels before the
 // angle is taken (complex sums, not angles: MODELS.md B).
 //
@@ -30,6 +33,8 @@ struct FibreEstimationConfig {
   FibreEstimatorKind kind = FibreEstimatorKind::kMotion;
   std::vector<Eigen::Vector3d> led_positions_camera;  // nominal sensor model (sensor.toml)
   std::vector<double> led_gains;                      // flat-field gains; empty = all 1
+  double emission_exponent = 1.0;                     // LED radiance ∝ cos^e off the axis
+  double standoff_m = 0.15;                           // nominal working distance
   double min_modulation = 0.08;                       // |a₂|/a₀ below: resin, gap, stitching
   double min_mean_dn = 10;                            // a₀ below: too dark
   double saturation_dn = 4095;                        // any sample ≥ this: rejected
@@ -57,7 +62,7 @@ struct FibreMeasurements {
   std::uint64_t rejected_ill_conditioned = 0, rejected_inclination = 0, rejected_distance = 0;
 
   // Scratch reused between calls (per-pixel harmonic coefficients before averaging).
-  std::vector<Eigen::Matrix<float, 5, 1>> scratch_coefficients;
+  std::vector<Eigen::Matrix<float, 8, 1>> scratch_coefficients;
   std::vector<std::uint8_t> scratch_fit_ok;
 };
 

@@ -8,8 +8,6 @@
 #include <limits>
 
 #include "mapping/internal/raster_setup.h"
-#define CFRP_COUNT_ROW
-#define CFRP_COUNT_TRI(g, r)
 
 #define CFRP_AVX2 __attribute__((target("avx2,fma")))
 

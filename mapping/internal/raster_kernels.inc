@@ -206,10 +206,8 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
     if (nl == 0 || nu == 0) continue;
     if (nl == 1) neutral_edge(lower[1]);
     if (nu == 1) neutral_edge(upper[1]);
-    CFRP_COUNT_TRI(groups, row_end - row_begin);
     if (groups <= kFixedGroups) {
       for (std::int32_t y = row_begin; y < row_end; ++y) {
-        CFRP_COUNT_ROW;
         std::int64_t lo = -lower[0].q > -lower[1].q ? -lower[0].q : -lower[1].q;
         std::int64_t hi = upper[0].q < upper[1].q ? upper[0].q : upper[1].q;
         lo = lo > c0 ? lo : c0;
@@ -226,7 +224,6 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
       continue;
     }
     for (std::int32_t y = row_begin; y < row_end; ++y) {
-      CFRP_COUNT_ROW;
       std::int64_t lo = -lower[0].q > -lower[1].q ? -lower[0].q : -lower[1].q;
       std::int64_t hi = upper[0].q < upper[1].q ? upper[0].q : upper[1].q;
       lo = lo > 0 ? lo : 0;

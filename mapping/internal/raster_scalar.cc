@@ -6,9 +6,6 @@
 #include <limits>
 
 #include "mapping/internal/raster_setup.h"
-long g_rows = 0, g_tris = 0, g_groups = 0, g_big = 0;
-#define CFRP_COUNT_ROW ++g_rows
-#define CFRP_COUNT_TRI(g, r) (++g_tris, g_groups += (g) * (r), g_big += (g) > kFixedGroups)
 
 namespace cfrp::mapping::internal {
 

@@ -6,8 +6,6 @@
 #include <limits>
 
 #include "mapping/internal/raster_setup.h"
-#define CFRP_COUNT_ROW
-#define CFRP_COUNT_TRI(g, r)
 
 namespace cfrp::mapping::internal::sse2 {
 namespace {

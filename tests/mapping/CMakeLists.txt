@@ -2,3 +2,5 @@
 cfrp_test(mapping_projector_test SOURCES raster_projector_test.cc DEPS cfrp_mapping)
 cfrp_test(mapping_fibre_estimator_test SOURCES fibre_estimator_test.cc DEPS cfrp_mapping)
 cfrp_test(mapping_embree_agreement_test SOURCES embree_agreement_test.cc DEPS cfrp_mapping cfrp_sim)
+# Own binary: it replaces the global operator new to count allocations.
+cfrp_test(mapping_alloc_test SOURCES alloc_test.cc DEPS cfrp_mapping)
