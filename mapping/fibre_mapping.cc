@@ -107,8 +107,23 @@ void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
       ++out.rejected_dark;
       continue;
     }
-    const HalfVectorFit f = fit_half_vector_model({I, static_cast<std::size_t>(n)},
-                                                  {ht, static_cast<std::size_t>(n)});
+    HalfVectorFit f;
+    if (cfg.model == FibreModel::kHalfVector) {
+      f = fit_half_vector_model({I, static_cast<std::size_t>(n)}, {ht, static_cast<std::size_t>(n)});
+    } else {
+      // Harmonic fit on the azimuths, mapped onto the same coefficient layout (|h_t|² = 1).
+      float phi[32];
+      for (int i = 0; i < n; ++i) phi[i] = std::atan2(ht[i].y(), ht[i].x());
+      const HarmonicFit hf = fit_harmonics({I, static_cast<std::size_t>(n)}, {phi, static_cast<std::size_t>(n)});
+      f.ok = hf.ok;
+      f.c[0] = hf.a0;
+      f.c[1] = hf.a1c;
+      f.c[2] = hf.a1s;
+      f.c[4] = hf.a2c;
+      f.c[5] = hf.a2s;
+      f.mean_ht2 = 1.0;
+      f.mean_i = hf.a0;
+    }
     if (!f.ok) {
       ++out.rejected_ill_conditioned;
       continue;

@@ -28,9 +28,12 @@
 namespace cfrp::mapping {
 
 enum class FibreEstimatorKind { kMotion, kStatic };
+// kHalfVector: fit_half_vector_model; kHarmonic: fit_harmonics on the half-vector azimuths only.
+enum class FibreModel { kHalfVector, kHarmonic };
 
 struct FibreEstimationConfig {
   FibreEstimatorKind kind = FibreEstimatorKind::kMotion;
+  FibreModel model = FibreModel::kHalfVector;
   std::vector<Eigen::Vector3d> led_positions_camera;  // nominal sensor model (sensor.toml)
   std::vector<double> led_gains;                      // flat-field gains; empty = all 1
   double emission_exponent = 1.0;                     // LED radiance ∝ cos^e off the axis

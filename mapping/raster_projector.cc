@@ -304,7 +304,8 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
                                              m.vcache[loc[2]], plane, d_cam, 0,
                                              m.batch.data() + nbatch);
       if (n > 0) {
-        const std::int32_t slot = m.slots.add(m.tri_face[t], m.tables);
+        const std::int32_t slot = m.slots.add(m.tri_face[t], m.tables, f, m.vcache[loc[0]],
+                                              m.vcache[loc[1]], m.vcache[loc[2]]);
         for (int i = 0; i < n; ++i) m.batch[nbatch + static_cast<std::size_t>(i)].id = slot;
       }
       nbatch += static_cast<std::size_t>(n);

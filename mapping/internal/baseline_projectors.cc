@@ -88,7 +88,8 @@ class BaselineProjector final : public SurfaceProjector {
       const int n = setup_triangle(frame_, verts_[idx[0]], verts_[idx[1]], verts_[idx[2]], plane,
                                    d_cam, 0, batch_.data() + nb);
       if (n > 0) {
-        const std::int32_t slot = slots_.add(static_cast<std::int32_t>(f), tables_);
+        const std::int32_t slot = slots_.add(static_cast<std::int32_t>(f), tables_, frame_,
+                                              verts_[idx[0]], verts_[idx[1]], verts_[idx[2]]);
         for (int i = 0; i < n; ++i) batch_[nb + static_cast<std::size_t>(i)].id = slot;
       }
       nb += static_cast<std::size_t>(n);

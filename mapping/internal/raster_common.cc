@@ -2,6 +2,7 @@
 
 #include <Eigen/Geometry>
 #include <algorithm>
+#include <cmath>
 #include <cstring>
 
 namespace cfrp::mapping::internal {
@@ -9,7 +10,6 @@ namespace cfrp::mapping::internal {
 MeshTables::MeshTables(const geometry::TriangleMesh& mesh) {
   const std::size_t nf = mesh.num_faces();
   planes.assign(4 * nf, 0.0);
-  resolve.assign(nf, ResolveTriangle{});
   vertex_normals.assign(9 * nf, 0.0f);
   usable.assign(nf, 0);
   vertices.resize(3 * mesh.num_vertices());
@@ -38,15 +38,37 @@ MeshTables::MeshTables(const geometry::TriangleMesh& mesh) {
     planes[4 * f + 1] = n.y();
     planes[4 * f + 2] = n.z();
     planes[4 * f + 3] = n.dot(v0);
-    // Dual basis: g1 · e1 = 1, g1 · e2 = 0, g2 · e1 = 0, g2 · e2 = 1, both in the plane.
-    const Eigen::Vector3d g1 = e2.cross(N) / n2;
-    const Eigen::Vector3d g2 = N.cross(e1) / n2;
-    for (int k = 0; k < 3; ++k) {
-      resolve[f].p0[k] = static_cast<float>(v0[k]);
-      resolve[f].g1[k] = static_cast<float>(g1[k]);
-      resolve[f].g2[k] = static_cast<float>(g2[k]);
-    }
   }
+}
+
+void set_resolve(ResolveTriangle& rt, const CameraFrame& f, const CamVertex& a, const CamVertex& b,
+                 const CamVertex& c) {
+  const Eigen::Vector3d P0(a.p[0], a.p[1], a.p[2]), P1(b.p[0], b.p[1], b.p[2]),
+      P2(c.p[0], c.p[1], c.p[2]);
+  const double D = P0.dot(P1.cross(P2));
+  const Eigen::Vector3d c1 = P2.cross(P0) / D, c2 = P0.cross(P1) / D;
+  // Reference pixel: the projected centroid, rounded and clamped into the image (the pixels
+  // resolved are near it, which keeps the float evaluation of L well conditioned).
+  const Eigen::Vector3d m = (P0 + P1 + P2) / 3.0;
+  double uc = 0.5 * f.width, vc = 0.5 * f.height;
+  if (m.z() > 0) {
+    uc = f.fx * m.x() / m.z() + f.cx;
+    vc = f.fy * m.y() / m.z() + f.cy;
+  }
+  uc = std::nearbyint(std::clamp(uc, 0.0, f.width - 1.0));
+  vc = std::nearbyint(std::clamp(vc, 0.0, f.height - 1.0));
+  // L(u, v) = c · ((u-cx)/fx, (v-cy)/fy, 1) = (c.x/fx)(u-uc) + (c.y/fy)(v-vc) + L(uc, vc).
+  auto at_ref = [&](const Eigen::Vector3d& k) {
+    return k.x() * (uc - f.cx) / f.fx + k.y() * (vc - f.cy) / f.fy + k.z();
+  };
+  rt.uc = static_cast<float>(uc);
+  rt.vc = static_cast<float>(vc);
+  rt.a1 = static_cast<float>(c1.x() / f.fx);
+  rt.b1 = static_cast<float>(c1.y() / f.fy);
+  rt.g1 = static_cast<float>(at_ref(c1));
+  rt.a2 = static_cast<float>(c2.x() / f.fx);
+  rt.b2 = static_cast<float>(c2.y() / f.fy);
+  rt.g2 = static_cast<float>(at_ref(c2));
 }
 
 void ZBuffer::prepare(int width, int height) {

@@ -17,7 +17,6 @@ namespace cfrp::mapping::internal {
 
 struct MeshTables {
   std::vector<double> planes;              // 4 per face: unit outward normal n, d = n · v0
-  std::vector<ResolveTriangle> resolve;    // per face
   std::vector<float> vertex_normals;       // 9 per face
   std::vector<std::uint8_t> usable;        // 0 for zero-area (degenerate) faces
   std::vector<float> vertices;             // 3 per mesh vertex (part frame)
@@ -25,6 +24,10 @@ struct MeshTables {
 
   explicit MeshTables(const geometry::TriangleMesh& mesh);
 };
+
+// Fills the per-frame barycentric constants of a face (see ResolveTriangle).
+void set_resolve(ResolveTriangle& rt, const CameraFrame& f, const CamVertex& a, const CamVertex& b,
+                 const CamVertex& c);
 
 // The faces rasterized in the current frame, in slots 0..size-1 (capacity = all faces, so
 // adding never allocates). The z-buffer holds slots; the resolve pass maps them to face ids.
@@ -36,9 +39,11 @@ class FrameTriangles {
     size_ = 0;
     with_normals_ = with_normals;
   }
-  std::int32_t add(std::int32_t face, const MeshTables& tables) {
+  // Adds face `face` with camera-frame vertices a, b, c (mesh order); returns its slot.
+  std::int32_t add(std::int32_t face, const MeshTables& tables, const CameraFrame& f,
+                   const CamVertex& a, const CamVertex& b, const CamVertex& c) {
     const std::size_t s = size_++;
-    tris_[s] = tables.resolve[static_cast<std::size_t>(face)];
+    set_resolve(tris_[s], f, a, b, c);
     face_[s] = face;
     if (with_normals_) {
       const float* src = &tables.vertex_normals[9 * static_cast<std::size_t>(face)];

@@ -336,13 +336,11 @@ void resolve_impl(const RasterTarget& target, const ResolveFrame& fr, const Reso
       // Barycentrics (and the interpolated normal) of face `id` for all lanes.
       auto face_terms = [&](std::int32_t id, F& c1, F& c2, F* n) {
         const ResolveTriangle& rt = in.triangles[id];
-        const F qx = S::fsub(px, S::fset(rt.p0[0]));
-        const F qy = S::fsub(py, S::fset(rt.p0[1]));
-        const F qz = S::fsub(pz, S::fset(rt.p0[2]));
-        c1 = S::fadd(S::fadd(S::fmul(S::fset(rt.g1[0]), qx), S::fmul(S::fset(rt.g1[1]), qy)),
-                     S::fmul(S::fset(rt.g1[2]), qz));
-        c2 = S::fadd(S::fadd(S::fmul(S::fset(rt.g2[0]), qx), S::fmul(S::fset(rt.g2[1]), qy)),
-                     S::fmul(S::fset(rt.g2[2]), qz));
+        const F du = S::fsub(u, S::fset(rt.uc));
+        const float dv = yf - rt.vc;
+        const float r1 = rt.b1 * dv + rt.g1, r2 = rt.b2 * dv + rt.g2;
+        c1 = S::fmul(S::fadd(S::fmul(S::fset(rt.a1), du), S::fset(r1)), z);
+        c2 = S::fmul(S::fadd(S::fmul(S::fset(rt.a2), du), S::fset(r2)), z);
         if (normals) {
           const float* vn = in.vertex_normals + 9 * static_cast<std::size_t>(id);
           const F c0 = S::fsub(S::fsub(one, c1), c2);

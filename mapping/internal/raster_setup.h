@@ -42,12 +42,16 @@ struct RasterTarget {
   int height = 0;
 };
 
-// Per-face constants of the resolve pass (part frame, float): barycentrics of a point p on the
-// face are b1 = g1 · (p - p0), b2 = g2 · (p - p0), with g1, g2 the dual basis of the edges.
+// Per-frame constants of one rasterized face for the resolve pass. Perspective-correct
+// barycentrics are b_k = Z · L_k(u, v), with L_k linear in the pixel coordinates:
+//   L_k(u, v) = a_k (u - uc) + (b_k (v - vc) + g_k),   k = 1, 2,
+// around an integer pixel (uc, vc) near the face so that u - uc, v - vc are exact in float.
+// From b_k = (r · c_k) / (r · N) with c_1 = P2 × P0, c_2 = P0 × P1 (camera-frame vertices),
+// r = ((u-cx)/fx, (v-cy)/fy, 1) and r · N = D / Z, D = P0 · (P1 × P2).
 struct ResolveTriangle {
-  float p0[3];
-  float g1[3];
-  float g2[3];
+  float uc, vc;
+  float a1, b1, g1;
+  float a2, b2, g2;
 };
 
 // Per-frame constants of the resolve pass: the ray of pixel (u, v) in the part frame is
