@@ -74,7 +74,9 @@ void write_truth(const fs::path& path, const FrameTruth& t) {
   if (gzclose(f) != Z_OK || !ok) throw std::runtime_error("error writing " + path.string());
 }
 
-Pose3 perturb(const Pose3& T, std::mt19937_64& rng, double sigma_m, double sigma_rad) {
+}  // namespace
+
+Pose3 perturb_pose(const Pose3& T, std::mt19937_64& rng, double sigma_m, double sigma_rad) {
   std::normal_distribution<double> g(0.0, 1.0);
   Pose3 out = T;
   out.translation() += sigma_m * Eigen::Vector3d(g(rng), g(rng), g(rng));
@@ -84,8 +86,6 @@ Pose3 perturb(const Pose3& T, std::mt19937_64& rng, double sigma_m, double sigma
   }
   return out;
 }
-
-}  // namespace
 
 RecordingSummary record_scan(const RecordingRequest& r, const fs::path& out,
                              const std::function<void(int, int)>& progress) {
@@ -195,7 +195,7 @@ RecordingSummary record_scan(const RecordingRequest& r, const fs::path& out,
   for (double t = t0; t <= t1 + 1e-12; t += pose_dt, ++seq) {
     const Pose3 T_base_flange = r.cell.T_base_part * traj.at(geometry::from_seconds(t)) *
                                 r.cell.T_flange_camera.inverse();
-    const Pose3 reported = perturb(T_base_flange, rng, r.cell.pose_noise_m,
+    const Pose3 reported = perturb_pose(T_base_flange, rng, r.cell.pose_noise_m,
                                    geometry::deg_to_rad(r.cell.pose_noise_deg));
     poses_csv << seq << "," << std::llround((t + r.cell.controller_offset_s) * 1e9) << ","
               << pose_csv(reported) << "\n";

@@ -17,6 +17,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <functional>
+#include <random>
 #include <string>
 
 #include "geometry/mesh.h"
@@ -69,6 +70,11 @@ struct RecordingSummary {
   double mean_dn = 0;         // mean pixel value over all frames
   double max_dn = 0;
 };
+
+// A reported robot pose: T plus Gaussian noise, sigma_m per axis on the translation and a rotation
+// of sigma_rad per axis (rotation vector) applied on the left (in the base frame).
+geometry::Pose3 perturb_pose(const geometry::Pose3& T, std::mt19937_64& rng, double sigma_m,
+                             double sigma_rad);
 
 // Renders and writes the recording. Throws std::invalid_argument for invalid requests and
 // std::runtime_error for I/O failures (the message names the file).

@@ -14,5 +14,6 @@ class UsageError : public std::runtime_error {
 };
 
 void add_sim_commands(CLI::App& app);
+void add_eval_commands(CLI::App& app);
 
 }  // namespace cfrp::tools

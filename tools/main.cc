@@ -10,6 +10,7 @@ int main(int argc, char** argv) {
   CLI::App app{"cfrp-inspect: CFRP inspection tools (simulated work-cell, evaluation, reports)"};
   app.require_subcommand(1);
   cfrp::tools::add_sim_commands(app);
+  cfrp::tools::add_eval_commands(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

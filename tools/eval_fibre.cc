@@ -1,0 +1,291 @@
+// `cfrp-inspect eval fibre`: renders sets with the simulator, runs registration → estimation →
+// mapping on the *reported* poses (true + noise), and scores against the hidden ground truth.
+// Evaluation code: the only place besides the simulator that reads the truth.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdlib>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "mapping/fibre_estimator.h"
+#include "mapping/fibre_mapping.h"
+#include "mapping/registration.h"
+#include "sim/recording.h"
+#include "sim/renderer.h"
+#include "sim/scan_path.h"
+#include "sim/sim_config.h"
+#include "tools/commands.h"
+#include "tools/part_args.h"
+
+namespace cfrp::tools {
+namespace {
+
+using geometry::Pose3;
+
+struct Stats {
+  std::vector<double> v;
+  void add(double x) { v.push_back(x); }
+  nlohmann::json json() {
+    if (v.empty()) return {{"mean", nullptr}, {"p95", nullptr}, {"n", 0}};
+    double sum = 0;
+    for (double x : v) sum += x;
+    std::vector<double> s = v;
+    const std::size_t k = std::min(s.size() - 1, static_cast<std::size_t>(0.95 * s.size()));
+    std::nth_element(s.begin(), s.begin() + static_cast<long>(k), s.end());
+    return {{"mean", sum / v.size()}, {"p95", s[k]}, {"n", v.size()}};
+  }
+};
+
+struct EvalFibreArgs {
+  std::string part = "three_hills", units = "mm", field = "ud30", path = "coverage";
+  std::string camera;  // sensor.toml-style file: [camera] and [leds]
+  std::string config;  // sim.toml
+  double speed_mps = 0.1, pose_noise_mm = 0.05, pose_noise_deg = 0.01;
+  std::optional<double> lobe_sigma_rad;
+  std::string estimator = "motion", registration = "6dof", model = "half-vector";
+  int sets = 16, smoothing_radius = 1;
+  std::uint64_t seed = 1;
+  std::string json;
+};
+
+void run_eval_fibre(const EvalFibreArgs& a) {
+  if (a.sets < 1) throw UsageError("--sets must be >= 1");
+  if (a.estimator != "motion" && a.estimator != "static") {
+    throw UsageError("--estimator must be motion or static (got '" + a.estimator + "')");
+  }
+  if (a.registration != "6dof" && a.registration != "planar") {
+    throw UsageError("--registration must be 6dof or planar (got '" + a.registration + "')");
+  }
+  sim::SimConfig cfg;
+  if (!a.config.empty()) cfg = sim::load_sim_config(a.config, cfg);
+  if (!a.camera.empty()) {
+    const sim::SensorNominal n = sim::load_sensor_nominal(a.camera);
+    cfg.sensor.camera = n.camera;
+    cfg.sensor.ring = n.ring;
+    cfg.sensor.fps_hz = n.fps_hz;
+    cfg.sensor.exposure_s = n.exposure_s;
+    cfg.sensor.bit_depth = n.bit_depth;
+    cfg.sensor.standoff_m = n.standoff_m;
+  }
+  try {
+    cfg.path.kind = sim::parse_path_kind(a.path);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(std::string("--path: ") + e.what());
+  }
+  cfg.path.speed_mps = a.speed_mps;
+  cfg.path.standoff_m = cfg.sensor.standoff_m;
+  if (a.lobe_sigma_rad) cfg.sensor.lobe_sigma_rad = *a.lobe_sigma_rad;
+  cfg.sensor.seed = a.seed;
+  cfg.cell.pose_noise_m = a.pose_noise_mm * 1e-3;
+  cfg.cell.pose_noise_deg = a.pose_noise_deg;
+
+  PartArg part = load_part(a.part, a.units);
+  const auto field = load_field(a.field, part.mesh);
+  const sim::Sensor sensor = sim::make_sensor(cfg.sensor);
+  const sim::Trajectory traj = sim::plan_path(part.mesh, sensor.nominal.camera, cfg.path);
+  const sim::RayCaster caster(part.mesh);
+  const sim::Renderer renderer(caster, *field, sensor);
+  const geometry::PinholeCamera camera(sensor.nominal.camera);
+  const geometry::PinholeCamera pinhole = camera.undistorted();
+
+  mapping::RegistrationConfig rc;
+  rc.set_size = sensor.nominal.ring.count;
+  mapping::Registration reg(part.mesh, camera, rc);
+  mapping::FibreEstimationConfig ec;
+  ec.kind = a.estimator == "motion" ? mapping::FibreEstimatorKind::kMotion
+                                    : mapping::FibreEstimatorKind::kStatic;
+  ec.led_positions_camera = sensor.nominal.led_positions_camera;  // nominal: the datasheet
+  ec.saturation_dn = std::pow(2.0, sensor.nominal.bit_depth) - 1;
+  ec.smoothing_radius_px = a.smoothing_radius;
+  if (a.model != "half-vector" && a.model != "harmonic") {
+    throw UsageError("--model must be half-vector or harmonic (got '" + a.model + "')");
+  }
+  ec.model = a.model == "harmonic" ? mapping::FibreModel::kHarmonic : mapping::FibreModel::kHalfVector;
+  ec.emission_exponent = sensor.nominal.ring.emission_exponent;
+  ec.standoff_m = sensor.nominal.standoff_m;
+  mapping::SurfaceFilterConfig fc;
+  fc.min_distance_m = cfg.sensor.standoff_m - 0.03;
+  fc.max_distance_m = cfg.sensor.standoff_m + 0.03;
+
+  const int n = rc.set_size;
+  const double fps = sensor.nominal.fps_hz;
+  const int bursts = std::min(a.sets, 8);
+  const int per_burst = (a.sets + bursts - 1) / bursts;
+  const double burst_span = (n + per_burst) / fps;
+  const double path_s = geometry::to_seconds(traj.duration());
+  if (path_s < burst_span) throw UsageError("the path is shorter than one burst of frames");
+  const Pose3 T_part_base = cfg.cell.T_base_part.inverse();
+  const Pose3 T_camera_flange = cfg.cell.T_flange_camera.inverse();
+  std::mt19937_64 rng(a.seed * 31 + 7);
+
+  Stats reg_px, az_flat, az_curved, az_all, o3d;
+  double valid_fraction_sum = 0, accepted_fraction_sum = 0, compute_s = 0;
+  int sets_done = 0;
+  std::uint64_t rej_mod = 0, rej_incl = 0, rej_dist = 0, rej_sat = 0, registered = 0;
+  mapping::RegisteredSet set;
+  mapping::SampleLocations where;
+  mapping::FibreMeasurements meas;
+  cv::Mat image;
+  std::vector<Pose3> true_pose(static_cast<std::size_t>(n + per_burst));
+  std::uint64_t frame_id = 0;
+  for (int b = 0; b < bursts && sets_done < a.sets; ++b) {
+    const double t0 = (path_s - burst_span) * (b + 0.5) / bursts;
+    const int frames = n + per_burst - 1;
+    for (int j = 0; j < frames && sets_done < a.sets; ++j, ++frame_id) {
+      const double t_mid = t0 + j / fps + 0.5 * sensor.nominal.exposure_s;
+      const Pose3 T_true = traj.at(geometry::from_seconds(t_mid));
+      true_pose[static_cast<std::size_t>(j)] = T_true;
+      const int led = static_cast<int>(frame_id % static_cast<std::uint64_t>(n));
+      renderer.render(T_true, led, frame_id, sim::RenderOptions{true, 2, false}, image, nullptr);
+      const Pose3 T_base_flange = cfg.cell.T_base_part * T_true * T_camera_flange;
+      const Pose3 reported = sim::perturb_pose(T_base_flange, rng, cfg.cell.pose_noise_m,
+                                               geometry::deg_to_rad(cfg.cell.pose_noise_deg));
+      mapping::PosedImage pi{image, T_part_base * reported * cfg.cell.T_flange_camera, led, frame_id};
+      const auto c0 = std::chrono::steady_clock::now();
+      if (reg.add_frame(pi) != mapping::SetStatus::kOk) throw std::runtime_error("frame rejected");
+      if (j < n - 1) {
+        compute_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - c0).count();
+        continue;
+      }
+      const auto st = a.registration == "6dof" ? reg.register_latest(set, &where)
+                                               : reg.register_latest_planar(set, &where);
+      if (st != mapping::SetStatus::kOk) throw std::runtime_error(mapping::to_string(st));
+      mapping::estimate_fibres(set, ec, fc, meas);
+      compute_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - c0).count();
+      ++sets_done;
+
+      // Score against the truth.
+      const int first = j - n + 1;
+      const Pose3& T_ref_true = true_pose[static_cast<std::size_t>(first + n / 2)];
+      const auto& K = pinhole.intrinsics();
+      const std::size_t np = static_cast<std::size_t>(set.width) * set.height;
+      valid_fraction_sum += static_cast<double>(set.num_valid) / static_cast<double>(np);
+      accepted_fraction_sum += static_cast<double>(meas.accepted) / static_cast<double>(np);
+      rej_mod += meas.rejected_low_modulation;
+      rej_incl += meas.rejected_inclination;
+      rej_dist += meas.rejected_distance;
+      rej_sat += meas.rejected_saturated;
+      registered += meas.registered;
+      for (std::size_t p = 0; p < np; p += 1) {
+        if (!set.valid[p]) continue;
+        const int u = static_cast<int>(p % static_cast<std::size_t>(set.width));
+        const int v = static_cast<int>(p / static_cast<std::size_t>(set.width));
+        const Eigen::Vector3d ray = T_ref_true.linear() *
+            Eigen::Vector3d((u - K.cx) / K.fx, (v - K.cy) / K.fy, 1.0).normalized();
+        const sim::RayHit hit = caster.intersect(T_ref_true.translation().cast<float>(), ray.cast<float>());
+        if (hit.face < 0) continue;
+        const auto& f = part.mesh.faces()[static_cast<std::size_t>(hit.face)];
+        const double b1 = hit.u, b2 = hit.v, b0 = 1 - b1 - b2;
+        const Eigen::Vector3d Xt = b0 * part.mesh.vertices()[f[0]].cast<double>() +
+                                   b1 * part.mesh.vertices()[f[1]].cast<double>() +
+                                   b2 * part.mesh.vertices()[f[2]].cast<double>();
+        if ((Xt - set.point[p].cast<double>()).norm() > 0.002) continue;  // a depth edge
+        // Registration error in every image of the set (sampled every 7th pixel).
+        if (p % 7 == 0) {
+          for (int i = 0; i < n; ++i) {
+            const Eigen::Vector2f uv = where.uv[p * n + i];
+            const auto tr = camera.project(true_pose[static_cast<std::size_t>(first + i)].inverse() * Xt);
+            if (tr && uv.allFinite()) reg_px.add((uv.cast<double>() - *tr).norm());
+          }
+        }
+        if (!meas.valid[p]) continue;
+        const Eigen::Vector3d nt = (b0 * part.mesh.vertex_normals()[f[0]].cast<double>() +
+                                    b1 * part.mesh.vertex_normals()[f[1]].cast<double>() +
+                                    b2 * part.mesh.vertex_normals()[f[2]].cast<double>()).normalized();
+        const sim::FibreSample fs = field->sample(Xt, nt, hit.face);
+        if (fs.coverage < 0.5) continue;  // a gap: no fibre to score against
+        const Eigen::Vector3d fe = meas.direction[p].cast<double>();
+        const double az = std::abs(mapping::xy_azimuth_deg(fe) - mapping::xy_azimuth_deg(fs.direction));
+        const double az_err = std::min(az, 180.0 - az);
+        const bool flat = nt.z() > std::cos(geometry::deg_to_rad(2.0));
+        if (std::getenv("CFRP_EVAL_DEBUG") && p % 20011 == 0) {
+          std::fprintf(stderr, "p %zu est %.2f true %.2f mod %.3f I:", p, mapping::xy_azimuth_deg(fe),
+                       mapping::xy_azimuth_deg(fs.direction), meas.modulation[p]);
+          for (int i = 0; i < n; ++i) std::fprintf(stderr, " %.0f", set.value(p, i));
+          std::fprintf(stderr, " led:");
+          for (int i = 0; i < n; ++i) std::fprintf(stderr, " %d", set.led[i]);
+          std::fprintf(stderr, "\n");
+        }
+        (flat ? az_flat : az_curved).add(az_err);
+        az_all.add(az_err);
+        o3d.add(geometry::rad_to_deg(std::acos(std::min(1.0, std::abs(fe.dot(fs.direction))))));
+      }
+      std::fprintf(stderr, "\r  %d / %d sets", sets_done, a.sets);
+    }
+  }
+  std::fprintf(stderr, "\n");
+  nlohmann::json j{
+      {"part", part.label}, {"field", a.field}, {"path", a.path}, {"speed_mps", a.speed_mps},
+      {"estimator", a.estimator}, {"model", a.model}, {"registration", a.registration},
+      {"lobe_sigma_rad", cfg.sensor.lobe_sigma_rad}, {"pose_noise_mm", a.pose_noise_mm},
+      {"pose_noise_deg", a.pose_noise_deg}, {"seed", a.seed}, {"width", camera.width()},
+      {"height", camera.height()}, {"leds", n}, {"smoothing_radius_px", a.smoothing_radius},
+      {"sets", sets_done},
+      {"valid_pixel_fraction", valid_fraction_sum / std::max(1, sets_done)},
+      {"accepted_pixel_fraction", accepted_fraction_sum / std::max(1, sets_done)},
+      {"registration_px", reg_px.json()},
+      {"azimuth_error_deg", {{"flat", az_flat.json()}, {"curved", az_curved.json()}, {"all", az_all.json()}}},
+      {"orientation3d_error_deg", o3d.json()},
+      {"rejected", {{"registered", registered}, {"low_modulation", rej_mod}, {"inclination", rej_incl},
+                    {"distance", rej_dist}, {"saturated", rej_sat}}},
+      {"sets_per_second", sets_done / std::max(1e-9, compute_s)}};
+  const auto num = [](const nlohmann::json& x) { return x.is_null() ? NAN : x.get<double>(); };
+  std::printf("eval fibre: %s, field %s, path %s at %.3f m/s, %s estimator, %s registration\n",
+              part.label.c_str(), a.field.c_str(), a.path.c_str(), a.speed_mps,
+              a.estimator.c_str(), a.registration.c_str());
+  std::printf("  sets %d, valid pixels %.1f %%, accepted %.1f %%\n", sets_done,
+              100 * j["valid_pixel_fraction"].get<double>(), 100 * j["accepted_pixel_fraction"].get<double>());
+  std::printf("  registration error  mean %.3f px  p95 %.3f px\n", num(j["registration_px"]["mean"]),
+              num(j["registration_px"]["p95"]));
+  for (const char* k : {"flat", "curved", "all"}) {
+    const auto& s = j["azimuth_error_deg"][k];
+    std::printf("  azimuth error %-6s mean %.3f deg  p95 %.3f deg  (n %zu)\n", k, num(s["mean"]),
+                num(s["p95"]), s["n"].get<std::size_t>());
+  }
+  std::printf("  3D orientation error mean %.3f deg  p95 %.3f deg\n",
+              num(j["orientation3d_error_deg"]["mean"]), num(j["orientation3d_error_deg"]["p95"]));
+  std::printf("  registration + estimation: %.1f sets/s (single thread)\n", j["sets_per_second"].get<double>());
+  if (!a.json.empty()) {
+    std::ofstream out(a.json);
+    out << j.dump(2) << "\n";
+    if (!out) throw std::runtime_error("cannot write " + a.json);
+  }
+}
+
+}  // namespace
+
+void add_eval_commands(CLI::App& app) {
+  auto* eval = app.add_subcommand("eval", "accuracy evaluations against the simulator's ground truth");
+  eval->require_subcommand(1);
+  auto* fibre = eval->add_subcommand("fibre", "registration + fibre estimation + mapping accuracy");
+  auto a = std::make_shared<EvalFibreArgs>();
+  fibre->add_option("--part", a->part, "procedural part or mesh file")->capture_default_str();
+  fibre->add_option("--units", a->units, "unit of a mesh file")->capture_default_str();
+  fibre->add_option("--field", a->field, "fibre field preset or file")->capture_default_str();
+  fibre->add_option("--camera", a->camera, "nominal sensor file ([camera], [leds])");
+  fibre->add_option("--config", a->config, "sim.toml");
+  fibre->add_option("--path", a->path, "coverage | rotate | 6dof")->capture_default_str();
+  fibre->add_option("--speed-mps", a->speed_mps, "sensor speed")->capture_default_str();
+  fibre->add_option("--pose-noise-mm", a->pose_noise_mm, "reported pose noise")->capture_default_str();
+  fibre->add_option("--pose-noise-deg", a->pose_noise_deg, "reported pose noise")->capture_default_str();
+  fibre->add_option("--lobe-sigma-rad", a->lobe_sigma_rad, "specular lobe width (default 0.2)");
+  fibre->add_option("--estimator", a->estimator, "motion | static")->capture_default_str();
+  fibre->add_option("--registration", a->registration, "6dof | planar")->capture_default_str();
+  fibre->add_option("--model", a->model, "half-vector | harmonic")->capture_default_str();
+  fibre->add_option("--sets", a->sets, "sets to evaluate")->capture_default_str();
+  fibre->add_option("--smoothing-radius", a->smoothing_radius, "harmonic averaging radius (px)")
+      ->capture_default_str();
+  fibre->add_option("--seed", a->seed, "random seed")->capture_default_str();
+  fibre->add_option("--json", a->json, "write the results as JSON");
+  fibre->callback([a] { run_eval_fibre(*a); });
+}
+
+}  // namespace cfrp::tools
