@@ -9,6 +9,7 @@ cfrp_module(cfrp_mapping
     internal/raster_scalar.cc
     internal/raster_sse2.cc
     internal/raster_avx2.cc
+    internal/raster_avx512.cc
     internal/baseline_projectors.cc
     registration.cc
     fibre_estimator.cc
@@ -19,6 +20,8 @@ target_link_libraries(cfrp_mapping PRIVATE embree)
 # to FMA anywhere, so the AVX2 and SSE2 kernels round identically.
 set_source_files_properties(internal/raster_avx2.cc PROPERTIES
   COMPILE_OPTIONS "-mavx2;-mfma;-ffp-contract=off")
+set_source_files_properties(internal/raster_avx512.cc PROPERTIES
+  COMPILE_OPTIONS "-mavx512f;-mavx512dq;-ffp-contract=off")
 set_source_files_properties(internal/raster_sse2.cc internal/raster_scalar.cc
   internal/raster_frame.cc internal/baseline_projectors.cc PROPERTIES
   COMPILE_OPTIONS "-ffp-contract=off")

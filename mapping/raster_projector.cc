@@ -54,6 +54,9 @@ std::vector<std::string> RasterProjectorConfig::validate() const {
   if (backend == RasterBackend::kAvx2 && !internal::cpu_has_avx2_fma()) {
     errors.push_back("backend avx2 requested but this CPU lacks AVX2/FMA (use sse2 or auto)");
   }
+  if (backend == RasterBackend::kAvx512 && !internal::cpu_has_avx512()) {
+    errors.push_back("backend avx512 requested but this CPU lacks AVX-512 F/DQ (use auto)");
+  }
   return errors;
 }
 
@@ -62,7 +65,7 @@ struct RasterProjector::Impl {
       : config(c), tables(mesh), slots(mesh.num_faces()) {}
 
   RasterProjectorConfig config;
-  bool avx2 = false;
+  internal::Isa isa = internal::Isa::kSse2;
   internal::MeshTables tables;
   internal::FrameTriangles slots;
   std::vector<Cluster> clusters;
@@ -84,11 +87,7 @@ struct RasterProjector::Impl {
   void build_clusters(const geometry::TriangleMesh& mesh);
   void flush(std::size_t& n) {
     if (n == 0) return;
-    if (avx2) {
-      internal::avx2::rasterize(batch.data(), n, zbuffer.target());
-    } else {
-      internal::sse2::rasterize(batch.data(), n, zbuffer.target());
-    }
+    internal::rasterize_batch(isa, batch.data(), n, zbuffer.target());
     n = 0;
   }
 };
@@ -201,8 +200,22 @@ RasterProjector::RasterProjector(const geometry::TriangleMesh& mesh,
   }
   const auto t0 = std::chrono::steady_clock::now();
   impl_ = std::make_unique<Impl>(mesh, config);
-  impl_->avx2 = config.backend == RasterBackend::kAvx2 ||
-                (config.backend == RasterBackend::kAuto && internal::cpu_has_avx2_fma());
+  switch (config.backend) {
+    case RasterBackend::kAuto:
+      impl_->isa = internal::cpu_has_avx512()     ? internal::Isa::kAvx512
+                   : internal::cpu_has_avx2_fma() ? internal::Isa::kAvx2
+                                                  : internal::Isa::kSse2;
+      break;
+    case RasterBackend::kSse2:
+      impl_->isa = internal::Isa::kSse2;
+      break;
+    case RasterBackend::kAvx2:
+      impl_->isa = internal::Isa::kAvx2;
+      break;
+    case RasterBackend::kAvx512:
+      impl_->isa = internal::Isa::kAvx512;
+      break;
+  }
   impl_->build_clusters(mesh);
   impl_->vcache.resize(impl_->max_cluster_vertices);
   impl_->batch.resize(kBatchCapacity);
@@ -220,13 +233,25 @@ std::string RasterProjector::name() const {
       return "raster-sse2";
     case RasterBackend::kAvx2:
       return "raster-avx2";
+    case RasterBackend::kAvx512:
+      return "raster-avx512";
   }
   return "raster";
 }
 
 ProjectionStats RasterProjector::last_stats() const { return impl_->stats; }
 double RasterProjector::preprocessing_ms() const { return impl_->preprocessing_ms; }
-bool RasterProjector::uses_avx2() const { return impl_->avx2; }
+const char* RasterProjector::kernel_isa() const {
+  switch (impl_->isa) {
+    case internal::Isa::kAvx512:
+      return "avx512";
+    case internal::Isa::kAvx2:
+      return "avx2";
+    case internal::Isa::kSse2:
+      return "sse2";
+  }
+  return "sse2";
+}
 std::size_t RasterProjector::num_clusters() const { return impl_->clusters.size(); }
 
 ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
@@ -314,7 +339,7 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
     }
   }
   m.flush(nbatch);
-  internal::resolve_frame(m.avx2, m.zbuffer, f, m.slots, out);
+  internal::resolve_frame(m.isa, m.zbuffer, f, m.slots, out);
   return ProjectionStatus::kOk;
 }
 

@@ -8,7 +8,7 @@
 // Z = near_m (and to a guard band), snapped to 1/256 px fixed point and scan converted with the
 // top-left fill rule into an inverse-depth z-buffer (ids + 1/Z only); a resolve pass then turns
 // (id, 1/Z) into depth, the point on the triangle along the pixel ray and barycentrics.
-// SSE2 (always) and AVX2+FMA (run-time choice) kernels give bit-identical results.
+// SSE2 (always), AVX2+FMA and AVX-512 (run-time choice) kernels give bit-identical results.
 //
 // Units: metres. Threading: thread-compatible (one instance per thread).
 #pragma once
@@ -21,13 +21,14 @@
 
 namespace cfrp::mapping {
 
-enum class RasterBackend { kAuto, kSse2, kAvx2 };
+enum class RasterBackend { kAuto, kSse2, kAvx2, kAvx512 };
 
 struct RasterProjectorConfig {
-  RasterBackend backend = RasterBackend::kAuto;  // kAuto: AVX2 when the CPU has AVX2 and FMA
+  // kAuto: the widest the CPU has (AVX-512 F+DQ, else AVX2+FMA, else SSE2).
+  RasterBackend backend = RasterBackend::kAuto;
   double near_m = kDefaultNearM;                 // hits with camera Z < near_m are clipped
   int cluster_size = 128;                        // triangles per culling cluster, 16..4096
-  // Every violation, one message each (empty = valid). Includes kAvx2 on a CPU without AVX2.
+  // Every violation, one message each (empty = valid). Includes a backend the CPU lacks.
   std::vector<std::string> validate() const;
 };
 
@@ -45,7 +46,7 @@ class RasterProjector final : public SurfaceProjector {
   ProjectionStats last_stats() const override;
   double preprocessing_ms() const override;
 
-  bool uses_avx2() const;
+  const char* kernel_isa() const;  // "sse2", "avx2" or "avx512"
   std::size_t num_clusters() const;
 
  private:

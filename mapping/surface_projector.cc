@@ -60,12 +60,14 @@ void ProjectionBuffers::clear_to_no_hit() {
 std::unique_ptr<SurfaceProjector> make_surface_projector(std::string_view backend,
                                                          const geometry::TriangleMesh& mesh,
                                                          double near_m) {
-  if (backend == "raster" || backend == "raster-sse2" || backend == "raster-avx2") {
+  if (backend == "raster" || backend == "raster-sse2" || backend == "raster-avx2" ||
+      backend == "raster-avx512") {
     RasterProjectorConfig c;
     c.near_m = near_m;
     c.backend = backend == "raster"        ? RasterBackend::kAuto
                 : backend == "raster-sse2" ? RasterBackend::kSse2
-                                           : RasterBackend::kAvx2;
+                : backend == "raster-avx2" ? RasterBackend::kAvx2
+                                           : RasterBackend::kAvx512;
     return std::make_unique<RasterProjector>(mesh, c);
   }
   if (backend == "embree-1" || backend == "embree-packet") {
@@ -84,13 +86,14 @@ std::unique_ptr<SurfaceProjector> make_surface_projector(std::string_view backen
     return internal::make_baseline_projector(internal::BaselineKind::kScanlineAll, mesh, near_m);
   }
   throw std::invalid_argument("unknown projector backend '" + std::string(backend) +
-                              "' (valid: raster, raster-sse2, raster-avx2, embree-1, "
+                              "' (valid: raster, raster-sse2, raster-avx2, raster-avx512, embree-1, "
                               "embree-packet, rect, scanline-all)");
 }
 
 std::vector<std::string> available_backends() {
   std::vector<std::string> names = {"raster", "raster-sse2"};
   if (internal::cpu_has_avx2_fma()) names.push_back("raster-avx2");
+  if (internal::cpu_has_avx512()) names.push_back("raster-avx512");
   for (const char* n : {"embree-1", "embree-packet", "rect", "scanline-all"}) names.push_back(n);
   return names;
 }

@@ -102,8 +102,9 @@ class SurfaceProjector {
   virtual double preprocessing_ms() const = 0;
 };
 
-// Backends: "raster" (best SIMD path of this CPU), "raster-sse2", "raster-avx2" (throws
-// std::invalid_argument if the CPU lacks AVX2/FMA), "embree-1", "embree-packet", and the
+// Backends: "raster" (best SIMD path of this CPU), "raster-sse2", "raster-avx2",
+// "raster-avx512" (throw std::invalid_argument if the CPU lacks AVX2/FMA or AVX-512 F/DQ),
+// "embree-1", "embree-packet", and the
 // published baselines "rect" and "scanline-all". near_m as in the header comment.
 std::unique_ptr<SurfaceProjector> make_surface_projector(std::string_view backend,
                                                          const geometry::TriangleMesh& mesh,

@@ -96,7 +96,7 @@ class BaselineProjector final : public SurfaceProjector {
       if (nb + kMaxClipTriangles > kBatchCapacity) flush(nb);
     }
     flush(nb);
-    resolve_frame(false, zbuffer_, frame_, slots_, out);
+    resolve_frame(Isa::kSse2, zbuffer_, frame_, slots_, out);
     return ProjectionStatus::kOk;
   }
 

@@ -113,7 +113,21 @@ ProjectionStatus begin_frame(const geometry::PinholeCamera& camera,
   return status;
 }
 
-void resolve_frame(bool use_avx2, const ZBuffer& zbuffer, const CameraFrame& frame,
+void rasterize_batch(Isa isa, const RasterTriangle* tris, std::size_t n, const RasterTarget& t) {
+  switch (isa) {
+    case Isa::kAvx512:
+      avx512::rasterize(tris, n, t);
+      break;
+    case Isa::kAvx2:
+      avx2::rasterize(tris, n, t);
+      break;
+    case Isa::kSse2:
+      sse2::rasterize(tris, n, t);
+      break;
+  }
+}
+
+void resolve_frame(Isa isa, const ZBuffer& zbuffer, const CameraFrame& frame,
                    const FrameTriangles& triangles, ProjectionBuffers& out) {
   ResolveOutput ro;
   ro.id = out.triangle_id.data();
@@ -142,10 +156,16 @@ void resolve_frame(bool use_avx2, const ZBuffer& zbuffer, const CameraFrame& fra
     ro.nz = out.normal_z.data();
   }
   const ResolveInput in = triangles.input();
-  if (use_avx2) {
-    avx2::resolve(zbuffer.target(), frame.resolve, in, ro);
-  } else {
-    sse2::resolve(zbuffer.target(), frame.resolve, in, ro);
+  switch (isa) {
+    case Isa::kAvx512:
+      avx512::resolve(zbuffer.target(), frame.resolve, in, ro);
+      break;
+    case Isa::kAvx2:
+      avx2::resolve(zbuffer.target(), frame.resolve, in, ro);
+      break;
+    case Isa::kSse2:
+      sse2::resolve(zbuffer.target(), frame.resolve, in, ro);
+      break;
   }
   out.valid = true;
 }

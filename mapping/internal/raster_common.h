@@ -80,8 +80,11 @@ ProjectionStatus begin_frame(const geometry::PinholeCamera& camera,
                              const geometry::Pose3& T_part_camera, ProjectionMode mode,
                              double near_m, ProjectionBuffers& out, CameraFrame& frame);
 
+// Scan conversion of a batch with the kernels of `isa`.
+void rasterize_batch(Isa isa, const RasterTriangle* tris, std::size_t n, const RasterTarget& t);
+
 // Resolve pass: z-buffer → ProjectionBuffers (ids, depth, points, barycentrics, normals).
-void resolve_frame(bool use_avx2, const ZBuffer& zbuffer, const CameraFrame& frame,
+void resolve_frame(Isa isa, const ZBuffer& zbuffer, const CameraFrame& frame,
                    const FrameTriangles& triangles, ProjectionBuffers& out);
 
 }  // namespace cfrp::mapping::internal

@@ -84,7 +84,7 @@ struct ResolveInput {
   const std::int32_t* slot_face = nullptr;     // per slot: face index (the output id)
 };
 
-// SIMD kernels (raster_sse2.cc, raster_avx2.cc); identical results bit for bit.
+// SIMD kernels (raster_sse2.cc, raster_avx2.cc, raster_avx512.cc); identical results bit for bit.
 namespace sse2 {
 void rasterize(const RasterTriangle* tris, std::size_t n, const RasterTarget& target);
 void resolve(const RasterTarget& target, const ResolveFrame& frame, const ResolveInput& input,
@@ -95,11 +95,18 @@ void rasterize(const RasterTriangle* tris, std::size_t n, const RasterTarget& ta
 void resolve(const RasterTarget& target, const ResolveFrame& frame, const ResolveInput& input,
              const ResolveOutput& out);
 }  // namespace avx2
+namespace avx512 {
+void rasterize(const RasterTriangle* tris, std::size_t n, const RasterTarget& target);
+void resolve(const RasterTarget& target, const ResolveFrame& frame, const ResolveInput& input,
+             const ResolveOutput& out);
+}  // namespace avx512
 // Scalar scanline (one pixel at a time), for the scanline-all baseline.
 namespace scalar {
 void rasterize(const RasterTriangle* tris, std::size_t n, const RasterTarget& target);
 }  // namespace scalar
 
+enum class Isa { kSse2, kAvx2, kAvx512 };
 bool cpu_has_avx2_fma();
+bool cpu_has_avx512();  // AVX-512 F and DQ
 
 }  // namespace cfrp::mapping::internal
