@@ -169,11 +169,20 @@ int run_projector(int argc, char** argv) {
       const std::size_t k = ns <= 1 ? 0 : (static_cast<std::size_t>(i) * (ns - 1)) / std::max(1, poses - 1);
       path.push_back(traj.T_part_camera[k]);
     }
+    // Preprocessing: wall time of constructing the projector (per-part tables, clusters, BVH),
+    // median of 5 constructions (the machine is shared; single constructions are noisy).
     std::vector<std::unique_ptr<mapping::SurfaceProjector>> projectors;
     for (const auto& b : backends) {
-      projectors.push_back(mapping::make_surface_projector(b, part.mesh));
-      prep.push_back({{"part", part.name}, {"backend", b},
-                      {"ms", projectors.back()->preprocessing_ms()}});
+      std::vector<double> ms;
+      for (int rep = 0; rep < 5; ++rep) {
+        const auto t0 = std::chrono::steady_clock::now();
+        auto p = mapping::make_surface_projector(b, part.mesh);
+        ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
+                         .count());
+        if (rep == 0) projectors.push_back(std::move(p));
+      }
+      prep.push_back({{"part", part.name}, {"backend", b}, {"ms_median", median(ms)},
+                      {"ms_min", *std::min_element(ms.begin(), ms.end())}});
     }
     for (const auto& [w, h] : resolutions) {
       const geometry::PinholeCamera cam(camera_for(w, h));
@@ -233,10 +242,11 @@ int run_projector(int argc, char** argv) {
       }
     }
   }
-  std::printf("\npreprocessing (ms):\n");
+  std::printf("\npreprocessing (construction, ms, median / min of 5):\n");
   for (const auto& p : prep) {
-    std::printf("  %-15s %-14s %8.2f\n", p["part"].get<std::string>().c_str(),
-                p["backend"].get<std::string>().c_str(), p["ms"].get<double>());
+    std::printf("  %-15s %-14s %8.2f %8.2f\n", p["part"].get<std::string>().c_str(),
+                p["backend"].get<std::string>().c_str(), p["ms_median"].get<double>(),
+                p["ms_min"].get<double>());
   }
   if (!json_path.empty()) {
     nlohmann::json doc = {{"cpu", cpu_name()}, {"mode", mode_arg}, {"threads", 1},

@@ -27,7 +27,7 @@ struct RasterProjectorConfig {
   // kAuto: the widest the CPU has (AVX-512 F+DQ, else AVX2+FMA, else SSE2).
   RasterBackend backend = RasterBackend::kAuto;
   double near_m = kDefaultNearM;                 // hits with camera Z < near_m are clipped
-  int cluster_size = 128;                        // triangles per culling cluster, 16..4096
+  int cluster_size = 64;                         // triangles per culling cluster, 16..4096
   // Every violation, one message each (empty = valid). Includes a backend the CPU lacks.
   std::vector<std::string> validate() const;
 };

@@ -54,12 +54,10 @@ class BaselineProjector final : public SurfaceProjector {
  public:
   BaselineProjector(BaselineKind kind, const geometry::TriangleMesh& mesh, double near_m)
       : kind_(kind), near_m_(near_m), tables_(mesh), slots_(mesh.num_faces()) {
-    const auto t0 = std::chrono::steady_clock::now();
     verts_.resize(mesh.num_vertices());
     batch_.resize(kBatchCapacity);
-    preprocessing_ms_ =
-        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   }
+  void set_preprocessing_ms(double ms) { preprocessing_ms_ = ms; }
 
   std::string name() const override {
     return kind_ == BaselineKind::kRect ? "rect" : "scanline-all";
@@ -126,7 +124,11 @@ class BaselineProjector final : public SurfaceProjector {
 std::unique_ptr<SurfaceProjector> make_baseline_projector(BaselineKind kind,
                                                           const geometry::TriangleMesh& mesh,
                                                           double near_m) {
-  return std::make_unique<BaselineProjector>(kind, mesh, near_m);
+  const auto t0 = std::chrono::steady_clock::now();
+  auto p = std::make_unique<BaselineProjector>(kind, mesh, near_m);
+  p->set_preprocessing_ms(
+      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+  return p;
 }
 
 }  // namespace cfrp::mapping::internal
