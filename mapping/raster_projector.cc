@@ -62,12 +62,11 @@ std::vector<std::string> RasterProjectorConfig::validate() const {
 
 struct RasterProjector::Impl {
   explicit Impl(const geometry::TriangleMesh& mesh, const RasterProjectorConfig& c)
-      : config(c), tables(mesh), slots(mesh.num_faces()) {}
+      : config(c), tables(mesh) {}
 
   RasterProjectorConfig config;
   internal::Isa isa = internal::Isa::kSse2;
   internal::MeshTables tables;
-  internal::FrameTriangles slots;
   std::vector<Cluster> clusters;
   // Cluster-ordered triangles.
   std::vector<std::int32_t> tri_face;
@@ -288,7 +287,6 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
   }
 
   std::size_t nbatch = 0;
-  m.slots.clear(mode == ProjectionMode::kSurfaceWithNormals);
   for (const Cluster& cl : m.clusters) {
     ++m.stats.clusters_tested;
     bool outside = false;
@@ -325,21 +323,16 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
       const double d_cam = f.plane_offset(plane);
       if (!(d_cam < 0)) continue;  // back-facing or edge-on
       ++m.stats.triangles_setup;
-      const int n = internal::setup_triangle(f, m.vcache[loc[0]], m.vcache[loc[1]],
-                                             m.vcache[loc[2]], plane, d_cam, 0,
-                                             m.batch.data() + nbatch);
-      if (n > 0) {
-        const std::int32_t slot = m.slots.add(m.tri_face[t], m.tables, f, m.vcache[loc[0]],
-                                              m.vcache[loc[1]], m.vcache[loc[2]]);
-        for (int i = 0; i < n; ++i) m.batch[nbatch + static_cast<std::size_t>(i)].id = slot;
-      }
+      const int n = internal::setup_face(f, m.vcache[loc[0]], m.vcache[loc[1]],
+                                         m.vcache[loc[2]], plane, d_cam, m.tri_face[t],
+                                         m.batch.data() + nbatch);
       nbatch += static_cast<std::size_t>(n);
       m.stats.triangles_rasterized += static_cast<std::size_t>(n);
       if (nbatch + internal::kMaxClipTriangles > kBatchCapacity) m.flush(nbatch);
     }
   }
   m.flush(nbatch);
-  internal::resolve_frame(m.isa, m.zbuffer, f, m.slots, out);
+  internal::resolve_frame(m.isa, m.zbuffer, f, m.tables, out);
   return ProjectionStatus::kOk;
 }
 

@@ -32,6 +32,10 @@ void rasterize_rect(const RasterTriangle* tris, std::size_t n, const RasterTarge
       const float crow = t.w_b * static_cast<float>(y) + t.w_c;
       float* wrow = target.w + static_cast<std::size_t>(y) * target.stride;
       std::int32_t* idrow = target.id + static_cast<std::size_t>(y) * target.stride;
+      float* l1row = target.l1 + static_cast<std::size_t>(y) * target.stride;
+      float* l2row = target.l2 + static_cast<std::size_t>(y) * target.stride;
+      const float dv = static_cast<float>(y) - t.bary.vc;
+      const float r1 = t.bary.b1 * dv + t.bary.g1, r2 = t.bary.b2 * dv + t.bary.g2;
       const std::int64_t py = std::int64_t{y} * kSubpixelScale;
       for (int x = c0; x <= c1; ++x) {
         const std::int64_t px = std::int64_t{x} * kSubpixelScale;
@@ -42,8 +46,11 @@ void rasterize_rect(const RasterTriangle* tris, std::size_t n, const RasterTarge
         if (!inside) continue;
         const float w = t.w_a * static_cast<float>(x) + crow;
         if (w > wrow[x]) {
+          const float du = static_cast<float>(x) - t.bary.uc;
           wrow[x] = w;
           idrow[x] = t.id;
+          l1row[x] = t.bary.a1 * du + r1;
+          l2row[x] = t.bary.a2 * du + r2;
         }
       }
     }
@@ -53,7 +60,7 @@ void rasterize_rect(const RasterTriangle* tris, std::size_t n, const RasterTarge
 class BaselineProjector final : public SurfaceProjector {
  public:
   BaselineProjector(BaselineKind kind, const geometry::TriangleMesh& mesh, double near_m)
-      : kind_(kind), near_m_(near_m), tables_(mesh), slots_(mesh.num_faces()) {
+      : kind_(kind), near_m_(near_m), tables_(mesh) {
     verts_.resize(mesh.num_vertices());
     batch_.resize(kBatchCapacity);
   }
@@ -75,7 +82,6 @@ class BaselineProjector final : public SurfaceProjector {
       frame_.transform(&tables_.vertices[3 * v], verts_[v]);
     }
     std::size_t nb = 0;
-    slots_.clear(mode == ProjectionMode::kSurfaceWithNormals);
     const std::size_t nf = tables_.usable.size();
     for (std::size_t f = 0; f < nf; ++f) {
       if (!tables_.usable[f]) continue;
@@ -83,18 +89,13 @@ class BaselineProjector final : public SurfaceProjector {
       const double d_cam = frame_.plane_offset(plane);
       if (!(d_cam < 0)) continue;
       const std::int32_t* idx = &tables_.faces[3 * f];
-      const int n = setup_triangle(frame_, verts_[idx[0]], verts_[idx[1]], verts_[idx[2]], plane,
-                                   d_cam, 0, batch_.data() + nb);
-      if (n > 0) {
-        const std::int32_t slot = slots_.add(static_cast<std::int32_t>(f), tables_, frame_,
-                                              verts_[idx[0]], verts_[idx[1]], verts_[idx[2]]);
-        for (int i = 0; i < n; ++i) batch_[nb + static_cast<std::size_t>(i)].id = slot;
-      }
+      const int n = setup_face(frame_, verts_[idx[0]], verts_[idx[1]], verts_[idx[2]], plane,
+                               d_cam, static_cast<std::int32_t>(f), batch_.data() + nb);
       nb += static_cast<std::size_t>(n);
       if (nb + kMaxClipTriangles > kBatchCapacity) flush(nb);
     }
     flush(nb);
-    resolve_frame(Isa::kSse2, zbuffer_, frame_, slots_, out);
+    resolve_frame(Isa::kSse2, zbuffer_, frame_, tables_, out);
     return ProjectionStatus::kOk;
   }
 
@@ -111,7 +112,6 @@ class BaselineProjector final : public SurfaceProjector {
   BaselineKind kind_;
   double near_m_;
   MeshTables tables_;
-  FrameTriangles slots_;
   CameraFrame frame_;
   ZBuffer zbuffer_;
   std::vector<CamVertex> verts_;

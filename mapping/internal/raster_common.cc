@@ -78,9 +78,13 @@ void ZBuffer::prepare(int width, int height) {
   if (w_.size() < n) {
     w_.resize(n);
     id_.resize(n);
+    l1_.resize(n);
+    l2_.resize(n);
   }
   target_.w = w_.data();
   target_.id = id_.data();
+  target_.l1 = l1_.data();
+  target_.l2 = l2_.data();
   target_.stride = stride;
   target_.width = width;
   target_.height = height;
@@ -113,6 +117,15 @@ ProjectionStatus begin_frame(const geometry::PinholeCamera& camera,
   return status;
 }
 
+int setup_face(const CameraFrame& f, const CamVertex& a, const CamVertex& b, const CamVertex& c,
+               const double* plane, double d_cam, std::int32_t face, RasterTriangle* out) {
+  const int n = setup_triangle(f, a, b, c, plane, d_cam, face, out);
+  if (n == 0) return 0;
+  set_resolve(out[0].bary, f, a, b, c);
+  for (int i = 1; i < n; ++i) out[i].bary = out[0].bary;
+  return n;
+}
+
 void rasterize_batch(Isa isa, const RasterTriangle* tris, std::size_t n, const RasterTarget& t) {
   switch (isa) {
     case Isa::kAvx512:
@@ -128,7 +141,7 @@ void rasterize_batch(Isa isa, const RasterTriangle* tris, std::size_t n, const R
 }
 
 void resolve_frame(Isa isa, const ZBuffer& zbuffer, const CameraFrame& frame,
-                   const FrameTriangles& triangles, ProjectionBuffers& out) {
+                   const MeshTables& tables, ProjectionBuffers& out) {
   ResolveOutput ro;
   ro.id = out.triangle_id.data();
   ro.depth = out.depth_m.data();
@@ -155,7 +168,8 @@ void resolve_frame(Isa isa, const ZBuffer& zbuffer, const CameraFrame& frame,
     ro.ny = out.normal_y.data();
     ro.nz = out.normal_z.data();
   }
-  const ResolveInput in = triangles.input();
+  ResolveInput in;
+  in.vertex_normals = tables.vertex_normals.data();
   switch (isa) {
     case Isa::kAvx512:
       avx512::resolve(zbuffer.target(), frame.resolve, in, ro);

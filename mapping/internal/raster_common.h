@@ -25,42 +25,10 @@ struct MeshTables {
   explicit MeshTables(const geometry::TriangleMesh& mesh);
 };
 
-// Fills the per-frame barycentric constants of a face (see ResolveTriangle).
+// Fills the per-frame barycentric constants of a face (see ResolveTriangle) from its
+// camera-frame vertices.
 void set_resolve(ResolveTriangle& rt, const CameraFrame& f, const CamVertex& a, const CamVertex& b,
                  const CamVertex& c);
-
-// The faces rasterized in the current frame, in slots 0..size-1 (capacity = all faces, so
-// adding never allocates). The z-buffer holds slots; the resolve pass maps them to face ids.
-class FrameTriangles {
- public:
-  explicit FrameTriangles(std::size_t num_faces)
-      : tris_(num_faces), normals_(9 * num_faces), face_(num_faces) {}
-  void clear(bool with_normals) {
-    size_ = 0;
-    with_normals_ = with_normals;
-  }
-  // Adds face `face` with camera-frame vertices a, b, c (mesh order); returns its slot.
-  std::int32_t add(std::int32_t face, const MeshTables& tables, const CameraFrame& f,
-                   const CamVertex& a, const CamVertex& b, const CamVertex& c) {
-    const std::size_t s = size_++;
-    set_resolve(tris_[s], f, a, b, c);
-    face_[s] = face;
-    if (with_normals_) {
-      const float* src = &tables.vertex_normals[9 * static_cast<std::size_t>(face)];
-      for (int k = 0; k < 9; ++k) normals_[9 * s + k] = src[k];
-    }
-    return static_cast<std::int32_t>(s);
-  }
-  std::size_t size() const { return size_; }
-  ResolveInput input() const { return {tris_.data(), normals_.data(), face_.data()}; }
-
- private:
-  std::vector<ResolveTriangle> tris_;
-  std::vector<float> normals_;
-  std::vector<std::int32_t> face_;
-  std::size_t size_ = 0;
-  bool with_normals_ = false;
-};
 
 // Inverse-depth z-buffer with padded rows. prepare() only allocates when the image grows.
 class ZBuffer {
@@ -71,6 +39,7 @@ class ZBuffer {
  private:
   std::vector<float> w_;
   std::vector<std::int32_t> id_;
+  std::vector<float> l1_, l2_;
   RasterTarget target_;
 };
 
@@ -80,11 +49,16 @@ ProjectionStatus begin_frame(const geometry::PinholeCamera& camera,
                              const geometry::Pose3& T_part_camera, ProjectionMode mode,
                              double near_m, ProjectionBuffers& out, CameraFrame& frame);
 
+// Sets up face `face` (front-facing, d_cam < 0) for this frame: clipping, snapping, depth plane
+// and barycentric constants; writes 0..kMaxClipTriangles triangles and returns how many.
+int setup_face(const CameraFrame& f, const CamVertex& a, const CamVertex& b, const CamVertex& c,
+               const double* plane, double d_cam, std::int32_t face, RasterTriangle* out);
+
 // Scan conversion of a batch with the kernels of `isa`.
 void rasterize_batch(Isa isa, const RasterTriangle* tris, std::size_t n, const RasterTarget& t);
 
 // Resolve pass: z-buffer → ProjectionBuffers (ids, depth, points, barycentrics, normals).
 void resolve_frame(Isa isa, const ZBuffer& zbuffer, const CameraFrame& frame,
-                   const FrameTriangles& triangles, ProjectionBuffers& out);
+                   const MeshTables& tables, ProjectionBuffers& out);
 
 }  // namespace cfrp::mapping::internal

@@ -71,46 +71,73 @@ inline void step_edge(EdgeWalk& e) {
   e.r -= e.den & carry;
 }
 
-// Depth-tests and writes samples x0..x1 (inclusive) of one row.
+// Per-row constants of one triangle and the masked depth test + write of one SIMD group:
+//   w = w_a u + (w_b v + w_c),  L_k = a_k (u - uc) + (b_k (v - vc) + g_k).
 template <class S>
-inline void fill_span(float* wrow, std::int32_t* idrow, int x0, int x1, float a, float crow,
-                      std::int32_t id) {
+struct RowWriter {
+  typename S::F va, vc, vuc, va1, vr1, va2, vr2;
+  typename S::I vid;
+  float* w;
+  std::int32_t* id;
+  float* l1;
+  float* l2;
+
+  RowWriter(const RasterTriangle& t, const RasterTarget& target, std::int32_t y) {
+    const float yf = static_cast<float>(y);
+    const float dv = yf - t.bary.vc;
+    va = S::fset(t.w_a);
+    vc = S::fset(t.w_b * yf + t.w_c);
+    vuc = S::fset(t.bary.uc);
+    va1 = S::fset(t.bary.a1);
+    vr1 = S::fset(t.bary.b1 * dv + t.bary.g1);
+    va2 = S::fset(t.bary.a2);
+    vr2 = S::fset(t.bary.b2 * dv + t.bary.g2);
+    vid = S::iset(t.id);
+    const std::size_t row = static_cast<std::size_t>(y) * target.stride;
+    w = target.w + row;
+    id = target.id + row;
+    l1 = target.l1 + row;
+    l2 = target.l2 + row;
+  }
+
+  // Lanes gx.. (column numbers `lane`), where `inside` (all-ones lanes) and closer: write.
+  void group(int gx, typename S::I lane, typename S::F inside) const {
+    const typename S::F uf = S::itof(lane);
+    const typename S::F wn = S::fadd(S::fmul(va, uf), vc);
+    const typename S::F cur = S::floadu(w + gx);
+    const typename S::F m = S::fand(inside, S::fcmpgt(wn, cur));
+    const typename S::F du = S::fsub(uf, vuc);
+    S::fstoreu(w + gx, S::fblend(cur, wn, m));
+    S::istoreu(id + gx, S::iblend(S::iloadu(id + gx), vid, m));
+    S::fstoreu(l1 + gx, S::fblend(S::floadu(l1 + gx), S::fadd(S::fmul(va1, du), vr1), m));
+    S::fstoreu(l2 + gx, S::fblend(S::floadu(l2 + gx), S::fadd(S::fmul(va2, du), vr2), m));
+  }
+};
+
+// Samples x0..x1 (inclusive) of one row, in groups aligned to the lane count.
+template <class S>
+inline void fill_span(const RowWriter<S>& rw, int x0, int x1) {
   constexpr int L = S::kLanes;
-  const typename S::F va = S::fset(a), vc = S::fset(crow);
-  const typename S::I vid = S::iset(id);
   const typename S::I vx0 = S::iset(x0), vx1 = S::iset(x1);
   const typename S::I iota = S::iota();
   for (int gx = x0 & ~(L - 1); gx <= x1; gx += L) {
     const typename S::I lane = S::iadd(S::iset(gx), iota);
-    // in range: !(x0 > lane) && !(lane > x1)
     const typename S::I out = S::ior(S::icmpgt(vx0, lane), S::icmpgt(lane, vx1));
-    const typename S::F w = S::fadd(S::fmul(va, S::itof(lane)), vc);
-    const typename S::F cur = S::floadu(wrow + gx);
-    const typename S::F m = S::fandnot(S::fmask_of(out), S::fcmpgt(w, cur));
-    S::fstoreu(wrow + gx, S::fblend(cur, w, m));
-    S::istoreu(idrow + gx, S::iblend(S::iloadu(idrow + gx), vid, m));
+    rw.group(gx, lane, S::fandnot(S::fmask_of(out), S::fmask_of(S::iset(-1))));
   }
 }
 
 // Small triangles: every row tests the same `groups` groups starting at column c0 (unaligned),
 // masked to [lo, hi]; a constant trip count per triangle keeps the branches predictable.
 template <class S>
-inline void fill_fixed(float* wrow, std::int32_t* idrow, int c0, int groups, int lo, int hi,
-                       float a, float crow, std::int32_t id) {
+inline void fill_fixed(const RowWriter<S>& rw, int c0, int groups, int lo, int hi) {
   constexpr int L = S::kLanes;
-  const typename S::F va = S::fset(a), vc = S::fset(crow);
-  const typename S::I vid = S::iset(id);
   const typename S::I vlo = S::iset(lo), vhi = S::iset(hi);
   typename S::I lane = S::iadd(S::iset(c0), S::iota());
   const typename S::I step = S::iset(L);
   for (int g = 0; g < groups; ++g) {
-    const int gx = c0 + g * L;
     const typename S::I out = S::ior(S::icmpgt(vlo, lane), S::icmpgt(lane, vhi));
-    const typename S::F w = S::fadd(S::fmul(va, S::itof(lane)), vc);
-    const typename S::F cur = S::floadu(wrow + gx);
-    const typename S::F m = S::fandnot(S::fmask_of(out), S::fcmpgt(w, cur));
-    S::fstoreu(wrow + gx, S::fblend(cur, w, m));
-    S::istoreu(idrow + gx, S::iblend(S::iloadu(idrow + gx), vid, m));
+    rw.group(c0 + g * L, lane, S::fandnot(S::fmask_of(out), S::fmask_of(S::iset(-1))));
     lane = S::iadd(lane, step);
   }
 }
@@ -138,8 +165,6 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
       }
     }
     if (row_begin >= row_end) continue;
-    float crow = 0;
-    const float wb = t.w_b, wc = t.w_c;
     // Pixel columns of the bounding box.
     const std::int64_t bx0 = (min3(t.x[0], t.x[1], t.x[2]) + kSubpixelScale - 1) >> kSubpixelBits;
     const std::int64_t bx1 = max3(t.x[0], t.x[1], t.x[2]) >> kSubpixelBits;
@@ -164,24 +189,14 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
         e_dx[i] = S::iset(a * S::kLanes);
       }
       const typename S::I minus1 = S::iset(-1);
-      const typename S::I vid = S::iset(t.id);
-      const typename S::F va = S::fset(t.w_a);
       const typename S::I step = S::iset(S::kLanes);
       const typename S::I lane0 = S::iadd(S::iset(c0), iota);
       for (std::int32_t y = t.row_begin; y < t.row_end; ++y) {
-        const std::size_t row = static_cast<std::size_t>(y) * target.stride;
-        float* wrow = target.w + row;
-        std::int32_t* idrow = target.id + row;
-        const typename S::F vc = S::fset(wb * static_cast<float>(y) + wc);
+        const RowWriter<S> rw(t, target, y);
         typename S::I e0 = e_row[0], e1 = e_row[1], e2 = e_row[2], lane = lane0;
         for (int g = 0; g < groups; ++g) {
-          const int gx = c0 + g * S::kLanes;
           const typename S::I inside = S::icmpgt(S::ior(S::ior(e0, e1), e2), minus1);
-          const typename S::F w = S::fadd(S::fmul(va, S::itof(lane)), vc);
-          const typename S::F cur = S::floadu(wrow + gx);
-          const typename S::F m = S::fand(S::fmask_of(inside), S::fcmpgt(w, cur));
-          S::fstoreu(wrow + gx, S::fblend(cur, w, m));
-          S::istoreu(idrow + gx, S::iblend(S::iloadu(idrow + gx), vid, m));
+          rw.group(c0 + g * S::kLanes, lane, S::fmask_of(inside));
           e0 = S::iadd(e0, e_dx[0]);
           e1 = S::iadd(e1, e_dx[1]);
           e2 = S::iadd(e2, e_dx[2]);
@@ -212,10 +227,8 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
         std::int64_t hi = upper[0].q < upper[1].q ? upper[0].q : upper[1].q;
         lo = lo > c0 ? lo : c0;
         hi = hi < c1 ? hi : c1;
-        crow = wb * static_cast<float>(y) + wc;
-        const std::size_t row = static_cast<std::size_t>(y) * target.stride;
-        fill_fixed<S>(target.w + row, target.id + row, c0, groups, static_cast<int>(lo),
-                      static_cast<int>(hi), t.w_a, crow, t.id);
+        fill_fixed<S>(RowWriter<S>(t, target, y), c0, groups, static_cast<int>(lo),
+                      static_cast<int>(hi));
         step_edge(lower[0]);
         step_edge(lower[1]);
         step_edge(upper[0]);
@@ -228,12 +241,7 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
       std::int64_t hi = upper[0].q < upper[1].q ? upper[0].q : upper[1].q;
       lo = lo > 0 ? lo : 0;
       hi = hi < last_col ? hi : last_col;
-      if (lo <= hi) {
-        crow = wb * static_cast<float>(y) + wc;
-        const std::size_t row = static_cast<std::size_t>(y) * target.stride;
-        fill_span<S>(target.w + row, target.id + row, static_cast<int>(lo),
-                     static_cast<int>(hi), t.w_a, crow, t.id);
-      }
+      if (lo <= hi) fill_span<S>(RowWriter<S>(t, target, y), static_cast<int>(lo), static_cast<int>(hi));
       step_edge(lower[0]);
       step_edge(lower[1]);
       step_edge(upper[0]);
@@ -310,64 +318,40 @@ void resolve_impl(const RasterTarget& target, const ResolveFrame& fr, const Reso
         }
         continue;
       }
-      alignas(64) std::int32_t idbuf[L];
-      S::istoreu(idbuf, ids);
-      if (!surface) {
-        // Slots → face ids, one distinct slot at a time.
-        I faces = minus_one;
-        int remaining = vm;
-        while (remaining != 0) {
-          const std::int32_t id = idbuf[__builtin_ctz(static_cast<unsigned>(remaining))];
-          const F m = S::fand(S::fmask_of(S::icmpeq(ids, S::iset(id))), valid);
-          remaining &= ~S::movemask(m);
-          faces = S::iblend(faces, S::iset(in.slot_face[id]), m);
-        }
-        store_i<S>(out.id + o, faces, count);
-        store_f<S>(out.depth + o, z, count);
-        continue;
-      }
+      store_i<S>(out.id + o, S::iblend(minus_one, ids, valid), count);
       store_f<S>(out.depth + o, z, count);
+      if (!surface) continue;
       // p = o + Z (d_row + u du)
       const F u = S::itof(S::iadd(S::iset(gx), iota));
       const F px = S::fadd(ox, S::fmul(z, S::fadd(drx, S::fmul(u, dux))));
       const F py = S::fadd(oy, S::fmul(z, S::fadd(dry, S::fmul(u, duy))));
       const F pz = S::fadd(oz, S::fmul(z, S::fadd(drz, S::fmul(u, duz))));
-      F b1 = nan, b2 = nan, nx = nan, ny = nan, nz = nan;
-      // Barycentrics (and the interpolated normal) of face `id` for all lanes.
-      auto face_terms = [&](std::int32_t id, F& c1, F& c2, F* n) {
-        const ResolveTriangle& rt = in.triangles[id];
-        const F du = S::fsub(u, S::fset(rt.uc));
-        const float dv = yf - rt.vc;
-        const float r1 = rt.b1 * dv + rt.g1, r2 = rt.b2 * dv + rt.g2;
-        c1 = S::fmul(S::fadd(S::fmul(S::fset(rt.a1), du), S::fset(r1)), z);
-        c2 = S::fmul(S::fadd(S::fmul(S::fset(rt.a2), du), S::fset(r2)), z);
-        if (normals) {
+      // b_k = Z L_k, L_k interpolated by the raster pass.
+      const F c1 = S::fmul(S::floadu(target.l1 + src_row + gx), z);
+      const F c2 = S::fmul(S::floadu(target.l2 + src_row + gx), z);
+      const F b1 = S::fblend(nan, c1, valid), b2 = S::fblend(nan, c2, valid);
+      F nx = nan, ny = nan, nz = nan;
+      if (normals) {
+        // n = (1 - b1 - b2) n0 + b1 n1 + b2 n2 of each face in the group.
+        const F c0 = S::fsub(S::fsub(one, c1), c2);
+        alignas(64) std::int32_t idbuf[L];
+        S::istoreu(idbuf, ids);
+        int remaining = vm;
+        while (remaining != 0) {
+          const std::int32_t id = idbuf[__builtin_ctz(static_cast<unsigned>(remaining))];
+          const F m = S::fand(S::fmask_of(S::icmpeq(ids, S::iset(id))), valid);
+          remaining &= ~S::movemask(m);
           const float* vn = in.vertex_normals + 9 * static_cast<std::size_t>(id);
-          const F c0 = S::fsub(S::fsub(one, c1), c2);
+          F n[3];
           for (int k = 0; k < 3; ++k) {
             n[k] = S::fadd(S::fadd(S::fmul(c0, S::fset(vn[k])), S::fmul(c1, S::fset(vn[3 + k]))),
                            S::fmul(c2, S::fset(vn[6 + k])));
           }
-        }
-      };
-      I faces = minus_one;
-      int remaining = vm;
-      while (remaining != 0) {
-        const std::int32_t id = idbuf[__builtin_ctz(static_cast<unsigned>(remaining))];
-        const F m = S::fand(S::fmask_of(S::icmpeq(ids, S::iset(id))), valid);
-        remaining &= ~S::movemask(m);
-        faces = S::iblend(faces, S::iset(in.slot_face[id]), m);
-        F c1, c2, n[3];
-        face_terms(id, c1, c2, n);
-        b1 = S::fblend(b1, c1, m);
-        b2 = S::fblend(b2, c2, m);
-        if (normals) {
           nx = S::fblend(nx, n[0], m);
           ny = S::fblend(ny, n[1], m);
           nz = S::fblend(nz, n[2], m);
         }
       }
-      store_i<S>(out.id + o, faces, count);
       store_f<S>(out.px + o, S::fblend(nan, px, valid), count);
       store_f<S>(out.py + o, S::fblend(nan, py, valid), count);
       store_f<S>(out.pz + o, S::fblend(nan, pz, valid), count);

@@ -23,26 +23,7 @@ constexpr std::int64_t kSubpixelScale = std::int64_t{1} << kSubpixelBits;
 constexpr double kGuardBandPx = 1 << 20;  // |u|, |v| beyond this are clipped away
 constexpr int kMaxClipTriangles = 8;      // fan triangles from one clipped triangle
 
-// One triangle ready for scan conversion.
-struct RasterTriangle {
-  std::int64_t x[3], y[3];  // fixed-point pixel coordinates, positive signed area
-  float w_a, w_b, w_c;      // inverse depth 1/Z = w_a u + w_b v + w_c (u, v in pixels)
-  std::int32_t id;          // slot of the face in this frame's FrameTriangles (written to the z-buffer)
-  std::int32_t row_begin, row_end;  // pixel rows [begin, end), clipped to the image
-};
-
-// The internal z-buffer: inverse depth (0 = empty; larger = closer) and triangle id, rows of
-// `stride` entries (stride ≥ width + 16, so a SIMD group starting at any column stays in the
-// row's storage).
-struct RasterTarget {
-  float* w = nullptr;
-  std::int32_t* id = nullptr;
-  int stride = 0;
-  int width = 0;
-  int height = 0;
-};
-
-// Per-frame constants of one rasterized face for the resolve pass. Perspective-correct
+// Per-frame barycentric constants of one rasterized face. Perspective-correct
 // barycentrics are b_k = Z · L_k(u, v), with L_k linear in the pixel coordinates:
 //   L_k(u, v) = a_k (u - uc) + (b_k (v - vc) + g_k),   k = 1, 2,
 // around an integer pixel (uc, vc) near the face so that u - uc, v - vc are exact in float.
@@ -52,6 +33,28 @@ struct ResolveTriangle {
   float uc, vc;
   float a1, b1, g1;
   float a2, b2, g2;
+};
+
+// One triangle ready for scan conversion.
+struct RasterTriangle {
+  std::int64_t x[3], y[3];  // fixed-point pixel coordinates, positive signed area
+  float w_a, w_b, w_c;      // inverse depth 1/Z = w_a u + w_b v + w_c (u, v in pixels)
+  std::int32_t id;          // face index (written to the z-buffer)
+  std::int32_t row_begin, row_end;  // pixel rows [begin, end), clipped to the image
+  ResolveTriangle bary;     // L1, L2 are written to the z-buffer with 1/Z
+};
+
+// The internal z-buffer: inverse depth (0 = empty; larger = closer), face id and the two
+// barycentric numerators L1 = b1/Z, L2 = b2/Z of the closest face, rows of `stride` entries (stride ≥ width + 16, so a SIMD group starting at any column stays in the
+// row's storage).
+struct RasterTarget {
+  float* w = nullptr;
+  std::int32_t* id = nullptr;
+  float* l1 = nullptr;
+  float* l2 = nullptr;
+  int stride = 0;
+  int width = 0;
+  int height = 0;
 };
 
 // Per-frame constants of the resolve pass: the ray of pixel (u, v) in the part frame is
@@ -76,12 +79,8 @@ struct ResolveOutput {
   ResolveLevel level = ResolveLevel::kDepth;
 };
 
-// Indexed by the slot stored in the z-buffer: the faces rasterized in this frame, compact, so
-// the resolve pass reads a small hot table instead of the whole mesh.
 struct ResolveInput {
-  const ResolveTriangle* triangles = nullptr;  // per slot
-  const float* vertex_normals = nullptr;       // 9 floats per slot: n0, n1, n2 (kNormals only)
-  const std::int32_t* slot_face = nullptr;     // per slot: face index (the output id)
+  const float* vertex_normals = nullptr;  // 9 floats per face: n0, n1, n2 (kNormals only)
 };
 
 // SIMD kernels (raster_sse2.cc, raster_avx2.cc, raster_avx512.cc); identical results bit for bit.
