@@ -27,6 +27,14 @@ struct Cluster {
   std::uint32_t vert_begin, vert_end;  // into the cluster vertex array
 };
 
+// Consecutive clusters (same normal bucket, neighbours in Morton order) under one box: a
+// frustum test of the group skips all of them at once.
+struct ClusterGroup {
+  float box_c[3], box_e[3];
+  std::uint32_t begin, end;  // clusters
+};
+constexpr std::size_t kClustersPerGroup = 16;
+
 // Interleaves the low 10 bits of x, y, z.
 std::uint32_t morton3(std::uint32_t x, std::uint32_t y, std::uint32_t z) {
   auto spread = [](std::uint32_t v) {
@@ -68,6 +76,7 @@ struct RasterProjector::Impl {
   internal::Isa isa = internal::Isa::kSse2;
   internal::MeshTables tables;
   std::vector<Cluster> clusters;
+  std::vector<ClusterGroup> groups;
   // Cluster-ordered triangles.
   std::vector<std::int32_t> tri_face;
   std::vector<std::array<std::uint16_t, 3>> tri_local;
@@ -187,6 +196,23 @@ void RasterProjector::Impl::build_clusters(const geometry::TriangleMesh& mesh) {
     clusters.push_back(cl);
     i = j;
   }
+  for (std::size_t g = 0; g < clusters.size(); g += kClustersPerGroup) {
+    ClusterGroup grp{};
+    grp.begin = static_cast<std::uint32_t>(g);
+    grp.end = static_cast<std::uint32_t>(std::min(clusters.size(), g + kClustersPerGroup));
+    float gmin[3] = {1e30f, 1e30f, 1e30f}, gmax[3] = {-1e30f, -1e30f, -1e30f};
+    for (std::uint32_t c = grp.begin; c < grp.end; ++c) {
+      for (int a = 0; a < 3; ++a) {
+        gmin[a] = std::min(gmin[a], clusters[c].box_c[a] - clusters[c].box_e[a]);
+        gmax[a] = std::max(gmax[a], clusters[c].box_c[a] + clusters[c].box_e[a]);
+      }
+    }
+    for (int a = 0; a < 3; ++a) {
+      grp.box_c[a] = 0.5f * (gmin[a] + gmax[a]);
+      grp.box_e[a] = 0.5f * (gmax[a] - gmin[a]) * (1 + 1e-6f) + 1e-7f;
+    }
+    groups.push_back(grp);
+  }
 }
 
 RasterProjector::RasterProjector(const geometry::TriangleMesh& mesh,
@@ -287,17 +313,22 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
   }
 
   std::size_t nbatch = 0;
-  for (const Cluster& cl : m.clusters) {
-    ++m.stats.clusters_tested;
-    bool outside = false;
-    for (int p = 0; p < 5 && !outside; ++p) {
-      const double reach = planes[p][0] * cl.box_c[0] + planes[p][1] * cl.box_c[1] +
-                           planes[p][2] * cl.box_c[2] + std::abs(planes[p][0]) * cl.box_e[0] +
-                           std::abs(planes[p][1]) * cl.box_e[1] +
-                           std::abs(planes[p][2]) * cl.box_e[2];
-      outside = reach < planes[p][3];
+  // An AABB (centre c, half extents e) is outside when max over the box of n · p < k.
+  auto box_outside = [&planes](const float* c, const float* e) {
+    for (int p = 0; p < 5; ++p) {
+      const double reach = planes[p][0] * c[0] + planes[p][1] * c[1] + planes[p][2] * c[2] +
+                           std::abs(planes[p][0]) * e[0] + std::abs(planes[p][1]) * e[1] +
+                           std::abs(planes[p][2]) * e[2];
+      if (reach < planes[p][3]) return true;
     }
-    if (outside) continue;
+    return false;
+  };
+  for (const ClusterGroup& grp : m.groups) {
+  if (box_outside(grp.box_c, grp.box_e)) continue;
+  for (std::uint32_t ci = grp.begin; ci < grp.end; ++ci) {
+    const Cluster& cl = m.clusters[ci];
+    ++m.stats.clusters_tested;
+    if (box_outside(cl.box_c, cl.box_e)) continue;
     if (cl.cone_valid) {
       // Back-facing cluster: every normal n and every point p satisfy n · (p - camera) > 0,
       // which holds when angle(axis, c - camera) < 90° - cone angle - asin(r / |c - camera|).
@@ -330,6 +361,7 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
       m.stats.triangles_rasterized += static_cast<std::size_t>(n);
       if (nbatch + internal::kMaxClipTriangles > kBatchCapacity) m.flush(nbatch);
     }
+  }
   }
   m.flush(nbatch);
   internal::resolve_frame(m.isa, m.zbuffer, f, m.tables, out);

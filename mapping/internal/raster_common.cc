@@ -42,21 +42,18 @@ MeshTables::MeshTables(const geometry::TriangleMesh& mesh) {
 }
 
 void set_resolve(ResolveTriangle& rt, const CameraFrame& f, const CamVertex& a, const CamVertex& b,
-                 const CamVertex& c) {
+                 const CamVertex& c, const RasterTriangle& ref) {
   const Eigen::Vector3d P0(a.p[0], a.p[1], a.p[2]), P1(b.p[0], b.p[1], b.p[2]),
       P2(c.p[0], c.p[1], c.p[2]);
   const double D = P0.dot(P1.cross(P2));
   const Eigen::Vector3d c1 = P2.cross(P0) / D, c2 = P0.cross(P1) / D;
-  // Reference pixel: the projected centroid, rounded and clamped into the image (the pixels
-  // resolved are near it, which keeps the float evaluation of L well conditioned).
-  const Eigen::Vector3d m = (P0 + P1 + P2) / 3.0;
-  double uc = 0.5 * f.width, vc = 0.5 * f.height;
-  if (m.z() > 0) {
-    uc = f.fx * m.x() / m.z() + f.cx;
-    vc = f.fy * m.y() / m.z() + f.cy;
-  }
-  uc = std::nearbyint(std::clamp(uc, 0.0, f.width - 1.0));
-  vc = std::nearbyint(std::clamp(vc, 0.0, f.height - 1.0));
+  // Reference pixel: the snapped first vertex of the (clipped) triangle, rounded and clamped
+  // into the image, so the pixels resolved are near it and the float evaluation of L is well
+  // conditioned.
+  const double uc = static_cast<double>(std::clamp<std::int64_t>(
+      (ref.x[0] + kSubpixelScale / 2) >> kSubpixelBits, 0, f.width - 1));
+  const double vc = static_cast<double>(std::clamp<std::int64_t>(
+      (ref.y[0] + kSubpixelScale / 2) >> kSubpixelBits, 0, f.height - 1));
   // L(u, v) = c · ((u-cx)/fx, (v-cy)/fy, 1) = (c.x/fx)(u-uc) + (c.y/fy)(v-vc) + L(uc, vc).
   auto at_ref = [&](const Eigen::Vector3d& k) {
     return k.x() * (uc - f.cx) / f.fx + k.y() * (vc - f.cy) / f.fy + k.z();
@@ -121,7 +118,7 @@ int setup_face(const CameraFrame& f, const CamVertex& a, const CamVertex& b, con
                const double* plane, double d_cam, std::int32_t face, RasterTriangle* out) {
   const int n = setup_triangle(f, a, b, c, plane, d_cam, face, out);
   if (n == 0) return 0;
-  set_resolve(out[0].bary, f, a, b, c);
+  set_resolve(out[0].bary, f, a, b, c, out[0]);
   for (int i = 1; i < n; ++i) out[i].bary = out[0].bary;
   return n;
 }

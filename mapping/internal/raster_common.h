@@ -26,9 +26,9 @@ struct MeshTables {
 };
 
 // Fills the per-frame barycentric constants of a face (see ResolveTriangle) from its
-// camera-frame vertices.
+// camera-frame vertices; `ref` is one of its screen triangles (for the reference pixel).
 void set_resolve(ResolveTriangle& rt, const CameraFrame& f, const CamVertex& a, const CamVertex& b,
-                 const CamVertex& c);
+                 const CamVertex& c, const RasterTriangle& ref);
 
 // Inverse-depth z-buffer with padded rows. prepare() only allocates when the image grows.
 class ZBuffer {

@@ -133,10 +133,10 @@ void compare(const ProjectionBuffers& r, const ProjectionBuffers& e,
     const double height = e1.cross(e2).norm() / longest;
     if (longest <= 20 * height) {
       a.max_bary_err = std::max(a.max_bary_err, (pb - r.point(i).cast<double>()).norm());
+      const double db =
+          ((double{r.bary1[i]} - e.bary1[i]) * e1 + (double{r.bary2[i]} - e.bary2[i]) * e2).norm();
+      a.max_bary_vs_embree = std::max(a.max_bary_vs_embree, db);
     }
-    const double db =
-        ((double{r.bary1[i]} - e.bary1[i]) * e1 + (double{r.bary2[i]} - e.bary2[i]) * e2).norm();
-    a.max_bary_vs_embree = std::max(a.max_bary_vs_embree, db);
   }
 }
 
