@@ -2,11 +2,14 @@
 
 #include <Eigen/Geometry>
 #include <algorithm>
+#include <array>
+#include <atomic>
 #include <bit>
 #include <charconv>
 #include <cmath>
 #include <cstring>
 #include <fstream>
+#include <memory>
 #include <random>
 #include <sstream>
 #include <stdexcept>
@@ -65,6 +68,62 @@ struct Displacement {
   }
 };
 
+// sin and cos of x together, branch-free (libm's sincos was ~60 % of the renderer's time).
+// Absolute error vs libm (measured): 2e−16 for |x| < 1e3, 2e−15 for |x| < 1e5, 2e−13 at 1e7
+// (the long double π/2 limits the reduction); |x| ≥ 2^26 and non-finite x go to libm.
+// Cody–Waite reduction by π/2 in three parts (26, 26 and 53 bits, so q·part is exact), then the
+// Taylor series on [−π/4, π/4] (degree 17 for sin, 18 for cos: truncation < 1e−19) and the
+// quadrant swap.
+constexpr double truncate_mantissa(double x, int keep_bits) {
+  const std::uint64_t mask = ~((std::uint64_t{1} << (52 - keep_bits)) - 1);
+  return std::bit_cast<double>(std::bit_cast<std::uint64_t>(x) & mask);
+}
+constexpr long double kHalfPiL = 1.5707963267948966192313216916397514L;
+constexpr double kHalfPiA = truncate_mantissa(static_cast<double>(kHalfPiL), 25);
+constexpr double kHalfPiB = truncate_mantissa(static_cast<double>(kHalfPiL - kHalfPiA), 25);
+constexpr double kHalfPiC = static_cast<double>(kHalfPiL - kHalfPiA - kHalfPiB);
+constexpr double kTwoOverPi = static_cast<double>(1.0L / kHalfPiL);
+
+struct SinCos {
+  double s, c;
+};
+
+inline SinCos sincos_kernel(double x) {
+  constexpr double kRound = 0x1.8p52;  // adding it rounds to an integer (|y| < 2^51)
+  const double shifted = x * kTwoOverPi + kRound;
+  // The low mantissa bits of `shifted` hold q (two's complement): its quadrant is q mod 4.
+  const std::uint64_t q = std::bit_cast<std::uint64_t>(shifted);
+  const double qf = shifted - kRound;
+  const double r = ((x - qf * kHalfPiA) - qf * kHalfPiB) - qf * kHalfPiC;
+  const double r2 = r * r;
+  // sin r = r + r³·Σ_k a_k r^{2k}, cos r = 1 − r²/2 + r⁴·Σ_k b_k r^{2k} (Taylor: a_k =
+  // (−1)^{k+1} / (2k+3)!, b_k = (−1)^k / (2k+4)!), by Horner.
+  constexpr double kSin[] = {
+      -1.0 / 6,        1.0 / 120,        -1.0 / 5040,          1.0 / 362880,
+      -1.0 / 39916800, 1.0 / 6227020800, -1.0 / 1307674368000, 1.0 / 355687428096000};
+  constexpr double kCos[] = {
+      1.0 / 24,        -1.0 / 720,         1.0 / 40320,          -1.0 / 3628800,
+      1.0 / 479001600, -1.0 / 87178291200, 1.0 / 20922789888000, -1.0 / 6402373705728000};
+  double ps = kSin[7], pc = kCos[7];
+  for (int k = 6; k >= 0; --k) {
+    ps = kSin[k] + r2 * ps;
+    pc = kCos[k] + r2 * pc;
+  }
+  const std::uint64_t sr = std::bit_cast<std::uint64_t>(r + r * r2 * ps);
+  const std::uint64_t cr = std::bit_cast<std::uint64_t>(1.0 - 0.5 * r2 + r2 * r2 * pc);
+  // Quadrant q: (sin, cos) = (s, c), (c, −s), (−s, −c), (−c, s). Bit operations, no branches:
+  // the quadrant is random from mode to mode.
+  const std::uint64_t swap = std::uint64_t{0} - (q & 1);
+  const std::uint64_t s_bits = ((sr & ~swap) | (cr & swap)) ^ ((q & 2) << 62);
+  const std::uint64_t c_bits = ((cr & ~swap) | (sr & swap)) ^ (((q + 1) & 2) << 62);
+  return {std::bit_cast<double>(s_bits), std::bit_cast<double>(c_bits)};
+}
+
+inline SinCos fast_sincos(double x) {
+  if (!(std::abs(x) < 0x1.0p26)) return {std::sin(x), std::cos(x)};
+  return sincos_kernel(x);
+}
+
 // Smooth random field w(s, t) = a·Σ_m cos(k_m·(s, t) + φ_m), k_m ~ N(0, I/ℓ²) (Gaussian
 // covariance with correlation length ℓ), φ_m ~ U(0, 2π). `a` is chosen so that the spatial std
 // of the slope ∂w/∂s (axis 0) or ∂w/∂t (axis 1) equals slope_std exactly for this draw:
@@ -75,36 +134,200 @@ class RandomField {
   RandomField(Draws& draws, double correlation_m, double slope_std, int axis) {
     double sum_k2 = 0;
     for (int m = 0; m < kWavinessModes; ++m) {
-      Mode mode;
-      mode.ks = draws.normal() / correlation_m;
-      mode.kt = draws.normal() / correlation_m;
-      mode.phase = 2.0 * kPi * draws.uniform();
-      sum_k2 += axis == 0 ? mode.ks * mode.ks : mode.kt * mode.kt;
-      modes_.push_back(mode);
+      ks_[m] = draws.normal() / correlation_m;
+      kt_[m] = draws.normal() / correlation_m;
+      phase_[m] = 2.0 * kPi * draws.uniform();
+      sum_k2 += axis == 0 ? ks_[m] * ks_[m] : kt_[m] * kt_[m];
     }
     amplitude_ = sum_k2 > 0 ? slope_std / std::sqrt(0.5 * sum_k2) : 0.0;
+    // Largest |argument| for which the fast sincos holds: |k|·(|s| + |t|) + 2π < 2^26.
+    double k_max = 0;
+    for (int m = 0; m < kWavinessModes; ++m) {
+      k_max = std::max({k_max, std::abs(ks_[m]), std::abs(kt_[m])});
+    }
+    fast_limit_ = k_max > 0 ? (0x1.0p25 - 2.0 * kPi) / k_max : 1e300;
   }
   Displacement eval(double s, double t) const {
-    Displacement d;
-    for (const Mode& m : modes_) {
-      const double arg = m.ks * s + m.kt * t + m.phase;
-      const double c = std::cos(arg), sn = std::sin(arg);
-      d.value += c;
-      d.d_ds -= sn * m.ks;
-      d.d_dt -= sn * m.kt;
+    double value = 0, d_ds = 0, d_dt = 0;
+    if (std::abs(s) + std::abs(t) < fast_limit_) {
+      for (int m = 0; m < kWavinessModes; ++m) {
+        const SinCos sc = sincos_kernel(ks_[m] * s + kt_[m] * t + phase_[m]);
+        value += sc.c;
+        d_ds -= sc.s * ks_[m];
+        d_dt -= sc.s * kt_[m];
+      }
+    } else {
+      for (int m = 0; m < kWavinessModes; ++m) {
+        const double arg = ks_[m] * s + kt_[m] * t + phase_[m];
+        const double c = std::cos(arg), sn = std::sin(arg);
+        value += c;
+        d_ds -= sn * ks_[m];
+        d_dt -= sn * kt_[m];
+      }
     }
-    d.value *= amplitude_;
-    d.d_ds *= amplitude_;
-    d.d_dt *= amplitude_;
-    return d;
+    return {value * amplitude_, d_ds * amplitude_, d_dt * amplitude_};
+  }
+  // On the n × n grid of nodes (s0 + i·h, t0 + j·h): w, h·∂w/∂s, h·∂w/∂t and h²·∂²w/∂s∂t, into
+  // out[(j·n + i)·stride + 0 … 3]. Separable: e^{i(k_s s_i + k_t t_j + φ)} is the product of a
+  // factor per column and one per row, so a tile costs 2n sincos per mode instead of n².
+  void eval_grid(double s0, double t0, double h, int n, int stride, float* out) const {
+    std::vector<double> acc(static_cast<std::size_t>(n) * n * 4, 0.0);
+    std::vector<SinCos> col(static_cast<std::size_t>(n)), row(static_cast<std::size_t>(n));
+    for (int m = 0; m < kWavinessModes; ++m) {
+      for (int i = 0; i < n; ++i) col[i] = fast_sincos(ks_[m] * (s0 + i * h));
+      for (int j = 0; j < n; ++j) row[j] = fast_sincos(kt_[m] * (t0 + j * h) + phase_[m]);
+      const double hs = h * ks_[m], ht = h * kt_[m], hst = hs * ht;
+      for (int j = 0; j < n; ++j) {
+        double* a = &acc[static_cast<std::size_t>(j) * n * 4];
+        for (int i = 0; i < n; ++i, a += 4) {
+          // cos(α + β), sin(α + β)
+          const double c = col[i].c * row[j].c - col[i].s * row[j].s;
+          const double sn = col[i].s * row[j].c + col[i].c * row[j].s;
+          a[0] += c;
+          a[1] -= sn * hs;
+          a[2] -= sn * ht;
+          a[3] -= c * hst;
+        }
+      }
+    }
+    for (int node = 0; node < n * n; ++node) {
+      for (int k = 0; k < 4; ++k) {
+        out[node * stride + k] =
+            static_cast<float>(acc[static_cast<std::size_t>(node) * 4 + k] * amplitude_);
+      }
+    }
   }
 
  private:
-  struct Mode {
-    double ks = 0, kt = 0, phase = 0;
-  };
-  std::vector<Mode> modes_;
+  double ks_[kWavinessModes] = {}, kt_[kWavinessModes] = {}, phase_[kWavinessModes] = {};
   double amplitude_ = 0;
+  double fast_limit_ = 0;
+};
+
+// The waviness displacement of one or two families (u: warp, v: weft), as used by the sample:
+// evaluating the 24 plane waves per family costs ~0.2 µs, which made the field most of the
+// renderer's time. So the fields are tabulated on a square grid of spacing h = ℓ/8 (value,
+// h·∂/∂s, h·∂/∂t and h²·∂²/∂s∂t per node, exact) and interpolated bicubically (Hermite): the
+// interpolant is C¹ (displacement and fibre direction continuous), equals the field at the
+// nodes, and deviates from it between them by ~1e−6 of the displacement and ≲ 1e−3° in the
+// fibre angle (tests/sim/fibre_field_test.cc checks both). The grid is built lazily in tiles of
+// 16 × 16 cells on first use (thread-safe: a tile is built completely, then published with a
+// compare-and-swap; a tile's contents depend only on the field, so the result never depends on
+// which thread built it). Memory ≈ 32 B per node over the area actually sampled (~4 MB for a
+// 0.4 × 0.3 m part at ℓ = 8 mm, ∝ 1/ℓ²). Outside ±128 tiles around the origin (±2 m at
+// ℓ = 8 mm), and for ℓ < 3 mm (too many nodes), the plane waves are evaluated directly.
+class WavinessField {
+ public:
+  WavinessField() = default;
+  WavinessField(RandomField warp, RandomField weft, bool woven, double correlation_m)
+      : warp_(std::move(warp)), weft_(std::move(weft)), woven_(woven) {
+    if (correlation_m >= kMinGridCorrelationM) {
+      h_ = correlation_m / kNodesPerCorrelation;
+      inv_h_ = 1.0 / h_;
+      tiles_ = std::make_unique<std::atomic<Tile*>[]>(kTilesPerAxis * kTilesPerAxis);
+      for (int i = 0; i < kTilesPerAxis * kTilesPerAxis; ++i) tiles_[i].store(nullptr);
+    }
+  }
+  WavinessField(WavinessField&&) = default;
+  WavinessField& operator=(WavinessField&&) = default;
+  ~WavinessField() {
+    if (!tiles_) return;
+    for (int i = 0; i < kTilesPerAxis * kTilesPerAxis; ++i) delete tiles_[i].load();
+  }
+
+  // Adds the warp displacement to u and, for weaves, the weft displacement to v.
+  void add(double s, double t, Displacement& u, Displacement& v) const {
+    if (tiles_) {
+      const double gs = s * inv_h_, gt = t * inv_h_;
+      const double cs = std::floor(gs), ct = std::floor(gt);
+      // Tile indices (offset so that the domain is centred on the origin).
+      const double ts = std::floor(cs * (1.0 / kCells)) + kTilesPerAxis / 2;
+      const double tt = std::floor(ct * (1.0 / kCells)) + kTilesPerAxis / 2;
+      if (ts >= 0 && ts < kTilesPerAxis && tt >= 0 && tt < kTilesPerAxis) {
+        const int its = static_cast<int>(ts), itt = static_cast<int>(tt);
+        const Tile& tile = get_tile(its, itt);
+        const int i = static_cast<int>(cs - (ts - kTilesPerAxis / 2) * kCells);
+        const int j = static_cast<int>(ct - (tt - kTilesPerAxis / 2) * kCells);
+        interpolate(tile, i, j, gs - cs, gt - ct, u, v);
+        return;
+      }
+    }
+    const Displacement du = warp_.eval(s, t);
+    u += du;
+    if (woven_) v += weft_.eval(s, t);
+  }
+
+ private:
+  static constexpr double kNodesPerCorrelation = 8;
+  static constexpr double kMinGridCorrelationM = 3e-3;
+  static constexpr int kCells = 16;  // cells per tile side
+  static constexpr int kNodes = kCells + 1;
+  static constexpr int kTilesPerAxis = 256;
+  // Per node: warp (w, h·w_s, h·w_t, h²·w_st), then weft (same).
+  struct Tile {
+    float node[kNodes * kNodes][8];
+  };
+
+  const Tile& get_tile(int ts, int tt) const {
+    std::atomic<Tile*>& slot = tiles_[static_cast<std::size_t>(tt) * kTilesPerAxis + ts];
+    Tile* tile = slot.load(std::memory_order_acquire);
+    if (tile) return *tile;
+    auto fresh = std::make_unique<Tile>();
+    const double s0 = static_cast<double>((ts - kTilesPerAxis / 2) * kCells) * h_;
+    const double t0 = static_cast<double>((tt - kTilesPerAxis / 2) * kCells) * h_;
+    warp_.eval_grid(s0, t0, h_, kNodes, 8, &fresh->node[0][0]);
+    if (woven_) {
+      weft_.eval_grid(s0, t0, h_, kNodes, 8, &fresh->node[0][4]);
+    } else {
+      for (auto& node : fresh->node) std::fill(node + 4, node + 8, 0.0f);
+    }
+    if (slot.compare_exchange_strong(tile, fresh.get(), std::memory_order_acq_rel,
+                                     std::memory_order_acquire)) {
+      return *fresh.release();
+    }
+    return *tile;  // another thread published the same tile first
+  }
+
+  // Bicubic Hermite on the unit cell (x, y) ∈ [0, 1)², corner nodes (i, j) … (i + 1, j + 1).
+  // Basis: value at the node 0 / 1: p0 = 2x³ − 3x² + 1, p1 = 3x² − 2x³; slope: m0 = x³ − 2x² + x,
+  // m1 = x³ − x².
+  void interpolate(const Tile& tile, int i, int j, double x, double y, Displacement& u,
+                   Displacement& v) const {
+    const double x2 = x * x, x3 = x2 * x, y2 = y * y, y3 = y2 * y;
+    const double px[2] = {2 * x3 - 3 * x2 + 1, 3 * x2 - 2 * x3};
+    const double mx[2] = {x3 - 2 * x2 + x, x3 - x2};
+    const double dpx[2] = {6 * x2 - 6 * x, 6 * x - 6 * x2};
+    const double dmx[2] = {3 * x2 - 4 * x + 1, 3 * x2 - 2 * x};
+    const double py[2] = {2 * y3 - 3 * y2 + 1, 3 * y2 - 2 * y3};
+    const double my[2] = {y3 - 2 * y2 + y, y3 - y2};
+    const double dpy[2] = {6 * y2 - 6 * y, 6 * y - 6 * y2};
+    const double dmy[2] = {3 * y2 - 4 * y + 1, 3 * y2 - 2 * y};
+    const int families = woven_ ? 2 : 1;
+    for (int fam = 0; fam < families; ++fam) {
+      double value = 0, d_dx = 0, d_dy = 0;
+      for (int b = 0; b < 2; ++b) {
+        // Along x at row j + b: the coefficients of the y value basis (a) and y slope basis (c).
+        double a = 0, c = 0, da = 0, dc = 0;
+        for (int ai = 0; ai < 2; ++ai) {
+          const float* n = tile.node[(j + b) * kNodes + i + ai] + 4 * fam;
+          a += n[0] * px[ai] + n[1] * mx[ai];
+          c += n[2] * px[ai] + n[3] * mx[ai];
+          da += n[0] * dpx[ai] + n[1] * dmx[ai];
+          dc += n[2] * dpx[ai] + n[3] * dmx[ai];
+        }
+        value += a * py[b] + c * my[b];
+        d_dx += da * py[b] + dc * my[b];
+        d_dy += a * dpy[b] + c * dmy[b];
+      }
+      Displacement& out = fam == 0 ? u : v;
+      out += Displacement{value, d_dx * inv_h_, d_dy * inv_h_};
+    }
+  }
+
+  RandomField warp_, weft_;
+  bool woven_ = false;
+  double h_ = 0, inv_h_ = 0;
+  std::unique_ptr<std::atomic<Tile*>[]> tiles_;  // null: evaluate the plane waves directly
 };
 
 // Misalignment patch. Profile b(r) = (1 − r²/R²)² for r < R (b(0) = 1, b(R) = b'(R) = 0). The
@@ -133,7 +356,6 @@ Displacement patch_displacement(double a, double c, double radius, double tan_de
 }
 
 long long floor_div(double x, double w) { return static_cast<long long>(std::floor(x / w)); }
-long long pos_mod(long long a, long long m) { return ((a % m) + m) % m; }
 
 // Tangent-plane projection of the in-plane direction d (MODELS.md A): f_t = normalize(d − (d·n)n).
 // Where the surface is (nearly) perpendicular to d (|d·n| → 1, a wall facing the fibres) the
@@ -169,8 +391,10 @@ class ProceduralField final : public FibreField {
       Draws draws(c.seed);
       const double slope = std::tan(c.waviness_std_deg * kDeg);
       const double corr = c.waviness_correlation_mm * 1e-3;
-      warp_wave_ = RandomField(draws, corr, slope, 0);
-      weft_wave_ = RandomField(draws, corr, slope, 1);
+      RandomField warp(draws, corr, slope, 0);
+      RandomField weft(draws, corr, slope, 1);
+      waviness_field_ = WavinessField(std::move(warp), std::move(weft),
+                                      c.type != FibreFieldType::kUnidirectional, corr);
       waviness_ = true;
     }
   }
@@ -185,8 +409,7 @@ class ProceduralField final : public FibreField {
     const bool woven = type_ != FibreFieldType::kUnidirectional;
     Displacement u, v;  // u: across the warp; v: along the warp (across the weft)
     if (waviness_) {
-      u += warp_wave_.eval(s, t);
-      if (woven) v += weft_wave_.eval(s, t);
+      waviness_field_.add(s, t, u, v);
     }
     if (patch_radius_m_ > 0) {
       const double a = s - patch_s_, c = t - patch_t_;
@@ -206,7 +429,7 @@ class ProceduralField final : public FibreField {
     if (woven) {
       const long long period = type_ == FibreFieldType::kPlainWeave ? 2 : 4;
       const long long i = floor_div(sp, tow_m_), j = floor_div(tp, tow_m_);
-      const long long k = pos_mod(i + j, period);
+      const long long k = (i + j) & (period - 1);  // (i + j) mod period ≥ 0: period is 2 or 4
       const double float_len = tow_m_ * static_cast<double>(period / 2);
       double pos;  // along the visible tow from its float's start, metres
       if (k < period / 2) {
@@ -219,13 +442,14 @@ class ProceduralField final : public FibreField {
       }
       // Crimp: the tow rises towards its float's centre and dives at its ends; with s measured
       // from the float centre along +f_t, θ(s) = −θ_c·sin(π s / ℓ_float).
-      tilt = -crimp_rad_ * std::sin(kPi * (pos - 0.5 * float_len) / float_len);
+      tilt = -crimp_rad_ * fast_sincos(kPi * (pos - 0.5 * float_len) / float_len).s;
     }
     const Vector2d dxy = (dir_st.x() * dir_ + dir_st.y() * perp(dir_)).normalized();
 
     FibreSample out;
     const Vector3d ft = drape(Vector3d(dxy.x(), dxy.y(), 0.0), n);
-    out.direction = (std::cos(tilt) * ft + std::sin(tilt) * n).normalized();
+    const SinCos tilt_sc = fast_sincos(tilt);
+    out.direction = (tilt_sc.c * ft + tilt_sc.s * n).normalized();
 
     // Gaps: centred on the tow boundaries of the visible family, total width gap_width.
     const double to_boundary = std::abs(across - tow_m_ * std::round(across / tow_m_));
@@ -238,8 +462,8 @@ class ProceduralField final : public FibreField {
       const std::uint64_t h = mix64(
           seed_ ^ mix64(static_cast<std::uint64_t>(tow) * 2 + static_cast<std::uint64_t>(family)));
       const double ph1 = 2.0 * kPi * unit_from_bits(h), ph2 = 2.0 * kPi * unit_from_bits(mix64(h));
-      const double stri = (std::sin(2.0 * kPi * in_tow / 0.35e-3 + ph1) +
-                           0.5 * std::sin(2.0 * kPi * in_tow / 0.13e-3 + ph2)) /
+      const double stri = (fast_sincos(2.0 * kPi * in_tow / 0.35e-3 + ph1).s +
+                           0.5 * fast_sincos(2.0 * kPi * in_tow / 0.13e-3 + ph2).s) /
                           1.5;
       const double edge_dist = std::max(0.0, std::min(in_tow, tow_m_ - in_tow) - gap_half_m_);
       const double e = edge_dist / (0.12 * tow_m_);
@@ -257,7 +481,7 @@ class ProceduralField final : public FibreField {
   std::uint64_t seed_;
   double patch_radius_m_, patch_tan_, patch_s_ = 0, patch_t_ = 0;
   bool waviness_ = false;
-  RandomField warp_wave_, weft_wave_;
+  WavinessField waviness_field_;
 };
 
 // ------------------------------------------------------------------------------------------

@@ -133,4 +133,32 @@ bool RayCaster::occluded(const Eigen::Vector3f& o, const Eigen::Vector3f& d, flo
   return ray.tfar < 0.0f;  // Embree sets tfar = -inf on occlusion
 }
 
+void RayCaster::occluded8(const Eigen::Vector3f* origins, const Eigen::Vector3f* dirs,
+                          const float* t_near, const float* t_far, const bool* valid,
+                          bool* occluded) const {
+  RTCIntersectContext ctx;
+  rtcInitIntersectContext(&ctx);
+  alignas(32) RTCRay8 ray;
+  alignas(32) int valid8[8];
+  bool any = false;
+  for (int i = 0; i < 8; ++i) {
+    valid8[i] = valid[i] ? -1 : 0;
+    any = any || valid[i];
+    ray.org_x[i] = origins[i].x();
+    ray.org_y[i] = origins[i].y();
+    ray.org_z[i] = origins[i].z();
+    ray.dir_x[i] = dirs[i].x();
+    ray.dir_y[i] = dirs[i].y();
+    ray.dir_z[i] = dirs[i].z();
+    ray.tnear[i] = t_near[i];
+    ray.tfar[i] = t_far[i];
+    ray.mask[i] = 0xFFFFFFFFu;
+    ray.time[i] = 0;
+    ray.flags[i] = 0;
+    ray.id[i] = static_cast<unsigned>(i);
+  }
+  if (any) rtcOccluded8(valid8, impl_->scene, &ctx, &ray);
+  for (int i = 0; i < 8; ++i) occluded[i] = any && valid[i] && ray.tfar[i] < 0.0f;
+}
+
 }  // namespace cfrp::sim

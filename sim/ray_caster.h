@@ -37,6 +37,11 @@ class RayCaster {
                   const bool* valid, RayHit* hits) const;
   bool occluded(const Eigen::Vector3f& origin, const Eigen::Vector3f& direction, float t_near,
                 float t_far) const;
+  // Eight shadow rays as one packet (each with its own origin and segment [t_near, t_far]);
+  // `valid[i]` false skips ray i, which is then reported as not occluded.
+  void occluded8(const Eigen::Vector3f* origins, const Eigen::Vector3f* directions,
+                 const float* t_near, const float* t_far, const bool* valid,
+                 bool* occluded) const;
 
  private:
   struct Impl;

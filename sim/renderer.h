@@ -14,8 +14,10 @@
 // at `peak_fraction` of full scale. Electrons get shot + read noise (EMVA 1288), are quantised to `bit_depth` and
 // clipped. A pixel whose ray misses the part sees only the ambient b.
 //
-// Thread-compatible; render() uses `threads` worker threads internally and is deterministic for
-// a given (seed, frame index) whatever the thread count.
+// Thread-compatible; render() uses `threads` worker threads internally (rows handed out in small
+// chunks; each row draws its noise from its own stream seeded by (seed, frame index, row)) and is
+// deterministic for a given (seed, frame index) whatever the thread count. Primary and shadow rays
+// are traced as packets of eight neighbouring pixels.
 #pragma once
 
 #include <Eigen/Core>
@@ -66,6 +68,7 @@ class Renderer {
   const FibreField& field_;
   const Sensor& sensor_;
   std::vector<Eigen::Vector3f> rays_camera_;  // unit ray per pixel (distorted image)
+  std::vector<double> vignetting_;            // cos^k of each pixel's ray off the optical axis
 };
 
 }  // namespace cfrp::sim

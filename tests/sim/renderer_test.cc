@@ -5,10 +5,15 @@
 
 #include <cmath>
 #include <complex>
+#include <numbers>
+#include <random>
+#include <thread>
 
 #include "geometry/pose.h"
 #include "sim/fibre_field.h"
+#include "sim/parts.h"
 #include "sim/ray_caster.h"
+#include "sim/scan_path.h"
 #include "sim/sensor.h"
 
 namespace cfrp::sim {
@@ -219,6 +224,188 @@ TEST_F(RendererTest, RejectsInvalidPoseAndLed) {
   bad.translation().x() = std::numeric_limits<double>::quiet_NaN();
   EXPECT_THROW(r.render(bad, 0, 0, {}, img, nullptr), std::invalid_argument);
   EXPECT_THROW(r.render(camera_above(0.15), 8, 0, {}, img, nullptr), std::invalid_argument);
+}
+
+// ---- performance paths: packets, work sharing, reused truth, tabulated waviness ----------------
+
+bool truth_equal(const FrameTruth& a, const FrameTruth& b) {
+  return a.width == b.width && a.height == b.height && a.face == b.face && a.point == b.point &&
+         a.normal == b.normal && a.fibre == b.fibre && a.coverage == b.coverage;
+}
+
+TEST(RendererPartTest, WovenCurvedPartIsDeterministicAcrossThreadsAndReusedTruth) {
+  // A curved part with the default weave (waviness on): the field's lazily built tables are
+  // filled concurrently by three threads in one renderer and by one thread in the other.
+  const geometry::TriangleMesh mesh = make_three_hills();
+  const RayCaster caster(mesh);
+  const Sensor sensor = make_sensor(SensorConfig{});
+  const auto traj = plan_path(mesh, sensor.nominal.camera, ScanPathConfig{});
+  const auto field_a = make_fibre_field(fibre_field_preset("twill+patch"));
+  const auto field_b = make_fibre_field(fibre_field_preset("twill+patch"));
+  const Renderer ra(caster, *field_a, sensor), rb(caster, *field_b, sensor);
+  RenderOptions one, three;
+  one.threads = 1;
+  three.threads = 3;
+  const Pose3 T = traj.at(traj.duration() / 3);
+  cv::Mat a, b;
+  FrameTruth ta, tb;
+  ra.render(T, 5, 11, one, a, &ta);
+  rb.render(T, 5, 11, three, b, &tb);
+  EXPECT_EQ(cv::norm(a, b, cv::NORM_INF), 0.0);
+  EXPECT_TRUE(truth_equal(ta, tb));
+  int hits = 0, misses = 0;
+  for (const int f : ta.face) (f >= 0 ? hits : misses) += 1;
+  EXPECT_GT(hits, 1000);
+
+  // The truth arrays are reused from frame to frame without clearing: a frame seen from far off
+  // the part (most rays miss) must leave no stale surface behind.
+  const Pose3 off = geometry::look_at(T.translation() + Eigen::Vector3d(0.25, 0.0, 0.05),
+                                      T.translation() + Eigen::Vector3d(0.6, 0.0, -0.2),
+                                      Eigen::Vector3d::UnitY());
+  FrameTruth fresh;
+  cv::Mat c, d;
+  ra.render(off, 2, 12, three, c, &ta);  // ta still holds the first frame
+  ra.render(off, 2, 12, one, d, &fresh);
+  EXPECT_EQ(cv::norm(c, d, cv::NORM_INF), 0.0);
+  EXPECT_TRUE(truth_equal(ta, fresh));
+  int off_misses = 0;
+  for (const int f : fresh.face) off_misses += f < 0;
+  EXPECT_GT(off_misses, static_cast<int>(fresh.face.size()) / 2) << "the second view must miss";
+  for (std::size_t i = 0; i < fresh.face.size(); ++i) {
+    if (fresh.face[i] >= 0) continue;
+    ASSERT_EQ(ta.point[i], Eigen::Vector3f::Zero());
+    ASSERT_EQ(ta.coverage[i], 0.0f);
+  }
+}
+
+TEST(RendererPartTest, PacketShadowRaysAgreeWithSingleRays) {
+  const geometry::TriangleMesh mesh = make_three_hills();
+  const RayCaster caster(mesh);
+  std::mt19937_64 rng(3);
+  std::uniform_real_distribution<float> xy(-0.12f, 0.12f), unit(-1.0f, 1.0f);
+  int occluded = 0, free = 0, mismatches = 0;
+  for (int packet = 0; packet < 400; ++packet) {
+    Eigen::Vector3f org[8], dir[8];
+    float t_near[8], t_far[8];
+    bool valid[8], blocked[8];
+    for (int k = 0; k < 8; ++k) {
+      // A surface point (straight down from above), towards a point above and to the side.
+      const Eigen::Vector3f top(xy(rng), xy(rng), 1.0f);
+      const RayHit hit = caster.intersect(top, -Eigen::Vector3f::UnitZ());
+      valid[k] = hit.face >= 0 && k != 5;  // lane 5 always skipped
+      const Eigen::Vector3f X = top - hit.t * Eigen::Vector3f::UnitZ();
+      const Eigen::Vector3f led(X.x() + 0.3f * unit(rng), X.y() + 0.3f * unit(rng),
+                                X.z() + 0.02f + 0.05f * std::abs(unit(rng)));
+      org[k] = X + 1e-5f * Eigen::Vector3f::UnitZ();
+      dir[k] = (led - X).normalized();
+      t_near[k] = 1e-5f;
+      t_far[k] = (led - X).norm();
+    }
+    caster.occluded8(org, dir, t_near, t_far, valid, blocked);
+    for (int k = 0; k < 8; ++k) {
+      if (!valid[k]) {
+        EXPECT_FALSE(blocked[k]) << "an invalid lane is never occluded";
+        continue;
+      }
+      const bool single = caster.occluded(org[k], dir[k], t_near[k], t_far[k]);
+      mismatches += single != blocked[k];
+      (single ? occluded : free) += 1;
+    }
+  }
+  EXPECT_GT(occluded, 100);
+  EXPECT_GT(free, 100);
+  EXPECT_LE(mismatches, 2) << "packet and single-ray traversal disagree";
+}
+
+TEST(RendererPartTest, ConcurrentFieldSamplingMatchesSequential) {
+  // The waviness tables are built on first use; concurrent first uses must give the same field.
+  const auto seq = make_fibre_field(fibre_field_preset("weave"));
+  const auto par = make_fibre_field(fibre_field_preset("weave"));
+  constexpr int kN = 40000;
+  std::vector<Eigen::Vector3d> pts(kN);
+  std::mt19937_64 rng(9);
+  std::uniform_real_distribution<double> pos(-0.25, 0.25);
+  for (auto& p : pts) p = Eigen::Vector3d(pos(rng), pos(rng), 0.0);
+  std::vector<FibreSample> a(kN), b(kN);
+  for (int i = 0; i < kN; ++i) a[i] = seq->sample(pts[i], Eigen::Vector3d::UnitZ(), -1);
+  std::vector<std::thread> pool;
+  for (int t = 0; t < 4; ++t) {
+    pool.emplace_back([&, t] {
+      for (int i = t; i < kN; i += 4) b[i] = par->sample(pts[i], Eigen::Vector3d::UnitZ(), -1);
+    });
+  }
+  for (auto& th : pool) th.join();
+  for (int i = 0; i < kN; ++i) {
+    ASSERT_EQ(a[i].direction, b[i].direction) << i;
+    ASSERT_EQ(a[i].coverage, b[i].coverage) << i;
+    ASSERT_EQ(a[i].texture, b[i].texture) << i;
+  }
+}
+
+// The UD waviness angle against an independent evaluation of the documented field
+// (docs/fibre-field.md: 24 modes k ~ N(0, I/ℓ²), φ ~ U(0, 2π) from mt19937_64(seed) with
+// uniform = (x >> 11)·2^−53 and Box–Muller normals; amplitude from the slope std along s). The
+// field is tabulated and interpolated for speed; it must stay within 2e−3° of the formula, and be
+// smooth across its table cells (1 mm) and tiles (16 mm).
+TEST(RendererPartTest, TabulatedWavinessMatchesTheDocumentedField) {
+  FibreFieldConfig c = plain_ud(0.0);
+  c.waviness_std_deg = 2.0;
+  c.waviness_correlation_mm = 8.0;
+  c.seed = 77;
+  const auto field = make_fibre_field(c);
+  std::mt19937_64 engine(c.seed);
+  const auto uniform = [&] { return static_cast<double>(engine() >> 11) * 0x1.0p-53; };
+  const auto normal = [&] {
+    const double u1 = std::max(uniform(), 1e-300), u2 = uniform();
+    return std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * std::numbers::pi * u2);
+  };
+  const double ell = 8e-3;
+  double ks[24], kt[24], ph[24], sum_k2 = 0;
+  for (int m = 0; m < 24; ++m) {
+    ks[m] = normal() / ell;
+    kt[m] = normal() / ell;
+    ph[m] = 2.0 * std::numbers::pi * uniform();
+    sum_k2 += ks[m] * ks[m];
+  }
+  const double amp = std::tan(deg_to_rad(2.0)) / std::sqrt(0.5 * sum_k2);
+  const auto expected_deg = [&](double x, double y) {
+    double us = 0, ut = 0;
+    for (int m = 0; m < 24; ++m) {
+      const double sn = std::sin(ks[m] * x + kt[m] * y + ph[m]);
+      us -= amp * sn * ks[m];
+      ut -= amp * sn * kt[m];
+    }
+    return rad_to_deg(std::atan2(us, 1.0 - ut));
+  };
+  const auto got_deg = [&](double x, double y) {
+    const Eigen::Vector3d f = field->sample({x, y, 0.0}, Eigen::Vector3d::UnitZ(), -1).direction;
+    return rad_to_deg(std::atan2(f.y() * (f.x() < 0 ? -1 : 1), std::abs(f.x())));
+  };
+  std::mt19937_64 rng(4);
+  std::uniform_real_distribution<double> pos(-0.3, 0.3);
+  double max_err = 0, sd = 0;
+  for (int i = 0; i < 20000; ++i) {
+    const double x = pos(rng), y = pos(rng), e = expected_deg(x, y);
+    max_err = std::max(max_err, std::abs(got_deg(x, y) - e));
+    sd += e * e;
+  }
+  RecordProperty("max_error_deg", std::to_string(max_err));
+  EXPECT_GT(std::sqrt(sd / 20000), 1.5) << "the reference must see the configured waviness";
+  EXPECT_LT(max_err, 2e-3);
+  // Along a line across many cells and tiles, in 2 µm steps: each step follows the formula's
+  // step (a seam between cells or tiles would show as a jump of up to the error above).
+  double max_step_error = 0, max_step = 0;
+  double prev_got = got_deg(-0.05, 0.0123 - 0.015), prev_exp = expected_deg(-0.05, 0.0123 - 0.015);
+  for (double x = -0.05; x < 0.05; x += 2e-6) {
+    const double g = got_deg(x, 0.0123 + 0.3 * x), e = expected_deg(x, 0.0123 + 0.3 * x);
+    max_step_error = std::max(max_step_error, std::abs((g - prev_got) - (e - prev_exp)));
+    max_step = std::max(max_step, std::abs(g - prev_got));
+    prev_got = g;
+    prev_exp = e;
+  }
+  RecordProperty("max_step_deg", std::to_string(max_step));
+  RecordProperty("max_step_error_deg", std::to_string(max_step_error));
+  EXPECT_LT(max_step_error, 1e-4);
 }
 
 TEST(SensorTest, InvalidConfigListsEveryViolation) {
