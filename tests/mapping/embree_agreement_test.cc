@@ -119,9 +119,8 @@ void compare(const ProjectionBuffers& r, const ProjectionBuffers& e,
     ++a.compared;
     a.max_point_err = std::max(a.max_point_err, dp);
     a.max_depth_err = std::max(a.max_depth_err, dz);
-    // Barycentrics: the raster's must reproduce its point, p(b) = v0 + b1 e1 + b2 e2; Embree's
-    // u, v are less precise than its t (up to ~1e-4 m of implied offset), so against Embree
-    // only the implied offset |Δb1 e1 + Δb2 e2| is bounded loosely.
+    // Barycentrics: the raster's must reproduce its point, p(b) = v0 + b1 e1 + b2 e2, and agree
+    // with Embree's u, v by the surface offset their difference implies, |Δb1 e1 + Δb2 e2|.
     const int f = r.triangle_id[i];
     const Eigen::Vector3d v0 = mesh.vertex(f, 0).cast<double>();
     const Eigen::Vector3d e1 = mesh.vertex(f, 1).cast<double>() - v0;
@@ -188,7 +187,7 @@ TEST(EmbreeAgreement, FiveHundredPosesOverAllParts) {
     EXPECT_LE(a.max_point_err, 1e-6) << part.name;
     EXPECT_LE(a.max_depth_err, 1e-6) << part.name;
     EXPECT_LE(a.max_bary_err, 1e-6) << part.name;
-    EXPECT_LE(a.max_bary_vs_embree, 5e-4) << part.name;
+    EXPECT_LE(a.max_bary_vs_embree, 1e-6) << part.name;
     EXPECT_LE(static_cast<double>(a.grazing_over_tol), 1e-4 * a.id_agree_hit) << part.name;
     EXPECT_GT(a.hit_pixels, a.pixels / 4) << part.name << ": views should mostly see the part";
     all.pixels += a.pixels;
