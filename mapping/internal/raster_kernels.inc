@@ -82,17 +82,22 @@ struct RowWriter {
   float* l1;
   float* l2;
 
-  RowWriter(const RasterTriangle& t, const RasterTarget& target, std::int32_t y) {
-    const float yf = static_cast<float>(y);
-    const float dv = yf - t.bary.vc;
+  const RasterTriangle& t;
+  const RasterTarget& target;
+
+  RowWriter(const RasterTriangle& tri, const RasterTarget& tgt) : t(tri), target(tgt) {
     va = S::fset(t.w_a);
-    vc = S::fset(t.w_b * yf + t.w_c);
     vuc = S::fset(t.bary.uc);
     va1 = S::fset(t.bary.a1);
-    vr1 = S::fset(t.bary.b1 * dv + t.bary.g1);
     va2 = S::fset(t.bary.a2);
-    vr2 = S::fset(t.bary.b2 * dv + t.bary.g2);
     vid = S::iset(t.id);
+  }
+  void set_row(std::int32_t y) {
+    const float yf = static_cast<float>(y);
+    const float dv = yf - t.bary.vc;
+    vc = S::fset(t.w_b * yf + t.w_c);
+    vr1 = S::fset(t.bary.b1 * dv + t.bary.g1);
+    vr2 = S::fset(t.bary.b2 * dv + t.bary.g2);
     const std::size_t row = static_cast<std::size_t>(y) * target.stride;
     w = target.w + row;
     id = target.id + row;
@@ -191,8 +196,9 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
       const typename S::I minus1 = S::iset(-1);
       const typename S::I step = S::iset(S::kLanes);
       const typename S::I lane0 = S::iadd(S::iset(c0), iota);
+      RowWriter<S> rw(t, target);
       for (std::int32_t y = t.row_begin; y < t.row_end; ++y) {
-        const RowWriter<S> rw(t, target, y);
+        rw.set_row(y);
         typename S::I e0 = e_row[0], e1 = e_row[1], e2 = e_row[2], lane = lane0;
         for (int g = 0; g < groups; ++g) {
           const typename S::I inside = S::icmpgt(S::ior(S::ior(e0, e1), e2), minus1);
@@ -221,14 +227,15 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
     if (nl == 0 || nu == 0) continue;
     if (nl == 1) neutral_edge(lower[1]);
     if (nu == 1) neutral_edge(upper[1]);
+    RowWriter<S> rw(t, target);
     if (groups <= kFixedGroups) {
       for (std::int32_t y = row_begin; y < row_end; ++y) {
         std::int64_t lo = -lower[0].q > -lower[1].q ? -lower[0].q : -lower[1].q;
         std::int64_t hi = upper[0].q < upper[1].q ? upper[0].q : upper[1].q;
         lo = lo > c0 ? lo : c0;
         hi = hi < c1 ? hi : c1;
-        fill_fixed<S>(RowWriter<S>(t, target, y), c0, groups, static_cast<int>(lo),
-                      static_cast<int>(hi));
+        rw.set_row(y);
+        fill_fixed<S>(rw, c0, groups, static_cast<int>(lo), static_cast<int>(hi));
         step_edge(lower[0]);
         step_edge(lower[1]);
         step_edge(upper[0]);
@@ -241,7 +248,10 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
       std::int64_t hi = upper[0].q < upper[1].q ? upper[0].q : upper[1].q;
       lo = lo > 0 ? lo : 0;
       hi = hi < last_col ? hi : last_col;
-      if (lo <= hi) fill_span<S>(RowWriter<S>(t, target, y), static_cast<int>(lo), static_cast<int>(hi));
+      if (lo <= hi) {
+        rw.set_row(y);
+        fill_span<S>(rw, static_cast<int>(lo), static_cast<int>(hi));
+      }
       step_edge(lower[0]);
       step_edge(lower[1]);
       step_edge(upper[0]);
