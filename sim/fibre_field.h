@@ -6,7 +6,7 @@
 // draped onto curved surfaces by projecting the in-plane direction onto the tangent plane at the
 // point; weave crimp then tilts f out of the tangent plane by θ(s) (MODELS.md A).
 //
-// Thread-safe after construction (const methods only, no mutable state).
+// Thread-safe: sample() may run concurrently (tabulated waviness is filled lazily, under a lock).
 #pragma once
 
 #include <Eigen/Core>
