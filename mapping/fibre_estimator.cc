@@ -116,6 +116,97 @@ HalfVectorFit fit_half_vector_model(std::span<const float> I, std::span<const Ei
   return f;
 }
 
+namespace {
+
+struct ConeEval {
+  double rss = 0, amplitude = 0, offset = 0, g_min = 0, g_max = 0;
+};
+
+// Residual of the best (A > 0, C) for one ψ; falls back to the constant fit when A ≤ 0.
+ConeEval cone_residual(double psi, std::span<const float> y, std::span<const Eigen::Vector3f> h,
+                       std::span<const Eigen::Vector3f> l, double inv_two_sigma2, double kappa,
+                       double sy, double syy) {
+  const double c = std::cos(psi), s = std::sin(psi);
+  const std::size_t n = y.size();
+  double sg = 0, sgg = 0, sgy = 0, gmin = 1e300, gmax = -1e300;
+  for (std::size_t i = 0; i < n; ++i) {
+    const double hf = c * h[i].x() + s * h[i].y();
+    const double lf = c * l[i].x() + s * l[i].y();
+    const double g = std::exp(-hf * hf * inv_two_sigma2) + kappa * std::sqrt(std::max(0.0, 1.0 - lf * lf));
+    sg += g;
+    sgg += g * g;
+    sgy += g * y[i];
+    gmin = std::min(gmin, g);
+    gmax = std::max(gmax, g);
+  }
+  const double nd = static_cast<double>(n);
+  const double det = nd * sgg - sg * sg;
+  ConeEval e;
+  e.g_min = gmin;
+  e.g_max = gmax;
+  e.amplitude = det > 1e-12 * nd * sgg ? (nd * sgy - sg * sy) / det : 0.0;
+  if (!(e.amplitude > 0)) {
+    e.amplitude = 0;
+    e.offset = sy / nd;
+    e.rss = syy - sy * sy / nd;
+    return e;
+  }
+  e.offset = (sy - e.amplitude * sg) / nd;
+  e.rss = syy - e.amplitude * sgy - e.offset * sy;
+  return e;
+}
+
+}  // namespace
+
+ConeFit fit_cone_model(std::span<const float> y, std::span<const Eigen::Vector3f> h,
+                       std::span<const Eigen::Vector3f> l, const ConeModel& model) {
+  ConeFit fit;
+  const std::size_t n = y.size();
+  if (n < 4 || h.size() != n || l.size() != n || !(model.lobe_sigma_rad > 0)) return fit;
+  double sy = 0, syy = 0;
+  for (float v : y) {
+    sy += v;
+    syy += static_cast<double>(v) * v;
+  }
+  const double k2 = 1.0 / (2.0 * model.lobe_sigma_rad * model.lobe_sigma_rad);
+  const double kappa = model.diffuse_ratio;
+  auto rss = [&](double psi) { return cone_residual(psi, y, h, l, k2, kappa, sy, syy); };
+  // Grid: the cone's width in ψ is ≈ σ / |h_t| ≥ 25° for the sensors of MODELS.md F.
+  constexpr int kGrid = 12;
+  constexpr double kStep = kPi / kGrid;
+  double best_psi = 0, best = 1e300;
+  bool any_positive = false;
+  for (int k = 0; k < kGrid; ++k) {
+    const ConeEval e = rss(k * kStep);
+    any_positive = any_positive || e.amplitude > 0;
+    if (e.amplitude > 0 && e.rss < best) {
+      best = e.rss;
+      best_psi = k * kStep;
+    }
+  }
+  if (!any_positive) return fit;
+  // Parabolic refinement with shrinking brackets (the residual is smooth in ψ).
+  double step = kStep;
+  for (int it = 0; it < 4; ++it) {
+    const double fm = rss(best_psi - step).rss, f0 = rss(best_psi).rss, fp = rss(best_psi + step).rss;
+    const double denom = fm - 2 * f0 + fp;
+    double shift = denom > 0 ? 0.5 * step * (fm - fp) / denom : 0.0;
+    shift = std::clamp(shift, -step, step);
+    if (rss(best_psi + shift).rss < f0) best_psi += shift;
+    step *= 0.25;
+  }
+  const ConeEval e = rss(best_psi);
+  if (!(e.amplitude > 0)) return fit;
+  fit.psi_rad = wrap_axial(best_psi);
+  fit.amplitude = e.amplitude;
+  fit.offset = e.offset;
+  fit.rms_residual = std::sqrt(std::max(0.0, e.rss) / static_cast<double>(n));
+  const double mean = sy / static_cast<double>(n);
+  fit.modulation = mean > 0 ? e.amplitude * (e.g_max - e.g_min) / mean : 0.0;
+  fit.ok = std::isfinite(fit.psi_rad);
+  return fit;
+}
+
 void tangent_basis(const Eigen::Vector3d& n, Eigen::Vector3d& t1, Eigen::Vector3d& t2) {
   Eigen::Vector3d ref = Eigen::Vector3d::UnitX();
   if (std::abs(n.x()) > 0.99) ref = Eigen::Vector3d::UnitY();

@@ -73,6 +73,36 @@ struct HalfVectorFit {
 HalfVectorFit fit_half_vector_model(std::span<const float> intensities,
                                     std::span<const Eigen::Vector2f> half_vectors_tangent);
 
+// The physical cone model (MODELS.md A), fitted per pixel. With every sample corrected for the
+// LED's gain and geometric fall-off (y_i = (I_i − black) / F_i), an in-plane fibre of azimuth ψ,
+// f = (cos ψ, sin ψ, 0) in the tangent frame (t₁, t₂, n), predicts
+//
+//   y_i = A · g_i(ψ) + C,   g_i(ψ) = exp(−(h_i·f)² / 2σ²) + κ · sqrt(1 − (l_i·f)²)
+//
+// (specular cone + Kajiya–Kay diffuse; C: isotropic light such as resin). σ and κ come from the
+// sensor calibration (a unidirectional coupon), never from the simulator's truth. For a fixed ψ
+// the model is linear in (A, C); ψ minimises the residual (variable projection): a 12-point grid
+// over [0, π), then parabolic refinement, with A > 0 enforced (a negative amplitude would fit the
+// perpendicular angle). Unlike the harmonic fits it needs no small-lobe approximation and no
+// uniform azimuths, so it holds where the view is tilted (image corners: the half vectors'
+// tangent parts then differ by a factor ≈ 5 between LEDs) and the 45°-periodic aliasing bias of
+// narrow lobes does not arise.
+struct ConeModel {
+  double lobe_sigma_rad = 0.2;  // σ
+  double diffuse_ratio = 0.2;   // κ = k_d / k_s
+};
+struct ConeFit {
+  double psi_rad = 0;  // ψ̂ ∈ [0, π)
+  double amplitude = 0, offset = 0;
+  double rms_residual = 0;
+  double modulation = 0;  // A · (max g − min g) / mean y: ~0 on resin, gaps, stitching
+  bool ok = false;        // false: too few samples, or no positive-amplitude fit
+};
+// y, h, l: one entry per image (≥ 4); h, l unit half vectors and light directions in the tangent
+// frame (t₁, t₂, n) of the point.
+ConeFit fit_cone_model(std::span<const float> y, std::span<const Eigen::Vector3f> h,
+                       std::span<const Eigen::Vector3f> l, const ConeModel& model);
+
 // Tangent basis at a point with unit normal n: t₁ = part +X projected onto the tangent plane
 // (part +Y where n is within ~8° of ±X), t₂ = n × t₁. Fibre azimuths ψ are measured from t₁
 // towards t₂; the 3D fibre direction is cos ψ t₁ + sin ψ t₂.

@@ -3,42 +3,51 @@
 // mapper that lifts the angle to a 3D tangent direction and filters by view inclination and
 // distance (DESIGN.md §1).
 //
-// Estimators:
-//   kMotion  the half-vector model (fibre_estimator.h, fit_half_vector_model) with the light and
-//            view directions of each LED at the pose of the image it lit (the default; the
-//            sensor may move and turn within a set)
-//   kStatic  the same fit with every image's light geometry taken at the reference pose (the
-//            static-sensor assumption, as a baseline)
-// Intensities are divided by the flat-field gain of their LED (sensor calibration) and by the
-// LED's geometric fall-off at the point, (r₀/r)² (cos ε / cos ε₀)^e, from the nominal sensor
-// model (r₀, ε₀: the LED seen from the on-axis point at the stand-off) first.
-// Harmonic coefficients may be averaged over a (2r+1)² neighbourhood of valid pixels before the
-// angle is taken (complex sums, not angles: MODELS.md B).
+// Per valid pixel of the set, every sample is corrected first:
+//   y_i = (I_i − black) / (G_i · F_i · V_i)
+// with G_i the flat-field gain of the LED, F_i its geometric fall-off at the point from the
+// nominal sensor model, (r₀/r)² (cos ε / cos ε₀)^e (r₀, ε₀: the LED seen from the on-axis point
+// at the stand-off), and V_i the lens vignetting at the point's ray angle in image i,
+// 1 + v₁ ρ² + v₂ ρ⁴ (ρ: undistorted normalised radius). black, G, v₁, v₂ come from the flat-field
+// calibration (calibrate_flat_field()), σ and κ of the cone model from the coupon calibration
+// (calibrate_cone_model()). The corrected samples may be averaged over the valid pixels of a
+// (2r+1)² neighbourhood (the geometry barely changes over a few pixels; for the linear models
+// this is the average of the coefficients, MODELS.md B), then one model is fitted with the light
+// and view directions of each image at its own pose:
+//   kCone        fit_cone_model (fibre_estimator.h): the physical specular cone (default)
+//   kHalfVector  fit_half_vector_model: linearised cone (small lobe argument only)
+//   kHarmonic    fit_harmonics on the half-vector azimuths (uniform-azimuth, head-on view only)
+// Estimator kinds: kMotion uses every image's own pose; kStatic takes the reference pose for all
+// (the static-sensor assumption, as a baseline).
 //
-// Units: metres, radians. Threading: thread-compatible; no allocation once buffers are sized.
 #pragma once
 
 #include <Eigen/Core>
 #include <cstdint>
+#include <span>
 #include <string>
 #include <vector>
 
+#include "mapping/fibre_estimator.h"
 #include "mapping/registration.h"
 
 namespace cfrp::mapping {
 
 enum class FibreEstimatorKind { kMotion, kStatic };
 // kHalfVector: fit_half_vector_model; kHarmonic: fit_harmonics on the half-vector azimuths only.
-enum class FibreModel { kHalfVector, kHarmonic };
+enum class FibreModel { kCone, kHalfVector, kHarmonic };
 
 struct FibreEstimationConfig {
   FibreEstimatorKind kind = FibreEstimatorKind::kMotion;
-  FibreModel model = FibreModel::kHalfVector;
+  FibreModel model = FibreModel::kCone;
+  ConeModel cone;                                     // σ, κ from calibrate_cone_model()
   std::vector<Eigen::Vector3d> led_positions_camera;  // nominal sensor model (sensor.toml)
   std::vector<double> led_gains;                      // flat-field gains; empty = all 1
+  double black_level_dn = 0;                          // dark frame mean
+  double vignetting_r2 = 0, vignetting_r4 = 0;        // V = 1 + v₁ ρ² + v₂ ρ⁴
   double emission_exponent = 1.0;                     // LED radiance ∝ cos^e off the axis
   double standoff_m = 0.15;                           // nominal working distance
-  double min_modulation = 0.08;                       // |a₂|/a₀ below: resin, gap, stitching
+  double min_modulation = 0.08;                       // below: resin, gap, stitching
   double min_mean_dn = 10;                            // a₀ below: too dark
   double saturation_dn = 4095;                        // any sample ≥ this: rejected
   int smoothing_radius_px = 1;                        // 0: per pixel
@@ -64,13 +73,28 @@ struct FibreMeasurements {
   std::uint64_t rejected_dark = 0, rejected_saturated = 0, rejected_low_modulation = 0;
   std::uint64_t rejected_ill_conditioned = 0, rejected_inclination = 0, rejected_distance = 0;
 
-  // Scratch reused between calls (per-pixel harmonic coefficients before averaging).
-  std::vector<Eigen::Matrix<float, 8, 1>> scratch_coefficients;
-  std::vector<std::uint8_t> scratch_fit_ok;
+  // Scratch reused between calls (corrected samples y, pixel-major, and which pixels have them).
+  std::vector<float> scratch_corrected;
+  std::vector<std::uint8_t> scratch_ok;
 };
 
 // Throws std::invalid_argument for an invalid config (checked once per call; cheap).
 void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& estimation,
                      const SurfaceFilterConfig& filter, FibreMeasurements& out);
+
+// Sensor calibrations, run on static sets (all N images at one pose) registered like any other.
+// Flat field: a diffuse, isotropic target (resin-like, Lambertian) filling the view, plus the
+// black level of a dark frame. Fits per-LED gains G_i (mean 1) and the vignetting v₁, v₂ from
+// (I − black) = ρ G_i F_i (n·l_i) V(ρ²). Writes led_gains, vignetting_r2/r4 and
+// black_level_dn into `config` (its led_positions_camera, emission_exponent and standoff_m must
+// be set). Throws std::invalid_argument when the set has too few valid pixels.
+void calibrate_flat_field(const RegisteredSet& diffuse, double black_level_dn,
+                          FibreEstimationConfig& config);
+// Coupon: static sets of a unidirectional coupon with straight fibres at the known in-plane
+// angles coupon_psi_rad (tangent basis), after calibrate_flat_field(). Grid search of σ and κ
+// minimising the cone model's residual over the central pixels. Returns the fitted model.
+ConeModel calibrate_cone_model(std::span<const RegisteredSet* const> coupons,
+                               std::span<const double> coupon_psi_rad,
+                               const FibreEstimationConfig& config);
 
 }  // namespace cfrp::mapping

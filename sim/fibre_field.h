@@ -6,7 +6,8 @@
 // draped onto curved surfaces by projecting the in-plane direction onto the tangent plane at the
 // point; weave crimp then tilts f out of the tangent plane by θ(s) (MODELS.md A).
 //
-// Thread-safe: sample() may run concurrently (tabulated waviness is filled lazily, under a lock).
+// Thread-safe: sample() may run concurrently (tabulated waviness tiles are filled lazily and
+// published atomically).
 #pragma once
 
 #include <Eigen/Core>

@@ -44,16 +44,79 @@ struct Stats {
   }
 };
 
+// The sensor calibrations a technician runs, done in the simulator (MODELS.md F): a dark frame
+// (black level), a diffuse flat plate lit by each LED (LED gains, vignetting), and a
+// unidirectional coupon with straight fibres at six known angles (lobe width σ and diffuse
+// ratio κ of the cone model). Only images, the nominal sensor model and the poses are used.
+void calibrate_sensor(const sim::Sensor& sensor, const geometry::PinholeCamera& camera,
+                      mapping::FibreEstimationConfig& ec) {
+  const geometry::TriangleMesh plate(
+      {{-0.3f, -0.3f, 0.0f}, {0.3f, -0.3f, 0.0f}, {0.3f, 0.3f, 0.0f}, {-0.3f, 0.3f, 0.0f}},
+      {{0, 1, 2}, {0, 2, 3}});
+  const sim::RayCaster caster(plate);
+  struct Resin final : sim::FibreField {
+    sim::FibreSample sample(const Eigen::Vector3d&, const Eigen::Vector3d&, int) const override {
+      sim::FibreSample s;
+      s.coverage = 0;
+      return s;
+    }
+  } resin;
+  const int n = sensor.nominal.ring.count;
+  std::uint64_t frame_id = 1u << 30;  // noise streams apart from the evaluation's frames
+  cv::Mat image;
+  // Dark frame: the camera looks away from the target.
+  const sim::Renderer dark_renderer(caster, resin, sensor);
+  dark_renderer.render(geometry::look_at({0, 0, 0.5}, {0, 0, 1}, Eigen::Vector3d::UnitX()), 0,
+                       frame_id++, sim::RenderOptions{true, 2, false}, image, nullptr);
+  const double black = cv::mean(image)[0];
+  mapping::RegistrationConfig rc;
+  rc.set_size = n;
+  mapping::Registration reg(plate, camera, rc);
+  const Pose3 T = geometry::look_at({0, 0, sensor.nominal.standoff_m}, {0, 0, 0}, Eigen::Vector3d::UnitX());
+  auto capture = [&](const sim::FibreField& field, mapping::RegisteredSet& set) {
+    const sim::Renderer renderer(caster, field, sensor);
+    for (int i = 0; i < n; ++i, ++frame_id) {
+      renderer.render(T, i, frame_id, sim::RenderOptions{true, 2, false}, image, nullptr);
+      if (reg.add_frame({image, T, i, frame_id}) != mapping::SetStatus::kOk) {
+        throw std::runtime_error("calibration frame rejected");
+      }
+    }
+    if (reg.register_latest(set) != mapping::SetStatus::kOk) throw std::runtime_error("calibration set");
+  };
+  mapping::RegisteredSet diffuse;
+  capture(resin, diffuse);
+  mapping::calibrate_flat_field(diffuse, black, ec);
+  std::vector<mapping::RegisteredSet> coupons(6);
+  std::vector<const mapping::RegisteredSet*> ptrs;
+  std::vector<double> angles;
+  for (std::size_t k = 0; k < coupons.size(); ++k) {
+    sim::FibreFieldConfig c;
+    c.type = sim::FibreFieldType::kUnidirectional;
+    c.angle_deg = 30.0 * static_cast<double>(k) + 7.0;
+    c.waviness_std_deg = 0;
+    c.gap_width_mm = 0;
+    capture(*sim::make_fibre_field(c), coupons[k]);
+    ptrs.push_back(&coupons[k]);
+    angles.push_back(geometry::deg_to_rad(c.angle_deg));
+  }
+  ec.cone = mapping::calibrate_cone_model(ptrs, angles, ec);
+}
+
 struct EvalFibreArgs {
   std::string part = "three_hills", units = "mm", field = "ud30", path = "coverage";
   std::string camera;  // sensor.toml-style file: [camera] and [leds]
   std::string config;  // sim.toml
   double speed_mps = 0.1, pose_noise_mm = 0.05, pose_noise_deg = 0.01;
   std::optional<double> lobe_sigma_rad;
-  std::string estimator = "motion", registration = "6dof", model = "half-vector";
+  std::string estimator = "motion", registration = "6dof", model = "cone";
+  std::string calibration = "sim";  // sim: technician procedure in the simulator; oracle; none
   int sets = 16, smoothing_radius = 1;
   std::uint64_t seed = 1;
   std::string json;
+  std::optional<double> texture_contrast;  // diagnostics: override the field preset's
+  bool camera_noise = true;                // diagnostics: false renders noise-free images
+  std::string dump;     // diagnostic CSV of scored pixels
+  int dump_every = 97;  // every k-th scored pixel
 };
 
 void run_eval_fibre(const EvalFibreArgs& a) {
@@ -88,7 +151,14 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   cfg.cell.pose_noise_deg = a.pose_noise_deg;
 
   PartArg part = load_part(a.part, a.units);
-  const auto field = load_field(a.field, part.mesh);
+  std::unique_ptr<sim::FibreField> field;
+  if (a.texture_contrast) {
+    sim::FibreFieldConfig fcfg = sim::fibre_field_preset(a.field);
+    fcfg.texture_contrast = *a.texture_contrast;
+    field = sim::make_fibre_field(fcfg);
+  } else {
+    field = load_field(a.field, part.mesh);
+  }
   const sim::Sensor sensor = sim::make_sensor(cfg.sensor);
   const sim::Trajectory traj = sim::plan_path(part.mesh, sensor.nominal.camera, cfg.path);
   const sim::RayCaster caster(part.mesh);
@@ -105,12 +175,40 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   ec.led_positions_camera = sensor.nominal.led_positions_camera;  // nominal: the datasheet
   ec.saturation_dn = std::pow(2.0, sensor.nominal.bit_depth) - 1;
   ec.smoothing_radius_px = a.smoothing_radius;
-  if (a.model != "half-vector" && a.model != "harmonic") {
-    throw UsageError("--model must be half-vector or harmonic (got '" + a.model + "')");
+  if (a.model == "cone") {
+    ec.model = mapping::FibreModel::kCone;
+  } else if (a.model == "half-vector") {
+    ec.model = mapping::FibreModel::kHalfVector;
+  } else if (a.model == "harmonic") {
+    ec.model = mapping::FibreModel::kHarmonic;
+  } else {
+    throw UsageError("--model must be cone, half-vector or harmonic (got '" + a.model + "')");
   }
-  ec.model = a.model == "harmonic" ? mapping::FibreModel::kHarmonic : mapping::FibreModel::kHalfVector;
   ec.emission_exponent = sensor.nominal.ring.emission_exponent;
   ec.standoff_m = sensor.nominal.standoff_m;
+  const auto cal0 = std::chrono::steady_clock::now();
+  if (a.calibration == "sim") {
+    calibrate_sensor(sensor, camera, ec);
+  } else if (a.calibration == "oracle") {
+    // Diagnostics only: the hidden truth in place of the calibrations.
+    const sim::SensorTruth& t = sensor.truth;
+    ec.led_gains = t.led_gains;
+    ec.black_level_dn = t.ambient_fraction * t.full_well_e * ec.saturation_dn / t.full_well_e;
+    ec.cone = {t.lobe_sigma_rad, t.kd_over_ks};
+    // cos^k of the ray angle = (1 + ρ²)^(−k/2) to second order in ρ².
+    const double k = t.vignetting_exponent / 2;
+    ec.vignetting_r2 = -k;
+    ec.vignetting_r4 = k * (k + 1) / 2;
+  } else if (a.calibration != "none") {
+    throw UsageError("--calibration must be sim, oracle or none (got '" + a.calibration + "')");
+  }
+  const double calibration_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - cal0).count();
+  std::fprintf(stderr, "calibration (%s, %.1f s): black %.1f DN, vignetting %.3f %.3f, sigma %.3f rad, "
+               "kappa %.3f, gains", a.calibration.c_str(), calibration_s, ec.black_level_dn,
+               ec.vignetting_r2, ec.vignetting_r4, ec.cone.lobe_sigma_rad, ec.cone.diffuse_ratio);
+  for (double g : ec.led_gains) std::fprintf(stderr, " %.4f", g);
+  std::fprintf(stderr, "\n");
   mapping::SurfaceFilterConfig fc;
   fc.min_distance_m = cfg.sensor.standoff_m - 0.03;
   fc.max_distance_m = cfg.sensor.standoff_m + 0.03;
@@ -134,6 +232,16 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   mapping::SampleLocations where;
   mapping::FibreMeasurements meas;
   cv::Mat image;
+  std::ofstream dump;
+  std::uint64_t scored = 0;
+  if (!a.dump.empty()) {
+    dump.open(a.dump);
+    if (!dump) throw std::runtime_error("cannot write " + a.dump);
+    dump << "set,u,v,flat,nx,ny,nz,true_az,est_az,mod,coverage,texture";
+    for (int i = 0; i < n; ++i) dump << ",I" << i;
+    for (int i = 0; i < n; ++i) dump << ",led" << i;
+    dump << "\n";
+  }
   std::vector<Pose3> true_pose(static_cast<std::size_t>(n + per_burst));
   std::uint64_t frame_id = 0;
   for (int b = 0; b < bursts && sets_done < a.sets; ++b) {
@@ -144,7 +252,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       const Pose3 T_true = traj.at(geometry::from_seconds(t_mid));
       true_pose[static_cast<std::size_t>(j)] = T_true;
       const int led = static_cast<int>(frame_id % static_cast<std::uint64_t>(n));
-      renderer.render(T_true, led, frame_id, sim::RenderOptions{true, 2, false}, image, nullptr);
+      renderer.render(T_true, led, frame_id, sim::RenderOptions{a.camera_noise, 2, false}, image, nullptr);
       const Pose3 T_base_flange = cfg.cell.T_base_part * T_true * T_camera_flange;
       const Pose3 reported = sim::perturb_pose(T_base_flange, rng, cfg.cell.pose_noise_m,
                                                geometry::deg_to_rad(cfg.cell.pose_noise_deg));
@@ -206,13 +314,14 @@ void run_eval_fibre(const EvalFibreArgs& a) {
         const double az = std::abs(mapping::xy_azimuth_deg(fe) - mapping::xy_azimuth_deg(fs.direction));
         const double az_err = std::min(az, 180.0 - az);
         const bool flat = nt.z() > std::cos(geometry::deg_to_rad(2.0));
-        if (std::getenv("CFRP_EVAL_DEBUG") && p % 20011 == 0) {
-          std::fprintf(stderr, "p %zu est %.2f true %.2f mod %.3f I:", p, mapping::xy_azimuth_deg(fe),
-                       mapping::xy_azimuth_deg(fs.direction), meas.modulation[p]);
-          for (int i = 0; i < n; ++i) std::fprintf(stderr, " %.0f", set.value(p, i));
-          std::fprintf(stderr, " led:");
-          for (int i = 0; i < n; ++i) std::fprintf(stderr, " %d", set.led[i]);
-          std::fprintf(stderr, "\n");
+        if (dump.is_open() && scored++ % static_cast<std::uint64_t>(std::max(1, a.dump_every)) == 0) {
+          dump << sets_done << ',' << u << ',' << v << ',' << flat << ',' << nt.x() << ',' << nt.y()
+               << ',' << nt.z() << ',' << mapping::xy_azimuth_deg(fs.direction) << ','
+               << mapping::xy_azimuth_deg(fe) << ',' << meas.modulation[p] << ',' << fs.coverage
+               << ',' << fs.texture;
+          for (int i = 0; i < n; ++i) dump << ',' << set.value(p, i);
+          for (int i = 0; i < n; ++i) dump << ',' << set.led[i];
+          dump << '\n';
         }
         (flat ? az_flat : az_curved).add(az_err);
         az_all.add(az_err);
@@ -224,7 +333,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   std::fprintf(stderr, "\n");
   nlohmann::json j{
       {"part", part.label}, {"field", a.field}, {"path", a.path}, {"speed_mps", a.speed_mps},
-      {"estimator", a.estimator}, {"model", a.model}, {"registration", a.registration},
+      {"estimator", a.estimator}, {"model", a.model}, {"calibration", a.calibration},
+      {"lobe_sigma_rad_calibrated", ec.cone.lobe_sigma_rad}, {"registration", a.registration},
       {"lobe_sigma_rad", cfg.sensor.lobe_sigma_rad}, {"pose_noise_mm", a.pose_noise_mm},
       {"pose_noise_deg", a.pose_noise_deg}, {"seed", a.seed}, {"width", camera.width()},
       {"height", camera.height()}, {"leds", n}, {"smoothing_radius_px", a.smoothing_radius},
@@ -279,12 +389,20 @@ void add_eval_commands(CLI::App& app) {
   fibre->add_option("--lobe-sigma-rad", a->lobe_sigma_rad, "specular lobe width (default 0.2)");
   fibre->add_option("--estimator", a->estimator, "motion | static")->capture_default_str();
   fibre->add_option("--registration", a->registration, "6dof | planar")->capture_default_str();
-  fibre->add_option("--model", a->model, "half-vector | harmonic")->capture_default_str();
+  fibre->add_option("--model", a->model, "cone | half-vector | harmonic")->capture_default_str();
+  fibre->add_option("--calibration", a->calibration,
+                    "sim (dark frame, flat field, coupon in the simulator) | none | oracle (truth; diagnostics)")
+      ->capture_default_str();
   fibre->add_option("--sets", a->sets, "sets to evaluate")->capture_default_str();
   fibre->add_option("--smoothing-radius", a->smoothing_radius, "harmonic averaging radius (px)")
       ->capture_default_str();
   fibre->add_option("--seed", a->seed, "random seed")->capture_default_str();
   fibre->add_option("--json", a->json, "write the results as JSON");
+  fibre->add_option("--texture-contrast", a->texture_contrast,
+                    "diagnostics: override the field preset's striation contrast");
+  fibre->add_flag("!--no-camera-noise", a->camera_noise, "diagnostics: noise-free images");
+  fibre->add_option("--dump", a->dump, "diagnostics: CSV of every k-th scored pixel");
+  fibre->add_option("--dump-every", a->dump_every, "k for --dump")->capture_default_str();
   fibre->callback([a] { run_eval_fibre(*a); });
 }
 
