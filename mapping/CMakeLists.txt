@@ -19,9 +19,9 @@ target_link_libraries(cfrp_mapping PRIVATE embree)
 # Only this file may contain AVX2/FMA code; it runs after a run-time CPU check. No contraction
 # to FMA anywhere, so the AVX2 and SSE2 kernels round identically.
 set_source_files_properties(internal/raster_avx2.cc PROPERTIES
-  COMPILE_OPTIONS "-mavx2;-mfma;-ffp-contract=off")
+  COMPILE_OPTIONS "-mavx2;-mfma;-ffp-contract=off;-O3")
 set_source_files_properties(internal/raster_avx512.cc PROPERTIES
-  COMPILE_OPTIONS "-mavx512f;-mavx512dq;-ffp-contract=off")
+  COMPILE_OPTIONS "-mavx512f;-mavx512dq;-ffp-contract=off;-O3")
 set_source_files_properties(internal/raster_sse2.cc internal/raster_scalar.cc
   internal/raster_frame.cc internal/baseline_projectors.cc PROPERTIES
-  COMPILE_OPTIONS "-ffp-contract=off")
+  COMPILE_OPTIONS "-ffp-contract=off;-O3")
