@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <complex>
+#include <cstdio>
 #include <numbers>
 #include <random>
 #include <thread>
@@ -112,13 +113,16 @@ class RendererTest : public ::testing::Test {
 
 TEST_F(RendererTest, SecondHarmonicRecoversFibreAngleOnFlatPatch) {
   const Pose3 T = camera_above(0.15);
+  double worst = 0;
   for (double angle : {0.0, 17.0, 45.0, 60.0, 90.0, 111.0, 135.0, 172.0}) {
     const auto field = make_fibre_field(plain_ud(angle));
     FrameTruth truth;
     const auto images = render_set(*field, T, /*noise=*/true, &truth);
     const double est = estimate_angle_deg(images, truth, sensor_, T, 10);
     EXPECT_LT(axial_error_deg(est, angle), 1.0) << "true " << angle << " estimated " << est;
+    worst = std::max(worst, axial_error_deg(est, angle));
   }
+  std::printf("second-harmonic angle error over 8 angles: worst %.3f deg\n", worst);
 }
 
 TEST_F(RendererTest, BrightestWhenLightIsPerpendicularToFibres) {
