@@ -87,7 +87,7 @@ void check_config(const FibreEstimationConfig& cfg, const RegisteredSet& set) {
 
 // A fit of any model, reduced to what the mapper needs.
 struct AngleFit {
-  double psi = 0, modulation = 0;
+  double psi = 0, modulation = 0, residual = 0;
   bool ok = false;
 };
 
@@ -98,21 +98,23 @@ AngleFit fit_model(const FibreEstimationConfig& cfg, int n, const float* y,
   switch (cfg.model) {
     case FibreModel::kCone: {
       const ConeFit f = fit_cone_model({y, un}, {h, un}, {l, un}, cfg.cone);
-      a = {f.psi_rad, f.modulation, f.ok};
+      double mean = 0;
+      for (int i = 0; i < n; ++i) mean += y[i] / n;
+      a = {f.psi_rad, f.modulation, mean > 0 ? f.rms_residual / mean : 1.0, f.ok};
       break;
     }
     case FibreModel::kHalfVector: {
       Eigen::Vector2f ht[kMaxImages];
       for (int i = 0; i < n; ++i) ht[i] = h[i].head<2>();
       const HalfVectorFit f = fit_half_vector_model({y, un}, {ht, un});
-      a = {f.angle_rad(), f.modulation(), f.ok};
+      a = {f.angle_rad(), f.modulation(), 0.0, f.ok};
       break;
     }
     case FibreModel::kHarmonic: {
       float phi[kMaxImages];
       for (int i = 0; i < n; ++i) phi[i] = std::atan2(h[i].y(), h[i].x());
       const HarmonicFit f = fit_harmonics({y, un}, {phi, un});
-      a = {f.angle_rad(), f.modulation(), f.ok};
+      a = {f.angle_rad(), f.modulation(), 0.0, f.ok};
       break;
     }
   }
@@ -138,6 +140,7 @@ std::vector<std::string> FibreEstimationConfig::validate() const {
   if (!std::isfinite(black_level_dn) || black_level_dn < 0) e.push_back("black_level_dn must be >= 0");
   if (!std::isfinite(vignetting_r2) || !std::isfinite(vignetting_r4)) e.push_back("vignetting coefficients must be finite");
   if (!(min_modulation >= 0)) e.push_back("min_modulation must be >= 0");
+  if (!(max_residual > 0)) e.push_back("max_residual must be > 0");
   if (smoothing_radius_px < 0 || smoothing_radius_px > 8) e.push_back("smoothing_radius_px must be in [0, 8]");
   return e;
 }
@@ -153,11 +156,12 @@ void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
   out.angle_rad.assign(np, 0.0f);
   out.direction.assign(np, Eigen::Vector3f::Zero());
   out.modulation.assign(np, 0.0f);
+  out.residual.assign(np, 0.0f);
   out.inclination_rad.assign(np, 0.0f);
   out.distance_m.assign(np, 0.0f);
   out.registered = set.num_valid;
   out.accepted = out.rejected_dark = out.rejected_saturated = out.rejected_low_modulation = 0;
-  out.rejected_ill_conditioned = out.rejected_inclination = out.rejected_distance = 0;
+  out.rejected_residual = out.rejected_ill_conditioned = out.rejected_inclination = out.rejected_distance = 0;
 
   const SetGeometry geo(set, cfg);
   const int ref = n / 2;
@@ -194,64 +198,89 @@ void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
     ok[p] = 1;
   }
 
-  // Pass 2: neighbourhood average of the corrected samples, model fit with the light geometry
-  // of the centre pixel, mapping and filters.
-  const int r = cfg.smoothing_radius_px;
+  // Pass 2: per-pixel fit with the light geometry of the pixel; filters and confidence.
+  float* const psi = out.angle_rad.data();
   const double max_incl = filter.max_inclination_deg * 3.14159265358979323846 / 180.0;
-  float ys[kMaxImages];
   Eigen::Vector3f hv[kMaxImages], lv[kMaxImages];
+  for (std::size_t p = 0; p < np; ++p) {
+    if (!ok[p]) continue;
+    ok[p] = 0;
+    const Eigen::Vector3d X = set.point[p].cast<double>();
+    const Eigen::Vector3d nrm = set.normal[p].cast<double>().normalized();
+    const double incl = std::acos(std::clamp(-ref_axis.dot(nrm), -1.0, 1.0));
+    if (incl > max_incl) {
+      ++out.rejected_inclination;
+      continue;
+    }
+    const double dist = (X - ref_centre).norm();
+    if (dist < filter.min_distance_m || dist > filter.max_distance_m) {
+      ++out.rejected_distance;
+      continue;
+    }
+    Eigen::Vector3d t1, t2;
+    tangent_basis(nrm, t1, t2);
+    geo.tangent_directions(X, t1, t2, nrm, hv, lv);
+    const AngleFit f = fit_model(cfg, n, &y[p * static_cast<std::size_t>(n)], hv, lv);
+    if (!f.ok) {
+      ++out.rejected_ill_conditioned;
+      continue;
+    }
+    if (f.modulation < cfg.min_modulation) {
+      ++out.rejected_low_modulation;
+      continue;
+    }
+    if (f.residual > cfg.max_residual) {
+      ++out.rejected_residual;
+      continue;
+    }
+    ok[p] = 1;
+    psi[p] = static_cast<float>(f.psi);
+    out.modulation[p] = static_cast<float>(f.modulation);
+    out.residual[p] = static_cast<float>(f.residual);
+    out.inclination_rad[p] = static_cast<float>(incl);
+    out.distance_m[p] = static_cast<float>(dist);
+  }
+
+  // Pass 3: average over the accepted pixels of the (2r+1)² neighbourhood as axial vectors
+  // e^{2jψ} weighted by the fibre signal (modulation × mean sample), then the 3D direction.
+  const int r = cfg.smoothing_radius_px;
+  auto& smoothed = out.scratch_angle;
+  smoothed.assign(psi, psi + np);
   for (int v = 0; v < h; ++v) {
     for (int u = 0; u < w; ++u) {
       const std::size_t p = static_cast<std::size_t>(v) * w + u;
       if (!ok[p]) continue;
-      const Eigen::Vector3d X = set.point[p].cast<double>();
-      const Eigen::Vector3d nrm = set.normal[p].cast<double>().normalized();
-      const double incl = std::acos(std::clamp(-ref_axis.dot(nrm), -1.0, 1.0));
-      if (incl > max_incl) {
-        ++out.rejected_inclination;
-        continue;
-      }
-      const double dist = (X - ref_centre).norm();
-      if (dist < filter.min_distance_m || dist > filter.max_distance_m) {
-        ++out.rejected_distance;
-        continue;
-      }
-      std::fill(ys, ys + n, 0.0f);
-      int count = 0;
-      for (int dv = -r; dv <= r; ++dv) {
-        const int vv = v + dv;
-        if (vv < 0 || vv >= h) continue;
-        for (int du = -r; du <= r; ++du) {
-          const int uu = u + du;
-          if (uu < 0 || uu >= w) continue;
-          const std::size_t q = static_cast<std::size_t>(vv) * w + uu;
-          if (!ok[q]) continue;
-          const float* yq = &y[q * static_cast<std::size_t>(n)];
-          for (int i = 0; i < n; ++i) ys[i] += yq[i];
-          ++count;
+      if (r > 0) {
+        double c2 = 0, s2 = 0;
+        for (int dv = -r; dv <= r; ++dv) {
+          const int vv = v + dv;
+          if (vv < 0 || vv >= h) continue;
+          for (int du = -r; du <= r; ++du) {
+            const int uu = u + du;
+            if (uu < 0 || uu >= w) continue;
+            const std::size_t q = static_cast<std::size_t>(vv) * w + uu;
+            if (!ok[q]) continue;
+            const double wq = out.modulation[q];
+            c2 += wq * std::cos(2.0 * psi[q]);
+            s2 += wq * std::sin(2.0 * psi[q]);
+          }
         }
+        double a = 0.5 * std::atan2(s2, c2);
+        if (a < 0) a += 3.14159265358979323846;
+        smoothed[p] = static_cast<float>(a);
       }
-      for (int i = 0; i < n; ++i) ys[i] /= static_cast<float>(count);
-      Eigen::Vector3d t1, t2;
-      tangent_basis(nrm, t1, t2);
-      geo.tangent_directions(X, t1, t2, nrm, hv, lv);
-      const AngleFit f = fit_model(cfg, n, ys, hv, lv);
-      if (!f.ok) {
-        ++out.rejected_ill_conditioned;
-        continue;
-      }
-      if (f.modulation < cfg.min_modulation) {
-        ++out.rejected_low_modulation;
-        continue;
-      }
-      out.valid[p] = 1;
-      out.angle_rad[p] = static_cast<float>(f.psi);
-      out.direction[p] = (std::cos(f.psi) * t1 + std::sin(f.psi) * t2).cast<float>();
-      out.modulation[p] = static_cast<float>(f.modulation);
-      out.inclination_rad[p] = static_cast<float>(incl);
-      out.distance_m[p] = static_cast<float>(dist);
-      ++out.accepted;
     }
+  }
+  for (std::size_t p = 0; p < np; ++p) {
+    if (!ok[p]) continue;
+    const Eigen::Vector3d nrm = set.normal[p].cast<double>().normalized();
+    Eigen::Vector3d t1, t2;
+    tangent_basis(nrm, t1, t2);
+    const double a = smoothed[p];
+    psi[p] = smoothed[p];
+    out.valid[p] = 1;
+    out.direction[p] = (std::cos(a) * t1 + std::sin(a) * t2).cast<float>();
+    ++out.accepted;
   }
 }
 

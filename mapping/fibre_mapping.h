@@ -10,13 +10,17 @@
 // at the stand-off), and V_i the lens vignetting at the point's ray angle in image i,
 // 1 + v₁ ρ² + v₂ ρ⁴ (ρ: undistorted normalised radius). black, G, v₁, v₂ come from the flat-field
 // calibration (calibrate_flat_field()), σ and κ of the cone model from the coupon calibration
-// (calibrate_cone_model()). The corrected samples may be averaged over the valid pixels of a
-// (2r+1)² neighbourhood (the geometry barely changes over a few pixels; for the linear models
-// this is the average of the coefficients, MODELS.md B), then one model is fitted with the light
-// and view directions of each image at its own pose:
+// (calibrate_cone_model()). One model is then fitted per pixel with the light and view
+// directions of each image at its own pose:
 //   kCone        fit_cone_model (fibre_estimator.h): the physical specular cone (default)
 //   kHalfVector  fit_half_vector_model: linearised cone (small lobe argument only)
 //   kHarmonic    fit_harmonics on the half-vector azimuths (uniform-azimuth, head-on view only)
+// Pixels whose fit is dark, saturated, weakly modulated (resin, gaps) or, for the cone model,
+// leaves a large residual (samples that mix fibre and resin near a tow edge: bilinear sampling
+// straddles the edge) are rejected and counted. The accepted angles are then averaged over the
+// accepted pixels of a (2r+1)² neighbourhood as axial vectors e^{2jψ} weighted by modulation
+// (the tangent basis turns slowly over a few pixels), which divides the noise by ≈ 2r+1
+// without letting a rejected neighbour in.
 // Estimator kinds: kMotion uses every image's own pose; kStatic takes the reference pose for all
 // (the static-sensor assumption, as a baseline).
 //
@@ -48,6 +52,8 @@ struct FibreEstimationConfig {
   double emission_exponent = 1.0;                     // LED radiance ∝ cos^e off the axis
   double standoff_m = 0.15;                           // nominal working distance
   double min_modulation = 0.08;                       // below: resin, gap, stitching
+  double max_residual = 0.03;                         // cone fit rms / mean y above: mixed
+                                                      // samples (tow edges, gaps); cone only
   double min_mean_dn = 10;                            // a₀ below: too dark
   double saturation_dn = 4095;                        // any sample ≥ this: rejected
   int smoothing_radius_px = 1;                        // 0: per pixel
@@ -66,16 +72,18 @@ struct FibreMeasurements {
   std::vector<float> angle_rad;           // ψ in the tangent basis (tangent_basis()), [0, π)
   std::vector<Eigen::Vector3f> direction; // unit, part frame (axial)
   std::vector<float> modulation;          // confidence
+  std::vector<float> residual;            // cone fit: rms residual / mean sample (0 otherwise)
   std::vector<float> inclination_rad;
   std::vector<float> distance_m;
   // What removed the pixels that the registration had found valid.
   std::uint64_t registered = 0, accepted = 0;
   std::uint64_t rejected_dark = 0, rejected_saturated = 0, rejected_low_modulation = 0;
-  std::uint64_t rejected_ill_conditioned = 0, rejected_inclination = 0, rejected_distance = 0;
+  std::uint64_t rejected_residual = 0, rejected_ill_conditioned = 0, rejected_inclination = 0, rejected_distance = 0;
 
   // Scratch reused between calls (corrected samples y, pixel-major, and which pixels have them).
   std::vector<float> scratch_corrected;
   std::vector<std::uint8_t> scratch_ok;
+  std::vector<float> scratch_angle;
 };
 
 // Throws std::invalid_argument for an invalid config (checked once per call; cheap).

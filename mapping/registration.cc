@@ -1,5 +1,7 @@
 #include "mapping/registration.h"
 
+#include <Eigen/Cholesky>
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
 #include <stdexcept>
@@ -33,6 +35,9 @@ std::vector<std::string> RegistrationConfig::validate() const {
     e.push_back("occlusion_tolerance_mm must be in (0, 100)");
   }
   if (border_px < 1 || border_px > 64) e.push_back("border_px must be in [1, 64]");
+  if (pose_smoothing_degree < -1 || pose_smoothing_degree > 3 || pose_smoothing_degree + 1 >= set_size) {
+    e.push_back("pose_smoothing_degree must be in [-1, 3] and below set_size - 1");
+  }
   return e;
 }
 
@@ -98,6 +103,39 @@ inline float bilinear(const cv::Mat& img, float u, float v) {
   return (1 - b) * ((1 - a) * r0[u0] + a * r0[u0 + 1]) + b * ((1 - a) * r1[u0] + a * r1[u0 + 1]);
 }
 
+// Least-squares polynomial of `degree` in the frame index through the poses of a set
+// (registration.h): translations directly, rotations as rotation vectors relative to the
+// reference pose (small within a set).
+void smooth_poses(std::vector<geometry::Pose3>& poses, int ref, int degree) {
+  const int n = static_cast<int>(poses.size());
+  if (degree < 0) return;
+  // Fixed maximum sizes: no heap allocation per set.
+  using Mat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 32, 6>;
+  Mat A(n, degree + 1), Y(n, 6);
+  const Eigen::Matrix3d R_ref = poses[static_cast<std::size_t>(ref)].linear();
+  for (int i = 0; i < n; ++i) {
+    const double k = i - ref;
+    for (int d = 0; d <= degree; ++d) A(i, d) = std::pow(k, d);
+    const geometry::Pose3& T = poses[static_cast<std::size_t>(i)];
+    const Eigen::AngleAxisd aa(R_ref.transpose() * T.linear());
+    Y.row(i).head<3>() = T.translation().transpose();
+    Y.row(i).tail<3>() = (aa.angle() * aa.axis()).transpose();
+  }
+  const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 4, 4> AtA = A.transpose() * A;
+  const Mat AtY = A.transpose() * Y;
+  const Mat C = AtA.ldlt().solve(AtY);
+  const Mat F = A * C;
+  for (int i = 0; i < n; ++i) {
+    geometry::Pose3& T = poses[static_cast<std::size_t>(i)];
+    const Eigen::Vector3d w = F.row(i).tail<3>().transpose();
+    const double angle = w.norm();
+    const Eigen::Matrix3d dR = angle > 0 ? Eigen::AngleAxisd(angle, w / angle).toRotationMatrix()
+                                         : Eigen::Matrix3d::Identity();
+    T.linear() = R_ref * dR;
+    T.translation() = F.row(i).head<3>().transpose();
+  }
+}
+
 }  // namespace
 
 void Registration::begin_set(RegisteredSet& out, const Slot** set, SampleLocations* where) const {
@@ -124,12 +162,18 @@ void Registration::begin_set(RegisteredSet& out, const Slot** set, SampleLocatio
     out.led[i] = set[i]->led;
     out.frame_id[i] = set[i]->frame_id;
   }
+  smooth_poses(out.T_part_camera, n / 2, config_.pose_smoothing_degree);
+  // The reference was projected with its reported pose: move its surface points with it to the
+  // smoothed pose (the correction is ~0.05 mm; the points stay on the surface to that order).
+  const geometry::Pose3 dT = out.T_part_camera[static_cast<std::size_t>(n / 2)] * ref.T_camera_part;
+  const Eigen::Matrix3f dR = dT.linear().cast<float>();
+  const Eigen::Vector3f dt = dT.translation().cast<float>();
   const ProjectionBuffers& rb = ref.buffers;
   for (std::size_t p = 0; p < np; ++p) {
     out.triangle_id[p] = rb.triangle_id[p];
     if (rb.triangle_id[p] < 0) continue;
-    out.point[p] = rb.point(p);
-    out.normal[p] = rb.normal(p);
+    out.point[p] = dR * rb.point(p) + dt;
+    out.normal[p] = dR * rb.normal(p);
   }
   if (where) where->uv.assign(np * n, Eigen::Vector2f(NAN, NAN));
 }
@@ -150,8 +194,9 @@ SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* whe
   Eigen::Matrix3f R[32];
   Eigen::Vector3f t[32];
   for (int i = 0; i < n; ++i) {
-    R[i] = set[i]->T_camera_part.linear().cast<float>();
-    t[i] = set[i]->T_camera_part.translation().cast<float>();
+    const geometry::Pose3 T_camera_part = out.T_part_camera[static_cast<std::size_t>(i)].inverse();
+    R[i] = T_camera_part.linear().cast<float>();
+    t[i] = T_camera_part.translation().cast<float>();
   }
   std::size_t num_valid = 0;
   for (std::size_t p = 0; p < np; ++p) {

@@ -7,7 +7,8 @@
 // model, tested for occlusion against image i's depth buffer (camera Z of X ≤ depth + tolerance)
 // and sampled bilinearly. The result is an N-channel virtual image V with a validity mask M
 // (valid = seen and sampled inside all N images) and, per pixel, the 3D point, normal and
-// triangle id of the reference. Each frame is projected once, when it arrives (its surface
+// triangle id of the reference (the reference's points and normals follow its smoothed pose, see
+// RegistrationConfig::pose_smoothing_degree). Each frame is projected once, when it arrives (its surface
 // buffers serve both as reference and as occluder).
 //
 // Units: metres, pixels. Threading: thread-compatible; one Registration per stage thread.
@@ -32,6 +33,11 @@ struct RegistrationConfig {
   double occlusion_tolerance_m = 0.001;      // depth test slack
   std::string projector = "raster";          // SurfaceProjector backend
   int border_px = 1;                         // samples closer than this to the image edge: invalid
+  // Reported poses carry independent per-frame noise while the sensor moves smoothly: the poses
+  // of a set are replaced by a least-squares polynomial of this degree in the frame index
+  // (translation, and rotation as a rotation vector relative to the reference), which cuts
+  // the noise of each pose by ≈ √((degree + 1) / N). −1: use the reported poses as they are.
+  int pose_smoothing_degree = 2;
   std::vector<std::string> validate() const;
 };
 

@@ -111,9 +111,11 @@ struct EvalFibreArgs {
   std::string estimator = "motion", registration = "6dof", model = "cone";
   std::string calibration = "sim";  // sim: technician procedure in the simulator; oracle; none
   int sets = 16, smoothing_radius = 1;
+  double max_residual = mapping::FibreEstimationConfig{}.max_residual;
   std::uint64_t seed = 1;
   std::string json;
   std::optional<double> texture_contrast;  // diagnostics: override the field preset's
+  std::optional<double> gap_width_mm;      //   striation contrast and gap width
   bool camera_noise = true;                // diagnostics: false renders noise-free images
   std::string dump;     // diagnostic CSV of scored pixels
   int dump_every = 97;  // every k-th scored pixel
@@ -152,9 +154,10 @@ void run_eval_fibre(const EvalFibreArgs& a) {
 
   PartArg part = load_part(a.part, a.units);
   std::unique_ptr<sim::FibreField> field;
-  if (a.texture_contrast) {
+  if (a.texture_contrast || a.gap_width_mm) {
     sim::FibreFieldConfig fcfg = sim::fibre_field_preset(a.field);
-    fcfg.texture_contrast = *a.texture_contrast;
+    if (a.texture_contrast) fcfg.texture_contrast = *a.texture_contrast;
+    if (a.gap_width_mm) fcfg.gap_width_mm = *a.gap_width_mm;
     field = sim::make_fibre_field(fcfg);
   } else {
     field = load_field(a.field, part.mesh);
@@ -175,6 +178,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   ec.led_positions_camera = sensor.nominal.led_positions_camera;  // nominal: the datasheet
   ec.saturation_dn = std::pow(2.0, sensor.nominal.bit_depth) - 1;
   ec.smoothing_radius_px = a.smoothing_radius;
+  ec.max_residual = a.max_residual;
   if (a.model == "cone") {
     ec.model = mapping::FibreModel::kCone;
   } else if (a.model == "half-vector") {
@@ -237,7 +241,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   if (!a.dump.empty()) {
     dump.open(a.dump);
     if (!dump) throw std::runtime_error("cannot write " + a.dump);
-    dump << "set,u,v,flat,nx,ny,nz,true_az,est_az,mod,coverage,texture";
+    dump << "set,u,v,flat,nx,ny,nz,true_az,est_az,mod,residual,coverage,texture";
     for (int i = 0; i < n; ++i) dump << ",I" << i;
     for (int i = 0; i < n; ++i) dump << ",led" << i;
     dump << "\n";
@@ -317,7 +321,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
         if (dump.is_open() && scored++ % static_cast<std::uint64_t>(std::max(1, a.dump_every)) == 0) {
           dump << sets_done << ',' << u << ',' << v << ',' << flat << ',' << nt.x() << ',' << nt.y()
                << ',' << nt.z() << ',' << mapping::xy_azimuth_deg(fs.direction) << ','
-               << mapping::xy_azimuth_deg(fe) << ',' << meas.modulation[p] << ',' << fs.coverage
+               << mapping::xy_azimuth_deg(fe) << ',' << meas.modulation[p] << ','
+               << meas.residual[p] << ',' << fs.coverage
                << ',' << fs.texture;
           for (int i = 0; i < n; ++i) dump << ',' << set.value(p, i);
           for (int i = 0; i < n; ++i) dump << ',' << set.led[i];
@@ -400,6 +405,9 @@ void add_eval_commands(CLI::App& app) {
   fibre->add_option("--json", a->json, "write the results as JSON");
   fibre->add_option("--texture-contrast", a->texture_contrast,
                     "diagnostics: override the field preset's striation contrast");
+  fibre->add_option("--max-residual", a->max_residual, "cone fit: reject above this rms / mean")
+      ->capture_default_str();
+  fibre->add_option("--gap-width-mm", a->gap_width_mm, "diagnostics: override the preset's gap width");
   fibre->add_flag("!--no-camera-noise", a->camera_noise, "diagnostics: noise-free images");
   fibre->add_option("--dump", a->dump, "diagnostics: CSV of every k-th scored pixel");
   fibre->add_option("--dump-every", a->dump_every, "k for --dump")->capture_default_str();

@@ -96,6 +96,93 @@ TEST(FibreEstimatorTest, TangentBasisIsOrthonormalAndFollowsPartX) {
   }
 }
 
+// Half vectors and light directions in the tangent frame of a flat point seen at the corner of
+// an 800×400 image (view 24° off the normal): 8 LEDs on a 86.6 mm ring, 0.15 m above.
+void corner_geometry(std::vector<Eigen::Vector3f>& h, std::vector<Eigen::Vector3f>& l) {
+  const Eigen::Vector3d camera(0.06, 0.03, 0.15), X(0, 0, 0);
+  h.clear();
+  l.clear();
+  for (int i = 0; i < 8; ++i) {
+    const double a = 2 * kPi * i / 8;
+    const Eigen::Vector3d led = camera + 0.0866 * Eigen::Vector3d(std::cos(a), std::sin(a), 0);
+    const Eigen::Vector3d li = (led - X).normalized(), v = (camera - X).normalized();
+    l.push_back(li.cast<float>());
+    h.push_back((li + v).normalized().cast<float>());
+  }
+}
+
+std::vector<float> cone_samples(const std::vector<Eigen::Vector3f>& h,
+                                const std::vector<Eigen::Vector3f>& l, double psi, double sigma,
+                                double kappa) {
+  std::vector<float> y;
+  const Eigen::Vector3d f(std::cos(psi), std::sin(psi), 0);
+  for (std::size_t i = 0; i < h.size(); ++i) {
+    const double hf = h[i].cast<double>().dot(f), lf = l[i].cast<double>().dot(f);
+    y.push_back(static_cast<float>(
+        50 + 2000 * (std::exp(-hf * hf / (2 * sigma * sigma)) + kappa * std::sqrt(1 - lf * lf))));
+  }
+  return y;
+}
+
+TEST(FibreEstimatorTest, ConeFitHoldsAtTiltedViewsWhereTheHarmonicFitFails) {
+  std::vector<Eigen::Vector3f> h, l;
+  corner_geometry(h, l);
+  std::vector<float> phi;
+  std::vector<Eigen::Vector2f> ht;
+  for (const auto& v : h) {
+    phi.push_back(std::atan2(v.y(), v.x()));
+    ht.emplace_back(v.x(), v.y());
+  }
+  double worst_harmonic = 0, worst_half_vector = 0;
+  for (double psi_deg = 0; psi_deg < 180; psi_deg += 7.5) {
+    const double psi = psi_deg * kPi / 180;
+    const std::vector<float> y = cone_samples(h, l, psi, 0.2, 0.2);
+    const ConeFit f = fit_cone_model(y, h, l, ConeModel{0.2, 0.2});
+    ASSERT_TRUE(f.ok) << psi_deg;
+    EXPECT_LT(axial_difference_rad(f.psi_rad, psi) * 180 / kPi, 0.02) << psi_deg;
+    EXPECT_GT(f.modulation, 0.2);
+    EXPECT_LT(f.rms_residual, 0.1);
+    worst_harmonic = std::max(worst_harmonic, axial_difference_rad(fit_harmonics(y, phi).angle_rad(), psi));
+    worst_half_vector = std::max(worst_half_vector,
+                                 axial_difference_rad(fit_half_vector_model(y, ht).angle_rad(), psi));
+  }
+  // The linear models' small-lobe and uniform-azimuth assumptions break here (the root cause of
+  // the large corner errors they showed in `eval fibre`).
+  EXPECT_GT(worst_harmonic * 180 / kPi, 5.0);
+  EXPECT_GT(worst_half_vector * 180 / kPi, 2.0);
+}
+
+TEST(FibreEstimatorTest, ConeFitIsExactWithTheCalibratedLobeAndDegradesGracefullyWithout) {
+  // Head-on, uniform azimuths. A lobe width 50 % off leaves a 45°-periodic bias of a few tenths
+  // of a degree (the reason for the coupon calibration of σ).
+  std::vector<Eigen::Vector3f> h, l;
+  for (int i = 0; i < 8; ++i) {
+    const double a = 2 * kPi * i / 8;
+    const Eigen::Vector3d li(0.5 * std::cos(a), 0.5 * std::sin(a), 0.866);
+    l.push_back(li.cast<float>());
+    h.push_back((li + Eigen::Vector3d::UnitZ()).normalized().cast<float>());
+  }
+  for (double psi_deg : {3.0, 40.0, 91.0, 150.0}) {
+    const double psi = psi_deg * kPi / 180;
+    const std::vector<float> y = cone_samples(h, l, psi, 0.2, 0.2);
+    const ConeFit exact = fit_cone_model(y, h, l, ConeModel{0.2, 0.2});
+    const ConeFit off = fit_cone_model(y, h, l, ConeModel{0.3, 0.1});
+    ASSERT_TRUE(exact.ok && off.ok);
+    EXPECT_LT(axial_difference_rad(exact.psi_rad, psi) * 180 / kPi, 0.02) << psi_deg;
+    EXPECT_LT(axial_difference_rad(off.psi_rad, psi) * 180 / kPi, 0.5) << psi_deg;
+  }
+}
+
+TEST(FibreEstimatorTest, ConeFitSeesNoFibreOnAnIsotropicSurface) {
+  std::vector<Eigen::Vector3f> h, l;
+  corner_geometry(h, l);
+  const std::vector<float> flat(8, 700.0f);
+  const ConeFit f = fit_cone_model(flat, h, l, ConeModel{});
+  EXPECT_TRUE(!f.ok || f.modulation < 1e-3);
+  const std::vector<float> few(3, 1.0f);
+  EXPECT_FALSE(fit_cone_model(few, std::span(h).first(3), std::span(l).first(3), ConeModel{}).ok);
+}
+
 TEST(FibreEstimatorTest, AxialAnglesWrap) {
   EXPECT_NEAR(axial_difference_rad(0.01, kPi - 0.01), 0.02, 1e-12);
   EXPECT_NEAR(axial_difference_rad(kPi / 2, 0), kPi / 2, 1e-12);
