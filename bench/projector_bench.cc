@@ -3,13 +3,14 @@
 // For each part (the three procedural parts and $CFRP_DATA_DIR/meshes/plate_holes.STL, in mm)
 // × resolution × backend: project along a coverage scan path (plan_path, 0.15 m stand-off,
 // 800×400-equivalent camera with fx = 1.25 × width, i.e. a 120 × 60 mm footprint at every
-// resolution), time every frame, report the median fps. Every backend produces the same
+// resolution), time every frame (wall clock and thread CPU time), report the median fps. Every backend produces the same
 // outputs (ids, depth, part-frame points, barycentrics; --mode depth for ids + depth only).
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <ctime>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -60,6 +61,14 @@ geometry::CameraIntrinsics camera_for(int w, int h) {
   k.cx = 0.5 * w - 0.5;
   k.cy = 0.5 * h - 0.5;
   return k;
+}
+
+// CPU time of the calling thread (s): unlike wall time it does not count the time the thread
+// waits for a core, so it stays meaningful on a loaded machine.
+double thread_cpu_s() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
 }
 
 double median(std::vector<double> v) {
@@ -155,8 +164,8 @@ int run_projector(int argc, char** argv) {
   nlohmann::json prep = nlohmann::json::array();
   std::printf("cpu: %s\nmode: %s, single thread, median over poses along a coverage path\n\n",
               cpu_name(), mode_arg.c_str());
-  std::printf("%-15s %-8s %-14s %6s %11s %9s %7s %12s\n", "part", "size", "backend", "poses",
-              "fps_median", "x_embree", "faces", "faces_in_view");
+  std::printf("%-15s %-8s %-14s %6s %11s %11s %9s %7s %12s\n", "part", "size", "backend",
+              "poses", "fps_median", "cpu_fps", "x_embree", "faces", "faces_in_view");
   for (const Part& part : parts) {
     // A real coverage path planned for the 800×400 reference camera; poses evenly spaced.
     sim::ScanPathConfig sc;
@@ -203,7 +212,7 @@ int run_projector(int argc, char** argv) {
         }
         faces_in_view /= static_cast<double>(path.size());
       }
-      std::map<std::string, double> fps;
+      std::map<std::string, double> fps, cpu_fps;
       for (std::size_t bi = 0; bi < backends.size(); ++bi) {
         const std::string& b = backends[bi];
         mapping::SurfaceProjector& p = *projectors[bi];
@@ -212,24 +221,31 @@ int run_projector(int argc, char** argv) {
             slow && slow_poses > 0 ? std::min<std::size_t>(path.size(), slow_poses) : path.size();
         const std::size_t stride = path.size() / n;
         for (int warm = 0; warm < 3; ++warm) (void)p.project(cam, path[0], mode, buf);
-        std::vector<double> times;
+        std::vector<double> times, cpu_times;
         times.reserve(n);
+        cpu_times.reserve(n);
         for (std::size_t i = 0; i < n; ++i) {
           const auto& T = path[i * stride];
+          const double c0 = thread_cpu_s();
           const auto t0 = std::chrono::steady_clock::now();
           const auto status = p.project(cam, T, mode, buf);
           const auto t1 = std::chrono::steady_clock::now();
+          const double c1 = thread_cpu_s();
           if (status != mapping::ProjectionStatus::kOk) {
             std::fprintf(stderr, "cfrp-bench projector: %s failed: %s\n", b.c_str(),
                          mapping::to_string(status));
             return 1;
           }
           times.push_back(std::chrono::duration<double>(t1 - t0).count());
+          cpu_times.push_back(c1 - c0);
         }
         const double f = 1.0 / median(times);
+        const double f_cpu = 1.0 / median(cpu_times);
         fps[b] = f;
+        cpu_fps[b] = f_cpu;
         results.push_back({{"part", part.name}, {"width", w}, {"height", h}, {"backend", b},
-                           {"fps_median", f}, {"faces", part.mesh.num_faces()},
+                           {"fps_median", f}, {"cpu_fps_median", f_cpu},
+                           {"faces", part.mesh.num_faces()},
                            {"faces_in_view_mean", faces_in_view}, {"poses", n}});
       }
       for (const auto& b : backends) {
@@ -237,8 +253,9 @@ int run_projector(int argc, char** argv) {
         const std::size_t n =
             slow && slow_poses > 0 ? std::min<std::size_t>(path.size(), slow_poses) : path.size();
         const double ratio = fps.count("embree-packet") ? fps[b] / fps["embree-packet"] : 0.0;
-        std::printf("%-15s %4dx%-4d %-14s %6zu %11.1f %9.2f %7zu %12.1f\n", part.name.c_str(), w,
-                    h, b.c_str(), n, fps[b], ratio, part.mesh.num_faces(), faces_in_view);
+        std::printf("%-15s %4dx%-4d %-14s %6zu %11.1f %11.1f %9.2f %7zu %12.1f\n",
+                    part.name.c_str(), w, h, b.c_str(), n, fps[b], cpu_fps[b], ratio,
+                    part.mesh.num_faces(), faces_in_view);
       }
     }
   }

@@ -56,6 +56,10 @@ struct Avx2 {
     return _mm256_castps_si256(
         _mm256_blendv_ps(_mm256_castsi256_ps(a), _mm256_castsi256_ps(b), m));
   }
+  CFRP_AVX2 static void fstore_masked(float* p, F v, F m) { fstoreu(p, fblend(floadu(p), v, m)); }
+  CFRP_AVX2 static void istore_masked(std::int32_t* p, I v, F m) {
+    istoreu(p, iblend(iloadu(p), v, m));
+  }
   CFRP_AVX2 static int movemask(F m) { return _mm256_movemask_ps(m); }
 };
 

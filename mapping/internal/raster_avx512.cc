@@ -61,6 +61,10 @@ struct Avx512 {
   CFRP_AVX512 static F fmask_of(I a) { return _mm512_castsi512_ps(a); }
   CFRP_AVX512 static F fblend(F a, F b, F m) { return _mm512_mask_blend_ps(k(m), a, b); }
   CFRP_AVX512 static I iblend(I a, I b, F m) { return _mm512_mask_blend_epi32(k(m), a, b); }
+  CFRP_AVX512 static void fstore_masked(float* p, F v, F m) { _mm512_mask_storeu_ps(p, k(m), v); }
+  CFRP_AVX512 static void istore_masked(std::int32_t* p, I v, F m) {
+    _mm512_mask_storeu_epi32(p, k(m), v);
+  }
   CFRP_AVX512 static int movemask(F m) { return static_cast<int>(k(m)); }
 };
 

@@ -10,6 +10,8 @@
 //   icmpgt icmpeq iandnot(a, b)=~a&b itof(I) fmask_of(I) imask_of(F)
 //   fblend(a, b, m) = m ? b : a   iblend(a, b, mF) = mF ? b : a   movemask(F) -> int
 //   iand imask_of(F) igather(base, idx) = (base[idx_i])_i
+//   fstore_masked(p, v, mF) / istore_masked(p, v, mF): store the lanes of v where mF is set
+//   (the other lanes of p keep their values; aligned groups, so no partial overlaps)
 
 // The including file provides <cstdint>, <cstring>, <limits> and raster_setup.h.
 
@@ -112,10 +114,10 @@ struct RowWriter {
     const typename S::F cur = S::floadu(w + gx);
     const typename S::F m = S::fand(inside, S::fcmpgt(wn, cur));
     const typename S::F du = S::fsub(uf, vuc);
-    S::fstoreu(w + gx, S::fblend(cur, wn, m));
-    S::istoreu(id + gx, S::iblend(S::iloadu(id + gx), vid, m));
-    S::fstoreu(l1 + gx, S::fblend(S::floadu(l1 + gx), S::fadd(S::fmul(va1, du), vr1), m));
-    S::fstoreu(l2 + gx, S::fblend(S::floadu(l2 + gx), S::fadd(S::fmul(va2, du), vr2), m));
+    S::fstore_masked(w + gx, wn, m);
+    S::istore_masked(id + gx, vid, m);
+    S::fstore_masked(l1 + gx, S::fadd(S::fmul(va1, du), vr1), m);
+    S::fstore_masked(l2 + gx, S::fadd(S::fmul(va2, du), vr2), m);
   }
 };
 
@@ -132,7 +134,7 @@ inline void fill_span(const RowWriter<S>& rw, int x0, int x1) {
   }
 }
 
-// Small triangles: every row tests the same `groups` groups starting at column c0 (unaligned),
+// Small triangles: every row tests the same `groups` groups starting at column c0 (aligned),
 // masked to [lo, hi]; a constant trip count per triangle keeps the branches predictable.
 template <class S>
 inline void fill_fixed(const RowWriter<S>& rw, int c0, int groups, int lo, int hi) {
@@ -173,14 +175,15 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
     // Pixel columns of the bounding box.
     const std::int64_t bx0 = (min3(t.x[0], t.x[1], t.x[2]) + kSubpixelScale - 1) >> kSubpixelBits;
     const std::int64_t bx1 = max3(t.x[0], t.x[1], t.x[2]) >> kSubpixelBits;
-    const int c0 = static_cast<int>(bx0 > 0 ? bx0 : 0);
+    const int c0u = static_cast<int>(bx0 > 0 ? bx0 : 0);
     const int c1 = static_cast<int>(bx1 < last_col ? bx1 : last_col);
-    const int groups = (c1 - c0) / S::kLanes + 1;
     // Small triangles: edge functions per sample in int32 SIMD lanes. Exact: with vertex extents
     // ≤ kSmallExtentPx the values within the scanned block stay below 2^30 in magnitude.
     const std::int64_t ext_x = max3(t.x[0], t.x[1], t.x[2]) - min3(t.x[0], t.x[1], t.x[2]);
     const std::int64_t ext_y = max3(t.y[0], t.y[1], t.y[2]) - min3(t.y[0], t.y[1], t.y[2]);
     if (ext_x <= kSmallExtentPx * kSubpixelScale && ext_y <= kSmallExtentPx * kSubpixelScale) {
+      const int c0 = c0u & ~(S::kLanes - 1);
+      const int groups = (c1 - c0) / S::kLanes + 1;
       typename S::I e_row[3], e_dy[3], e_dx[3];
       const typename S::I iota = S::iota();
       for (int i = 0; i < 3; ++i) {
@@ -228,6 +231,8 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
     if (nl == 1) neutral_edge(lower[1]);
     if (nu == 1) neutral_edge(upper[1]);
     RowWriter<S> rw(t, target);
+    const int c0 = c0u & ~(S::kLanes - 1);
+    const int groups = (c1 - c0) / S::kLanes + 1;
     if (groups <= kFixedGroups) {
       for (std::int32_t y = row_begin; y < row_end; ++y) {
         std::int64_t lo = -lower[0].q > -lower[1].q ? -lower[0].q : -lower[1].q;

@@ -63,6 +63,12 @@ struct Scalar {
   static F fmask_of(I a) { return from_bits(static_cast<std::uint32_t>(a)); }
   static F fblend(F a, F b, F m) { return bits(m) != 0 ? b : a; }
   static I iblend(I a, I b, F m) { return bits(m) != 0 ? b : a; }
+  static void fstore_masked(float* p, F v, F m) {
+    if (bits(m) != 0) *p = v;
+  }
+  static void istore_masked(std::int32_t* p, I v, F m) {
+    if (bits(m) != 0) *p = v;
+  }
   static int movemask(F m) { return static_cast<int>(bits(m) >> 31); }
 };
 

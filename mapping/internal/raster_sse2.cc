@@ -48,6 +48,8 @@ struct Sse2 {
     const I mi = _mm_castps_si128(m);
     return _mm_or_si128(_mm_andnot_si128(mi, a), _mm_and_si128(mi, b));
   }
+  static void fstore_masked(float* p, F v, F m) { fstoreu(p, fblend(floadu(p), v, m)); }
+  static void istore_masked(std::int32_t* p, I v, F m) { istoreu(p, iblend(iloadu(p), v, m)); }
   static int movemask(F m) { return _mm_movemask_ps(m); }
 };
 
