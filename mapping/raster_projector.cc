@@ -89,6 +89,9 @@ struct RasterProjector::Impl {
   internal::CameraFrame frame;
   internal::ZBuffer zbuffer;
   std::vector<CamVertex> vcache;
+  std::vector<std::uint8_t> vneed;    // per cluster vertex: used by a front-facing face
+  std::vector<std::uint16_t> vlist;   // those vertices
+  std::vector<double> tri_dcam;       // per face of the cluster: plane offset d_cam
   std::vector<RasterTriangle> batch;
   ProjectionStats stats;
 
@@ -243,6 +246,9 @@ RasterProjector::RasterProjector(const geometry::TriangleMesh& mesh,
   }
   impl_->build_clusters(mesh);
   impl_->vcache.resize(impl_->max_cluster_vertices);
+  impl_->vneed.resize(impl_->max_cluster_vertices);
+  impl_->vlist.resize(impl_->max_cluster_vertices);
+  impl_->tri_dcam.resize(static_cast<std::size_t>(config.cluster_size));
   impl_->batch.resize(kBatchCapacity);
   impl_->preprocessing_ms =
       std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
@@ -345,14 +351,33 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
     ++m.stats.clusters_drawn;
     const std::uint32_t nv = cl.vert_end - cl.vert_begin;
     const float* cv = m.cluster_vertices.data() + 3 * static_cast<std::size_t>(cl.vert_begin);
-    for (std::uint32_t v = 0; v < nv; ++v) f.transform(cv + 3 * v, m.vcache[v]);
+    // Back-face test first (it needs no transformed vertex); only the vertices of
+    // front-facing faces are transformed.
+    std::uint8_t* const need = m.vneed.data();
+    std::fill_n(need, nv, std::uint8_t{0});
+    double* const dcam = m.tri_dcam.data();
     for (std::uint32_t t = cl.tri_begin; t < cl.tri_end; ++t) {
+      const double d_cam = f.plane_offset(&m.tri_plane[4 * static_cast<std::size_t>(t)]);
+      dcam[t - cl.tri_begin] = d_cam;
+      const std::uint8_t front = d_cam < 0 ? 1 : 0;
+      const auto& loc = m.tri_local[t];
+      need[loc[0]] |= front;
+      need[loc[1]] |= front;
+      need[loc[2]] |= front;
+    }
+    std::uint32_t nneed = 0;
+    for (std::uint32_t v = 0; v < nv; ++v) {
+      m.vlist[nneed] = static_cast<std::uint16_t>(v);
+      nneed += need[v];
+    }
+    f.transform_list(cv, m.vlist.data(), nneed, m.vcache.data());
+    for (std::uint32_t t = cl.tri_begin; t < cl.tri_end; ++t) {
+      const double d_cam = dcam[t - cl.tri_begin];
+      if (!(d_cam < 0)) continue;  // back-facing or edge-on
       const auto& loc = m.tri_local[t];
       // All three vertices beyond the same side of the sample grid: no sample.
       if (m.vcache[loc[0]].outcode & m.vcache[loc[1]].outcode & m.vcache[loc[2]].outcode) continue;
       const double* plane = &m.tri_plane[4 * static_cast<std::size_t>(t)];
-      const double d_cam = f.plane_offset(plane);
-      if (!(d_cam < 0)) continue;  // back-facing or edge-on
       ++m.stats.triangles_setup;
       const int n = internal::setup_face(f, m.vcache[loc[0]], m.vcache[loc[1]],
                                          m.vcache[loc[2]], plane, d_cam, m.tri_face[t],

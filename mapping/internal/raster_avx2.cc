@@ -60,6 +60,13 @@ struct Avx2 {
   CFRP_AVX2 static void istore_masked(std::int32_t* p, I v, F m) {
     istoreu(p, iblend(iloadu(p), v, m));
   }
+  using M = F;
+  CFRP_AVX2 static M m_igt(I a, I b) { return fmask_of(icmpgt(a, b)); }
+  CFRP_AVX2 static M m_fgt(F a, F b) { return fcmpgt(a, b); }
+  CFRP_AVX2 static M m_in(I v, I lo, I hi) {
+    return fandnot(fmask_of(ior(icmpgt(lo, v), icmpgt(v, hi))), fmask_of(iset(-1)));
+  }
+  CFRP_AVX2 static M m_and(M a, M b) { return fand(a, b); }
   CFRP_AVX2 static int movemask(F m) { return _mm256_movemask_ps(m); }
 };
 

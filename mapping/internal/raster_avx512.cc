@@ -61,9 +61,17 @@ struct Avx512 {
   CFRP_AVX512 static F fmask_of(I a) { return _mm512_castsi512_ps(a); }
   CFRP_AVX512 static F fblend(F a, F b, F m) { return _mm512_mask_blend_ps(k(m), a, b); }
   CFRP_AVX512 static I iblend(I a, I b, F m) { return _mm512_mask_blend_epi32(k(m), a, b); }
-  CFRP_AVX512 static void fstore_masked(float* p, F v, F m) { _mm512_mask_storeu_ps(p, k(m), v); }
-  CFRP_AVX512 static void istore_masked(std::int32_t* p, I v, F m) {
-    _mm512_mask_storeu_epi32(p, k(m), v);
+  // The raster pass keeps its lane masks in mask registers.
+  using M = __mmask16;
+  CFRP_AVX512 static M m_igt(I a, I b) { return _mm512_cmpgt_epi32_mask(a, b); }
+  CFRP_AVX512 static M m_fgt(F a, F b) { return _mm512_cmp_ps_mask(a, b, _CMP_GT_OQ); }
+  CFRP_AVX512 static M m_in(I v, I lo, I hi) {
+    return _mm512_mask_cmple_epi32_mask(_mm512_cmple_epi32_mask(lo, v), v, hi);
+  }
+  CFRP_AVX512 static M m_and(M a, M b) { return static_cast<M>(a & b); }
+  CFRP_AVX512 static void fstore_masked(float* p, F v, M m) { _mm512_mask_storeu_ps(p, m, v); }
+  CFRP_AVX512 static void istore_masked(std::int32_t* p, I v, M m) {
+    _mm512_mask_storeu_epi32(p, m, v);
   }
   CFRP_AVX512 static int movemask(F m) { return static_cast<int>(k(m)); }
 };

@@ -45,8 +45,8 @@ void set_resolve(ResolveTriangle& rt, const CameraFrame& f, const CamVertex& a, 
                  const CamVertex& c, const RasterTriangle& ref) {
   const Eigen::Vector3d P0(a.p[0], a.p[1], a.p[2]), P1(b.p[0], b.p[1], b.p[2]),
       P2(c.p[0], c.p[1], c.p[2]);
-  const double D = P0.dot(P1.cross(P2));
-  const Eigen::Vector3d c1 = P2.cross(P0) / D, c2 = P0.cross(P1) / D;
+  const double inv_d = 1.0 / P0.dot(P1.cross(P2));
+  const Eigen::Vector3d c1 = P2.cross(P0) * inv_d, c2 = P0.cross(P1) * inv_d;
   // Reference pixel: the snapped first vertex of the (clipped) triangle, rounded and clamped
   // into the image, so the pixels resolved are near it and the float evaluation of L is well
   // conditioned.
@@ -55,16 +55,15 @@ void set_resolve(ResolveTriangle& rt, const CameraFrame& f, const CamVertex& a, 
   const double vc = static_cast<double>(std::clamp<std::int64_t>(
       (ref.y[0] + kSubpixelScale / 2) >> kSubpixelBits, 0, f.height - 1));
   // L(u, v) = c · ((u-cx)/fx, (v-cy)/fy, 1) = (c.x/fx)(u-uc) + (c.y/fy)(v-vc) + L(uc, vc).
-  auto at_ref = [&](const Eigen::Vector3d& k) {
-    return k.x() * (uc - f.cx) / f.fx + k.y() * (vc - f.cy) / f.fy + k.z();
-  };
+  const double ru = (uc - f.cx) * f.inv_fx, rv = (vc - f.cy) * f.inv_fy;
+  auto at_ref = [&](const Eigen::Vector3d& k) { return k.x() * ru + k.y() * rv + k.z(); };
   rt.uc = static_cast<float>(uc);
   rt.vc = static_cast<float>(vc);
-  rt.a1 = static_cast<float>(c1.x() / f.fx);
-  rt.b1 = static_cast<float>(c1.y() / f.fy);
+  rt.a1 = static_cast<float>(c1.x() * f.inv_fx);
+  rt.b1 = static_cast<float>(c1.y() * f.inv_fy);
   rt.g1 = static_cast<float>(at_ref(c1));
-  rt.a2 = static_cast<float>(c2.x() / f.fx);
-  rt.b2 = static_cast<float>(c2.y() / f.fy);
+  rt.a2 = static_cast<float>(c2.x() * f.inv_fx);
+  rt.b2 = static_cast<float>(c2.y() * f.inv_fy);
   rt.g2 = static_cast<float>(at_ref(c2));
 }
 
@@ -85,7 +84,16 @@ void ZBuffer::prepare(int width, int height) {
   target_.stride = stride;
   target_.width = width;
   target_.height = height;
-  std::memset(w_.data(), 0, n * sizeof(float));  // ids need no clearing: w = 0 marks empty
+  // w = 0 marks an empty sample (ids and L1, L2 need no clearing). The resolve pass zeroes
+  // every w it reads: whole SIMD groups, columns [0, width rounded up to its lane count), which
+  // covers every sample its raster pass can write (lane-aligned groups starting at a column
+  // < width). So only a new layout needs clearing here.
+  if (width != cleared_width_ || stride != cleared_stride_ || height != cleared_height_) {
+    std::memset(w_.data(), 0, n * sizeof(float));
+    cleared_width_ = width;
+    cleared_stride_ = stride;
+    cleared_height_ = height;
+  }
 }
 
 ProjectionStatus begin_frame(const geometry::PinholeCamera& camera,

@@ -30,7 +30,9 @@ struct MeshTables {
 void set_resolve(ResolveTriangle& rt, const CameraFrame& f, const CamVertex& a, const CamVertex& b,
                  const CamVertex& c, const RasterTriangle& ref);
 
-// Inverse-depth z-buffer with padded rows. prepare() only allocates when the image grows.
+// Inverse-depth z-buffer with padded rows. prepare() only allocates when the image grows, and
+// only clears for a new layout: every frame must be resolved over the whole image, which
+// leaves w zeroed for the next one.
 class ZBuffer {
  public:
   void prepare(int width, int height);
@@ -41,6 +43,8 @@ class ZBuffer {
   std::vector<std::int32_t> id_;
   std::vector<float> l1_, l2_;
   RasterTarget target_;
+  // Layout whose w is all zero after the last resolve (see prepare()).
+  int cleared_width_ = -1, cleared_stride_ = -1, cleared_height_ = -1;
 };
 
 // Validates the view, sizes `out` and records the view in it. On a non-kOk status `out` is

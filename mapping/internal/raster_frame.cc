@@ -142,6 +142,8 @@ void CameraFrame::init(const geometry::CameraIntrinsics& k, const geometry::Pose
     t[i] = tv[i];
   }
   fx = k.fx, fy = k.fy, cx = k.cx, cy = k.cy;
+  inv_fx = 1.0 / fx;
+  inv_fy = 1.0 / fy;
   width = k.width, height = k.height;
   near = near_m;
   const Eigen::Vector3d d0 = Rm * Eigen::Vector3d(-cx / fx, -cy / fy, 1.0);
@@ -155,7 +157,7 @@ void CameraFrame::init(const geometry::CameraIntrinsics& k, const geometry::Pose
   }
 }
 
-void CameraFrame::snap(CamVertex& v) const {
+inline void CameraFrame::snap_inline(CamVertex& v) const {
   v.flags = 0;
   v.outcode = 0;
   v.X = v.Y = 0;
@@ -178,6 +180,34 @@ void CameraFrame::snap(CamVertex& v) const {
               (v.Y > ymax ? 8u : 0u);
 }
 
+void CameraFrame::transform_batch(const float* p_part, std::size_t n, CamVertex* out) const {
+  for (std::size_t i = 0; i < n; ++i) {
+    const float* p = p_part + 3 * i;
+    CamVertex& v = out[i];
+    const double d0 = p[0] - t[0], d1 = p[1] - t[1], d2 = p[2] - t[2];
+    v.p[0] = R[0][0] * d0 + R[1][0] * d1 + R[2][0] * d2;
+    v.p[1] = R[0][1] * d0 + R[1][1] * d1 + R[2][1] * d2;
+    v.p[2] = R[0][2] * d0 + R[1][2] * d1 + R[2][2] * d2;
+    snap_inline(v);
+  }
+}
+
+void CameraFrame::transform_list(const float* p_part, const std::uint16_t* idx, std::size_t n,
+                                 CamVertex* out) const {
+  for (std::size_t i = 0; i < n; ++i) {
+    const float* p = p_part + 3 * static_cast<std::size_t>(idx[i]);
+    CamVertex& v = out[idx[i]];
+    const double d0 = p[0] - t[0], d1 = p[1] - t[1], d2 = p[2] - t[2];
+    v.p[0] = R[0][0] * d0 + R[1][0] * d1 + R[2][0] * d2;
+    v.p[1] = R[0][1] * d0 + R[1][1] * d1 + R[2][1] * d2;
+    v.p[2] = R[0][2] * d0 + R[1][2] * d1 + R[2][2] * d2;
+    snap_inline(v);
+  }
+}
+
+void CameraFrame::snap(CamVertex& v) const { snap_inline(v); }
+
+
 int setup_triangle(const CameraFrame& f, const CamVertex& a, const CamVertex& b,
                    const CamVertex& c, const double* plane, double d_cam, std::int32_t id,
                    RasterTriangle* out) {
@@ -190,10 +220,10 @@ int setup_triangle(const CameraFrame& f, const CamVertex& a, const CamVertex& b,
     n_cam[j] = f.R[0][j] * plane[0] + f.R[1][j] * plane[1] + f.R[2][j] * plane[2];
   }
   const double inv = 1.0 / d_cam;
-  const float wa = static_cast<float>(n_cam[0] / f.fx * inv);
-  const float wb = static_cast<float>(n_cam[1] / f.fy * inv);
-  const float wc = static_cast<float>(
-      (n_cam[2] - n_cam[0] * f.cx / f.fx - n_cam[1] * f.cy / f.fy) * inv);
+  const double nu = n_cam[0] * f.inv_fx, nv = n_cam[1] * f.inv_fy;
+  const float wa = static_cast<float>(nu * inv);
+  const float wb = static_cast<float>(nv * inv);
+  const float wc = static_cast<float>((n_cam[2] - nu * f.cx - nv * f.cy) * inv);
   for (int i = 0; i < emitted; ++i) {
     out[i].w_a = wa;
     out[i].w_b = wb;

@@ -10,7 +10,9 @@
 //   icmpgt icmpeq iandnot(a, b)=~a&b itof(I) fmask_of(I) imask_of(F)
 //   fblend(a, b, m) = m ? b : a   iblend(a, b, mF) = mF ? b : a   movemask(F) -> int
 //   iand imask_of(F) igather(base, idx) = (base[idx_i])_i
-//   fstore_masked(p, v, mF) / istore_masked(p, v, mF): store the lanes of v where mF is set
+//   M: the lane mask type of the raster pass (F, or a mask register); m_igt(a, b) (a > b),
+//   m_fgt(a, b), m_in(v, lo, hi) (lo ≤ v ≤ hi), m_and(m, n);
+//   fstore_masked(p, v, M) / istore_masked(p, v, M): store the lanes of v where the mask is set
 //   (the other lanes of p keep their values; aligned groups, so no partial overlaps)
 
 // The including file provides <cstdint>, <cstring>, <limits> and raster_setup.h.
@@ -107,12 +109,12 @@ struct RowWriter {
     l2 = target.l2 + row;
   }
 
-  // Lanes gx.. (column numbers `lane`), where `inside` (all-ones lanes) and closer: write.
-  void group(int gx, typename S::I lane, typename S::F inside) const {
+  // Lanes gx.. (column numbers `lane`), where `inside` and closer: write.
+  void group(int gx, typename S::I lane, typename S::M inside) const {
     const typename S::F uf = S::itof(lane);
     const typename S::F wn = S::fadd(S::fmul(va, uf), vc);
     const typename S::F cur = S::floadu(w + gx);
-    const typename S::F m = S::fand(inside, S::fcmpgt(wn, cur));
+    const typename S::M m = S::m_and(inside, S::m_fgt(wn, cur));
     const typename S::F du = S::fsub(uf, vuc);
     S::fstore_masked(w + gx, wn, m);
     S::istore_masked(id + gx, vid, m);
@@ -129,8 +131,7 @@ inline void fill_span(const RowWriter<S>& rw, int x0, int x1) {
   const typename S::I iota = S::iota();
   for (int gx = x0 & ~(L - 1); gx <= x1; gx += L) {
     const typename S::I lane = S::iadd(S::iset(gx), iota);
-    const typename S::I out = S::ior(S::icmpgt(vx0, lane), S::icmpgt(lane, vx1));
-    rw.group(gx, lane, S::fandnot(S::fmask_of(out), S::fmask_of(S::iset(-1))));
+    rw.group(gx, lane, S::m_in(lane, vx0, vx1));
   }
 }
 
@@ -143,8 +144,7 @@ inline void fill_fixed(const RowWriter<S>& rw, int c0, int groups, int lo, int h
   typename S::I lane = S::iadd(S::iset(c0), S::iota());
   const typename S::I step = S::iset(L);
   for (int g = 0; g < groups; ++g) {
-    const typename S::I out = S::ior(S::icmpgt(vlo, lane), S::icmpgt(lane, vhi));
-    rw.group(c0 + g * L, lane, S::fandnot(S::fmask_of(out), S::fmask_of(S::iset(-1))));
+    rw.group(c0 + g * L, lane, S::m_in(lane, vlo, vhi));
     lane = S::iadd(lane, step);
   }
 }
@@ -204,8 +204,7 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
         rw.set_row(y);
         typename S::I e0 = e_row[0], e1 = e_row[1], e2 = e_row[2], lane = lane0;
         for (int g = 0; g < groups; ++g) {
-          const typename S::I inside = S::icmpgt(S::ior(S::ior(e0, e1), e2), minus1);
-          rw.group(c0 + g * S::kLanes, lane, S::fmask_of(inside));
+          rw.group(c0 + g * S::kLanes, lane, S::m_igt(S::ior(S::ior(e0, e1), e2), minus1));
           e0 = S::iadd(e0, e_dx[0]);
           e1 = S::iadd(e1, e_dx[1]);
           e2 = S::iadd(e2, e_dx[2]);
@@ -287,98 +286,137 @@ inline void store_i(std::int32_t* p, typename S::I v, int count) {
   }
 }
 
-template <class S>
-void resolve_impl(const RasterTarget& target, const ResolveFrame& fr, const ResolveInput& in,
-                  const ResolveOutput& out) {
+template <class S, ResolveLevel kLevel>
+void resolve_level(const RasterTarget& target, const ResolveFrame& fr, const ResolveInput& in,
+                   const ResolveOutput& out) {
   using F = typename S::F;
   using I = typename S::I;
   constexpr int L = S::kLanes;
+  constexpr bool surface = kLevel != ResolveLevel::kDepth;
+  constexpr bool normals = kLevel == ResolveLevel::kNormals;
   const int W = target.width;
+  const int full_end = W - W % L;  // groups [0, full_end) are complete
   const F zero = S::fset(0.0f), one = S::fset(1.0f);
   const F nan = S::fset(std::numeric_limits<float>::quiet_NaN());
   const I minus_one = S::iset(-1);
   const I iota = S::iota();
   const F ox = S::fset(fr.o[0]), oy = S::fset(fr.o[1]), oz = S::fset(fr.o[2]);
   const F dux = S::fset(fr.du[0]), duy = S::fset(fr.du[1]), duz = S::fset(fr.du[2]);
-  const bool surface = out.level != ResolveLevel::kDepth;
-  const bool normals = out.level == ResolveLevel::kNormals;
+  // Local copies: the partial-group stores (memcpy) could otherwise alias the structs, and the
+  // compiler would reload every pointer per group.
+  float* const src_w = target.w;
+  const std::int32_t* const src_id = target.id;
+  const float* const src_l1 = target.l1;
+  const float* const src_l2 = target.l2;
+  const float* const vnormals = in.vertex_normals;
+  std::int32_t* const o_id = out.id;
+  float* const o_depth = out.depth;
+  float* const o_px = out.px;
+  float* const o_py = out.py;
+  float* const o_pz = out.pz;
+  float* const o_b1 = out.b1;
+  float* const o_b2 = out.b2;
+  float* const o_nx = out.nx;
+  float* const o_ny = out.ny;
+  float* const o_nz = out.nz;
+  const std::size_t stride = static_cast<std::size_t>(target.stride);
   for (int y = 0; y < target.height; ++y) {
     const float yf = static_cast<float>(y);
     const F drx = S::fset(fr.d0[0] + yf * fr.dv[0]);
     const F dry = S::fset(fr.d0[1] + yf * fr.dv[1]);
     const F drz = S::fset(fr.d0[2] + yf * fr.dv[2]);
-    const std::size_t src_row = static_cast<std::size_t>(y) * target.stride;
-    const std::size_t dst_row = static_cast<std::size_t>(y) * W;
-    for (int gx = 0; gx < W; gx += L) {
-      const int count = W - gx < L ? W - gx : L;
-      const std::size_t o = dst_row + gx;
-      const I ids = S::iloadu(target.id + src_row + gx);
-      const F w = S::floadu(target.w + src_row + gx);
+    const std::size_t src_row = static_cast<std::size_t>(y) * stride;
+    const std::size_t dst_row = static_cast<std::size_t>(y) * static_cast<std::size_t>(W);
+    // One group of `count` pixels from column gx (count == L except at the end of a row).
+    auto group = [&](int gx, int count) {
+      const std::size_t o = dst_row + static_cast<std::size_t>(gx);
+      const std::size_t si = src_row + static_cast<std::size_t>(gx);
+      const I ids = S::iloadu(src_id + si);
+      const F w = S::floadu(src_w + si);
+      S::fstoreu(src_w + si, zero);  // clears the next frame's z-buffer (line in cache)
       const F valid = S::fcmpgt(w, zero);
       const int vm = S::movemask(valid);
       const F z = S::fdiv(one, w);  // +inf where empty
       if (vm == 0) {
-        store_i<S>(out.id + o, minus_one, count);
-        store_f<S>(out.depth + o, z, count);
-        if (!surface) continue;
-        store_f<S>(out.px + o, nan, count);
-        store_f<S>(out.py + o, nan, count);
-        store_f<S>(out.pz + o, nan, count);
-        store_f<S>(out.b1 + o, nan, count);
-        store_f<S>(out.b2 + o, nan, count);
-        if (normals) {
-          store_f<S>(out.nx + o, nan, count);
-          store_f<S>(out.ny + o, nan, count);
-          store_f<S>(out.nz + o, nan, count);
+        store_i<S>(o_id + o, minus_one, count);
+        store_f<S>(o_depth + o, z, count);
+        if constexpr (surface) {
+          store_f<S>(o_px + o, nan, count);
+          store_f<S>(o_py + o, nan, count);
+          store_f<S>(o_pz + o, nan, count);
+          store_f<S>(o_b1 + o, nan, count);
+          store_f<S>(o_b2 + o, nan, count);
         }
-        continue;
+        if constexpr (normals) {
+          store_f<S>(o_nx + o, nan, count);
+          store_f<S>(o_ny + o, nan, count);
+          store_f<S>(o_nz + o, nan, count);
+        }
+        return;
       }
-      store_i<S>(out.id + o, S::iblend(minus_one, ids, valid), count);
-      store_f<S>(out.depth + o, z, count);
-      if (!surface) continue;
-      // p = o + Z (d_row + u du)
-      const F u = S::itof(S::iadd(S::iset(gx), iota));
-      const F px = S::fadd(ox, S::fmul(z, S::fadd(drx, S::fmul(u, dux))));
-      const F py = S::fadd(oy, S::fmul(z, S::fadd(dry, S::fmul(u, duy))));
-      const F pz = S::fadd(oz, S::fmul(z, S::fadd(drz, S::fmul(u, duz))));
-      // b_k = Z L_k, L_k interpolated by the raster pass.
-      const F c1 = S::fmul(S::floadu(target.l1 + src_row + gx), z);
-      const F c2 = S::fmul(S::floadu(target.l2 + src_row + gx), z);
-      const F b1 = S::fblend(nan, c1, valid), b2 = S::fblend(nan, c2, valid);
-      F nx = nan, ny = nan, nz = nan;
-      if (normals) {
-        // n = (1 - b1 - b2) n0 + b1 n1 + b2 n2 of each face in the group.
-        const F c0 = S::fsub(S::fsub(one, c1), c2);
-        alignas(64) std::int32_t idbuf[L];
-        S::istoreu(idbuf, ids);
-        int remaining = vm;
-        while (remaining != 0) {
-          const std::int32_t id = idbuf[__builtin_ctz(static_cast<unsigned>(remaining))];
-          const F m = S::fand(S::fmask_of(S::icmpeq(ids, S::iset(id))), valid);
-          remaining &= ~S::movemask(m);
-          const float* vn = in.vertex_normals + 9 * static_cast<std::size_t>(id);
-          F n[3];
-          for (int k = 0; k < 3; ++k) {
-            n[k] = S::fadd(S::fadd(S::fmul(c0, S::fset(vn[k])), S::fmul(c1, S::fset(vn[3 + k]))),
-                           S::fmul(c2, S::fset(vn[6 + k])));
+      store_i<S>(o_id + o, S::iblend(minus_one, ids, valid), count);
+      store_f<S>(o_depth + o, z, count);
+      if constexpr (surface) {
+        // p = o + Z (d_row + u du)
+        const F u = S::itof(S::iadd(S::iset(gx), iota));
+        const F px = S::fadd(ox, S::fmul(z, S::fadd(drx, S::fmul(u, dux))));
+        const F py = S::fadd(oy, S::fmul(z, S::fadd(dry, S::fmul(u, duy))));
+        const F pz = S::fadd(oz, S::fmul(z, S::fadd(drz, S::fmul(u, duz))));
+        // b_k = Z L_k, L_k interpolated by the raster pass.
+        const F c1 = S::fmul(S::floadu(src_l1 + si), z);
+        const F c2 = S::fmul(S::floadu(src_l2 + si), z);
+        store_f<S>(o_px + o, S::fblend(nan, px, valid), count);
+        store_f<S>(o_py + o, S::fblend(nan, py, valid), count);
+        store_f<S>(o_pz + o, S::fblend(nan, pz, valid), count);
+        store_f<S>(o_b1 + o, S::fblend(nan, c1, valid), count);
+        store_f<S>(o_b2 + o, S::fblend(nan, c2, valid), count);
+        if constexpr (normals) {
+          // n = (1 - b1 - b2) n0 + b1 n1 + b2 n2 of each face in the group.
+          F nx = nan, ny = nan, nz = nan;
+          const F c0 = S::fsub(S::fsub(one, c1), c2);
+          alignas(64) std::int32_t idbuf[L];
+          S::istoreu(idbuf, ids);
+          int remaining = vm;
+          while (remaining != 0) {
+            const std::int32_t id = idbuf[__builtin_ctz(static_cast<unsigned>(remaining))];
+            const F m = S::fand(S::fmask_of(S::icmpeq(ids, S::iset(id))), valid);
+            remaining &= ~S::movemask(m);
+            const float* vn = vnormals + 9 * static_cast<std::size_t>(id);
+            F n[3];
+            for (int k = 0; k < 3; ++k) {
+              n[k] = S::fadd(S::fadd(S::fmul(c0, S::fset(vn[k])), S::fmul(c1, S::fset(vn[3 + k]))),
+                             S::fmul(c2, S::fset(vn[6 + k])));
+            }
+            nx = S::fblend(nx, n[0], m);
+            ny = S::fblend(ny, n[1], m);
+            nz = S::fblend(nz, n[2], m);
           }
-          nx = S::fblend(nx, n[0], m);
-          ny = S::fblend(ny, n[1], m);
-          nz = S::fblend(nz, n[2], m);
+          const F len =
+              S::fsqrt(S::fadd(S::fadd(S::fmul(nx, nx), S::fmul(ny, ny)), S::fmul(nz, nz)));
+          store_f<S>(o_nx + o, S::fdiv(nx, len), count);
+          store_f<S>(o_ny + o, S::fdiv(ny, len), count);
+          store_f<S>(o_nz + o, S::fdiv(nz, len), count);
         }
       }
-      store_f<S>(out.px + o, S::fblend(nan, px, valid), count);
-      store_f<S>(out.py + o, S::fblend(nan, py, valid), count);
-      store_f<S>(out.pz + o, S::fblend(nan, pz, valid), count);
-      store_f<S>(out.b1 + o, b1, count);
-      store_f<S>(out.b2 + o, b2, count);
-      if (normals) {
-        const F len = S::fsqrt(S::fadd(S::fadd(S::fmul(nx, nx), S::fmul(ny, ny)), S::fmul(nz, nz)));
-        store_f<S>(out.nx + o, S::fdiv(nx, len), count);
-        store_f<S>(out.ny + o, S::fdiv(ny, len), count);
-        store_f<S>(out.nz + o, S::fdiv(nz, len), count);
-      }
-    }
+    };
+    for (int gx = 0; gx < full_end; gx += L) group(gx, L);
+    if (full_end < W) group(full_end, W - full_end);
+  }
+}
+
+template <class S>
+void resolve_impl(const RasterTarget& target, const ResolveFrame& fr, const ResolveInput& in,
+                  const ResolveOutput& out) {
+  switch (out.level) {
+    case ResolveLevel::kDepth:
+      resolve_level<S, ResolveLevel::kDepth>(target, fr, in, out);
+      break;
+    case ResolveLevel::kSurface:
+      resolve_level<S, ResolveLevel::kSurface>(target, fr, in, out);
+      break;
+    case ResolveLevel::kNormals:
+      resolve_level<S, ResolveLevel::kNormals>(target, fr, in, out);
+      break;
   }
 }
 

@@ -50,6 +50,13 @@ struct Sse2 {
   }
   static void fstore_masked(float* p, F v, F m) { fstoreu(p, fblend(floadu(p), v, m)); }
   static void istore_masked(std::int32_t* p, I v, F m) { istoreu(p, iblend(iloadu(p), v, m)); }
+  using M = F;
+  static M m_igt(I a, I b) { return fmask_of(icmpgt(a, b)); }
+  static M m_fgt(F a, F b) { return fcmpgt(a, b); }
+  static M m_in(I v, I lo, I hi) {
+    return fandnot(fmask_of(ior(icmpgt(lo, v), icmpgt(v, hi))), fmask_of(iset(-1)));
+  }
+  static M m_and(M a, M b) { return fand(a, b); }
   static int movemask(F m) { return _mm_movemask_ps(m); }
 };
 

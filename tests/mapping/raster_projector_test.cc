@@ -162,6 +162,38 @@ TEST(RasterProjector, Sse2Avx2Avx512AreBitIdentical) {
   }
 }
 
+// The z-buffer is not cleared per frame (the resolve pass leaves it empty for the next one):
+// a projector reused across poses and image sizes (including widths with the same padded row
+// stride, whose padding columns the raster pass may have written) gives exactly the pixels of
+// a fresh projector.
+TEST(RasterProjector, ReusedProjectorMatchesFreshOneAcrossImageSizes) {
+  const auto mesh = make_grid(0.3, 60, 0.3);
+  const int widths[] = {160, 159, 161, 160, 150, 159, 160};
+  for (const char* backend : {"raster", "raster-sse2", "rect"}) {
+    auto reused = make_surface_projector(backend, mesh);
+    ProjectionBuffers a, b;
+    std::mt19937 rng(11);
+    std::uniform_real_distribution<double> u(-1, 1);
+    for (int k = 0; k < 28; ++k) {
+      const int w = widths[k % 7];
+      const auto cam = make_camera(w, 80, 200.0);
+      const Eigen::Vector3d target(0.1 * u(rng), 0.1 * u(rng), 0);
+      const Eigen::Vector3d dir = Eigen::Vector3d(0.6 * u(rng), 0.6 * u(rng), 1).normalized();
+      const Pose3 T = look_at(target + (0.08 + 0.1 * (u(rng) + 1)) * dir, target,
+                              Eigen::Vector3d(u(rng), u(rng), 0.01));
+      auto fresh = make_surface_projector(backend, mesh);
+      ASSERT_EQ(reused->project(cam, T, ProjectionMode::kSurface, a), ProjectionStatus::kOk);
+      ASSERT_EQ(fresh->project(cam, T, ProjectionMode::kSurface, b), ProjectionStatus::kOk);
+      ASSERT_GT(count_hits(a), a.num_pixels() / 2) << backend << " pose " << k;
+      ASSERT_EQ(a.triangle_id, b.triangle_id) << backend << " pose " << k << " width " << w;
+      for (std::size_t i = 0; i < a.num_pixels(); ++i) {
+        ASSERT_EQ(std::memcmp(&a.depth_m[i], &b.depth_m[i], 4), 0) << backend << " px " << i;
+        ASSERT_EQ(std::memcmp(&a.bary1[i], &b.bary1[i], 4), 0) << backend << " px " << i;
+      }
+    }
+  }
+}
+
 TEST(RasterProjector, BaselinesProduceTheSamePixels) {
   const auto mesh = make_grid(0.3, 40, 0.3);
   const auto cam = make_camera(160, 80, 200.0);
