@@ -372,6 +372,18 @@ Vector3d drape(const Vector3d& d, const Vector3d& n) {
   return n.unitOrthogonal();  // unreachable for horizontal d; keeps f unit and tangent
 }
 
+// Texture constants (docs/fibre-field.md "Texture"): striation periods and the tow-edge
+// darkening's Gaussian width as a fraction of the tow width.
+constexpr double kStriationPeriod1M = 0.35e-3;
+constexpr double kStriationPeriod2M = 0.13e-3;
+constexpr double kEdgeWidthFraction = 0.12;
+
+// sin(πx)/(πx) for x > 0 (x = filter width / period).
+inline double box_sinc(double x) {
+  const double a = kPi * x;
+  return a < 1e-4 ? 1.0 - a * a * (1.0 / 6.0) : fast_sincos(a).s / a;
+}
+
 class ProceduralField final : public FibreField {
  public:
   explicit ProceduralField(const FibreFieldConfig& c)
@@ -399,7 +411,12 @@ class ProceduralField final : public FibreField {
     }
   }
 
-  FibreSample sample(const Vector3d& p_part, const Vector3d& n_part, int /*face*/) const override {
+  FibreSample sample(const Vector3d& p_part, const Vector3d& n_part, int face) const override {
+    return sample_area(p_part, n_part, face, 0.0);
+  }
+
+  FibreSample sample_area(const Vector3d& p_part, const Vector3d& n_part, int /*face*/,
+                          double footprint_m) const override {
     Vector3d n = n_part;
     const double nn = n.norm();
     n = nn > 1e-12 && std::isfinite(nn) ? Vector3d(n / nn) : Vector3d::UnitZ();
@@ -454,6 +471,29 @@ class ProceduralField final : public FibreField {
     // Gaps: centred on the tow boundaries of the visible family, total width gap_width.
     const double to_boundary = std::abs(across - tow_m_ * std::round(across / tow_m_));
     out.coverage = to_boundary < gap_half_m_ ? 0.0 : 1.0;
+    out.footprint_coverage = out.coverage;
+
+    // Pixel footprint: its extent across the tows, in the lattice's across coordinate. The
+    // footprint (diameter footprint_m on the surface) spans footprint_m·|g_t| of it, g_t = the
+    // across direction g = (dxy)⊥ in the XY plane projected onto the tangent plane (|g_t| < 1
+    // where the surface slopes across the tows). The filters are box filters of this width
+    // centred on the point (docs/fibre-field.md "Pixel footprint").
+    double width = 0;
+    if (footprint_m > 0 && std::isfinite(footprint_m)) {
+      const double gn = n.y() * dxy.x() - n.x() * dxy.y();  // g·n, g = (−dxy.y, dxy.x, 0)
+      width = std::min(footprint_m * std::sqrt(std::max(0.0, 1.0 - gn * gn)), tow_m_);
+    }
+    if (width > 0 && gap_half_m_ > 0) {
+      // Fraction of [d − W/2, d + W/2] (d = to_boundary, relative to the nearest boundary)
+      // outside the gaps [−g/2, g/2] and [w − g/2, w + g/2] (W ≤ w: no other gap reachable).
+      auto overlap = [&](double centre) {
+        const double lo = std::max(to_boundary - 0.5 * width, centre - gap_half_m_);
+        const double hi = std::min(to_boundary + 0.5 * width, centre + gap_half_m_);
+        return std::max(0.0, hi - lo);
+      };
+      out.footprint_coverage =
+          std::clamp(1.0 - (overlap(0.0) + overlap(tow_m_)) / width, 0.0, 1.0);
+    }
 
     // Texture A = 1 + c·(0.6·striations − 0.4·edge darkening) ∈ [1 − c, 1 + 0.6c].
     if (contrast_ > 0) {
@@ -462,12 +502,29 @@ class ProceduralField final : public FibreField {
       const std::uint64_t h = mix64(
           seed_ ^ mix64(static_cast<std::uint64_t>(tow) * 2 + static_cast<std::uint64_t>(family)));
       const double ph1 = 2.0 * kPi * unit_from_bits(h), ph2 = 2.0 * kPi * unit_from_bits(mix64(h));
-      const double stri = (fast_sincos(2.0 * kPi * in_tow / 0.35e-3 + ph1).s +
-                           0.5 * fast_sincos(2.0 * kPi * in_tow / 0.13e-3 + ph2).s) /
-                          1.5;
       const double edge_dist = std::max(0.0, std::min(in_tow, tow_m_ - in_tow) - gap_half_m_);
-      const double e = edge_dist / (0.12 * tow_m_);
-      out.texture = 1.0 + contrast_ * (0.6 * stri - 0.4 * std::exp(-e * e));
+      if (width > 0) {
+        // Box filter of width W: a sinusoid of period P keeps its phase, its amplitude is
+        // multiplied by sinc(W/P) = sin(πW/P)/(πW/P) (exact, signed: negative = contrast
+        // inversion). The edge Gaussian exp(−e²/σ²) convolved with the box is approximated by
+        // the Gaussian of the same variance, σ'² = σ² + W²/6, and the same integral (× σ/σ').
+        const double sinc1 = box_sinc(width * (1.0 / kStriationPeriod1M));
+        const double sinc2 = box_sinc(width * (1.0 / kStriationPeriod2M));
+        const double stri =
+            (sinc1 * fast_sincos(2.0 * kPi * in_tow / kStriationPeriod1M + ph1).s +
+             0.5 * sinc2 * fast_sincos(2.0 * kPi * in_tow / kStriationPeriod2M + ph2).s) /
+            1.5;
+        const double sigma = kEdgeWidthFraction * tow_m_;
+        const double sigma2 = sigma * sigma + width * width * (1.0 / 6.0);
+        const double edge = sigma / std::sqrt(sigma2) * std::exp(-edge_dist * edge_dist / sigma2);
+        out.texture = 1.0 + contrast_ * (0.6 * stri - 0.4 * edge);
+      } else {
+        const double stri = (fast_sincos(2.0 * kPi * in_tow / kStriationPeriod1M + ph1).s +
+                             0.5 * fast_sincos(2.0 * kPi * in_tow / kStriationPeriod2M + ph2).s) /
+                            1.5;
+        const double e = edge_dist / (kEdgeWidthFraction * tow_m_);
+        out.texture = 1.0 + contrast_ * (0.6 * stri - 0.4 * std::exp(-e * e));
+      }
     }
     return out;
   }
@@ -495,10 +552,12 @@ class PerFaceField final : public FibreField {
     FibreSample s;
     if (face < 0 || static_cast<std::size_t>(face) >= directions_.size()) {
       s.coverage = 0.0;  // unknown face: resin, never a crash on the render path
+      s.footprint_coverage = 0.0;
       return s;
     }
     s.direction = directions_[static_cast<std::size_t>(face)].cast<double>();
     s.coverage = coverage_[static_cast<std::size_t>(face)];
+    s.footprint_coverage = s.coverage;
     return s;
   }
 
@@ -720,6 +779,13 @@ std::string format_vec(const Eigen::Vector3d& v) {
 }
 
 }  // namespace
+
+FibreSample FibreField::sample_area(const Eigen::Vector3d& p_part, const Eigen::Vector3d& n_part,
+                                   int face, double /*footprint_m*/) const {
+  FibreSample s = sample(p_part, n_part, face);
+  s.footprint_coverage = s.coverage;
+  return s;
+}
 
 std::vector<std::string> FibreFieldConfig::validate() const {
   std::vector<std::string> errors;

@@ -6,6 +6,12 @@
 // draped onto curved surfaces by projecting the in-plane direction onto the tangent plane at the
 // point; weave crimp then tilts f out of the tangent plane by θ(s) (MODELS.md A).
 //
+// Point vs area samples: sample() gives the values at the point. sample_area() gives what a pixel
+// whose footprint on the surface has diameter footprint_m (m) sees: the texture and the coverage
+// box-filtered over the footprint across the tows (docs/fibre-field.md "Pixel footprint"); the
+// direction and `coverage` stay the point values, `footprint_coverage` is the filtered one.
+// footprint_m = 0 reproduces sample() exactly.
+//
 // Thread-safe: sample() may run concurrently (tabulated waviness tiles are filled lazily and
 // published atomically).
 #pragma once
@@ -25,6 +31,8 @@ struct FibreSample {
   Eigen::Vector3d direction = Eigen::Vector3d::UnitX();  // unit fibre axis, part frame
   double coverage = 1.0;                                 // 1 = fibre, 0 = resin / gap
   double texture = 1.0;                                  // multiplicative, ≈ 1
+  // Fraction of the pixel footprint on fibre (sample_area); equals `coverage` for a point sample.
+  double footprint_coverage = 1.0;
 };
 
 class FibreField {
@@ -34,6 +42,12 @@ class FibreField {
   // (used by per-face fields loaded from files, ignored by procedural ones).
   virtual FibreSample sample(const Eigen::Vector3d& p_part, const Eigen::Vector3d& n_part,
                              int face) const = 0;
+  // The same, averaged over a pixel footprint of diameter footprint_m (m, ≥ 0; 0 = point sample)
+  // centred on p_part. Texture and footprint_coverage are filtered; direction and coverage are
+  // the point values. The default (fields without sub-face detail) is the point sample with
+  // footprint_coverage = coverage.
+  virtual FibreSample sample_area(const Eigen::Vector3d& p_part, const Eigen::Vector3d& n_part,
+                                  int face, double footprint_m) const;
 };
 
 enum class FibreFieldType { kUnidirectional, kPlainWeave, kTwill };

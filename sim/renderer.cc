@@ -58,6 +58,32 @@ Renderer::Renderer(const RayCaster& caster, const FibreField& field, const Senso
     const double cos_vig = rc.allFinite() ? std::max(0.0, rc.z() / rc.norm()) : 0.0;
     vignetting_[i] = power(cos_vig, k, k_int);
   }
+  // Pixel footprint scale: sqrt of each pixel's solid angle Ω (sr), from the ray table by
+  // central differences of the unit rays (one-sided at the border; distortion included):
+  // Ω ≈ |∂r/∂u × ∂r/∂v|. Where a neighbour is missing, the undistorted pinhole's
+  // cos³α / (fx·fy). The footprint on the surface is sqrt(Ω·t² / cos θ) (render_rows).
+  const int w = sensor.nominal.camera.width, h = sensor.nominal.camera.height;
+  const double fxfy = sensor.nominal.camera.fx * sensor.nominal.camera.fy;
+  pixel_scale_.assign(rays_camera_.size(), 0.0f);
+  auto ray = [&](int u, int v) {
+    return rays_camera_[static_cast<std::size_t>(v) * w + u].cast<double>();
+  };
+  for (int v = 0; v < h; ++v) {
+    for (int u = 0; u < w; ++u) {
+      const Eigen::Vector3d r = ray(u, v);
+      if (!r.allFinite()) continue;
+      const int u0 = std::max(0, u - 1), u1 = std::min(w - 1, u + 1);
+      const int v0 = std::max(0, v - 1), v1 = std::min(h - 1, v + 1);
+      const Eigen::Vector3d du = (ray(u1, v) - ray(u0, v)) / std::max(1, u1 - u0);
+      const Eigen::Vector3d dv = (ray(u, v1) - ray(u, v0)) / std::max(1, v1 - v0);
+      double omega = du.cross(dv).norm();
+      if (!std::isfinite(omega) || u1 == u0 || v1 == v0) {
+        const double c = std::max(0.0, r.z() / r.norm());
+        omega = c * c * c / fxfy;
+      }
+      pixel_scale_[static_cast<std::size_t>(v) * w + u] = static_cast<float>(std::sqrt(omega));
+    }
+  }
 }
 
 void Renderer::render(const geometry::Pose3& T_part_camera, int led, std::uint64_t frame_index,
@@ -201,7 +227,12 @@ void Renderer::render_rows(const geometry::Pose3& T_part_camera, int led, std::u
               b2 * vnormals[f[2]].cast<double>();
         if (p.n.squaredNorm() < 1e-20) p.n = ng;
         p.n.normalize();
-        p.fs = field_.sample(p.X, p.n, hit.face);
+        // Pixel footprint on the surface (diameter, m): sqrt(Ω·t²/cos θ), θ the incidence of
+        // the view ray on the shading normal (cos θ ≥ 0.1: at most 3.2× the frontal size).
+        const double cos_view = std::max(0.1, std::abs(p.n.dot(dir)));
+        const double footprint = pixel_scale_[static_cast<std::size_t>(v) * w + u0 + k] *
+                                 static_cast<double>(hit.t) / std::sqrt(cos_view);
+        p.fs = field_.sample_area(p.X, p.n, hit.face, footprint);
         const Eigen::Vector3d to_led = led_part - p.X;
         p.r = to_led.norm();
         p.l = to_led / p.r;
@@ -238,8 +269,9 @@ void Renderer::render_rows(const geometry::Pose3& T_part_camera, int led, std::u
           const double falloff = falloff_scale / (p.r * p.r) * emission * vignetting_[idx];
           const double fibre_term = std::exp(-hf * hf * inv_two_sigma2) +
                                     st.kd_over_ks * std::sqrt(std::max(0.0, 1.0 - lf * lf));
-          const double radiance = p.fs.coverage * p.fs.texture * fibre_term +
-                                  (1.0 - p.fs.coverage) * st.resin_albedo * p.n_dot_l;
+          const double cov = p.fs.footprint_coverage;  // fraction of the footprint on fibre
+          const double radiance =
+              cov * p.fs.texture * fibre_term + (1.0 - cov) * st.resin_albedo * p.n_dot_l;
           electrons += scale_e * gain * falloff * radiance;
         }
         if (truth) {  // a back face is seen from inside the solid: no surface

@@ -11,7 +11,10 @@
 // with F_i = (r₀/|P_i − X|)² · (cos ε / cos ε₀)^e · cos^k(vignetting) (ε: LED emission angle off
 // the optical axis; r₀, ε₀: the nominal LED seen from the on-axis point at the stand-off d₀) and
 // G_i the true gain; the specular scale puts a perfectly specular on-axis pixel at the stand-off
-// at `peak_fraction` of full scale. Electrons get shot + read noise (EMVA 1288), are quantised to `bit_depth` and
+// at `peak_fraction` of full scale. c and A are averaged over the pixel's footprint on the surface
+// (FibreField::sample_area with diameter sqrt(Ω·t²/cos θ): Ω the pixel's solid angle, t the hit
+// distance, θ the view ray's incidence; docs/fibre-field.md "Pixel footprint"); the truth keeps
+// the point values. Electrons get shot + read noise (EMVA 1288), are quantised to `bit_depth` and
 // clipped. A pixel whose ray misses the part sees only the ambient b.
 //
 // Thread-compatible; render() uses `threads` worker threads internally (rows handed out in small
@@ -69,6 +72,7 @@ class Renderer {
   const Sensor& sensor_;
   std::vector<Eigen::Vector3f> rays_camera_;  // unit ray per pixel (distorted image)
   std::vector<double> vignetting_;            // cos^k of each pixel's ray off the optical axis
+  std::vector<float> pixel_scale_;            // sqrt(pixel solid angle), rad; 0: no ray
 };
 
 }  // namespace cfrp::sim

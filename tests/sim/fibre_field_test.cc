@@ -8,6 +8,7 @@
 #include <unistd.h>
 
 #include <cmath>
+#include <cstdio>
 #include <fstream>
 #include <numbers>
 #include <random>
@@ -278,6 +279,131 @@ TEST(FibreFieldTest, TextureVariesAcrossButNotAlongTheFibre) {
   EXPECT_GT(hi - lo, 0.08);
   const auto flat = make_fibre_field(clean(FibreFieldType::kUnidirectional, 0));
   EXPECT_EQ(at(*flat, 1.0, 1.0).texture, 1.0);
+}
+
+// Pixel footprint (docs/fibre-field.md "Pixel footprint"): footprint 0 is the point sample, bit
+// for bit, for every field type with everything switched on.
+TEST(FibreFieldTest, ZeroFootprintReproducesThePointSampleExactly) {
+  for (const char* name : {"ud30", "weave+patch", "twill"}) {
+    FibreFieldConfig c = fibre_field_preset(name);
+    c.gap_width_mm = 0.4;
+    const auto field = make_fibre_field(c);
+    std::mt19937_64 rng(7);
+    std::uniform_real_distribution<double> pos(-0.05, 0.05), tilt(-0.4, 0.4);
+    for (int i = 0; i < 2000; ++i) {
+      const Vector3d p(pos(rng), pos(rng), 0.01);
+      const Vector3d n = Vector3d(tilt(rng), tilt(rng), 1.0).normalized();
+      const FibreSample a = field->sample(p, n, -1), b = field->sample_area(p, n, -1, 0.0);
+      ASSERT_EQ(a.direction, b.direction) << name << " " << i;
+      ASSERT_EQ(a.coverage, b.coverage) << name << " " << i;
+      ASSERT_EQ(a.texture, b.texture) << name << " " << i;
+      ASSERT_EQ(b.footprint_coverage, b.coverage) << name << " " << i;
+      ASSERT_EQ(a.footprint_coverage, a.coverage) << name << " " << i;
+    }
+  }
+}
+
+// The filtered texture and coverage are the box averages of the point values across the tows
+// (numerically integrated here), and the striations' variance over sub-pixel positions falls
+// as the footprint grows. Direction and coverage stay the point values.
+TEST(FibreFieldTest, FootprintBoxFiltersTextureAndCoverageAcrossTheTows) {
+  FibreFieldConfig c = clean(FibreFieldType::kUnidirectional, 0);
+  c.texture_contrast = 0.1;
+  c.gap_width_mm = 0.4;
+  const auto field = make_fibre_field(c);
+  const Vector3d n = Vector3d::UnitZ();
+  auto box_mean = [&](double y_mm, double width_mm, bool coverage) {
+    constexpr int kSteps = 2000;
+    double sum = 0;
+    for (int k = 0; k < kSteps; ++k) {
+      const double y = y_mm + width_mm * ((k + 0.5) / kSteps - 0.5);
+      const FibreSample s = at(*field, 5.0, y);
+      sum += coverage ? s.coverage : s.texture;
+    }
+    return sum / kSteps;
+  };
+  double worst_tex = 0, worst_cov = 0, partial = 0;
+  for (double width_mm : {0.05, 0.15, 0.3}) {
+    for (double y = 0.05; y < 3.0; y += 0.0371) {
+      const Vector3d p(5e-3, y * 1e-3, 0.01);
+      const FibreSample point = field->sample(p, n, -1);
+      const FibreSample area = field->sample_area(p, n, -1, width_mm * 1e-3);
+      EXPECT_EQ(area.direction, point.direction);
+      EXPECT_EQ(area.coverage, point.coverage);
+      worst_cov =
+          std::max(worst_cov, std::abs(area.footprint_coverage - box_mean(y, width_mm, true)));
+      if (area.footprint_coverage > 0 && area.footprint_coverage < 1) ++partial;
+      // Striations exact; the edge darkening's Gaussian is moment-matched (≲ 1e−4 of A here).
+      // Only where the box lies inside one tow, off the gap (straddling boxes keep the centre's
+      // tow phases and are mostly resin).
+      if (y > 0.2 + 0.5 * width_mm && y < 2.8 - 0.5 * width_mm) {
+        worst_tex = std::max(worst_tex, std::abs(area.texture - box_mean(y, width_mm, false)));
+      }
+    }
+  }
+  std::printf("footprint filter: worst |texture − box mean| %.2e, |coverage − box mean| %.2e\n",
+              worst_tex, worst_cov);
+  EXPECT_LT(worst_tex, 2e-4);
+  EXPECT_LT(worst_cov, 2e-3);
+  EXPECT_GT(partial, 5) << "footprints straddling a gap edge see partial coverage";
+
+  // Sub-pixel shifts: std of A over shifts within ±0.075 mm of tow-interior points.
+  auto shift_std = [&](double width_mm) {
+    double sum = 0, sum2 = 0;
+    int count = 0;
+    for (double y0 = 0.8; y0 < 2.2; y0 += 0.2) {
+      for (double dy = -0.075; dy <= 0.075; dy += 0.005) {
+        const double a =
+            field->sample_area(Vector3d(5e-3, (y0 + dy) * 1e-3, 0.01), n, -1, width_mm * 1e-3)
+                .texture;
+        sum += a;
+        sum2 += a * a;
+        ++count;
+      }
+    }
+    const double mean = sum / count;
+    return std::sqrt(std::max(0.0, sum2 / count - mean * mean));
+  };
+  double last = shift_std(0.0);
+  std::printf("texture std over sub-pixel shifts: footprint 0 mm %.5f", last);
+  for (double width_mm : {0.05, 0.1, 0.15, 0.25}) {
+    const double now = shift_std(width_mm);
+    std::printf(", %.2f mm %.5f", width_mm, now);
+    EXPECT_LT(now, last) << width_mm;
+    last = now;
+  }
+  std::printf("\n");
+}
+
+// On a surface sloping across the tows the footprint covers less of the lattice coordinate:
+// tilting the normal by α about the fibre is a flat footprint of width · cos α.
+TEST(FibreFieldTest, FootprintAcrossASlopeShrinksByTheCosineOfTheSlope) {
+  FibreFieldConfig c = clean(FibreFieldType::kUnidirectional, 0);
+  c.texture_contrast = 0.1;
+  c.gap_width_mm = 0.3;
+  const auto field = make_fibre_field(c);
+  const double alpha = 0.5;
+  const Vector3d tilted(0.0, std::sin(alpha), std::cos(alpha));
+  for (double y = 0.0; y < 3.0; y += 0.05) {
+    const Vector3d p(5e-3, y * 1e-3, 0.01);
+    const FibreSample a = field->sample_area(p, tilted, -1, 0.2e-3);
+    const FibreSample b = field->sample_area(p, Vector3d::UnitZ(), -1, 0.2e-3 * std::cos(alpha));
+    EXPECT_NEAR(a.texture, b.texture, 1e-12) << y;
+    EXPECT_NEAR(a.footprint_coverage, b.footprint_coverage, 1e-12) << y;
+  }
+  // Fields without sub-face detail: the default is the point sample.
+  struct Constant final : FibreField {
+    FibreSample sample(const Vector3d&, const Vector3d&, int) const override {
+      FibreSample s;
+      s.coverage = 0.25;
+      s.texture = 0.9;
+      return s;
+    }
+  } constant;
+  const FibreSample s = constant.sample_area(Vector3d::Zero(), Vector3d::UnitZ(), 0, 1e-3);
+  EXPECT_EQ(s.coverage, 0.25);
+  EXPECT_EQ(s.footprint_coverage, 0.25);
+  EXPECT_EQ(s.texture, 0.9);
 }
 
 TEST(FibreFieldTest, DrapingOnATiltedNormalStaysTangent) {

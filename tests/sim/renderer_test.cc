@@ -220,6 +220,54 @@ TEST_F(RendererTest, PixelRaysFollowTheDistortedCameraModel) {
   }
 }
 
+// The renderer samples the field over each pixel's footprint: diameter sqrt(Ω·t²/cos θ), Ω the
+// pixel's solid angle (≈ cos³α / (fx·fy) near the centre), t the distance, θ the incidence.
+TEST_F(RendererTest, FieldIsSampledOverThePixelFootprint) {
+  struct Recorder final : FibreField {
+    FibreSample sample(const Eigen::Vector3d&, const Eigen::Vector3d&, int) const override {
+      return {};
+    }
+    FibreSample sample_area(const Eigen::Vector3d& p, const Eigen::Vector3d& n, int face,
+                            double footprint_m) const override {
+      samples.push_back({p, footprint_m});
+      return sample(p, n, face);
+    }
+    mutable std::vector<std::pair<Eigen::Vector3d, double>> samples;  // threads = 1
+  };
+  const auto& cam = sensor_.nominal.camera;
+  for (double tilt_deg : {0.0, 40.0}) {
+    const double tilt = deg_to_rad(tilt_deg);
+    const Eigen::Vector3d eye(0.15 * std::sin(tilt), 0.0, 0.15 * std::cos(tilt));
+    const Pose3 T = geometry::look_at(eye, {0, 0, 0}, Eigen::Vector3d::UnitY());
+    Recorder rec;
+    Renderer r(caster_, rec, sensor_);
+    RenderOptions o;
+    o.threads = 1;
+    o.noise = false;
+    cv::Mat img;
+    r.render(T, 0, 0, o, img, nullptr);
+    ASSERT_GT(rec.samples.size(), 100000u);
+    const Eigen::Vector3d axis = T.linear().col(2);
+    double worst_centre = 0, worst_all = 0;
+    for (const auto& [p, footprint] : rec.samples) {
+      const Eigen::Vector3d ray = p - eye;
+      const double t = ray.norm();
+      const double cos_a = axis.dot(ray) / t, cos_view = std::abs(ray.z()) / t;
+      const double expected =
+          t * std::sqrt(cos_a * cos_a * cos_a / (cam.fx * cam.fy)) / std::sqrt(cos_view);
+      const double err = std::abs(footprint / expected - 1.0);
+      worst_all = std::max(worst_all, err);
+      if (cos_a > 0.995) worst_centre = std::max(worst_centre, err);
+    }
+    std::printf("tilt %.0f deg: footprint at the centre %.4f mm (0.15 m / fx = %.4f mm); "
+                "worst relative deviation from cos³α/(fx·fy): centre %.4f, image %.4f\n",
+                tilt_deg, 1e3 * rec.samples[rec.samples.size() / 2 + cam.width / 2].second,
+                0.15e3 / cam.fx, worst_centre, worst_all);
+    EXPECT_LT(worst_centre, 0.01);
+    EXPECT_LT(worst_all, 0.1);  // distortion changes the solid angle towards the corners
+  }
+}
+
 TEST_F(RendererTest, RejectsInvalidPoseAndLed) {
   const auto field = make_fibre_field(plain_ud(0.0));
   Renderer r(caster_, *field, sensor_);
