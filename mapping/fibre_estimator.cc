@@ -1,6 +1,7 @@
 #include "mapping/fibre_estimator.h"
 
 #include <Eigen/Cholesky>
+#include <algorithm>
 #include <cmath>
 
 namespace cfrp::mapping {
@@ -122,16 +123,18 @@ struct ConeEval {
   double rss = 0, amplitude = 0, offset = 0, g_min = 0, g_max = 0;
 };
 
-// Residual of the best (A > 0, C) for one ψ; falls back to the constant fit when A ≤ 0.
-ConeEval cone_residual(double psi, std::span<const float> y, std::span<const Eigen::Vector3f> h,
-                       std::span<const Eigen::Vector3f> l, double inv_two_sigma2, double kappa,
-                       double sy, double syy) {
-  const double c = std::cos(psi), s = std::sin(psi);
+// Residual of the best (A > 0, C) for one (ψ, θ); falls back to the constant fit when A ≤ 0.
+// f = cos θ (cos ψ, sin ψ, 0) + sin θ (0, 0, 1) in the tangent frame.
+ConeEval cone_residual(double psi, double theta, std::span<const float> y,
+                       std::span<const Eigen::Vector3f> h, std::span<const Eigen::Vector3f> l,
+                       double inv_two_sigma2, double kappa, double sy, double syy) {
+  const double ct = std::cos(theta), st = std::sin(theta);
+  const double fx = ct * std::cos(psi), fy = ct * std::sin(psi), fz = st;
   const std::size_t n = y.size();
   double sg = 0, sgg = 0, sgy = 0, gmin = 1e300, gmax = -1e300;
   for (std::size_t i = 0; i < n; ++i) {
-    const double hf = c * h[i].x() + s * h[i].y();
-    const double lf = c * l[i].x() + s * l[i].y();
+    const double hf = fx * h[i].x() + fy * h[i].y() + fz * h[i].z();
+    const double lf = fx * l[i].x() + fy * l[i].y() + fz * l[i].z();
     const double g = std::exp(-hf * hf * inv_two_sigma2) + kappa * std::sqrt(std::max(0.0, 1.0 - lf * lf));
     sg += g;
     sgg += g * g;
@@ -156,6 +159,26 @@ ConeEval cone_residual(double psi, std::span<const float> y, std::span<const Eig
   return e;
 }
 
+// One parabolic step on a coordinate x with the residual f0 at x: samples x ± step, moves to
+// the vertex (clamped to the bracket and to [lo, hi]) if it lowers the residual.
+template <typename Rss>
+void parabolic_step(double& x, double& f0, double step, double lo, double hi, Rss&& rss) {
+  const double fm = rss(x - step), fp = rss(x + step);
+  const double denom = fm - 2 * f0 + fp;
+  double shift = denom > 0 ? 0.5 * step * (fm - fp) / denom : (fm < fp ? -step : step);
+  shift = std::clamp(shift, -step, step);
+  const double xn = std::clamp(x + shift, lo, hi);
+  double best_x = x, best = f0;
+  if (fm < best && x - step >= lo) best = fm, best_x = x - step;
+  if (fp < best && x + step <= hi) best = fp, best_x = x + step;
+  if (xn != x) {
+    const double fn = rss(xn);
+    if (fn < best) best = fn, best_x = xn;
+  }
+  x = best_x;
+  f0 = best;
+}
+
 }  // namespace
 
 ConeFit fit_cone_model(std::span<const float> y, std::span<const Eigen::Vector3f> h,
@@ -170,34 +193,47 @@ ConeFit fit_cone_model(std::span<const float> y, std::span<const Eigen::Vector3f
   }
   const double k2 = 1.0 / (2.0 * model.lobe_sigma_rad * model.lobe_sigma_rad);
   const double kappa = model.diffuse_ratio;
-  auto rss = [&](double psi) { return cone_residual(psi, y, h, l, k2, kappa, sy, syy); };
-  // Grid: the cone's width in ψ is ≈ σ / |h_t| ≥ 25° for the sensors of MODELS.md F.
+  const double tmax = std::clamp(model.max_tilt_rad, 0.0, 0.5);
+  auto eval = [&](double psi, double theta) { return cone_residual(psi, theta, y, h, l, k2, kappa, sy, syy); };
+  // Residual with a non-positive amplitude counts as no fit at all.
+  auto rss = [&](double psi, double theta) {
+    const ConeEval e = eval(psi, theta);
+    return e.amplitude > 0 ? e.rss : 1e300;
+  };
+  // Grid: the cone's width in ψ is ≈ σ / |h_t| ≥ 25° for the sensors of MODELS.md F. With the
+  // tilt, a coarse θ grid at every ψ node (the tilt moves the two peaks of the cone towards or
+  // away from each other, which the in-plane ψ grid alone can mistake for another ψ).
   constexpr int kGrid = 12;
   constexpr double kStep = kPi / kGrid;
-  double best_psi = 0, best = 1e300;
-  bool any_positive = false;
+  const int n_theta = tmax > 0 ? 3 : 1;
+  double best_psi = 0, best_theta = 0, best = 1e300;
   for (int k = 0; k < kGrid; ++k) {
-    const ConeEval e = rss(k * kStep);
-    any_positive = any_positive || e.amplitude > 0;
-    if (e.amplitude > 0 && e.rss < best) {
-      best = e.rss;
-      best_psi = k * kStep;
+    for (int j = 0; j < n_theta; ++j) {
+      const double theta = n_theta == 1 ? 0.0 : tmax * (j - 1) * 0.5;
+      const double r = rss(k * kStep, theta);
+      if (r < best) {
+        best = r;
+        best_psi = k * kStep;
+        best_theta = theta;
+      }
     }
   }
-  if (!any_positive) return fit;
-  // Parabolic refinement with shrinking brackets (the residual is smooth in ψ).
-  double step = kStep;
-  for (int it = 0; it < 4; ++it) {
-    const double fm = rss(best_psi - step).rss, f0 = rss(best_psi).rss, fp = rss(best_psi + step).rss;
-    const double denom = fm - 2 * f0 + fp;
-    double shift = denom > 0 ? 0.5 * step * (fm - fp) / denom : 0.0;
-    shift = std::clamp(shift, -step, step);
-    if (rss(best_psi + shift).rss < f0) best_psi += shift;
-    step *= 0.25;
+  if (!(best < 1e300)) return fit;
+  // Coordinate-wise parabolic refinement with shrinking brackets (the residual is smooth).
+  double step = kStep, tstep = 0.5 * tmax;
+  for (int it = 0; it < 5; ++it) {
+    parabolic_step(best_psi, best, step, -1e300, 1e300, [&](double p) { return rss(p, best_theta); });
+    if (tmax > 0) {
+      parabolic_step(best_theta, best, tstep, -tmax, tmax, [&](double t) { return rss(best_psi, t); });
+    }
+    step *= it == 0 ? 0.25 : 0.35;
+    tstep *= it == 0 ? 0.25 : 0.35;
   }
-  const ConeEval e = rss(best_psi);
+  const ConeEval e = eval(best_psi, best_theta);
   if (!(e.amplitude > 0)) return fit;
   fit.psi_rad = wrap_axial(best_psi);
+  // (ψ + π, −θ) is the same axis: report θ for ψ̂ ∈ [0, π).
+  fit.tilt_rad = std::fmod(std::floor(best_psi / kPi), 2.0) == 0 ? best_theta : -best_theta;
   fit.amplitude = e.amplitude;
   fit.offset = e.offset;
   fit.rms_residual = std::sqrt(std::max(0.0, e.rss) / static_cast<double>(n));

@@ -74,25 +74,32 @@ HalfVectorFit fit_half_vector_model(std::span<const float> intensities,
                                     std::span<const Eigen::Vector2f> half_vectors_tangent);
 
 // The physical cone model (MODELS.md A), fitted per pixel. With every sample corrected for the
-// LED's gain and geometric fall-off (y_i = (I_i − black) / F_i), an in-plane fibre of azimuth ψ,
-// f = (cos ψ, sin ψ, 0) in the tangent frame (t₁, t₂, n), predicts
+// LED's gain and geometric fall-off (y_i = (I_i − black) / F_i), a fibre of azimuth ψ tilted out
+// of the tangent plane by θ (weave crimp), f = cos θ (cos ψ, sin ψ, 0) + sin θ (0, 0, 1) in the
+// tangent frame (t₁, t₂, n), predicts
 //
-//   y_i = A · g_i(ψ) + C,   g_i(ψ) = exp(−(h_i·f)² / 2σ²) + κ · sqrt(1 − (l_i·f)²)
+//   y_i = A · g_i(ψ, θ) + C,   g_i = exp(−(h_i·f)² / 2σ²) + κ · sqrt(1 − (l_i·f)²)
 //
 // (specular cone + Kajiya–Kay diffuse; C: isotropic light such as resin). σ and κ come from the
-// sensor calibration (a unidirectional coupon), never from the simulator's truth. For a fixed ψ
-// the model is linear in (A, C); ψ minimises the residual (variable projection): a 12-point grid
-// over [0, π), then parabolic refinement, with A > 0 enforced (a negative amplitude would fit the
-// perpendicular angle). Unlike the harmonic fits it needs no small-lobe approximation and no
-// uniform azimuths, so it holds where the view is tilted (image corners: the half vectors'
-// tangent parts then differ by a factor ≈ 5 between LEDs) and the 45°-periodic aliasing bias of
-// narrow lobes does not arise.
+// sensor calibration (a unidirectional coupon), never from the simulator's truth. For fixed
+// (ψ, θ) the model is linear in (A, C) (variable projection). ψ: a 12-point grid over [0, π),
+// θ: 3 points over ±max_tilt/2 at each ψ node, then coordinate-wise parabolic refinement of both
+// with θ bounded by ±max_tilt; A > 0 is enforced (a negative amplitude would fit the
+// perpendicular angle). The tilt matters because h·f gains sin θ · h_z with h_z ≈ 1: a crimp of
+// 4° shifts the cone by ≈ 0.07 rad, a third of σ, so an in-plane fit of a crimped tow leaves a
+// large residual and a biased ψ. max_tilt_rad = 0 fits in-plane fibres only (θ ≡ 0).
+// Unlike the harmonic fits it needs no small-lobe approximation and no uniform azimuths, so it
+// holds where the view is tilted (image corners: the half vectors' tangent parts then differ by a
+// factor ≈ 5 between LEDs) and the 45°-periodic aliasing bias of narrow lobes does not arise.
+// Cost: ≈ 60 evaluations of N exponentials per pixel (≈ 30 without tilt).
 struct ConeModel {
   double lobe_sigma_rad = 0.2;  // σ
   double diffuse_ratio = 0.2;   // κ = k_d / k_s
+  double max_tilt_rad = 0.14;   // |θ| bound (8°); 0: in-plane fibres only
 };
 struct ConeFit {
-  double psi_rad = 0;  // ψ̂ ∈ [0, π)
+  double psi_rad = 0;   // ψ̂ ∈ [0, π)
+  double tilt_rad = 0;  // θ̂ for that ψ̂ (positive: f rises towards +n along cos ψ t₁ + sin ψ t₂)
   double amplitude = 0, offset = 0;
   double rms_residual = 0;
   double modulation = 0;  // A · (max g − min g) / mean y: ~0 on resin, gaps, stitching

@@ -87,7 +87,7 @@ void check_config(const FibreEstimationConfig& cfg, const RegisteredSet& set) {
 
 // A fit of any model, reduced to what the mapper needs.
 struct AngleFit {
-  double psi = 0, modulation = 0, residual = 0;
+  double psi = 0, tilt = 0, modulation = 0, residual = 0;
   bool ok = false;
 };
 
@@ -100,21 +100,21 @@ AngleFit fit_model(const FibreEstimationConfig& cfg, int n, const float* y,
       const ConeFit f = fit_cone_model({y, un}, {h, un}, {l, un}, cfg.cone);
       double mean = 0;
       for (int i = 0; i < n; ++i) mean += y[i] / n;
-      a = {f.psi_rad, f.modulation, mean > 0 ? f.rms_residual / mean : 1.0, f.ok};
+      a = {f.psi_rad, f.tilt_rad, f.modulation, mean > 0 ? f.rms_residual / mean : 1.0, f.ok};
       break;
     }
     case FibreModel::kHalfVector: {
       Eigen::Vector2f ht[kMaxImages];
       for (int i = 0; i < n; ++i) ht[i] = h[i].head<2>();
       const HalfVectorFit f = fit_half_vector_model({y, un}, {ht, un});
-      a = {f.angle_rad(), f.modulation(), 0.0, f.ok};
+      a = {f.angle_rad(), 0.0, f.modulation(), 0.0, f.ok};
       break;
     }
     case FibreModel::kHarmonic: {
       float phi[kMaxImages];
       for (int i = 0; i < n; ++i) phi[i] = std::atan2(h[i].y(), h[i].x());
       const HarmonicFit f = fit_harmonics({y, un}, {phi, un});
-      a = {f.angle_rad(), f.modulation(), 0.0, f.ok};
+      a = {f.angle_rad(), 0.0, f.modulation(), 0.0, f.ok};
       break;
     }
   }
@@ -137,6 +137,7 @@ std::vector<std::string> FibreEstimationConfig::validate() const {
   }
   if (!(cone.lobe_sigma_rad > 0.01 && cone.lobe_sigma_rad < 1.5)) e.push_back("cone.lobe_sigma_rad must be in (0.01, 1.5)");
   if (!(cone.diffuse_ratio >= 0)) e.push_back("cone.diffuse_ratio must be >= 0");
+  if (!(cone.max_tilt_rad >= 0 && cone.max_tilt_rad <= 0.5)) e.push_back("cone.max_tilt_rad must be in [0, 0.5]");
   if (!std::isfinite(black_level_dn) || black_level_dn < 0) e.push_back("black_level_dn must be >= 0");
   if (!std::isfinite(vignetting_r2) || !std::isfinite(vignetting_r4)) e.push_back("vignetting coefficients must be finite");
   if (!(min_modulation >= 0)) e.push_back("min_modulation must be >= 0");
@@ -157,6 +158,7 @@ void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
   out.direction.assign(np, Eigen::Vector3f::Zero());
   out.modulation.assign(np, 0.0f);
   out.residual.assign(np, 0.0f);
+  out.tilt_rad.assign(np, 0.0f);
   out.inclination_rad.assign(np, 0.0f);
   out.distance_m.assign(np, 0.0f);
   out.registered = set.num_valid;
@@ -237,6 +239,7 @@ void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
     psi[p] = static_cast<float>(f.psi);
     out.modulation[p] = static_cast<float>(f.modulation);
     out.residual[p] = static_cast<float>(f.residual);
+    out.tilt_rad[p] = static_cast<float>(f.tilt);
     out.inclination_rad[p] = static_cast<float>(incl);
     out.distance_m[p] = static_cast<float>(dist);
   }
@@ -406,14 +409,15 @@ ConeModel calibrate_cone_model(std::span<const RegisteredSet* const> coupons,
     }
     return total;
   };
-  ConeModel best;
+  ConeModel best = cfg.cone;  // keeps max_tilt_rad
   double best_cost = 1e300;
   for (double sigma = 0.05; sigma <= 0.6; sigma += 0.005) {
     for (double kappa = 0; kappa <= 0.6; kappa += 0.025) {
       const double e = cost(sigma, kappa);
       if (e < best_cost) {
         best_cost = e;
-        best = {sigma, kappa};
+        best.lobe_sigma_rad = sigma;
+        best.diffuse_ratio = kappa;
       }
     }
   }

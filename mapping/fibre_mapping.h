@@ -73,6 +73,8 @@ struct FibreMeasurements {
   std::vector<Eigen::Vector3f> direction; // unit, part frame (axial)
   std::vector<float> modulation;          // confidence
   std::vector<float> residual;            // cone fit: rms residual / mean sample (0 otherwise)
+  std::vector<float> tilt_rad;            // cone fit: out-of-plane tilt θ̂ (crimp), per pixel
+                                          //   (not smoothed; direction stays in the tangent plane)
   std::vector<float> inclination_rad;
   std::vector<float> distance_m;
   // What removed the pixels that the registration had found valid.

@@ -115,7 +115,9 @@ struct EvalFibreArgs {
   std::uint64_t seed = 1;
   std::string json;
   std::optional<double> texture_contrast;  // diagnostics: override the field preset's
-  std::optional<double> gap_width_mm;      //   striation contrast and gap width
+  std::optional<double> gap_width_mm;      //   striation contrast, gap width
+  std::optional<double> crimp_deg;         //   and weave crimp amplitude
+  double max_tilt_deg = mapping::ConeModel{}.max_tilt_rad * 180.0 / 3.14159265358979323846;
   bool camera_noise = true;                // diagnostics: false renders noise-free images
   std::string dump;     // diagnostic CSV of scored pixels
   int dump_every = 97;  // every k-th scored pixel
@@ -154,10 +156,11 @@ void run_eval_fibre(const EvalFibreArgs& a) {
 
   PartArg part = load_part(a.part, a.units);
   std::unique_ptr<sim::FibreField> field;
-  if (a.texture_contrast || a.gap_width_mm) {
+  if (a.texture_contrast || a.gap_width_mm || a.crimp_deg) {
     sim::FibreFieldConfig fcfg = sim::fibre_field_preset(a.field);
     if (a.texture_contrast) fcfg.texture_contrast = *a.texture_contrast;
     if (a.gap_width_mm) fcfg.gap_width_mm = *a.gap_width_mm;
+    if (a.crimp_deg) fcfg.crimp_deg = *a.crimp_deg;
     field = sim::make_fibre_field(fcfg);
   } else {
     field = load_field(a.field, part.mesh);
@@ -206,6 +209,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   } else if (a.calibration != "none") {
     throw UsageError("--calibration must be sim, oracle or none (got '" + a.calibration + "')");
   }
+  ec.cone.max_tilt_rad = geometry::deg_to_rad(a.max_tilt_deg);
   const double calibration_s =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - cal0).count();
   std::fprintf(stderr, "calibration (%s, %.1f s): black %.1f DN, vignetting %.3f %.3f, sigma %.3f rad, "
@@ -232,6 +236,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   double valid_fraction_sum = 0, accepted_fraction_sum = 0, compute_s = 0;
   int sets_done = 0;
   std::uint64_t rej_mod = 0, rej_incl = 0, rej_dist = 0, rej_sat = 0, registered = 0;
+  std::uint64_t rej_res = 0, rej_dark = 0, rej_ill = 0;
   mapping::RegisteredSet set;
   mapping::SampleLocations where;
   mapping::FibreMeasurements meas;
@@ -241,7 +246,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   if (!a.dump.empty()) {
     dump.open(a.dump);
     if (!dump) throw std::runtime_error("cannot write " + a.dump);
-    dump << "set,u,v,flat,nx,ny,nz,true_az,est_az,mod,residual,coverage,texture";
+    dump << "set,u,v,flat,nx,ny,nz,true_az,est_az,mod,residual,coverage,texture,true_tilt_deg,est_tilt_deg";
     for (int i = 0; i < n; ++i) dump << ",I" << i;
     for (int i = 0; i < n; ++i) dump << ",led" << i;
     dump << "\n";
@@ -285,6 +290,9 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       rej_incl += meas.rejected_inclination;
       rej_dist += meas.rejected_distance;
       rej_sat += meas.rejected_saturated;
+      rej_res += meas.rejected_residual;
+      rej_dark += meas.rejected_dark;
+      rej_ill += meas.rejected_ill_conditioned;
       registered += meas.registered;
       for (std::size_t p = 0; p < np; p += 1) {
         if (!set.valid[p]) continue;
@@ -323,7 +331,9 @@ void run_eval_fibre(const EvalFibreArgs& a) {
                << ',' << nt.z() << ',' << mapping::xy_azimuth_deg(fs.direction) << ','
                << mapping::xy_azimuth_deg(fe) << ',' << meas.modulation[p] << ','
                << meas.residual[p] << ',' << fs.coverage
-               << ',' << fs.texture;
+               << ',' << fs.texture << ','
+               << geometry::rad_to_deg(std::asin(std::clamp(fs.direction.dot(nt), -1.0, 1.0))) << ','
+               << geometry::rad_to_deg(meas.tilt_rad[p]);
           for (int i = 0; i < n; ++i) dump << ',' << set.value(p, i);
           for (int i = 0; i < n; ++i) dump << ',' << set.led[i];
           dump << '\n';
@@ -350,7 +360,9 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       {"azimuth_error_deg", {{"flat", az_flat.json()}, {"curved", az_curved.json()}, {"all", az_all.json()}}},
       {"orientation3d_error_deg", o3d.json()},
       {"rejected", {{"registered", registered}, {"low_modulation", rej_mod}, {"inclination", rej_incl},
-                    {"distance", rej_dist}, {"saturated", rej_sat}}},
+                    {"distance", rej_dist}, {"saturated", rej_sat}, {"residual", rej_res},
+                    {"dark", rej_dark}, {"ill_conditioned", rej_ill}}},
+      {"max_tilt_deg", a.max_tilt_deg},
       {"sets_per_second", sets_done / std::max(1e-9, compute_s)}};
   const auto num = [](const nlohmann::json& x) { return x.is_null() ? NAN : x.get<double>(); };
   std::printf("eval fibre: %s, field %s, path %s at %.3f m/s, %s estimator, %s registration\n",
@@ -358,6 +370,12 @@ void run_eval_fibre(const EvalFibreArgs& a) {
               a.estimator.c_str(), a.registration.c_str());
   std::printf("  sets %d, valid pixels %.1f %%, accepted %.1f %%\n", sets_done,
               100 * j["valid_pixel_fraction"].get<double>(), 100 * j["accepted_pixel_fraction"].get<double>());
+  std::printf("  rejected: modulation %.1f %%, residual %.1f %%, inclination %.1f %%, distance %.1f %%, "
+              "saturated %.1f %% of registered\n", 100.0 * rej_mod / std::max<std::uint64_t>(1, registered),
+              100.0 * rej_res / std::max<std::uint64_t>(1, registered),
+              100.0 * rej_incl / std::max<std::uint64_t>(1, registered),
+              100.0 * rej_dist / std::max<std::uint64_t>(1, registered),
+              100.0 * rej_sat / std::max<std::uint64_t>(1, registered));
   std::printf("  registration error  mean %.3f px  p95 %.3f px\n", num(j["registration_px"]["mean"]),
               num(j["registration_px"]["p95"]));
   for (const char* k : {"flat", "curved", "all"}) {
@@ -408,6 +426,9 @@ void add_eval_commands(CLI::App& app) {
   fibre->add_option("--max-residual", a->max_residual, "cone fit: reject above this rms / mean")
       ->capture_default_str();
   fibre->add_option("--gap-width-mm", a->gap_width_mm, "diagnostics: override the preset's gap width");
+  fibre->add_option("--crimp-deg", a->crimp_deg, "diagnostics: override the preset's weave crimp amplitude");
+  fibre->add_option("--max-tilt-deg", a->max_tilt_deg, "cone fit: bound of the fitted out-of-plane tilt (0: in-plane)")
+      ->capture_default_str();
   fibre->add_flag("!--no-camera-noise", a->camera_noise, "diagnostics: noise-free images");
   fibre->add_option("--dump", a->dump, "diagnostics: CSV of every k-th scored pixel");
   fibre->add_option("--dump-every", a->dump_every, "k for --dump")->capture_default_str();
