@@ -378,10 +378,18 @@ constexpr double kStriationPeriod1M = 0.35e-3;
 constexpr double kStriationPeriod2M = 0.13e-3;
 constexpr double kEdgeWidthFraction = 0.12;
 
-// sin(πx)/(πx) for x > 0 (x = filter width / period).
+// sin(πx)/(πx) for 0 < x < 2^30 (x = filter width / period; the width is ≤ a tow width). Cheap:
+// x = k + r with |r| ≤ 1/2, sin(πx) = (−1)^k sin(πr), sin by its Taylor series to degree 11
+// (error < 6e−8: ample for a filter factor).
 inline double box_sinc(double x) {
-  const double a = kPi * x;
-  return a < 1e-4 ? 1.0 - a * a * (1.0 / 6.0) : fast_sincos(a).s / a;
+  const double k = std::nearbyint(x);
+  const double a = kPi * (x - k), a2 = a * a;
+  const double sin_a =
+      a * (1.0 + a2 * (-1.0 / 6 +
+                       a2 * (1.0 / 120 +
+                             a2 * (-1.0 / 5040 + a2 * (1.0 / 362880 + a2 * (-1.0 / 39916800))))));
+  const double sign = (static_cast<long long>(k) & 1) ? -1.0 : 1.0;
+  return x < 1e-6 ? 1.0 : sign * sin_a / (kPi * x);
 }
 
 class ProceduralField final : public FibreField {
