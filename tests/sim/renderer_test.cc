@@ -268,6 +268,76 @@ TEST_F(RendererTest, FieldIsSampledOverThePixelFootprint) {
   }
 }
 
+// The aliasing the footprint removes: the 8 images of a set are taken from camera positions a
+// fraction of a pixel apart (a moving sensor), each surface point is read from each image at
+// its projection (bilinear, as registration does) and the static closed form gives its angle.
+// Point-sampled texture differs between the images at sub-pixel offsets and adds angle error;
+// the pixel-area texture much less.
+TEST_F(RendererTest, AreaSampledTextureAddsLessAngleErrorUnderSubPixelMotion) {
+  FibreFieldConfig c = plain_ud(30.0);
+  c.texture_contrast = 0.1;
+  const auto field = make_fibre_field(c);
+  struct PointSampled final : FibreField {  // the default sample_area: the point sample
+    explicit PointSampled(const FibreField& f) : inner(f) {}
+    FibreSample sample(const Eigen::Vector3d& p, const Eigen::Vector3d& n,
+                       int face) const override {
+      return inner.sample(p, n, face);
+    }
+    const FibreField& inner;
+  } point(*field);
+  const geometry::PinholeCamera cam(sensor_.nominal.camera);
+  auto rms_error = [&](const FibreField& f) {
+    Renderer r(caster_, f, sensor_);
+    RenderOptions o;
+    o.noise = false;
+    std::vector<cv::Mat> images(8);
+    std::vector<Pose3> poses(8);
+    for (int i = 0; i < 8; ++i) {
+      const double dx = 0.15e-3 * 0.37 * i;  // 0.37 px per image along X
+      poses[static_cast<std::size_t>(i)] =
+          geometry::look_at({dx, 0, 0.15}, {dx, 0, 0}, Eigen::Vector3d::UnitX());
+      r.render(poses[static_cast<std::size_t>(i)], i, static_cast<std::uint64_t>(i), o,
+               images[static_cast<std::size_t>(i)], nullptr);
+    }
+    double sum2 = 0;
+    int count = 0;
+    for (double y = -5e-3; y <= 5e-3; y += 0.0371e-3) {
+      const Eigen::Vector3d X(1e-3, y, 0.0);
+      std::complex<double> s2 = 0;
+      for (int i = 0; i < 8; ++i) {
+        const Pose3& T = poses[static_cast<std::size_t>(i)];
+        const auto uv = cam.project(T.inverse() * X);
+        const cv::Mat& img = images[static_cast<std::size_t>(i)];
+        const int u0 = static_cast<int>(std::floor(uv->x())),
+                  v0 = static_cast<int>(std::floor(uv->y()));
+        const double a = uv->x() - u0, b = uv->y() - v0;
+        auto px = [&](int dv, int du) {
+          return static_cast<double>(img.at<std::uint16_t>(v0 + dv, u0 + du));
+        };
+        const double value =
+            (1 - b) * ((1 - a) * px(0, 0) + a * px(0, 1)) + b * ((1 - a) * px(1, 0) + a * px(1, 1));
+        const Eigen::Vector3d P =
+            T * sensor_.nominal.led_positions_camera[static_cast<std::size_t>(i)];
+        const double phi = std::atan2(P.y() - X.y(), P.x() - X.x());
+        s2 += value * std::complex<double>(std::cos(2 * phi), std::sin(2 * phi));
+      }
+      const double angle = rad_to_deg(0.5 * std::atan2(-s2.imag(), -s2.real()));
+      const double e = axial_error_deg(angle, 30.0);
+      sum2 += e * e;
+      ++count;
+    }
+    return std::sqrt(sum2 / count);
+  };
+  const auto flat = make_fibre_field(plain_ud(30.0));
+  const double e_none = rms_error(*flat);  // the closed form's own bias, no texture
+  const double e_point = rms_error(point), e_area = rms_error(*field);
+  std::printf(
+      "sub-pixel motion: rms angle error without texture %.3f deg; texture 0.1 point-sampled "
+      "%.3f deg, pixel-area %.3f deg\n",
+      e_none, e_point, e_area);
+  EXPECT_LT(e_area - e_none, 0.8 * (e_point - e_none));
+}
+
 TEST_F(RendererTest, RejectsInvalidPoseAndLed) {
   const auto field = make_fibre_field(plain_ud(0.0));
   Renderer r(caster_, *field, sensor_);
