@@ -219,15 +219,54 @@ ConeFit fit_cone_model(std::span<const float> y, std::span<const Eigen::Vector3f
     }
   }
   if (!(best < 1e300)) return fit;
-  // Coordinate-wise parabolic refinement with shrinking brackets (the residual is smooth).
-  double step = kStep, tstep = 0.5 * tmax;
-  for (int it = 0; it < 5; ++it) {
-    parabolic_step(best_psi, best, step, -1e300, 1e300, [&](double p) { return rss(p, best_theta); });
-    if (tmax > 0) {
-      parabolic_step(best_theta, best, tstep, -tmax, tmax, [&](double t) { return rss(best_psi, t); });
+  if (tmax > 0) {
+    // Joint Newton refinement on a 3×3 stencil (ψ and θ are strongly coupled at oblique views,
+    // where coordinate-wise steps crawl along the valley): gradient and Hessian by central
+    // differences, a step clamped to the stencil, else the best stencil point; brackets shrink.
+    double step = 0.5 * kStep, tstep = 0.5 * tmax;
+    for (int it = 0; it < 6; ++it) {
+      double f[3][3];
+      for (int a = 0; a < 3; ++a) {
+        for (int b = 0; b < 3; ++b) {
+          f[a][b] = a == 1 && b == 1 ? best
+                                     : rss(best_psi + (a - 1) * step, best_theta + (b - 1) * tstep);
+        }
+      }
+      const double gx = (f[2][1] - f[0][1]) / (2 * step), gy = (f[1][2] - f[1][0]) / (2 * tstep);
+      const double hxx = (f[2][1] - 2 * best + f[0][1]) / (step * step);
+      const double hyy = (f[1][2] - 2 * best + f[1][0]) / (tstep * tstep);
+      const double hxy = (f[2][2] - f[2][0] - f[0][2] + f[0][0]) / (4 * step * tstep);
+      double bp = best_psi, bt = best_theta, bf = best;
+      for (int a = 0; a < 3; ++a) {
+        for (int b = 0; b < 3; ++b) {
+          const double t = best_theta + (b - 1) * tstep;
+          if (f[a][b] < bf && std::abs(t) <= tmax) bf = f[a][b], bp = best_psi + (a - 1) * step, bt = t;
+        }
+      }
+      const double det = hxx * hyy - hxy * hxy;
+      if (hxx > 0 && det > 0) {
+        const double dx = std::clamp(-(hyy * gx - hxy * gy) / det, -step, step);
+        const double dy = std::clamp(-(hxx * gy - hxy * gx) / det, -tstep, tstep);
+        const double np = best_psi + dx, nt = std::clamp(best_theta + dy, -tmax, tmax);
+        const double fn = rss(np, nt);
+        if (fn < bf) bf = fn, bp = np, bt = nt;
+      }
+      const bool moved_to_edge = bp != best_psi && std::abs(bp - best_psi) >= 0.99 * step;
+      best_psi = bp;
+      best_theta = bt;
+      best = bf;
+      if (!moved_to_edge) {
+        step *= 0.3;
+        tstep *= 0.3;
+      }
     }
-    step *= it == 0 ? 0.25 : 0.35;
-    tstep *= it == 0 ? 0.25 : 0.35;
+  } else {
+    // Parabolic refinement of ψ alone with shrinking brackets (the residual is smooth in ψ).
+    double step = kStep;
+    for (int it = 0; it < 4; ++it) {
+      parabolic_step(best_psi, best, step, -1e300, 1e300, [&](double p) { return rss(p, 0.0); });
+      step *= 0.25;
+    }
   }
   const ConeEval e = eval(best_psi, best_theta);
   if (!(e.amplitude > 0)) return fit;

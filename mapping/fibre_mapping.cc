@@ -249,6 +249,8 @@ void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
   const int r = cfg.smoothing_radius_px;
   auto& smoothed = out.scratch_angle;
   smoothed.assign(psi, psi + np);
+  auto& smoothed_tilt = out.scratch_tilt;
+  smoothed_tilt.assign(out.tilt_rad.begin(), out.tilt_rad.end());
   for (int v = 0; v < h; ++v) {
     for (int u = 0; u < w; ++u) {
       const std::size_t p = static_cast<std::size_t>(v) * w + u;
@@ -271,6 +273,23 @@ void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
         double a = 0.5 * std::atan2(s2, c2);
         if (a < 0) a += 3.14159265358979323846;
         smoothed[p] = static_cast<float>(a);
+        // Tilt: same weights; θ of a neighbour whose ψ̂ sits across the 0/π wrap flips sign.
+        double st = 0, sw = 0;
+        for (int dv = -r; dv <= r; ++dv) {
+          const int vv = v + dv;
+          if (vv < 0 || vv >= h) continue;
+          for (int du = -r; du <= r; ++du) {
+            const int uu = u + du;
+            if (uu < 0 || uu >= w) continue;
+            const std::size_t q = static_cast<std::size_t>(vv) * w + uu;
+            if (!ok[q]) continue;
+            const double d = psi[q] - a;
+            const double sign = std::abs(d) > 0.5 * 3.14159265358979323846 ? -1.0 : 1.0;
+            st += out.modulation[q] * sign * out.tilt_rad[q];
+            sw += out.modulation[q];
+          }
+        }
+        smoothed_tilt[p] = static_cast<float>(sw > 0 ? st / sw : 0.0);
       }
     }
   }
@@ -280,9 +299,12 @@ void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
     Eigen::Vector3d t1, t2;
     tangent_basis(nrm, t1, t2);
     const double a = smoothed[p];
+    const double th = smoothed_tilt[p];
     psi[p] = smoothed[p];
+    out.tilt_rad[p] = smoothed_tilt[p];
     out.valid[p] = 1;
-    out.direction[p] = (std::cos(a) * t1 + std::sin(a) * t2).cast<float>();
+    out.direction[p] =
+        (std::cos(th) * (std::cos(a) * t1 + std::sin(a) * t2) + std::sin(th) * nrm).cast<float>();
     ++out.accepted;
   }
 }

@@ -70,11 +70,12 @@ struct FibreMeasurements {
   int width = 0, height = 0;
   std::vector<std::uint8_t> valid;        // passed estimation and filters
   std::vector<float> angle_rad;           // ψ in the tangent basis (tangent_basis()), [0, π)
-  std::vector<Eigen::Vector3f> direction; // unit, part frame (axial)
+  std::vector<Eigen::Vector3f> direction; // unit, part frame (axial), with the fitted tilt:
+                                          //   cos θ (cos ψ t₁ + sin ψ t₂) + sin θ n
   std::vector<float> modulation;          // confidence
   std::vector<float> residual;            // cone fit: rms residual / mean sample (0 otherwise)
-  std::vector<float> tilt_rad;            // cone fit: out-of-plane tilt θ̂ (crimp), per pixel
-                                          //   (not smoothed; direction stays in the tangent plane)
+  std::vector<float> tilt_rad;            // cone fit: out-of-plane tilt θ̂ (crimp), smoothed
+                                          //   like ψ (0 for the linear models)
   std::vector<float> inclination_rad;
   std::vector<float> distance_m;
   // What removed the pixels that the registration had found valid.
@@ -86,6 +87,7 @@ struct FibreMeasurements {
   std::vector<float> scratch_corrected;
   std::vector<std::uint8_t> scratch_ok;
   std::vector<float> scratch_angle;
+  std::vector<float> scratch_tilt;
 };
 
 // Throws std::invalid_argument for an invalid config (checked once per call; cheap).

@@ -183,6 +183,54 @@ TEST(FibreEstimatorTest, ConeFitSeesNoFibreOnAnIsotropicSurface) {
   EXPECT_FALSE(fit_cone_model(few, std::span(h).first(3), std::span(l).first(3), ConeModel{}).ok);
 }
 
+// Samples of a fibre tilted out of the tangent plane by theta (weave crimp).
+std::vector<float> tilted_samples(const std::vector<Eigen::Vector3f>& h,
+                                  const std::vector<Eigen::Vector3f>& l, double psi, double theta,
+                                  double sigma, double kappa) {
+  std::vector<float> y;
+  const Eigen::Vector3d f(std::cos(theta) * std::cos(psi), std::cos(theta) * std::sin(psi), std::sin(theta));
+  for (std::size_t i = 0; i < h.size(); ++i) {
+    const double hf = h[i].cast<double>().dot(f), lf = l[i].cast<double>().dot(f);
+    y.push_back(static_cast<float>(
+        50 + 2000 * (std::exp(-hf * hf / (2 * sigma * sigma)) + kappa * std::sqrt(1 - lf * lf))));
+  }
+  return y;
+}
+
+TEST(FibreEstimatorTest, ConeFitRecoversCrimpTiltAndTheInPlaneFitDoesNot) {
+  std::vector<Eigen::Vector3f> head_h, head_l, corner_h, corner_l;
+  for (int i = 0; i < 8; ++i) {
+    const double a = 2 * kPi * i / 8;
+    const Eigen::Vector3d li(0.5 * std::cos(a), 0.5 * std::sin(a), 0.866);
+    head_l.push_back(li.cast<float>());
+    head_h.push_back((li + Eigen::Vector3d::UnitZ()).normalized().cast<float>());
+  }
+  corner_geometry(corner_h, corner_l);
+  double worst_in_plane = 0;
+  for (const auto* g : {&head_h, &corner_h}) {
+    const auto& h = *g;
+    const auto& l = g == &head_h ? head_l : corner_l;
+    for (double theta_deg : {-6.0, -4.0, -1.5, 2.0, 4.0, 6.0}) {
+      for (double psi_deg = 2.5; psi_deg < 180; psi_deg += 17.5) {
+        const double psi = psi_deg * kPi / 180, theta = theta_deg * kPi / 180;
+        const std::vector<float> y = tilted_samples(h, l, psi, theta, 0.2, 0.2);
+        const ConeFit f = fit_cone_model(y, h, l, ConeModel{0.2, 0.2, 8 * kPi / 180});
+        ASSERT_TRUE(f.ok);
+        EXPECT_LT(axial_difference_rad(f.psi_rad, psi) * 180 / kPi, 0.1) << psi_deg << " " << theta_deg;
+        EXPECT_NEAR(f.tilt_rad * 180 / kPi, theta_deg, 0.1) << psi_deg << " " << theta_deg;
+        EXPECT_LT(f.rms_residual, 2.0) << psi_deg << " " << theta_deg;
+        const ConeFit in_plane = fit_cone_model(y, h, l, ConeModel{0.2, 0.2, 0.0});
+        ASSERT_TRUE(in_plane.ok);
+        EXPECT_EQ(in_plane.tilt_rad, 0.0);
+        worst_in_plane = std::max(worst_in_plane, axial_difference_rad(in_plane.psi_rad, psi));
+      }
+    }
+  }
+  // The in-plane model cannot fit a crimped tow: biased angles (and large residuals, which is
+  // why the residual test used to reject most weave pixels).
+  EXPECT_GT(worst_in_plane * 180 / kPi, 0.5);
+}
+
 TEST(FibreEstimatorTest, AxialAnglesWrap) {
   EXPECT_NEAR(axial_difference_rad(0.01, kPi - 0.01), 0.02, 1e-12);
   EXPECT_NEAR(axial_difference_rad(kPi / 2, 0), kPi / 2, 1e-12);
