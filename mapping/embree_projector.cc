@@ -9,6 +9,7 @@
 #include <stdexcept>
 
 #include "mapping/internal/raster_common.h"
+#include "geometry/validation.h"
 
 namespace cfrp::mapping {
 namespace {
@@ -197,12 +198,7 @@ struct EmbreeProjector::Impl {
 EmbreeProjector::EmbreeProjector(const geometry::TriangleMesh& mesh,
                                  const EmbreeProjectorConfig& config)
     : impl_(std::make_unique<Impl>()) {
-  const auto errors = config.validate();
-  if (!errors.empty()) {
-    std::string msg = "EmbreeProjectorConfig invalid:";
-    for (const auto& e : errors) msg += "\n  " + e;
-    throw std::invalid_argument(msg);
-  }
+  geometry::throw_if_invalid(config.validate(), "EmbreeProjectorConfig");
   const auto t0 = std::chrono::steady_clock::now();
   Impl& m = *impl_;
   m.config = config;

@@ -5,6 +5,7 @@
 #include <stdexcept>
 
 #include "mapping/fibre_estimator.h"
+#include "geometry/validation.h"
 
 namespace cfrp::mapping {
 namespace {
@@ -71,12 +72,7 @@ double vignetting(const FibreEstimationConfig& cfg, double r2) {
 }
 
 void check_config(const FibreEstimationConfig& cfg, const RegisteredSet& set) {
-  const auto errors = cfg.validate();
-  if (!errors.empty()) {
-    std::string msg = "invalid fibre estimation config:";
-    for (const auto& e : errors) msg += "\n  " + e;
-    throw std::invalid_argument(msg);
-  }
+  geometry::throw_if_invalid(cfg.validate(), "fibre estimation config");
   if (set.n < 5 || set.n > kMaxImages) throw std::invalid_argument("estimate_fibres: set size out of range");
   for (int i = 0; i < set.n; ++i) {
     if (set.led[i] < 0 || set.led[i] >= static_cast<int>(cfg.led_positions_camera.size())) {

@@ -7,6 +7,7 @@
 #include <stdexcept>
 
 #include "mapping/internal/raster_common.h"
+#include "geometry/validation.h"
 
 namespace cfrp::mapping {
 
@@ -220,12 +221,7 @@ void RasterProjector::Impl::build_clusters(const geometry::TriangleMesh& mesh) {
 
 RasterProjector::RasterProjector(const geometry::TriangleMesh& mesh,
                                  const RasterProjectorConfig& config) {
-  const auto errors = config.validate();
-  if (!errors.empty()) {
-    std::string msg = "RasterProjectorConfig invalid:";
-    for (const auto& e : errors) msg += "\n  " + e;
-    throw std::invalid_argument(msg);
-  }
+  geometry::throw_if_invalid(config.validate(), "RasterProjectorConfig");
   const auto t0 = std::chrono::steady_clock::now();
   impl_ = std::make_unique<Impl>(mesh, config);
   switch (config.backend) {

@@ -6,6 +6,8 @@
 #include <cmath>
 #include <stdexcept>
 
+#include "geometry/validation.h"
+
 namespace cfrp::mapping {
 
 struct Registration::Slot {
@@ -44,12 +46,7 @@ std::vector<std::string> RegistrationConfig::validate() const {
 Registration::Registration(const geometry::TriangleMesh& mesh,
                            const geometry::PinholeCamera& camera, const RegistrationConfig& config)
     : mesh_(mesh), camera_(camera), pinhole_(camera.undistorted()), config_(config) {
-  const auto errors = config.validate();
-  if (!errors.empty()) {
-    std::string msg = "invalid registration config:";
-    for (const auto& e : errors) msg += "\n  " + e;
-    throw std::invalid_argument(msg);
-  }
+  geometry::throw_if_invalid(config.validate(), "registration config");
   projector_ = make_surface_projector(config.projector, mesh);
   for (int i = 0; i < config.set_size; ++i) slots_.push_back(std::make_unique<Slot>());
 }

@@ -14,6 +14,8 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "geometry/validation.h"
+
 // The model is documented in docs/fibre-field.md; the short version:
 //
 // Lattice. (s, t) = coordinates of the point's (x, y) along the warp direction d = (cos ψ, sin ψ)
@@ -837,12 +839,7 @@ std::vector<std::string> FibreFieldConfig::validate() const {
 }
 
 std::unique_ptr<FibreField> make_fibre_field(const FibreFieldConfig& config) {
-  const std::vector<std::string> errors = config.validate();
-  if (!errors.empty()) {
-    std::string msg = "invalid fibre field config:";
-    for (const std::string& e : errors) msg += "\n  " + e;
-    throw std::invalid_argument(msg);
-  }
+  geometry::throw_if_invalid(config.validate(), "fibre field config");
   return std::make_unique<ProceduralField>(config);
 }
 

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <stdexcept>
 
+#include "geometry/validation.h"
 #include "sim/ray_caster.h"
 
 namespace cfrp::sim {
@@ -133,11 +134,7 @@ Trajectory plan_path(const geometry::TriangleMesh& mesh, const geometry::CameraI
   if (!(c.sample_dt_s > 0 && c.sample_dt_s <= 0.1)) errors.push_back("sample dt must be in (0, 0.1] s");
   if (c.side != 1 && c.side != -1) errors.push_back("side must be +1 or -1");
   if (mesh.num_faces() == 0) errors.push_back("mesh has no faces");
-  if (!errors.empty()) {
-    std::string msg = "invalid scan path configuration:";
-    for (const auto& e : errors) msg += " " + e + ";";
-    throw std::invalid_argument(msg);
-  }
+  geometry::throw_if_invalid(errors, "scan path configuration");
   const geometry::PinholeCamera cam(camera);
   const RayCaster caster(mesh);
   const auto& box = mesh.bounds();

@@ -8,6 +8,7 @@
 #include <stdexcept>
 
 #include "geometry/pose.h"
+#include "geometry/validation.h"
 
 namespace cfrp::sim {
 
@@ -50,12 +51,7 @@ std::vector<Eigen::Vector3d> ring_led_positions(const LedRingConfig& ring) {
 }
 
 Sensor make_sensor(const SensorConfig& c) {
-  const auto errors = c.validate();
-  if (!errors.empty()) {
-    std::string msg = "invalid sensor configuration:";
-    for (const auto& e : errors) msg += "\n  " + e;
-    throw std::invalid_argument(msg);
-  }
+  geometry::throw_if_invalid(c.validate(), "sensor configuration");
   Sensor s;
   s.nominal.camera = c.camera;
   s.nominal.ring = c.ring;
