@@ -247,44 +247,37 @@ void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
   smoothed.assign(psi, psi + np);
   auto& smoothed_tilt = out.scratch_tilt;
   smoothed_tilt.assign(out.tilt_rad.begin(), out.tilt_rad.end());
+  // Calls fn(q) for every accepted pixel q in the (2r+1)² window around (u, v).
+  const auto for_each_accepted_neighbour = [&](int u, int v, const auto& fn) {
+    for (int vv = std::max(0, v - r); vv <= std::min(h - 1, v + r); ++vv) {
+      for (int uu = std::max(0, u - r); uu <= std::min(w - 1, u + r); ++uu) {
+        const std::size_t q = static_cast<std::size_t>(vv) * w + uu;
+        if (ok[q]) fn(q);
+      }
+    }
+  };
   for (int v = 0; v < h; ++v) {
     for (int u = 0; u < w; ++u) {
       const std::size_t p = static_cast<std::size_t>(v) * w + u;
       if (!ok[p]) continue;
       if (r > 0) {
         double c2 = 0, s2 = 0;
-        for (int dv = -r; dv <= r; ++dv) {
-          const int vv = v + dv;
-          if (vv < 0 || vv >= h) continue;
-          for (int du = -r; du <= r; ++du) {
-            const int uu = u + du;
-            if (uu < 0 || uu >= w) continue;
-            const std::size_t q = static_cast<std::size_t>(vv) * w + uu;
-            if (!ok[q]) continue;
-            const double wq = out.modulation[q];
-            c2 += wq * std::cos(2.0 * psi[q]);
-            s2 += wq * std::sin(2.0 * psi[q]);
-          }
-        }
+        for_each_accepted_neighbour(u, v, [&](std::size_t q) {
+          const double wq = out.modulation[q];
+          c2 += wq * std::cos(2.0 * psi[q]);
+          s2 += wq * std::sin(2.0 * psi[q]);
+        });
         double a = 0.5 * std::atan2(s2, c2);
         if (a < 0) a += 3.14159265358979323846;
         smoothed[p] = static_cast<float>(a);
         // Tilt: same weights; θ of a neighbour whose ψ̂ sits across the 0/π wrap flips sign.
         double st = 0, sw = 0;
-        for (int dv = -r; dv <= r; ++dv) {
-          const int vv = v + dv;
-          if (vv < 0 || vv >= h) continue;
-          for (int du = -r; du <= r; ++du) {
-            const int uu = u + du;
-            if (uu < 0 || uu >= w) continue;
-            const std::size_t q = static_cast<std::size_t>(vv) * w + uu;
-            if (!ok[q]) continue;
-            const double d = psi[q] - a;
-            const double sign = std::abs(d) > 0.5 * 3.14159265358979323846 ? -1.0 : 1.0;
-            st += out.modulation[q] * sign * out.tilt_rad[q];
-            sw += out.modulation[q];
-          }
-        }
+        for_each_accepted_neighbour(u, v, [&](std::size_t q) {
+          const double d = psi[q] - a;
+          const double sign = std::abs(d) > 0.5 * 3.14159265358979323846 ? -1.0 : 1.0;
+          st += out.modulation[q] * sign * out.tilt_rad[q];
+          sw += out.modulation[q];
+        });
         smoothed_tilt[p] = static_cast<float>(sw > 0 ? st / sw : 0.0);
       }
     }

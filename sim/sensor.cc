@@ -50,16 +50,31 @@ std::vector<Eigen::Vector3d> ring_led_positions(const LedRingConfig& ring) {
   return p;
 }
 
+SensorNominal nominal_of(const SensorConfig& c) {
+  SensorNominal n;
+  n.camera = c.camera;
+  n.ring = c.ring;
+  n.led_positions_camera = ring_led_positions(c.ring);
+  n.bit_depth = c.bit_depth;
+  n.fps_hz = c.fps_hz;
+  n.exposure_s = c.exposure_s;
+  n.standoff_m = c.standoff_m;
+  return n;
+}
+
+void set_nominal(SensorConfig& c, const SensorNominal& n) {
+  c.camera = n.camera;
+  c.ring = n.ring;
+  c.bit_depth = n.bit_depth;
+  c.fps_hz = n.fps_hz;
+  c.exposure_s = n.exposure_s;
+  c.standoff_m = n.standoff_m;
+}
+
 Sensor make_sensor(const SensorConfig& c) {
   geometry::throw_if_invalid(c.validate(), "sensor configuration");
   Sensor s;
-  s.nominal.camera = c.camera;
-  s.nominal.ring = c.ring;
-  s.nominal.led_positions_camera = ring_led_positions(c.ring);
-  s.nominal.bit_depth = c.bit_depth;
-  s.nominal.fps_hz = c.fps_hz;
-  s.nominal.exposure_s = c.exposure_s;
-  s.nominal.standoff_m = c.standoff_m;
+  s.nominal = nominal_of(c);
 
   std::mt19937_64 rng(c.seed * 0x9E3779B97F4A7C15ull + 17);
   std::uniform_real_distribution<double> gain(-c.led_gain_spread, c.led_gain_spread);

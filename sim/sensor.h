@@ -92,6 +92,11 @@ struct Sensor {
 // violation of SensorConfig::validate().
 Sensor make_sensor(const SensorConfig& config);
 
+// The nominal part of a config (LED positions derived from the ring), and the reverse: copies a
+// nominal model (e.g. a loaded sensor.toml) into a config, leaving its hidden-truth knobs.
+SensorNominal nominal_of(const SensorConfig& config);
+void set_nominal(SensorConfig& config, const SensorNominal& nominal);
+
 // Nominal LED positions of a ring in the camera frame.
 std::vector<Eigen::Vector3d> ring_led_positions(const LedRingConfig& ring);
 

@@ -49,22 +49,11 @@ void read_pose(const Table& t, geometry::Pose3& T) {
 }
 
 SimConfig read(const config::Document& doc, SimConfig c) {
-  SensorNominal n;
-  n.camera = c.sensor.camera;
-  n.ring = c.sensor.ring;
-  n.bit_depth = c.sensor.bit_depth;
-  n.fps_hz = c.sensor.fps_hz;
-  n.exposure_s = c.sensor.exposure_s;
-  n.standoff_m = c.sensor.standoff_m;
+  SensorNominal n = nominal_of(c.sensor);
   read_camera(doc.table("camera"), n);
   read_leds(doc.table("leds"), n.ring);
+  set_nominal(c.sensor, n);
   SensorConfig& s = c.sensor;
-  s.camera = n.camera;
-  s.ring = n.ring;
-  s.bit_depth = n.bit_depth;
-  s.fps_hz = n.fps_hz;
-  s.exposure_s = n.exposure_s;
-  s.standoff_m = n.standoff_m;
 
   const Table truth = doc.table("truth");
   truth.get("led_gain_spread", s.led_gain_spread, Range::between(0, 0.5));

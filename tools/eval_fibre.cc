@@ -134,13 +134,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   sim::SimConfig cfg;
   if (!a.config.empty()) cfg = sim::load_sim_config(a.config, cfg);
   if (!a.camera.empty()) {
-    const sim::SensorNominal n = sim::load_sensor_nominal(a.camera);
-    cfg.sensor.camera = n.camera;
-    cfg.sensor.ring = n.ring;
-    cfg.sensor.fps_hz = n.fps_hz;
-    cfg.sensor.exposure_s = n.exposure_s;
-    cfg.sensor.bit_depth = n.bit_depth;
-    cfg.sensor.standoff_m = n.standoff_m;
+    sim::set_nominal(cfg.sensor, sim::load_sensor_nominal(a.camera));
   }
   try {
     cfg.path.kind = sim::parse_path_kind(a.path);
