@@ -1,5 +1,6 @@
 # cfrp-bench: one executable, one source file per subcommand.
-add_executable(cfrp-bench main.cc render_bench.cc projector_bench.cc)
+add_executable(cfrp-bench main.cc render_bench.cc projector_bench.cc register_bench.cc
+  fusion_bench.cc)
 target_include_directories(cfrp-bench PRIVATE ${PROJECT_SOURCE_DIR})
 target_link_libraries(cfrp-bench PRIVATE cfrp_sim cfrp_mapping nlohmann_json::nlohmann_json
   CLI11::CLI11 cfrp_warnings)

@@ -7,6 +7,8 @@ namespace cfrp::bench {
 
 int run_render(int argc, char** argv);     // render_bench.cc: simulator render throughput
 int run_projector(int argc, char** argv);  // projector_bench.cc: SurfaceProjector backends
+int run_register(int argc, char** argv);   // register_bench.cc: registration + fibre pipeline
+int run_fusion(int argc, char** argv);     // fusion_bench.cc: FusionMap insertion and streaming
 
 // "model name" of the CPU from /proc/cpuinfo, for the JSON records.
 const char* cpu_name();

@@ -36,6 +36,8 @@ struct Command {
 constexpr Command kCommands[] = {
     {"render", cfrp::bench::run_render, "simulator render throughput (frames/s)"},
     {"projector", cfrp::bench::run_projector, "surface projector backends (fps per part)"},
+    {"register", cfrp::bench::run_register, "registration + estimation + mapping (sets/s)"},
+    {"fusion", cfrp::bench::run_fusion, "fusion map insertions/s, bytes/voxel, 1e9 stream"},
 };
 
 void usage() {

@@ -427,6 +427,7 @@ void add_eval_commands(CLI::App& app) {
   fibre->add_option("--dump", a->dump, "diagnostics: CSV of every k-th scored pixel");
   fibre->add_option("--dump-every", a->dump_every, "k for --dump")->capture_default_str();
   fibre->callback([a] { run_eval_fibre(*a); });
+  add_eval_sync_command(*eval);
 }
 
 }  // namespace cfrp::tools

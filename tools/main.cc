@@ -11,6 +11,7 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   cfrp::tools::add_sim_commands(app);
   cfrp::tools::add_eval_commands(app);
+  cfrp::tools::add_report_commands(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

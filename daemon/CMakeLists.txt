@@ -1,0 +1,1 @@
+# daemon: synchronizer, pipeline stages, scan sessions, DDS, cfrp-inspectd.

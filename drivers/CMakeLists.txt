@@ -1,0 +1,1 @@
+# drivers: camera (Aravis), pose stream (UDP protocols), illumination/IO (libmodbus, SocketCAN).

@@ -1,0 +1,1 @@
+# store: the crash-safe scan store (SQLite, WAL).
