@@ -1,5 +1,5 @@
 cmake_minimum_required(VERSION 3.25)
-project(cfrp_inspect VERSION 0.1.0 LANGUAGES CXX)
+project(cfrp_inspect VERSION 0.1.0 LANGUAGES C CXX)
 
 # cfrp-inspect: inspection service for robot work-cells scanning CFRP parts.
 # One library target per module folder; dependencies point downward only (docs/architecture.md).
@@ -52,6 +52,8 @@ add_subdirectory(config)
 add_subdirectory(mapping)
 add_subdirectory(drivers)
 add_subdirectory(sim)
+add_subdirectory(calib)
+add_subdirectory(idl)
 add_subdirectory(store)
 add_subdirectory(daemon)
 add_subdirectory(tools)
