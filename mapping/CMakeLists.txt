@@ -14,6 +14,9 @@ cfrp_module(cfrp_mapping
     registration.cc
     fibre_estimator.cc
     fibre_mapping.cc
+    fusion_map.cc
+    coverage.cc
+    deviation.cc
   DEPS cfrp_geometry ${OpenCV_LIBS})
 target_link_libraries(cfrp_mapping PRIVATE embree)
 # Only this file may contain AVX2/FMA code; it runs after a run-time CPU check. No contraction

@@ -2,7 +2,8 @@
 //
 // Definition: each face is split into k² congruent sub-triangles (barycentric grid, k = ⌈longest
 // edge / sample_spacing_m⌉); a sub-triangle's centroid is covered when the voxel containing it
-// holds a fused measurement (any triangle id: the voxel holds the surface there). The face's
+// holds a fused measurement whose normal is within max_normal_angle_deg of the face normal (so a
+// voxel at a crease does not cover the other side of the crease). The face's
 // covered area = its area × covered sub-triangles / k². Total coverage = Σ covered area / Σ area
 // over all faces (or over the faces with include_face, e.g. the inspected side).
 // Uncovered regions: faces whose covered fraction < complete_fraction, grouped into connected
@@ -24,6 +25,7 @@ namespace cfrp::mapping {
 struct CoverageConfig {
   double sample_spacing_m = 0;        // 0: the map's voxel size
   double complete_fraction = 0.99;    // a face below this belongs to an uncovered region
+  double max_normal_angle_deg = 30;   // voxel normal vs face normal
   std::vector<std::uint8_t> include_face;  // empty: all faces; else one flag per face
 };
 

@@ -176,6 +176,7 @@ class FusionMap {
   std::size_t memory_bytes() const;
 
   Eigen::Vector3i voxel_of(const Eigen::Vector3f& p_part) const;
+  bool occupied(const Eigen::Vector3i& key) const;
   // The fused voxel at voxel coordinates `key`, if occupied.
   bool find(const Eigen::Vector3i& key, FusedVoxel& out) const;
   // Every voxel, ascending brick key then voxel index (deterministic).

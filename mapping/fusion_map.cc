@@ -1,0 +1,739 @@
+#include "mapping/fusion_map.h"
+
+#include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <bit>
+#include <cmath>
+#include <cstring>
+#include <numbers>
+#include <stdexcept>
+#include <thread>
+
+#include "mapping/fibre_mapping.h"
+#include "mapping/registration.h"
+
+namespace cfrp::mapping {
+
+static_assert(std::endian::native == std::endian::little, "brick encoding assumes little endian");
+
+namespace {
+
+constexpr int kShardBits = 6;
+constexpr int kNumShards = 1 << kShardBits;  // fixed: layout does not depend on thread count
+constexpr int kBrickVoxels = kBrickDim * kBrickDim * kBrickDim;
+constexpr std::int64_t kCoordBias = std::int64_t{1} << 20;   // brick coordinate bias
+constexpr double kMaxVoxelCoord = static_cast<double>(kCoordBias * kBrickDim);
+constexpr double kInclScale = 65535.0 / (std::numbers::pi / 2);
+constexpr double kDistScale = 1e5;  // 10 µm units
+constexpr float kPi = std::numbers::pi_v<float>;
+
+inline std::uint64_t mix(std::int64_t key) {
+  std::uint64_t h = static_cast<std::uint64_t>(key) * 0x9E3779B97F4A7C15ull;
+  return h ^ (h >> 31);
+}
+inline int shard_of(std::uint64_t h) { return static_cast<int>(h >> (64 - kShardBits)); }
+
+inline std::uint16_t quantize_inclination(float incl) {
+  const double q = std::nearbyint(static_cast<double>(incl) * kInclScale);
+  return static_cast<std::uint16_t>(std::clamp(q, 0.0, 65535.0));
+}
+inline std::uint16_t quantize_distance(float d) {
+  const double q = std::nearbyint(static_cast<double>(d) * kDistScale);
+  return static_cast<std::uint16_t>(std::clamp(q, 0.0, 65535.0));
+}
+
+// Octahedral encoding of a unit vector (Meyer et al. 2010), components · 32767.
+void oct_encode(const Eigen::Vector3f& v, std::int16_t out[2]) {
+  const float l1 = std::abs(v.x()) + std::abs(v.y()) + std::abs(v.z());
+  float x = 0, y = 0;
+  if (l1 > 0) {
+    x = v.x() / l1;
+    y = v.y() / l1;
+    if (v.z() < 0) {
+      const float ox = (1 - std::abs(y)) * (x >= 0 ? 1.f : -1.f);
+      const float oy = (1 - std::abs(x)) * (y >= 0 ? 1.f : -1.f);
+      x = ox;
+      y = oy;
+    }
+  }
+  out[0] = static_cast<std::int16_t>(std::clamp(std::nearbyint(x * 32767.f), -32767.f, 32767.f));
+  out[1] = static_cast<std::int16_t>(std::clamp(std::nearbyint(y * 32767.f), -32767.f, 32767.f));
+}
+Eigen::Vector3f oct_decode(const std::int16_t in[2]) {
+  float x = in[0] / 32767.f, y = in[1] / 32767.f;
+  const float z = 1 - std::abs(x) - std::abs(y);
+  if (z < 0) {
+    const float ox = (1 - std::abs(y)) * (x >= 0 ? 1.f : -1.f);
+    const float oy = (1 - std::abs(x)) * (y >= 0 ? 1.f : -1.f);
+    x = ox;
+    y = oy;
+  }
+  Eigen::Vector3f v(x, y, z);
+  const float n = v.norm();
+  return n > 0 ? Eigen::Vector3f(v / n) : Eigen::Vector3f::UnitZ();
+}
+
+// Axial canonical sign: z > 0, or z == 0 and y > 0, or z == y == 0 and x ≥ 0.
+Eigen::Vector3f axial_canonical(const Eigen::Vector3f& d) {
+  const bool flip = d.z() < 0 || (d.z() == 0 && (d.y() < 0 || (d.y() == 0 && d.x() < 0)));
+  return flip ? Eigen::Vector3f(-d) : d;
+}
+
+// Quantised comparison key beyond inclination/distance/time: the record's remaining bytes.
+inline auto tail_tuple(const PackedVoxel& v) {
+  return std::tie(v.distance_q, v.triangle_id, v.point_q[0], v.point_q[1], v.point_q[2],
+                  v.normal_oct[0], v.normal_oct[1], v.direction_oct[0], v.direction_oct[1],
+                  v.azimuth_q, v.confidence_q);
+}
+
+// True when a is the better view (strict total order on record contents, count excluded).
+inline bool better(const PackedVoxel& a, const PackedVoxel& b, int standoff_q) {
+  if (a.inclination_q != b.inclination_q) return a.inclination_q < b.inclination_q;
+  const int da = std::abs(int{a.distance_q} - standoff_q);
+  const int db = std::abs(int{b.distance_q} - standoff_q);
+  if (da != db) return da < db;
+  if (a.time_ns != b.time_ns) return a.time_ns > b.time_ns;
+  if (a.frame_id != b.frame_id) return a.frame_id > b.frame_id;
+  return tail_tuple(a) < tail_tuple(b);
+}
+
+struct BrickSummary {
+  Eigen::Vector3d sum_p = Eigen::Vector3d::Zero();
+  Eigen::Matrix3d sum_dd = Eigen::Matrix3d::Zero();
+  double c2 = 0, s2 = 0;
+  float best_incl = 0;
+  std::uint32_t voxels = 0;
+  std::uint64_t measurements = 0;
+  void add(const BrickSummary& o) {
+    if (o.voxels == 0) return;
+    best_incl = voxels == 0 ? o.best_incl : std::min(best_incl, o.best_incl);
+    sum_p += o.sum_p;
+    sum_dd += o.sum_dd;
+    c2 += o.c2;
+    s2 += o.s2;
+    voxels += o.voxels;
+    measurements += o.measurements;
+  }
+};
+
+Eigen::Vector3f principal_axis(const Eigen::Matrix3d& m) {
+  if (m.trace() <= 0) return Eigen::Vector3f::Zero();
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(m);
+  return axial_canonical(es.eigenvectors().col(2).cast<float>().normalized());
+}
+
+template <typename T>
+void put(std::uint8_t*& p, T v) {
+  std::memcpy(p, &v, sizeof(T));
+  p += sizeof(T);
+}
+template <typename T>
+T get(const std::uint8_t*& p) {
+  T v;
+  std::memcpy(&v, p, sizeof(T));
+  p += sizeof(T);
+  return v;
+}
+
+}  // namespace
+
+std::int64_t brick_key(const Eigen::Vector3i& b) {
+  const auto u = [](int c) { return static_cast<std::int64_t>(c) + kCoordBias; };
+  return u(b.x()) | (u(b.y()) << 21) | (u(b.z()) << 42);
+}
+
+Eigen::Vector3i brick_coords(std::int64_t key) {
+  constexpr std::int64_t m = (std::int64_t{1} << 21) - 1;
+  return Eigen::Vector3i(static_cast<int>((key & m) - kCoordBias),
+                         static_cast<int>(((key >> 21) & m) - kCoordBias),
+                         static_cast<int>(((key >> 42) & m) - kCoordBias));
+}
+
+std::vector<std::string> FusionMapConfig::validate() const {
+  std::vector<std::string> p;
+  if (!(voxel_size_m > 0 && voxel_size_m <= 0.1))
+    p.push_back("fusion.voxel_size_m must be in (0, 0.1] m, got " + std::to_string(voxel_size_m));
+  if (!(max_inclination_deg >= 0 && max_inclination_deg <= 90))
+    p.push_back("fusion.max_inclination_deg must be in [0, 90], got " +
+                std::to_string(max_inclination_deg));
+  if (!(min_distance_m >= 0 && min_distance_m < max_distance_m && max_distance_m <= 0.65))
+    p.push_back("fusion distance window must satisfy 0 ≤ min_distance_m < max_distance_m ≤ 0.65 m");
+  if (!(standoff_m >= 0 && standoff_m <= 0.65))
+    p.push_back("fusion.standoff_m must be in [0, 0.65] m, got " + std::to_string(standoff_m));
+  return p;
+}
+
+struct Brick {
+  std::int64_t key = 0;
+  bool dirty = false;
+  mutable bool summary_stale = true;
+  mutable BrickSummary summary;
+  std::uint16_t slot[kBrickVoxels] = {};  // 0: empty, else index + 1 into records
+  std::vector<PackedVoxel> records;
+};
+
+struct Shard {
+  std::vector<std::int64_t> keys;  // open addressing, −1 = empty
+  std::vector<Brick*> slots;
+  std::vector<std::unique_ptr<Brick>> bricks;
+  std::size_t mask = 0;
+
+  Brick* find(std::int64_t key, std::uint64_t h) const {
+    if (keys.empty()) return nullptr;
+    for (std::size_t i = h & mask;; i = (i + 1) & mask) {
+      if (keys[i] == key) return slots[i];
+      if (keys[i] < 0) return nullptr;
+    }
+  }
+  void grow() {
+    const std::size_t n = keys.empty() ? 64 : keys.size() * 2;
+    keys.assign(n, -1);
+    slots.assign(n, nullptr);
+    mask = n - 1;
+    for (auto& b : bricks) place(b.get(), mix(b->key));
+  }
+  void place(Brick* b, std::uint64_t h) {
+    std::size_t i = h & mask;
+    while (keys[i] >= 0) i = (i + 1) & mask;
+    keys[i] = b->key;
+    slots[i] = b;
+  }
+  Brick* get_or_create(std::int64_t key, std::uint64_t h) {
+    if (Brick* b = find(key, h)) return b;
+    if ((bricks.size() + 1) * 2 > keys.size()) grow();
+    bricks.push_back(std::make_unique<Brick>());
+    Brick* b = bricks.back().get();
+    b->key = key;
+    place(b, h);
+    return b;
+  }
+};
+
+struct FusionMap::Impl {
+  Shard shards[kNumShards];
+  std::vector<Measurement> scratch;
+
+  Brick* find(std::int64_t key) const {
+    const std::uint64_t h = mix(key);
+    return shards[shard_of(h)].find(key, h);
+  }
+  std::vector<const Brick*> sorted_bricks() const {
+    std::vector<const Brick*> out;
+    for (const auto& s : shards)
+      for (const auto& b : s.bricks) out.push_back(b.get());
+    std::sort(out.begin(), out.end(), [](const Brick* a, const Brick* b) { return a->key < b->key; });
+    return out;
+  }
+};
+
+FusionMap::FusionMap(const FusionMapConfig& config) : config_(config) {
+  const auto problems = config.validate();
+  if (!problems.empty()) {
+    std::string msg = "invalid fusion map config:";
+    for (const auto& p : problems) msg += "\n  " + p;
+    throw std::invalid_argument(msg);
+  }
+  impl_ = std::make_unique<Impl>();
+}
+FusionMap::~FusionMap() = default;
+FusionMap::FusionMap(FusionMap&&) noexcept = default;
+FusionMap& FusionMap::operator=(FusionMap&&) noexcept = default;
+
+namespace {
+
+struct InsertContext {
+  double inv_s;
+  float max_incl, min_dist, max_dist;
+  int standoff_q;
+};
+
+// Full record from a measurement (voxel coordinates already known).
+inline void encode(const Measurement& m, const double f[3], std::uint16_t incl_q,
+                   std::uint16_t dist_q, PackedVoxel& r) {
+  r.time_ns = m.time_ns;
+  r.frame_id = m.frame_id;
+  r.triangle_id = m.triangle_id;
+  r.inclination_q = incl_q;
+  r.distance_q = dist_q;
+  for (int a = 0; a < 3; ++a)
+    r.point_q[a] = static_cast<std::uint16_t>(std::clamp(f[a] * 65536.0, 0.0, 65535.0));
+  oct_encode(m.normal, r.normal_oct);
+  oct_encode(axial_canonical(m.direction), r.direction_oct);
+  float psi = std::fmod(m.azimuth_rad, kPi);
+  if (psi < 0) psi += kPi;
+  r.azimuth_q = static_cast<std::uint16_t>(
+      static_cast<std::uint32_t>(std::nearbyint(psi / kPi * 65536.f)) & 0xFFFFu);
+  r.confidence_q = static_cast<std::uint16_t>(
+      std::nearbyint(std::clamp(m.confidence, 0.f, 1.f) * 65535.f));
+  r.reserved = 0;
+}
+
+// One worker: processes the measurements whose brick falls in a shard it owns
+// (shard % threads == thread). Thread 0 also counts the filter rejections.
+void insert_worker(Shard* shards, std::span<const Measurement> ms, const InsertContext& c,
+                   int thread, int threads, FusionCounters& cnt) {
+  std::int64_t last_key = -1;
+  Brick* last = nullptr;
+  const bool count_rejects = thread == 0;
+  for (const Measurement& m : ms) {
+    const float incl = m.inclination_rad, dist = m.distance_m;
+    const double x = m.point.x() * c.inv_s, y = m.point.y() * c.inv_s, z = m.point.z() * c.inv_s;
+    // NaN fails every comparison below and lands in the "invalid" branch.
+    if (!(std::abs(x) < kMaxVoxelCoord && std::abs(y) < kMaxVoxelCoord &&
+          std::abs(z) < kMaxVoxelCoord && std::isfinite(incl) && std::isfinite(dist))) {
+      if (count_rejects) ++cnt.rejected_invalid;
+      continue;
+    }
+    if (incl > c.max_incl) {
+      if (count_rejects) ++cnt.rejected_inclination;
+      continue;
+    }
+    if (!(dist >= c.min_dist && dist <= c.max_dist)) {
+      if (count_rejects) ++cnt.rejected_distance;
+      continue;
+    }
+    const double fx = std::floor(x), fy = std::floor(y), fz = std::floor(z);
+    const int vx = static_cast<int>(fx), vy = static_cast<int>(fy), vz = static_cast<int>(fz);
+    const std::int64_t key = brick_key(Eigen::Vector3i(vx >> kBrickLog2, vy >> kBrickLog2,
+                                                       vz >> kBrickLog2));
+    if (key != last_key) {
+      last_key = key;
+      const std::uint64_t h = mix(key);
+      const int s = shard_of(h);
+      last = (s % threads == thread) ? shards[s].get_or_create(key, h) : nullptr;
+    }
+    if (last == nullptr) continue;
+    if (!(std::isfinite(m.normal.x()) && std::isfinite(m.normal.y()) &&
+          std::isfinite(m.normal.z()) && std::isfinite(m.direction.x()) &&
+          std::isfinite(m.direction.y()) && std::isfinite(m.direction.z()))) {
+      ++cnt.rejected_invalid;  // owner counts: each measurement has exactly one owner
+      continue;
+    }
+    ++cnt.accepted;
+    last->dirty = true;
+    last->summary_stale = true;
+    const int vi = (vx & (kBrickDim - 1)) | ((vy & (kBrickDim - 1)) << kBrickLog2) |
+                   ((vz & (kBrickDim - 1)) << (2 * kBrickLog2));
+    const std::uint16_t incl_q = quantize_inclination(incl);
+    const std::uint16_t dist_q = quantize_distance(dist);
+    const double f[3] = {x - fx, y - fy, z - fz};
+    std::uint16_t& slot = last->slot[vi];
+    if (slot == 0) {
+      PackedVoxel& r = last->records.emplace_back();
+      encode(m, f, incl_q, dist_q, r);
+      r.count = 1;
+      r.voxel = static_cast<std::uint16_t>(vi);
+      slot = static_cast<std::uint16_t>(last->records.size());
+      ++cnt.voxels_created;
+      continue;
+    }
+    PackedVoxel& r = last->records[slot - 1];
+    if (r.count != 0xFFFFFFFFu) ++r.count;
+    // Cheap rejection on the leading keys before the full encode.
+    if (incl_q > r.inclination_q) continue;
+    if (incl_q == r.inclination_q) {
+      const int dn = std::abs(int{dist_q} - c.standoff_q);
+      const int dr = std::abs(int{r.distance_q} - c.standoff_q);
+      if (dn > dr) continue;
+      if (dn == dr && (m.time_ns < r.time_ns || (m.time_ns == r.time_ns && m.frame_id < r.frame_id)))
+        continue;
+    }
+    PackedVoxel cand;
+    encode(m, f, incl_q, dist_q, cand);
+    if (better(cand, r, c.standoff_q)) {
+      cand.count = r.count;
+      cand.voxel = r.voxel;
+      r = cand;
+      ++cnt.best_replaced;
+    }
+  }
+}
+
+}  // namespace
+
+void FusionMap::insert(std::span<const Measurement> ms, int threads) {
+  threads = std::clamp(threads, 1, kNumShards);
+  InsertContext c;
+  c.inv_s = 1.0 / config_.voxel_size_m;
+  c.max_incl = static_cast<float>(config_.max_inclination_deg * std::numbers::pi / 180);
+  c.min_dist = static_cast<float>(config_.min_distance_m);
+  c.max_dist = static_cast<float>(config_.max_distance_m);
+  c.standoff_q = quantize_distance(static_cast<float>(config_.standoff_m));
+  counters_.offered += ms.size();
+  std::vector<FusionCounters> cnt(static_cast<std::size_t>(threads));
+  if (threads == 1) {
+    insert_worker(impl_->shards, ms, c, 0, 1, cnt[0]);
+  } else {
+    std::vector<std::thread> workers;
+    workers.reserve(static_cast<std::size_t>(threads - 1));
+    for (int t = 1; t < threads; ++t)
+      workers.emplace_back(insert_worker, impl_->shards, ms, std::cref(c), t, threads,
+                           std::ref(cnt[static_cast<std::size_t>(t)]));
+    insert_worker(impl_->shards, ms, c, 0, threads, cnt[0]);
+    for (auto& w : workers) w.join();
+  }
+  for (const auto& k : cnt) {
+    counters_.accepted += k.accepted;
+    counters_.rejected_invalid += k.rejected_invalid;
+    counters_.rejected_inclination += k.rejected_inclination;
+    counters_.rejected_distance += k.rejected_distance;
+    counters_.voxels_created += k.voxels_created;
+    counters_.best_replaced += k.best_replaced;
+  }
+}
+
+void FusionMap::insert_set(const RegisteredSet& set, const FibreMeasurements& fibres,
+                           std::int64_t time_ns, int threads) {
+  const std::size_t n = static_cast<std::size_t>(set.width) * static_cast<std::size_t>(set.height);
+  auto& buf = impl_->scratch;
+  buf.clear();
+  if (fibres.width != set.width || fibres.height != set.height || set.point.size() < n ||
+      set.normal.size() < n || set.triangle_id.size() < n || fibres.valid.size() < n ||
+      fibres.direction.size() < n || fibres.angle_rad.size() < n ||
+      fibres.modulation.size() < n || fibres.inclination_rad.size() < n ||
+      fibres.distance_m.size() < n) {
+    counters_.offered += fibres.accepted;
+    counters_.rejected_invalid += fibres.accepted;  // inconsistent input: dropped and counted
+    return;
+  }
+  for (std::size_t p = 0; p < n; ++p) {
+    if (!fibres.valid[p]) continue;
+    Measurement& m = buf.emplace_back();
+    m.time_ns = time_ns;
+    m.point = set.point[p];
+    m.normal = set.normal[p];
+    m.direction = fibres.direction[p];
+    m.azimuth_rad = fibres.angle_rad[p];
+    m.confidence = fibres.modulation[p];
+    m.inclination_rad = fibres.inclination_rad[p];
+    m.distance_m = fibres.distance_m[p];
+    m.triangle_id = set.triangle_id[p];
+    m.frame_id = static_cast<std::uint32_t>(set.reference_frame_id);
+  }
+  insert(buf, threads);
+}
+
+std::size_t FusionMap::num_voxels() const {
+  std::size_t n = 0;
+  for (const auto& s : impl_->shards)
+    for (const auto& b : s.bricks) n += b->records.size();
+  return n;
+}
+
+std::size_t FusionMap::num_bricks() const {
+  std::size_t n = 0;
+  for (const auto& s : impl_->shards) n += s.bricks.size();
+  return n;
+}
+
+std::size_t FusionMap::memory_bytes() const {
+  std::size_t n = sizeof(Impl) + impl_->scratch.capacity() * sizeof(Measurement);
+  for (const auto& s : impl_->shards) {
+    n += s.keys.capacity() * sizeof(std::int64_t) + s.slots.capacity() * sizeof(Brick*) +
+         s.bricks.capacity() * sizeof(std::unique_ptr<Brick>);
+    for (const auto& b : s.bricks) n += sizeof(Brick) + b->records.capacity() * sizeof(PackedVoxel);
+  }
+  return n;
+}
+
+Eigen::Vector3i FusionMap::voxel_of(const Eigen::Vector3f& p) const {
+  const double inv_s = 1.0 / config_.voxel_size_m;
+  return Eigen::Vector3i(static_cast<int>(std::floor(p.x() * inv_s)),
+                         static_cast<int>(std::floor(p.y() * inv_s)),
+                         static_cast<int>(std::floor(p.z() * inv_s)));
+}
+
+FusedVoxel FusionMap::decode(std::int64_t key, const PackedVoxel& v) const {
+  FusedVoxel o;
+  const Eigen::Vector3i b = brick_coords(key);
+  const int vi = v.voxel;
+  o.key = Eigen::Vector3i(b.x() * kBrickDim + (vi & (kBrickDim - 1)),
+                          b.y() * kBrickDim + ((vi >> kBrickLog2) & (kBrickDim - 1)),
+                          b.z() * kBrickDim + ((vi >> (2 * kBrickLog2)) & (kBrickDim - 1)));
+  const double s = config_.voxel_size_m;
+  for (int a = 0; a < 3; ++a)
+    o.point[a] = static_cast<float>((o.key[a] + (v.point_q[a] + 0.5) / 65536.0) * s);
+  o.normal = oct_decode(v.normal_oct);
+  o.direction = oct_decode(v.direction_oct);
+  o.azimuth_rad = static_cast<float>(v.azimuth_q * (std::numbers::pi / 65536.0));
+  o.confidence = static_cast<float>(v.confidence_q / 65535.0);
+  o.inclination_rad = static_cast<float>(v.inclination_q / kInclScale);
+  o.distance_m = static_cast<float>(v.distance_q / kDistScale);
+  o.time_ns = v.time_ns;
+  o.frame_id = v.frame_id;
+  o.triangle_id = v.triangle_id;
+  o.count = v.count;
+  return o;
+}
+
+bool FusionMap::occupied(const Eigen::Vector3i& key) const {
+  const std::int64_t bk = brick_key(Eigen::Vector3i(key.x() >> kBrickLog2, key.y() >> kBrickLog2,
+                                                    key.z() >> kBrickLog2));
+  const Brick* b = impl_->find(bk);
+  if (b == nullptr) return false;
+  const int vi = (key.x() & (kBrickDim - 1)) | ((key.y() & (kBrickDim - 1)) << kBrickLog2) |
+                 ((key.z() & (kBrickDim - 1)) << (2 * kBrickLog2));
+  return b->slot[vi] != 0;
+}
+
+bool FusionMap::find(const Eigen::Vector3i& key, FusedVoxel& out) const {
+  const std::int64_t bk = brick_key(Eigen::Vector3i(key.x() >> kBrickLog2, key.y() >> kBrickLog2,
+                                                    key.z() >> kBrickLog2));
+  const Brick* b = impl_->find(bk);
+  if (b == nullptr) return false;
+  const int vi = (key.x() & (kBrickDim - 1)) | ((key.y() & (kBrickDim - 1)) << kBrickLog2) |
+                 ((key.z() & (kBrickDim - 1)) << (2 * kBrickLog2));
+  if (b->slot[vi] == 0) return false;
+  out = decode(bk, b->records[b->slot[vi] - 1]);
+  return true;
+}
+
+namespace {
+// Records of a brick in ascending voxel index.
+void sorted_records(const Brick& b, std::vector<PackedVoxel>& out) {
+  out.clear();
+  for (int vi = 0; vi < kBrickVoxels; ++vi)
+    if (b.slot[vi] != 0) out.push_back(b.records[b.slot[vi] - 1]);
+}
+}  // namespace
+
+void FusionMap::for_each_brick(
+    const std::function<void(std::int64_t, std::span<const PackedVoxel>)>& fn) const {
+  std::vector<PackedVoxel> tmp;
+  for (const Brick* b : impl_->sorted_bricks()) {
+    if (b->records.empty()) continue;
+    sorted_records(*b, tmp);
+    fn(b->key, tmp);
+  }
+}
+
+void FusionMap::for_each_voxel(const std::function<void(const FusedVoxel&)>& fn) const {
+  for_each_brick([&](std::int64_t key, std::span<const PackedVoxel> vs) {
+    for (const auto& v : vs) fn(decode(key, v));
+  });
+}
+
+std::vector<FusedVoxel> FusionMap::query_radius(const Eigen::Vector3f& c, float r) const {
+  std::vector<FusedVoxel> out;
+  if (!(r >= 0) || !c.allFinite()) return out;
+  const Eigen::Vector3i lo = voxel_of(c - Eigen::Vector3f::Constant(r));
+  const Eigen::Vector3i hi = voxel_of(c + Eigen::Vector3f::Constant(r));
+  std::vector<PackedVoxel> tmp;
+  for (int bz = lo.z() >> kBrickLog2; bz <= (hi.z() >> kBrickLog2); ++bz)
+    for (int by = lo.y() >> kBrickLog2; by <= (hi.y() >> kBrickLog2); ++by)
+      for (int bx = lo.x() >> kBrickLog2; bx <= (hi.x() >> kBrickLog2); ++bx) {
+        const std::int64_t key = brick_key(Eigen::Vector3i(bx, by, bz));
+        const Brick* b = impl_->find(key);
+        if (b == nullptr) continue;
+        sorted_records(*b, tmp);
+        for (const auto& v : tmp) {
+          FusedVoxel f = decode(key, v);
+          if ((f.point - c).squaredNorm() <= r * r) out.push_back(f);
+        }
+      }
+  std::sort(out.begin(), out.end(), [](const FusedVoxel& a, const FusedVoxel& b) {
+    return std::tie(a.key.z(), a.key.y(), a.key.x()) < std::tie(b.key.z(), b.key.y(), b.key.x());
+  });
+  return out;
+}
+
+std::vector<FaceStatistics> FusionMap::face_statistics(std::size_t num_faces) const {
+  std::vector<FaceStatistics> out(num_faces);
+  std::vector<Eigen::Matrix3d> dd(num_faces, Eigen::Matrix3d::Zero());
+  for_each_voxel([&](const FusedVoxel& v) {
+    if (v.triangle_id < 0 || static_cast<std::size_t>(v.triangle_id) >= num_faces) return;
+    auto& f = out[static_cast<std::size_t>(v.triangle_id)];
+    ++f.voxels;
+    f.measurements += v.count;
+    f.mean_inclination_rad += v.inclination_rad;
+    f.mean_confidence += v.confidence;
+    const Eigen::Vector3d d = v.direction.cast<double>();
+    dd[static_cast<std::size_t>(v.triangle_id)] += d * d.transpose();
+  });
+  for (std::size_t i = 0; i < num_faces; ++i) {
+    auto& f = out[i];
+    if (f.voxels == 0) continue;
+    f.mean_inclination_rad /= f.voxels;
+    f.mean_confidence /= f.voxels;
+    f.mean_direction = principal_axis(dd[i]);
+  }
+  return out;
+}
+
+std::vector<LodCell> FusionMap::summarize(int level) const {
+  if (level < 1 || level > 2) throw std::invalid_argument("summarize: level must be 1 or 2");
+  // Brick summaries (cached).
+  struct Acc {
+    Eigen::Vector3i key;
+    BrickSummary s;
+  };
+  std::vector<Acc> cells;
+  for (const Brick* b : impl_->sorted_bricks()) {
+    if (b->records.empty()) continue;
+    if (b->summary_stale) {
+      BrickSummary s;
+      for (const auto& r : b->records) {
+        const FusedVoxel v = decode(b->key, r);
+        s.sum_p += v.point.cast<double>();
+        const Eigen::Vector3d d = v.direction.cast<double>();
+        s.sum_dd += d * d.transpose();
+        s.c2 += std::cos(2.0 * v.azimuth_rad);
+        s.s2 += std::sin(2.0 * v.azimuth_rad);
+        s.best_incl = s.voxels == 0 ? v.inclination_rad : std::min(s.best_incl, v.inclination_rad);
+        ++s.voxels;
+        s.measurements += v.count;
+      }
+      b->summary = s;
+      b->summary_stale = false;
+    }
+    Eigen::Vector3i k = brick_coords(b->key);
+    if (level == 2) k = Eigen::Vector3i(k.x() >> kBrickLog2, k.y() >> kBrickLog2, k.z() >> kBrickLog2);
+    cells.push_back({k, b->summary});
+  }
+  std::sort(cells.begin(), cells.end(), [](const Acc& a, const Acc& b) {
+    return std::tie(a.key.z(), a.key.y(), a.key.x()) < std::tie(b.key.z(), b.key.y(), b.key.x());
+  });
+  std::vector<LodCell> out;
+  for (std::size_t i = 0; i < cells.size();) {
+    BrickSummary s;
+    std::size_t j = i;
+    for (; j < cells.size() && cells[j].key == cells[i].key; ++j) s.add(cells[j].s);
+    LodCell c;
+    c.key = cells[i].key;
+    c.mean_point = (s.sum_p / s.voxels).cast<float>();
+    c.mean_direction = principal_axis(s.sum_dd);
+    double psi = 0.5 * std::atan2(s.s2, s.c2);
+    if (psi < 0) psi += std::numbers::pi;
+    c.mean_azimuth_rad = static_cast<float>(psi);
+    c.best_inclination_rad = s.best_incl;
+    c.voxels = s.voxels;
+    c.measurements = s.measurements;
+    out.push_back(c);
+    i = j;
+  }
+  return out;
+}
+
+namespace {
+std::vector<std::uint8_t> encode_brick_bytes(const Brick& b, float voxel_size) {
+  std::vector<PackedVoxel> tmp;
+  sorted_records(b, tmp);
+  std::vector<std::uint8_t> out(kBrickHeaderBytes + kBrickEntryBytes * tmp.size());
+  std::uint8_t* p = out.data();
+  put<std::uint8_t>(p, kBrickEncodingVersion);
+  put<std::uint8_t>(p, kBrickLog2);
+  put<std::uint16_t>(p, static_cast<std::uint16_t>(tmp.size()));
+  put<float>(p, voxel_size);
+  for (const auto& v : tmp) {
+    put(p, v.voxel);
+    put(p, v.inclination_q);
+    put(p, v.distance_q);
+    put(p, v.frame_id);
+    put(p, v.time_ns);
+    for (int a = 0; a < 3; ++a) put(p, v.point_q[a]);
+    for (int a = 0; a < 2; ++a) put(p, v.normal_oct[a]);
+    for (int a = 0; a < 2; ++a) put(p, v.direction_oct[a]);
+    put(p, v.azimuth_q);
+    put(p, v.confidence_q);
+    put(p, v.triangle_id);
+    put(p, v.count);
+  }
+  return out;
+}
+}  // namespace
+
+std::vector<BrickBlob> FusionMap::encode_dirty_bricks(bool clear) {
+  std::vector<BrickBlob> out;
+  const float s = static_cast<float>(config_.voxel_size_m);
+  for (const Brick* cb : impl_->sorted_bricks()) {
+    if (!cb->dirty) continue;
+    out.push_back({cb->key, encode_brick_bytes(*cb, s)});
+    if (clear) const_cast<Brick*>(cb)->dirty = false;
+  }
+  return out;
+}
+
+void FusionMap::clear_dirty() {
+  for (auto& s : impl_->shards)
+    for (auto& b : s.bricks) b->dirty = false;
+}
+
+std::size_t FusionMap::num_dirty_bricks() const {
+  std::size_t n = 0;
+  for (const auto& s : impl_->shards)
+    for (const auto& b : s.bricks) n += b->dirty ? 1 : 0;
+  return n;
+}
+
+std::vector<std::uint8_t> FusionMap::encode_brick(std::int64_t key) const {
+  const Brick* b = impl_->find(key);
+  if (b == nullptr) return {};
+  return encode_brick_bytes(*b, static_cast<float>(config_.voxel_size_m));
+}
+
+std::vector<BrickBlob> FusionMap::encode_all_bricks() const {
+  std::vector<BrickBlob> out;
+  const float s = static_cast<float>(config_.voxel_size_m);
+  for (const Brick* b : impl_->sorted_bricks())
+    if (!b->records.empty()) out.push_back({b->key, encode_brick_bytes(*b, s)});
+  return out;
+}
+
+void FusionMap::load_brick(std::int64_t key, std::span<const std::uint8_t> bytes) {
+  const auto fail = [&](const std::string& what) {
+    throw std::runtime_error("fusion brick " + std::to_string(key) + ": " + what);
+  };
+  if (key < 0) fail("invalid key");
+  if (bytes.size() < kBrickHeaderBytes) fail("truncated header");
+  const std::uint8_t* p = bytes.data();
+  const auto version = get<std::uint8_t>(p);
+  const auto dim = get<std::uint8_t>(p);
+  const auto n = get<std::uint16_t>(p);
+  const auto s = get<float>(p);
+  if (version != kBrickEncodingVersion)
+    fail("unknown encoding version " + std::to_string(version) + " (this build reads " +
+         std::to_string(kBrickEncodingVersion) + ")");
+  if (dim != kBrickLog2) fail("brick dimension log2 " + std::to_string(dim) + ", expected 3");
+  if (s != static_cast<float>(config_.voxel_size_m))
+    fail("voxel size " + std::to_string(s) + " m differs from the map's " +
+         std::to_string(config_.voxel_size_m) + " m");
+  if (n > kBrickVoxels) fail("more than 512 voxels");
+  if (bytes.size() != kBrickHeaderBytes + kBrickEntryBytes * n)
+    fail("size " + std::to_string(bytes.size()) + " bytes, expected " +
+         std::to_string(kBrickHeaderBytes + kBrickEntryBytes * n) + " for " + std::to_string(n) +
+         " voxels");
+  std::vector<PackedVoxel> recs(n);
+  int prev = -1;
+  for (auto& v : recs) {
+    v.voxel = get<std::uint16_t>(p);
+    if (v.voxel >= kBrickVoxels || static_cast<int>(v.voxel) <= prev)
+      fail("voxel index out of range or not ascending");
+    prev = v.voxel;
+    v.inclination_q = get<std::uint16_t>(p);
+    v.distance_q = get<std::uint16_t>(p);
+    v.frame_id = get<std::uint32_t>(p);
+    v.time_ns = get<std::int64_t>(p);
+    for (int a = 0; a < 3; ++a) v.point_q[a] = get<std::uint16_t>(p);
+    for (int a = 0; a < 2; ++a) v.normal_oct[a] = get<std::int16_t>(p);
+    for (int a = 0; a < 2; ++a) v.direction_oct[a] = get<std::int16_t>(p);
+    v.azimuth_q = get<std::uint16_t>(p);
+    v.confidence_q = get<std::uint16_t>(p);
+    v.triangle_id = get<std::int32_t>(p);
+    v.count = get<std::uint32_t>(p);
+  }
+  const std::uint64_t h = mix(key);
+  Brick* b = impl_->shards[shard_of(h)].get_or_create(key, h);
+  std::fill(std::begin(b->slot), std::end(b->slot), std::uint16_t{0});
+  b->records = std::move(recs);
+  for (std::size_t i = 0; i < b->records.size(); ++i)
+    b->slot[b->records[i].voxel] = static_cast<std::uint16_t>(i + 1);
+  b->dirty = false;
+  b->summary_stale = true;
+}
+
+void FusionMap::clear() {
+  impl_ = std::make_unique<Impl>();
+  counters_ = {};
+}
+
+}  // namespace cfrp::mapping
