@@ -8,18 +8,6 @@
 
 namespace cfrp::daemon {
 
-const char* to_string(ScanState s) {
-  switch (s) {
-    case ScanState::kIdle: return "idle";
-    case ScanState::kScanning: return "scanning";
-    case ScanState::kFinalizing: return "finalizing";
-    case ScanState::kDone: return "done";
-    case ScanState::kFailed: return "failed";
-    case ScanState::kInterrupted: return "interrupted";
-  }
-  return "unknown";
-}
-
 // ---------------------------------------------------------------------------------------------
 // FakePublisher
 

@@ -19,11 +19,12 @@
 #include <vector>
 
 #include "daemon/dds_bus.h"
+#include "store/scan_store.h"
 
 namespace cfrp::daemon {
 
-enum class ScanState { kIdle, kScanning, kFinalizing, kDone, kFailed, kInterrupted };
-const char* to_string(ScanState s);
+// Scan states are the store's (store/scan_store.h): one definition for catalogue and topics.
+using store::ScanState;
 
 struct DropCounter {
   std::string reason;
