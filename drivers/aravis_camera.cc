@@ -156,7 +156,14 @@ struct AravisCamera::Impl {
     s.stream = arv_camera_create_stream(s.camera, nullptr, nullptr, &error);
     check("create stream");
     if (ARV_IS_GV_STREAM(s.stream)) {
-      g_object_set(s.stream, "socket-buffer", ARV_GV_STREAM_SOCKET_BUFFER_AUTO, "packet-resend",
+      // A frame arrives as one burst of packets; the kernel charges each datagram more than its
+      // payload, so a buffer of one payload (AUTO) overflows. The kernel caps it at rmem_max.
+      const std::size_t bytes =
+          config.socket_buffer_bytes > 0
+              ? static_cast<std::size_t>(config.socket_buffer_bytes)
+              : std::clamp<std::size_t>(4 * s.payload, std::size_t{2} << 20, std::size_t{64} << 20);
+      g_object_set(s.stream, "socket-buffer", ARV_GV_STREAM_SOCKET_BUFFER_FIXED,
+                   "socket-buffer-size", static_cast<gint>(bytes), "packet-resend",
                    config.packet_resend ? ARV_GV_STREAM_PACKET_RESEND_ALWAYS
                                         : ARV_GV_STREAM_PACKET_RESEND_NEVER,
                    nullptr);
@@ -164,12 +171,39 @@ struct AravisCamera::Impl {
     for (int i = 0; i < config.stream_buffers; ++i) {
       arv_stream_push_buffer(s.stream, arv_buffer_new(s.payload, nullptr));
     }
+    if (ARV_IS_GV_STREAM(s.stream) && config.trigger == TriggerMode::kFreeRun) {
+      prime_socket_buffer(s);
+      arv_camera_set_region(s.camera, config.roi_x, config.roi_y, config.width, config.height,
+                            &error);
+      check("restore region after priming");
+    }
     link_lost.store(false);
     s.lost_handler = g_signal_connect(arv_camera_get_device(s.camera), "control-lost",
                                       G_CALLBACK(&Impl::on_control_lost), this);
     arv_camera_start_acquisition(s.camera, &error);
     check("start acquisition");
     return s;
+  }
+
+  // Aravis sizes the stream socket's receive buffer when the first frame starts, so the first
+  // full-size burst lands in the system default buffer (rmem_default) and may overflow. One tiny
+  // frame first makes the socket buffer right before the configured frames flow. Best effort.
+  void prime_socket_buffer(Session& s) {
+    GError* error = nullptr;
+    arv_camera_set_region(s.camera, config.roi_x, config.roi_y, std::min(config.width, 64),
+                          std::min(config.height, 4), &error);
+    if (!error) arv_camera_start_acquisition(s.camera, &error);
+    if (error) {
+      g_clear_error(&error);
+      return;
+    }
+    const auto wait_us = static_cast<guint64>(2e6 / config.frame_rate_hz + 5e5);
+    if (ArvBuffer* b = arv_stream_timeout_pop_buffer(s.stream, wait_us)) {
+      arv_stream_push_buffer(s.stream, b);
+    }
+    arv_camera_stop_acquisition(s.camera, &error);
+    g_clear_error(&error);
+    while (ArvBuffer* b = arv_stream_try_pop_buffer(s.stream)) arv_stream_push_buffer(s.stream, b);
   }
 
   // Hands a session to a background thread: unref'ing a device that no longer answers blocks in

@@ -99,6 +99,7 @@ struct CameraConfig {
   int pool_buffers = 32;      // pooled Frame buffers (what the consumer may hold at once)
   int queue_capacity = 16;    // delivered, not yet consumed frames; overflow: discard_new
   int packet_size = 8192;     // GVSP packet size (bytes); 0 = leave the camera's setting
+  int socket_buffer_bytes = 0;  // stream socket receive buffer; 0 = 4 payloads (2 … 64 MiB)
   bool packet_resend = true;  // ask for lost packets (a real camera answers; the sim's does not)
   double stall_timeout_s = 0.5;       // free run: no frame this long while streaming = link lost
   double reconnect_backoff_min_s = 0.05;
