@@ -14,6 +14,8 @@ cfrp_module(cfrp_mapping
     registration.cc
     fibre_estimator.cc
     fibre_mapping.cc
+    exporters.cc
+    exporters_map.cc
     fusion_map.cc
     coverage.cc
     deviation.cc

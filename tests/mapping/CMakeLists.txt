@@ -5,3 +5,4 @@ cfrp_test(mapping_embree_agreement_test SOURCES embree_agreement_test.cc DEPS cf
 # Own binary: it replaces the global operator new to count allocations.
 cfrp_test(mapping_alloc_test SOURCES alloc_test.cc DEPS cfrp_mapping)
 cfrp_test(mapping_registration_test SOURCES registration_test.cc DEPS cfrp_mapping)
+cfrp_test(mapping_exporters_test SOURCES exporters_test.cc DEPS cfrp_mapping)
