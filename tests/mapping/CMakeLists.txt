@@ -6,3 +6,5 @@ cfrp_test(mapping_embree_agreement_test SOURCES embree_agreement_test.cc DEPS cf
 cfrp_test(mapping_alloc_test SOURCES alloc_test.cc DEPS cfrp_mapping)
 cfrp_test(mapping_registration_test SOURCES registration_test.cc DEPS cfrp_mapping)
 cfrp_test(mapping_exporters_test SOURCES exporters_test.cc DEPS cfrp_mapping)
+cfrp_test(mapping_fusion_map_test SOURCES fusion_map_test.cc DEPS cfrp_mapping)
+cfrp_test(mapping_coverage_deviation_test SOURCES coverage_deviation_test.cc DEPS cfrp_mapping cfrp_sim)

@@ -1,0 +1,233 @@
+// Coverage and deviation on synthetic measurements taken exactly on the surface: random points
+// on the faces (uniform in area), the simulator's fibre field for the directions, a top-down
+// view (inclination = angle between the face normal and +Z) at the stand-off.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <numbers>
+#include <random>
+#include <vector>
+
+#include "mapping/coverage.h"
+#include "mapping/deviation.h"
+#include "mapping/fusion_map.h"
+#include "sim/fibre_field.h"
+#include "sim/parts.h"
+
+namespace cfrp::mapping {
+namespace {
+
+// A flat z = 0 plate over [-s, s]², n × n quads split into two triangles, faces up.
+geometry::TriangleMesh flat_grid(double s, int n) {
+  std::vector<Eigen::Vector3f> v;
+  std::vector<Eigen::Vector3i> f;
+  const double step = 2 * s / n;
+  for (int j = 0; j <= n; ++j)
+    for (int i = 0; i <= n; ++i)
+      v.emplace_back(static_cast<float>(-s + i * step), static_cast<float>(-s + j * step), 0.f);
+  const auto id = [n](int i, int j) { return j * (n + 1) + i; };
+  for (int j = 0; j < n; ++j)
+    for (int i = 0; i < n; ++i) {
+      f.emplace_back(id(i, j), id(i + 1, j), id(i + 1, j + 1));
+      f.emplace_back(id(i, j), id(i + 1, j + 1), id(i, j + 1));
+    }
+  return geometry::TriangleMesh(std::move(v), std::move(f));
+}
+
+// `per_voxel` random samples per voxel area (s²) on every face with keep(face) true.
+template <typename Keep, typename Dir>
+std::vector<Measurement> sample_surface(const geometry::TriangleMesh& mesh, double s, double per_voxel,
+                                        Keep keep, Dir direction, unsigned seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<double> u(0, 1);
+  std::vector<Measurement> out;
+  for (std::size_t f = 0; f < mesh.num_faces(); ++f) {
+    if (!keep(f)) continue;
+    const double expect = mesh.face_areas()[f] / (s * s) * per_voxel;
+    const auto n = static_cast<std::size_t>(expect) + (u(rng) < expect - std::floor(expect) ? 1 : 0);
+    const int fi = static_cast<int>(f);
+    const Eigen::Vector3d a = mesh.vertex(fi, 0).cast<double>();
+    const Eigen::Vector3d e1 = mesh.vertex(fi, 1).cast<double>() - a;
+    const Eigen::Vector3d e2 = mesh.vertex(fi, 2).cast<double>() - a;
+    const Eigen::Vector3f nf = mesh.face_normals()[f];
+    for (std::size_t i = 0; i < n; ++i) {
+      double x = u(rng), y = u(rng);
+      if (x + y > 1) {
+        x = 1 - x;
+        y = 1 - y;
+      }
+      Measurement m;
+      m.point = (a + x * e1 + y * e2).cast<float>();
+      m.normal = nf;
+      m.direction = direction(m.point, nf, fi);
+      m.inclination_rad = std::acos(std::clamp(nf.z(), -1.f, 1.f));
+      m.distance_m = 0.15f;
+      m.confidence = 0.5f;
+      m.triangle_id = fi;
+      out.push_back(m);
+    }
+  }
+  return out;
+}
+
+TEST(Coverage, HalfPlateAndOneUncoveredRegion) {
+  const auto mesh = flat_grid(0.05, 20);  // 100 × 100 mm, 800 faces
+  FusionMap map;
+  const auto ms = sample_surface(
+      mesh, 0.0005, 12,
+      [&](std::size_t f) {  // faces with all vertices at x ≤ 0
+        const int fi = static_cast<int>(f);
+        return std::max({mesh.vertex(fi, 0).x(), mesh.vertex(fi, 1).x(), mesh.vertex(fi, 2).x()}) < 1e-6f;
+      },
+      [](const Eigen::Vector3f&, const Eigen::Vector3f&, int) { return Eigen::Vector3f::UnitX().eval(); }, 1);
+  map.insert(ms);
+  const auto rep = compute_coverage(mesh, map);
+  EXPECT_NEAR(rep.total_area_m2, mesh.total_area(), 1e-12);
+  // Half the plate plus at most a voxel-wide seam.
+  EXPECT_NEAR(rep.fraction, 0.5, 0.01);
+  ASSERT_EQ(rep.regions.size(), 1u);
+  EXPECT_NEAR(rep.regions[0].uncovered_area_m2, 0.5 * mesh.total_area(), 0.01 * mesh.total_area());
+  EXPECT_GT(rep.regions[0].box_min.x(), -0.001f);
+  EXPECT_NEAR(rep.regions[0].box_max.x(), 0.05f, 1e-6f);
+}
+
+TEST(Coverage, SimulatedTopDownScanMatchesVisibleArea) {
+  // three_hills seen from above: visible = faces within the 10° inclination filter (a height
+  // field seen top-down has no occlusion at zero inclination).
+  const auto mesh = sim::make_three_hills();
+  const double max_incl = 10 * std::numbers::pi / 180;
+  double visible = 0;
+  for (std::size_t f = 0; f < mesh.num_faces(); ++f)
+    if (std::acos(std::clamp(static_cast<double>(mesh.face_normals()[f].z()), -1.0, 1.0)) <= max_incl)
+      visible += mesh.face_areas()[f];
+  FusionMap map;
+  const auto ms = sample_surface(
+      mesh, 0.0005, 5, [](std::size_t) { return true; },
+      [](const Eigen::Vector3f&, const Eigen::Vector3f&, int) { return Eigen::Vector3f::UnitX().eval(); }, 2);
+  map.insert(ms, 2);
+  EXPECT_GT(map.counters().rejected_inclination, 0u);
+  const auto rep = compute_coverage(mesh, map);
+  std::printf("three_hills: visible %.6f m², covered %.6f m² (%.3f %%), total %.6f m², %zu regions\n",
+              visible, rep.covered_area_m2, 100 * (rep.covered_area_m2 / visible - 1),
+              rep.total_area_m2, rep.regions.size());
+  EXPECT_NEAR(rep.covered_area_m2, visible, 0.01 * visible);
+  EXPECT_FALSE(rep.regions.empty());
+}
+
+TEST(Deviation, InjectedPatchFoundWithItsArea) {
+  const auto mesh = flat_grid(0.08, 64);  // 160 × 160 mm, 2.5 mm cells
+  sim::FibreFieldConfig nominal_cfg;
+  nominal_cfg.waviness_std_deg = 0;
+  auto truth_cfg = nominal_cfg;
+  truth_cfg.patch.center_x_mm = 20;
+  truth_cfg.patch.center_y_mm = -10;
+  truth_cfg.patch.radius_mm = 30;
+  truth_cfg.patch.delta_deg = 5;
+  const auto truth = sim::make_fibre_field(truth_cfg);
+  const auto nominal_field = sim::make_fibre_field(nominal_cfg);
+  const auto path = std::filesystem::temp_directory_path() / "cfrp_deviation_test_nominal.ply";
+  sim::write_fibre_field(path, mesh, *nominal_field);
+  const auto nominal = load_nominal_field(path, mesh);
+  std::filesystem::remove(path);
+  ASSERT_EQ(nominal.size(), mesh.num_faces());
+
+  const auto dir = [&](const Eigen::Vector3f& p, const Eigen::Vector3f& n, int f) {
+    return truth->sample(p.cast<double>(), n.cast<double>(), f).direction.cast<float>().eval();
+  };
+  FusionMap map;
+  map.insert(sample_surface(mesh, 0.0005, 4, [](std::size_t) { return true; }, dir, 3), 2);
+  DeviationConfig dc;
+  dc.tolerance_deg = 2.5;
+  const auto rep = compute_deviation(mesh, map, nominal, dc);
+
+  // Ground truth: area where the true field deviates from the nominal by more than the
+  // tolerance, from a dense grid on the plate (independent of the map).
+  double truth_area = 0;
+  Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+  const double h = 0.0002;
+  for (double x = -0.08 + h / 2; x < 0.08; x += h)
+    for (double y = -0.08 + h / 2; y < 0.08; y += h) {
+      const Eigen::Vector3d p(x, y, 0), n = Eigen::Vector3d::UnitZ();
+      const Eigen::Vector3f d = truth->sample(p, n, -1).direction.cast<float>();
+      const Eigen::Vector3f f0 = nominal_field->sample(p, n, -1).direction.cast<float>();
+      if (axial_deviation_rad(d, f0, Eigen::Vector3f::UnitZ()) * 180 / std::numbers::pi > 2.5) {
+        truth_area += h * h;
+        centroid += p;
+      }
+    }
+  centroid /= truth_area / (h * h);
+  ASSERT_GT(truth_area, 1e-4);
+  // Where the map finds it.
+  Eigen::Vector3d found = Eigen::Vector3d::Zero();
+  std::size_t i = 0, nfail = 0;
+  map.for_each_voxel([&](const FusedVoxel& v) {
+    if (rep.voxel_deg[i++] > 2.5f) {
+      found += v.point.cast<double>();
+      ++nfail;
+    }
+  });
+  found /= static_cast<double>(nfail);
+  std::printf("patch: truth %.1f mm², map %.1f mm² (voxels), %.1f mm² (faces); max %.2f°, "
+              "centre (%.1f, %.1f) mm vs (%.1f, %.1f) mm\n",
+              truth_area * 1e6, rep.failed_area_voxels_m2 * 1e6, rep.failed_area_faces_m2 * 1e6,
+              rep.max_deg, found.x() * 1e3, found.y() * 1e3, centroid.x() * 1e3, centroid.y() * 1e3);
+  EXPECT_NEAR(rep.failed_area_voxels_m2, truth_area, 0.1 * truth_area);
+  EXPECT_NEAR(rep.failed_area_faces_m2, truth_area, 0.1 * truth_area);
+  EXPECT_LT((found - centroid).norm(), 0.002);
+  EXPECT_NEAR(rep.max_deg, 5.0, 0.3);
+  EXPECT_GT(rep.faces_failed, 0u);
+  EXPECT_LT(rep.median_deg, 0.1);  // most of the plate is nominal
+  EXPECT_EQ(rep.voxels_skipped, 0u);
+  EXPECT_EQ(rep.voxels, map.num_voxels());
+}
+
+TEST(Deviation, AxialAngleIsModulo180) {
+  const Eigen::Vector3f n = Eigen::Vector3f::UnitZ();
+  const auto deg = [&](float a, float b) {
+    return axial_deviation_rad(Eigen::Vector3f(std::cos(a), std::sin(a), 0),
+                               Eigen::Vector3f(std::cos(b), std::sin(b), 0), n) * 180 / std::numbers::pi;
+  };
+  const float r = std::numbers::pi_v<float> / 180;
+  EXPECT_NEAR(deg(1 * r, 179 * r), 2.0, 1e-4);
+  EXPECT_NEAR(deg(0, 90 * r), 90.0, 1e-4);
+  EXPECT_NEAR(deg(10 * r, 190 * r), 0.0, 1e-4);
+  // In-plane: a tilt out of the tangent plane does not count; in 3D it does.
+  const Eigen::Vector3f tilted = Eigen::Vector3f(1, 0, 0.1f).normalized();
+  EXPECT_NEAR(axial_deviation_rad(tilted, Eigen::Vector3f::UnitX(), n), 0.0, 1e-6);
+  EXPECT_NEAR(axial_deviation_rad(tilted, Eigen::Vector3f::UnitX(), Eigen::Vector3f::Zero()),
+              std::atan(0.1), 1e-5);
+}
+
+TEST(Deviation, LoaderNamesTheProblem) {
+  const auto mesh = flat_grid(0.01, 2);
+  const auto dir = std::filesystem::temp_directory_path();
+  const auto bad = dir / "cfrp_deviation_bad.ply";
+  {
+    std::ofstream out(bad);
+    out << "ply\nformat ascii 1.0\nelement face 3\nproperty float fx\nproperty float fy\n"
+           "property float fz\nend_header\n1 0 0\n1 0 0\n1 0 0\n";
+  }
+  try {
+    load_nominal_field(bad, mesh);
+    FAIL() << "expected a throw";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("has 3 faces but the mesh has 8"), std::string::npos) << e.what();
+    EXPECT_EQ(std::string(e.what()).rfind("nominal fibre field '", 0), 0u);
+  }
+  {
+    std::ofstream out(bad);
+    out << "ply\nformat ascii 1.0\nelement face 8\nproperty float fx\nproperty float fy\n"
+           "property float fz\nend_header\n";
+    for (int i = 0; i < 8; ++i) out << "0 " << (i + 1) << " 0\n";
+  }
+  const auto f = load_nominal_field(bad, mesh);
+  ASSERT_EQ(f.size(), 8u);
+  EXPECT_NEAR(f[3].y(), 1.f, 1e-6f);
+  std::filesystem::remove(bad);
+  EXPECT_THROW(load_nominal_field(dir / "cfrp_no_such_file.ply", mesh), std::runtime_error);
+}
+
+}  // namespace
+}  // namespace cfrp::mapping
