@@ -11,7 +11,8 @@ set(pose_protocol_sources protocols/pose_protocols.cc protocols/internal/xml_lit
 set(pose_sources ${pose_protocol_sources} pose_source.cc pose_sequence.cc pose_udp.cc)
 
 # Camera (Aravis), illumination (libmodbus, CAN on a file descriptor), robot motion client.
-set(io_sources camera.cc aravis_camera.cc)
+set(io_sources camera.cc aravis_camera.cc thread_priority.cc illumination.cc illumination_modbus.cc
+  illumination_can.cc)
 
 cfrp_module(cfrp_drivers
   SOURCES ${pose_sources} ${io_sources}

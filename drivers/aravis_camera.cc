@@ -1,4 +1,5 @@
 #include "drivers/aravis_camera.h"
+#include "drivers/thread_priority.h"
 
 #include <arv.h>
 
@@ -153,7 +154,12 @@ struct AravisCamera::Impl {
       throw std::runtime_error("camera " + name + ": payload " + std::to_string(s.payload) +
                                " bytes is smaller than one frame (" + std::to_string(want) + ")");
     }
-    s.stream = arv_camera_create_stream(s.camera, nullptr, nullptr, &error);
+    {
+      ScopedThreadPriority rt(config.stream_thread_priority);  // inherited by the stream thread
+      if (config.stream_thread_priority > 0 && !rt.ok())
+        event("stream thread: SCHED_FIFO refused, normal scheduling");
+      s.stream = arv_camera_create_stream(s.camera, nullptr, nullptr, &error);
+    }
     check("create stream");
     if (ARV_IS_GV_STREAM(s.stream)) {
       // A frame arrives as one burst of packets; the kernel charges each datagram more than its
@@ -161,7 +167,7 @@ struct AravisCamera::Impl {
       const std::size_t bytes =
           config.socket_buffer_bytes > 0
               ? static_cast<std::size_t>(config.socket_buffer_bytes)
-              : std::clamp<std::size_t>(4 * s.payload, std::size_t{2} << 20, std::size_t{64} << 20);
+              : std::clamp<std::size_t>(8 * s.payload, std::size_t{2} << 20, std::size_t{64} << 20);
       g_object_set(s.stream, "socket-buffer", ARV_GV_STREAM_SOCKET_BUFFER_FIXED,
                    "socket-buffer-size", static_cast<gint>(bytes), "packet-resend",
                    config.packet_resend ? ARV_GV_STREAM_PACKET_RESEND_ALWAYS
@@ -279,6 +285,7 @@ struct AravisCamera::Impl {
   }
 
   void run(Session first) {
+    ScopedThreadPriority rt(config.stream_thread_priority);  // for the life of this thread
     Session s = std::move(first);
     FrameIdUnwrapper ids;
     double backoff = config.reconnect_backoff_min_s;

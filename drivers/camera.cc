@@ -37,6 +37,8 @@ std::vector<std::string> CameraConfig::validate() const {
   if (queue_capacity < 1) e.push_back("queue_capacity must be >= 1");
   if (packet_size != 0 && (packet_size < 576 || packet_size > 65000))
     e.push_back("packet_size must be 0 or in [576, 65000]");
+  if (stream_thread_priority < 0 || stream_thread_priority > 99)
+    e.push_back("stream_thread_priority must be in [0, 99]");
   if (socket_buffer_bytes < 0) e.push_back("socket_buffer_bytes must be >= 0");
   if (!(stall_timeout_s > 0)) e.push_back("stall_timeout_s must be > 0");
   if (!(reconnect_backoff_min_s > 0) || reconnect_backoff_max_s < reconnect_backoff_min_s)

@@ -95,12 +95,16 @@ struct CameraConfig {
   double frame_rate_hz = 125;
   TriggerMode trigger = TriggerMode::kFreeRun;
   std::string hardware_trigger_line = "Line0";
-  int stream_buffers = 16;    // Aravis buffers in flight
+  int stream_buffers = 32;    // Aravis buffers in flight
   int pool_buffers = 32;      // pooled Frame buffers (what the consumer may hold at once)
   int queue_capacity = 16;    // delivered, not yet consumed frames; overflow: discard_new
   int packet_size = 8192;     // GVSP packet size (bytes); 0 = leave the camera's setting
-  int socket_buffer_bytes = 0;  // stream socket receive buffer; 0 = 4 payloads (2 … 64 MiB)
-  bool packet_resend = true;  // ask for lost packets (a real camera answers; the sim's does not)
+  int socket_buffer_bytes = 0;  // stream socket receive buffer; 0 = 8 payloads (2 … 64 MiB)
+  bool packet_resend = true;
+  // SCHED_FIFO priority of Aravis's stream (packet receive) thread and of the driver's
+  // acquisition thread; 0 = normal scheduling. Needs CAP_SYS_NICE; without it both run normally
+  // (reported as an event).
+  int stream_thread_priority = 0;  // ask for lost packets (a real camera answers; the sim's does not)
   double stall_timeout_s = 0.5;       // free run: no frame this long while streaming = link lost
   double reconnect_backoff_min_s = 0.05;
   double reconnect_backoff_max_s = 1.0;

@@ -19,6 +19,8 @@ cfrp_module(cfrp_mapping
     fusion_map.cc
     coverage.cc
     deviation.cc
+    structure_tensor.cc
+    angle_lut.cc
   DEPS cfrp_geometry ${OpenCV_LIBS})
 target_link_libraries(cfrp_mapping PRIVATE embree)
 # Only this file may contain AVX2/FMA code; it runs after a run-time CPU check. No contraction

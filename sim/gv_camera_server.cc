@@ -1,5 +1,7 @@
 #include "sim/gv_camera_server.h"
 
+#include "drivers/thread_priority.h"
+
 #include <arv.h>
 
 #include <cmath>
@@ -45,7 +47,11 @@ void GvCameraServer::start() {
     std::fill(logged_.begin(), logged_.end(), false);
   }
   auto fake = std::make_unique<Fake>();
-  fake->gv = arv_gv_fake_camera_new_full(config_.address.c_str(), config_.serial.c_str(), nullptr);
+  {
+    drivers::ScopedThreadPriority rt(config_.thread_priority);  // inherited by the fake's thread
+    fake->gv =
+        arv_gv_fake_camera_new_full(config_.address.c_str(), config_.serial.c_str(), nullptr);
+  }
   if (!fake->gv || !arv_gv_fake_camera_is_running(fake->gv)) {
     throw std::runtime_error("GV camera server: cannot serve on " + config_.address +
                              " (GVCP port 3956 in use by another fake camera?)");

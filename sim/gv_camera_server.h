@@ -39,6 +39,7 @@ struct GvCameraServerConfig {
   double packet_loss = 0;             // fraction of GVSP packets dropped, [0, 1)
   geometry::Duration camera_offset{0};  // device clock − sim clock
   geometry::HostTime sim_epoch{};     // sim time 0; default (epoch 0): the first start()
+  int thread_priority = 0;            // SCHED_FIFO priority of the fake's thread; 0 = normal
 };
 
 struct ServedFrame {

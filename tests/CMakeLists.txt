@@ -1,6 +1,7 @@
 add_subdirectory(geometry)
 add_subdirectory(config)
 add_subdirectory(sim)
+add_subdirectory(calib)
 add_subdirectory(mapping)
 add_subdirectory(tools)
 add_subdirectory(drivers)

@@ -15,9 +15,12 @@
 #include <string>
 #include <vector>
 
+#include "calib/sensor_calibration.h"
+#include "mapping/angle_lut.h"
 #include "mapping/fibre_estimator.h"
 #include "mapping/fibre_mapping.h"
 #include "mapping/registration.h"
+#include "mapping/structure_tensor.h"
 #include "sim/recording.h"
 #include "sim/renderer.h"
 #include "sim/scan_path.h"
@@ -44,64 +47,6 @@ struct Stats {
   }
 };
 
-// The sensor calibrations a technician runs, done in the simulator (MODELS.md F): a dark frame
-// (black level), a diffuse flat plate lit by each LED (LED gains, vignetting), and a
-// unidirectional coupon with straight fibres at six known angles (lobe width σ and diffuse
-// ratio κ of the cone model). Only images, the nominal sensor model and the poses are used.
-void calibrate_sensor(const sim::Sensor& sensor, const geometry::PinholeCamera& camera,
-                      mapping::FibreEstimationConfig& ec) {
-  const geometry::TriangleMesh plate(
-      {{-0.3f, -0.3f, 0.0f}, {0.3f, -0.3f, 0.0f}, {0.3f, 0.3f, 0.0f}, {-0.3f, 0.3f, 0.0f}},
-      {{0, 1, 2}, {0, 2, 3}});
-  const sim::RayCaster caster(plate);
-  struct Resin final : sim::FibreField {
-    sim::FibreSample sample(const Eigen::Vector3d&, const Eigen::Vector3d&, int) const override {
-      sim::FibreSample s;
-      s.coverage = 0;
-      return s;
-    }
-  } resin;
-  const int n = sensor.nominal.ring.count;
-  std::uint64_t frame_id = 1u << 30;  // noise streams apart from the evaluation's frames
-  cv::Mat image;
-  // Dark frame: the camera looks away from the target.
-  const sim::Renderer dark_renderer(caster, resin, sensor);
-  dark_renderer.render(geometry::look_at({0, 0, 0.5}, {0, 0, 1}, Eigen::Vector3d::UnitX()), 0,
-                       frame_id++, sim::RenderOptions{true, 2, false}, image, nullptr);
-  const double black = cv::mean(image)[0];
-  mapping::RegistrationConfig rc;
-  rc.set_size = n;
-  mapping::Registration reg(plate, camera, rc);
-  const Pose3 T = geometry::look_at({0, 0, sensor.nominal.standoff_m}, {0, 0, 0}, Eigen::Vector3d::UnitX());
-  auto capture = [&](const sim::FibreField& field, mapping::RegisteredSet& set) {
-    const sim::Renderer renderer(caster, field, sensor);
-    for (int i = 0; i < n; ++i, ++frame_id) {
-      renderer.render(T, i, frame_id, sim::RenderOptions{true, 2, false}, image, nullptr);
-      if (reg.add_frame({image, T, i, frame_id}) != mapping::SetStatus::kOk) {
-        throw std::runtime_error("calibration frame rejected");
-      }
-    }
-    if (reg.register_latest(set) != mapping::SetStatus::kOk) throw std::runtime_error("calibration set");
-  };
-  mapping::RegisteredSet diffuse;
-  capture(resin, diffuse);
-  mapping::calibrate_flat_field(diffuse, black, ec);
-  std::vector<mapping::RegisteredSet> coupons(6);
-  std::vector<const mapping::RegisteredSet*> ptrs;
-  std::vector<double> angles;
-  for (std::size_t k = 0; k < coupons.size(); ++k) {
-    sim::FibreFieldConfig c;
-    c.type = sim::FibreFieldType::kUnidirectional;
-    c.angle_deg = 30.0 * static_cast<double>(k) + 7.0;
-    c.waviness_std_deg = 0;
-    c.gap_width_mm = 0;
-    capture(*sim::make_fibre_field(c), coupons[k]);
-    ptrs.push_back(&coupons[k]);
-    angles.push_back(geometry::deg_to_rad(c.angle_deg));
-  }
-  ec.cone = mapping::calibrate_cone_model(ptrs, angles, ec);
-}
-
 struct EvalFibreArgs {
   std::string part = "three_hills", units = "mm", field = "ud30", path = "coverage";
   std::string camera;  // sensor.toml-style file: [camera] and [leds]
@@ -109,7 +54,12 @@ struct EvalFibreArgs {
   double speed_mps = 0.1, pose_noise_mm = 0.05, pose_noise_deg = 0.01;
   std::optional<double> lobe_sigma_rad;
   std::string estimator = "motion", registration = "6dof", model = "cone";
-  std::string calibration = "sim";  // sim: technician procedure in the simulator; oracle; none
+  std::string calibration = "sim";  // sim: technician procedure in the simulator; oracle; none;
+                                    // or a calibration file (docs/calibration.md)
+  std::string save_calibration;     // write the calibration used (sim or file) here
+  bool angle_lut = true;            // apply the calibration's angle LUT, if it has one
+  double rotation_deg_s = sim::ScanPathConfig{}.rotation_rate_deg_s;  // --path rotate
+  double st_sigma_px = mapping::StructureTensorConfig{}.window_sigma_px;
   int sets = 16, smoothing_radius = 1;
   double max_residual = mapping::FibreEstimationConfig{}.max_residual;
   std::uint64_t seed = 1;
@@ -124,9 +74,12 @@ struct EvalFibreArgs {
 };
 
 void run_eval_fibre(const EvalFibreArgs& a) {
-  if (a.sets < 1) throw UsageError("--sets must be >= 1");
-  if (a.estimator != "motion" && a.estimator != "static") {
-    throw UsageError("--estimator must be motion or static (got '" + a.estimator + "')");
+  if (a.sets < 0 || (a.sets == 0 && a.save_calibration.empty())) {
+    throw UsageError("--sets must be >= 1 (0 only with --save-calibration: calibrate and stop)");
+  }
+  if (a.estimator != "motion" && a.estimator != "static" && a.estimator != "structure-tensor") {
+    throw UsageError("--estimator must be motion, static or structure-tensor (got '" + a.estimator +
+                     "')");
   }
   if (a.registration != "6dof" && a.registration != "planar") {
     throw UsageError("--registration must be 6dof or planar (got '" + a.registration + "')");
@@ -142,6 +95,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
     throw UsageError(std::string("--path: ") + e.what());
   }
   cfg.path.speed_mps = a.speed_mps;
+  cfg.path.rotation_rate_deg_s = a.rotation_deg_s;
   cfg.path.standoff_m = cfg.sensor.standoff_m;
   if (a.lobe_sigma_rad) cfg.sensor.lobe_sigma_rad = *a.lobe_sigma_rad;
   cfg.sensor.seed = a.seed;
@@ -170,8 +124,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   rc.set_size = sensor.nominal.ring.count;
   mapping::Registration reg(part.mesh, camera, rc);
   mapping::FibreEstimationConfig ec;
-  ec.kind = a.estimator == "motion" ? mapping::FibreEstimatorKind::kMotion
-                                    : mapping::FibreEstimatorKind::kStatic;
+  ec.kind = a.estimator == "static" ? mapping::FibreEstimatorKind::kStatic
+                                    : mapping::FibreEstimatorKind::kMotion;
   ec.led_positions_camera = sensor.nominal.led_positions_camera;  // nominal: the datasheet
   ec.saturation_dn = std::pow(2.0, sensor.nominal.bit_depth) - 1;
   ec.smoothing_radius_px = a.smoothing_radius;
@@ -187,33 +141,67 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   }
   ec.emission_exponent = sensor.nominal.ring.emission_exponent;
   ec.standoff_m = sensor.nominal.standoff_m;
+  ec.cone.max_tilt_rad = geometry::deg_to_rad(a.max_tilt_deg);
+  mapping::SurfaceFilterConfig fc;
+  fc.min_distance_m = cfg.sensor.standoff_m - 0.03;
+  fc.max_distance_m = cfg.sensor.standoff_m + 0.03;
   const auto cal0 = std::chrono::steady_clock::now();
+  std::optional<calib::SensorCalibration> cal;
   if (a.calibration == "sim") {
-    calibrate_sensor(sensor, camera, ec);
+    cal = calib::calibrate_in_simulator(sensor, camera, ec, fc);
   } else if (a.calibration == "oracle") {
-    // Diagnostics only: the hidden truth in place of the calibrations.
+    // Diagnostics only: the hidden truth in place of the calibrations (no angle LUT).
     const sim::SensorTruth& t = sensor.truth;
     ec.led_gains = t.led_gains;
     ec.black_level_dn = t.ambient_fraction * t.full_well_e * ec.saturation_dn / t.full_well_e;
-    ec.cone = {t.lobe_sigma_rad, t.kd_over_ks};
+    ec.cone = {t.lobe_sigma_rad, t.kd_over_ks, ec.cone.max_tilt_rad};
     // cos^k of the ray angle = (1 + ρ²)^(−k/2) to second order in ρ².
     const double k = t.vignetting_exponent / 2;
     ec.vignetting_r2 = -k;
     ec.vignetting_r4 = k * (k + 1) / 2;
   } else if (a.calibration != "none") {
-    throw UsageError("--calibration must be sim, oracle or none (got '" + a.calibration + "')");
+    if (!std::filesystem::is_regular_file(a.calibration)) {
+      throw UsageError("--calibration must be sim, oracle, none or a calibration file (got '" +
+                       a.calibration + "')");
+    }
+    cal = calib::load_sensor_calibration(a.calibration);
   }
-  ec.cone.max_tilt_rad = geometry::deg_to_rad(a.max_tilt_deg);
+  mapping::AngleLut lut;
+  if (cal) {
+    try {
+      calib::apply_calibration(*cal, ec);
+    } catch (const std::invalid_argument& e) {
+      throw UsageError("--calibration " + a.calibration + ": " + e.what());
+    }
+    if (!a.save_calibration.empty()) calib::save_sensor_calibration(*cal, a.save_calibration);
+    // The LUT belongs to the estimator it was measured with; the structure tensor has none.
+    if (a.angle_lut && a.estimator != "structure-tensor" && !cal->angle_lut.empty()) {
+      if (cal->lut_model != a.model) {
+        std::fprintf(stderr, "note: the calibration's angle LUT was measured with the %s model, "
+                     "not %s: not applied\n", cal->lut_model.c_str(), a.model.c_str());
+      } else {
+        lut = cal->angle_lut;
+      }
+    }
+  } else if (!a.save_calibration.empty()) {
+    throw UsageError("--save-calibration needs --calibration sim or a file");
+  }
   const double calibration_s =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - cal0).count();
   std::fprintf(stderr, "calibration (%s, %.1f s): black %.1f DN, vignetting %.3f %.3f, sigma %.3f rad, "
                "kappa %.3f, gains", a.calibration.c_str(), calibration_s, ec.black_level_dn,
                ec.vignetting_r2, ec.vignetting_r4, ec.cone.lobe_sigma_rad, ec.cone.diffuse_ratio);
   for (double g : ec.led_gains) std::fprintf(stderr, " %.4f", g);
-  std::fprintf(stderr, "\n");
-  mapping::SurfaceFilterConfig fc;
-  fc.min_distance_m = cfg.sensor.standoff_m - 0.03;
-  fc.max_distance_m = cfg.sensor.standoff_m + 0.03;
+  double lut_max = 0;
+  for (double b : lut.bias_rad) lut_max = std::max(lut_max, std::abs(b));
+  std::fprintf(stderr, "; angle LUT %s (max |bias| %.3f deg)\n", lut.empty() ? "none" : "applied",
+               geometry::rad_to_deg(lut_max));
+  if (a.sets == 0) {
+    std::printf("calibration written to %s\n", a.save_calibration.c_str());
+    return;
+  }
+  mapping::StructureTensorConfig stc;
+  stc.window_sigma_px = a.st_sigma_px;
 
   const int n = rc.set_size;
   const double fps = sensor.nominal.fps_hz;
@@ -269,7 +257,12 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       const auto st = a.registration == "6dof" ? reg.register_latest(set, &where)
                                                : reg.register_latest_planar(set, &where);
       if (st != mapping::SetStatus::kOk) throw std::runtime_error(mapping::to_string(st));
-      mapping::estimate_fibres(set, ec, fc, meas);
+      if (a.estimator == "structure-tensor") {
+        mapping::estimate_fibres_structure_tensor(set, pinhole, stc, fc, meas);
+      } else {
+        mapping::estimate_fibres(set, ec, fc, meas);
+        mapping::apply_angle_lut(lut, set, meas);
+      }
       compute_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - c0).count();
       ++sets_done;
 
@@ -356,7 +349,9 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       {"rejected", {{"registered", registered}, {"low_modulation", rej_mod}, {"inclination", rej_incl},
                     {"distance", rej_dist}, {"saturated", rej_sat}, {"residual", rej_res},
                     {"dark", rej_dark}, {"ill_conditioned", rej_ill}}},
-      {"max_tilt_deg", a.max_tilt_deg},
+      {"max_tilt_deg", a.max_tilt_deg}, {"rotation_deg_s", a.rotation_deg_s},
+      {"angle_lut", {{"applied", !lut.empty()}, {"max_bias_deg", geometry::rad_to_deg(lut_max)}}},
+      {"calibration_s", calibration_s},
       {"sets_per_second", sets_done / std::max(1e-9, compute_s)}};
   const auto num = [](const nlohmann::json& x) { return x.is_null() ? NAN : x.get<double>(); };
   std::printf("eval fibre: %s, field %s, path %s at %.3f m/s, %s estimator, %s registration\n",
@@ -404,13 +399,23 @@ void add_eval_commands(CLI::App& app) {
   fibre->add_option("--pose-noise-mm", a->pose_noise_mm, "reported pose noise")->capture_default_str();
   fibre->add_option("--pose-noise-deg", a->pose_noise_deg, "reported pose noise")->capture_default_str();
   fibre->add_option("--lobe-sigma-rad", a->lobe_sigma_rad, "specular lobe width (default 0.2)");
-  fibre->add_option("--estimator", a->estimator, "motion | static")->capture_default_str();
+  fibre->add_option("--estimator", a->estimator, "motion | static | structure-tensor")
+      ->capture_default_str();
+  fibre->add_option("--rotation-deg-s", a->rotation_deg_s,
+                    "--path rotate: rotation rate about the optical axis")->capture_default_str();
+  fibre->add_option("--st-sigma-px", a->st_sigma_px, "structure tensor: window std (px)")
+      ->capture_default_str();
   fibre->add_option("--registration", a->registration, "6dof | planar")->capture_default_str();
   fibre->add_option("--model", a->model, "cone | half-vector | harmonic")->capture_default_str();
   fibre->add_option("--calibration", a->calibration,
-                    "sim (dark frame, flat field, coupon in the simulator) | none | oracle (truth; diagnostics)")
+                    "sim (dark frame, flat field, coupons in the simulator) | none | "
+                    "oracle (truth; diagnostics) | FILE (docs/calibration.md)")
       ->capture_default_str();
-  fibre->add_option("--sets", a->sets, "sets to evaluate")->capture_default_str();
+  fibre->add_option("--save-calibration", a->save_calibration,
+                    "write the calibration used (sim or FILE) to this file");
+  fibre->add_flag("!--no-angle-lut", a->angle_lut, "do not apply the calibration's angle LUT");
+  fibre->add_option("--sets", a->sets, "sets to evaluate (0: only calibrate, with --save-calibration)")
+      ->capture_default_str();
   fibre->add_option("--smoothing-radius", a->smoothing_radius, "harmonic averaging radius (px)")
       ->capture_default_str();
   fibre->add_option("--seed", a->seed, "random seed")->capture_default_str();

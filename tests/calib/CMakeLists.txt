@@ -1,0 +1,6 @@
+# tests for calib
+cfrp_test(calib_sensor_calibration_test SOURCES sensor_calibration_test.cc DEPS cfrp_calib)
+# The angle LUT and the structure-tensor baseline live in mapping/ but belong to the calibration
+# and evaluation work; their tests sit here.
+cfrp_test(calib_angle_lut_test SOURCES angle_lut_test.cc DEPS cfrp_mapping)
+cfrp_test(calib_structure_tensor_test SOURCES structure_tensor_test.cc DEPS cfrp_mapping)
