@@ -4,6 +4,6 @@ cfrp_module(cfrp_sim
   DEPS cfrp_geometry cfrp_config ${OpenCV_LIBS})
 target_link_libraries(cfrp_sim PRIVATE embree nlohmann_json::nlohmann_json ZLIB::ZLIB)
 # The live cell's devices: GigE Vision camera (Aravis fake), illumination (libmodbus), robot motion.
-set(sim_live_sources gv_camera_server.cc illumination_server.cc)
+set(sim_live_sources gv_camera_server.cc illumination_server.cc robot_motion_server.cc)
 target_sources(cfrp_sim PRIVATE ${sim_live_sources})
 target_link_libraries(cfrp_sim PUBLIC cfrp_drivers PRIVATE PkgConfig::ARAVIS PkgConfig::MODBUS)

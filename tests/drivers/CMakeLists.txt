@@ -9,3 +9,5 @@ cfrp_test(drivers_pose_protocols_test SOURCES pose_protocols_test.cc DEPS cfrp_d
 cfrp_test(drivers_pose_udp_test SOURCES pose_udp_test.cc DEPS cfrp_drivers LABELS integration)
 cfrp_test(drivers_illumination_test SOURCES illumination_test.cc DEPS cfrp_drivers cfrp_sim
   LABELS integration)
+cfrp_test(drivers_robot_motion_test SOURCES robot_motion_test.cc DEPS cfrp_drivers cfrp_sim
+  LABELS integration)
