@@ -7,3 +7,7 @@ target_link_libraries(cfrp_sim PRIVATE embree nlohmann_json::nlohmann_json ZLIB:
 set(sim_live_sources gv_camera_server.cc illumination_server.cc robot_motion_server.cc)
 target_sources(cfrp_sim PRIVATE ${sim_live_sources})
 target_link_libraries(cfrp_sim PUBLIC cfrp_drivers PRIVATE PkgConfig::ARAVIS PkgConfig::MODBUS)
+
+# Simulated robot pose stream over UDP (binary, RSI, EGM) with faults and ground truth.
+set(sim_pose_sources pose_streamer.cc)
+target_sources(cfrp_sim PRIVATE ${sim_pose_sources})

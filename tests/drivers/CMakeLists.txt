@@ -11,3 +11,5 @@ cfrp_test(drivers_illumination_test SOURCES illumination_test.cc DEPS cfrp_drive
   LABELS integration)
 cfrp_test(drivers_robot_motion_test SOURCES robot_motion_test.cc DEPS cfrp_drivers cfrp_sim
   LABELS integration)
+cfrp_test(drivers_pose_stream_sim_test SOURCES pose_stream_sim_test.cc DEPS cfrp_drivers cfrp_sim
+  LABELS integration)
