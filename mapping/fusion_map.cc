@@ -33,13 +33,22 @@ inline std::uint64_t mix(std::int64_t key) {
 }
 inline int shard_of(std::uint64_t h) { return static_cast<int>(h >> (64 - kShardBits)); }
 
+// ⌊x⌋ without a libm call (x finite, |x| < 2³¹).
+inline int floor_int(double x) {
+  const int i = static_cast<int>(x);
+  return i - (x < i ? 1 : 0);
+}
+// Quantisation rounds half up: q = ⌊x · scale + ½⌋, clamped to [0, 65535].
+inline std::uint16_t quantize_u16(double x) {
+  if (!(x > 0)) return 0;
+  if (x >= 65535.0) return 65535;
+  return static_cast<std::uint16_t>(static_cast<int>(x + 0.5));
+}
 inline std::uint16_t quantize_inclination(float incl) {
-  const double q = std::nearbyint(static_cast<double>(incl) * kInclScale);
-  return static_cast<std::uint16_t>(std::clamp(q, 0.0, 65535.0));
+  return quantize_u16(static_cast<double>(incl) * kInclScale);
 }
 inline std::uint16_t quantize_distance(float d) {
-  const double q = std::nearbyint(static_cast<double>(d) * kDistScale);
-  return static_cast<std::uint16_t>(std::clamp(q, 0.0, 65535.0));
+  return quantize_u16(static_cast<double>(d) * kDistScale);
 }
 
 // Octahedral encoding of a unit vector (Meyer et al. 2010), components · 32767.
@@ -275,76 +284,106 @@ void insert_worker(Shard* shards, std::span<const Measurement> ms, const InsertC
   std::int64_t last_key = -1;
   Brick* last = nullptr;
   const bool count_rejects = thread == 0;
-  for (const Measurement& m : ms) {
-    const float incl = m.inclination_rad, dist = m.distance_m;
-    const double x = m.point.x() * c.inv_s, y = m.point.y() * c.inv_s, z = m.point.z() * c.inv_s;
-    // NaN fails every comparison below and lands in the "invalid" branch.
-    if (!(std::abs(x) < kMaxVoxelCoord && std::abs(y) < kMaxVoxelCoord &&
-          std::abs(z) < kMaxVoxelCoord && std::isfinite(incl) && std::isfinite(dist))) {
-      if (count_rejects) ++cnt.rejected_invalid;
-      continue;
-    }
-    if (incl > c.max_incl) {
-      if (count_rejects) ++cnt.rejected_inclination;
-      continue;
-    }
-    if (!(dist >= c.min_dist && dist <= c.max_dist)) {
-      if (count_rejects) ++cnt.rejected_distance;
-      continue;
-    }
-    const double fx = std::floor(x), fy = std::floor(y), fz = std::floor(z);
-    const int vx = static_cast<int>(fx), vy = static_cast<int>(fy), vz = static_cast<int>(fz);
-    const std::int64_t key = brick_key(Eigen::Vector3i(vx >> kBrickLog2, vy >> kBrickLog2,
-                                                       vz >> kBrickLog2));
-    if (key != last_key) {
-      last_key = key;
-      const std::uint64_t h = mix(key);
-      const int s = shard_of(h);
-      last = (s % threads == thread) ? shards[s].get_or_create(key, h) : nullptr;
-    }
-    if (last == nullptr) continue;
-    if (!(std::isfinite(m.normal.x()) && std::isfinite(m.normal.y()) &&
-          std::isfinite(m.normal.z()) && std::isfinite(m.direction.x()) &&
-          std::isfinite(m.direction.y()) && std::isfinite(m.direction.z()))) {
-      ++cnt.rejected_invalid;  // owner counts: each measurement has exactly one owner
-      continue;
-    }
-    ++cnt.accepted;
-    last->dirty = true;
-    last->summary_stale = true;
-    const int vi = (vx & (kBrickDim - 1)) | ((vy & (kBrickDim - 1)) << kBrickLog2) |
-                   ((vz & (kBrickDim - 1)) << (2 * kBrickLog2));
-    const std::uint16_t incl_q = quantize_inclination(incl);
-    const std::uint16_t dist_q = quantize_distance(dist);
-    const double f[3] = {x - fx, y - fy, z - fz};
-    std::uint16_t& slot = last->slot[vi];
-    if (slot == 0) {
-      PackedVoxel& r = last->records.emplace_back();
-      encode(m, f, incl_q, dist_q, r);
-      r.count = 1;
-      r.voxel = static_cast<std::uint16_t>(vi);
-      slot = static_cast<std::uint16_t>(last->records.size());
-      ++cnt.voxels_created;
-      continue;
-    }
-    PackedVoxel& r = last->records[slot - 1];
-    if (r.count != 0xFFFFFFFFu) ++r.count;
-    // Cheap rejection on the leading keys before the full encode.
-    if (incl_q > r.inclination_q) continue;
-    if (incl_q == r.inclination_q) {
-      const int dn = std::abs(int{dist_q} - c.standoff_q);
-      const int dr = std::abs(int{r.distance_q} - c.standoff_q);
-      if (dn > dr) continue;
-      if (dn == dr && (m.time_ns < r.time_ns || (m.time_ns == r.time_ns && m.frame_id < r.frame_id)))
+  // Blocks of kBlock: (A) filter, key, brick; prefetch the slot. (B) read the slot, prefetch the
+  // record. (C) update. Same result as one pass (C re-reads everything it uses); the prefetches
+  // hide the two dependent cache misses of a voxel visit.
+  constexpr int kBlock = 32;
+  struct Pending {
+    const Measurement* m;
+    Brick* b;
+    int vx, vy, vz, vi;
+  };
+  Pending pend[kBlock];
+  for (std::size_t base = 0; base < ms.size(); base += kBlock) {
+    const std::size_t end = std::min(ms.size(), base + kBlock);
+    int np = 0;
+    for (std::size_t i = base; i < end; ++i) {
+      const Measurement& m = ms[i];
+      const float incl = m.inclination_rad, dist = m.distance_m;
+      const double x = m.point.x() * c.inv_s, y = m.point.y() * c.inv_s, z = m.point.z() * c.inv_s;
+      // NaN fails every comparison below and lands in the "invalid" branch.
+      if (!(std::abs(x) < kMaxVoxelCoord && std::abs(y) < kMaxVoxelCoord &&
+            std::abs(z) < kMaxVoxelCoord && std::isfinite(incl) && std::isfinite(dist))) {
+        if (count_rejects) ++cnt.rejected_invalid;
         continue;
+      }
+      if (incl > c.max_incl) {
+        if (count_rejects) ++cnt.rejected_inclination;
+        continue;
+      }
+      if (!(dist >= c.min_dist && dist <= c.max_dist)) {
+        if (count_rejects) ++cnt.rejected_distance;
+        continue;
+      }
+      const int vx = floor_int(x), vy = floor_int(y), vz = floor_int(z);
+      const std::int64_t key = brick_key(Eigen::Vector3i(vx >> kBrickLog2, vy >> kBrickLog2,
+                                                         vz >> kBrickLog2));
+      if (key != last_key) {
+        last_key = key;
+        const std::uint64_t h = mix(key);
+        const int s = shard_of(h);
+        last = (s % threads == thread) ? shards[s].get_or_create(key, h) : nullptr;
+      }
+      if (last == nullptr) continue;
+      if (!(std::isfinite(m.normal.x()) && std::isfinite(m.normal.y()) &&
+            std::isfinite(m.normal.z()) && std::isfinite(m.direction.x()) &&
+            std::isfinite(m.direction.y()) && std::isfinite(m.direction.z()))) {
+        ++cnt.rejected_invalid;  // owner counts: each measurement has exactly one owner
+        continue;
+      }
+      const int vi = (vx & (kBrickDim - 1)) | ((vy & (kBrickDim - 1)) << kBrickLog2) |
+                     ((vz & (kBrickDim - 1)) << (2 * kBrickLog2));
+      __builtin_prefetch(&last->slot[vi], 0);
+      pend[np++] = {&m, last, vx, vy, vz, vi};
     }
-    PackedVoxel cand;
-    encode(m, f, incl_q, dist_q, cand);
-    if (better(cand, r, c.standoff_q)) {
-      cand.count = r.count;
-      cand.voxel = r.voxel;
-      r = cand;
-      ++cnt.best_replaced;
+    for (int k = 0; k < np; ++k) {
+      const Brick* b = pend[k].b;
+      const std::uint16_t sl = b->slot[pend[k].vi];
+      if (sl != 0) __builtin_prefetch(&b->records[sl - 1], 1);
+    }
+    for (int k = 0; k < np; ++k) {
+      const Measurement& m = *pend[k].m;
+      Brick* b = pend[k].b;
+      const int vi = pend[k].vi;
+      ++cnt.accepted;
+      b->dirty = true;
+      b->summary_stale = true;
+      const std::uint16_t incl_q = quantize_inclination(m.inclination_rad);
+      const std::uint16_t dist_q = quantize_distance(m.distance_m);
+      std::uint16_t& slot = b->slot[vi];
+      if (slot == 0) {
+        const double f[3] = {m.point.x() * c.inv_s - pend[k].vx, m.point.y() * c.inv_s - pend[k].vy,
+                             m.point.z() * c.inv_s - pend[k].vz};
+        PackedVoxel& r = b->records.emplace_back();
+        encode(m, f, incl_q, dist_q, r);
+        r.count = 1;
+        r.voxel = static_cast<std::uint16_t>(vi);
+        slot = static_cast<std::uint16_t>(b->records.size());
+        ++cnt.voxels_created;
+        continue;
+      }
+      PackedVoxel& r = b->records[slot - 1];
+      if (r.count != 0xFFFFFFFFu) ++r.count;
+      // Cheap rejection on the leading keys before the full encode.
+      if (incl_q > r.inclination_q) continue;
+      if (incl_q == r.inclination_q) {
+        const int dn = std::abs(int{dist_q} - c.standoff_q);
+        const int dr = std::abs(int{r.distance_q} - c.standoff_q);
+        if (dn > dr) continue;
+        if (dn == dr &&
+            (m.time_ns < r.time_ns || (m.time_ns == r.time_ns && m.frame_id < r.frame_id)))
+          continue;
+      }
+      const double f[3] = {m.point.x() * c.inv_s - pend[k].vx, m.point.y() * c.inv_s - pend[k].vy,
+                           m.point.z() * c.inv_s - pend[k].vz};
+      PackedVoxel cand;
+      encode(m, f, incl_q, dist_q, cand);
+      if (better(cand, r, c.standoff_q)) {
+        cand.count = r.count;
+        cand.voxel = r.voxel;
+        r = cand;
+        ++cnt.best_replaced;
+      }
     }
   }
 }

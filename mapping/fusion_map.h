@@ -83,9 +83,11 @@ struct PackedVoxel {
   std::uint32_t frame_id = 0;
   std::int32_t triangle_id = -1;
   std::uint32_t count = 0;
+  // Quantisation: round(x) = ⌊x + ½⌋ (half up), clamped to the field's range.
   std::uint16_t inclination_q = 0;   // round(inclination / (π/2) · 65535)
   std::uint16_t distance_q = 0;      // round(distance / 10 µm), saturating (max 0.65535 m)
-  std::uint16_t point_q[3] = {};     // point = (voxel corner + (q + 0.5) / 65536 · s) per axis
+  std::uint16_t point_q[3] = {};     // q = min(⌊frac · 65536⌋, 65535), frac the position in
+                                     // the voxel; point = corner + (q + 0.5) / 65536 · s
   std::int16_t normal_oct[2] = {};   // octahedral unit vector, components · 32767
   std::int16_t direction_oct[2] = {};// octahedral, axial: sign chosen so that z ≥ 0 (then y, x)
   std::uint16_t azimuth_q = 0;       // round(ψ / π · 65536) mod 65536
