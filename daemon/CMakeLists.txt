@@ -3,7 +3,12 @@
 set(sync_sources clock_model.cc synchronizer.cc)
 # DDS bus: topics, QoS profiles, Publisher / CommandSource and their DDS implementations.
 set(bus_sources dds_bus.cc publisher.cc)
+# Service: systemd notifications and watchdog, heartbeats of the pipeline threads.
+set(service_sources service_notify.cc)
+# Pipeline: stage threads and queues from camera + poses to the fused map and the store.
+set(pipeline_sources pipeline.cc)
 cfrp_module(cfrp_daemon
-  SOURCES ${sync_sources} ${bus_sources}
-  DEPS cfrp_geometry cfrp_idl cfrp_thirdparty)
+  SOURCES ${sync_sources} ${bus_sources} ${service_sources}
+    ${pipeline_sources}
+  DEPS cfrp_geometry cfrp_mapping cfrp_store cfrp_idl cfrp_thirdparty PkgConfig::SYSTEMD)
 target_link_libraries(cfrp_daemon PUBLIC cfrp_drivers)  # synchronizer: drivers::PoseSample
