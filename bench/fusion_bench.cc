@@ -7,7 +7,7 @@
 // shot from the camera onto the plane through the footprint centre and dropped onto the mesh
 // through a top-view face index (0.3 mm cells, built by rasterising the up-facing faces); the
 // point is then put exactly on that face's plane, with the face normal, the distance to the
-// camera, the view inclination, a smoothly varying fibre direction in the tangent plane and a
+// camera, the view inclination, the fibre direction of a smooth field (per face) and a
 // pseudo-random confidence. per_frame = N / frames so that N measurements span the whole scan.
 // Pixel order within a frame is row-major, as a registration set delivers it.
 //
@@ -51,6 +51,8 @@ struct TopView {
   int nx = 0, ny = 0;
   std::vector<std::int32_t> face;                // -1: none
   std::vector<Eigen::Vector3f> plane;            // z = a x + b y + c per face
+  std::vector<Eigen::Vector3f> direction;        // fibre axis per face (smooth field at the centroid)
+  std::vector<float> azimuth;                    // ψ of that axis in the face's tangent basis
   const geometry::TriangleMesh* mesh = nullptr;
 
   explicit TopView(const geometry::TriangleMesh& m) : mesh(&m) {
@@ -62,6 +64,21 @@ struct TopView {
     face.assign(static_cast<std::size_t>(nx) * static_cast<std::size_t>(ny), -1);
     std::vector<float> zbuf(face.size(), -1e30f);
     plane.assign(m.num_faces(), Eigen::Vector3f::Zero());
+    direction.assign(m.num_faces(), Eigen::Vector3f::UnitX());
+    azimuth.assign(m.num_faces(), 0.f);
+    for (std::size_t f = 0; f < m.num_faces(); ++f) {
+      // Smooth fibre field ψ(x, y) in the tangent basis of +X projected on the face plane.
+      const int fi = static_cast<int>(f);
+      const Eigen::Vector3f c = (m.vertex(fi, 0) + m.vertex(fi, 1) + m.vertex(fi, 2)) / 3;
+      const Eigen::Vector3f n = m.face_normals()[f];
+      const float psi = 0.4f + 0.3f * std::sin(20.f * c.x()) * std::cos(15.f * c.y());
+      Eigen::Vector3f t1 = Eigen::Vector3f::UnitX() - n.x() * n;
+      if (t1.norm() < 0.1f) t1 = Eigen::Vector3f::UnitY() - n.y() * n;
+      t1.normalize();
+      const Eigen::Vector3f t2 = n.cross(t1);
+      direction[f] = std::cos(psi) * t1 + std::sin(psi) * t2;
+      azimuth[f] = psi;
+    }
     for (std::size_t f = 0; f < m.num_faces(); ++f) {
       const Eigen::Vector3f n = m.face_normals()[f];
       if (n.z() < 0.05f) continue;
@@ -158,13 +175,8 @@ void generate_frame(const Scan& s, const TopView& tv, std::int64_t f, int cols, 
       const Eigen::Vector3f to_cam = c - m.point;
       m.distance_m = to_cam.norm();
       m.inclination_rad = std::acos(std::clamp(-axis.dot(m.normal), -1.f, 1.f));
-      // Smooth fibre field: ψ(x, y) in the tangent basis of +X projected on the plane.
-      const float psi = 0.4f + 0.3f * std::sin(20.f * x) * std::cos(15.f * y);
-      Eigen::Vector3f t1 = Eigen::Vector3f::UnitX() - m.normal.x() * m.normal;
-      t1.normalize();
-      const Eigen::Vector3f t2 = m.normal.cross(t1);
-      m.direction = std::cos(psi) * t1 + std::sin(psi) * t2;
-      m.azimuth_rad = psi;
+      m.direction = tv.direction[fu];
+      m.azimuth_rad = tv.azimuth[fu];
       m.confidence = 0.3f + 0.5f * static_cast<float>(hash32(static_cast<std::uint64_t>(f) * 1000003u +
                                                              static_cast<std::uint64_t>(r * cols + q)) >> 8) /
                                 16777216.f;
@@ -313,7 +325,7 @@ int run_fusion(int argc, char** argv) {
     int cols = 0, rows = 0;
     grid_for(stream_n > 0 ? stream_n : 1000000000, cols, rows);
     std::vector<mapping::Measurement> window;
-    window.reserve(static_cast<std::size_t>(window_n));
+    window.reserve(static_cast<std::size_t>(window_n + 2 * cols * rows));
     for (std::int64_t f = s.frames / 2; static_cast<std::int64_t>(window.size()) < window_n; ++f)
       generate_frame(s, tv, f, cols, rows, window);
     window.resize(static_cast<std::size_t>(window_n));

@@ -172,13 +172,27 @@ std::vector<std::string> FusionMapConfig::validate() const {
   return p;
 }
 
+// The fields every insertion reads (8 bytes, parallel to the records): the count lives only
+// here, inclination_q and distance_q are copies of the record's. Most insertions touch only this.
+struct Hot {
+  std::uint32_t count;
+  std::uint16_t inclination_q, distance_q;
+};
+
 struct Brick {
   std::int64_t key = 0;
   bool dirty = false;
   mutable bool summary_stale = true;
   mutable BrickSummary summary;
   std::uint16_t slot[kBrickVoxels] = {};  // 0: empty, else index + 1 into records
-  std::vector<PackedVoxel> records;
+  std::vector<PackedVoxel> records;       // count field not maintained: see full()
+  std::vector<Hot> hot;
+
+  PackedVoxel full(std::size_t i) const {
+    PackedVoxel r = records[i];
+    r.count = hot[i].count;
+    return r;
+  }
 };
 
 struct Shard {
@@ -339,7 +353,7 @@ void insert_worker(Shard* shards, std::span<const Measurement> ms, const InsertC
     for (int k = 0; k < np; ++k) {
       const Brick* b = pend[k].b;
       const std::uint16_t sl = b->slot[pend[k].vi];
-      if (sl != 0) __builtin_prefetch(&b->records[sl - 1], 1);
+      if (sl != 0) __builtin_prefetch(&b->hot[sl - 1], 1);
     }
     for (int k = 0; k < np; ++k) {
       const Measurement& m = *pend[k].m;
@@ -356,19 +370,21 @@ void insert_worker(Shard* shards, std::span<const Measurement> ms, const InsertC
                              m.point.z() * c.inv_s - pend[k].vz};
         PackedVoxel& r = b->records.emplace_back();
         encode(m, f, incl_q, dist_q, r);
-        r.count = 1;
+        r.count = 0;
         r.voxel = static_cast<std::uint16_t>(vi);
+        b->hot.push_back({1, incl_q, dist_q});
         slot = static_cast<std::uint16_t>(b->records.size());
         ++cnt.voxels_created;
         continue;
       }
-      PackedVoxel& r = b->records[slot - 1];
-      if (r.count != 0xFFFFFFFFu) ++r.count;
+      Hot& h = b->hot[slot - 1];
+      if (h.count != 0xFFFFFFFFu) ++h.count;
       // Cheap rejection on the leading keys before the full encode.
-      if (incl_q > r.inclination_q) continue;
-      if (incl_q == r.inclination_q) {
+      if (incl_q > h.inclination_q) continue;
+      PackedVoxel& r = b->records[slot - 1];
+      if (incl_q == h.inclination_q) {
         const int dn = std::abs(int{dist_q} - c.standoff_q);
-        const int dr = std::abs(int{r.distance_q} - c.standoff_q);
+        const int dr = std::abs(int{h.distance_q} - c.standoff_q);
         if (dn > dr) continue;
         if (dn == dr &&
             (m.time_ns < r.time_ns || (m.time_ns == r.time_ns && m.frame_id < r.frame_id)))
@@ -379,9 +395,11 @@ void insert_worker(Shard* shards, std::span<const Measurement> ms, const InsertC
       PackedVoxel cand;
       encode(m, f, incl_q, dist_q, cand);
       if (better(cand, r, c.standoff_q)) {
-        cand.count = r.count;
+        cand.count = 0;
         cand.voxel = r.voxel;
         r = cand;
+        h.inclination_q = incl_q;
+        h.distance_q = dist_q;
         ++cnt.best_replaced;
       }
     }
@@ -470,7 +488,8 @@ std::size_t FusionMap::memory_bytes() const {
   for (const auto& s : impl_->shards) {
     n += s.keys.capacity() * sizeof(std::int64_t) + s.slots.capacity() * sizeof(Brick*) +
          s.bricks.capacity() * sizeof(std::unique_ptr<Brick>);
-    for (const auto& b : s.bricks) n += sizeof(Brick) + b->records.capacity() * sizeof(PackedVoxel);
+    for (const auto& b : s.bricks)
+      n += sizeof(Brick) + b->records.capacity() * sizeof(PackedVoxel) + b->hot.capacity() * sizeof(Hot);
   }
   return n;
 }
@@ -523,7 +542,7 @@ bool FusionMap::find(const Eigen::Vector3i& key, FusedVoxel& out) const {
   const int vi = (key.x() & (kBrickDim - 1)) | ((key.y() & (kBrickDim - 1)) << kBrickLog2) |
                  ((key.z() & (kBrickDim - 1)) << (2 * kBrickLog2));
   if (b->slot[vi] == 0) return false;
-  out = decode(bk, b->records[b->slot[vi] - 1]);
+  out = decode(bk, b->full(b->slot[vi] - 1u));
   return true;
 }
 
@@ -532,7 +551,7 @@ namespace {
 void sorted_records(const Brick& b, std::vector<PackedVoxel>& out) {
   out.clear();
   for (int vi = 0; vi < kBrickVoxels; ++vi)
-    if (b.slot[vi] != 0) out.push_back(b.records[b.slot[vi] - 1]);
+    if (b.slot[vi] != 0) out.push_back(b.full(b.slot[vi] - 1u));
 }
 }  // namespace
 
@@ -611,8 +630,8 @@ std::vector<LodCell> FusionMap::summarize(int level) const {
     if (b->records.empty()) continue;
     if (b->summary_stale) {
       BrickSummary s;
-      for (const auto& r : b->records) {
-        const FusedVoxel v = decode(b->key, r);
+      for (std::size_t i = 0; i < b->records.size(); ++i) {
+        const FusedVoxel v = decode(b->key, b->full(i));
         s.sum_p += v.point.cast<double>();
         const Eigen::Vector3d d = v.direction.cast<double>();
         s.sum_dd += d * d.transpose();
@@ -764,8 +783,13 @@ void FusionMap::load_brick(std::int64_t key, std::span<const std::uint8_t> bytes
   Brick* b = impl_->shards[shard_of(h)].get_or_create(key, h);
   std::fill(std::begin(b->slot), std::end(b->slot), std::uint16_t{0});
   b->records = std::move(recs);
-  for (std::size_t i = 0; i < b->records.size(); ++i)
-    b->slot[b->records[i].voxel] = static_cast<std::uint16_t>(i + 1);
+  b->hot.resize(b->records.size());
+  for (std::size_t i = 0; i < b->records.size(); ++i) {
+    auto& r = b->records[i];
+    b->hot[i] = {r.count, r.inclination_q, r.distance_q};
+    r.count = 0;
+    b->slot[r.voxel] = static_cast<std::uint16_t>(i + 1);
+  }
   b->dirty = false;
   b->summary_stale = true;
 }

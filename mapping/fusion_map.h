@@ -77,7 +77,8 @@ struct Measurement {
   std::uint32_t frame_id = 0;       // reference frame of the set (low 32 bits)
 };
 
-// The stored record (48 bytes in memory; 44 in the brick encoding, `voxel` included).
+// The stored record (48 bytes in memory plus an 8-byte hot copy of count, inclination_q and
+// distance_q that insertions read; 44 bytes in the brick encoding, `voxel` included).
 struct PackedVoxel {
   std::int64_t time_ns = 0;
   std::uint32_t frame_id = 0;
