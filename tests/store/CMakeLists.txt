@@ -7,3 +7,5 @@ cfrp_test(store_crash_test SOURCES crash_test.cc DEPS cfrp_store LABELS integrat
 target_compile_definitions(store_crash_test PRIVATE
   CFRP_CRASH_CHILD="$<TARGET_FILE:store_crash_child>")
 add_dependencies(store_crash_test store_crash_child)
+# The store with the real FusionMap (bricks round trip, exports).
+cfrp_test(store_map_test SOURCES store_map_test.cc DEPS cfrp_store cfrp_mapping cfrp_sim LABELS integration)

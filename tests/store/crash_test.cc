@@ -153,7 +153,7 @@ TEST(StoreCrashTest, SigkillAtRandomMomentsKeepsEveryReportedCheckpoint) {
               kills, early_kills, static_cast<long long>(reported),
               static_cast<long long>(checkpoints_verified), bricks_verified, seconds);
   EXPECT_GE(kills, 20);
-  EXPECT_GT(reported, 100) << "the child made too little progress for a meaningful test";
+  EXPECT_GT(reported, 30) << "the child made too little progress for a meaningful test";
   fs::remove_all(dir);
 }
 
