@@ -3,7 +3,6 @@
 #include <arpa/inet.h>
 #include <netinet/in.h>
 #include <poll.h>
-#include <sys/prctl.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -157,10 +156,6 @@ std::vector<SentPose> PoseStreamer::sent() const {
 }
 
 void PoseStreamer::run() {
-  // Send on time: 1 ns timer slack, and the last kSpin before each event is spent polling
-  // without sleeping (a late send looks like extra network delay to the receiver).
-  prctl(PR_SET_TIMERSLACK, 1UL, 0UL, 0UL, 0UL);
-  constexpr Duration kSpin = std::chrono::microseconds(300);
   std::mt19937_64 rng(config_.seed);
   std::uniform_real_distribution<double> u(0, 1);
   const double drift = 1 + config_.controller_drift_ppm * 1e-6;
@@ -274,9 +269,8 @@ void PoseStreamer::run() {
     // 3. Wait for the next event; read RSI echoes meanwhile.
     double next = generating ? true_of_k(k) : now + period_s;
     if (!queue.empty()) next = std::min(next, queue.top().t_send);
-    const Duration wait =
-        std::clamp<Duration>(host_time_of(next) - geometry::HostClock::now() - kSpin,
-                             Duration::zero(), std::chrono::milliseconds(20));
+    const Duration wait = std::clamp<Duration>(host_time_of(next) - geometry::HostClock::now(),
+                                               Duration::zero(), std::chrono::milliseconds(20));
     pollfd pfd{impl_->fd, POLLIN, 0};
     timespec ts{0, static_cast<long>(wait.count())};
     if (ppoll(&pfd, 1, &ts, nullptr) > 0) {
