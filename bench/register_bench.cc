@@ -1,13 +1,321 @@
-// cfrp-bench register (being written).
+// cfrp-bench register: sets per second of the fibre pipeline without fusion — registration
+// (projection of each new frame, forward projection of the reference into the N images of the
+// set), fibre estimation and surface mapping — on frames pre-rendered with the simulator.
+//
+// For each part × resolution × thread count: the default sensor (MODELS.md F) scaled to the
+// resolution (fx = 1.25 × width, so the footprint stays 120 × 60 mm), a coverage path at
+// 0.1 m/s, `sets + N − 1` consecutive frames at 125 fps from the middle of the path (one LED per
+// frame), reported poses = true + noise (0.05 mm, 0.01°), a 0/90 weave field. Only the pipeline
+// is timed; rendering happens before. Estimation uses the simulator's true LED gains, lobe width
+// and vignetting in place of the calibrations (speed only; accuracy is `cfrp-inspect eval fibre`).
+//
+// Threads: with T threads, T independent pipelines (what a daemon stage pool does): each
+// receives every frame (its sliding window needs each frame's depth buffer) and registers and
+// estimates the sets whose last frame index ≡ its rank (mod T). Reported: sets/s over the wall
+// time of the round, sets/s over the busiest thread's CPU time (meaningful on a loaded machine),
+// and mean ms per set of each stage (projection counts every frame a pipeline projects).
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <chrono>
+#include <cmath>
 #include <cstdio>
+#include <ctime>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <random>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
 
 #include "bench/benches.h"
+#include "mapping/fibre_mapping.h"
+#include "mapping/registration.h"
+#include "sim/fibre_field.h"
+#include "sim/parts.h"
+#include "sim/ray_caster.h"
+#include "sim/recording.h"
+#include "sim/renderer.h"
+#include "sim/scan_path.h"
+#include "sim/sensor.h"
 
 namespace cfrp::bench {
+namespace {
 
-int run_register(int /*argc*/, char** /*argv*/) {
-  std::fprintf(stderr, "cfrp-bench register: not available in this build\n");
-  return 2;
+std::vector<std::string> split_list(const std::string& s) {
+  std::vector<std::string> out;
+  std::stringstream ss(s);
+  std::string item;
+  while (std::getline(ss, item, ',')) {
+    if (!item.empty()) out.push_back(item);
+  }
+  return out;
+}
+
+double thread_cpu_seconds() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
+}
+
+double seconds_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+struct StageTimes {
+  double projection = 0, forward = 0, estimation = 0, mapping = 0;  // seconds, summed
+  int sets = 0;
+  double cpu_s = 0;
+  std::uint64_t accepted = 0, registered = 0;
+};
+
+// One pipeline: a Registration and the estimation outputs, fed every frame of a round.
+struct Pipeline {
+  mapping::Registration reg;
+  mapping::RegisteredSet set;
+  mapping::FibreMeasurements meas;
+  StageTimes t;
+  bool failed = false;
+
+  Pipeline(const geometry::TriangleMesh& mesh, const geometry::PinholeCamera& cam,
+           const mapping::RegistrationConfig& rc)
+      : reg(mesh, cam, rc) {}
+
+  // Frames [0, frames.size()); sets close at frames j ≥ n − 1 with j % threads == rank.
+  void run(const std::vector<mapping::PosedImage>& frames, int n, int rank, int threads,
+           const mapping::FibreEstimationConfig& ec, const mapping::SurfaceFilterConfig& fc,
+           bool timed) {
+    const double c0 = thread_cpu_seconds();
+    for (std::size_t j = 0; j < frames.size(); ++j) {
+      auto t0 = std::chrono::steady_clock::now();
+      if (reg.add_frame(frames[j]) != mapping::SetStatus::kOk) failed = true;
+      const double tp = seconds_since(t0);
+      if (timed) t.projection += tp;
+      if (static_cast<int>(j) < n - 1 || static_cast<int>(j) % threads != rank) continue;
+      t0 = std::chrono::steady_clock::now();
+      if (reg.register_latest(set) != mapping::SetStatus::kOk) failed = true;
+      const double tf = seconds_since(t0);
+      mapping::estimate_fibres(set, ec, fc, meas);
+      if (!timed) continue;
+      t.forward += tf;
+      t.estimation += meas.timing.estimation_s;
+      t.mapping += meas.timing.mapping_s;
+      t.accepted += meas.accepted;
+      t.registered += meas.registered;
+      ++t.sets;
+    }
+    if (timed) t.cpu_s += thread_cpu_seconds() - c0;
+  }
+};
+
+}  // namespace
+
+int run_register(int argc, char** argv) {
+  CLI::App app{"cfrp-bench register: registration + estimation + mapping (sets/s)"};
+  std::string json_path;
+  std::string parts_arg = "three_hills,spherical_bump,complex_part";
+  std::string res_arg = "400x200,800x400";
+  std::string threads_arg = "1,2";
+  std::string field_arg = "weave";
+  std::string solver_arg = "gauss-newton";
+  int sets = 16;
+  double min_seconds = 1.0;
+  app.add_option("--json", json_path, "write results as JSON to FILE");
+  app.add_option("--parts", parts_arg, "comma-separated procedural parts")->capture_default_str();
+  app.add_option("--sets", sets, "sets per round (frames rendered: sets + N - 1)")
+      ->check(CLI::PositiveNumber)->capture_default_str();
+  app.add_option("--resolutions", res_arg, "comma-separated WxH")->capture_default_str();
+  app.add_option("--threads", threads_arg, "comma-separated thread counts")->capture_default_str();
+  app.add_option("--field", field_arg, "fibre field preset")->capture_default_str();
+  app.add_option("--solver", solver_arg, "cone model solver: gauss-newton | grid")
+      ->capture_default_str();
+  app.add_option("--min-seconds", min_seconds, "repeat rounds until this much wall time")
+      ->capture_default_str();
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;
+  }
+  mapping::ConeSolver solver;
+  if (solver_arg == "gauss-newton") {
+    solver = mapping::ConeSolver::kGaussNewton;
+  } else if (solver_arg == "grid") {
+    solver = mapping::ConeSolver::kGridSearch;
+  } else {
+    std::fprintf(stderr, "cfrp-bench register: --solver must be gauss-newton or grid\n");
+    return 2;
+  }
+  std::vector<std::pair<int, int>> resolutions;
+  for (const auto& r : split_list(res_arg)) {
+    int w = 0, h = 0;
+    if (std::sscanf(r.c_str(), "%dx%d", &w, &h) != 2 || w < 16 || h < 16) {
+      std::fprintf(stderr, "cfrp-bench register: bad resolution '%s' (want WxH)\n", r.c_str());
+      return 2;
+    }
+    resolutions.emplace_back(w, h);
+  }
+  std::vector<int> thread_counts;
+  for (const auto& s : split_list(threads_arg)) {
+    const int t = std::atoi(s.c_str());
+    if (t < 1 || t > 16) {
+      std::fprintf(stderr, "cfrp-bench register: bad thread count '%s'\n", s.c_str());
+      return 2;
+    }
+    thread_counts.push_back(t);
+  }
+  std::unique_ptr<sim::FibreField> field;
+  try {
+    field = sim::make_fibre_field(sim::fibre_field_preset(field_arg));
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "cfrp-bench register: %s\n", e.what());
+    return 2;
+  }
+
+  nlohmann::json results = nlohmann::json::array();
+  std::printf("cpu: %s\nregistration + estimation + mapping, field %s, cone solver %s\n\n",
+              cpu_name(), field_arg.c_str(), solver_arg.c_str());
+  std::printf("%-15s %-8s %7s %5s %9s %9s %8s %8s %8s %8s %9s\n", "part", "size", "threads",
+              "sets", "sets_s", "cpu_sets_s", "proj_ms", "fwd_ms", "est_ms", "map_ms", "accepted");
+  for (const auto& name : split_list(parts_arg)) {
+    const auto mesh = sim::make_named_part(name);
+    if (!mesh) {
+      std::fprintf(stderr, "cfrp-bench register: unknown part '%s'\n", name.c_str());
+      return 2;
+    }
+    const sim::RayCaster caster(*mesh);
+    for (const auto& [w, h] : resolutions) {
+      sim::SensorConfig sc;
+      sc.camera.width = w;
+      sc.camera.height = h;
+      sc.camera.fx = sc.camera.fy = 1.25 * w;
+      sc.camera.cx = 0.5 * w - 0.5;
+      sc.camera.cy = 0.5 * h - 0.5;
+      const sim::Sensor sensor = sim::make_sensor(sc);
+      const geometry::PinholeCamera camera(sensor.nominal.camera);
+      sim::ScanPathConfig pc;
+      pc.standoff_m = sensor.nominal.standoff_m;
+      const sim::Trajectory traj = sim::plan_path(*mesh, sensor.nominal.camera, pc);
+      const sim::Renderer renderer(caster, *field, sensor);
+      const int n = sensor.nominal.ring.count;
+      const int frames_total = sets + n - 1;
+      // Frames from the middle of the path (over the part), 125 fps.
+      const double t0 = 0.45 * geometry::to_seconds(traj.duration());
+      std::vector<cv::Mat> images(static_cast<std::size_t>(frames_total));
+      std::vector<mapping::PosedImage> frames;
+      std::mt19937_64 rng(17);
+      const auto r0 = std::chrono::steady_clock::now();
+      for (int j = 0; j < frames_total; ++j) {
+        const geometry::Pose3 T =
+            traj.at(geometry::from_seconds(t0 + j / sensor.nominal.fps_hz));
+        const int led = j % n;
+        renderer.render(T, led, static_cast<std::uint64_t>(j), sim::RenderOptions{true, 2, false},
+                        images[static_cast<std::size_t>(j)], nullptr);
+        frames.push_back({images[static_cast<std::size_t>(j)],
+                          sim::perturb_pose(T, rng, 0.05e-3, 0.01 * M_PI / 180.0), led,
+                          static_cast<std::uint64_t>(j)});
+      }
+      std::fprintf(stderr, "  %s %dx%d: rendered %d frames in %.1f s\n", name.c_str(), w, h,
+                   frames_total, seconds_since(r0));
+      mapping::RegistrationConfig rc;
+      rc.set_size = n;
+      mapping::FibreEstimationConfig ec;
+      ec.led_positions_camera = sensor.nominal.led_positions_camera;
+      ec.saturation_dn = std::pow(2.0, sensor.nominal.bit_depth) - 1;
+      ec.emission_exponent = sensor.nominal.ring.emission_exponent;
+      ec.standoff_m = sensor.nominal.standoff_m;
+      // Speed only: the truth in place of the calibrations (as eval fibre --calibration oracle).
+      const sim::SensorTruth& tr = sensor.truth;
+      ec.led_gains = tr.led_gains;
+      ec.black_level_dn = tr.ambient_fraction * ec.saturation_dn;
+      ec.cone.lobe_sigma_rad = tr.lobe_sigma_rad;
+      ec.cone.diffuse_ratio = tr.kd_over_ks;
+      ec.cone.solver = solver;
+      const double k = tr.vignetting_exponent / 2;
+      ec.vignetting_r2 = -k;
+      ec.vignetting_r4 = k * (k + 1) / 2;
+      mapping::SurfaceFilterConfig fc;
+      fc.min_distance_m = sensor.nominal.standoff_m - 0.03;
+      fc.max_distance_m = sensor.nominal.standoff_m + 0.03;
+
+      for (const int threads : thread_counts) {
+        std::vector<std::unique_ptr<Pipeline>> pipes;
+        for (int r = 0; r < threads; ++r) pipes.push_back(std::make_unique<Pipeline>(*mesh, camera, rc));
+        auto round = [&](bool timed) {
+          if (threads == 1) {
+            pipes[0]->run(frames, n, 0, 1, ec, fc, timed);
+            return;
+          }
+          std::vector<std::thread> pool;
+          for (int r = 0; r < threads; ++r) {
+            pool.emplace_back([&, r] { pipes[static_cast<std::size_t>(r)]->run(frames, n, r, threads, ec, fc, timed); });
+          }
+          for (auto& th : pool) th.join();
+        };
+        round(false);  // warm-up: sizes every buffer
+        double wall = 0;
+        int rounds = 0;
+        do {
+          const auto w0 = std::chrono::steady_clock::now();
+          round(true);
+          wall += seconds_since(w0);
+          ++rounds;
+        } while (wall < min_seconds);
+        StageTimes sum;
+        double max_cpu = 0;
+        bool failed = false;
+        for (const auto& p : pipes) {
+          sum.projection += p->t.projection;
+          sum.forward += p->t.forward;
+          sum.estimation += p->t.estimation;
+          sum.mapping += p->t.mapping;
+          sum.sets += p->t.sets;
+          sum.accepted += p->t.accepted;
+          sum.registered += p->t.registered;
+          max_cpu = std::max(max_cpu, p->t.cpu_s);
+          failed = failed || p->failed;
+        }
+        if (failed) {
+          std::fprintf(stderr, "cfrp-bench register: a frame or set was rejected\n");
+          return 1;
+        }
+        const double per = 1e3 / std::max(1, sum.sets);
+        const double sets_s = sum.sets / wall, cpu_sets_s = sum.sets / std::max(1e-9, max_cpu);
+        const double accepted = static_cast<double>(sum.accepted) /
+                                (static_cast<double>(sum.sets) * w * h);
+        std::printf("%-15s %4dx%-4d %7d %5d %9.1f %9.1f %8.3f %8.3f %8.3f %8.3f %8.1f%%\n",
+                    name.c_str(), w, h, threads, sum.sets, sets_s, cpu_sets_s,
+                    sum.projection * per, sum.forward * per, sum.estimation * per,
+                    sum.mapping * per, 100 * accepted);
+        std::fflush(stdout);
+        results.push_back({{"part", name}, {"width", w}, {"height", h}, {"threads", threads},
+                           {"sets", sum.sets}, {"rounds", rounds}, {"sets_per_s", sets_s},
+                           {"cpu_sets_per_s", cpu_sets_s},
+                           {"ms_per_set", {{"projection", sum.projection * per},
+                                           {"forward_projection", sum.forward * per},
+                                           {"estimation", sum.estimation * per},
+                                           {"mapping", sum.mapping * per}}},
+                           {"accepted_pixel_fraction", accepted},
+                           {"registered_pixel_fraction",
+                            static_cast<double>(sum.registered) / (static_cast<double>(sum.sets) * w * h)}});
+      }
+    }
+  }
+  if (!json_path.empty()) {
+    nlohmann::json doc = {{"cpu", cpu_name()}, {"hardware_threads", std::thread::hardware_concurrency()},
+                          {"set_size", sim::SensorConfig{}.ring.count}, {"field", field_arg}, {"cone_solver", solver_arg},
+                          {"sets_per_round", sets},
+                          {"camera", "default sensor, fx = fy = 1.25 * width, stand-off 0.15 m"},
+                          {"path", "sim::plan_path coverage at 0.1 m/s, 125 fps from 45 % of the path"},
+                          {"threads_model", "independent pipelines, alternate sets"},
+                          {"results", results}};
+    std::ofstream out(json_path);
+    if (!out) {
+      std::fprintf(stderr, "cfrp-bench register: cannot write %s\n", json_path.c_str());
+      return 2;
+    }
+    out << doc.dump(2) << "\n";
+  }
+  return 0;
 }
 
 }  // namespace cfrp::bench

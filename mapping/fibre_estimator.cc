@@ -4,6 +4,8 @@
 #include <algorithm>
 #include <cmath>
 
+#include "mapping/internal/cone_fit.h"
+
 namespace cfrp::mapping {
 namespace {
 
@@ -181,8 +183,10 @@ void parabolic_step(double& x, double& f0, double step, double lo, double hi, Rs
 
 }  // namespace
 
-ConeFit fit_cone_model(std::span<const float> y, std::span<const Eigen::Vector3f> h,
-                       std::span<const Eigen::Vector3f> l, const ConeModel& model) {
+namespace {
+
+ConeFit fit_cone_model_grid(std::span<const float> y, std::span<const Eigen::Vector3f> h,
+                            std::span<const Eigen::Vector3f> l, const ConeModel& model) {
   ConeFit fit;
   const std::size_t n = y.size();
   if (n < 4 || h.size() != n || l.size() != n || !(model.lobe_sigma_rad > 0)) return fit;
@@ -278,6 +282,43 @@ ConeFit fit_cone_model(std::span<const float> y, std::span<const Eigen::Vector3f
   fit.rms_residual = std::sqrt(std::max(0.0, e.rss) / static_cast<double>(n));
   const double mean = sy / static_cast<double>(n);
   fit.modulation = mean > 0 ? e.amplitude * (e.g_max - e.g_min) / mean : 0.0;
+  fit.ok = std::isfinite(fit.psi_rad);
+  return fit;
+}
+
+}  // namespace
+
+ConeFit fit_cone_model(std::span<const float> y, std::span<const Eigen::Vector3f> h,
+                       std::span<const Eigen::Vector3f> l, const ConeModel& model) {
+  const std::size_t n = y.size();
+  if (n < 4 || n > static_cast<std::size_t>(internal::kConeMaxImages) || h.size() != n ||
+      l.size() != n || !(model.lobe_sigma_rad > 0)) {
+    return {};
+  }
+  if (model.solver == ConeSolver::kGridSearch) return fit_cone_model_grid(y, h, l, model);
+  internal::ConeBatch<1> b;
+  b.n = static_cast<int>(n);
+  double sy = 0;
+  for (float v : y) sy += v;
+  const double mean = sy / static_cast<double>(n);
+  if (!(mean > 0)) return fit_cone_model_grid(y, h, l, model);
+  for (std::size_t i = 0; i < n; ++i) {
+    b.y[i][0] = static_cast<float>(y[i] / mean);
+    b.hx[i][0] = h[i].x(), b.hy[i][0] = h[i].y(), b.hz[i][0] = h[i].z();
+    b.lx[i][0] = l[i].x(), b.ly[i][0] = l[i].y(), b.lz[i][0] = l[i].z();
+  }
+  internal::fit_cone_batch(b, static_cast<float>(model.lobe_sigma_rad),
+                           static_cast<float>(model.diffuse_ratio),
+                           static_cast<float>(std::clamp(model.max_tilt_rad, 0.0, 0.5)),
+                           std::clamp(model.gauss_newton_iterations, 1, 10));
+  if (!b.ok[0]) return fit_cone_model_grid(y, h, l, model);
+  ConeFit fit;
+  fit.psi_rad = wrap_axial(std::atan2(b.spsi[0], b.cpsi[0]));
+  fit.tilt_rad = b.tilt[0];
+  fit.amplitude = b.amp[0] * mean;
+  fit.offset = b.off[0] * mean;
+  fit.rms_residual = std::sqrt(b.rss[0] / static_cast<double>(n)) * mean;
+  fit.modulation = b.amp[0] * (b.gmax[0] - b.gmin[0]);
   fit.ok = std::isfinite(fit.psi_rad);
   return fit;
 }

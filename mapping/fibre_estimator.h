@@ -92,10 +92,24 @@ HalfVectorFit fit_half_vector_model(std::span<const float> intensities,
 // holds where the view is tilted (image corners: the half vectors' tangent parts then differ by a
 // factor ≈ 5 between LEDs) and the 45°-periodic aliasing bias of narrow lobes does not arise.
 // Cost: ≈ 60 evaluations of N exponentials per pixel (≈ 30 without tilt).
+// Solvers of the same least-squares problem:
+//   kGaussNewton  start at the second circular harmonic of the half-vector azimuths
+//                 (ψ₀ = ½ atan2(−Σ ỹ sin 2φ, −Σ ỹ cos 2φ), ỹ = y − ȳ, θ₀ = 0, (A, C) by linear
+//                 least squares), then damped Gauss–Newton steps on (ψ, θ, A, C) with analytic
+//                 derivatives, steps clamped to ±0.3 rad in ψ and to the tilt bound in θ, a step
+//                 that raises the residual halved (backtracking); (A, C) re-solved linearly at
+//                 the best angles. iterations + 3 model evaluations per pixel, in float.
+//                 estimate_fibres() hands a pixel whose fit ends without a positive amplitude to
+//                 the grid search.
+//   kGridSearch   the ψ × θ grid with Newton refinement on a 3×3 stencil described above
+//                 (≈ 60 evaluations, double): the reference the fast solver is checked against.
+enum class ConeSolver { kGaussNewton, kGridSearch };
 struct ConeModel {
   double lobe_sigma_rad = 0.2;  // σ
   double diffuse_ratio = 0.2;   // κ = k_d / k_s
   double max_tilt_rad = 0.14;   // |θ| bound (8°); 0: in-plane fibres only
+  ConeSolver solver = ConeSolver::kGaussNewton;
+  int gauss_newton_iterations = 4;  // kGaussNewton: 1…10
 };
 struct ConeFit {
   double psi_rad = 0;   // ψ̂ ∈ [0, π)

@@ -1,11 +1,13 @@
 #include "mapping/fibre_mapping.h"
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <stdexcept>
 
-#include "mapping/fibre_estimator.h"
 #include "geometry/validation.h"
+#include "mapping/fibre_estimator.h"
+#include "mapping/internal/cone_fit.h"
 
 namespace cfrp::mapping {
 namespace {
@@ -66,6 +68,14 @@ struct SetGeometry {
     }
   }
 };
+
+// tangent_basis() in float.
+void tangent_basis_f(const Eigen::Vector3f& n, Eigen::Vector3f& t1, Eigen::Vector3f& t2) {
+  Eigen::Vector3f ref = Eigen::Vector3f::UnitX();
+  if (std::abs(n.x()) > 0.99f) ref = Eigen::Vector3f::UnitY();
+  t1 = (ref - ref.dot(n) * n).normalized();
+  t2 = n.cross(t1);
+}
 
 double vignetting(const FibreEstimationConfig& cfg, double r2) {
   return std::max(0.05, 1.0 + r2 * (cfg.vignetting_r2 + r2 * cfg.vignetting_r4));
@@ -142,11 +152,130 @@ std::vector<std::string> FibreEstimationConfig::validate() const {
   return e;
 }
 
-void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
-                     const SurfaceFilterConfig& filter, FibreMeasurements& out) {
-  check_config(cfg, set);
-  const int n = set.n, w = set.width, h = set.height;
-  const std::size_t np = static_cast<std::size_t>(w) * h;
+namespace {
+
+constexpr int kLanes = 16;
+
+// True when the set can be estimated: sizes consistent, LEDs known to the sensor model, poses
+// finite (the real-time path refuses such a set instead of throwing).
+bool set_is_consistent(const RegisteredSet& set, const FibreEstimationConfig& cfg) {
+  if (set.n < 5 || set.n > kMaxImages || set.width <= 0 || set.height <= 0) return false;
+  const std::size_t np = static_cast<std::size_t>(set.width) * static_cast<std::size_t>(set.height);
+  const auto n = static_cast<std::size_t>(set.n);
+  if (set.values.size() < np * n || set.valid.size() < np || set.point.size() < np ||
+      set.normal.size() < np || set.T_part_camera.size() < n || set.led.size() < n) {
+    return false;
+  }
+  for (std::size_t i = 0; i < n; ++i) {
+    if (set.led[i] < 0 || set.led[i] >= static_cast<int>(cfg.led_positions_camera.size())) return false;
+    if (!set.T_part_camera[i].matrix().allFinite()) return false;
+  }
+  return true;
+}
+
+// Per-set constants of the batched kernel (float).
+struct SetConstants {
+  float light[kMaxImages][3], centre[kMaxImages][3], axis[kMaxImages][3], R[kMaxImages][9];
+  float inv_gain[kMaxImages], falloff0[kMaxImages];
+};
+
+// Fills the kernel inputs of one batch: tangent-frame half vectors and light directions of every
+// image at its own pose, and the corrected samples y_i = (I_i − black) / (G_i F_i V_i) divided by
+// their mean (fibre_mapping.h).
+template <int L>
+void fill_batch(const RegisteredSet& set, const FibreEstimationConfig& cfg, const SetConstants& k,
+                const std::int32_t* pix, int count, internal::ConeBatch<L>& b, float* mean_y) {
+  const int n = set.n;
+  b.n = n;
+  float X[3][L], N[3][L], T1[3][L], T2[3][L];
+  for (int j = 0; j < L; ++j) {
+    const std::size_t p = static_cast<std::size_t>(pix[j < count ? j : 0]);
+    const Eigen::Vector3f& x = set.point[p];
+    const Eigen::Vector3f nn = set.normal[p].normalized();
+    for (int c = 0; c < 3; ++c) X[c][j] = x[c], N[c][j] = nn[c];
+  }
+  // Tangent basis (tangent_basis()): t₁ = +X (or +Y near ±X) projected on the plane, t₂ = n × t₁.
+  for (int j = 0; j < L; ++j) {
+    const bool use_y = std::abs(N[0][j]) > 0.99f;
+    const float rx = use_y ? 0.0f : 1.0f, ry = use_y ? 1.0f : 0.0f;
+    const float d = rx * N[0][j] + ry * N[1][j];
+    float a = rx - d * N[0][j], bb = ry - d * N[1][j], c = -d * N[2][j];
+    const float inv = internal::rsqrt(a * a + bb * bb + c * c);
+    a *= inv, bb *= inv, c *= inv;
+    T1[0][j] = a, T1[1][j] = bb, T1[2][j] = c;
+    T2[0][j] = N[1][j] * c - N[2][j] * bb;
+    T2[1][j] = N[2][j] * a - N[0][j] * c;
+    T2[2][j] = N[0][j] * bb - N[1][j] * a;
+  }
+  const float black = static_cast<float>(cfg.black_level_dn);
+  const float v1 = static_cast<float>(cfg.vignetting_r2), v2 = static_cast<float>(cfg.vignetting_r4);
+  const bool unit_exponent = cfg.emission_exponent == 1.0;
+  const float expo = static_cast<float>(cfg.emission_exponent);
+  float sum[L];
+  for (int j = 0; j < L; ++j) sum[j] = 0;
+  float I[L];
+  for (int i = 0; i < n; ++i) {
+    for (int j = 0; j < L; ++j) {
+      const std::size_t p = static_cast<std::size_t>(pix[j < count ? j : 0]);
+      I[j] = set.values[p * static_cast<std::size_t>(n) + static_cast<std::size_t>(i)];
+    }
+    float ce[L];
+    for (int j = 0; j < L; ++j) {
+      const float dx = k.light[i][0] - X[0][j], dy = k.light[i][1] - X[1][j], dz = k.light[i][2] - X[2][j];
+      const float r2 = dx * dx + dy * dy + dz * dz;
+      const float ir = internal::rsqrt(r2);
+      const float lx = dx * ir, ly = dy * ir, lz = dz * ir;
+      const float vx = k.centre[i][0] - X[0][j], vy = k.centre[i][1] - X[1][j], vz = k.centre[i][2] - X[2][j];
+      const float iv = internal::rsqrt(vx * vx + vy * vy + vz * vz);
+      float hx = lx + vx * iv, hy = ly + vy * iv, hz = lz + vz * iv;
+      const float ih = internal::rsqrt(hx * hx + hy * hy + hz * hz);
+      hx *= ih, hy *= ih, hz *= ih;
+      b.hx[i][j] = hx * T1[0][j] + hy * T1[1][j] + hz * T1[2][j];
+      b.hy[i][j] = hx * T2[0][j] + hy * T2[1][j] + hz * T2[2][j];
+      b.hz[i][j] = hx * N[0][j] + hy * N[1][j] + hz * N[2][j];
+      b.lx[i][j] = lx * T1[0][j] + ly * T1[1][j] + lz * T1[2][j];
+      b.ly[i][j] = lx * T2[0][j] + ly * T2[1][j] + lz * T2[2][j];
+      b.lz[i][j] = lx * N[0][j] + ly * N[1][j] + lz * N[2][j];
+      // Fall-off (r₀/r)² (cos ε / cos ε₀)^e and vignetting at ρ² of X in image i.
+      ce[j] = std::max(1e-3f, -(k.axis[i][0] * lx + k.axis[i][1] * ly + k.axis[i][2] * lz));
+      const float* R = k.R[i];
+      const float xc = -(R[0] * vx + R[1] * vy + R[2] * vz);
+      const float yc = -(R[3] * vx + R[4] * vy + R[5] * vz);
+      const float zc = -(R[6] * vx + R[7] * vy + R[8] * vz);
+      const float rho2 = (xc * xc + yc * yc) / (zc * zc);
+      const float V = std::max(0.05f, 1.0f + rho2 * (v1 + rho2 * v2));
+      b.y[i][j] = (I[j] - black) * k.inv_gain[i] * k.falloff0[i] * r2 / V;  // ÷ cos^e below
+    }
+    if (unit_exponent) {
+      for (int j = 0; j < L; ++j) b.y[i][j] /= ce[j];
+    } else {
+      for (int j = 0; j < L; ++j) b.y[i][j] /= std::pow(ce[j], expo);
+    }
+    for (int j = 0; j < L; ++j) sum[j] += b.y[i][j];
+  }
+  const float inv_n = 1.0f / static_cast<float>(n);
+  for (int j = 0; j < L; ++j) {
+    mean_y[j] = sum[j] * inv_n;
+    const float s = mean_y[j] > 0 ? 1.0f / mean_y[j] : 0.0f;
+    for (int i = 0; i < n; ++i) b.y[i][j] *= s;
+  }
+}
+
+// The kernel, compiled for the best vector ISA of the machine (chosen at load time).
+__attribute__((target_clones("avx512f", "avx2", "default"))) void fit_batch(
+    internal::ConeBatch<kLanes>& b, float sigma, float kappa, float tmax, int iterations) {
+  internal::fit_cone_batch(b, sigma, kappa, tmax, iterations);
+}
+
+}  // namespace
+
+EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
+                               const SurfaceFilterConfig& filter, FibreMeasurements& out) {
+  geometry::throw_if_invalid(cfg.validate(), "fibre estimation config");
+  const auto t_start = std::chrono::steady_clock::now();
+  const bool consistent = set_is_consistent(set, cfg);
+  const int n = consistent ? set.n : 0, w = set.width > 0 ? set.width : 0, h = set.height > 0 ? set.height : 0;
+  const std::size_t np = static_cast<std::size_t>(w) * static_cast<std::size_t>(h);
   out.width = w;
   out.height = h;
   out.valid.assign(np, 0);
@@ -157,145 +286,235 @@ void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
   out.tilt_rad.assign(np, 0.0f);
   out.inclination_rad.assign(np, 0.0f);
   out.distance_m.assign(np, 0.0f);
-  out.registered = set.num_valid;
+  out.registered = consistent ? set.num_valid : 0;
   out.accepted = out.rejected_dark = out.rejected_saturated = out.rejected_low_modulation = 0;
   out.rejected_residual = out.rejected_ill_conditioned = out.rejected_inclination = out.rejected_distance = 0;
+  out.timing = {};
+  out.grid_fallbacks = 0;
+  if (!consistent) {
+    ++out.rejected_sets;
+    return EstimateStatus::kBadSet;
+  }
 
   const SetGeometry geo(set, cfg);
-  const int ref = n / 2;
-  const Eigen::Vector3d ref_centre = set.T_part_camera[ref].translation();
-  const Eigen::Vector3d ref_axis = set.T_part_camera[ref].linear().col(2);
-
-  // Pass 1: corrected samples y_i = (I_i − black) / (G_i F_i V_i).
-  auto& y = out.scratch_corrected;
-  auto& ok = out.scratch_ok;
-  y.resize(np * static_cast<std::size_t>(n));
-  ok.assign(np, 0);
-  for (std::size_t p = 0; p < np; ++p) {
-    if (!set.valid[p] || set.normal[p].squaredNorm() < 1e-12) continue;
-    const Eigen::Vector3d X = set.point[p].cast<double>();
-    bool saturated = false;
-    double sum = 0;
-    float* yp = &y[p * static_cast<std::size_t>(n)];
-    for (int i = 0; i < n; ++i) {
-      const float v = set.value(p, i);
-      saturated = saturated || v >= cfg.saturation_dn;
-      sum += v;
-      Eigen::Vector3d l;
-      const double F = geo.falloff(i, X, cfg.emission_exponent, l) * vignetting(cfg, geo.radius2(i, X));
-      yp[i] = static_cast<float>((v - cfg.black_level_dn) * geo.inv_gain[i] / F);
+  SetConstants kc;
+  for (int i = 0; i < n; ++i) {
+    for (int c = 0; c < 3; ++c) {
+      kc.light[i][c] = static_cast<float>(geo.light[i][c]);
+      kc.centre[i][c] = static_cast<float>(geo.centre[i][c]);
+      kc.axis[i][c] = static_cast<float>(geo.axis[i][c]);
     }
-    if (saturated) {
+    for (int r = 0; r < 3; ++r) {
+      for (int c = 0; c < 3; ++c) kc.R[i][3 * r + c] = static_cast<float>(geo.R_camera_part[i](r, c));
+    }
+    kc.inv_gain[i] = static_cast<float>(geo.inv_gain[i]);
+    kc.falloff0[i] = static_cast<float>(geo.falloff0[i]);
+  }
+  const int ref = n / 2;
+  const Eigen::Vector3f ref_centre = set.T_part_camera[ref].translation().cast<float>();
+  const Eigen::Vector3f ref_axis = set.T_part_camera[ref].linear().col(2).cast<float>();
+  const float cos_max_incl =
+      static_cast<float>(std::cos(filter.max_inclination_deg * 3.14159265358979323846 / 180.0));
+  const float sat = static_cast<float>(cfg.saturation_dn);
+  const float min_sum = static_cast<float>(cfg.min_mean_dn) * static_cast<float>(n);
+  const float dmin = static_cast<float>(filter.min_distance_m), dmax = static_cast<float>(filter.max_distance_m);
+
+  // Pass 1: raw-sample and view filters; the surviving pixels are fitted in batches.
+  auto& ok = out.scratch_ok;
+  ok.assign(np, 0);
+  auto& cand = out.scratch_candidates;
+  cand.resize(np + kLanes);
+  std::size_t nc = 0;
+  for (std::size_t p = 0; p < np; ++p) {
+    if (!set.valid[p] || set.normal[p].squaredNorm() < 1e-12f) continue;
+    const float* v = &set.values[p * static_cast<std::size_t>(n)];
+    bool saturated = false, finite = true;
+    float sum = 0;
+    for (int i = 0; i < n; ++i) {
+      saturated = saturated || v[i] >= sat;
+      finite = finite && std::isfinite(v[i]);
+      sum += v[i];
+    }
+    if (saturated || !finite) {
       ++out.rejected_saturated;
       continue;
     }
-    if (sum / n < cfg.min_mean_dn) {
+    if (sum < min_sum) {
       ++out.rejected_dark;
       continue;
     }
-    ok[p] = 1;
-  }
-
-  // Pass 2: per-pixel fit with the light geometry of the pixel; filters and confidence.
-  float* const psi = out.angle_rad.data();
-  const double max_incl = filter.max_inclination_deg * 3.14159265358979323846 / 180.0;
-  Eigen::Vector3f hv[kMaxImages], lv[kMaxImages];
-  for (std::size_t p = 0; p < np; ++p) {
-    if (!ok[p]) continue;
-    ok[p] = 0;
-    const Eigen::Vector3d X = set.point[p].cast<double>();
-    const Eigen::Vector3d nrm = set.normal[p].cast<double>().normalized();
-    const double incl = std::acos(std::clamp(-ref_axis.dot(nrm), -1.0, 1.0));
-    if (incl > max_incl) {
+    const Eigen::Vector3f nrm = set.normal[p].normalized();
+    const float cos_incl = -ref_axis.dot(nrm);
+    if (!(cos_incl >= cos_max_incl)) {
       ++out.rejected_inclination;
       continue;
     }
-    const double dist = (X - ref_centre).norm();
-    if (dist < filter.min_distance_m || dist > filter.max_distance_m) {
+    const float dist = (set.point[p] - ref_centre).norm();
+    if (dist < dmin || dist > dmax) {
       ++out.rejected_distance;
       continue;
     }
-    Eigen::Vector3d t1, t2;
-    tangent_basis(nrm, t1, t2);
-    geo.tangent_directions(X, t1, t2, nrm, hv, lv);
-    const AngleFit f = fit_model(cfg, n, &y[p * static_cast<std::size_t>(n)], hv, lv);
-    if (!f.ok) {
-      ++out.rejected_ill_conditioned;
-      continue;
-    }
-    if (f.modulation < cfg.min_modulation) {
-      ++out.rejected_low_modulation;
-      continue;
-    }
-    if (f.residual > cfg.max_residual) {
-      ++out.rejected_residual;
-      continue;
-    }
-    ok[p] = 1;
-    psi[p] = static_cast<float>(f.psi);
-    out.modulation[p] = static_cast<float>(f.modulation);
-    out.residual[p] = static_cast<float>(f.residual);
-    out.tilt_rad[p] = static_cast<float>(f.tilt);
-    out.inclination_rad[p] = static_cast<float>(incl);
-    out.distance_m[p] = static_cast<float>(dist);
+    out.inclination_rad[p] = std::acos(std::min(1.0f, cos_incl));
+    out.distance_m[p] = dist;
+    cand[nc++] = static_cast<std::int32_t>(p);
   }
 
-  // Pass 3: average over the accepted pixels of the (2r+1)² neighbourhood as axial vectors
-  // e^{2jψ} weighted by the fibre signal (modulation × mean sample), then the 3D direction.
-  const int r = cfg.smoothing_radius_px;
-  auto& smoothed = out.scratch_angle;
-  smoothed.assign(psi, psi + np);
-  auto& smoothed_tilt = out.scratch_tilt;
-  smoothed_tilt.assign(out.tilt_rad.begin(), out.tilt_rad.end());
-  // Calls fn(q) for every accepted pixel q in the (2r+1)² window around (u, v).
-  const auto for_each_accepted_neighbour = [&](int u, int v, const auto& fn) {
-    for (int vv = std::max(0, v - r); vv <= std::min(h - 1, v + r); ++vv) {
-      for (int uu = std::max(0, u - r); uu <= std::min(w - 1, u + r); ++uu) {
-        const std::size_t q = static_cast<std::size_t>(vv) * w + uu;
-        if (ok[q]) fn(q);
+  // Pass 2: per-pixel fits with the light geometry of each pixel, in batches of kLanes.
+  auto& c2 = out.scratch_c2;
+  auto& s2 = out.scratch_s2;
+  auto& cp = out.scratch_cpsi;
+  auto& sp = out.scratch_spsi;
+  c2.resize(np);
+  s2.resize(np);
+  cp.resize(np);
+  sp.resize(np);
+  const bool fast = cfg.model == FibreModel::kCone && cfg.cone.solver == ConeSolver::kGaussNewton;
+  const float sigma = static_cast<float>(cfg.cone.lobe_sigma_rad);
+  const float kappa = static_cast<float>(cfg.cone.diffuse_ratio);
+  const float tmax = static_cast<float>(std::clamp(cfg.cone.max_tilt_rad, 0.0, 0.5));
+  const int iters = std::clamp(cfg.cone.gauss_newton_iterations, 1, 10);
+  const float max_res = static_cast<float>(cfg.max_residual);
+  const float min_mod = static_cast<float>(cfg.min_modulation);
+  internal::ConeBatch<kLanes> batch;
+  float mean_y[kLanes];
+  for (std::size_t b0 = 0; b0 < nc; b0 += kLanes) {
+    const int count = static_cast<int>(std::min<std::size_t>(kLanes, nc - b0));
+    fill_batch(set, cfg, kc, &cand[b0], count, batch, mean_y);
+    AngleFit fits[kLanes];
+    if (fast) {
+      fit_batch(batch, sigma, kappa, tmax, iters);
+      for (int j = 0; j < count; ++j) {
+        AngleFit& f = fits[j];
+        if (!batch.ok[j] && mean_y[j] > 0) {
+          // No positive amplitude: the grid search decides (rare: resin, gaps, noise).
+          ConeModel grid = cfg.cone;
+          grid.solver = ConeSolver::kGridSearch;
+          float y[kMaxImages];
+          Eigen::Vector3f hv[kMaxImages], lv[kMaxImages];
+          for (int i = 0; i < n; ++i) {
+            y[i] = batch.y[i][j] * mean_y[j];
+            hv[i] = {batch.hx[i][j], batch.hy[i][j], batch.hz[i][j]};
+            lv[i] = {batch.lx[i][j], batch.ly[i][j], batch.lz[i][j]};
+          }
+          const auto un = static_cast<std::size_t>(n);
+          const ConeFit cf = fit_cone_model({y, un}, {hv, un}, {lv, un}, grid);
+          f = {cf.psi_rad, cf.tilt_rad, cf.modulation, cf.rms_residual / mean_y[j], cf.ok};
+          ++out.grid_fallbacks;
+          continue;
+        }
+        f.ok = batch.ok[j] && mean_y[j] > 0;
+        f.psi = std::atan2(batch.spsi[j], batch.cpsi[j]);
+        f.tilt = batch.tilt[j];
+        f.modulation = batch.amp[j] * (batch.gmax[j] - batch.gmin[j]);
+        f.residual = std::sqrt(batch.rss[j] / static_cast<float>(n));
+      }
+    } else {
+      for (int j = 0; j < count; ++j) {
+        float y[kMaxImages];
+        Eigen::Vector3f hv[kMaxImages], lv[kMaxImages];
+        for (int i = 0; i < n; ++i) {
+          y[i] = batch.y[i][j] * mean_y[j];
+          hv[i] = {batch.hx[i][j], batch.hy[i][j], batch.hz[i][j]};
+          lv[i] = {batch.lx[i][j], batch.ly[i][j], batch.lz[i][j]};
+        }
+        fits[j] = fit_model(cfg, n, y, hv, lv);
+        if (mean_y[j] <= 0) fits[j].ok = false;
       }
     }
-  };
+    for (int j = 0; j < count; ++j) {
+      const std::size_t p = static_cast<std::size_t>(cand[b0 + static_cast<std::size_t>(j)]);
+      const AngleFit& f = fits[j];
+      if (!f.ok || !std::isfinite(f.psi)) {
+        ++out.rejected_ill_conditioned;
+        continue;
+      }
+      if (!(f.modulation >= min_mod)) {
+        ++out.rejected_low_modulation;
+        continue;
+      }
+      if (!(f.residual <= max_res)) {
+        ++out.rejected_residual;
+        continue;
+      }
+      ok[p] = 1;
+      const float a = static_cast<float>(f.psi), m = static_cast<float>(f.modulation);
+      out.angle_rad[p] = a;
+      out.modulation[p] = m;
+      out.residual[p] = static_cast<float>(f.residual);
+      out.tilt_rad[p] = static_cast<float>(f.tilt);
+      cp[p] = std::cos(a);
+      sp[p] = std::sin(a);
+      c2[p] = m * (cp[p] * cp[p] - sp[p] * sp[p]);
+      s2[p] = m * 2.0f * cp[p] * sp[p];
+    }
+  }
+  const auto t_mid = std::chrono::steady_clock::now();
+
+  // Pass 3: average over the accepted pixels of the (2r+1)² neighbourhood as axial vectors
+  // e^{2jψ} weighted by modulation, then the 3D direction cos θ (cos ψ t₁ + sin ψ t₂) + sin θ n.
+  // θ of a neighbour whose ψ̂ sits across the 0/π wrap from the mean (axial distance > 90°,
+  // i.e. (cos ψ_q, sin ψ_q)·(cos ψ̄, sin ψ̄) < 0) counts with its sign flipped.
+  const int r = cfg.smoothing_radius_px;
   for (int v = 0; v < h; ++v) {
     for (int u = 0; u < w; ++u) {
       const std::size_t p = static_cast<std::size_t>(v) * w + u;
       if (!ok[p]) continue;
+      float ca = cp[p], sa = sp[p], th = out.tilt_rad[p];
       if (r > 0) {
-        double c2 = 0, s2 = 0;
-        for_each_accepted_neighbour(u, v, [&](std::size_t q) {
-          const double wq = out.modulation[q];
-          c2 += wq * std::cos(2.0 * psi[q]);
-          s2 += wq * std::sin(2.0 * psi[q]);
-        });
-        double a = 0.5 * std::atan2(s2, c2);
-        if (a < 0) a += 3.14159265358979323846;
-        smoothed[p] = static_cast<float>(a);
-        // Tilt: same weights; θ of a neighbour whose ψ̂ sits across the 0/π wrap flips sign.
-        double st = 0, sw = 0;
-        for_each_accepted_neighbour(u, v, [&](std::size_t q) {
-          const double d = psi[q] - a;
-          const double sign = std::abs(d) > 0.5 * 3.14159265358979323846 ? -1.0 : 1.0;
-          st += out.modulation[q] * sign * out.tilt_rad[q];
-          sw += out.modulation[q];
-        });
-        smoothed_tilt[p] = static_cast<float>(sw > 0 ? st / sw : 0.0);
+        float sc = 0, ss = 0;
+        const int v0 = std::max(0, v - r), v1 = std::min(h - 1, v + r);
+        const int u0 = std::max(0, u - r), u1 = std::min(w - 1, u + r);
+        for (int vv = v0; vv <= v1; ++vv) {
+          const std::size_t row = static_cast<std::size_t>(vv) * w;
+          for (int uu = u0; uu <= u1; ++uu) {
+            const std::size_t q = row + uu;
+            if (ok[q]) sc += c2[q], ss += s2[q];
+          }
+        }
+        // Half angle of (sc, ss) with ψ̄ ∈ [0, π).
+        const float norm = std::sqrt(sc * sc + ss * ss);
+        const float C2 = norm > 0 ? sc / norm : 1.0f;
+        ca = std::sqrt(std::max(0.0f, 0.5f * (1 + C2)));
+        sa = std::sqrt(std::max(0.0f, 0.5f * (1 - C2)));
+        if (ss < 0) ca = -ca;
+        float st = 0, sw = 0;
+        for (int vv = v0; vv <= v1; ++vv) {
+          const std::size_t row = static_cast<std::size_t>(vv) * w;
+          for (int uu = u0; uu <= u1; ++uu) {
+            const std::size_t q = row + uu;
+            if (!ok[q]) continue;
+            const float sign = cp[q] * ca + sp[q] * sa < 0 ? -1.0f : 1.0f;
+            st += out.modulation[q] * sign * out.tilt_rad[q];
+            sw += out.modulation[q];
+          }
+        }
+        th = sw > 0 ? st / sw : 0.0f;
+        // Stored after the whole pass: neighbours still read the unsmoothed values.
+        float a = std::atan2(sa, ca);
+        if (a < 0) a += 3.14159265f;
+        if (a >= 3.14159265f) a -= 3.14159265f;
+        out.direction[p] = Eigen::Vector3f(a, th, 0);  // ψ̄, θ̄ parked until the pass ends
+      } else {
+        out.direction[p] = Eigen::Vector3f(out.angle_rad[p], th, 0);
       }
     }
   }
   for (std::size_t p = 0; p < np; ++p) {
     if (!ok[p]) continue;
-    const Eigen::Vector3d nrm = set.normal[p].cast<double>().normalized();
-    Eigen::Vector3d t1, t2;
-    tangent_basis(nrm, t1, t2);
-    const double a = smoothed[p];
-    const double th = smoothed_tilt[p];
-    psi[p] = smoothed[p];
-    out.tilt_rad[p] = smoothed_tilt[p];
+    const float a = out.direction[p].x(), th = out.direction[p].y();
+    const Eigen::Vector3f nrm = set.normal[p].normalized();
+    Eigen::Vector3f t1, t2;
+    tangent_basis_f(nrm, t1, t2);
+    out.angle_rad[p] = a;
+    out.tilt_rad[p] = th;
     out.valid[p] = 1;
-    out.direction[p] =
-        (std::cos(th) * (std::cos(a) * t1 + std::sin(a) * t2) + std::sin(th) * nrm).cast<float>();
+    out.direction[p] = std::cos(th) * (std::cos(a) * t1 + std::sin(a) * t2) + std::sin(th) * nrm;
     ++out.accepted;
   }
+  const auto t_end = std::chrono::steady_clock::now();
+  out.timing.estimation_s = std::chrono::duration<double>(t_mid - t_start).count();
+  out.timing.mapping_s = std::chrono::duration<double>(t_end - t_mid).count();
+  return EstimateStatus::kOk;
 }
 
 void calibrate_flat_field(const RegisteredSet& set, double black_level_dn,

@@ -83,16 +83,33 @@ struct FibreMeasurements {
   std::uint64_t rejected_dark = 0, rejected_saturated = 0, rejected_low_modulation = 0;
   std::uint64_t rejected_residual = 0, rejected_ill_conditioned = 0, rejected_inclination = 0, rejected_distance = 0;
 
-  // Scratch reused between calls (corrected samples y, pixel-major, and which pixels have them).
-  std::vector<float> scratch_corrected;
+  // Cone model, Gauss–Newton solver: pixels handed to the grid search (no positive amplitude).
+  std::uint64_t grid_fallbacks = 0;
+  // Sets that estimate_fibres() refused (EstimateStatus::kBadSet), over the life of `out`.
+  std::uint64_t rejected_sets = 0;
+  // Wall time of the last call: estimation (corrections, filters, per-pixel fits) and mapping
+  // (neighbourhood averaging, 3D directions).
+  struct Timing {
+    double estimation_s = 0, mapping_s = 0;
+  } timing;
+
+  // Scratch reused between calls: no heap allocation once sized for an image.
   std::vector<std::uint8_t> scratch_ok;
-  std::vector<float> scratch_angle;
-  std::vector<float> scratch_tilt;
+  std::vector<std::int32_t> scratch_candidates;
+  std::vector<float> scratch_c2, scratch_s2, scratch_cpsi, scratch_spsi;
 };
 
-// Throws std::invalid_argument for an invalid config (checked once per call; cheap).
-void estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& estimation,
-                     const SurfaceFilterConfig& filter, FibreMeasurements& out);
+enum class EstimateStatus {
+  kOk,
+  kBadSet,  // inconsistent set (size, LED index outside the sensor model, sizes of its arrays,
+            // non-finite pose): nothing estimated, all pixels invalid, counted in rejected_sets
+};
+
+// Throws std::invalid_argument for an invalid config (checked once per call; cheap). A bad set
+// (real-time input) never throws: it is refused and counted (EstimateStatus). No heap allocation
+// once `out` has been sized by a first call at the same image size.
+EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& estimation,
+                               const SurfaceFilterConfig& filter, FibreMeasurements& out);
 
 // Sensor calibrations, run on static sets (all N images at one pose) registered like any other.
 // Flat field: a diffuse, isotropic target (resin-like, Lambertian) filling the view, plus the

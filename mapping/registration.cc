@@ -53,36 +53,56 @@ Registration::Registration(const geometry::TriangleMesh& mesh,
 
 Registration::~Registration() = default;
 
+SetStatus Registration::reject(SetStatus status, std::uint64_t& reason) {
+  ++reason;
+  if (status == SetStatus::kBadImage) ++counters_.rejected_bad_image;
+  if (status == SetStatus::kBadPose) ++counters_.rejected_bad_pose;
+  if (status == SetStatus::kProjectorError) ++counters_.rejected_projector;
+  // The sets that would have contained this frame: it and the N − 1 after it close none.
+  counters_.sets_lost += static_cast<std::uint64_t>(config_.set_size);
+  filled_ = 0;
+  return status;
+}
+
 SetStatus Registration::add_frame(const PosedImage& f) {
   ++counters_.frames;
+  RejectionReasons& why = counters_.reasons;
   const int w = camera_.width(), h = camera_.height();
-  if (f.image.cols != w || f.image.rows != h ||
-      (f.image.type() != CV_16UC1 && f.image.type() != CV_32FC1)) {
-    ++counters_.rejected_bad_image;
-    filled_ = 0;
-    return SetStatus::kBadImage;
+  if (f.image.empty() || (f.image.type() != CV_16UC1 && f.image.type() != CV_32FC1)) {
+    return reject(SetStatus::kBadImage, why.wrong_type);
   }
-  if (!geometry::is_valid_pose(f.T_part_camera)) {
-    ++counters_.rejected_bad_pose;
-    filled_ = 0;
-    return SetStatus::kBadPose;
-  }
+  if (f.image.cols != w || f.image.rows != h) return reject(SetStatus::kBadImage, why.wrong_size);
+  if (!f.has_pose) return reject(SetStatus::kBadPose, why.missing_pose);
+  if (!f.T_part_camera.matrix().allFinite()) return reject(SetStatus::kBadPose, why.non_finite_pose);
+  if (!geometry::is_valid_pose(f.T_part_camera)) return reject(SetStatus::kBadPose, why.non_rigid_pose);
   Slot& s = *slots_[next_];
-  f.image.convertTo(s.image, CV_32FC1);
-  if (f.image.type() == CV_32FC1 && !cv::checkRange(s.image)) {
-    ++counters_.rejected_bad_image;
-    filled_ = 0;
-    return SetStatus::kBadImage;
+  s.image.create(h, w, CV_32FC1);  // no allocation when the slot already holds this size
+  bool finite = true;
+  for (int v = 0; v < h; ++v) {
+    float* dst = s.image.ptr<float>(v);
+    if (f.image.type() == CV_16UC1) {
+      const std::uint16_t* src = f.image.ptr<std::uint16_t>(v);
+      for (int u = 0; u < w; ++u) dst[u] = static_cast<float>(src[u]);
+    } else {
+      const float* src = f.image.ptr<float>(v);
+      // x − x is 0 for finite x and NaN for NaN and ±inf; the sum stays NaN once it is.
+      float acc = 0;
+      for (int u = 0; u < w; ++u) {
+        dst[u] = src[u];
+        acc += src[u] - src[u];
+      }
+      finite = finite && acc == 0;
+    }
   }
+  if (!finite) return reject(SetStatus::kBadImage, why.non_finite_intensity);
   s.T_part_camera = f.T_part_camera;
   s.T_camera_part = f.T_part_camera.inverse();
   s.led = f.led;
   s.frame_id = f.frame_id;
   if (projector_->project(pinhole_, f.T_part_camera, ProjectionMode::kSurfaceWithNormals,
                           s.buffers) != ProjectionStatus::kOk) {
-    ++counters_.rejected_projector;
-    filled_ = 0;
-    return SetStatus::kProjectorError;
+    std::uint64_t unused = 0;
+    return reject(SetStatus::kProjectorError, unused);
   }
   next_ = (next_ + 1) % slots_.size();
   filled_ = std::min(filled_ + 1, slots_.size());
@@ -91,9 +111,9 @@ SetStatus Registration::add_frame(const PosedImage& f) {
 
 namespace {
 
-// Bilinear sample of a CV_32FC1 image at (u, v) (pixel centres at integers).
+// Bilinear sample of a CV_32FC1 image at (u, v) ≥ 0 (pixel centres at integers).
 inline float bilinear(const cv::Mat& img, float u, float v) {
-  const int u0 = static_cast<int>(std::floor(u)), v0 = static_cast<int>(std::floor(v));
+  const int u0 = static_cast<int>(u), v0 = static_cast<int>(v);  // truncation = floor for ≥ 0
   const float a = u - static_cast<float>(u0), b = v - static_cast<float>(v0);
   const float* r0 = img.ptr<float>(v0);
   const float* r1 = img.ptr<float>(v0 + 1);
@@ -195,6 +215,14 @@ SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* whe
     R[i] = T_camera_part.linear().cast<float>();
     t[i] = T_camera_part.translation().cast<float>();
   }
+  // Float constants of the camera model (the per-pixel work below is all float).
+  const float fx = static_cast<float>(k.fx), fy = static_cast<float>(k.fy);
+  const float cx = static_cast<float>(k.cx), cy = static_cast<float>(k.cy);
+  const float k1 = static_cast<float>(d.k1), k2 = static_cast<float>(d.k2), k3 = static_cast<float>(d.k3);
+  const float p1 = static_cast<float>(d.p1), p2 = static_cast<float>(d.p2);
+  const float wlim = static_cast<float>(w) - 0.5f, hlim = static_cast<float>(h) - 0.5f;
+  const float* depth[32];
+  for (int i = 0; i < n; ++i) depth[i] = set[i]->buffers.depth_m.data();
   std::size_t num_valid = 0;
   for (std::size_t p = 0; p < np; ++p) {
     if (out.triangle_id[p] < 0) continue;
@@ -204,18 +232,20 @@ SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* whe
     for (int i = 0; i < n && ok; ++i) {
       const Eigen::Vector3f Xc = R[i] * X + t[i];
       if (!(Xc.z() > 0)) { ok = false; break; }
-      const double x = Xc.x() / Xc.z(), y = Xc.y() / Xc.z();
+      const float iz = 1.0f / Xc.z();
+      const float x = Xc.x() * iz, y = Xc.y() * iz;
       // Occlusion: depth buffer of image i at the undistorted pinhole pixel (nearest).
-      const long ui = std::lround(k.fx * x + k.cx), vi = std::lround(k.fy * y + k.cy);
-      if (ui < 0 || vi < 0 || ui >= w || vi >= h) { ok = false; break; }
-      const std::size_t q = static_cast<std::size_t>(vi) * w + static_cast<std::size_t>(ui);
-      if (Xc.z() > set[i]->buffers.depth_m[q] + tol) { ok = false; break; }
+      const float uf = fx * x + cx, vf = fy * y + cy;
+      if (!(uf > -0.5f && vf > -0.5f && uf < wlim && vf < hlim)) { ok = false; break; }
+      const std::size_t q = static_cast<std::size_t>(static_cast<int>(vf + 0.5f)) * w +
+                            static_cast<std::size_t>(static_cast<int>(uf + 0.5f));
+      if (Xc.z() > depth[i][q] + tol) { ok = false; break; }
       // Sample the distorted image.
-      const double r2 = x * x + y * y;
-      const double radial = 1 + r2 * (d.k1 + r2 * (d.k2 + r2 * d.k3));
-      const double xd = x * radial + 2 * d.p1 * x * y + d.p2 * (r2 + 2 * x * x);
-      const double yd = y * radial + d.p1 * (r2 + 2 * y * y) + 2 * d.p2 * x * y;
-      const float u = static_cast<float>(k.fx * xd + k.cx), v = static_cast<float>(k.fy * yd + k.cy);
+      const float r2 = x * x + y * y;
+      const float radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3));
+      const float xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x);
+      const float yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y;
+      const float u = fx * xd + cx, v = fy * yd + cy;
       if (!(u >= umin && u <= umax && v >= vmin && v <= vmax)) { ok = false; break; }
       vals[i] = bilinear(set[i]->image, u, v);
       if (where) where->uv[p * n + i] = Eigen::Vector2f(u, v);

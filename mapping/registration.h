@@ -47,6 +47,7 @@ struct PosedImage {
   geometry::Pose3 T_part_camera;  // at the exposure midpoint
   int led = 0;                    // LED that lit it
   std::uint64_t frame_id = 0;
+  bool has_pose = true;           // false: the synchronizer found no pose for it
 };
 
 enum class SetStatus {
@@ -83,9 +84,22 @@ struct SampleLocations {
   std::vector<Eigen::Vector2f> uv;  // [p * n + i]
 };
 
+// Why frames were refused (each refused frame also empties the window, so the N sets that
+// would contain it are not produced: sets_lost counts those).
+struct RejectionReasons {
+  std::uint64_t wrong_size = 0;            // image size differs from the camera's
+  std::uint64_t wrong_type = 0;            // not CV_16UC1 / CV_32FC1, or empty
+  std::uint64_t non_finite_intensity = 0;  // NaN or ±inf in a float image
+  std::uint64_t missing_pose = 0;          // PosedImage::has_pose == false
+  std::uint64_t non_finite_pose = 0;       // NaN / inf in the pose
+  std::uint64_t non_rigid_pose = 0;        // rotation not orthonormal (tolerance 1e-6) or det ≠ 1
+};
+
 struct RegistrationCounters {
   std::uint64_t frames = 0, sets = 0;
-  std::uint64_t rejected_bad_image = 0, rejected_bad_pose = 0, rejected_projector = 0;
+  std::uint64_t rejected_bad_image = 0, rejected_bad_pose = 0, rejected_projector = 0;  // totals
+  RejectionReasons reasons;
+  std::uint64_t sets_lost = 0;  // sets not produced because a frame of theirs was refused
 };
 
 class Registration {
@@ -96,7 +110,8 @@ class Registration {
   ~Registration();
 
   // Adds a frame (projects it once). A rejected frame clears the window (the next set needs N
-  // good consecutive frames) and is counted.
+  // good consecutive frames) and is counted with its reason; never throws. No heap allocation
+  // once every slot holds a frame of the camera's size (steady state).
   SetStatus add_frame(const PosedImage& frame);
   // Registers the last N frames into `out` (buffers reused). `where`, if given, receives the
   // sample locations.
@@ -111,6 +126,7 @@ class Registration {
 
  private:
   struct Slot;
+  SetStatus reject(SetStatus status, std::uint64_t& reason);
   // Fills the per-set fields of `out` shared by both methods; returns the set in time order.
   void begin_set(RegisteredSet& out, const Slot** set, SampleLocations* where) const;
   const geometry::TriangleMesh& mesh_;

@@ -8,6 +8,8 @@
 #include <cstdlib>
 #include <new>
 
+#include "mapping/fibre_mapping.h"
+#include "mapping/registration.h"
 #include "mapping/surface_projector.h"
 #include "tests/mapping/test_meshes.h"
 
@@ -86,6 +88,74 @@ TEST(SteadyState, NoHeapAllocationPerFrame) {
       EXPECT_EQ(g_allocations.load() - before, 0) << backend << " mode " << static_cast<int>(mode);
       EXPECT_GT(hits, 0u);
     }
+  }
+}
+
+// The real-time fibre path: sliding-window registration (projection of each new frame, forward
+// projection into the set) and estimate_fibres() with the default (Gauss–Newton) cone solver and
+// the grid solver, over many sets; also refused frames and sets.
+TEST(SteadyState, NoHeapAllocationPerSetInRegistrationAndEstimation) {
+  constexpr double kPi = 3.14159265358979323846;
+  const auto mesh = testing::make_grid(0.3, 60, 0.3);
+  const auto cam = testing::make_camera(200, 100, 250.0);
+  constexpr int kN = 8;
+  // Images of a fibre-like surface: brightness modulated with the LED azimuth, a spatial ramp.
+  std::vector<cv::Mat> images;
+  for (int led = 0; led < kN; ++led) {
+    cv::Mat im(100, 200, CV_16UC1);
+    for (int v = 0; v < 100; ++v) {
+      for (int u = 0; u < 200; ++u) {
+        const double a = 2 * kPi * led / kN;
+        im.at<std::uint16_t>(v, u) = static_cast<std::uint16_t>(
+            900 + 600 * std::cos(2 * (a - 0.4 - 0.002 * u)) + 2 * v);
+      }
+    }
+    images.push_back(im);
+  }
+  const cv::Mat wrong_size(50, 200, CV_16UC1, cv::Scalar(100));
+  FibreEstimationConfig ec;
+  for (int i = 0; i < kN; ++i) {
+    const double a = 2 * kPi * i / kN;
+    ec.led_positions_camera.emplace_back(0.0866 * std::cos(a), 0.0866 * std::sin(a), 0.0);
+  }
+  SurfaceFilterConfig fc;
+  fc.max_inclination_deg = 30;
+  for (const ConeSolver solver : {ConeSolver::kGaussNewton, ConeSolver::kGridSearch}) {
+    ec.cone.solver = solver;
+    Registration reg(mesh, cam, RegistrationConfig{});
+    RegisteredSet set;
+    FibreMeasurements meas;
+    auto pose = [](int k) {
+      const Eigen::Vector3d eye(-0.05 + 0.0008 * k, 0.01, 0.15);
+      return testing::look_at(eye, eye - Eigen::Vector3d(0, 0, 0.15));
+    };
+    // Warm-up: every slot holds a frame, every output buffer is sized.
+    int k = 0;
+    for (; k < 2 * kN; ++k) {
+      ASSERT_EQ(reg.add_frame({images[k % kN], pose(k), k % kN, static_cast<std::uint64_t>(k)}),
+                SetStatus::kOk);
+      if (reg.register_latest(set) == SetStatus::kOk) estimate_fibres(set, ec, fc, meas);
+    }
+    const long before = g_allocations.load();
+    std::uint64_t accepted = 0;
+    int sets = 0;
+    const int end = solver == ConeSolver::kGaussNewton ? k + 40 : k + 3;
+    for (; k < end; ++k) {
+      // A refused frame now and then (wrong size): counted, no allocation either.
+      if (k % 17 == 0) {
+        EXPECT_EQ(reg.add_frame({wrong_size, pose(k), k % kN, static_cast<std::uint64_t>(k)}),
+                  SetStatus::kBadImage);
+      }
+      ASSERT_EQ(reg.add_frame({images[k % kN], pose(k), k % kN, static_cast<std::uint64_t>(k)}),
+                SetStatus::kOk);
+      if (reg.register_latest(set) != SetStatus::kOk) continue;
+      ASSERT_EQ(estimate_fibres(set, ec, fc, meas), EstimateStatus::kOk);
+      accepted += meas.accepted;
+      ++sets;
+    }
+    EXPECT_EQ(g_allocations.load() - before, 0) << "solver " << static_cast<int>(solver);
+    EXPECT_GT(sets, 0);
+    EXPECT_GT(accepted, 0u);
   }
 }
 

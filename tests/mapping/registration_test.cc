@@ -2,7 +2,10 @@
 
 #include <gtest/gtest.h>
 
+#include "mapping/fibre_mapping.h"
+
 #include <cmath>
+#include <limits>
 #include <random>
 #include <vector>
 
@@ -77,6 +80,120 @@ TEST(RegistrationTest, RejectsASmoothingDegreeTheSetCannotDetermine) {
   EXPECT_FALSE(rc.validate().empty());
   rc.pose_smoothing_degree = 2;
   EXPECT_TRUE(rc.validate().empty());
+}
+
+// Invalid inputs on the real-time path: each refused frame is counted with its reason, nothing
+// throws, and the next N good frames give a good set again.
+class RejectionTest : public ::testing::Test {
+ protected:
+  static constexpr int kN = 8;
+  RejectionTest()
+      : mesh_(testing::make_grid(0.1, 8)), camera_(testing::make_camera(160, 120, 200.0)),
+        reg_(mesh_, camera_, RegistrationConfig{}), good_(120, 160, CV_16UC1, cv::Scalar(500)) {}
+
+  static geometry::Pose3 pose(int k) {
+    const Eigen::Vector3d eye(-0.004 + 0.0008 * k, 0.0, 0.15);
+    return testing::look_at(eye, eye - Eigen::Vector3d(0, 0, 0.15));
+  }
+  PosedImage frame(int k) const {
+    return {good_, pose(k), k % kN, static_cast<std::uint64_t>(k)};
+  }
+  // N good frames after a refusal: the set is registered with valid pixels.
+  void expect_recovers(int& k) {
+    RegisteredSet set;
+    EXPECT_EQ(reg_.register_latest(set), SetStatus::kNotEnoughFrames);
+    for (int j = 0; j < kN; ++j, ++k) ASSERT_EQ(reg_.add_frame(frame(k)), SetStatus::kOk);
+    ASSERT_EQ(reg_.register_latest(set), SetStatus::kOk);
+    EXPECT_GT(set.num_valid, 1000u);
+  }
+
+  geometry::TriangleMesh mesh_;
+  geometry::PinholeCamera camera_;
+  Registration reg_;
+  cv::Mat good_;
+};
+
+TEST_F(RejectionTest, ImagesOfTheWrongSizeOrType) {
+  int k = 0;
+  for (; k < kN; ++k) ASSERT_EQ(reg_.add_frame(frame(k)), SetStatus::kOk);
+  PosedImage f = frame(k++);
+  f.image = cv::Mat(120, 161, CV_16UC1, cv::Scalar(500));
+  EXPECT_EQ(reg_.add_frame(f), SetStatus::kBadImage);
+  EXPECT_EQ(reg_.counters().reasons.wrong_size, 1u);
+  expect_recovers(k);
+  f = frame(k++);
+  f.image = cv::Mat(120, 160, CV_8UC1, cv::Scalar(5));
+  EXPECT_EQ(reg_.add_frame(f), SetStatus::kBadImage);
+  f.image = cv::Mat();
+  EXPECT_EQ(reg_.add_frame(f), SetStatus::kBadImage);
+  EXPECT_EQ(reg_.counters().reasons.wrong_type, 2u);
+  EXPECT_EQ(reg_.counters().rejected_bad_image, 3u);
+  expect_recovers(k);
+}
+
+TEST_F(RejectionTest, NanOrInfiniteIntensities) {
+  int k = 0;
+  cv::Mat bad(120, 160, CV_32FC1, cv::Scalar(500.0f));
+  bad.at<float>(77, 3) = std::numeric_limits<float>::quiet_NaN();
+  PosedImage f = frame(k++);
+  f.image = bad;
+  EXPECT_EQ(reg_.add_frame(f), SetStatus::kBadImage);
+  bad.at<float>(77, 3) = 1.0f;
+  bad.at<float>(119, 159) = std::numeric_limits<float>::infinity();
+  EXPECT_EQ(reg_.add_frame(f), SetStatus::kBadImage);
+  EXPECT_EQ(reg_.counters().reasons.non_finite_intensity, 2u);
+  bad.at<float>(119, 159) = 2.0f;  // a good float image is accepted
+  EXPECT_EQ(reg_.add_frame(f), SetStatus::kOk);
+  expect_recovers(k);
+}
+
+TEST_F(RejectionTest, MissingNonFiniteOrNonRigidPoses) {
+  int k = 0;
+  PosedImage f = frame(k++);
+  f.has_pose = false;
+  EXPECT_EQ(reg_.add_frame(f), SetStatus::kBadPose);
+  f = frame(k++);
+  f.T_part_camera.translation().x() = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_EQ(reg_.add_frame(f), SetStatus::kBadPose);
+  f = frame(k++);
+  f.T_part_camera.linear() *= 1.01;  // scaled: not orthonormal
+  EXPECT_EQ(reg_.add_frame(f), SetStatus::kBadPose);
+  f = frame(k++);
+  f.T_part_camera.linear().col(0) *= -1.0;  // a reflection: det = −1
+  EXPECT_EQ(reg_.add_frame(f), SetStatus::kBadPose);
+  const RejectionReasons& why = reg_.counters().reasons;
+  EXPECT_EQ(why.missing_pose, 1u);
+  EXPECT_EQ(why.non_finite_pose, 1u);
+  EXPECT_EQ(why.non_rigid_pose, 2u);
+  EXPECT_EQ(reg_.counters().rejected_bad_pose, 4u);
+  expect_recovers(k);
+}
+
+TEST_F(RejectionTest, EstimationRefusesAnInconsistentSetAndTheNextGoodOneWorks) {
+  int k = 0;
+  for (; k < kN; ++k) ASSERT_EQ(reg_.add_frame(frame(k)), SetStatus::kOk);
+  RegisteredSet set;
+  ASSERT_EQ(reg_.register_latest(set), SetStatus::kOk);
+  FibreEstimationConfig ec;
+  for (int i = 0; i < kN; ++i) {
+    const double a = 2 * 3.14159265358979323846 * i / kN;
+    ec.led_positions_camera.emplace_back(0.0866 * std::cos(a), 0.0866 * std::sin(a), 0.0);
+  }
+  FibreMeasurements meas;
+  RegisteredSet bad = set;
+  bad.led[3] = 9;  // an LED the sensor model does not have
+  EXPECT_EQ(estimate_fibres(bad, ec, SurfaceFilterConfig{}, meas), EstimateStatus::kBadSet);
+  bad = set;
+  bad.T_part_camera[2](0, 3) = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_EQ(estimate_fibres(bad, ec, SurfaceFilterConfig{}, meas), EstimateStatus::kBadSet);
+  bad = set;
+  bad.values.resize(10);
+  EXPECT_EQ(estimate_fibres(bad, ec, SurfaceFilterConfig{}, meas), EstimateStatus::kBadSet);
+  EXPECT_EQ(meas.rejected_sets, 3u);
+  EXPECT_EQ(meas.accepted, 0u);
+  EXPECT_EQ(estimate_fibres(set, ec, SurfaceFilterConfig{}, meas), EstimateStatus::kOk);
+  EXPECT_EQ(meas.registered, set.num_valid);
+  EXPECT_EQ(meas.rejected_sets, 3u);
 }
 
 }  // namespace
