@@ -25,8 +25,9 @@ struct GvCameraFill {
 };
 
 GvCameraServer::GvCameraServer(const GvCameraServerConfig& config,
-                               std::vector<std::vector<std::uint16_t>> frames)
-    : config_(config), frames_(std::move(frames)), log_(65536), logged_(65536, false) {
+                               std::vector<std::vector<std::uint16_t>> frames,
+                               ServedCallback on_served)
+    : config_(config), on_served_(std::move(on_served)), frames_(std::move(frames)), log_(65536), logged_(65536, false) {
   if (frames_.empty()) throw std::invalid_argument("GvCameraServer: no frames to serve");
   const std::size_t n = static_cast<std::size_t>(config_.width) * config_.height;
   for (const auto& f : frames_) {
@@ -71,6 +72,10 @@ void GvCameraServer::set_packet_loss(double ratio) {
   if (fake_) g_object_set(fake_->gv, "gvsp-lost-ratio", ratio, nullptr);
 }
 
+void GvCameraServer::reset_sim_epoch(geometry::HostTime epoch) {
+  if (!fake_) config_.sim_epoch = epoch;
+}
+
 void GvCameraServer::fill_buffer(void* arv_buffer, std::uint32_t pixel_format) {
   auto* buffer = static_cast<ArvBuffer*>(arv_buffer);
   const double period_ns = 1e9 / config_.frame_rate_hz;
@@ -111,6 +116,7 @@ void GvCameraServer::fill_buffer(void* arv_buffer, std::uint32_t pixel_format) {
     logged_[s.device_frame_id] = true;
   }
   served_count_.fetch_add(1);
+  if (on_served_) on_served_(s);
 }
 
 std::optional<ServedFrame> GvCameraServer::served(std::uint16_t device_frame_id) const {

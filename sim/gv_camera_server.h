@@ -20,6 +20,7 @@
 
 #include <atomic>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -42,7 +43,11 @@ struct GvCameraServerConfig {
   int thread_priority = 0;            // SCHED_FIFO priority of the fake's thread; 0 = normal
 };
 
-struct ServedFrame {
+struct ServedFrame;
+// Called in the fake camera's thread for every frame served (must be quick and thread-safe).
+using ServedCallback = std::function<void(const ServedFrame&)>;
+
+struct ServedFrame {  // one exposure as served
   std::uint16_t device_frame_id = 0;
   std::int64_t index = 0;         // k: exposure number on the sim clock
   std::size_t image = 0;          // k mod N
@@ -54,7 +59,8 @@ struct ServedFrame {
 class GvCameraServer {
  public:
   // frames: row-major uint16 images of width × height each (moved in, served from memory).
-  GvCameraServer(const GvCameraServerConfig& config, std::vector<std::vector<std::uint16_t>> frames);
+  GvCameraServer(const GvCameraServerConfig& config, std::vector<std::vector<std::uint16_t>> frames,
+                 ServedCallback on_served = {});
   ~GvCameraServer();
   GvCameraServer(const GvCameraServer&) = delete;
   GvCameraServer& operator=(const GvCameraServer&) = delete;
@@ -64,6 +70,7 @@ class GvCameraServer {
   void stop();  // the device vanishes: the client sees no answers and no frames
   bool running() const;
   void set_packet_loss(double ratio);
+  void reset_sim_epoch(geometry::HostTime epoch);  // before start(): align with other devices
 
   // The most recent served frame with this device id since the last start(), if still logged.
   std::optional<ServedFrame> served(std::uint16_t device_frame_id) const;
@@ -78,6 +85,7 @@ class GvCameraServer {
   void fill_buffer(void* arv_buffer, std::uint32_t pixel_format);
 
   GvCameraServerConfig config_;
+  ServedCallback on_served_;
   std::vector<std::vector<std::uint16_t>> frames_;
   std::unique_ptr<Fake> fake_;
   mutable std::mutex log_mutex_;

@@ -14,6 +14,7 @@ class UsageError : public std::runtime_error {
 };
 
 void add_sim_commands(CLI::App& app);
+void add_sim_cell_command(CLI::App& sim);  // sim_cell.cc: `sim cell` (the live cell)
 void add_eval_commands(CLI::App& app);
 void add_eval_sync_command(CLI::App& eval);  // eval_sync.cc: `eval sync` (drivers + synchronizer)
 void add_report_commands(CLI::App& app);  // report_commands.cc: exports of a stored scan

@@ -160,6 +160,8 @@ void add_sim_commands(CLI::App& app) {
   render->add_option("--pose-noise-deg", a->pose_noise_deg, "reported pose noise (default 0.01)");
   render->add_option("--out", a->out, "output directory")->required();
   render->callback([a] { run_render(*a); });
+
+  add_sim_cell_command(*sim);
 }
 
 }  // namespace cfrp::tools

@@ -1,0 +1,298 @@
+// `cfrp-inspect sim cell`: the live simulated work-cell on 127.0.0.1 — the sensor's camera as a
+// GigE Vision device (Aravis fake GV camera serving the pre-rendered scan with device
+// timestamps), the illumination controller as a libmodbus TCP server (its frame counter driven by
+// the camera's exposures), the robot motion server, and (with --pose-port) the robot's pose
+// stream in the chosen protocol with its faults (sim/pose_streamer.h), whose start is the sim
+// clock's zero for the camera too. Runs in real time (the fake camera paces
+// itself on the wall clock) until --seconds have passed or SIGINT/SIGTERM.
+#include <atomic>
+#include <chrono>
+#include <csignal>
+#include <cstdio>
+#include <memory>
+#include <optional>
+#include <string>
+#include <thread>
+
+#include "sim/gv_camera_server.h"
+#include "sim/illumination_server.h"
+#include "sim/pose_streamer.h"
+#include "sim/ray_caster.h"
+#include "sim/recording.h"
+#include "sim/renderer.h"
+#include "sim/robot_motion_server.h"
+#include "sim/scan_path.h"
+#include "sim/sensor.h"
+#include "tools/commands.h"
+#include "tools/part_args.h"
+
+namespace cfrp::tools {
+namespace {
+
+std::atomic<bool> g_stop{false};
+extern "C" void on_signal(int) { g_stop.store(true); }
+
+struct CellArgs {
+  std::string part = "three_hills";
+  std::string units = "mm";
+  std::string field = "weave";
+  std::string path = "coverage";
+  double speed_mps = 0.1;
+  double prerender_s = 1.0;
+  double seconds = 0;  // 0: until interrupted
+  int robot_port = 0;
+  int modbus_port = 0;
+  std::string camera_serial = "CFRP-SIM-0";
+  std::string camera_address = "127.0.0.1";
+  double camera_packet_loss = 0;
+  double camera_stop_after_s = 0;  // 0: never
+  double camera_down_s = 1.0;
+  double camera_offset_s = 0;
+  std::string protocol = "binary";
+  int pose_port = 0;  // where the pose stream goes; 0: no pose stream
+  double pose_latency_ms = 0, pose_jitter_ms = 0;
+  double pose_loss = 0, pose_duplication = 0, pose_reordering = 0;
+  double controller_offset_s = 1000.0, controller_drift_ppm = 0;
+  int realtime_priority = 20;
+  std::uint64_t seed = 1;
+  int threads = 2;
+};
+
+// Renders the first `seconds` of the scan at the sensor's frame rate, LED k mod N on frame k.
+std::vector<std::vector<std::uint16_t>> prerender(const CellArgs& a, const sim::Sensor& sensor,
+                                                  const sim::Trajectory& traj,
+                                                  const geometry::TriangleMesh& mesh,
+                                                  const sim::FibreField& field) {
+  const double fps = sensor.nominal.fps_hz;
+  const double path_s = geometry::to_seconds(traj.duration());
+  const int frames = std::max(
+      1, static_cast<int>(std::min(a.prerender_s, path_s - sensor.nominal.exposure_s) * fps));
+  const sim::RayCaster caster(mesh);
+  const sim::Renderer renderer(caster, field, sensor);
+  sim::RenderOptions opts;
+  opts.threads = a.threads;
+  opts.want_truth = false;
+  std::vector<std::vector<std::uint16_t>> out(static_cast<std::size_t>(frames));
+  cv::Mat image;
+  const auto t0 = std::chrono::steady_clock::now();
+  for (int k = 0; k < frames; ++k) {
+    const double t_mid = k / fps + 0.5 * sensor.nominal.exposure_s;
+    renderer.render(traj.at(geometry::from_seconds(t_mid)), k % sensor.nominal.ring.count,
+                    static_cast<std::uint64_t>(k), opts, image, nullptr);
+    auto& f = out[static_cast<std::size_t>(k)];
+    f.assign(image.ptr<std::uint16_t>(0), image.ptr<std::uint16_t>(0) + image.total());
+    if (k % 16 == 0 || k + 1 == frames) std::fprintf(stderr, "\r  pre-rendering %d / %d", k + 1, frames);
+  }
+  std::fprintf(stderr, "\n");
+  std::printf("pre-rendered %d frames (%.2f s of scan) in %.1f s\n", frames, frames / fps,
+              std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  return out;
+}
+
+void run_cell(const CellArgs& a) {
+  if (a.prerender_s <= 0) throw UsageError("--prerender-s must be > 0");
+  if (a.seconds < 0) throw UsageError("--seconds must be >= 0");
+  if (a.camera_packet_loss < 0 || a.camera_packet_loss >= 1)
+    throw UsageError("--camera-packet-loss must be in [0, 1)");
+  if (a.camera_stop_after_s < 0 || a.camera_down_s < 0)
+    throw UsageError("--camera-stop-after-s and --camera-down-s must be >= 0");
+  for (int p : {a.robot_port, a.modbus_port})
+    if (p < 0 || p > 65535) throw UsageError("ports must be in [0, 65535] (0: any free port)");
+
+  PartArg part = load_part(a.part, a.units);
+  const auto field = load_field(a.field, part.mesh);
+  sim::SensorConfig sensor_config;
+  sensor_config.seed = a.seed;
+  const sim::Sensor sensor = sim::make_sensor(sensor_config);
+  sim::ScanPathConfig path;
+  try {
+    path.kind = sim::parse_path_kind(a.path);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(std::string("--path: ") + e.what());
+  }
+  path.speed_mps = a.speed_mps;
+  const sim::Trajectory traj = sim::plan_path(part.mesh, sensor.nominal.camera, path);
+  auto frames = prerender(a, sensor, traj, part.mesh, *field);
+
+  sim::IlluminationModel illumination;
+  drivers::LedSequence seq;
+  seq.led_count = sensor.nominal.ring.count;
+  seq.strobe_s = sensor.nominal.exposure_s;
+  illumination.arm(seq);  // powered-up default: the renderer's order, LED k mod N
+
+  // The pose stream's start is the sim clock's zero for every device of the cell.
+  std::unique_ptr<sim::PoseStreamer> poses;
+  if (a.pose_port > 0) {
+    sim::PoseStreamerConfig pc;
+    try {
+      pc.protocol = drivers::parse_pose_protocol(a.protocol);
+    } catch (const std::invalid_argument& e) {
+      throw UsageError(std::string("--protocol: ") + e.what());
+    }
+    pc.target_port = a.pose_port;
+    pc.latency_s = a.pose_latency_ms * 1e-3;
+    pc.jitter_s = a.pose_jitter_ms * 1e-3;
+    pc.loss = a.pose_loss;
+    pc.duplication = a.pose_duplication;
+    pc.reordering = a.pose_reordering;
+    pc.controller_offset_s = a.controller_offset_s;
+    pc.controller_drift_ppm = a.controller_drift_ppm;
+    pc.seed = a.seed;
+    const auto problems = pc.validate();
+    if (!problems.empty()) {
+      std::string m = "pose stream options:";
+      for (const auto& p : problems) m += "\n  " + p;
+      throw UsageError(m);
+    }
+    poses = std::make_unique<sim::PoseStreamer>(traj, sim::CellConfig{}, pc);
+  }
+  const geometry::HostTime epoch = geometry::HostClock::now();
+
+  sim::GvCameraServerConfig cc;
+  cc.address = a.camera_address;
+  cc.serial = a.camera_serial;
+  cc.width = sensor.nominal.camera.width;
+  cc.height = sensor.nominal.camera.height;
+  cc.frame_rate_hz = sensor.nominal.fps_hz;
+  cc.packet_loss = a.camera_packet_loss;
+  cc.camera_offset = geometry::from_seconds(a.camera_offset_s);
+  cc.thread_priority = a.realtime_priority;
+  cc.sim_epoch = epoch;
+  sim::GvCameraServer camera(cc, std::move(frames),
+                             [&illumination](const sim::ServedFrame&) { illumination.frame(); });
+
+  sim::ModbusIlluminationServer modbus(illumination, a.modbus_port);
+  sim::RobotMotionServerConfig rc;
+  rc.port = a.robot_port;
+  rc.seed = a.seed;
+  rc.T_base_flange_initial = sim::CellConfig::default_T_base_part() * traj.at({}) *
+                             sim::CellConfig::default_T_flange_camera().inverse();
+  sim::RobotMotionServer robot(rc);
+
+  modbus.start();
+  robot.start();
+  if (poses) {
+    poses->start();
+    camera.reset_sim_epoch(poses->start_host_time());
+  }
+  camera.start();
+  std::printf("live cell on 127.0.0.1 (sim time 0 = now):\n");
+  std::printf("  camera        GigE Vision %s, serial %s (open \"%s\" or \"Aravis-%s\"), "
+              "%dx%d Mono16 at %.0f fps, packet loss %.3f\n",
+              cc.address.c_str(), cc.serial.c_str(), cc.address.c_str(), cc.serial.c_str(),
+              cc.width, cc.height, cc.frame_rate_hz, cc.packet_loss);
+  std::printf("  illumination  Modbus TCP port %d (unit 1, map: docs/protocols.md)\n", modbus.port());
+  std::printf("  robot motion  TCP port %d (docs/protocols.md)\n", robot.port());
+  if (poses) {
+    std::printf("  pose stream   %s over UDP from 127.0.0.1:%d to 127.0.0.1:%d (%.0f Hz)\n",
+                a.protocol.c_str(), poses->local_port(), a.pose_port,
+                sim::CellConfig{}.robot_rate_hz);
+  } else {
+    std::printf("  pose stream   off (give --pose-port)\n");
+  }
+  std::fflush(stdout);
+
+  g_stop.store(false);
+  std::signal(SIGINT, on_signal);
+  std::signal(SIGTERM, on_signal);
+  const auto start = std::chrono::steady_clock::now();
+  bool stopped_once = false;
+  std::optional<std::chrono::steady_clock::time_point> restart_at;
+  while (!g_stop.load()) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    const double t = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    if (a.seconds > 0 && t >= a.seconds) break;
+    if (a.camera_stop_after_s > 0 && !stopped_once && t >= a.camera_stop_after_s) {
+      camera.stop();
+      stopped_once = true;
+      restart_at = std::chrono::steady_clock::now() + geometry::from_seconds(a.camera_down_s);
+      std::printf("t=%.2f s: camera stopped (fault), back in %.2f s\n", t, a.camera_down_s);
+      std::fflush(stdout);
+    }
+    if (restart_at && std::chrono::steady_clock::now() >= *restart_at) {
+      camera.start();
+      restart_at.reset();
+      std::printf("t=%.2f s: camera restarted\n", t);
+      std::fflush(stdout);
+    }
+  }
+  if (poses) poses->stop();
+  robot.stop();
+  modbus.stop();
+  camera.stop();
+  if (poses) {
+    const auto ps = poses->stats();
+    std::printf("pose stream: %llu cycles, %llu datagrams, %llu lost, %llu duplicated, %llu "
+                "reordered\n",
+                static_cast<unsigned long long>(ps.generated),
+                static_cast<unsigned long long>(ps.datagrams),
+                static_cast<unsigned long long>(ps.lost),
+                static_cast<unsigned long long>(ps.duplicated),
+                static_cast<unsigned long long>(ps.reordered));
+  }
+  const auto st = illumination.status();
+  std::printf("served %llu camera frames, %llu Modbus requests, %llu robot moves; illumination "
+              "frames %u, flashes %u\n",
+              static_cast<unsigned long long>(camera.frames_served()),
+              static_cast<unsigned long long>(modbus.requests()),
+              static_cast<unsigned long long>(robot.moves()), st.frames, st.flashes);
+}
+
+}  // namespace
+
+void add_sim_cell_command(CLI::App& sim) {
+  auto* cell = sim.add_subcommand("cell", "serve the live simulated cell on 127.0.0.1");
+  auto a = std::make_shared<CellArgs>();
+  cell->add_option("--part", a->part, "procedural part name or mesh file")->capture_default_str();
+  cell->add_option("--units", a->units, "unit of a mesh file: m, mm, cm, in")->capture_default_str();
+  cell->add_option("--field", a->field, "fibre field preset or file")->capture_default_str();
+  cell->add_option("--path", a->path, "coverage | rotate | 6dof")->capture_default_str();
+  cell->add_option("--speed-mps", a->speed_mps, "sensor speed along the path")->capture_default_str();
+  cell->add_option("--prerender-s", a->prerender_s,
+                   "seconds of scan rendered up front and served (looped) from memory")
+      ->capture_default_str();
+  cell->add_option("--seconds", a->seconds, "run this long (0: until Ctrl-C)")->capture_default_str();
+  cell->add_option("--robot-port", a->robot_port, "robot motion TCP port (0: any free)")
+      ->capture_default_str();
+  cell->add_option("--modbus-port", a->modbus_port, "illumination Modbus TCP port (0: any free)")
+      ->capture_default_str();
+  cell->add_option("--camera-serial", a->camera_serial, "GigE Vision serial number")
+      ->capture_default_str();
+  cell->add_option("--camera-address", a->camera_address, "IPv4 address of the GV camera")
+      ->capture_default_str();
+  cell->add_option("--camera-packet-loss", a->camera_packet_loss, "fraction of GVSP packets dropped")
+      ->capture_default_str();
+  cell->add_option("--camera-stop-after-s", a->camera_stop_after_s,
+                   "fault: stop the camera after T s (0: never)")
+      ->capture_default_str();
+  cell->add_option("--camera-down-s", a->camera_down_s, "fault: camera stays away this long")
+      ->capture_default_str();
+  cell->add_option("--camera-offset-s", a->camera_offset_s, "camera device clock − sim clock")
+      ->capture_default_str();
+  cell->add_option("--protocol", a->protocol, "pose stream protocol: binary | rsi | egm")
+      ->capture_default_str();
+  cell->add_option("--pose-port", a->pose_port, "UDP port the pose stream is sent to (0: off)")
+      ->capture_default_str();
+  cell->add_option("--pose-latency-ms", a->pose_latency_ms, "fault: pose latency")
+      ->capture_default_str();
+  cell->add_option("--pose-jitter-ms", a->pose_jitter_ms, "fault: extra delay U(0, J)")
+      ->capture_default_str();
+  cell->add_option("--pose-loss", a->pose_loss, "fault: datagram loss probability")
+      ->capture_default_str();
+  cell->add_option("--pose-duplication", a->pose_duplication, "fault: duplication probability")
+      ->capture_default_str();
+  cell->add_option("--pose-reordering", a->pose_reordering, "fault: reordering probability")
+      ->capture_default_str();
+  cell->add_option("--controller-offset-s", a->controller_offset_s, "controller clock offset")
+      ->capture_default_str();
+  cell->add_option("--controller-drift-ppm", a->controller_drift_ppm, "controller clock drift")
+      ->capture_default_str();
+  cell->add_option("--realtime-priority", a->realtime_priority,
+                   "SCHED_FIFO priority of the camera sender (0: normal; needs root)")
+      ->capture_default_str();
+  cell->add_option("--seed", a->seed, "random seed")->capture_default_str();
+  cell->add_option("--threads", a->threads, "render threads")->capture_default_str();
+  cell->callback([a] { run_cell(*a); });
+}
+
+}  // namespace cfrp::tools
