@@ -39,13 +39,15 @@ std::unique_ptr<sim::FibreField> coupon(double angle_deg) {
   return sim::make_fibre_field(c);
 }
 
-// Axial mean of the accepted angles (mean of e^{2jψ}), in [0, π).
-double axial_mean(const mapping::FibreMeasurements& m) {
+// Axial mean of the accepted angles relative to the sensor (mean of e^{2j(ψ − δ)}, δ:
+// mapping::sensor_angle_offset), in [0, π).
+double axial_mean(const mapping::RegisteredSet& set, const mapping::FibreMeasurements& m) {
   double c = 0, s = 0;
   for (std::size_t p = 0; p < m.valid.size(); ++p) {
     if (!m.valid[p]) continue;
-    c += std::cos(2.0 * m.angle_rad[p]);
-    s += std::sin(2.0 * m.angle_rad[p]);
+    const double a = m.angle_rad[p] - mapping::sensor_angle_offset(set, p);
+    c += std::cos(2.0 * a);
+    s += std::sin(2.0 * a);
   }
   if (c == 0 && s == 0) throw std::runtime_error("calibration: no accepted pixel on a coupon");
   double a = 0.5 * std::atan2(s, c);
@@ -178,23 +180,25 @@ SensorCalibration calibrate_in_simulator(const sim::Sensor& sensor,
   cal.coupon_angles_deg = proc.cone_coupon_angles_deg;
   if (proc.lut_coupons <= 0) return cal;
 
-  // Angle LUT: the calibrated estimator on coupons whose phases cover one alias period.
-  const double period = n % 2 == 0 ? 2 * kPi / n : kPi;
-  const int quadrants = static_cast<int>(std::lround(kPi / period));
+  // Angle LUT: the calibrated estimator on coupons whose phases cover one alias period 2π/N,
+  // spread over the half turn; the table spans the full period π (angle_lut.h).
+  const double alias = n % 2 == 0 ? 2 * kPi / n : kPi;
+  const int quadrants = static_cast<int>(std::lround(kPi / alias));
+  const double period = proc.lut_period_rad > 0 ? proc.lut_period_rad : kPi;
   mapping::FibreMeasurements meas;
   std::vector<double> truth, est;
   const auto measure = [&](const mapping::RegisteredSet& s, double angle_deg) {
     mapping::estimate_fibres(s, ec, filter, meas);
     truth.push_back(geometry::deg_to_rad(angle_deg));
-    est.push_back(axial_mean(meas));
+    est.push_back(axial_mean(s, meas));
     cal.lut_coupon_angles_deg.push_back(angle_deg);
     cal.lut_estimates_deg.push_back(geometry::rad_to_deg(est.back()));
   };
   for (std::size_t k = 0; k < nc; ++k) measure(coupons[k], proc.cone_coupon_angles_deg[k]);
   coupons.clear();
   for (int k = 0; k < proc.lut_coupons; ++k) {
-    const double phase = period * (k + 0.5) / proc.lut_coupons;
-    const double angle_deg = geometry::rad_to_deg(phase + period * (k % quadrants));
+    const double phase = alias * (k + 0.5) / proc.lut_coupons;
+    const double angle_deg = geometry::rad_to_deg(phase + alias * (k % quadrants));
     capture(*coupon(angle_deg), set);
     measure(set, angle_deg);
   }

@@ -7,8 +7,9 @@
 //   cone σ, κ        unidirectional coupon with straight fibres at six known angles
 //                    (mapping::calibrate_cone_model)
 //   angle LUT        the same coupon at more known angles, phases spread over one alias period
-//                    (2π/N): the estimator's mean reported angle vs the known one gives the bias
-//                    table (mapping/angle_lut.h), applied after estimate_fibres()
+//                    (2π/N) and over the half turn: the estimator's mean reported angle
+//                    (relative to the sensor) vs the known one gives the bias table over the
+//                    period π (mapping/angle_lut.h), applied after estimate_fibres()
 //
 // calibrate_in_simulator() runs that procedure in the simulator: it renders the targets with
 // the simulated sensor (the world) and measures them with the nominal sensor model, the reported
@@ -48,6 +49,7 @@ struct CalibrationProcedure {
   std::vector<double> cone_coupon_angles_deg = {7, 37, 67, 97, 127, 157};
   int lut_coupons = 12;  // 0: no LUT
   int lut_bins = 24;
+  double lut_period_rad = 0;  // 0: π (every axial bias); 2π/N keeps only the LED-ring alias
 };
 
 // Runs the procedure. `estimator` supplies the nominal sensor model (LED positions, emission

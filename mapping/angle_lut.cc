@@ -6,6 +6,7 @@
 #include <stdexcept>
 #include <utility>
 
+#include "geometry/validation.h"
 #include "mapping/fibre_estimator.h"
 
 namespace cfrp::mapping {
@@ -94,12 +95,21 @@ AngleLut build_angle_lut(std::span<const double> true_psi_rad, std::span<const d
   return lut;
 }
 
+double sensor_angle_offset(const RegisteredSet& set, std::size_t p) {
+  const Eigen::Vector3d nrm = set.normal[p].cast<double>().normalized();
+  Eigen::Vector3d t1, t2;
+  tangent_basis(nrm, t1, t2);
+  const Eigen::Vector3d x = set.T_part_camera[static_cast<std::size_t>(set.n / 2)].linear().col(0);
+  return std::atan2(x.dot(t2), x.dot(t1));
+}
+
 void apply_angle_lut(const AngleLut& lut, const RegisteredSet& set, FibreMeasurements& m) {
   if (lut.empty()) return;
   const std::size_t np = m.valid.size();
   for (std::size_t p = 0; p < np; ++p) {
     if (!m.valid[p]) continue;
-    const double a = lut.correct(m.angle_rad[p]);
+    const double delta = set.T_part_camera.empty() ? 0.0 : sensor_angle_offset(set, p);
+    const double a = wrap(m.angle_rad[p] - lut.bias(m.angle_rad[p] - delta), kPi);
     const double th = m.tilt_rad.empty() ? 0.0 : m.tilt_rad[p];
     const Eigen::Vector3d nrm = set.normal[p].cast<double>().normalized();
     Eigen::Vector3d t1, t2;
@@ -107,6 +117,61 @@ void apply_angle_lut(const AngleLut& lut, const RegisteredSet& set, FibreMeasure
     m.angle_rad[p] = static_cast<float>(a);
     m.direction[p] =
         (std::cos(th) * (std::cos(a) * t1 + std::sin(a) * t2) + std::sin(th) * nrm).cast<float>();
+  }
+}
+
+std::vector<std::string> GatedSmoothingConfig::validate() const {
+  std::vector<std::string> e;
+  if (radius_px < 0 || radius_px > 8) e.push_back("radius_px must be in [0, 8]");
+  if (!(gate_rad > 0 && gate_rad <= 0.5 * kPi)) e.push_back("gate_rad must be in (0, pi/2]");
+  return e;
+}
+
+GatedAngleSmoother::GatedAngleSmoother(const GatedSmoothingConfig& config) : config_(config) {
+  geometry::throw_if_invalid(config.validate(), "gated smoothing config");
+}
+
+void GatedAngleSmoother::apply(const RegisteredSet& set, FibreMeasurements& m) {
+  const int r = config_.radius_px;
+  if (r == 0) return;
+  const int w = m.width, h = m.height;
+  const std::size_t np = static_cast<std::size_t>(w) * h;
+  psi_.assign(m.angle_rad.begin(), m.angle_rad.end());
+  tilt_.assign(np, 0.0f);
+  if (m.tilt_rad.size() == np) tilt_.assign(m.tilt_rad.begin(), m.tilt_rad.end());
+  const double gate = config_.gate_rad;
+  for (int v = 0; v < h; ++v) {
+    for (int u = 0; u < w; ++u) {
+      const std::size_t p = static_cast<std::size_t>(v) * w + u;
+      if (!m.valid[p]) continue;
+      const double a0 = psi_[p];
+      double c2 = 0, s2 = 0, st = 0, sw = 0;
+      for (int vv = std::max(0, v - r); vv <= std::min(h - 1, v + r); ++vv) {
+        for (int uu = std::max(0, u - r); uu <= std::min(w - 1, u + r); ++uu) {
+          const std::size_t q = static_cast<std::size_t>(vv) * w + uu;
+          if (!m.valid[q]) continue;
+          const double d = psi_[q] - a0;  // in (−π, π)
+          const double ad = std::abs(d) > 0.5 * kPi ? kPi - std::abs(d) : std::abs(d);
+          if (ad > gate) continue;
+          const double wq = m.modulation[q];
+          c2 += wq * std::cos(2.0 * psi_[q]);
+          s2 += wq * std::sin(2.0 * psi_[q]);
+          st += wq * (std::abs(d) > 0.5 * kPi ? -1.0 : 1.0) * tilt_[q];
+          sw += wq;
+        }
+      }
+      if (!(sw > 0)) continue;
+      const double a = wrap(0.5 * std::atan2(s2, c2), kPi);
+      // θ was averaged in the convention of ψ_p; flip it if the mean crossed the 0/π wrap.
+      const double th = (std::abs(a - a0) > 0.5 * kPi ? -1.0 : 1.0) * st / sw;
+      const Eigen::Vector3d nrm = set.normal[p].cast<double>().normalized();
+      Eigen::Vector3d t1, t2;
+      tangent_basis(nrm, t1, t2);
+      m.angle_rad[p] = static_cast<float>(a);
+      if (m.tilt_rad.size() == np) m.tilt_rad[p] = static_cast<float>(th);
+      m.direction[p] =
+          (std::cos(th) * (std::cos(a) * t1 + std::sin(a) * t2) + std::sin(th) * nrm).cast<float>();
+    }
   }
 }
 

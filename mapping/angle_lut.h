@@ -3,12 +3,17 @@
 //
 // With N LEDs the 2nd circular harmonic picks up the (N−2)th alias (for N = 8 the 6th): a bias
 // periodic in ψ with period 2π/N (45° for N = 8) that grows as the specular lobe narrows
-// (MODELS.md B). The table samples bias(ψ̂) = ψ̂ − ψ on a uniform grid over one period,
+// (MODELS.md B). A real sensor adds biases with period π (LED mounting errors, residual gain
+// errors: measured ≈ 0.1° · cos 2(ψ − ψ₀) on the simulated sensor), so the calibration uses the
+// full period π by default. The table samples bias(ψ̂) = ψ̂ − ψ on a uniform grid over one period,
 //   ψ̂_k = k · period / K,  k = 0 … K−1,
 // and is interpolated linearly (periodically) in between. Correction: ψ' = (ψ̂ − bias(ψ̂)) mod π.
 // An empty table corrects nothing.
 //
-// Thread-compatible value type; apply_angle_lut() allocates nothing.
+// Also here: tow-aware smoothing of the per-pixel angles (GatedAngleSmoother), the other
+// correction applied after estimate_fibres() in the evaluation's code path.
+//
+// Thread-compatible value types; apply_angle_lut() allocates nothing.
 #pragma once
 
 #include <span>
@@ -21,7 +26,7 @@
 namespace cfrp::mapping {
 
 struct AngleLut {
-  double period_rad = 0.785398163397448;  // π/4: the alias period of an 8-LED ring
+  double period_rad = 3.14159265358979324;  // π: any axial bias; π/4 holds only the 8-LED alias
   std::vector<double> bias_rad;           // K samples over one period; empty: no correction
 
   bool empty() const { return bias_rad.empty(); }
@@ -42,9 +47,45 @@ struct AngleLut {
 AngleLut build_angle_lut(std::span<const double> true_psi_rad, std::span<const double> est_psi_rad,
                          double period_rad, int bins);
 
-// Applies the table to the accepted pixels of `m` (estimate_fibres() output for `set`): the
-// angle ψ and the 3D direction cos θ (cos ψ t₁ + sin ψ t₂) + sin θ n (tangent_basis() of the
-// set's normal, θ the fitted tilt) are both updated. No-op for an empty table.
+// The table is indexed by the fibre angle relative to the *sensor* (the LED ring turns with
+// it): ψ_s = ψ − δ, δ the azimuth, in the tangent basis (t₁, t₂) of the pixel, of the reference
+// camera's +X axis projected onto the tangent plane (sensor_angle_offset()). On the calibration
+// coupon the camera's +X lies along the part's +X, so there δ = 0.
+double sensor_angle_offset(const RegisteredSet& set, std::size_t pixel);
+
+// Applies the table to the accepted pixels of `m` (estimate_fibres() output for `set`):
+// ψ' = (ψ − bias(ψ − δ)) mod π, and the 3D direction cos θ (cos ψ' t₁ + sin ψ' t₂) + sin θ n
+// (tangent_basis() of the set's normal, θ the fitted tilt). No-op for an empty table.
 void apply_angle_lut(const AngleLut& lut, const RegisteredSet& set, FibreMeasurements& m);
+
+// Neighbourhood averaging of accepted angles that does not cross tow boundaries. The
+// estimator's own smoothing (FibreEstimationConfig::smoothing_radius_px) averages e^{2jψ} over
+// every accepted neighbour; next to the boundary between a 0° and a 90° tow (weave, twill) the
+// two populations cancel in e^{2jψ} and what is left of the average amplifies the per-pixel
+// error of the majority (6 pixels at ε and 3 at 90° + δ average to 2ε − δ). Here a neighbour q
+// of pixel p enters only if |ψ_q − ψ_p| (axial) ≤ gate_rad, weighted by its modulation; the
+// tilt θ is averaged with the same weights (sign flipped across the 0/π wrap). Run it on the
+// output of estimate_fibres() with smoothing_radius_px = 0; it updates angle, tilt and 3D
+// direction of the accepted pixels. Measured on the weave fields it changes nothing that
+// matters (three_hills weave, flat: 0.365° vs 0.368° mean with the box average; a pixel whose
+// own angle is an outlier keeps it, because its neighbours fall outside the gate), so the
+// estimator's box average stays the default; this is a diagnostic (eval fibre --smoothing gated).
+struct GatedSmoothingConfig {
+  int radius_px = 1;              // (2r+1)² window; 0: no-op
+  double gate_rad = 0.349065850;  // 20°: ≫ per-pixel noise (≈ 0.5°), ≪ the 90° between tows
+  std::vector<std::string> validate() const;
+};
+
+class GatedAngleSmoother {
+ public:
+  // Throws std::invalid_argument for an invalid config.
+  explicit GatedAngleSmoother(const GatedSmoothingConfig& config);
+  // No heap allocation once called at the same image size.
+  void apply(const RegisteredSet& set, FibreMeasurements& m);
+
+ private:
+  GatedSmoothingConfig config_;
+  std::vector<float> psi_, tilt_;
+};
 
 }  // namespace cfrp::mapping

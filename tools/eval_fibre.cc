@@ -60,6 +60,8 @@ struct EvalFibreArgs {
   bool angle_lut = true;            // apply the calibration's angle LUT, if it has one
   double rotation_deg_s = sim::ScanPathConfig{}.rotation_rate_deg_s;  // --path rotate
   double st_sigma_px = mapping::StructureTensorConfig{}.window_sigma_px;
+  std::string smoothing = "box";  // box: the estimator's; gated: GatedAngleSmoother (angle_lut.h)
+  double smoothing_gate_deg = 20;
   int sets = 16, smoothing_radius = 1;
   double max_residual = mapping::FibreEstimationConfig{}.max_residual;
   std::uint64_t seed = 1;
@@ -128,7 +130,20 @@ void run_eval_fibre(const EvalFibreArgs& a) {
                                     : mapping::FibreEstimatorKind::kMotion;
   ec.led_positions_camera = sensor.nominal.led_positions_camera;  // nominal: the datasheet
   ec.saturation_dn = std::pow(2.0, sensor.nominal.bit_depth) - 1;
-  ec.smoothing_radius_px = a.smoothing_radius;
+  if (a.smoothing != "gated" && a.smoothing != "box") {
+    throw UsageError("--smoothing must be gated or box (got '" + a.smoothing + "')");
+  }
+  // gated: the estimator fits per pixel, the tow-aware smoother averages afterwards.
+  ec.smoothing_radius_px = a.smoothing == "box" ? a.smoothing_radius : 0;
+  mapping::GatedSmoothingConfig gsc;
+  gsc.radius_px = a.smoothing == "gated" ? a.smoothing_radius : 0;
+  gsc.gate_rad = geometry::deg_to_rad(a.smoothing_gate_deg);
+  std::optional<mapping::GatedAngleSmoother> smoother;
+  try {
+    smoother.emplace(gsc);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(std::string("--smoothing-radius / --smoothing-gate-deg: ") + e.what());
+  }
   ec.max_residual = a.max_residual;
   if (a.model == "cone") {
     ec.model = mapping::FibreModel::kCone;
@@ -261,6 +276,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
         mapping::estimate_fibres_structure_tensor(set, pinhole, stc, fc, meas);
       } else {
         mapping::estimate_fibres(set, ec, fc, meas);
+        smoother->apply(set, meas);
         mapping::apply_angle_lut(lut, set, meas);
       }
       compute_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - c0).count();
@@ -340,6 +356,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       {"lobe_sigma_rad", cfg.sensor.lobe_sigma_rad}, {"pose_noise_mm", a.pose_noise_mm},
       {"pose_noise_deg", a.pose_noise_deg}, {"seed", a.seed}, {"width", camera.width()},
       {"height", camera.height()}, {"leds", n}, {"smoothing_radius_px", a.smoothing_radius},
+      {"smoothing", a.smoothing}, {"smoothing_gate_deg", a.smoothing_gate_deg},
       {"sets", sets_done},
       {"valid_pixel_fraction", valid_fraction_sum / std::max(1, sets_done)},
       {"accepted_pixel_fraction", accepted_fraction_sum / std::max(1, sets_done)},
@@ -418,6 +435,10 @@ void add_eval_commands(CLI::App& app) {
       ->capture_default_str();
   fibre->add_option("--smoothing-radius", a->smoothing_radius, "harmonic averaging radius (px)")
       ->capture_default_str();
+  fibre->add_option("--smoothing", a->smoothing,
+                    "box (the estimator's own) | gated (tow-aware, after the fit; diagnostics)")->capture_default_str();
+  fibre->add_option("--smoothing-gate-deg", a->smoothing_gate_deg,
+                    "gated smoothing: neighbours within this axial angle of the pixel")->capture_default_str();
   fibre->add_option("--seed", a->seed, "random seed")->capture_default_str();
   fibre->add_option("--json", a->json, "write the results as JSON");
   fibre->add_option("--texture-contrast", a->texture_contrast,

@@ -99,5 +99,60 @@ TEST(AngleLutTest, ApplyUpdatesAngleAndDirectionOfAcceptedPixelsOnly) {
   EXPECT_EQ(m.direction[1], Eigen::Vector3f::Zero());
 }
 
+// Two tows side by side (0° left, 90° right) with a small per-pixel error: the gated average
+// never mixes them, so no pixel next to the boundary ends up worse than its own population.
+TEST(GatedAngleSmootherTest, DoesNotMixTowsAndAveragesWithinOne) {
+  const int w = 12, h = 6;
+  const std::size_t np = w * h;
+  RegisteredSet set;
+  set.width = w;
+  set.height = h;
+  set.normal.assign(np, Eigen::Vector3f::UnitZ());
+  FibreMeasurements m;
+  m.width = w;
+  m.height = h;
+  m.valid.assign(np, 1);
+  m.angle_rad.resize(np);
+  m.tilt_rad.resize(np);
+  m.modulation.assign(np, 0.5f);
+  m.direction.assign(np, Eigen::Vector3f::Zero());
+  for (int v = 0; v < h; ++v) {
+    for (int u = 0; u < w; ++u) {
+      const std::size_t p = static_cast<std::size_t>(v) * w + u;
+      const double err = 0.3 * kDeg * (((u + 2 * v) % 3) - 1);  // −0.3°, 0, +0.3°
+      const double base = u < w / 2 ? 0.0 : kPi / 2;
+      m.angle_rad[p] = static_cast<float>(std::fmod(base + err + kPi, kPi));
+      // The same physical fibres: the 0° tow rises towards +X (an angle just below π is the
+      // same axis reversed, so its tilt has the other sign), the 90° tow falls towards +Y.
+      m.tilt_rad[p] = u < w / 2 ? (m.angle_rad[p] > kPi / 2 ? -0.05f : 0.05f) : -0.05f;
+    }
+  }
+  m.valid[5] = 0;  // a rejected pixel stays rejected and is not used
+  GatedAngleSmoother smoother({1, 20 * kDeg});
+  smoother.apply(set, m);
+  double worst = 0;
+  for (int v = 1; v < h - 1; ++v) {
+    for (int u = 1; u < w - 1; ++u) {
+      const std::size_t p = static_cast<std::size_t>(v) * w + u;
+      if (!m.valid[p]) continue;
+      const double base = u < w / 2 ? 0.0 : kPi / 2;
+      worst = std::max(worst, axial_difference_rad(m.angle_rad[p], base));
+      // Tilt averaged with its sign handled across the 0/π wrap: the 3D direction keeps rising.
+      EXPECT_NEAR(std::abs(m.tilt_rad[p]), 0.05f, 1e-5) << u;
+      const Eigen::Vector3f& d = m.direction[p];
+      EXPECT_NEAR(d.norm(), 1.0f, 1e-5);
+      if (u < w / 2) {
+        EXPECT_GT(d.z() * d.x(), 0.0f) << u << "," << v;
+      } else {
+        EXPECT_LT(d.z() * d.y(), 0.0f) << u << "," << v;
+      }
+    }
+  }
+  EXPECT_LT(worst, 0.3 * kDeg);  // averaging within a tow: below the largest input error
+  EXPECT_EQ(m.valid[5], 0);
+  EXPECT_THROW(GatedAngleSmoother({-1, 0.1}), std::invalid_argument);
+  EXPECT_THROW(GatedAngleSmoother({1, 0}), std::invalid_argument);
+}
+
 }  // namespace
 }  // namespace cfrp::mapping
