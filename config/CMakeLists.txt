@@ -1,5 +1,5 @@
 # cfrp_config: TOML -> typed, validated config structs; strict (unknown keys are errors); reload
-# diffing. Public headers: document.h, table.h, config_error.h.
+# diffing. Public headers: document.h, table.h, config_error.h, pose_keys.h.
 cfrp_module(cfrp_config
   SOURCES
     config_error.cc
@@ -7,4 +7,5 @@ cfrp_module(cfrp_config
     table.cc
     internal/nesting_scan.cc
     internal/state.cc
-  DEPS tomlplusplus::tomlplusplus)
+    pose_keys.cc
+  DEPS tomlplusplus::tomlplusplus cfrp_geometry)

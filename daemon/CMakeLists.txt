@@ -7,8 +7,14 @@ set(bus_sources dds_bus.cc publisher.cc)
 set(service_sources service_notify.cc)
 # Pipeline: stage threads and queues from camera + poses to the fused map and the store.
 set(pipeline_sources pipeline.cc)
+# The daemon's config file, scan sessions and service loop (cfrp-inspectd).
+set(service_app_sources daemon_config.cc service.cc)
 cfrp_module(cfrp_daemon
   SOURCES ${sync_sources} ${bus_sources} ${service_sources}
-    ${pipeline_sources}
-  DEPS cfrp_geometry cfrp_mapping cfrp_store cfrp_idl cfrp_thirdparty PkgConfig::SYSTEMD)
+    ${pipeline_sources} ${service_app_sources}
+  DEPS cfrp_geometry cfrp_config cfrp_calib cfrp_mapping cfrp_store cfrp_idl cfrp_thirdparty PkgConfig::SYSTEMD)
 target_link_libraries(cfrp_daemon PUBLIC cfrp_drivers)  # synchronizer: drivers::PoseSample
+target_link_libraries(cfrp_daemon PUBLIC spdlog::spdlog)
+
+add_executable(cfrp-inspectd cfrp_inspectd.cc)
+target_link_libraries(cfrp-inspectd PRIVATE cfrp_daemon CLI11::CLI11 cfrp_warnings)

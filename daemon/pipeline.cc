@@ -81,6 +81,12 @@ std::vector<std::string> PipelineConfig::validate() const {
       checkpoint_period > std::chrono::seconds(1))
     p.push_back("pipeline.checkpoint_period must be in (0, 1 s] (≤ 1 s of data at risk)");
   if (led_offset < 0) p.push_back("pipeline.led_offset must be ≥ 0");
+  for (int led : led_order) {
+    if (led < 0 || led >= static_cast<int>(led_order.size())) {
+      p.push_back("pipeline.led_order entries must be LED indices in [0, N)");
+      break;
+    }
+  }
   return p;
 }
 
@@ -173,12 +179,41 @@ struct Pipeline::Impl {
   Counter frames_in, poses_in, frames_paired, frames_idle, sets_registered, sets_fused,
       measurements_fused, frame_queue_full, pose_queue_full, frame_bad_size, frame_ring_full,
       worker_queue_full, window_gap, set_rejected, result_pool_empty, checkpoints,
-      checkpoint_failures, bricks_checkpointed, live_updates, snapshots, publish_failures;
+      checkpoint_failures, bricks_checkpointed, live_updates, snapshots, publish_failures,
+      camera_open_failures;
 
   // ------------------------------------------------------------------------------------------
+  // The camera is opened here, not in start(): a missing camera is a state the daemon reports
+  // (camera_error) and keeps retrying, not a reason to stop.
+  std::atomic<bool> camera_started{false};
+  mutable std::mutex camera_error_mutex;
+  std::string camera_error;
+
   void acquisition_loop(int hb) {
+    auto backoff = std::chrono::milliseconds(100);
     while (running.load()) {
       heartbeats.beat(hb);
+      if (!camera_started.load()) {
+        try {
+          camera.start();
+          camera_started = true;
+          std::lock_guard lock(camera_error_mutex);
+          camera_error.clear();
+        } catch (const std::exception& e) {
+          {
+            std::lock_guard lock(camera_error_mutex);
+            camera_error = e.what();
+          }
+          camera_open_failures.add();
+          for (auto waited = std::chrono::milliseconds(0); waited < backoff && running.load();
+               waited += std::chrono::milliseconds(50)) {
+            heartbeats.beat(hb);
+            std::this_thread::sleep_for(std::chrono::milliseconds(50));
+          }
+          backoff = std::min(backoff * 2, std::chrono::milliseconds(2000));
+          continue;
+        }
+      }
       auto frame = camera.next_frame(std::chrono::milliseconds(50));
       if (!frame) continue;
       frames_in.add();
@@ -266,8 +301,10 @@ struct Pipeline::Impl {
     msg.slot = slot;
     msg.T_part_camera = T_part_camera;
     msg.frame_id = sf.frame.frame_id;
-    msg.led = static_cast<int>((sf.frame.frame_id + static_cast<std::uint64_t>(config.led_offset)) %
-                               static_cast<std::uint64_t>(set_size));
+    const auto k = static_cast<std::size_t>(
+        (sf.frame.frame_id + static_cast<std::uint64_t>(config.led_offset)) %
+        static_cast<std::uint64_t>(set_size));
+    msg.led = config.led_order.empty() ? static_cast<int>(k) : config.led_order[k];
     msg.exposure_host_ns = to_ns(sf.exposure_mid_host);
     const int n = static_cast<int>(workers.size());
     slots[static_cast<std::size_t>(slot)].refs.fetch_add(n, std::memory_order_acq_rel);
@@ -582,7 +619,6 @@ Pipeline::~Pipeline() {
 void Pipeline::start() {
   Impl& m = *impl_;
   if (m.running.exchange(true)) return;
-  m.camera.start();
   const int a = m.heartbeats.add("acquisition");
   const int p = m.heartbeats.add("pose rx");
   const int s = m.heartbeats.add("sync");
@@ -597,7 +633,7 @@ void Pipeline::stop() {
   m.acquisition_thread.join();
   m.pose_thread.join();
   m.sync_thread.join();
-  m.camera.stop();
+  if (m.camera_started.exchange(false)) m.camera.stop();
 }
 
 bool Pipeline::scanning() const { return impl_->scan_active.load(); }
@@ -624,6 +660,9 @@ void Pipeline::begin_scan(ScanSetup setup, mapping::FusionMap initial) {
     workers.push_back(std::move(w));
   }
   m.set_size = setup.registration.set_size;
+  if (!m.config.led_order.empty() && static_cast<int>(m.config.led_order.size()) != m.set_size)
+    throw std::invalid_argument("the LED order has " + std::to_string(m.config.led_order.size()) +
+                                " entries but a set has " + std::to_string(m.set_size) + " frames");
   m.map = std::move(initial);
   m.setup = std::move(setup);
   m.workers = std::move(workers);
@@ -706,6 +745,7 @@ PipelineCounters Pipeline::counters() const {
   c.live_updates = m.live_updates.get();
   c.snapshots = m.snapshots.get();
   c.publish_failures = m.publish_failures.get();
+  c.camera_open_failures = m.camera_open_failures.get();
   std::vector<double> lat;
   {
     std::lock_guard lock(m.latency_mutex);
@@ -729,5 +769,12 @@ drivers::PoseSourceStats Pipeline::pose_stats() const {
   return impl_->pose_stats_copy;
 }
 std::size_t Pipeline::voxels() const { return impl_->voxel_count.load(); }
+
+bool Pipeline::camera_open() const { return impl_->camera_started.load(); }
+
+std::string Pipeline::camera_error() const {
+  std::lock_guard lock(impl_->camera_error_mutex);
+  return impl_->camera_error;
+}
 
 }  // namespace cfrp::daemon

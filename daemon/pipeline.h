@@ -62,8 +62,10 @@ struct PipelineConfig {
   geometry::Duration live_update_period = std::chrono::milliseconds(250);
   geometry::Duration snapshot_period = std::chrono::seconds(5);
   geometry::Duration checkpoint_period = std::chrono::seconds(1);
-  // LED that lit a frame: (frame_id + led_offset) mod N (the illumination sequence).
+  // LED that lit frame k (the illumination sequence, drivers::LedSequence): led_order[(k +
+  // led_offset) mod N]; empty led_order: LED (k + led_offset) mod N.
   int led_offset = 0;
+  std::vector<int> led_order;
   geometry::Duration exposure = std::chrono::milliseconds(1);  // the camera's exposure time
   std::vector<std::string> validate() const;
 };
@@ -96,6 +98,7 @@ struct PipelineCounters {
   std::uint64_t set_rejected = 0, result_pool_empty = 0;
   std::uint64_t checkpoints = 0, checkpoint_failures = 0, bricks_checkpointed = 0;
   std::uint64_t live_updates = 0, snapshots = 0, publish_failures = 0;
+  std::uint64_t camera_open_failures = 0;  // start() attempts that failed (retried with back-off)
   double latency_p50_ms = 0, latency_p99_ms = 0;  // exposure → fused (last second)
 
   std::vector<DropCounter> dropped() const;  // non-zero drop reasons, named
@@ -109,7 +112,8 @@ class Pipeline {
            Heartbeats& heartbeats);
   ~Pipeline();  // stops everything
 
-  // Starts acquisition, pose reception and sync (idempotent).
+  // Starts acquisition, pose reception and sync (idempotent). The camera is opened by the
+  // acquisition thread, retried with back-off (up to 2 s) while it cannot be opened.
   void start();
   void stop();
 
@@ -128,6 +132,8 @@ class Pipeline {
   drivers::PoseSourceStats pose_stats() const;
   // Coverage proxy for status: occupied voxels of the running scan.
   std::size_t voxels() const;
+  bool camera_open() const;
+  std::string camera_error() const;  // why the camera could not be opened ("" when open)
 
  private:
   struct Impl;

@@ -1,6 +1,7 @@
 #include "sim/sim_config.h"
 
 #include "config/document.h"
+#include "config/pose_keys.h"
 #include "config/table.h"
 
 namespace cfrp::sim {
@@ -37,17 +38,6 @@ void read_leds(const Table& t, LedRingConfig& r) {
   t.get("emission_exponent", r.emission_exponent, Range::at_least(0));
 }
 
-void read_pose(const Table& t, geometry::Pose3& T) {
-  auto v = geometry::to_xyz_wxyz(T);
-  std::array<double, 3> xyz{v[0], v[1], v[2]};
-  std::array<double, 4> q{v[3], v[4], v[5], v[6]};
-  t.get_length("xyz_mm", xyz);
-  t.get("q_wxyz", q, Range::between(-1, 1));
-  const double norm = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
-  t.check(std::abs(norm - 1.0) < 1e-6, "q_wxyz", "must be a unit quaternion (w, x, y, z)");
-  T = geometry::from_xyz_wxyz({xyz[0], xyz[1], xyz[2], q[0], q[1], q[2], q[3]});
-}
-
 SimConfig read(const config::Document& doc, SimConfig c) {
   SensorNominal n = nominal_of(c.sensor);
   read_camera(doc.table("camera"), n);
@@ -82,8 +72,8 @@ SimConfig read(const config::Document& doc, SimConfig c) {
   path.check(c.path.side != 0, "side", "must be +1 or -1");
 
   const Table cell = doc.table("cell");
-  read_pose(cell.table("T_base_part"), c.cell.T_base_part);
-  read_pose(cell.table("T_flange_camera"), c.cell.T_flange_camera);
+  config::read_pose(cell.table("T_base_part"), c.cell.T_base_part);
+  config::read_pose(cell.table("T_flange_camera"), c.cell.T_flange_camera);
   cell.get_frequency("robot_rate_hz", c.cell.robot_rate_hz, Range::between(10, 10000));
   double noise_m = c.cell.pose_noise_m;
   cell.get_length("pose_noise_mm", noise_m, Range::at_least(0));

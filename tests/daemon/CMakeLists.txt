@@ -6,3 +6,8 @@ cfrp_test(daemon_synchronizer_test SOURCES synchronizer_test.cc DEPS cfrp_daemon
 cfrp_test(daemon_service_notify_test SOURCES service_notify_test.cc DEPS cfrp_daemon)
 # The pipeline in-process: simulator frames through fakes, real registration, fusion and store.
 cfrp_test(daemon_pipeline_test SOURCES pipeline_test.cc DEPS cfrp_daemon cfrp_sim LABELS integration)
+# cfrp-inspectd under a real sd_notify socket: READY/STATUS/WATCHDOG/RELOADING/STOPPING.
+cfrp_test(daemon_inspectd_test SOURCES inspectd_test.cc DEPS cfrp_daemon LABELS integration
+  RESOURCE_LOCK aravis)
+target_compile_definitions(daemon_inspectd_test PRIVATE CFRP_INSPECTD="$<TARGET_FILE:cfrp-inspectd>")
+add_dependencies(daemon_inspectd_test cfrp-inspectd)

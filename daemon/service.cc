@@ -1,0 +1,496 @@
+#include "daemon/service.h"
+
+#include <signal.h>
+#include <spdlog/sinks/stdout_color_sinks.h>
+#include <spdlog/sinks/systemd_sink.h>
+#include <spdlog/spdlog.h>
+#include <sys/signalfd.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cmath>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <poll.h>
+
+#include "calib/sensor_calibration.h"
+#include "config/config_error.h"
+#include "daemon/service_notify.h"
+#include "drivers/aravis_camera.h"
+#include "drivers/illumination_modbus.h"
+#include "drivers/pose_udp.h"
+#include "mapping/coverage.h"
+#include "mapping/exporters.h"
+#include "sim/parts.h"
+#include "sim/sensor.h"
+
+namespace cfrp::daemon {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using nlohmann::json;
+
+std::int64_t realtime_ns() {
+  return std::chrono::duration_cast<std::chrono::nanoseconds>(
+             std::chrono::system_clock::now().time_since_epoch())
+      .count();
+}
+
+std::shared_ptr<spdlog::logger> make_logger(const std::string& level) {
+  std::shared_ptr<spdlog::logger> logger;
+  if (std::getenv("JOURNAL_STREAM") || std::getenv("INVOCATION_ID")) {
+    // Under systemd: structured journal entries with priorities, no timestamps of our own.
+    logger = std::make_shared<spdlog::logger>(
+        "cfrp", std::make_shared<spdlog::sinks::systemd_sink_mt>("cfrp-inspectd"));
+  } else {
+    logger = std::make_shared<spdlog::logger>(
+        "cfrp", std::make_shared<spdlog::sinks::stderr_color_sink_mt>());
+    logger->set_pattern("%Y-%m-%d %H:%M:%S.%e %^%l%$ %v");
+  }
+  logger->set_level(spdlog::level::from_str(level));
+  logger->flush_on(spdlog::level::info);
+  return logger;
+}
+
+}  // namespace
+
+struct Service::Impl {
+  DaemonConfig config;
+  ServiceOptions options;
+  std::shared_ptr<spdlog::logger> log;
+  ServiceNotifier notifier;
+  Heartbeats heartbeats;
+  std::unique_ptr<store::ScanStore> store;
+  std::unique_ptr<DdsDomain> dds;
+  std::unique_ptr<DdsPublisher> publisher;
+  std::unique_ptr<DdsCommandSource> commands;
+  std::unique_ptr<drivers::Camera> camera;
+  std::unique_ptr<drivers::UdpPoseSource> poses;
+  std::unique_ptr<drivers::IlluminationController> illumination;
+  std::unique_ptr<Pipeline> pipeline;
+
+  // The running scan.
+  struct Scan {
+    std::int64_t id = 0;
+    std::string name;  // "scan-<id>"
+    const PartConfig* part = nullptr;
+    std::shared_ptr<const geometry::TriangleMesh> mesh;
+    Clock::time_point started;
+    std::uint64_t paired_at_last_check = 0;
+    Clock::time_point last_progress;
+  };
+  std::optional<Scan> scan;
+  std::map<std::string, std::shared_ptr<const geometry::TriangleMesh>> meshes;
+  std::optional<DaemonConfig> pending;  // validated, waiting for a safe point
+  std::string config_status = "applied";
+  std::string last_message = "starting";
+  bool stop_requested = false;
+  int scans_finished = 0;
+
+  Impl(DaemonConfig c, ServiceOptions o) : config(std::move(c)), options(std::move(o)) {
+    log = make_logger(config.log_level);
+  }
+
+  // --- subsystems ------------------------------------------------------------------------------
+  void open_store() {
+    std::filesystem::create_directories(config.store_path.parent_path().empty()
+                                            ? std::filesystem::path(".")
+                                            : config.store_path.parent_path());
+    store::StoreConfig sc;
+    sc.durability = config.durability;
+    store = std::make_unique<store::ScanStore>(config.store_path, sc);
+    for (std::int64_t id : store->open_report().interrupted_scans)
+      log->warn("scan {} was running when the daemon stopped: marked interrupted (resume or close "
+                "it with a command)",
+                id);
+  }
+
+  void open_dds() {
+    commands.reset();
+    publisher.reset();
+    dds.reset();
+    dds = std::make_unique<DdsDomain>(config.dds);
+    publisher = std::make_unique<DdsPublisher>(*dds);
+    commands = std::make_unique<DdsCommandSource>(*dds, config.cell);
+  }
+
+  void open_devices() {
+    pipeline.reset();
+    illumination.reset();
+    poses.reset();
+    camera.reset();
+    camera = std::make_unique<drivers::AravisCamera>(config.camera, [this](const std::string& e) {
+      log->warn("camera: {}", e);
+    });
+    poses = std::make_unique<drivers::UdpPoseSource>(config.pose);
+    log->info("pose stream: {} on {}:{} from {}", drivers::to_string(config.pose.protocol),
+              config.pose.bind_address, poses->local_port(), config.pose.robot_address);
+    if (config.illumination == IlluminationTransport::kModbus) {
+      illumination = std::make_unique<drivers::ModbusIllumination>(config.modbus);
+      if (!illumination->set_sequence(config.leds))
+        log->warn("illumination controller at {}:{} not reachable yet (retrying)",
+                  config.modbus.host, config.modbus.port);
+    }
+    pipeline = std::make_unique<Pipeline>(config.pipeline, config.sync, *camera, *poses,
+                                          *publisher, store.get(), heartbeats);
+    pipeline->start();
+  }
+
+  // --- scans -----------------------------------------------------------------------------------
+  std::shared_ptr<const geometry::TriangleMesh> mesh_of(const PartConfig& p) {
+    const std::string key = p.procedural.empty() ? p.mesh.string() + "@" + std::to_string(p.unit_scale)
+                                                 : "procedural:" + p.procedural;
+    auto it = meshes.find(key);
+    if (it != meshes.end()) return it->second;
+    std::shared_ptr<const geometry::TriangleMesh> mesh;
+    if (!p.procedural.empty()) {
+      auto m = sim::make_named_part(p.procedural);
+      if (!m) throw std::runtime_error("unknown procedural part " + p.procedural);
+      mesh = std::make_shared<geometry::TriangleMesh>(std::move(*m));
+    } else {
+      geometry::MeshLoadOptions o;
+      o.unit_m = p.unit_scale;
+      mesh = std::make_shared<geometry::TriangleMesh>(geometry::load_mesh(p.mesh, o).mesh);
+    }
+    meshes[key] = mesh;
+    return mesh;
+  }
+
+  ScanSetup make_setup(const PartConfig& part, std::shared_ptr<const geometry::TriangleMesh> mesh,
+                       const std::string& name, std::int64_t id) {
+    if (config.sensor_file.empty())
+      throw std::runtime_error("no sensor model: set [sensor] file (sensor.toml format)");
+    const sim::SensorNominal nominal = sim::load_sensor_nominal(config.sensor_file);
+    if (nominal.ring.count != config.leds.led_count)
+      throw std::runtime_error("the sensor file has " + std::to_string(nominal.ring.count) +
+                               " LEDs but [illumination] led_count is " +
+                               std::to_string(config.leds.led_count));
+    if (nominal.camera.width != config.camera.width ||
+        nominal.camera.height != config.camera.height)
+      throw std::runtime_error("the sensor model's camera is " +
+                               std::to_string(nominal.camera.width) + "×" +
+                               std::to_string(nominal.camera.height) + " but [camera] streams " +
+                               std::to_string(config.camera.width) + "×" +
+                               std::to_string(config.camera.height));
+    ScanSetup s;
+    s.scan_id = name;
+    s.store_scan_id = id;
+    s.mesh = std::move(mesh);
+    s.T_base_part = part.T_base_part;
+    s.T_flange_camera = config.T_flange_camera;
+    s.camera = nominal.camera;
+    s.registration = config.registration;
+    s.estimation = config.estimation;
+    s.estimation.led_positions_camera = nominal.led_positions_camera;
+    s.estimation.emission_exponent = nominal.ring.emission_exponent;
+    s.estimation.standoff_m = nominal.standoff_m;
+    s.estimation.saturation_dn = std::pow(2.0, nominal.bit_depth) - 1;
+    if (!config.sensor_calibration.empty()) {
+      const calib::SensorCalibration cal = calib::load_sensor_calibration(config.sensor_calibration);
+      calib::apply_calibration(cal, s.estimation);
+      s.lut = cal.angle_lut;
+    }
+    s.filter = config.filter;
+    s.fusion = config.fusion;
+    return s;
+  }
+
+  void start_scan(const std::string& part_name) {
+    if (scan) {
+      log->warn("start scan {}: scan {} is still running", part_name, scan->id);
+      return;
+    }
+    const PartConfig* part = config.find_part(part_name);
+    if (!part) {
+      last_message = "start scan: unknown part '" + part_name + "'";
+      log->error("{}", last_message);
+      return;
+    }
+    try {
+      auto mesh = mesh_of(*part);
+      store::ScanInfo info;
+      info.part_name = part->name;
+      info.mesh_hash = part->mesh.empty() ? "procedural:" + part->procedural
+                                          : store::mesh_file_hash(part->mesh);
+      info.calibration = config.sensor_calibration.string();
+      info.config_text = config.text;
+      const std::int64_t id = store->create_scan(info);
+      const std::string name = "scan-" + std::to_string(id);
+      ScanSetup setup = make_setup(*part, mesh, name, id);
+      store->set_state(id, store::ScanState::kScanning);
+      pipeline->begin_scan(std::move(setup), mapping::FusionMap(config.fusion));
+      scan = Scan{id, name, part, mesh, Clock::now(), pipeline->counters().frames_paired,
+                  Clock::now()};
+      last_message = "scanning " + part->name + " (" + name + ")";
+      log->info("{}", last_message);
+    } catch (const std::exception& e) {
+      last_message = "start scan " + part_name + " failed: " + e.what();
+      log->error("{}", last_message);
+    }
+  }
+
+  void resume_scan(std::int64_t id) {
+    if (scan) return;
+    try {
+      const auto rec = store->scan(id);
+      if (!rec) throw std::runtime_error("no scan " + std::to_string(id));
+      const PartConfig* part = config.find_part(rec->info.part_name);
+      if (!part) throw std::runtime_error("its part '" + rec->info.part_name + "' is not configured");
+      auto mesh = mesh_of(*part);
+      mapping::FusionMap map(config.fusion);
+      store->resume_scan(id);
+      store->for_each_brick(id, [&](std::int64_t key, std::span<const std::uint8_t> bytes) {
+        map.load_brick(key, bytes);
+      });
+      const std::string name = "scan-" + std::to_string(id);
+      pipeline->begin_scan(make_setup(*part, mesh, name, id), std::move(map));
+      scan = Scan{id, name, part, mesh, Clock::now(), pipeline->counters().frames_paired,
+                  Clock::now()};
+      last_message = "resumed " + name;
+      log->info("{} ({} voxels from the store)", last_message, pipeline->voxels());
+    } catch (const std::exception& e) {
+      last_message = "resume scan " + std::to_string(id) + " failed: " + e.what();
+      log->error("{}", last_message);
+    }
+  }
+
+  void finish_scan(store::ScanState final_state) {
+    if (!scan) return;
+    const Scan s = *scan;
+    store->set_state(s.id, store::ScanState::kFinalizing);
+    mapping::FusionMap map = pipeline->end_scan();
+    scan.reset();
+    const PipelineCounters c = pipeline->counters();
+    json summary;
+    summary["voxels"] = map.num_voxels();
+    summary["seconds"] = std::chrono::duration<double>(Clock::now() - s.started).count();
+    summary["sets_fused"] = c.sets_fused;
+    try {
+      const mapping::CoverageReport cov = mapping::compute_coverage(*s.mesh, map);
+      summary["coverage"] = cov.fraction;
+      summary["covered_area_m2"] = cov.covered_area_m2;
+      const std::filesystem::path dir = config.report_dir / s.name;
+      std::filesystem::create_directories(dir);
+      const auto points = mapping::points_from_map(map);
+      mapping::write_fused_ply(dir / "fused.ply", points);
+      mapping::PictureInput in;
+      in.mesh = s.mesh.get();
+      in.points = points;
+      in.face_coverage = cov.face_fraction;
+      const mapping::PictureLayer layers[] = {mapping::PictureLayer::kAzimuth,
+                                              mapping::PictureLayer::kCoverage};
+      const auto views = mapping::default_views();
+      mapping::PictureConfig pc;
+      pc.title = s.part->name;
+      mapping::write_pictures(dir, in, layers, std::span(views).first(1), pc);
+      std::ofstream(dir / "report.json") << summary.dump(2) << "\n";
+      summary["report_dir"] = dir.string();
+    } catch (const std::exception& e) {
+      log->error("{}: report not written: {}", s.name, e.what());
+      summary["report_error"] = e.what();
+    }
+    store->set_summary(s.id, summary.dump());
+    store->set_state(s.id, final_state);
+    last_message = s.name + " " + store::to_string(final_state) + ": " +
+                   std::to_string(map.num_voxels()) + " voxels";
+    log->info("{}", last_message);
+    ++scans_finished;
+  }
+
+  void handle(const Command& c) {
+    switch (c.kind) {
+      case CommandKind::kStartScan: start_scan(c.part); break;
+      case CommandKind::kStopScan: finish_scan(store::ScanState::kDone); break;
+      case CommandKind::kResumeScan: resume_scan(std::atoll(c.scan_id.c_str() + (c.scan_id.rfind("scan-", 0) == 0 ? 5 : 0))); break;
+      case CommandKind::kCloseScan:
+        try {
+          const std::int64_t id =
+              std::atoll(c.scan_id.c_str() + (c.scan_id.rfind("scan-", 0) == 0 ? 5 : 0));
+          store->close_scan(id, store::ScanState::kDone, "");
+          log->info("closed scan {}", id);
+        } catch (const std::exception& e) {
+          log->error("close scan {}: {}", c.scan_id, e.what());
+        }
+        break;
+      case CommandKind::kThermoInPosition:
+        log->warn("thermography viewpoint {}: no thermography mode configured", c.viewpoint);
+        break;
+    }
+  }
+
+  // --- reload ------------------------------------------------------------------------------------
+  void reload() {
+    notifier.reloading("reloading " + options.config_path.string());
+    try {
+      DaemonConfig next = load_daemon_config(options.config_path);
+      const auto changed = changed_sections(config, next);
+      log->info("reload: {} section(s) changed", changed.size());
+      pending = std::move(next);
+      apply_pending();
+    } catch (const config::ConfigError& e) {
+      config_status = std::string("reload rejected, old config kept: ") + e.what();
+      log->error("{}", config_status);
+    } catch (const std::exception& e) {
+      config_status = std::string("reload rejected, old config kept: ") + e.what();
+      log->error("{}", config_status);
+    }
+    notifier.ready(status_line());
+  }
+
+  // Applies a validated config at a safe point (now when idle, after the scan otherwise).
+  void apply_pending() {
+    if (!pending) return;
+    const auto changed = changed_sections(config, *pending);
+    auto has = [&](const char* s) {
+      return std::find(changed.begin(), changed.end(), s) != changed.end();
+    };
+    log->set_level(spdlog::level::from_str(pending->log_level));
+    if (scan) {
+      config_status = "new config validated; applied when the scan ends";
+      return;
+    }
+    DaemonConfig old = std::move(config);
+    config = std::move(*pending);
+    pending.reset();
+    try {
+      if (has("service") && old.store_path != config.store_path) {
+        pipeline.reset();
+        open_store();
+      }
+      if (has("dds")) {
+        pipeline.reset();
+        open_dds();
+      }
+      if (!pipeline || has("camera") || has("pose") || has("illumination") || has("sync") ||
+          has("pipeline")) {
+        open_devices();
+      }
+      config_status = "applied";
+    } catch (const std::exception& e) {
+      config_status = std::string("applying the new config failed: ") + e.what();
+      log->error("{}", config_status);
+    }
+  }
+
+  // --- status ------------------------------------------------------------------------------------
+  std::string status_line() const {
+    std::string s = scan ? "scanning " + scan->name : "idle";
+    if (pipeline && !pipeline->camera_open()) s += "; camera not connected: " + pipeline->camera_error();
+    if (config_status != "applied") s += "; " + config_status;
+    return s;
+  }
+
+  void publish_status(double fps) {
+    const PipelineCounters c = pipeline->counters();
+    StatusReport r;
+    r.cell = config.cell;
+    r.scan_id = scan ? scan->name : "";
+    r.state = scan ? store::ScanState::kScanning : store::ScanState::kIdle;
+    r.message = last_message;
+    r.frames_in = c.frames_in;
+    r.pairs = c.frames_paired;
+    r.sets = c.sets_fused;
+    r.fps_in = fps;
+    r.dropped = c.dropped();
+    r.coverage = 0;
+    r.latency_p50_ms = c.latency_p50_ms;
+    r.latency_p99_ms = c.latency_p99_ms;
+    r.stamp_ns = realtime_ns();
+    publisher->publish_status(r);
+    HealthReport h;
+    h.cell = config.cell;
+    h.camera_ok = pipeline->camera_open() && pipeline->camera_stats().connected;
+    const auto ps = pipeline->pose_stats();
+    h.pose_ok = ps.accepted > 0;
+    h.illumination_ok = !illumination || illumination->stats().connected;
+    h.store_ok = store != nullptr;
+    h.camera_reconnects = pipeline->camera_stats().reconnects;
+    h.config_status = config_status;
+    h.stamp_ns = r.stamp_ns;
+    publisher->publish_health(h);
+  }
+
+  int run() {
+    sigset_t set;
+    sigemptyset(&set);
+    sigaddset(&set, SIGHUP);
+    sigaddset(&set, SIGTERM);
+    sigaddset(&set, SIGINT);
+    pthread_sigmask(SIG_BLOCK, &set, nullptr);
+    const int sfd = signalfd(-1, &set, SFD_CLOEXEC | SFD_NONBLOCK);
+    if (sfd < 0) throw std::runtime_error("signalfd failed");
+
+    open_store();
+    open_dds();
+    open_devices();
+    const int control_hb = heartbeats.add("control");
+    if (!options.scan_on_start.empty()) start_scan(options.scan_on_start);
+    notifier.ready(status_line());
+    log->info("cfrp-inspectd ready (cell {}, {} part(s))", config.cell, config.parts.size());
+
+    const auto watchdog = notifier.watchdog_interval();
+    auto last_ping = Clock::now(), last_status = Clock::now();
+    std::uint64_t frames_at_status = 0;
+    while (!stop_requested) {
+      heartbeats.beat(control_hb);
+      pollfd p{sfd, POLLIN, 0};
+      poll(&p, 1, 50);
+      signalfd_siginfo si{};
+      while (read(sfd, &si, sizeof si) == sizeof si) {
+        if (si.ssi_signo == SIGHUP) {
+          reload();
+        } else {
+          stop_requested = true;
+        }
+      }
+      while (auto c = commands->poll()) handle(*c);
+      if (scan && options.auto_stop_idle_s > 0) {
+        const auto paired = pipeline->counters().frames_paired;
+        if (paired != scan->paired_at_last_check) {
+          scan->paired_at_last_check = paired;
+          scan->last_progress = Clock::now();
+        } else if (std::chrono::duration<double>(Clock::now() - scan->last_progress).count() >
+                   options.auto_stop_idle_s) {
+          log->info("{}: no paired frame for {} s, finishing", scan->name, options.auto_stop_idle_s);
+          finish_scan(store::ScanState::kDone);
+        }
+      }
+      if (!scan && pending) apply_pending();
+      if (options.exit_after_scan && scans_finished > 0) stop_requested = true;
+      const auto now = Clock::now();
+      if (watchdog && now - last_ping >= *watchdog / 2) {
+        const auto stale = heartbeats.stale(std::chrono::seconds(2));
+        if (stale.empty()) {
+          notifier.watchdog();
+        } else {
+          log->error("watchdog withheld: thread(s) not responding: {}", stale.front());
+        }
+        last_ping = now;
+      }
+      const double period = config.status_period_s;
+      if (std::chrono::duration<double>(now - last_status).count() >= period) {
+        const auto c = pipeline->counters();
+        const double fps = static_cast<double>(c.frames_in - frames_at_status) /
+                           std::chrono::duration<double>(now - last_status).count();
+        frames_at_status = c.frames_in;
+        publish_status(fps);
+        notifier.status(status_line());
+        last_status = now;
+      }
+    }
+    notifier.stopping("stopping");
+    log->info("stopping");
+    if (scan) finish_scan(store::ScanState::kDone);
+    pipeline.reset();
+    close(sfd);
+    return 0;
+  }
+};
+
+Service::Service(DaemonConfig config, ServiceOptions options)
+    : impl_(std::make_unique<Impl>(std::move(config), std::move(options))) {}
+Service::~Service() = default;
+int Service::run() { return impl_->run(); }
+
+}  // namespace cfrp::daemon
