@@ -117,7 +117,7 @@ int run_register(int argc, char** argv) {
   std::string res_arg = "400x200,800x400";
   std::string threads_arg = "1,2";
   std::string field_arg = "weave";
-  std::string solver_arg = "gauss-newton";
+  std::string solver_arg = "grid";
   int sets = 16;
   double min_seconds = 1.0;
   app.add_option("--json", json_path, "write results as JSON to FILE");

@@ -101,14 +101,18 @@ HalfVectorFit fit_half_vector_model(std::span<const float> intensities,
 //                 the best angles. iterations + 3 model evaluations per pixel, in float.
 //                 estimate_fibres() hands a pixel whose fit ends without a positive amplitude to
 //                 the grid search.
-//   kGridSearch   the ψ × θ grid with Newton refinement on a 3×3 stencil described above
-//                 (≈ 60 evaluations, double): the reference the fast solver is checked against.
+//   kGridSearch   (default) the ψ × θ grid with Newton refinement on a 3×3 stencil described
+//                 above (≈ 60 evaluations, double). Default because kGaussNewton misses the
+//                 global minimum at oblique views and for crimped tows (tilt 6°: up to 0.12° and
+//                 residuals far above the grid's in tests/mapping/fibre_estimator_test.cc; in
+//                 eval fibre weave: flat 0.315° vs 0.290°), from a start that can be tens of
+//                 degrees off there.
 enum class ConeSolver { kGaussNewton, kGridSearch };
 struct ConeModel {
   double lobe_sigma_rad = 0.2;  // σ
   double diffuse_ratio = 0.2;   // κ = k_d / k_s
   double max_tilt_rad = 0.14;   // |θ| bound (8°); 0: in-plane fibres only
-  ConeSolver solver = ConeSolver::kGaussNewton;
+  ConeSolver solver = ConeSolver::kGridSearch;  // the fast solver is less accurate (below)
   int gauss_newton_iterations = 4;  // kGaussNewton: 1…10
 };
 struct ConeFit {
