@@ -9,6 +9,7 @@
 #include <unistd.h>
 
 #include <cerrno>
+#include <cmath>
 #include <cstring>
 #include <stdexcept>
 
@@ -110,6 +111,16 @@ void ModbusIlluminationServer::run(int listen_fd) {
   modbus_mapping_t* map = modbus_mapping_new(0, 0, reg::kCount, 0);
   map->tab_registers[reg::kIdentity] = reg::kIdentityValue;
   map->tab_registers[reg::kVersion] = 1;
+  {  // the controller's current programme, readable as its RW registers
+    const auto seq = model_.sequence();
+    const auto order = seq.resolved_order();
+    map->tab_registers[reg::kLedCount] = static_cast<std::uint16_t>(seq.led_count);
+    map->tab_registers[reg::kStrobeUs] = static_cast<std::uint16_t>(std::lround(seq.strobe_s * 1e6));
+    map->tab_registers[reg::kStrobeDelayUs] =
+        static_cast<std::uint16_t>(std::lround(seq.strobe_delay_s * 1e6));
+    for (std::size_t i = 0; i < order.size() && i < 16; ++i)
+      map->tab_registers[reg::kOrder + i] = static_cast<std::uint16_t>(order[i]);
+  }
   const int header = modbus_get_header_length(ctx);
   std::vector<int> clients;
   std::uint8_t query[MODBUS_TCP_MAX_ADU_LENGTH];
