@@ -9,10 +9,12 @@ namespace cfrp::daemon {
 std::vector<std::string> ClockModelConfig::validate(const std::string& prefix) const {
   std::vector<std::string> p;
   if (window <= geometry::Duration::zero()) p.push_back(prefix + "window must be > 0");
-  if (fixed_latency < geometry::Duration::zero()) p.push_back(prefix + "fixed_latency must be >= 0");
+  if (fixed_latency < geometry::Duration::zero())
+    p.push_back(prefix + "fixed_latency must be >= 0");
   if (min_samples < 2) p.push_back(prefix + "min_samples must be >= 2");
   if (capacity < min_samples) p.push_back(prefix + "capacity must be >= min_samples");
-  if (!(max_drift_ppm >= 0 && max_drift_ppm < 1e5)) p.push_back(prefix + "max_drift_ppm must be in [0, 1e5)");
+  if (!(max_drift_ppm >= 0 && max_drift_ppm < 1e5))
+    p.push_back(prefix + "max_drift_ppm must be in [0, 1e5)");
   return p;
 }
 
@@ -88,15 +90,16 @@ void ClockModel::refit() {
 geometry::HostTime ClockModel::to_host(std::int64_t device_ns) const {
   const double x = static_cast<double>(device_ns - device0_) * 1e-9;
   const double y_ns = (a_ + b_ * x) * 1e9;
-  const std::int64_t host_ns = device_ns + y0_ns_ + std::llround(y_ns) -
-                               config_.fixed_latency.count();
+  const std::int64_t host_ns =
+      device_ns + y0_ns_ + std::llround(y_ns) - config_.fixed_latency.count();
   return geometry::HostTime(geometry::Duration(host_ns));
 }
 
 std::int64_t ClockModel::to_device(geometry::HostTime host) const {
-  // host = d + y0 + 1e9·(a + b·(d − d0)·1e-9) − L  ⇒  d − d0 = (host + L − y0 − d0 − 1e9·a) / (1 + b)
-  const std::int64_t rhs = host.time_since_epoch().count() + config_.fixed_latency.count() -
-                           y0_ns_ - device0_;
+  // host = d + y0 + 1e9·(a + b·(d − d0)·1e-9) − L  ⇒  d − d0 = (host + L − y0 − d0 − 1e9·a) / (1 +
+  // b)
+  const std::int64_t rhs =
+      host.time_since_epoch().count() + config_.fixed_latency.count() - y0_ns_ - device0_;
   const double dx_ns = (static_cast<double>(rhs) - a_ * 1e9) / (1.0 + b_);
   return device0_ + std::llround(dx_ns);
 }
@@ -107,7 +110,8 @@ ClockModelStats ClockModel::stats() const {
   s.drift_ppm = b_ * 1e6;
   const double x = static_cast<double>(last_device_ - device0_) * 1e-9;
   s.offset_s = (static_cast<double>(y0_ns_) + (a_ + b_ * x) * 1e9 -
-                static_cast<double>(config_.fixed_latency.count())) * 1e-9;
+                static_cast<double>(config_.fixed_latency.count())) *
+               1e-9;
   return s;
 }
 

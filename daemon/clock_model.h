@@ -34,9 +34,9 @@ struct ClockModelConfig {
 };
 
 struct ClockModelStats {
-  std::uint64_t samples = 0;       // accepted observations
-  std::uint64_t out_of_order = 0;  // ignored (device time not after the previous one)
-  std::uint64_t drift_clamped = 0; // fits whose drift hit the clamp
+  std::uint64_t samples = 0;        // accepted observations
+  std::uint64_t out_of_order = 0;   // ignored (device time not after the previous one)
+  std::uint64_t drift_clamped = 0;  // fits whose drift hit the clamp
   bool ready = false;
   double offset_s = 0;  // host − device at the newest sample's device time (latency removed)
   double drift_ppm = 0;

@@ -23,11 +23,16 @@ std::vector<std::string> SynchronizerConfig::validate() const {
 
 const char* to_string(FrameOutcome o) {
   switch (o) {
-    case FrameOutcome::kPaired: return "paired";
-    case FrameOutcome::kPoseGap: return "pose_gap";
-    case FrameOutcome::kTooOld: return "too_old";
-    case FrameOutcome::kTimeout: return "timeout";
-    case FrameOutcome::kClockNotReady: return "clock_not_ready";
+    case FrameOutcome::kPaired:
+      return "paired";
+    case FrameOutcome::kPoseGap:
+      return "pose_gap";
+    case FrameOutcome::kTooOld:
+      return "too_old";
+    case FrameOutcome::kTimeout:
+      return "timeout";
+    case FrameOutcome::kClockNotReady:
+      return "clock_not_ready";
   }
   return "?";
 }
@@ -102,7 +107,10 @@ Synchronizer::Resolve Synchronizer::resolve(const FrameStamp& f, geometry::HostT
   std::size_t lo = 0, hi = pose_count_;
   while (lo < hi) {
     const std::size_t m = (lo + hi) / 2;
-    if (ns(pose_at(m).controller_time) < t) lo = m + 1; else hi = m;
+    if (ns(pose_at(m).controller_time) < t)
+      lo = m + 1;
+    else
+      hi = m;
   }
   if (lo == pose_count_) {  // no later pose yet
     if (now - f.host_receive_time > config_.max_wait) {
@@ -127,8 +135,8 @@ Synchronizer::Resolve Synchronizer::resolve(const FrameStamp& f, geometry::HostT
     out.outcome = FrameOutcome::kPoseGap;
     return Resolve::kDone;
   }
-  const double s = static_cast<double>(t - ns(p0.controller_time)) /
-                   static_cast<double>(out.bracket.count());
+  const double s =
+      static_cast<double>(t - ns(p0.controller_time)) / static_cast<double>(out.bracket.count());
   out.T_base_flange = geometry::interpolate(p0.T_base_flange, p1.T_base_flange, s);
   out.outcome = FrameOutcome::kPaired;
   return Resolve::kDone;
@@ -142,11 +150,21 @@ std::size_t Synchronizer::collect(geometry::HostTime now, std::vector<SyncedFram
     pending_head_ = (pending_head_ + 1) % pending_.size();
     --pending_count_;
     switch (r.outcome) {
-      case FrameOutcome::kPaired: ++stats_.paired; break;
-      case FrameOutcome::kPoseGap: ++stats_.dropped_pose_gap; break;
-      case FrameOutcome::kTooOld: ++stats_.dropped_too_old; break;
-      case FrameOutcome::kTimeout: ++stats_.dropped_timeout; break;
-      case FrameOutcome::kClockNotReady: ++stats_.dropped_clock_not_ready; break;
+      case FrameOutcome::kPaired:
+        ++stats_.paired;
+        break;
+      case FrameOutcome::kPoseGap:
+        ++stats_.dropped_pose_gap;
+        break;
+      case FrameOutcome::kTooOld:
+        ++stats_.dropped_too_old;
+        break;
+      case FrameOutcome::kTimeout:
+        ++stats_.dropped_timeout;
+        break;
+      case FrameOutcome::kClockNotReady:
+        ++stats_.dropped_clock_not_ready;
+        break;
     }
     out.push_back(r);
     ++n;

@@ -38,8 +38,8 @@ struct SynchronizerConfig {
   int max_pending = 64;      // frames waiting for their next pose
   geometry::Duration max_pose_gap = std::chrono::milliseconds(20);  // widest bracket paired
   geometry::Duration max_wait = std::chrono::milliseconds(50);      // wait for a later pose
-  ClockModelConfig pose_clock;    // controller → host
-  ClockModelConfig camera_clock;  // camera device → host
+  ClockModelConfig pose_clock;                                      // controller → host
+  ClockModelConfig camera_clock;                                    // camera device → host
 
   std::vector<std::string> validate() const;  // every violation, empty when valid
 };
@@ -72,11 +72,11 @@ struct SynchronizerStats {
   std::uint64_t dropped_timeout = 0;
   std::uint64_t dropped_clock_not_ready = 0;
   std::uint64_t dropped_queue_full = 0;
-  std::uint64_t poses = 0;            // add_pose calls
-  std::uint64_t poses_late = 0;       // inserted behind newer poses
-  std::uint64_t poses_duplicate = 0;  // same controller time as one in the ring (dropped)
+  std::uint64_t poses = 0;              // add_pose calls
+  std::uint64_t poses_late = 0;         // inserted behind newer poses
+  std::uint64_t poses_duplicate = 0;    // same controller time as one in the ring (dropped)
   std::uint64_t poses_overwritten = 0;  // oldest dropped because the ring was full
-  std::uint64_t pending = 0;          // frames waiting now
+  std::uint64_t pending = 0;            // frames waiting now
   ClockModelStats pose_clock, camera_clock;
 };
 

@@ -11,11 +11,11 @@
 namespace cfrp::drivers {
 
 enum class SequenceVerdict {
-  kInOrder,    // newer than anything seen (possibly after a gap)
-  kNewSession, // first message of a session
-  kReordered,  // older than the newest, not seen before: deliver
-  kDuplicate,  // seen before: drop
-  kTooOld,     // older than the window: drop
+  kInOrder,     // newer than anything seen (possibly after a gap)
+  kNewSession,  // first message of a session
+  kReordered,   // older than the newest, not seen before: deliver
+  kDuplicate,   // seen before: drop
+  kTooOld,      // older than the window: drop
 };
 
 class SequenceTracker {

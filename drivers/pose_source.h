@@ -23,27 +23,27 @@ struct PoseSample {
   geometry::Pose3 T_base_flange = geometry::Pose3::Identity();
   geometry::ControllerTime controller_time{};  // controller clock, from the packet
   geometry::HostTime host_receive_time{};      // kernel receive stamp, host monotonic clock
-  std::uint64_t seq = 0;                       // protocol sequence (binary seq, RSI IPOC, EGM seqno)
-  std::uint32_t status = 0;                    // protocol status bits (binary stream), else 0
+  std::uint64_t seq = 0;     // protocol sequence (binary seq, RSI IPOC, EGM seqno)
+  std::uint32_t status = 0;  // protocol status bits (binary stream), else 0
 };
 
 // Counters of a pose source. Monotonic since construction.
 struct PoseSourceStats {
-  std::uint64_t packets = 0;          // datagrams received (all sources)
-  std::uint64_t accepted = 0;         // samples delivered
-  std::uint64_t foreign_dropped = 0;  // from an address other than the configured robot
-  std::uint64_t malformed = 0;        // failed to decode (counted, dropped)
-  std::uint64_t truncated = 0;        // datagram larger than the receive buffer
-  std::uint64_t invalid_status = 0;   // decoded, but the pose-valid status bit was clear
-  std::uint64_t duplicates = 0;       // same sequence seen again (dropped)
-  std::uint64_t reordered = 0;        // arrived after a later sequence (delivered)
-  std::uint64_t too_old = 0;          // older than the reorder window (dropped)
-  std::uint64_t missing = 0;          // sequence numbers never seen (gaps minus late arrivals)
-  std::uint64_t sessions = 0;         // session starts (first packet, EGM seqno 0, big jumps)
-  std::uint64_t replies_sent = 0;     // RSI: <Sen> echoes sent
-  std::uint64_t reply_errors = 0;     // RSI: sendto failures
+  std::uint64_t packets = 0;              // datagrams received (all sources)
+  std::uint64_t accepted = 0;             // samples delivered
+  std::uint64_t foreign_dropped = 0;      // from an address other than the configured robot
+  std::uint64_t malformed = 0;            // failed to decode (counted, dropped)
+  std::uint64_t truncated = 0;            // datagram larger than the receive buffer
+  std::uint64_t invalid_status = 0;       // decoded, but the pose-valid status bit was clear
+  std::uint64_t duplicates = 0;           // same sequence seen again (dropped)
+  std::uint64_t reordered = 0;            // arrived after a later sequence (delivered)
+  std::uint64_t too_old = 0;              // older than the reorder window (dropped)
+  std::uint64_t missing = 0;              // sequence numbers never seen (gaps minus late arrivals)
+  std::uint64_t sessions = 0;             // session starts (first packet, EGM seqno 0, big jumps)
+  std::uint64_t replies_sent = 0;         // RSI: <Sen> echoes sent
+  std::uint64_t reply_errors = 0;         // RSI: sendto failures
   std::uint64_t no_kernel_timestamp = 0;  // fell back to a user-space receive time
-  std::uint64_t batches = 0;          // recvmmsg calls that returned data
+  std::uint64_t batches = 0;              // recvmmsg calls that returned data
 };
 
 // A source of robot poses. Thread-compatible: one thread calls poll(); stats() may be called from

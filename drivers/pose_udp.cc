@@ -16,7 +16,9 @@
 namespace cfrp::drivers {
 namespace {
 
-bool parse_ipv4(const std::string& s, in_addr& out) { return inet_pton(AF_INET, s.c_str(), &out) == 1; }
+bool parse_ipv4(const std::string& s, in_addr& out) {
+  return inet_pton(AF_INET, s.c_str(), &out) == 1;
+}
 
 std::int64_t clock_ns(clockid_t id) {
   timespec ts{};
@@ -29,8 +31,10 @@ std::int64_t clock_ns(clockid_t id) {
 std::vector<std::string> UdpPoseSourceConfig::validate() const {
   std::vector<std::string> problems;
   in_addr a{};
-  if (!parse_ipv4(bind_address, a)) problems.push_back("bind_address '" + bind_address + "' is not an IPv4 address");
-  if (!parse_ipv4(robot_address, a)) problems.push_back("robot_address '" + robot_address + "' is not an IPv4 address");
+  if (!parse_ipv4(bind_address, a))
+    problems.push_back("bind_address '" + bind_address + "' is not an IPv4 address");
+  if (!parse_ipv4(robot_address, a))
+    problems.push_back("robot_address '" + robot_address + "' is not an IPv4 address");
   if (bind_port < 0 || bind_port > 65535) problems.push_back("bind_port must be in [0, 65535]");
   if (robot_port < 0 || robot_port > 65535) problems.push_back("robot_port must be in [0, 65535]");
   if (batch_size < 1 || batch_size > 1024) problems.push_back("batch_size must be in [1, 1024]");
@@ -64,7 +68,8 @@ struct UdpPoseSource::Impl {
 
   explicit Impl(const UdpPoseSourceConfig& c)
       : config(c),
-        sequence(c.protocol == PoseProtocol::kRsi ? static_cast<std::uint64_t>(c.rsi_cycle_ms) : 1) {}
+        sequence(c.protocol == PoseProtocol::kRsi ? static_cast<std::uint64_t>(c.rsi_cycle_ms)
+                                                  : 1) {}
 
   void open() {
     in_addr bind_addr{};
@@ -73,10 +78,12 @@ struct UdpPoseSource::Impl {
     robot_port_n = htons(static_cast<std::uint16_t>(config.robot_port));
     const std::string where = config.bind_address + ":" + std::to_string(config.bind_port);
     fd = socket(AF_INET, SOCK_DGRAM | SOCK_CLOEXEC | SOCK_NONBLOCK, 0);
-    if (fd < 0) throw std::runtime_error("pose stream: socket(): " + std::string(std::strerror(errno)));
+    if (fd < 0)
+      throw std::runtime_error("pose stream: socket(): " + std::string(std::strerror(errno)));
     const int one = 1;
     if (setsockopt(fd, SOL_SOCKET, SO_TIMESTAMPNS, &one, sizeof one) != 0) {
-      throw std::runtime_error("pose stream " + where + ": SO_TIMESTAMPNS: " + std::strerror(errno));
+      throw std::runtime_error("pose stream " + where +
+                               ": SO_TIMESTAMPNS: " + std::strerror(errno));
     }
     setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
     const int rcvbuf = config.receive_buffer_bytes;
@@ -130,12 +137,13 @@ struct UdpPoseSource::Impl {
     }
     std::int64_t host_ns = fallback_mono_ns;
     bool stamped = false;
-    for (cmsghdr* c = CMSG_FIRSTHDR(&h); c != nullptr; c = CMSG_NXTHDR(const_cast<msghdr*>(&h), c)) {
+    for (cmsghdr* c = CMSG_FIRSTHDR(&h); c != nullptr;
+         c = CMSG_NXTHDR(const_cast<msghdr*>(&h), c)) {
       if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SCM_TIMESTAMPNS) {
         timespec ts{};
         std::memcpy(&ts, CMSG_DATA(c), sizeof ts);
-        host_ns = static_cast<std::int64_t>(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec +
-                  realtime_to_mono_ns;
+        host_ns =
+            static_cast<std::int64_t>(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec + realtime_to_mono_ns;
         stamped = true;
       }
     }
@@ -145,11 +153,16 @@ struct UdpPoseSource::Impl {
     DecodedPose d;
     DecodeStatus st = DecodeStatus::kBadSyntax;
     switch (config.protocol) {
-      case PoseProtocol::kBinary: st = decode_binary_pose(bytes, d); break;
-      case PoseProtocol::kRsi:
-        st = decode_rsi(std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size()), d);
+      case PoseProtocol::kBinary:
+        st = decode_binary_pose(bytes, d);
         break;
-      case PoseProtocol::kEgm: st = egm.decode(bytes, d); break;
+      case PoseProtocol::kRsi:
+        st = decode_rsi(std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size()),
+                        d);
+        break;
+      case PoseProtocol::kEgm:
+        st = egm.decode(bytes, d);
+        break;
     }
     if (st != DecodeStatus::kOk) {
       ++stats.malformed;
@@ -211,15 +224,16 @@ std::size_t UdpPoseSource::poll(std::vector<PoseSample>& out, geometry::Duration
   std::size_t appended = 0;
   for (;;) {
     m.arm();
-    const int n = recvmmsg(m.fd, m.msgs.data(), static_cast<unsigned>(m.msgs.size()),
-                           MSG_DONTWAIT, nullptr);
+    const int n =
+        recvmmsg(m.fd, m.msgs.data(), static_cast<unsigned>(m.msgs.size()), MSG_DONTWAIT, nullptr);
     if (n <= 0) break;
     ++m.stats.batches;
     // CLOCK_REALTIME kernel stamps -> host monotonic. Sampled per batch, so a clock step only
     // affects the batch it happens in.
     const std::int64_t mono = clock_ns(CLOCK_MONOTONIC);
     const std::int64_t real = clock_ns(CLOCK_REALTIME);
-    for (int i = 0; i < n; ++i) m.handle(static_cast<std::size_t>(i), mono - real, mono, out, appended);
+    for (int i = 0; i < n; ++i)
+      m.handle(static_cast<std::size_t>(i), mono - real, mono, out, appended);
     if (n < static_cast<int>(m.msgs.size())) break;
   }
   return appended;

@@ -3,6 +3,7 @@
 #include <arpa/inet.h>
 #include <netinet/in.h>
 #include <poll.h>
+#include <sys/prctl.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -55,8 +56,8 @@ std::vector<std::string> PoseStreamerConfig::validate() const {
   if (!(duration_s >= 0)) p.push_back("duration_s must be >= 0");
   if (!(latency_s >= 0 && latency_s < 10)) p.push_back("latency_s must be in [0, 10)");
   if (!(jitter_s >= 0 && jitter_s < 10)) p.push_back("jitter_s must be in [0, 10)");
-  for (auto [name, v] : {std::pair{"loss", loss}, {"duplication", duplication},
-                         {"reordering", reordering}}) {
+  for (auto [name, v] :
+       {std::pair{"loss", loss}, {"duplication", duplication}, {"reordering", reordering}}) {
     if (!(v >= 0 && v <= 1)) p.push_back(std::string(name) + " must be in [0, 1]");
   }
   if (!(std::abs(controller_drift_ppm) < 1e4)) p.push_back("controller_drift_ppm must be < 1e4");
@@ -88,9 +89,11 @@ PoseStreamer::PoseStreamer(const Trajectory& trajectory, const CellConfig& cell,
     for (const auto& p : problems) msg += "\n  " + p;
     throw std::invalid_argument(msg);
   }
-  duration_s_ = config.duration_s > 0 ? config.duration_s : geometry::to_seconds(trajectory.duration());
+  duration_s_ =
+      config.duration_s > 0 ? config.duration_s : geometry::to_seconds(trajectory.duration());
   impl_->fd = socket(AF_INET, SOCK_DGRAM | SOCK_CLOEXEC | SOCK_NONBLOCK, 0);
-  if (impl_->fd < 0) throw std::runtime_error(std::string("pose streamer: socket(): ") + std::strerror(errno));
+  if (impl_->fd < 0)
+    throw std::runtime_error(std::string("pose streamer: socket(): ") + std::strerror(errno));
   sockaddr_in src{};
   src.sin_family = AF_INET;
   src.sin_port = htons(static_cast<std::uint16_t>(config.source_port));
@@ -156,6 +159,10 @@ std::vector<SentPose> PoseStreamer::sent() const {
 }
 
 void PoseStreamer::run() {
+  // Send on time: 1 ns timer slack, and the last kSpin before each event is spent polling
+  // without sleeping (a late send looks like extra network delay to the receiver).
+  prctl(PR_SET_TIMERSLACK, 1UL, 0UL, 0UL, 0UL);
+  constexpr Duration kSpin = std::chrono::microseconds(300);
   std::mt19937_64 rng(config_.seed);
   std::uniform_real_distribution<double> u(0, 1);
   const double drift = 1 + config_.controller_drift_ppm * 1e-6;
@@ -163,7 +170,8 @@ void PoseStreamer::run() {
   const double period_s = static_cast<double>(period_ns) * 1e-9;
   const auto offset_ns = static_cast<std::int64_t>(std::llround(config_.controller_offset_s * 1e9));
   const std::int64_t c_first_ns = (offset_ns + period_ns - 1) / period_ns * period_ns;
-  const std::uint64_t rsi_cycle_ms = static_cast<std::uint64_t>(std::max<std::int64_t>(period_ns / 1'000'000, 1));
+  const std::uint64_t rsi_cycle_ms =
+      static_cast<std::uint64_t>(std::max<std::int64_t>(period_ns / 1'000'000, 1));
   const double sigma_rad = geometry::deg_to_rad(config_.pose_noise_deg);
   std::priority_queue<Pending, std::vector<Pending>, std::greater<>> queue;
   std::vector<RsiSlot> rsi(kRsiSlots);
@@ -202,8 +210,8 @@ void PoseStreamer::run() {
           d.seq = static_cast<std::uint64_t>(k + 1);
           d.controller_time = s.controller_time;
           d.T_base_flange = s.T_base_flange_reported;
-          d.status = drivers::kStatusPoseValid | drivers::kStatusMoving |
-                     drivers::kStatusProgramRunning;
+          d.status =
+              drivers::kStatusPoseValid | drivers::kStatusMoving | drivers::kStatusProgramRunning;
           bytes.resize(drivers::kBinaryPoseSize);
           drivers::encode_binary_pose(
               d, std::span<std::byte, drivers::kBinaryPoseSize>(
@@ -212,7 +220,8 @@ void PoseStreamer::run() {
           break;
         }
         case drivers::PoseProtocol::kRsi:
-          s.seq = static_cast<std::uint64_t>(s.controller_time.time_since_epoch().count() / 1'000'000);
+          s.seq =
+              static_cast<std::uint64_t>(s.controller_time.time_since_epoch().count() / 1'000'000);
           bytes = drivers::encode_rsi(s.T_base_flange_reported, s.seq);
           break;
         case drivers::PoseProtocol::kEgm:
@@ -244,12 +253,17 @@ void PoseStreamer::run() {
     // 2. Datagrams due by now.
     while (!queue.empty() && queue.top().t_send <= now) {
       const Pending& p = queue.top();
-      const ssize_t n = sendto(impl_->fd, p.bytes.data(), p.bytes.size(), 0,
-                               reinterpret_cast<const sockaddr*>(&impl_->target), sizeof impl_->target);
-      const auto lateness_us = static_cast<std::uint64_t>(std::max(0.0, (now - p.t_send) / config_.speed * 1e6));
+      const ssize_t n =
+          sendto(impl_->fd, p.bytes.data(), p.bytes.size(), 0,
+                 reinterpret_cast<const sockaddr*>(&impl_->target), sizeof impl_->target);
+      const auto lateness_us =
+          static_cast<std::uint64_t>(std::max(0.0, (now - p.t_send) / config_.speed * 1e6));
       {
         std::lock_guard lock(mutex_);
-        if (n == static_cast<ssize_t>(p.bytes.size())) ++stats_.datagrams; else ++stats_.send_errors;
+        if (n == static_cast<ssize_t>(p.bytes.size()))
+          ++stats_.datagrams;
+        else
+          ++stats_.send_errors;
         stats_.max_send_lateness_us = std::max(stats_.max_send_lateness_us, lateness_us);
       }
       if (config_.protocol == drivers::PoseProtocol::kRsi) {
@@ -269,8 +283,9 @@ void PoseStreamer::run() {
     // 3. Wait for the next event; read RSI echoes meanwhile.
     double next = generating ? true_of_k(k) : now + period_s;
     if (!queue.empty()) next = std::min(next, queue.top().t_send);
-    const Duration wait = std::clamp<Duration>(host_time_of(next) - geometry::HostClock::now(),
-                                               Duration::zero(), std::chrono::milliseconds(20));
+    const Duration wait =
+        std::clamp<Duration>(host_time_of(next) - geometry::HostClock::now() - kSpin,
+                             Duration::zero(), std::chrono::milliseconds(20));
     pollfd pfd{impl_->fd, POLLIN, 0};
     timespec ts{0, static_cast<long>(wait.count())};
     if (ppoll(&pfd, 1, &ts, nullptr) > 0) {
@@ -304,7 +319,8 @@ void PoseStreamer::run() {
     }
   }
   std::lock_guard lock(mutex_);
-  if (config_.protocol == drivers::PoseProtocol::kRsi) stats_.rsi_missing_replies = rsi_sent - rsi_matched;
+  if (config_.protocol == drivers::PoseProtocol::kRsi)
+    stats_.rsi_missing_replies = rsi_sent - rsi_matched;
   finished_ = !generating;
 }
 

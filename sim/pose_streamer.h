@@ -39,10 +39,10 @@ struct PoseStreamerConfig {
   std::string source_address = "127.0.0.1";  // the "controller" binds here
   int source_port = 0;                       // 0: ephemeral
   std::string target_address = "127.0.0.1";
-  int target_port = 0;                       // required
-  double speed = 1.0;                        // true seconds per host second
-  double duration_s = 0;                     // 0: the trajectory's duration
-  double latency_s = 0, jitter_s = 0;        // one-sided: delay in [latency, latency + jitter]
+  int target_port = 0;                 // required
+  double speed = 1.0;                  // true seconds per host second
+  double duration_s = 0;               // 0: the trajectory's duration
+  double latency_s = 0, jitter_s = 0;  // one-sided: delay in [latency, latency + jitter]
   double loss = 0, duplication = 0, reordering = 0;  // probabilities per datagram
   double controller_offset_s = 1000.0;
   double controller_drift_ppm = 0;
@@ -54,8 +54,8 @@ struct PoseStreamerConfig {
 };
 
 struct PoseStreamerStats {
-  std::uint64_t generated = 0;    // controller cycles sampled
-  std::uint64_t datagrams = 0;    // sent (duplicates included)
+  std::uint64_t generated = 0;  // controller cycles sampled
+  std::uint64_t datagrams = 0;  // sent (duplicates included)
   std::uint64_t lost = 0, duplicated = 0, reordered = 0;
   std::uint64_t send_errors = 0;
   std::uint64_t max_send_lateness_us = 0;  // worst delay of a send behind its schedule

@@ -34,8 +34,8 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   check({bytes, size});
   if (size >= 88) {
     std::vector<std::byte> patched(bytes, bytes + size);
-    const auto crc = static_cast<std::uint32_t>(
-        crc32(0L, reinterpret_cast<const Bytef*>(patched.data()), 84));
+    const auto crc =
+        static_cast<std::uint32_t>(crc32(0L, reinterpret_cast<const Bytef*>(patched.data()), 84));
     std::memcpy(patched.data() + 84, &crc, 4);
     check(patched);
   }

@@ -72,24 +72,36 @@ PoseProtocol parse_pose_protocol(const std::string& name) {
 
 const char* to_string(PoseProtocol p) {
   switch (p) {
-    case PoseProtocol::kBinary: return "binary";
-    case PoseProtocol::kRsi: return "rsi";
-    case PoseProtocol::kEgm: return "egm";
+    case PoseProtocol::kBinary:
+      return "binary";
+    case PoseProtocol::kRsi:
+      return "rsi";
+    case PoseProtocol::kEgm:
+      return "egm";
   }
   return "?";
 }
 
 const char* to_string(DecodeStatus s) {
   switch (s) {
-    case DecodeStatus::kOk: return "ok";
-    case DecodeStatus::kTooShort: return "too short";
-    case DecodeStatus::kBadMagic: return "bad magic";
-    case DecodeStatus::kBadVersion: return "bad version";
-    case DecodeStatus::kBadLength: return "bad length";
-    case DecodeStatus::kBadChecksum: return "bad checksum";
-    case DecodeStatus::kBadSyntax: return "bad syntax";
-    case DecodeStatus::kMissingField: return "missing field";
-    case DecodeStatus::kBadValue: return "bad value";
+    case DecodeStatus::kOk:
+      return "ok";
+    case DecodeStatus::kTooShort:
+      return "too short";
+    case DecodeStatus::kBadMagic:
+      return "bad magic";
+    case DecodeStatus::kBadVersion:
+      return "bad version";
+    case DecodeStatus::kBadLength:
+      return "bad length";
+    case DecodeStatus::kBadChecksum:
+      return "bad checksum";
+    case DecodeStatus::kBadSyntax:
+      return "bad syntax";
+    case DecodeStatus::kMissingField:
+      return "missing field";
+    case DecodeStatus::kBadValue:
+      return "bad value";
   }
   return "?";
 }
@@ -171,8 +183,8 @@ DecodeStatus decode_rsi(std::string_view xml, DecodedPose& out) {
   DecodedPose d;
   d.T_base_flange = geometry::from_kuka(k);
   d.seq = ipoc_value;
-  d.controller_time = geometry::ControllerTime(
-      std::chrono::milliseconds(static_cast<std::int64_t>(ipoc_value)));
+  d.controller_time =
+      geometry::ControllerTime(std::chrono::milliseconds(static_cast<std::int64_t>(ipoc_value)));
   out = d;
   return DecodeStatus::kOk;
 }
@@ -235,8 +247,8 @@ DecodeStatus EgmDecoder::decode(std::span<const std::byte> bytes, DecodedPose& o
     const std::uint64_t sec = m.feedback().time().sec();
     const std::uint64_t usec = m.feedback().time().usec();
     if (sec > 9'000'000'000ull || usec >= 1'000'000ull) return DecodeStatus::kBadValue;
-    d.controller_time = geometry::ControllerTime(std::chrono::seconds(sec) +
-                                                 std::chrono::microseconds(usec));
+    d.controller_time =
+        geometry::ControllerTime(std::chrono::seconds(sec) + std::chrono::microseconds(usec));
   } else if (m.header().has_tm()) {
     d.controller_time = geometry::ControllerTime(std::chrono::milliseconds(m.header().tm()));
   } else {

@@ -37,18 +37,18 @@ enum class DecodeStatus {
   kBadVersion,
   kBadLength,
   kBadChecksum,
-  kBadSyntax,      // XML / protobuf does not parse
-  kMissingField,   // a required element / field is absent
-  kBadValue,       // non-finite or out-of-range number, non-unit quaternion
+  kBadSyntax,     // XML / protobuf does not parse
+  kMissingField,  // a required element / field is absent
+  kBadValue,      // non-finite or out-of-range number, non-unit quaternion
 };
 const char* to_string(DecodeStatus s);
 
 struct DecodedPose {
   geometry::Pose3 T_base_flange = geometry::Pose3::Identity();
   geometry::ControllerTime controller_time{};
-  std::uint64_t seq = 0;       // binary: seq; RSI: IPOC; EGM: header.seqno
-  std::uint32_t status = 0;    // binary only
-  bool new_session = false;    // EGM: seqno 0
+  std::uint64_t seq = 0;     // binary: seq; RSI: IPOC; EGM: header.seqno
+  std::uint32_t status = 0;  // binary only
+  bool new_session = false;  // EGM: seqno 0
 };
 
 // --- binary ---------------------------------------------------------------------------------

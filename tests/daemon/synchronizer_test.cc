@@ -2,14 +2,14 @@
 // 250 Hz on the controller's clock (offset, 50 ppm drift), received with 2 ms latency + up to
 // 1 ms jitter and 5 % loss; camera frames at 125 fps on the camera's clock (own offset and
 // drift). Errors are measured against the true exposure midpoints. Fixed seeds.
+#include "daemon/synchronizer.h"
+
 #include <gtest/gtest.h>
 
 #include <algorithm>
 #include <cmath>
 #include <random>
 #include <vector>
-
-#include "daemon/synchronizer.h"
 
 namespace cfrp::daemon {
 namespace {
@@ -34,8 +34,9 @@ Pose3 true_pose(double t) {
   const double w = 0.1 / 0.2;
   Pose3 T = Pose3::Identity();
   T.translation() = Eigen::Vector3d(0.8 + 0.2 * std::cos(w * t), 0.2 * std::sin(w * t), 0.6);
-  T.linear() = Eigen::AngleAxisd(geometry::deg_to_rad(10) * t,
-                                 Eigen::Vector3d(0.2, 0.3, 1).normalized()).toRotationMatrix();
+  T.linear() =
+      Eigen::AngleAxisd(geometry::deg_to_rad(10) * t, Eigen::Vector3d(0.2, 0.3, 1).normalized())
+          .toRotationMatrix();
   return T;
 }
 
@@ -124,9 +125,11 @@ Result run(const StreamParams& sp, SynchronizerConfig cfg) {
     r.t_mid_s.push_back(t_mid);
     if (f.outcome != FrameOutcome::kPaired) continue;
     const double c_true = sp.controller_offset_s + t_mid * cd;
-    const double c_est = 1e-9 * static_cast<double>(f.exposure_mid_controller.time_since_epoch().count());
+    const double c_est =
+        1e-9 * static_cast<double>(f.exposure_mid_controller.time_since_epoch().count());
     r.time_error_us.push_back(std::abs(c_est - c_true) / cd * 1e6);
-    r.pose_error_mm.push_back(geometry::translation_distance(f.T_base_flange, true_pose(t_mid)) * 1e3);
+    r.pose_error_mm.push_back(geometry::translation_distance(f.T_base_flange, true_pose(t_mid)) *
+                              1e3);
   }
   r.frames = out;
   r.stats = sync.stats();
@@ -142,7 +145,7 @@ TEST(ClockModel, RecoversOffsetAndDriftUnderOneSidedJitter) {
   const double offset = -3.5, drift = 50e-6;
   double worst = 0;
   for (int k = 0; k < 5000; ++k) {
-    const double t = 0.004 * k;                  // true (= host) time
+    const double t = 0.004 * k;                         // true (= host) time
     const double d = 100 + (t - offset) * (1 + drift);  // device clock
     const double h = t + 2e-3 + jitter(rng);
     m.add(to_ns(d), geometry::HostTime(Duration(to_ns(h))));
@@ -164,12 +167,13 @@ TEST(Synchronizer, MeetsAccuracyWithLatencyJitterLossDrift) {
   const Result r = run(sp, cfg);
   const double tp95 = percentile(r.time_error_us, 0.95);
   const double pp95 = percentile(r.pose_error_mm, 0.95);
-  std::printf("frames %zu paired %zu not-ready %llu gap %llu: time error p95 %.1f us max %.1f us,"
-              " pose error p95 %.4f mm\n",
-              r.frames.size(), r.time_error_us.size(),
-              static_cast<unsigned long long>(r.stats.dropped_clock_not_ready),
-              static_cast<unsigned long long>(r.stats.dropped_pose_gap), tp95,
-              percentile(r.time_error_us, 1.0), pp95);
+  std::printf(
+      "frames %zu paired %zu not-ready %llu gap %llu: time error p95 %.1f us max %.1f us,"
+      " pose error p95 %.4f mm\n",
+      r.frames.size(), r.time_error_us.size(),
+      static_cast<unsigned long long>(r.stats.dropped_clock_not_ready),
+      static_cast<unsigned long long>(r.stats.dropped_pose_gap), tp95,
+      percentile(r.time_error_us, 1.0), pp95);
   EXPECT_EQ(r.frames.size(), r.stats.frames);
   EXPECT_GT(r.time_error_us.size(), r.frames.size() * 95 / 100);
   EXPECT_LE(tp95, 100.0);

@@ -1,6 +1,8 @@
 // Pose stream wire formats: binary round trip and rejection, KUKA RSI messages in the published
 // layout and the byte-exact IPOC echo, ABB EGM messages built by hand with the published field
 // numbers (independent of drivers/egm.proto), sequence bookkeeping.
+#include "drivers/protocols/pose_protocols.h"
+
 #include <gtest/gtest.h>
 #include <zlib.h>
 
@@ -9,7 +11,6 @@
 #include <vector>
 
 #include "drivers/pose_sequence.h"
-#include "drivers/protocols/pose_protocols.h"
 
 namespace cfrp::drivers {
 namespace {
@@ -79,8 +80,8 @@ TEST(BinaryPose, RejectsNonUnitQuaternionWithValidCrc) {
   encode_binary_pose(in, buf);
   const double two = 2.0;
   std::memcpy(buf.data() + 48, &two, 8);  // qw = 2
-  const auto crc = static_cast<std::uint32_t>(
-      crc32(0L, reinterpret_cast<const Bytef*>(buf.data()), 84));
+  const auto crc =
+      static_cast<std::uint32_t>(crc32(0L, reinterpret_cast<const Bytef*>(buf.data()), 84));
   std::memcpy(buf.data() + 84, &crc, 4);
   DecodedPose out;
   EXPECT_EQ(decode_binary_pose(buf, out), DecodeStatus::kBadValue);
@@ -133,12 +134,13 @@ TEST(Rsi, EncoderRoundTrip) {
 TEST(Rsi, RejectsMalformed) {
   const char* cases[] = {
       "",
-      "<Rob Type=\"KUKA\"><RIst X=\"1\" Y=\"2\" Z=\"3\" A=\"0\" B=\"0\" C=\"0\"/></Rob>",  // no IPOC
-      "<Rob><RIst X=\"1\" Y=\"2\" Z=\"3\" A=\"0\" B=\"0\"/><IPOC>5</IPOC></Rob>",         // no C
+      "<Rob Type=\"KUKA\"><RIst X=\"1\" Y=\"2\" Z=\"3\" A=\"0\" B=\"0\" C=\"0\"/></Rob>",  // no
+                                                                                           // IPOC
+      "<Rob><RIst X=\"1\" Y=\"2\" Z=\"3\" A=\"0\" B=\"0\"/><IPOC>5</IPOC></Rob>",          // no C
       "<Rob><RIst X=\"1x\" Y=\"2\" Z=\"3\" A=\"0\" B=\"0\" C=\"0\"/><IPOC>5</IPOC></Rob>",
       "<Rob><RIst X=\"1\" Y=\"2\" Z=\"3\" A=\"0\" B=\"0\" C=\"0\"/><IPOC>-5</IPOC></Rob>",
       "<Rob><RIst X=\"nan\" Y=\"2\" Z=\"3\" A=\"0\" B=\"0\" C=\"0\"/><IPOC>5</IPOC></Rob>",
-      "<Rob><RIst X=\"1\" Y=\"2\" Z=\"3\" A=\"0\" B=\"0\" C=\"0\"/><IPOC>5</IPOC>",        // open
+      "<Rob><RIst X=\"1\" Y=\"2\" Z=\"3\" A=\"0\" B=\"0\" C=\"0\"/><IPOC>5</IPOC>",  // open
       "<Rob><RIst X=\"1\" Y=\"2\" Z=\"3\" A=\"0\" B=\"0\" C=\"0\"/><IPOC>5</IPOX></Rob>",
       "<Rob><RIst X=\"1\" X=\"2\" Y=\"2\" Z=\"3\" A=\"0\" B=\"0\" C=\"0\"/><IPOC>5</IPOC></Rob>",
       "<Rob></Rob><Rob></Rob>",

@@ -1,19 +1,18 @@
 // UdpPoseSource over loopback: the three protocols, kernel receive stamps, the robot-address
 // filter (a second local address, 127.0.0.2), malformed datagrams, sequence faults and the RSI
 // echo as the sender receives it.
+#include "drivers/pose_udp.h"
+
 #include <arpa/inet.h>
+#include <gtest/gtest.h>
 #include <netinet/in.h>
 #include <poll.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
-#include <gtest/gtest.h>
-
 #include <chrono>
 #include <string>
 #include <vector>
-
-#include "drivers/pose_udp.h"
 
 namespace cfrp::drivers {
 namespace {

@@ -4,9 +4,7 @@ namespace cfrp::drivers::internal {
 namespace {
 
 bool is_space(char c) { return c == ' ' || c == '\t' || c == '\r' || c == '\n'; }
-bool is_name_start(char c) {
-  return (c >= 'A' && c <= 'Z') || (c >= 'a' && c <= 'z') || c == '_';
-}
+bool is_name_start(char c) { return (c >= 'A' && c <= 'Z') || (c >= 'a' && c <= 'z') || c == '_'; }
 bool is_name_char(char c) {
   return is_name_start(c) || (c >= '0' && c <= '9') || c == '-' || c == '.';
 }
@@ -93,7 +91,8 @@ bool XmlLite::parse(std::string_view xml) {
       const std::string_view text = trim(c.slice(a, c.pos()));
       if (!text.empty()) {
         if (!valid_chars(text)) return fail();
-        Element& e = elements_[static_cast<std::size_t>(stack[static_cast<std::size_t>(depth - 1)])];
+        Element& e =
+            elements_[static_cast<std::size_t>(stack[static_cast<std::size_t>(depth - 1)])];
         if (!e.text.empty()) return fail();  // text split by children: not in our messages
         e.text = text;
       }
