@@ -220,14 +220,14 @@ void draw_legend(cv::Mat& img, PictureLayer layer, const PictureConfig& cfg, con
                  const std::vector<cv::Vec3b>& twilight, const std::vector<cv::Vec3b>& viridis) {
   const int x0 = cfg.width_px - l.legend_w + static_cast<int>(14 * l.font / 0.6);
   const int bar_w = std::max(12, static_cast<int>(22 * l.font / 0.6));
-  const int top = l.title_h + static_cast<int>(40 * l.font / 0.6);
+  const int top = l.title_h + static_cast<int>(58 * l.font / 0.6);
   const int bar_h = static_cast<int>((cfg.height_px - top) * 0.6);
   const char* heading = layer == PictureLayer::kAzimuth     ? "azimuth"
                         : layer == PictureLayer::kDeviation ? "deviation"
                                                             : "coverage";
-  put_text(img, heading, {x0, top - static_cast<int>(22 * l.font / 0.6)}, l.font * 0.9);
+  put_text(img, heading, {x0, top - static_cast<int>(36 * l.font / 0.6)}, l.font * 0.9);
   put_text(img, layer == PictureLayer::kCoverage ? "(%)" : "(deg)",
-           {x0, top - static_cast<int>(4 * l.font / 0.6)}, l.font * 0.8);
+           {x0, top - static_cast<int>(16 * l.font / 0.6)}, l.font * 0.8);
   for (int y = 0; y < bar_h; ++y) {
     const double t = 1.0 - (y + 0.5) / bar_h;  // top = maximum
     cv::Vec3b c;
