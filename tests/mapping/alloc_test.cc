@@ -137,7 +137,7 @@ TEST(SteadyState, NoHeapAllocationPerSetInRegistrationAndEstimation) {
       if (reg.register_latest(set) == SetStatus::kOk) estimate_fibres(set, ec, fc, meas);
     }
     const long before = g_allocations.load();
-    std::uint64_t accepted = 0;
+    std::uint64_t fitted = 0;
     int sets = 0;
     const int end = solver == ConeSolver::kGaussNewton ? k + 40 : k + 3;
     for (; k < end; ++k) {
@@ -150,12 +150,14 @@ TEST(SteadyState, NoHeapAllocationPerSetInRegistrationAndEstimation) {
                 SetStatus::kOk);
       if (reg.register_latest(set) != SetStatus::kOk) continue;
       ASSERT_EQ(estimate_fibres(set, ec, fc, meas), EstimateStatus::kOk);
-      accepted += meas.accepted;
+      // Pixels that reached the per-pixel fit (the synthetic images need not look like fibres).
+      fitted += meas.accepted + meas.rejected_low_modulation + meas.rejected_residual +
+                meas.rejected_ill_conditioned;
       ++sets;
     }
     EXPECT_EQ(g_allocations.load() - before, 0) << "solver " << static_cast<int>(solver);
     EXPECT_GT(sets, 0);
-    EXPECT_GT(accepted, 0u);
+    EXPECT_GT(fitted, 1000u) << "solver " << static_cast<int>(solver);
   }
 }
 
