@@ -4,4 +4,5 @@ target_include_directories(cfrp-inspect PRIVATE ${PROJECT_SOURCE_DIR})
 target_link_libraries(cfrp-inspect PRIVATE cfrp_sim cfrp_mapping nlohmann_json::nlohmann_json CLI11::CLI11 cfrp_warnings)
 target_link_libraries(cfrp-inspect PRIVATE cfrp_calib)
 target_link_libraries(cfrp-inspect PRIVATE cfrp_store)
+target_sources(cfrp-inspect PRIVATE sim_cell.cc)
 target_link_libraries(cfrp-inspect PRIVATE cfrp_daemon cfrp_drivers)  # eval sync

@@ -11,3 +11,8 @@ cfrp_test(daemon_inspectd_test SOURCES inspectd_test.cc DEPS cfrp_daemon LABELS 
   RESOURCE_LOCK aravis)
 target_compile_definitions(daemon_inspectd_test PRIVATE CFRP_INSPECTD="$<TARGET_FILE:cfrp-inspectd>")
 add_dependencies(daemon_inspectd_test cfrp-inspectd)
+# The systemd unit: systemd-analyze verify and security (offline) where systemd-analyze exists.
+cfrp_test(daemon_systemd_unit_test SOURCES systemd_unit_test.cc DEPS cfrp_daemon)
+target_compile_definitions(daemon_systemd_unit_test PRIVATE
+  CFRP_UNIT="${CMAKE_BINARY_DIR}/systemd/build-tree/cfrp-inspectd.service")
+add_dependencies(daemon_systemd_unit_test cfrp-inspectd cfrp-inspect)
