@@ -125,6 +125,9 @@ void read_illumination(const Table& t, DaemonConfig& c) {
   c.leds.strobe_s = strobe_us * 1e-6;
   c.leds.strobe_delay_s = delay_us * 1e-6;
   t.get("led_offset", c.pipeline.led_offset, Range::between(0, 15));
+  t.get_enum("led_index", c.pipeline.led_index,
+             {{"frame-id", PipelineConfig::LedIndex::kFrameId},
+              {"device-time", PipelineConfig::LedIndex::kDeviceTime}});
   for (const auto& p : c.leds.validate()) t.report("", p);
 }
 
@@ -223,6 +226,7 @@ DaemonConfig read(const config::Document& doc) {
   c.registration.set_size = c.leds.led_count;
   c.pipeline.led_order = c.leds.order;
   c.pipeline.exposure = geometry::from_seconds(c.camera.exposure_s);
+  c.pipeline.frame_rate_hz = c.camera.frame_rate_hz;
   c.fusion.max_inclination_deg = c.filter.max_inclination_deg;
   c.fusion.min_distance_m = c.filter.min_distance_m;
   c.fusion.max_distance_m = c.filter.max_distance_m;

@@ -301,8 +301,13 @@ struct Pipeline::Impl {
     msg.slot = slot;
     msg.T_part_camera = T_part_camera;
     msg.frame_id = sf.frame.frame_id;
+    std::uint64_t index = sf.frame.frame_id;
+    if (config.led_index == PipelineConfig::LedIndex::kDeviceTime) {
+      const double t = geometry::to_seconds(sf.frame.exposure_start.time_since_epoch());
+      index = static_cast<std::uint64_t>(std::llround(std::max(0.0, t) * config.frame_rate_hz));
+    }
     const auto k = static_cast<std::size_t>(
-        (sf.frame.frame_id + static_cast<std::uint64_t>(config.led_offset)) %
+        (index + static_cast<std::uint64_t>(config.led_offset)) %
         static_cast<std::uint64_t>(set_size));
     msg.led = config.led_order.empty() ? static_cast<int>(k) : config.led_order[k];
     msg.exposure_host_ns = to_ns(sf.exposure_mid_host);

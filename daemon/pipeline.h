@@ -66,6 +66,12 @@ struct PipelineConfig {
   // led_offset) mod N]; empty led_order: LED (k + led_offset) mod N.
   int led_offset = 0;
   std::vector<int> led_order;
+  // How k is counted. kFrameId: the driver's frame count (the sequencer is armed when the camera
+  // starts, and counts its exposures). kDeviceTime: k = round(device exposure start × frame
+  // rate) — a strobe controller phase-locked to the camera's clock, as the simulated cell has.
+  enum class LedIndex { kFrameId, kDeviceTime };
+  LedIndex led_index = LedIndex::kFrameId;
+  double frame_rate_hz = 125;  // for kDeviceTime
   geometry::Duration exposure = std::chrono::milliseconds(1);  // the camera's exposure time
   std::vector<std::string> validate() const;
 };

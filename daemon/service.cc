@@ -265,7 +265,18 @@ struct Service::Impl {
     json summary;
     summary["voxels"] = map.num_voxels();
     summary["seconds"] = std::chrono::duration<double>(Clock::now() - s.started).count();
+    summary["frames_in"] = c.frames_in;
+    summary["frames_paired"] = c.frames_paired;
+    summary["sets_registered"] = c.sets_registered;
     summary["sets_fused"] = c.sets_fused;
+    summary["measurements_fused"] = c.measurements_fused;
+    summary["latency_ms"] = {{"p50", c.latency_p50_ms}, {"p99", c.latency_p99_ms}};
+    json dropped = json::object();
+    for (const auto& d : c.dropped()) dropped[d.reason] = d.count;
+    summary["dropped"] = dropped;
+    const auto cam = pipeline->camera_stats();
+    summary["camera"] = {{"completed", cam.completed}, {"incomplete", cam.incomplete},
+                         {"reconnects", cam.reconnects}};
     try {
       const mapping::CoverageReport cov = mapping::compute_coverage(*s.mesh, map);
       summary["coverage"] = cov.fraction;

@@ -56,6 +56,7 @@ struct CellArgs {
   int realtime_priority = 20;
   std::uint64_t seed = 1;
   int threads = 2;
+  std::string sensor_out;  // write the nominal sensor model here (what the daemon loads)
 };
 
 // Renders the first `seconds` of the scan at the sensor's frame rate, LED k mod N on frame k.
@@ -104,6 +105,7 @@ void run_cell(const CellArgs& a) {
   sim::SensorConfig sensor_config;
   sensor_config.seed = a.seed;
   const sim::Sensor sensor = sim::make_sensor(sensor_config);
+  if (!a.sensor_out.empty()) sim::write_sensor_nominal(sensor.nominal, a.sensor_out);
   sim::ScanPathConfig path;
   try {
     path.kind = sim::parse_path_kind(a.path);
@@ -291,6 +293,8 @@ void add_sim_cell_command(CLI::App& sim) {
                    "SCHED_FIFO priority of the camera sender (0: normal; needs root)")
       ->capture_default_str();
   cell->add_option("--seed", a->seed, "random seed")->capture_default_str();
+  cell->add_option("--sensor-out", a->sensor_out,
+                   "write the sensor's nominal model (sensor.toml: camera + LED ring) to FILE");
   cell->add_option("--threads", a->threads, "render threads")->capture_default_str();
   cell->callback([a] { run_cell(*a); });
 }

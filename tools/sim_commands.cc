@@ -1,4 +1,5 @@
 // `cfrp-inspect sim parts` and `cfrp-inspect sim render`.
+#include <array>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -160,6 +161,21 @@ void add_sim_commands(CLI::App& app) {
   render->add_option("--pose-noise-deg", a->pose_noise_deg, "reported pose noise (default 0.01)");
   render->add_option("--out", a->out, "output directory")->required();
   render->callback([a] { run_render(*a); });
+
+  // The field as the per-face file the daemon and `report --nominal` read (docs/fibre-field.md).
+  auto* field = sim->add_subcommand("field", "write a fibre field onto a part as a per-face file");
+  auto fa = std::make_shared<std::array<std::string, 4>>();  // part, units, field, out
+  (*fa)[1] = "mm";
+  field->add_option("--part", (*fa)[0], "procedural part name or mesh file")->required();
+  field->add_option("--units", (*fa)[1], "unit of a mesh file")->capture_default_str();
+  field->add_option("--field", (*fa)[2], "fibre field preset or file")->required();
+  field->add_option("--out", (*fa)[3], "PLY file to write")->required();
+  field->callback([fa] {
+    const PartArg part = load_part((*fa)[0], (*fa)[1]);
+    sim::write_fibre_field((*fa)[3], part.mesh, *load_field((*fa)[2], part.mesh));
+    std::printf("wrote %s: %s on %s (%zu faces)\n", (*fa)[3].c_str(), (*fa)[2].c_str(),
+                part.label.c_str(), part.mesh.faces().size());
+  });
 
   add_sim_cell_command(*sim);
 }
