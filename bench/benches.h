@@ -3,6 +3,10 @@
 // the process exit code (2 for usage errors).
 #pragma once
 
+#include <string>
+#include <utility>
+#include <vector>
+
 namespace cfrp::bench {
 
 int run_render(int argc, char** argv);     // render_bench.cc: simulator render throughput
@@ -12,5 +16,12 @@ int run_fusion(int argc, char** argv);     // fusion_bench.cc: FusionMap inserti
 
 // "model name" of the CPU from /proc/cpuinfo, for the JSON records.
 const char* cpu_name();
+
+// Shared option parsing: "a,b,c" → {"a", "b", "c"} (empty items dropped), and "WxH,WxH" →
+// resolutions (each side ≥ min_side). parse_resolutions prints "cfrp-bench BENCH: bad
+// resolution …" and returns false on a bad entry.
+std::vector<std::string> split_list(const std::string& s);
+bool parse_resolutions(const std::string& list, int min_side, const char* bench,
+                       std::vector<std::pair<int, int>>& out);
 
 }  // namespace cfrp::bench

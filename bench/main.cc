@@ -2,6 +2,7 @@
 #include <cstdio>
 #include <cstring>
 #include <fstream>
+#include <sstream>
 #include <string>
 
 #include "bench/benches.h"
@@ -21,6 +22,30 @@ const char* cpu_name() {
     return std::string("unknown");
   }();
   return name.c_str();
+}
+
+std::vector<std::string> split_list(const std::string& s) {
+  std::vector<std::string> out;
+  std::stringstream ss(s);
+  std::string item;
+  while (std::getline(ss, item, ',')) {
+    if (!item.empty()) out.push_back(item);
+  }
+  return out;
+}
+
+bool parse_resolutions(const std::string& list, int min_side, const char* bench,
+                       std::vector<std::pair<int, int>>& out) {
+  for (const auto& r : split_list(list)) {
+    int w = 0, h = 0;
+    if (std::sscanf(r.c_str(), "%dx%d", &w, &h) != 2 || w < min_side || h < min_side) {
+      std::fprintf(stderr, "cfrp-bench %s: bad resolution '%s' (want WxH, sides ≥ %d)\n", bench,
+                   r.c_str(), min_side);
+      return false;
+    }
+    out.emplace_back(w, h);
+  }
+  return true;
 }
 
 }  // namespace cfrp::bench

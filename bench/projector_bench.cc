@@ -34,16 +34,6 @@ struct Part {
   geometry::TriangleMesh mesh;
 };
 
-std::vector<std::string> split(const std::string& s) {
-  std::vector<std::string> out;
-  std::stringstream ss(s);
-  std::string item;
-  while (std::getline(ss, item, ',')) {
-    if (!item.empty()) out.push_back(item);
-  }
-  return out;
-}
-
 std::filesystem::path data_dir() {
   if (const char* env = std::getenv("CFRP_DATA_DIR")) return env;
 #ifdef CFRP_DEFAULT_DATA_DIR
@@ -124,16 +114,9 @@ int run_projector(int argc, char** argv) {
     return 2;
   }
   std::vector<std::pair<int, int>> resolutions;
-  for (const auto& r : split(res_arg)) {
-    int w = 0, h = 0;
-    if (std::sscanf(r.c_str(), "%dx%d", &w, &h) != 2 || w <= 0 || h <= 0) {
-      std::fprintf(stderr, "cfrp-bench projector: bad resolution '%s' (want WxH)\n", r.c_str());
-      return 2;
-    }
-    resolutions.emplace_back(w, h);
-  }
+  if (!parse_resolutions(res_arg, 1, "projector", resolutions)) return 2;
   const std::vector<std::string> available = mapping::available_backends();
-  std::vector<std::string> backends = backends_arg.empty() ? available : split(backends_arg);
+  std::vector<std::string> backends = backends_arg.empty() ? available : split_list(backends_arg);
   for (const auto& b : backends) {
     if (std::find(available.begin(), available.end(), b) == available.end()) {
       std::fprintf(stderr, "cfrp-bench projector: backend '%s' not available here\n", b.c_str());
@@ -142,7 +125,7 @@ int run_projector(int argc, char** argv) {
   }
 
   std::vector<Part> parts;
-  for (const auto& name : split(parts_arg)) {
+  for (const auto& name : split_list(parts_arg)) {
     if (name == "plate_holes") {
       const auto path = data_dir() / "meshes" / "plate_holes.STL";
       try {

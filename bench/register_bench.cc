@@ -42,16 +42,6 @@
 namespace cfrp::bench {
 namespace {
 
-std::vector<std::string> split_list(const std::string& s) {
-  std::vector<std::string> out;
-  std::stringstream ss(s);
-  std::string item;
-  while (std::getline(ss, item, ',')) {
-    if (!item.empty()) out.push_back(item);
-  }
-  return out;
-}
-
 double thread_cpu_seconds() {
   timespec ts{};
   clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
@@ -146,14 +136,7 @@ int run_register(int argc, char** argv) {
     return 2;
   }
   std::vector<std::pair<int, int>> resolutions;
-  for (const auto& r : split_list(res_arg)) {
-    int w = 0, h = 0;
-    if (std::sscanf(r.c_str(), "%dx%d", &w, &h) != 2 || w < 16 || h < 16) {
-      std::fprintf(stderr, "cfrp-bench register: bad resolution '%s' (want WxH)\n", r.c_str());
-      return 2;
-    }
-    resolutions.emplace_back(w, h);
-  }
+  if (!parse_resolutions(res_arg, 16, "register", resolutions)) return 2;
   std::vector<int> thread_counts;
   for (const auto& s : split_list(threads_arg)) {
     const int t = std::atoi(s.c_str());
