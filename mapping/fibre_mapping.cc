@@ -269,6 +269,25 @@ __attribute__((target_clones("avx512f", "avx2", "default"))) void fit_batch(
 
 }  // namespace
 
+void FibreMeasurements::begin(int w, int h, std::uint64_t registered_pixels) {
+  const std::size_t np = static_cast<std::size_t>(w) * static_cast<std::size_t>(h);
+  width = w;
+  height = h;
+  valid.assign(np, 0);
+  angle_rad.assign(np, 0.0f);
+  direction.assign(np, Eigen::Vector3f::Zero());
+  modulation.assign(np, 0.0f);
+  residual.assign(np, 0.0f);
+  tilt_rad.assign(np, 0.0f);
+  inclination_rad.assign(np, 0.0f);
+  distance_m.assign(np, 0.0f);
+  registered = registered_pixels;
+  accepted = rejected_dark = rejected_saturated = rejected_low_modulation = 0;
+  rejected_residual = rejected_ill_conditioned = rejected_inclination = rejected_distance = 0;
+  timing = {};
+  grid_fallbacks = 0;
+}
+
 EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
                                const SurfaceFilterConfig& filter, FibreMeasurements& out) {
   geometry::throw_if_invalid(cfg.validate(), "fibre estimation config");
@@ -276,21 +295,7 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
   const bool consistent = set_is_consistent(set, cfg);
   const int n = consistent ? set.n : 0, w = set.width > 0 ? set.width : 0, h = set.height > 0 ? set.height : 0;
   const std::size_t np = static_cast<std::size_t>(w) * static_cast<std::size_t>(h);
-  out.width = w;
-  out.height = h;
-  out.valid.assign(np, 0);
-  out.angle_rad.assign(np, 0.0f);
-  out.direction.assign(np, Eigen::Vector3f::Zero());
-  out.modulation.assign(np, 0.0f);
-  out.residual.assign(np, 0.0f);
-  out.tilt_rad.assign(np, 0.0f);
-  out.inclination_rad.assign(np, 0.0f);
-  out.distance_m.assign(np, 0.0f);
-  out.registered = consistent ? set.num_valid : 0;
-  out.accepted = out.rejected_dark = out.rejected_saturated = out.rejected_low_modulation = 0;
-  out.rejected_residual = out.rejected_ill_conditioned = out.rejected_inclination = out.rejected_distance = 0;
-  out.timing = {};
-  out.grid_fallbacks = 0;
+  out.begin(w, h, consistent ? set.num_valid : 0);
   if (!consistent) {
     ++out.rejected_sets;
     return EstimateStatus::kBadSet;

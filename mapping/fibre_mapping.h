@@ -97,6 +97,10 @@ struct FibreMeasurements {
   std::vector<std::uint8_t> scratch_ok;
   std::vector<std::int32_t> scratch_candidates;
   std::vector<float> scratch_c2, scratch_s2, scratch_cpsi, scratch_spsi;
+
+  // Starts a new set of w × h pixels: every per-pixel array zeroed (capacity kept), the per-set
+  // counters cleared, `registered` set; rejected_sets and the scratch buffers are kept.
+  void begin(int w, int h, std::uint64_t registered_pixels);
 };
 
 enum class EstimateStatus {

@@ -30,19 +30,7 @@ void estimate_fibres_structure_tensor(const RegisteredSet& set,
   }
   if (n < 1) throw std::invalid_argument("structure tensor: empty set");
   const std::size_t np = static_cast<std::size_t>(w) * h;
-  out.width = w;
-  out.height = h;
-  out.valid.assign(np, 0);
-  out.angle_rad.assign(np, 0.0f);
-  out.direction.assign(np, Eigen::Vector3f::Zero());
-  out.modulation.assign(np, 0.0f);
-  out.residual.assign(np, 0.0f);
-  out.tilt_rad.assign(np, 0.0f);
-  out.inclination_rad.assign(np, 0.0f);
-  out.distance_m.assign(np, 0.0f);
-  out.registered = set.num_valid;
-  out.accepted = out.rejected_dark = out.rejected_saturated = out.rejected_low_modulation = 0;
-  out.rejected_residual = out.rejected_ill_conditioned = out.rejected_inclination = out.rejected_distance = 0;
+  out.begin(w, h, set.num_valid);
 
   // The reference image (invalid pixels: the mean of the valid ones, and masked out below).
   const int ref = n / 2;
