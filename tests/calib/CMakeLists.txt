@@ -4,3 +4,4 @@ cfrp_test(calib_sensor_calibration_test SOURCES sensor_calibration_test.cc DEPS 
 # and evaluation work; their tests sit here.
 cfrp_test(calib_angle_lut_test SOURCES angle_lut_test.cc DEPS cfrp_mapping)
 cfrp_test(calib_structure_tensor_test SOURCES structure_tensor_test.cc DEPS cfrp_mapping)
+cfrp_test(calib_hand_eye_test SOURCES hand_eye_test.cc DEPS cfrp_calib)
