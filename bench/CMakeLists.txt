@@ -5,3 +5,6 @@ target_include_directories(cfrp-bench PRIVATE ${PROJECT_SOURCE_DIR})
 target_link_libraries(cfrp-bench PRIVATE cfrp_sim cfrp_mapping nlohmann_json::nlohmann_json
   CLI11::CLI11 cfrp_warnings)
 target_compile_definitions(cfrp-bench PRIVATE CFRP_DEFAULT_DATA_DIR="${CFRP_DEFAULT_DATA_DIR}")
+# Thermography: PPT and segmentation benchmarks.
+target_sources(cfrp-bench PRIVATE thermo_bench.cc)
+target_link_libraries(cfrp-bench PRIVATE cfrp_thermo)

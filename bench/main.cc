@@ -63,6 +63,7 @@ constexpr Command kCommands[] = {
     {"projector", cfrp::bench::run_projector, "surface projector backends (fps per part)"},
     {"register", cfrp::bench::run_register, "registration + estimation + mapping (sets/s)"},
     {"fusion", cfrp::bench::run_fusion, "fusion map insertions/s, bytes/voxel, 1e9 stream"},
+    {"ppt", cfrp::bench::run_ppt, "PPT phase of a 1500-frame IR sequence (s/sequence)"},
 };
 
 void usage() {

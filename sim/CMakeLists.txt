@@ -11,3 +11,8 @@ target_link_libraries(cfrp_sim PUBLIC cfrp_drivers PRIVATE PkgConfig::ARAVIS Pkg
 # Simulated robot pose stream over UDP (binary, RSI, EGM) with faults and ground truth.
 set(sim_pose_sources pose_streamer.cc)
 target_sources(cfrp_sim PRIVATE ${sim_pose_sources})
+
+# The simulated IR cell (thermography, MODELS.md C): a small target of its own.
+cfrp_module(cfrp_sim_ir
+  SOURCES thermal_model.cc ir_cell.cc
+  DEPS cfrp_geometry cfrp_sim ${OpenCV_LIBS} Threads::Threads)

@@ -1,0 +1,135 @@
+// cfrp-bench ppt: PPT phase of a --frames × WxH 16-bit sequence (default 1500 × 640×512, the
+// acceptance figure of issue 8: ≤ 1.5 s on two cores), streamed frame by frame through
+// thermo::PptAccumulator with 1 and 2 threads, per method (direct, goertzel). The frames come
+// from a pool of --pool distinct synthetic cooling frames (64 × 640 KB, larger than the caches)
+// cycled in order, so every add_frame reads a frame from memory as a camera's would arrive; the
+// pool is generated before timing. Reports the median of --repeat runs (wall clock and the
+// process CPU time), seconds per sequence and frames/s.
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <ctime>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "bench/benches.h"
+#include "thermo/ppt.h"
+
+namespace cfrp::bench {
+namespace {
+
+double process_cpu_s() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
+}
+
+double median(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  return v.empty() ? 0.0 : v[v.size() / 2];
+}
+
+}  // namespace
+
+int run_ppt(int argc, char** argv) {
+  CLI::App app{"cfrp-bench ppt: PPT phase of an IR sequence (seconds per sequence)"};
+  std::string json_path, resolution = "640x512", methods = "direct,goertzel", thread_list = "1,2";
+  int frames = 1500, pool = 64, repeat = 3;
+  double fps = 60.0;
+  app.add_option("--json", json_path, "write results as JSON to FILE");
+  app.add_option("--resolution", resolution, "WxH")->capture_default_str();
+  app.add_option("--frames", frames, "frames N of the sequence")->capture_default_str();
+  app.add_option("--fps", fps, "frame rate (sets Δt and so the bin of 0.04 Hz)")
+      ->capture_default_str();
+  app.add_option("--pool", pool, "distinct frames cycled")->capture_default_str();
+  app.add_option("--methods", methods, "direct,goertzel")->capture_default_str();
+  app.add_option("--threads", thread_list, "thread counts")->capture_default_str();
+  app.add_option("--repeat", repeat, "runs per case (median)")->check(CLI::PositiveNumber);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;
+  }
+  std::vector<std::pair<int, int>> res;
+  if (!parse_resolutions(resolution, 8, "ppt", res) || res.size() != 1 || frames < 8 ||
+      pool < 1) {
+    std::fprintf(stderr, "cfrp-bench ppt: want one --resolution, --frames ≥ 8, --pool ≥ 1\n");
+    return 2;
+  }
+  const auto [w, h] = res[0];
+  // Synthetic cooling frames: per pixel A/√t + noise, A from a smooth pattern.
+  std::vector<cv::Mat> frame_pool;
+  std::mt19937 rng(1);
+  std::normal_distribution<float> noise(0.f, 40.f);
+  for (int k = 0; k < pool; ++k) {
+    cv::Mat f(h, w, CV_16UC1);
+    const double t = (k + 1) * (static_cast<double>(frames) / pool) / fps;
+    for (int r = 0; r < h; ++r) {
+      auto* row = f.ptr<std::uint16_t>(r);
+      for (int u = 0; u < w; ++u) {
+        const double a = 4000.0 * (1.0 + 0.3 * std::sin(0.02 * u) * std::cos(0.03 * r));
+        row[u] = cv::saturate_cast<std::uint16_t>(8000.0 + a / std::sqrt(t) + noise(rng));
+      }
+    }
+    frame_pool.push_back(f);
+  }
+  nlohmann::json doc = {{"cpu", cpu_name()},    {"width", w},     {"height", h},
+                        {"frames", frames},     {"fps", fps},     {"frequency_hz", 0.04},
+                        {"repeat", repeat},     {"pool", pool},   {"runs", nlohmann::json::array()}};
+  std::printf("%-9s %7s %12s %12s %10s\n", "method", "threads", "s/sequence", "cpu s", "frames/s");
+  for (const auto& mname : split_list(methods)) {
+    for (const auto& tname : split_list(thread_list)) {
+      thermo::PptConfig c;
+      c.frame_period_s = 1.0 / fps;
+      c.num_frames = frames;
+      c.frequencies_hz = {1.0 / (frames / fps)};
+      try {
+        c.method = thermo::parse_ppt_method(mname);
+        c.threads = std::stoi(tname);
+        thermo::PptAccumulator acc(c, w, h);
+      } catch (const std::exception& e) {
+        std::fprintf(stderr, "cfrp-bench ppt: %s\n", e.what());
+        return 2;
+      }
+      thermo::PptAccumulator acc(c, w, h);
+      std::vector<double> wall, cpu;
+      double checksum = 0;
+      for (int rep = 0; rep < repeat; ++rep) {
+        acc.reset();
+        const double c0 = process_cpu_s();
+        const auto t0 = std::chrono::steady_clock::now();
+        for (int k = 0; k < frames; ++k) acc.add_frame(frame_pool[k % pool]);
+        const auto res_ppt = acc.result();
+        wall.push_back(
+            std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+        cpu.push_back(process_cpu_s() - c0);
+        checksum = res_ppt.phase[0].at<float>(h / 2, w / 2);
+      }
+      const double s = median(wall);
+      std::printf("%-9s %7d %12.3f %12.3f %10.0f\n", mname.c_str(), c.threads, s, median(cpu),
+                  frames / s);
+      doc["runs"].push_back({{"method", mname},
+                             {"threads", c.threads},
+                             {"seconds_per_sequence", s},
+                             {"cpu_seconds", median(cpu)},
+                             {"frames_per_s", frames / s},
+                             {"phase_centre_rad", checksum}});
+    }
+  }
+  if (!json_path.empty()) {
+    std::ofstream out(json_path);
+    if (!out) {
+      std::fprintf(stderr, "cfrp-bench ppt: cannot write %s\n", json_path.c_str());
+      return 1;
+    }
+    out << doc.dump(2) << "\n";
+  }
+  return 0;
+}
+
+}  // namespace cfrp::bench

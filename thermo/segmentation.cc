@@ -1,0 +1,231 @@
+#include "thermo/segmentation.h"
+
+#include <algorithm>
+#include <cmath>
+#include <numbers>
+#include <opencv2/imgproc.hpp>
+#include <stdexcept>
+
+namespace cfrp::thermo {
+namespace {
+
+void throw_if(const std::vector<std::string>& errors, const char* what) {
+  if (errors.empty()) return;
+  std::string msg = std::string(what) + ":";
+  for (const auto& e : errors) msg += " " + e + ";";
+  throw std::invalid_argument(msg);
+}
+
+void check_pair(const cv::Mat& img, const cv::Mat& fg, const char* what) {
+  if (img.type() != CV_8UC1 || fg.type() != CV_8UC1 || img.size() != fg.size()) {
+    throw std::invalid_argument(std::string(what) +
+                                ": want CV_8UC1 image and foreground of the same size");
+  }
+}
+
+bool odd_positive(int k) { return k >= 1 && k % 2 == 1; }
+
+}  // namespace
+
+std::vector<std::string> PhaseImageConfig::validate() const {
+  std::vector<std::string> e;
+  if (!(gain_levels_per_rad > 0) || !std::isfinite(gain_levels_per_rad)) {
+    e.push_back("gain_levels_per_rad must be > 0");
+  }
+  return e;
+}
+
+std::vector<std::string> GlueSegmentationConfig::validate() const {
+  std::vector<std::string> e;
+  if (!odd_positive(median_aperture_px)) e.push_back("median_aperture_px must be odd and ≥ 1");
+  if (!odd_positive(usm_kernel_px) || usm_kernel_px < 3) {
+    e.push_back("usm_kernel_px must be odd and ≥ 3");
+  }
+  if (!(usm_amount >= 0)) e.push_back("usm_amount must be ≥ 0");
+  if (!(usm_threshold >= 0)) e.push_back("usm_threshold must be ≥ 0");
+  if (!(glue_threshold > 0 && glue_threshold <= 256)) {
+    e.push_back("glue_threshold must be in (0, 256]");
+  }
+  if (!(min_contour_area_px >= 0)) e.push_back("min_contour_area_px must be ≥ 0");
+  return e;
+}
+
+std::vector<std::string> ComparisonConfig::validate() const {
+  std::vector<std::string> e;
+  if (!odd_positive(soft_blur_px)) e.push_back("soft_blur_px must be odd and ≥ 1");
+  if (!(diff_threshold >= 0)) e.push_back("diff_threshold must be ≥ 0");
+  if (min_region_px < 1) e.push_back("min_region_px must be ≥ 1");
+  return e;
+}
+
+cv::Mat phase_to_8bit(const cv::Mat& phase, const cv::Mat& foreground,
+                      const PhaseImageConfig& config) {
+  throw_if(config.validate(), "PhaseImageConfig");
+  if (phase.type() != CV_32FC1 || foreground.type() != CV_8UC1 ||
+      phase.size() != foreground.size()) {
+    throw std::invalid_argument("phase_to_8bit: want CV_32FC1 phase and CV_8UC1 foreground");
+  }
+  // Median of the foreground phase by a 4096-bin histogram over [−π, π].
+  constexpr int kBins = 4096;
+  std::vector<int> hist(kBins, 0);
+  int count = 0;
+  for (int r = 0; r < phase.rows; ++r) {
+    const float* p = phase.ptr<float>(r);
+    const std::uint8_t* f = foreground.ptr<std::uint8_t>(r);
+    for (int u = 0; u < phase.cols; ++u) {
+      if (!f[u] || !std::isfinite(p[u])) continue;
+      const int b = std::clamp(static_cast<int>((p[u] + std::numbers::pi) / (2 * std::numbers::pi) * kBins), 0, kBins - 1);
+      ++hist[b];
+      ++count;
+    }
+  }
+  double median = 0;
+  for (int b = 0, acc = 0; b < kBins; ++b) {
+    acc += hist[b];
+    if (2 * acc >= count) {
+      median = (b + 0.5) / kBins * 2 * std::numbers::pi - std::numbers::pi;
+      break;
+    }
+  }
+  const double s = (config.invert ? -1.0 : 1.0) * config.gain_levels_per_rad;
+  cv::Mat o(phase.size(), CV_8UC1);
+  for (int r = 0; r < phase.rows; ++r) {
+    const float* p = phase.ptr<float>(r);
+    const std::uint8_t* f = foreground.ptr<std::uint8_t>(r);
+    std::uint8_t* out = o.ptr<std::uint8_t>(r);
+    for (int u = 0; u < phase.cols; ++u) {
+      const double d = std::remainder(static_cast<double>(p[u]) - median, 2 * std::numbers::pi);
+      out[u] = f[u] ? cv::saturate_cast<std::uint8_t>(128.0 + s * d) : 128;
+    }
+  }
+  return o;
+}
+
+cv::Mat segment_glue(const cv::Mat& o8, const cv::Mat& foreground,
+                     const GlueSegmentationConfig& config) {
+  throw_if(config.validate(), "GlueSegmentationConfig");
+  check_pair(o8, foreground, "segment_glue");
+  cv::Mat m;
+  if (config.median_aperture_px > 1) {
+    cv::medianBlur(o8, m, config.median_aperture_px);
+  } else {
+    m = o8.clone();
+  }
+  cv::Mat mask;
+  if (config.method == GlueThresholdMethod::kOtsu) {
+    // Otsu over the foreground's histogram only: gather the foreground pixels into one row.
+    std::vector<std::uint8_t> values;
+    values.reserve(static_cast<std::size_t>(m.total()));
+    for (int r = 0; r < m.rows; ++r) {
+      const std::uint8_t* p = m.ptr<std::uint8_t>(r);
+      const std::uint8_t* f = foreground.ptr<std::uint8_t>(r);
+      for (int u = 0; u < m.cols; ++u) {
+        if (f[u]) values.push_back(p[u]);
+      }
+    }
+    double t = 128;
+    if (!values.empty()) {
+      cv::Mat row(1, static_cast<int>(values.size()), CV_8UC1, values.data());
+      cv::Mat dummy;
+      t = cv::threshold(row, dummy, 0, 255, cv::THRESH_BINARY | cv::THRESH_OTSU);
+    }
+    cv::threshold(m, mask, t, 255, cv::THRESH_BINARY_INV);  // dark class (≤ t) = glue
+  } else {
+    cv::Mat of;
+    m.convertTo(of, CV_32F);
+    cv::Mat b;
+    const cv::Size k(config.usm_kernel_px, config.usm_kernel_px);
+    if (config.blur_within_foreground) {
+      cv::Mat w;
+      foreground.convertTo(w, CV_32F, 1.0 / 255.0);
+      cv::Mat ow = of.mul(w), bw;
+      cv::GaussianBlur(ow, b, k, 0, 0, cv::BORDER_REPLICATE);
+      cv::GaussianBlur(w, bw, k, 0, 0, cv::BORDER_REPLICATE);
+      cv::max(bw, 1e-3f, bw);
+      cv::divide(b, bw, b);
+    } else {
+      cv::GaussianBlur(of, b, k, 0, 0, cv::BORDER_REPLICATE);
+    }
+    mask.create(m.size(), CV_8UC1);
+    const float a = static_cast<float>(config.usm_amount);
+    const float th = static_cast<float>(config.usm_threshold);
+    const float keep = static_cast<float>(config.glue_threshold);
+    for (int r = 0; r < m.rows; ++r) {
+      const float* po = of.ptr<float>(r);
+      const float* pb = b.ptr<float>(r);
+      std::uint8_t* out = mask.ptr<std::uint8_t>(r);
+      for (int u = 0; u < m.cols; ++u) {
+        const float d = po[u] - pb[u];
+        // S = O where U < th, else O + C; S is an 8-bit image (saturated).
+        const float s = std::abs(d) < th ? po[u] : std::clamp(po[u] + a * d, 0.f, 255.f);
+        out[u] = s < keep ? 255 : 0;
+      }
+    }
+  }
+  cv::bitwise_and(mask, foreground, mask);
+  if (config.min_contour_area_px > 0) {
+    std::vector<std::vector<cv::Point>> contours;
+    cv::findContours(mask, contours, cv::RETR_EXTERNAL, cv::CHAIN_APPROX_SIMPLE);
+    cv::Mat small = cv::Mat::zeros(mask.size(), CV_8UC1);
+    bool any = false;
+    for (std::size_t i = 0; i < contours.size(); ++i) {
+      if (cv::contourArea(contours[i]) < config.min_contour_area_px) {
+        cv::drawContours(small, contours, static_cast<int>(i), cv::Scalar(255), cv::FILLED);
+        any = true;
+      }
+    }
+    if (any) mask.setTo(0, small);
+  }
+  return mask;
+}
+
+cv::Mat soft_blur(const cv::Mat& o8, const ComparisonConfig& config) {
+  throw_if(config.validate(), "ComparisonConfig");
+  cv::Mat b;
+  cv::GaussianBlur(o8, b, cv::Size(config.soft_blur_px, config.soft_blur_px), 0, 0,
+                   cv::BORDER_REPLICATE);
+  return b;
+}
+
+Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, const cv::Mat& r8,
+                                  const cv::Mat& mask_r, const cv::Mat& foreground,
+                                  const ComparisonConfig& config,
+                                  const cv::Mat& reference_blurred) {
+  throw_if(config.validate(), "ComparisonConfig");
+  check_pair(a8, foreground, "compare_with_reference (A)");
+  check_pair(r8, foreground, "compare_with_reference (R)");
+  check_pair(mask_a, foreground, "compare_with_reference (mask A)");
+  check_pair(mask_r, foreground, "compare_with_reference (mask R)");
+  Comparison c;
+  cv::bitwise_or(mask_a, mask_r, c.union_mask);
+  cv::bitwise_and(c.union_mask, foreground, c.union_mask);
+  const cv::Mat ab = soft_blur(a8, config);
+  const cv::Mat rb = reference_blurred.empty() ? soft_blur(r8, config) : reference_blurred;
+  cv::Mat diff;
+  cv::absdiff(ab, rb, diff);
+  cv::threshold(diff, c.defect_mask, config.diff_threshold, 255, cv::THRESH_BINARY);
+  cv::bitwise_and(c.defect_mask, c.union_mask, c.defect_mask);
+  cv::Mat stats, centroids;
+  const int n = cv::connectedComponentsWithStats(c.defect_mask, c.labels, stats, centroids, 8,
+                                                 CV_32S);
+  // Drop small regions and renumber 1..k.
+  std::vector<int> remap(n, 0);
+  int k = 0;
+  for (int i = 1; i < n; ++i) {
+    if (stats.at<int>(i, cv::CC_STAT_AREA) >= config.min_region_px) remap[i] = ++k;
+  }
+  if (k != n - 1) {
+    for (int r = 0; r < c.labels.rows; ++r) {
+      int* l = c.labels.ptr<int>(r);
+      std::uint8_t* d = c.defect_mask.ptr<std::uint8_t>(r);
+      for (int u = 0; u < c.labels.cols; ++u) {
+        l[u] = remap[l[u]];
+        if (!l[u]) d[u] = 0;
+      }
+    }
+  }
+  c.num_regions = k;
+  return c;
+}
+
+}  // namespace cfrp::thermo

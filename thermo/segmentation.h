@@ -1,0 +1,81 @@
+// Glue segmentation of a PPT phase image and comparison with a defect-free reference
+// (MODELS.md E, the published method and defaults).
+//
+//   phase → 8-bit O:  O = 128 + s·gain·(φ − median_foreground(φ)), s = −1 when `invert` (so the
+//                     glue, which lags less than the air-backed skin around it, is dark)
+//   glue mask:        median filter (aperture 13) → unsharp mask: B = Gaussian of O (kernel
+//                     99 px, σ by OpenCV's rule 0.3·((k−1)/2 − 1) + 0.8 = 15.5 px), U = |O − B|,
+//                     C = a·O − a·B (a = 25), S = O where U < th else O + C (th = 0: everywhere)
+//                     → S < 180 → contours (border following) with area < min removed
+//   Otsu variant:     median → Otsu threshold of the foreground histogram (dark class = glue)
+//   comparison:       A and R Gaussian-blurred (kernel 29 px), M = mask(A) ∪ mask(R), keep
+//                     |A − R| > 25 inside M and the foreground → defect regions
+//
+// B is computed inside the foreground only (normalised convolution: Gaussian(O·F)/Gaussian(F),
+// F the foreground; off by `blur_within_foreground`) so the background does not bleed into the
+// part's border; every mask is ANDed with the foreground.
+//
+// Thread-safe free functions (OpenCV calls use the caller's thread: cv::setNumThreads is left
+// to the application; the benchmark and evaluation set it to 1 for the one-core figure).
+#pragma once
+
+#include <opencv2/core.hpp>
+#include <string>
+#include <vector>
+
+namespace cfrp::thermo {
+
+struct PhaseImageConfig {
+  double gain_levels_per_rad = 250.0;  // 8-bit levels per radian of phase
+  bool invert = true;                  // glue dark (less phase lag → lower O)
+  std::vector<std::string> validate() const;
+};
+
+// CV_32FC1 phase (rad) + CV_8UC1 foreground (non-zero = part) → CV_8UC1 O (background 128).
+cv::Mat phase_to_8bit(const cv::Mat& phase, const cv::Mat& foreground,
+                      const PhaseImageConfig& config = {});
+
+enum class GlueThresholdMethod { kUnsharpMask, kOtsu };
+
+struct GlueSegmentationConfig {
+  GlueThresholdMethod method = GlueThresholdMethod::kUnsharpMask;
+  int median_aperture_px = 13;    // odd, ≥ 1 (1: none)
+  int usm_kernel_px = 99;         // "radius r": Gaussian kernel size, odd
+  double usm_amount = 25.0;       // a
+  double usm_threshold = 0.0;     // th (0 disables the |O − B| test)
+  double glue_threshold = 180.0;  // keep S < this (8-bit)
+  double min_contour_area_px = 150.0;  // contours with a smaller area are removed
+  bool blur_within_foreground = true;
+  std::vector<std::string> validate() const;
+};
+
+// Glue mask (CV_8UC1, 255 = glue) of the 8-bit phase image O. Throws std::invalid_argument for
+// an invalid config or mismatched images.
+cv::Mat segment_glue(const cv::Mat& o8, const cv::Mat& foreground,
+                     const GlueSegmentationConfig& config = {});
+
+struct ComparisonConfig {
+  int soft_blur_px = 29;          // Gaussian kernel size, odd
+  double diff_threshold = 25.0;   // |A − R| > this (8-bit levels)
+  int min_region_px = 30;         // connected defect regions smaller than this are dropped
+  std::vector<std::string> validate() const;
+};
+
+struct Comparison {
+  cv::Mat union_mask;   // CV_8UC1 M = mask(A) ∪ mask(R) (∩ foreground)
+  cv::Mat defect_mask;  // CV_8UC1 255 = |A − R| > threshold inside M
+  cv::Mat labels;       // CV_32SC1 connected regions of defect_mask (0 = none)
+  int num_regions = 0;
+};
+
+// Comparison of image A with the reference R of the same view. `reference_blurred` may be the
+// precomputed soft blur of R (empty: computed here).
+Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, const cv::Mat& r8,
+                                  const cv::Mat& mask_r, const cv::Mat& foreground,
+                                  const ComparisonConfig& config = {},
+                                  const cv::Mat& reference_blurred = {});
+
+// The soft blur of the comparison (for precomputing the reference's).
+cv::Mat soft_blur(const cv::Mat& o8, const ComparisonConfig& config = {});
+
+}  // namespace cfrp::thermo
