@@ -158,6 +158,10 @@ void generate_frame(const Scan& s, const TopView& tv, std::int64_t f, int cols, 
   const float ifx = static_cast<float>(1 / s.k.fx), ify = static_cast<float>(1 / s.k.fy);
   const float cx = static_cast<float>(s.k.cx), cy = static_cast<float>(s.k.cy);
   const auto& normals = s.mesh.face_normals();
+  // The view inclination depends only on the face within a frame: computed once per run of
+  // pixels on the same face (consecutive pixels mostly share one).
+  std::int32_t incl_face = -1;
+  float incl = 0;
   for (int r = 0; r < rows; ++r) {
     const float v = (r + oy) * dv - 0.5f;
     for (int q = 0; q < cols; ++q) {
@@ -174,7 +178,11 @@ void generate_frame(const Scan& s, const TopView& tv, std::int64_t f, int cols, 
       m.normal = normals[fu];
       const Eigen::Vector3f to_cam = c - m.point;
       m.distance_m = to_cam.norm();
-      m.inclination_rad = std::acos(std::clamp(-axis.dot(m.normal), -1.f, 1.f));
+      if (face != incl_face) {
+        incl_face = face;
+        incl = std::acos(std::clamp(-axis.dot(m.normal), -1.f, 1.f));
+      }
+      m.inclination_rad = incl;
       m.direction = tv.direction[fu];
       m.azimuth_rad = tv.azimuth[fu];
       m.confidence = 0.3f + 0.5f * static_cast<float>(hash32(static_cast<std::uint64_t>(f) * 1000003u +
@@ -210,11 +218,18 @@ int run_fusion(int argc, char** argv) {
   double window_d = 4e6;
   int repeat = 3;
   double voxel_mm = 0.5;
+  double density_d = 0;
+  std::int64_t stream_batch = 131072;  // measurements per batch, both threads
   app.add_option("--json", json_path, "write results as JSON to FILE");
   app.add_option("--stream", stream_d, "measurements in the streamed run (1e9 for acceptance; 0: skip)");
   app.add_option("--window", window_d, "measurements held in memory for the insert-rate runs");
   app.add_option("--repeat", repeat, "insert-rate repetitions (median)")->check(CLI::PositiveNumber);
   app.add_option("--voxel-mm", voxel_mm, "voxel size (mm)");
+  app.add_option("--density", density_d,
+                 "measurements per full scan that set the pixel grid (default: --stream; e.g. "
+                 "--stream 1e8 --density 1e9 runs the first tenth of the acceptance stream)");
+  app.add_option("--batch", stream_batch, "stream: measurements generated per batch (both threads)")
+      ->check(CLI::PositiveNumber);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -263,11 +278,12 @@ int run_fusion(int argc, char** argv) {
   double bytes_per_voxel = 0;
   if (stream_n > 0) {
     int cols = 0, rows = 0;
-    grid_for(stream_n, cols, rows);
+    grid_for(density_d > 0 ? static_cast<std::int64_t>(density_d) : stream_n, cols, rows);
     mapping::FusionMap map(fc);
     std::vector<std::vector<mapping::Measurement>> bufs(kThreads);
     std::vector<mapping::Measurement> batch;
-    const std::int64_t frames_per_batch = std::max<std::int64_t>(2, 400000 / (cols * rows));
+    // Batches small enough that the generated measurements are still in cache when inserted.
+    const std::int64_t frames_per_batch = std::max<std::int64_t>(2, stream_batch / (cols * rows));
     std::int64_t generated = 0;
     // Repeat the scan (passes) until N measurements have been generated.
     std::int64_t f = 0, pass = 0;
@@ -331,6 +347,7 @@ int run_fusion(int argc, char** argv) {
     window.resize(static_cast<std::size_t>(window_n));
     double rate[3] = {0, 0, 0}, cpu_rate[3] = {0, 0, 0};
     std::size_t voxels = 0;
+    std::uint64_t replaced = 0, accepted = 0;
     for (int threads : {1, 2}) {
       std::vector<double> times, cpu;
       for (int r = 0; r < repeat; ++r) {
@@ -341,6 +358,8 @@ int run_fusion(int argc, char** argv) {
         times.push_back(seconds_since(t0));
         cpu.push_back((process_cpu_s() - c0) / threads);
         voxels = map.num_voxels();
+        replaced = map.counters().best_replaced;
+        accepted = map.counters().accepted;
         if (stream_n == 0) bytes_per_voxel = static_cast<double>(map.memory_bytes()) / voxels;
       }
       std::sort(times.begin(), times.end());
@@ -350,9 +369,11 @@ int run_fusion(int argc, char** argv) {
       // On a loaded machine the wall time includes time the threads waited for a core; the CPU
       // time per thread (process CPU / threads) is what an idle machine would show.
       std::printf("insert %d thread%s: %.1f M/s wall (median of %d; min %.3f s, max %.3f s), "
-                  "%.1f M/s by CPU time per thread; %zu voxels\n",
+                  "%.1f M/s by CPU time per thread; %zu voxels, %llu accepted, %llu replaced\n",
                   threads, threads > 1 ? "s" : "", rate[threads] * 1e-6, repeat, times.front(),
-                  times.back(), cpu_rate[threads] * 1e-6, voxels);
+                  times.back(), cpu_rate[threads] * 1e-6, voxels,
+                  static_cast<unsigned long long>(accepted),
+                  static_cast<unsigned long long>(replaced));
     }
     std::printf("scaling 2/1 threads: %.2f× wall, %.2f× by CPU time\n", rate[2] / rate[1],
                 cpu_rate[2] / cpu_rate[1]);

@@ -2,12 +2,17 @@
 
 #include <Eigen/Eigenvalues>
 #include <algorithm>
+#include <barrier>
 #include <bit>
 #include <cmath>
 #include <cstring>
 #include <numbers>
 #include <stdexcept>
 #include <thread>
+
+#if defined(__SSE__)
+#include <xmmintrin.h>
+#endif
 
 #include "mapping/fibre_mapping.h"
 #include "mapping/registration.h"
@@ -20,6 +25,7 @@ namespace {
 
 constexpr int kShardBits = 6;
 constexpr int kNumShards = 1 << kShardBits;  // fixed: layout does not depend on thread count
+constexpr int kMaxInsertThreads = kNumShards;
 constexpr int kBrickVoxels = kBrickDim * kBrickDim * kBrickDim;
 constexpr std::int64_t kCoordBias = std::int64_t{1} << 20;   // brick coordinate bias
 constexpr double kMaxVoxelCoord = static_cast<double>(kCoordBias * kBrickDim);
@@ -51,23 +57,6 @@ inline std::uint16_t quantize_distance(float d) {
   return quantize_u16(static_cast<double>(d) * kDistScale);
 }
 
-// Octahedral encoding of a unit vector (Meyer et al. 2010), components · 32767.
-void oct_encode(const Eigen::Vector3f& v, std::int16_t out[2]) {
-  const float l1 = std::abs(v.x()) + std::abs(v.y()) + std::abs(v.z());
-  float x = 0, y = 0;
-  if (l1 > 0) {
-    x = v.x() / l1;
-    y = v.y() / l1;
-    if (v.z() < 0) {
-      const float ox = (1 - std::abs(y)) * (x >= 0 ? 1.f : -1.f);
-      const float oy = (1 - std::abs(x)) * (y >= 0 ? 1.f : -1.f);
-      x = ox;
-      y = oy;
-    }
-  }
-  out[0] = static_cast<std::int16_t>(std::clamp(std::nearbyint(x * 32767.f), -32767.f, 32767.f));
-  out[1] = static_cast<std::int16_t>(std::clamp(std::nearbyint(y * 32767.f), -32767.f, 32767.f));
-}
 Eigen::Vector3f oct_decode(const std::int16_t in[2]) {
   float x = in[0] / 32767.f, y = in[1] / 32767.f;
   const float z = 1 - std::abs(x) - std::abs(y);
@@ -195,35 +184,38 @@ struct Brick {
   }
 };
 
+// Open addressing (linear probing) over (key, brick) pairs in one array, so a probe touches one
+// cache line; key −1 = empty. Load factor ≤ 1/2.
 struct Shard {
-  std::vector<std::int64_t> keys;  // open addressing, −1 = empty
-  std::vector<Brick*> slots;
+  struct Entry {
+    std::int64_t key;
+    Brick* brick;
+  };
+  std::vector<Entry> table;
   std::vector<std::unique_ptr<Brick>> bricks;
   std::size_t mask = 0;
 
   Brick* find(std::int64_t key, std::uint64_t h) const {
-    if (keys.empty()) return nullptr;
+    if (table.empty()) return nullptr;
     for (std::size_t i = h & mask;; i = (i + 1) & mask) {
-      if (keys[i] == key) return slots[i];
-      if (keys[i] < 0) return nullptr;
+      if (table[i].key == key) return table[i].brick;
+      if (table[i].key < 0) return nullptr;
     }
   }
   void grow() {
-    const std::size_t n = keys.empty() ? 64 : keys.size() * 2;
-    keys.assign(n, -1);
-    slots.assign(n, nullptr);
+    const std::size_t n = table.empty() ? 64 : table.size() * 2;
+    table.assign(n, Entry{-1, nullptr});
     mask = n - 1;
     for (auto& b : bricks) place(b.get(), mix(b->key));
   }
   void place(Brick* b, std::uint64_t h) {
     std::size_t i = h & mask;
-    while (keys[i] >= 0) i = (i + 1) & mask;
-    keys[i] = b->key;
-    slots[i] = b;
+    while (table[i].key >= 0) i = (i + 1) & mask;
+    table[i] = {b->key, b};
   }
   Brick* get_or_create(std::int64_t key, std::uint64_t h) {
     if (Brick* b = find(key, h)) return b;
-    if ((bricks.size() + 1) * 2 > keys.size()) grow();
+    if ((bricks.size() + 1) * 2 > table.size()) grow();
     bricks.push_back(std::make_unique<Brick>());
     Brick* b = bricks.back().get();
     b->key = key;
@@ -232,9 +224,24 @@ struct Shard {
   }
 };
 
+// A filtered measurement on its way to the worker that owns its brick (insert(), threads > 1).
+struct Handoff {
+  const Measurement* m;
+  std::int64_t key;
+  std::uint16_t vi, incl_q, dist_q;
+};
+
+// Per worker, on its own cache lines: the handoff buffers it fills for the other workers, two
+// generations (rounds alternate, so one barrier per round suffices).
+struct alignas(64) WorkerBuffers {
+  std::vector<Handoff> to[2][kMaxInsertThreads];
+  std::size_t used[2][kMaxInsertThreads] = {};
+};
+
 struct FusionMap::Impl {
   Shard shards[kNumShards];
   std::vector<Measurement> scratch;
+  std::vector<WorkerBuffers> workers;  // insert() with threads > 1
 
   Brick* find(std::int64_t key) const {
     const std::uint64_t h = mix(key);
@@ -270,6 +277,34 @@ struct InsertContext {
   int standoff_q;
 };
 
+// std::nearbyint to int (current rounding mode, round-to-nearest-even by default) without the
+// libm call; x finite and |x| < 2³¹.
+inline int round_to_int(float x) {
+#if defined(__SSE__)
+  return _mm_cvtss_si32(_mm_set_ss(x));
+#else
+  return static_cast<int>(std::nearbyint(x));
+#endif
+}
+
+// Octahedral encoding of a unit vector (Meyer et al. 2010), components · 32767.
+inline void oct_encode(const Eigen::Vector3f& v, std::int16_t out[2]) {
+  const float l1 = std::abs(v.x()) + std::abs(v.y()) + std::abs(v.z());
+  float x = 0, y = 0;
+  if (l1 > 0) {
+    x = v.x() / l1;
+    y = v.y() / l1;
+    if (v.z() < 0) {
+      const float ox = (1 - std::abs(y)) * (x >= 0 ? 1.f : -1.f);
+      const float oy = (1 - std::abs(x)) * (y >= 0 ? 1.f : -1.f);
+      x = ox;
+      y = oy;
+    }
+  }
+  out[0] = static_cast<std::int16_t>(std::clamp(round_to_int(x * 32767.f), -32767, 32767));
+  out[1] = static_cast<std::int16_t>(std::clamp(round_to_int(y * 32767.f), -32767, 32767));
+}
+
 // Full record from a measurement (voxel coordinates already known).
 inline void encode(const Measurement& m, const double f[3], std::uint16_t incl_q,
                    std::uint16_t dist_q, PackedVoxel& r) {
@@ -282,134 +317,276 @@ inline void encode(const Measurement& m, const double f[3], std::uint16_t incl_q
     r.point_q[a] = static_cast<std::uint16_t>(std::clamp(f[a] * 65536.0, 0.0, 65535.0));
   oct_encode(m.normal, r.normal_oct);
   oct_encode(axial_canonical(m.direction), r.direction_oct);
-  float psi = std::fmod(m.azimuth_rad, kPi);
-  if (psi < 0) psi += kPi;
+  // fmod(ψ, π) is ψ itself on [0, π) and on (−π, 0) (sign of the dividend): skip the call there.
+  float psi = m.azimuth_rad;
+  if (!(psi >= 0 && psi < kPi)) {
+    if (!(psi > -kPi && psi < 0)) psi = std::fmod(psi, kPi);
+    if (psi < 0) psi += kPi;
+  }
   r.azimuth_q = static_cast<std::uint16_t>(
-      static_cast<std::uint32_t>(std::nearbyint(psi / kPi * 65536.f)) & 0xFFFFu);
+      static_cast<std::uint32_t>(round_to_int(psi / kPi * 65536.f)) & 0xFFFFu);
   r.confidence_q = static_cast<std::uint16_t>(
-      std::nearbyint(std::clamp(m.confidence, 0.f, 1.f) * 65535.f));
+      round_to_int(std::clamp(m.confidence, 0.f, 1.f) * 65535.f));
   r.reserved = 0;
 }
 
-// One worker: processes the measurements whose brick falls in a shard it owns
-// (shard % threads == thread). Thread 0 also counts the filter rejections.
-void insert_worker(Shard* shards, std::span<const Measurement> ms, const InsertContext& c,
-                   int thread, int threads, FusionCounters& cnt) {
+// Position of the point in its voxel (the same double arithmetic as the key).
+inline void voxel_fraction(const Measurement& m, double inv_s, double f[3]) {
+  for (int a = 0; a < 3; ++a) {
+    const double x = m.point[a] * inv_s;
+    f[a] = x - floor_int(x);
+  }
+}
+
+struct alignas(64) LocalCounters {
+  std::uint64_t accepted = 0, rejected_invalid = 0, rejected_inclination = 0,
+                rejected_distance = 0, voxels_created = 0, best_replaced = 0;
+  void add_to(FusionCounters& c) const {
+    c.accepted += accepted;
+    c.rejected_invalid += rejected_invalid;
+    c.rejected_inclination += rejected_inclination;
+    c.rejected_distance += rejected_distance;
+    c.voxels_created += voxels_created;
+    c.best_replaced += best_replaced;
+  }
+};
+
+// An accepted measurement whose brick this worker owns, waiting in a block for its update.
+struct Pending {
+  const Measurement* m;
+  Brick* b;
+  std::uint16_t vi, incl_q, dist_q;
+};
+
+// The voxel update of one block: (1) read the slots (prefetched when the block was filled) and
+// prefetch the hot entries, (2) update. The two dependent cache misses of a voxel visit overlap
+// across the block.
+void update_block(const Pending* p, int n, const InsertContext& c, LocalCounters& cnt) {
+  for (int k = 0; k < n; ++k) {
+    const std::uint16_t sl = p[k].b->slot[p[k].vi];
+    if (sl != 0) __builtin_prefetch(&p[k].b->hot[sl - 1u], 1);
+  }
+  cnt.accepted += static_cast<std::uint64_t>(n);
+  for (int k = 0; k < n; ++k) {
+    const Measurement& m = *p[k].m;
+    Brick* b = p[k].b;
+    const std::uint16_t incl_q = p[k].incl_q, dist_q = p[k].dist_q;
+    b->dirty = true;
+    b->summary_stale = true;
+    std::uint16_t& slot = b->slot[p[k].vi];
+    double f[3];
+    if (slot == 0) {
+      voxel_fraction(m, c.inv_s, f);
+      PackedVoxel& r = b->records.emplace_back();
+      encode(m, f, incl_q, dist_q, r);
+      r.count = 0;
+      r.voxel = p[k].vi;
+      b->hot.push_back({1, incl_q, dist_q});
+      slot = static_cast<std::uint16_t>(b->records.size());
+      ++cnt.voxels_created;
+      continue;
+    }
+    Hot& h = b->hot[slot - 1u];
+    if (h.count != 0xFFFFFFFFu) ++h.count;
+    // The leading keys decide almost always; the full record only on a complete tie of
+    // inclination, stand-off distance, time and frame (then better() on the tail).
+    if (incl_q > h.inclination_q) continue;
+    PackedVoxel& r = b->records[slot - 1u];
+    if (incl_q == h.inclination_q) {
+      const int dn = std::abs(int{dist_q} - c.standoff_q);
+      const int dr = std::abs(int{h.distance_q} - c.standoff_q);
+      if (dn > dr) continue;
+      if (dn == dr) {
+        if (m.time_ns < r.time_ns || (m.time_ns == r.time_ns && m.frame_id < r.frame_id))
+          continue;
+        if (m.time_ns == r.time_ns && m.frame_id == r.frame_id) {
+          voxel_fraction(m, c.inv_s, f);
+          PackedVoxel cand;
+          encode(m, f, incl_q, dist_q, cand);
+          if (!better(cand, r, c.standoff_q)) continue;
+          cand.count = 0;
+          cand.voxel = r.voxel;
+          r = cand;
+          ++cnt.best_replaced;
+          continue;
+        }
+      }
+    }
+    // Strictly better on the leading keys: the record is overwritten without being read.
+    voxel_fraction(m, c.inv_s, f);
+    encode(m, f, incl_q, dist_q, r);
+    r.count = 0;
+    r.voxel = p[k].vi;
+    h.inclination_q = incl_q;
+    h.distance_q = dist_q;
+    ++cnt.best_replaced;
+  }
+}
+
+constexpr int kBlock = 32;
+constexpr int kPrefetchAhead = 16;  // measurements (≈ 1.2 KB) ahead in the input
+
+// Pending blocks of one worker: the brick of the previous measurement is cached (consecutive
+// pixels mostly share a brick).
+struct BlockRunner {
+  BlockRunner(Shard* s, const InsertContext& ctx, LocalCounters& k) : shards(s), c(ctx), cnt(k) {}
+  Shard* shards;
+  const InsertContext& c;
+  LocalCounters& cnt;
+  Pending pend[kBlock];
+  int np = 0;
   std::int64_t last_key = -1;
   Brick* last = nullptr;
-  const bool count_rejects = thread == 0;
-  // Blocks of kBlock: (A) filter, key, brick; prefetch the slot. (B) read the slot, prefetch the
-  // record. (C) update. Same result as one pass (C re-reads everything it uses); the prefetches
-  // hide the two dependent cache misses of a voxel visit.
-  constexpr int kBlock = 32;
-  struct Pending {
-    const Measurement* m;
-    Brick* b;
-    int vx, vy, vz, vi;
+
+  void add(const Measurement* m, std::int64_t key, std::uint64_t h, std::uint16_t vi,
+           std::uint16_t incl_q, std::uint16_t dist_q) {
+    if (key != last_key) {
+      last_key = key;
+      last = shards[shard_of(h)].get_or_create(key, h);
+    }
+    __builtin_prefetch(&last->slot[vi], 0);
+    pend[np++] = {m, last, vi, incl_q, dist_q};
+    if (np == kBlock) flush();
+  }
+  void flush() {
+    update_block(pend, np, c, cnt);
+    np = 0;
+  }
+};
+
+// Filter + key of one measurement. Returns false (and counts the reason) when it is rejected.
+// The reason order is: invalid (non-finite or out of the key range), inclination, distance.
+[[gnu::always_inline]] inline bool classify(const Measurement& m, const InsertContext& c, LocalCounters& cnt,
+                     std::int64_t& key, std::uint16_t& vi) {
+  const float incl = m.inclination_rad, dist = m.distance_m;
+  const double x = m.point.x() * c.inv_s, y = m.point.y() * c.inv_s, z = m.point.z() * c.inv_s;
+  // NaN fails every comparison and lands in the "invalid" branch.
+  const bool in_range = std::abs(x) < kMaxVoxelCoord && std::abs(y) < kMaxVoxelCoord &&
+                        std::abs(z) < kMaxVoxelCoord;
+  if (incl <= c.max_incl && dist >= c.min_dist && dist <= c.max_dist && in_range) {
+    // fast path: every filter passed (a NaN inclination or distance cannot get here)
+  } else {
+    if (!(in_range && std::isfinite(incl) && std::isfinite(dist))) {
+      ++cnt.rejected_invalid;
+    } else if (incl > c.max_incl) {
+      ++cnt.rejected_inclination;
+    } else {
+      ++cnt.rejected_distance;
+    }
+    return false;
+  }
+  if (!(std::isfinite(m.normal.x()) && std::isfinite(m.normal.y()) &&
+        std::isfinite(m.normal.z()) && std::isfinite(m.direction.x()) &&
+        std::isfinite(m.direction.y()) && std::isfinite(m.direction.z()))) {
+    ++cnt.rejected_invalid;
+    return false;
+  }
+  const int vx = floor_int(x), vy = floor_int(y), vz = floor_int(z);
+  key = (static_cast<std::int64_t>(vx >> kBrickLog2) + kCoordBias) |
+        ((static_cast<std::int64_t>(vy >> kBrickLog2) + kCoordBias) << 21) |
+        ((static_cast<std::int64_t>(vz >> kBrickLog2) + kCoordBias) << 42);
+  vi = static_cast<std::uint16_t>((vx & (kBrickDim - 1)) | ((vy & (kBrickDim - 1)) << kBrickLog2) |
+                                  ((vz & (kBrickDim - 1)) << (2 * kBrickLog2)));
+  return true;
+}
+
+// One thread: everything in its own blocks.
+void insert_single(Shard* shards, std::span<const Measurement> ms, const InsertContext& c,
+                   LocalCounters& cnt) {
+  BlockRunner run(shards, c, cnt);
+  std::uint64_t h = 0;
+  std::int64_t prev = -1;
+  for (std::size_t i = 0; i < ms.size(); ++i) {
+    const Measurement& m = ms[i];
+    __builtin_prefetch(&m + kPrefetchAhead, 0);
+    std::int64_t key;
+    std::uint16_t vi;
+    if (!classify(m, c, cnt, key, vi)) continue;
+    if (key != prev) {
+      prev = key;
+      h = mix(key);
+    }
+    run.add(&m, key, h, vi, quantize_inclination(m.inclination_rad),
+            quantize_distance(m.distance_m));
+  }
+  run.flush();
+}
+
+// Worker `t` of `threads`: the input goes in rounds of kRound measurements per worker. In a
+// round, worker t filters its own slice and updates the measurements whose brick it owns
+// (shard % threads == t); the others go into a handoff buffer for their owner. After the round's
+// barrier, every worker updates what the others handed to it in that round (while they already
+// filter the next one; buffers alternate between rounds). Each brick has exactly one writer, no
+// locks or atomics on the hot path, and every worker reads only its share of the input.
+constexpr std::size_t kRound = 16384;
+
+void insert_worker(Shard* shards, std::span<const Measurement> ms, const InsertContext& c, int t,
+                   int threads, std::size_t slice, std::vector<WorkerBuffers>& bufs,
+                   std::barrier<>& barrier, LocalCounters& cnt) {
+  BlockRunner run(shards, c, cnt);
+  WorkerBuffers& mine = bufs[static_cast<std::size_t>(t)];
+  const std::size_t per_round = slice * static_cast<std::size_t>(threads);
+  const std::size_t rounds = (ms.size() + per_round - 1) / per_round;
+  const auto consume = [&](std::size_t gen) {
+    for (int s = 0; s < threads; ++s) {
+      if (s == t) continue;
+      WorkerBuffers& src = bufs[static_cast<std::size_t>(s)];
+      const Handoff* e = src.to[gen][t].data();
+      const std::size_t n = src.used[gen][t];
+      std::int64_t prev = -1;
+      std::uint64_t h = 0;
+      for (std::size_t i = 0; i < n; ++i) {
+        if (e[i].key != prev) {
+          prev = e[i].key;
+          h = mix(prev);
+        }
+        run.add(e[i].m, e[i].key, h, e[i].vi, e[i].incl_q, e[i].dist_q);
+      }
+    }
+    run.flush();
   };
-  Pending pend[kBlock];
-  for (std::size_t base = 0; base < ms.size(); base += kBlock) {
-    const std::size_t end = std::min(ms.size(), base + kBlock);
-    int np = 0;
-    for (std::size_t i = base; i < end; ++i) {
+  for (std::size_t r = 0; r < rounds; ++r) {
+    const std::size_t gen = r & 1;
+    const std::size_t lo = std::min(ms.size(), r * per_round + static_cast<std::size_t>(t) * slice);
+    const std::size_t hi = std::min(ms.size(), lo + slice);
+    for (int u = 0; u < threads; ++u) {
+      auto& v = mine.to[gen][u];
+      if (u != t && v.size() < slice) v.resize(slice);
+      mine.used[gen][u] = 0;
+    }
+    std::uint64_t h = 0;
+    std::int64_t prev = -1;
+    int owner = 0;
+    for (std::size_t i = lo; i < hi; ++i) {
       const Measurement& m = ms[i];
-      const float incl = m.inclination_rad, dist = m.distance_m;
-      const double x = m.point.x() * c.inv_s, y = m.point.y() * c.inv_s, z = m.point.z() * c.inv_s;
-      // NaN fails every comparison below and lands in the "invalid" branch.
-      if (!(std::abs(x) < kMaxVoxelCoord && std::abs(y) < kMaxVoxelCoord &&
-            std::abs(z) < kMaxVoxelCoord && std::isfinite(incl) && std::isfinite(dist))) {
-        if (count_rejects) ++cnt.rejected_invalid;
-        continue;
+      __builtin_prefetch(&m + kPrefetchAhead, 0);
+      std::int64_t key;
+      std::uint16_t vi;
+      if (!classify(m, c, cnt, key, vi)) continue;
+      if (key != prev) {
+        prev = key;
+        h = mix(key);
+        owner = shard_of(h) % threads;
       }
-      if (incl > c.max_incl) {
-        if (count_rejects) ++cnt.rejected_inclination;
-        continue;
-      }
-      if (!(dist >= c.min_dist && dist <= c.max_dist)) {
-        if (count_rejects) ++cnt.rejected_distance;
-        continue;
-      }
-      const int vx = floor_int(x), vy = floor_int(y), vz = floor_int(z);
-      const std::int64_t key = brick_key(Eigen::Vector3i(vx >> kBrickLog2, vy >> kBrickLog2,
-                                                         vz >> kBrickLog2));
-      if (key != last_key) {
-        last_key = key;
-        const std::uint64_t h = mix(key);
-        const int s = shard_of(h);
-        last = (s % threads == thread) ? shards[s].get_or_create(key, h) : nullptr;
-      }
-      if (last == nullptr) continue;
-      if (!(std::isfinite(m.normal.x()) && std::isfinite(m.normal.y()) &&
-            std::isfinite(m.normal.z()) && std::isfinite(m.direction.x()) &&
-            std::isfinite(m.direction.y()) && std::isfinite(m.direction.z()))) {
-        ++cnt.rejected_invalid;  // owner counts: each measurement has exactly one owner
-        continue;
-      }
-      const int vi = (vx & (kBrickDim - 1)) | ((vy & (kBrickDim - 1)) << kBrickLog2) |
-                     ((vz & (kBrickDim - 1)) << (2 * kBrickLog2));
-      __builtin_prefetch(&last->slot[vi], 0);
-      pend[np++] = {&m, last, vx, vy, vz, vi};
-    }
-    for (int k = 0; k < np; ++k) {
-      const Brick* b = pend[k].b;
-      const std::uint16_t sl = b->slot[pend[k].vi];
-      if (sl != 0) __builtin_prefetch(&b->hot[sl - 1], 1);
-    }
-    for (int k = 0; k < np; ++k) {
-      const Measurement& m = *pend[k].m;
-      Brick* b = pend[k].b;
-      const int vi = pend[k].vi;
-      ++cnt.accepted;
-      b->dirty = true;
-      b->summary_stale = true;
       const std::uint16_t incl_q = quantize_inclination(m.inclination_rad);
       const std::uint16_t dist_q = quantize_distance(m.distance_m);
-      std::uint16_t& slot = b->slot[vi];
-      if (slot == 0) {
-        const double f[3] = {m.point.x() * c.inv_s - pend[k].vx, m.point.y() * c.inv_s - pend[k].vy,
-                             m.point.z() * c.inv_s - pend[k].vz};
-        PackedVoxel& r = b->records.emplace_back();
-        encode(m, f, incl_q, dist_q, r);
-        r.count = 0;
-        r.voxel = static_cast<std::uint16_t>(vi);
-        b->hot.push_back({1, incl_q, dist_q});
-        slot = static_cast<std::uint16_t>(b->records.size());
-        ++cnt.voxels_created;
-        continue;
-      }
-      Hot& h = b->hot[slot - 1];
-      if (h.count != 0xFFFFFFFFu) ++h.count;
-      // Cheap rejection on the leading keys before the full encode.
-      if (incl_q > h.inclination_q) continue;
-      PackedVoxel& r = b->records[slot - 1];
-      if (incl_q == h.inclination_q) {
-        const int dn = std::abs(int{dist_q} - c.standoff_q);
-        const int dr = std::abs(int{h.distance_q} - c.standoff_q);
-        if (dn > dr) continue;
-        if (dn == dr &&
-            (m.time_ns < r.time_ns || (m.time_ns == r.time_ns && m.frame_id < r.frame_id)))
-          continue;
-      }
-      const double f[3] = {m.point.x() * c.inv_s - pend[k].vx, m.point.y() * c.inv_s - pend[k].vy,
-                           m.point.z() * c.inv_s - pend[k].vz};
-      PackedVoxel cand;
-      encode(m, f, incl_q, dist_q, cand);
-      if (better(cand, r, c.standoff_q)) {
-        cand.count = 0;
-        cand.voxel = r.voxel;
-        r = cand;
-        h.inclination_q = incl_q;
-        h.distance_q = dist_q;
-        ++cnt.best_replaced;
+      if (owner == t) {
+        run.add(&m, key, h, vi, incl_q, dist_q);
+      } else {
+        auto u = static_cast<std::size_t>(owner);
+        mine.to[gen][u][mine.used[gen][u]++] = {&m, key, vi, incl_q, dist_q};
       }
     }
+    run.flush();
+    barrier.arrive_and_wait();
+    consume(gen);
   }
 }
 
 }  // namespace
 
 void FusionMap::insert(std::span<const Measurement> ms, int threads) {
-  threads = std::clamp(threads, 1, kNumShards);
+  threads = std::clamp(threads, 1, kMaxInsertThreads);
   InsertContext c;
   c.inv_s = 1.0 / config_.voxel_size_m;
   c.max_incl = static_cast<float>(config_.max_inclination_deg * std::numbers::pi / 180);
@@ -417,26 +594,27 @@ void FusionMap::insert(std::span<const Measurement> ms, int threads) {
   c.max_dist = static_cast<float>(config_.max_distance_m);
   c.standoff_q = quantize_distance(static_cast<float>(config_.standoff_m));
   counters_.offered += ms.size();
-  std::vector<FusionCounters> cnt(static_cast<std::size_t>(threads));
+  if (ms.empty()) return;
+  // Rounds of kRound per worker; a smaller batch is split evenly.
+  const std::size_t slice = std::min(kRound, (ms.size() + static_cast<std::size_t>(threads) - 1) /
+                                                 static_cast<std::size_t>(threads));
+  std::vector<LocalCounters> cnt(static_cast<std::size_t>(threads));
   if (threads == 1) {
-    insert_worker(impl_->shards, ms, c, 0, 1, cnt[0]);
+    insert_single(impl_->shards, ms, c, cnt[0]);
   } else {
+    auto& bufs = impl_->workers;
+    if (bufs.size() < static_cast<std::size_t>(threads)) bufs.resize(static_cast<std::size_t>(threads));
+    std::barrier<> barrier(threads);
     std::vector<std::thread> workers;
     workers.reserve(static_cast<std::size_t>(threads - 1));
     for (int t = 1; t < threads; ++t)
-      workers.emplace_back(insert_worker, impl_->shards, ms, std::cref(c), t, threads,
+      workers.emplace_back(insert_worker, impl_->shards, ms, std::cref(c), t, threads, slice,
+                           std::ref(bufs), std::ref(barrier),
                            std::ref(cnt[static_cast<std::size_t>(t)]));
-    insert_worker(impl_->shards, ms, c, 0, threads, cnt[0]);
+    insert_worker(impl_->shards, ms, c, 0, threads, slice, bufs, barrier, cnt[0]);
     for (auto& w : workers) w.join();
   }
-  for (const auto& k : cnt) {
-    counters_.accepted += k.accepted;
-    counters_.rejected_invalid += k.rejected_invalid;
-    counters_.rejected_inclination += k.rejected_inclination;
-    counters_.rejected_distance += k.rejected_distance;
-    counters_.voxels_created += k.voxels_created;
-    counters_.best_replaced += k.best_replaced;
-  }
+  for (const auto& k : cnt) k.add_to(counters_);
 }
 
 void FusionMap::insert_set(const RegisteredSet& set, const FibreMeasurements& fibres,
@@ -486,7 +664,7 @@ std::size_t FusionMap::num_bricks() const {
 std::size_t FusionMap::memory_bytes() const {
   std::size_t n = sizeof(Impl) + impl_->scratch.capacity() * sizeof(Measurement);
   for (const auto& s : impl_->shards) {
-    n += s.keys.capacity() * sizeof(std::int64_t) + s.slots.capacity() * sizeof(Brick*) +
+    n += s.table.capacity() * sizeof(Shard::Entry) +
          s.bricks.capacity() * sizeof(std::unique_ptr<Brick>);
     for (const auto& b : s.bricks)
       n += sizeof(Brick) + b->records.capacity() * sizeof(PackedVoxel) + b->hot.capacity() * sizeof(Hot);
