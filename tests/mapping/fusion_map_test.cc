@@ -213,6 +213,17 @@ TEST(FusionMap, IndependentOfOrderThreadsAndBatching) {
       EXPECT_EQ(map.num_voxels(), ref.num_voxels());
     }
   }
+  // One call over many rounds per worker (the handoff buffers alternate between rounds).
+  auto shuffled = ms;
+  std::shuffle(shuffled.begin(), shuffled.end(), rng);
+  for (int threads : {2, 3, 7}) {
+    FusionMap map;
+    map.insert(shuffled, threads);
+    EXPECT_EQ(flatten(map), ref_bytes) << "one call, threads " << threads;
+    EXPECT_EQ(map.counters().accepted, ref.counters().accepted);
+    EXPECT_EQ(map.counters().voxels_created, ref.counters().voxels_created);
+    EXPECT_EQ(map.counters().rejected_distance, ref.counters().rejected_distance);
+  }
 }
 
 TEST(FusionMap, BrickEncodingRoundTripAndDirtyFlags) {
