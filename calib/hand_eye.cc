@@ -288,7 +288,8 @@ Eigen::Vector3d hand_eye_translation(const std::vector<Pose3>& Tbf, const std::v
   }
   // Minimum-norm least squares (directions no motion constrains stay 0).
   Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> cod(C);
-  cod.setThreshold(1e-9);
+  cod.setThreshold(1e-2);  // directions with (R_A − I) singular values below 1 % of the largest:
+                           // unobserved (e.g. along the axis of rolls only); left at 0
   return cod.solve(d);
 }
 
@@ -347,6 +348,33 @@ Pose3 hand_eye_opencv(const std::vector<Pose3>& Tbf, const std::vector<Pose3>& T
   cv::cv2eigen(R64, Re);
   cv::cv2eigen(t64, te);
   return make_pose(Re, te);
+}
+
+std::pair<Pose3, Pose3> robot_world_hand_eye_opencv(const std::vector<Pose3>& Tbf,
+                                                     const std::vector<Pose3>& Tcp) {
+  // OpenCV: A X = Z B with A = cTw (T_camera_pattern), B = gTb (T_flange_base);
+  // outputs wTb (T_pattern_base) and cTg (T_camera_flange).
+  std::vector<Pose3> Tfb;
+  for (const auto& T : Tbf) Tfb.push_back(T.inverse());
+  std::vector<cv::Mat> Rw, tw, Rb, tb;
+  to_cv(Tcp, Rw, tw);
+  to_cv(Tfb, Rb, tb);
+  cv::Mat R_base2world, t_base2world, R_gripper2cam, t_gripper2cam;
+  cv::calibrateRobotWorldHandEye(Rw, tw, Rb, tb, R_base2world, t_base2world, R_gripper2cam,
+                                 t_gripper2cam, cv::CALIB_ROBOT_WORLD_HAND_EYE_SHAH);
+  auto pose = [](const cv::Mat& R, const cv::Mat& t) {
+    Matrix3d Re;
+    Vector3d te;
+    cv::Mat R64, t64;
+    R.convertTo(R64, CV_64F);
+    t.convertTo(t64, CV_64F);
+    cv::cv2eigen(R64, Re);
+    cv::cv2eigen(t64, te);
+    return make_pose(Re, te);
+  };
+  const Pose3 T_pattern_base = pose(R_base2world, t_base2world);
+  const Pose3 T_camera_flange = pose(R_gripper2cam, t_gripper2cam);
+  return {T_camera_flange.inverse(), T_pattern_base.inverse()};
 }
 
 Pose3 average_base_pattern(const std::vector<Pose3>& Tbf, const std::vector<Pose3>& Tcp,
@@ -628,7 +656,8 @@ HandEyeResult calibrate_hand_eye(const std::vector<HandEyeSample>& samples,
       }
     }
   }
-  check_pose_samples(ids, Tbf, o.checks);
+  check_pose_samples(ids, Tbf, o.checks);  // rejects non-orthonormal rotations …
+  for (auto& T : Tbf) T.linear() = project_to_so3(T.linear());  // … and removes rounding
 
   // 2. Pattern poses, both orderings for a chessboard.
   const std::size_t n = samples.size();
@@ -755,6 +784,10 @@ HandEyeResult calibrate_hand_eye(const std::vector<HandEyeSample>& samples,
     res.residuals.push_back({ids[i], 0, 0, flipped[i]});
     res.flipped_samples += flipped[i] ? 1 : 0;
   }
+
+  res.T_base_flange = T;
+  res.T_camera_pattern = Tcp;
+  res.corners = corners;
 
   // 5. Refinement.
   if (o.refine) {

@@ -31,6 +31,7 @@
 #include <optional>
 #include <stdexcept>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "calib/pattern.h"
@@ -65,7 +66,8 @@ struct HandEyeChecks {
   double duplicate_translation_m = 1e-6; // two robot poses closer than this (and …)
   double duplicate_rotation_deg = 1e-4;  // … this are the same pose
   double stale_image_px = 2.0;           // same pose, corners moved more: the pose is stale
-  double orthonormal_tol = 1e-6;         // |RᵀR − I|, |det R − 1|
+  double orthonormal_tol = 1e-4;         // |RᵀR − I|, |det R − 1| (within: re-orthonormalised;
+                                         // 6-digit text files are off by ~1e-6)
   double max_closed_form_rms_px = 25.0;  // worse: wrong units or conventions
   int min_samples = 3;
 };
@@ -121,6 +123,10 @@ struct HandEyeResult {
   int iterations = 0;
   bool converged = false;
   int flipped_samples = 0;
+  // The inputs as used: poses in the chosen reading (T_base_flange), pattern poses (PnP, after the
+  // ordering repair) and the corners in pattern order.
+  std::vector<geometry::Pose3> T_base_flange, T_camera_pattern;
+  std::vector<std::vector<Eigen::Vector2d>> corners;
 };
 
 // Full calibration (steps 1–5 above). Throws HandEyeError on bad input.
@@ -142,6 +148,12 @@ geometry::Pose3 hand_eye_park(const std::vector<geometry::Pose3>& T_base_flange,
 geometry::Pose3 hand_eye_opencv(const std::vector<geometry::Pose3>& T_base_flange,
                                 const std::vector<geometry::Pose3>& T_camera_pattern,
                                 HandEyeMethod method);
+
+// OpenCV's robot-world/hand-eye solver (cv::calibrateRobotWorldHandEye, Shah's method) on the
+// same pose pairs: returns {T_flange_camera, T_base_pattern}.
+std::pair<geometry::Pose3, geometry::Pose3> robot_world_hand_eye_opencv(
+    const std::vector<geometry::Pose3>& T_base_flange,
+    const std::vector<geometry::Pose3>& T_camera_pattern);
 
 // Rotation of X from pure flange translations (R_A = I ⇒ t_A = R_X t_B): Kabsch on the
 // translation pairs. Needs ≥ 2 non-parallel translations; throws HandEyeError otherwise.

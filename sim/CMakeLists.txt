@@ -16,3 +16,6 @@ target_sources(cfrp_sim PRIVATE ${sim_pose_sources})
 cfrp_module(cfrp_sim_ir
   SOURCES thermal_model.cc ir_cell.cc
   DEPS cfrp_geometry cfrp_sim ${OpenCV_LIBS} Threads::Threads)
+
+# Calibration pattern images (chessboard, asymmetric circles) through the camera model.
+target_sources(cfrp_sim PRIVATE pattern_render.cc pattern_cell.cc)

@@ -6,3 +6,4 @@ target_link_libraries(cfrp-inspect PRIVATE cfrp_calib)
 target_link_libraries(cfrp-inspect PRIVATE cfrp_store)
 target_sources(cfrp-inspect PRIVATE sim_cell.cc)
 target_link_libraries(cfrp-inspect PRIVATE cfrp_daemon cfrp_drivers)  # eval sync
+target_sources(cfrp-inspect PRIVATE calib_commands.cc eval_calib.cc)  # calib …, eval calib

@@ -4,6 +4,7 @@
 #include <exception>
 
 #include "config/config_error.h"
+#include "tools/calib_commands.h"
 #include "tools/commands.h"
 
 int main(int argc, char** argv) {
@@ -11,6 +12,7 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   cfrp::tools::add_sim_commands(app);
   cfrp::tools::add_eval_commands(app);
+  cfrp::tools::add_calib_commands(app);
   cfrp::tools::add_report_commands(app);
   try {
     app.parse(argc, argv);

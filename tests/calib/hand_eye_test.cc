@@ -257,7 +257,7 @@ TEST(HandEyeBadInput, DuplicateId) {
 
 TEST(HandEyeBadInput, NonOrthonormalRotation) {
   auto s = make_samples(10, 9);
-  s.samples[4].T_base_flange.linear() *= 1.01;
+  s.samples[4].T_base_flange.linear() *= 1.001;
   expect_error(s.samples, "not orthonormal");
   s = make_samples(10, 9);
   s.samples[4].T_base_flange.matrix()(0, 3) = std::nan("");
