@@ -355,7 +355,15 @@ void run_hand_eye(const HandEyeArgs& a) {
   const auto ty = r.T_base_pattern.translation() * 1e3;
   std::printf("  T_base_pattern  t = (%.2f, %.2f, %.2f) mm\n", ty.x(), ty.y(), ty.z());
   // Independent check: OpenCV's robot-world/hand-eye solver on the same detections.
-  const auto [Xo, Yo] = calib::robot_world_hand_eye_opencv(r.T_base_flange, r.T_camera_pattern);
+  // With the intrinsics refined, the pattern poses are recomputed with the refined intrinsics so
+  // that both solvers see the same camera model.
+  std::vector<Pose3> Tcp = r.T_camera_pattern;
+  if (a.refine_intrinsics) {
+    for (std::size_t i = 0; i < Tcp.size(); ++i) {
+      if (auto p = calib::pattern_pose(r.corners[i], spec.points(), r.intrinsics)) Tcp[i] = *p;
+    }
+  }
+  const auto [Xo, Yo] = calib::robot_world_hand_eye_opencv(r.T_base_flange, Tcp);
   const double dq = geometry::rotation_angle_between(Xo, r.T_flange_camera) / kDeg;
   const double dt = geometry::translation_distance(Xo, r.T_flange_camera) * 1e3;
   std::printf("OpenCV calibrateRobotWorldHandEye on the same detections: ΔT_flange_camera %.3f°, "
