@@ -11,8 +11,13 @@
 // pseudo-random confidence. per_frame = N / frames so that N measurements span the whole scan.
 // Pixel order within a frame is row-major, as a registration set delivers it.
 //
-// Stream: generated on the fly in batches of frames (both threads generate, then both insert;
-// nothing is kept but the map) — seconds, peak RSS (getrusage), voxels. Insert rate: a window of
+// The view inclination is computed once per run of consecutive pixels on the same face (it
+// depends only on the face and the frame).
+//
+// Stream: generated on the fly in batches of whole frames of about --batch measurements (both
+// threads generate, then both insert; nothing is kept but the map) — seconds, peak RSS
+// (getrusage), voxels. --density sets the pixel grid independently of --stream, so that e.g.
+// --stream 1e8 --density 1e9 runs the first tenth of the acceptance stream. Insert rate: a window of
 // --window consecutive measurements from the middle of the scan, generated once into memory,
 // inserted into an empty map --repeat times with 1 and with 2 threads (median time; the
 // generation is not timed). bytes_per_voxel = FusionMap::memory_bytes() / voxels after the
@@ -219,7 +224,7 @@ int run_fusion(int argc, char** argv) {
   int repeat = 3;
   double voxel_mm = 0.5;
   double density_d = 0;
-  std::int64_t stream_batch = 131072;  // measurements per batch, both threads
+  std::int64_t stream_batch = 262144;  // measurements per batch, both threads
   app.add_option("--json", json_path, "write results as JSON to FILE");
   app.add_option("--stream", stream_d, "measurements in the streamed run (1e9 for acceptance; 0: skip)");
   app.add_option("--window", window_d, "measurements held in memory for the insert-rate runs");

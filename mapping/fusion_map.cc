@@ -518,7 +518,7 @@ void insert_single(Shard* shards, std::span<const Measurement> ms, const InsertC
 // barrier, every worker updates what the others handed to it in that round (while they already
 // filter the next one; buffers alternate between rounds). Each brick has exactly one writer, no
 // locks or atomics on the hot path, and every worker reads only its share of the input.
-constexpr std::size_t kRound = 16384;
+constexpr std::size_t kRound = 65536;
 
 void insert_worker(Shard* shards, std::span<const Measurement> ms, const InsertContext& c, int t,
                    int threads, std::size_t slice, std::vector<WorkerBuffers>& bufs,
@@ -662,7 +662,11 @@ std::size_t FusionMap::num_bricks() const {
 }
 
 std::size_t FusionMap::memory_bytes() const {
-  std::size_t n = sizeof(Impl) + impl_->scratch.capacity() * sizeof(Measurement);
+  std::size_t n = sizeof(Impl) + impl_->scratch.capacity() * sizeof(Measurement) +
+                  impl_->workers.capacity() * sizeof(WorkerBuffers);
+  for (const auto& w : impl_->workers)
+    for (const auto& gen : w.to)
+      for (const auto& v : gen) n += v.capacity() * sizeof(Handoff);
   for (const auto& s : impl_->shards) {
     n += s.table.capacity() * sizeof(Shard::Entry) +
          s.bricks.capacity() * sizeof(std::unique_ptr<Brick>);

@@ -34,8 +34,10 @@
 //   bz << 42 (always ≥ 0). brick_key()/brick_coords() convert.
 //
 // Threading: thread-compatible (one owner, e.g. the fusion stage). insert*() with threads > 1
-// runs that many workers inside the call; each owns the bricks whose key hash falls in its
-// partition, so no locks on the hot path. All other calls must not overlap an insert.
+// runs that many workers inside the call: each filters its own slices of the input and owns the
+// bricks whose key hash falls in its partition; measurements of other workers' bricks are handed
+// over at a barrier per round, so no locks on the hot path. All other calls must not overlap an
+// insert.
 // Units: metres, radians, nanoseconds.
 #pragma once
 
@@ -161,7 +163,8 @@ class FusionMap {
   FusionMap(FusionMap&&) noexcept;
   FusionMap& operator=(FusionMap&&) noexcept;
 
-  // Batch insertion; threads ≥ 1 (workers own disjoint brick partitions). Never throws on data.
+  // Batch insertion; threads clamped to 1…64 (workers own disjoint brick partitions). Never
+  // throws on data.
   void insert(std::span<const Measurement> measurements, int threads = 1);
   // A registered set and the fibre measurements estimated from it (same grid): every pixel with
   // fibres.valid — point, normal, triangle from `set`; direction, azimuth, confidence
@@ -175,7 +178,7 @@ class FusionMap {
   const FusionCounters& counters() const { return counters_; }
   std::size_t num_voxels() const;
   std::size_t num_bricks() const;
-  // Heap bytes held by the map (bricks, records, tables): for bytes-per-voxel figures.
+  // Heap bytes held by the map (bricks, records, tables, insertion buffers): for bytes per voxel.
   std::size_t memory_bytes() const;
 
   Eigen::Vector3i voxel_of(const Eigen::Vector3f& p_part) const;
