@@ -9,3 +9,4 @@ cfrp_test(calib_intrinsics_test SOURCES intrinsics_test.cc DEPS cfrp_calib)
 cfrp_test(calib_part_frame_test SOURCES part_frame_test.cc DEPS cfrp_calib)
 cfrp_test(calib_auto_procedure_test SOURCES auto_procedure_test.cc DEPS cfrp_calib)
 cfrp_test(calib_pattern_render_test SOURCES pattern_render_test.cc DEPS cfrp_calib)
+cfrp_test(calib_handeye_ds1_test SOURCES handeye_ds1_test.cc DEPS cfrp_calib LABELS integration)  # real data; skips when absent
