@@ -14,6 +14,7 @@ int run_projector(int argc, char** argv);  // projector_bench.cc: SurfaceProject
 int run_register(int argc, char** argv);   // register_bench.cc: registration + fibre pipeline
 int run_fusion(int argc, char** argv);     // fusion_bench.cc: FusionMap insertion and streaming
 int run_ppt(int argc, char** argv);        // thermo_bench.cc: PPT phase of an IR sequence
+int run_thermo_seg(int argc, char** argv); // thermo_bench.cc: segmentation + comparison + areas
 
 // "model name" of the CPU from /proc/cpuinfo, for the JSON records.
 const char* cpu_name();

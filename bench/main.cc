@@ -64,6 +64,7 @@ constexpr Command kCommands[] = {
     {"register", cfrp::bench::run_register, "registration + estimation + mapping (sets/s)"},
     {"fusion", cfrp::bench::run_fusion, "fusion map insertions/s, bytes/voxel, 1e9 stream"},
     {"ppt", cfrp::bench::run_ppt, "PPT phase of a 1500-frame IR sequence (s/sequence)"},
+    {"thermo-seg", cfrp::bench::run_thermo_seg, "glue segmentation + comparison + areas (ms)"},
 };
 
 void usage() {

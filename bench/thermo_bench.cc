@@ -1,3 +1,11 @@
+// cfrp-bench thermo-seg: one 640×512 phase image through phase → 8-bit, glue segmentation
+// (published defaults), comparison with the reference (its masks and soft blur precomputed, as
+// the reference library stores them; also timed with the reference blurred per image) and the
+// defect regions with their areas on the mesh (view geometry precomputed per viewpoint). One
+// core (cv::setNumThreads(1)); median of --repeat runs. The image: a synthetic glue bead (dark,
+// 30 px, meandering) over an air-backed skin whose phase drifts with depth, noise, a 20 %
+// background border; the part has a 60 px gap in the bead. Acceptance (issue 8): ≤ 30 ms.
+//
 // cfrp-bench ppt: PPT phase of a --frames × WxH 16-bit sequence (default 1500 × 640×512, the
 // acceptance figure of issue 8: ≤ 1.5 s on two cores), streamed frame by frame through
 // thermo::PptAccumulator with 1 and 2 threads, per method (direct, goertzel). The frames come
@@ -13,12 +21,17 @@
 #include <ctime>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <opencv2/core/utility.hpp>
+#include <opencv2/imgproc.hpp>
 #include <random>
 #include <string>
 #include <vector>
 
 #include "bench/benches.h"
+#include "mapping/surface_projector.h"
+#include "thermo/defects.h"
 #include "thermo/ppt.h"
+#include "thermo/segmentation.h"
 
 namespace cfrp::bench {
 namespace {
@@ -56,8 +69,7 @@ int run_ppt(int argc, char** argv) {
     return app.exit(e) == 0 ? 0 : 2;
   }
   std::vector<std::pair<int, int>> res;
-  if (!parse_resolutions(resolution, 8, "ppt", res) || res.size() != 1 || frames < 8 ||
-      pool < 1) {
+  if (!parse_resolutions(resolution, 8, "ppt", res) || res.size() != 1 || frames < 8 || pool < 1) {
     std::fprintf(stderr, "cfrp-bench ppt: want one --resolution, --frames ≥ 8, --pool ≥ 1\n");
     return 2;
   }
@@ -78,9 +90,9 @@ int run_ppt(int argc, char** argv) {
     }
     frame_pool.push_back(f);
   }
-  nlohmann::json doc = {{"cpu", cpu_name()},    {"width", w},     {"height", h},
-                        {"frames", frames},     {"fps", fps},     {"frequency_hz", 0.04},
-                        {"repeat", repeat},     {"pool", pool},   {"runs", nlohmann::json::array()}};
+  nlohmann::json doc = {{"cpu", cpu_name()}, {"width", w},   {"height", h},
+                        {"frames", frames},  {"fps", fps},   {"frequency_hz", 0.04},
+                        {"repeat", repeat},  {"pool", pool}, {"runs", nlohmann::json::array()}};
   std::printf("%-9s %7s %12s %12s %10s\n", "method", "threads", "s/sequence", "cpu s", "frames/s");
   for (const auto& mname : split_list(methods)) {
     for (const auto& tname : split_list(thread_list)) {
@@ -125,6 +137,110 @@ int run_ppt(int argc, char** argv) {
     std::ofstream out(json_path);
     if (!out) {
       std::fprintf(stderr, "cfrp-bench ppt: cannot write %s\n", json_path.c_str());
+      return 1;
+    }
+    out << doc.dump(2) << "\n";
+  }
+  return 0;
+}
+
+}  // namespace cfrp::bench
+
+namespace cfrp::bench {
+
+int run_thermo_seg(int argc, char** argv) {
+  CLI::App app{"cfrp-bench thermo-seg: segmentation + comparison + areas per phase image"};
+  std::string json_path;
+  int repeat = 31;
+  app.add_option("--json", json_path, "write results as JSON to FILE");
+  app.add_option("--repeat", repeat, "runs (median)")->check(CLI::PositiveNumber);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;
+  }
+  const int w = 640, h = 512;
+  cv::setNumThreads(1);
+  std::mt19937 rng(3);
+  std::normal_distribution<float> noise(0.f, 0.004f);
+  auto make_phase = [&](bool gap) {
+    cv::Mat p(h, w, CV_32FC1);
+    for (int v = 0; v < h; ++v) {
+      for (int u = 0; u < w; ++u) {
+        const bool bead =
+            std::abs(v - 256 - 12 * std::sin(u / 90.0)) < 15 && !(gap && u >= 300 && u < 360);
+        p.at<float>(v, u) =
+            static_cast<float>(-1.35 + 0.25 * u / w + (bead ? 0.35 : 0.0)) + noise(rng);
+      }
+    }
+    return p;
+  };
+  const cv::Mat phase_r = make_phase(false), phase_a = make_phase(true);
+  // View geometry of a plate seen from 0.3 m (footprints ≈ 0.14 mm²), border rows off the part.
+  const geometry::TriangleMesh plate(
+      {{-0.2f, -0.085f, 0.f}, {0.2f, -0.085f, 0.f}, {0.2f, 0.085f, 0.f}, {-0.2f, 0.085f, 0.f}},
+      {{0, 1, 2}, {0, 2, 3}});
+  auto proj = mapping::make_surface_projector("raster", plate);
+  geometry::CameraIntrinsics k;
+  k.width = w;
+  k.height = h;
+  k.fx = k.fy = 800;
+  k.cx = (w - 1) / 2.0;
+  k.cy = (h - 1) / 2.0;
+  const geometry::PinholeCamera cam(k);
+  const auto T = geometry::look_at({0, 0, 0.3}, {0, 0, 0}, Eigen::Vector3d::UnitX());
+  const thermo::ViewGeometry geo = thermo::compute_view_geometry(*proj, cam, T);
+  const thermo::GlueSegmentationConfig sc;
+  thermo::GlueSegmentationConfig oc;
+  oc.method = thermo::GlueThresholdMethod::kOtsu;
+  const thermo::ComparisonConfig cc;
+  const cv::Mat r8 = thermo::phase_to_8bit(phase_r, geo.foreground);
+  const cv::Mat mr = thermo::segment_glue(r8, geo.foreground, sc);
+  const cv::Mat rb = thermo::soft_blur(r8, cc);
+  std::vector<double> t_all, t_ref_blur, t_seg, t_otsu;
+  int regions = 0;
+  double area_mm2 = 0;
+  for (int i = 0; i < repeat; ++i) {
+    auto t0 = std::chrono::steady_clock::now();
+    const cv::Mat a8 = thermo::phase_to_8bit(phase_a, geo.foreground);
+    const cv::Mat ma = thermo::segment_glue(a8, geo.foreground, sc);
+    auto t1 = std::chrono::steady_clock::now();
+    const auto c = thermo::compare_with_reference(a8, ma, r8, mr, geo.foreground, cc, rb);
+    const auto reg = thermo::measure_regions(c.labels, c.num_regions, geo);
+    auto t2 = std::chrono::steady_clock::now();
+    const auto c2 = thermo::compare_with_reference(a8, ma, r8, mr, geo.foreground, cc);
+    const auto reg2 = thermo::measure_regions(c2.labels, c2.num_regions, geo);
+    auto t3 = std::chrono::steady_clock::now();
+    const cv::Mat mo = thermo::segment_glue(a8, geo.foreground, oc);
+    auto t4 = std::chrono::steady_clock::now();
+    auto ms = [](auto a, auto b) {
+      return std::chrono::duration<double, std::milli>(b - a).count();
+    };
+    t_seg.push_back(ms(t0, t1));
+    t_all.push_back(ms(t0, t2));
+    t_ref_blur.push_back(ms(t0, t1) + ms(t2, t3));
+    t_otsu.push_back(ms(t3, t4));
+    regions = c.num_regions;
+    area_mm2 = 0;
+    for (const auto& r : reg) area_mm2 += r.area_m2 * 1e6;
+    (void)reg2;
+    (void)mo;
+  }
+  const nlohmann::json doc = {{"cpu", cpu_name()},
+                              {"width", w},
+                              {"height", h},
+                              {"repeat", repeat},
+                              {"ms_per_image", median(t_all)},
+                              {"ms_segmentation", median(t_seg)},
+                              {"ms_per_image_reference_blurred_per_image", median(t_ref_blur)},
+                              {"ms_otsu_segmentation", median(t_otsu)},
+                              {"regions", regions},
+                              {"defect_area_mm2", area_mm2}};
+  std::printf("%s\n", doc.dump(2).c_str());
+  if (!json_path.empty()) {
+    std::ofstream out(json_path);
+    if (!out) {
+      std::fprintf(stderr, "cfrp-bench thermo-seg: cannot write %s\n", json_path.c_str());
       return 1;
     }
     out << doc.dump(2) << "\n";

@@ -36,8 +36,8 @@ struct SmoothField2 {
     for (int i = 0; i < n; ++i) {
       const double lambda = lo_m + (hi_m - lo_m) * u01(rng);
       const double a = 2 * kPi * u01(rng);
-      waves.push_back({2 * kPi / lambda * std::cos(a), 2 * kPi / lambda * std::sin(a),
-                       2 * kPi * u01(rng)});
+      waves.push_back(
+          {2 * kPi / lambda * std::cos(a), 2 * kPi / lambda * std::sin(a), 2 * kPi * u01(rng)});
     }
     scale = std::sqrt(2.0 / n);
   }
@@ -85,10 +85,14 @@ struct Pore {
 
 const char* to_string(GlueDefectType type) {
   switch (type) {
-    case GlueDefectType::kMissing: return "missing";
-    case GlueDefectType::kThin: return "thin";
-    case GlueDefectType::kExcess: return "excess";
-    case GlueDefectType::kPorosity: return "porosity";
+    case GlueDefectType::kMissing:
+      return "missing";
+    case GlueDefectType::kThin:
+      return "thin";
+    case GlueDefectType::kExcess:
+      return "excess";
+    case GlueDefectType::kPorosity:
+      return "porosity";
   }
   return "?";
 }
@@ -146,9 +150,9 @@ struct IrPart::Textures {
   // Texture grid over the part's XY domain.
   double x0 = 0, y0 = 0, h = 1e-3;
   int nx = 0, ny = 0;
-  std::vector<double> t_key;            // keyframe times (s)
-  std::vector<cv::Mat> g_key;           // CV_32FC1 per keyframe: blurred interface term
-  cv::Mat emissivity;                   // CV_32FC1
+  std::vector<double> t_key;   // keyframe times (s)
+  std::vector<cv::Mat> g_key;  // CV_32FC1 per keyframe: blurred interface term
+  cv::Mat emissivity;          // CV_32FC1
 
   double centre(double s) const { return glue->meander_m * centre_nominal(s); }
   double width(double s) const {
@@ -330,8 +334,7 @@ IrCell::IrCell(const IrCellConfig& config) : config_(config) {
         const double x = -ha + b.length_m * i / (nx - 1), y = -hb + b.width_m * j / (ny - 1);
         const Eigen::Vector2d w = warp(x, y);
         const double z = layer == 0 ? surface_z(w.x(), w.y()) : 0.0;
-        v.emplace_back(static_cast<float>(w.x()), static_cast<float>(w.y()),
-                       static_cast<float>(z));
+        v.emplace_back(static_cast<float>(w.x()), static_cast<float>(w.y()), static_cast<float>(z));
       }
     }
   }
@@ -435,8 +438,12 @@ std::vector<GlueDefect> IrCell::random_defects(std::uint64_t seed, int count) co
     // Spread along the bead with jitter, at least ~100 mm apart.
     d.s_m = std::fmod(start + p * (i + 0.3 * u01(rng)) / count, p);
     switch (d.type) {
-      case GlueDefectType::kMissing: d.length_m = 0.015 + 0.025 * u01(rng); break;
-      case GlueDefectType::kThin: d.length_m = 0.020 + 0.030 * u01(rng); break;
+      case GlueDefectType::kMissing:
+        d.length_m = 0.015 + 0.025 * u01(rng);
+        break;
+      case GlueDefectType::kThin:
+        d.length_m = 0.020 + 0.030 * u01(rng);
+        break;
       case GlueDefectType::kExcess:
         d.length_m = 0.030 + 0.030 * u01(rng);
         d.extra_m = 0.004 + 0.004 * u01(rng);
@@ -591,10 +598,10 @@ struct IrViewRenderer::Impl {
   int width = 0, height = 0;
   int pre = 0, n_after = 0;
   double dt = 0, flash_s = 0;
-  std::vector<float> amplitude;        // counts per unit of the base factor (0: background)
-  std::vector<float> offset;           // counts
-  std::vector<std::vector<float>> g;   // per keyframe, per pixel
-  std::vector<float> noise_table;      // unit normal
+  std::vector<float> amplitude;       // counts per unit of the base factor (0: background)
+  std::vector<float> offset;          // counts
+  std::vector<std::vector<float>> g;  // per keyframe, per pixel
+  std::vector<float> noise_table;     // unit normal
   std::uint64_t seed = 0;
   float noise_counts = 0;
   int threads = 1;
@@ -632,8 +639,7 @@ std::vector<RayHit> cast_grid(const RayCaster& caster, const geometry::CameraInt
 
 }  // namespace
 
-IrViewRenderer::IrViewRenderer(const IrCell& cell, const IrPart& part, int view,
-                               std::uint64_t seed)
+IrViewRenderer::IrViewRenderer(const IrCell& cell, const IrPart& part, int view, std::uint64_t seed)
     : impl_(std::make_unique<Impl>()) {
   if (!part.textures) throw std::invalid_argument("IrViewRenderer: part not made by IrCell");
   if (view < 0 || view >= cell.config().views) {
@@ -689,8 +695,8 @@ IrViewRenderer::IrViewRenderer(const IrCell& cell, const IrPart& part, int view,
   for (int v = 0; v < m.height; ++v) {
     for (int u = 0; u < m.width; ++u) {
       const std::size_t idx = static_cast<std::size_t>(v) * m.width + u;
-      m.offset[idx] = static_cast<float>(cfg.camera.offset_counts +
-                                         cfg.camera.fixed_pattern_counts * n01(rng));
+      m.offset[idx] =
+          static_cast<float>(cfg.camera.offset_counts + cfg.camera.fixed_pattern_counts * n01(rng));
       const RayHit& hit = hits[idx];
       if (hit.face < 0) continue;
       const Eigen::Vector3f r(static_cast<float>((u - k.cx) / k.fx),
@@ -711,8 +717,8 @@ IrViewRenderer::IrViewRenderer(const IrCell& cell, const IrPart& part, int view,
       }
       // Footprint: the quadrilateral of the four corner hits.
       Eigen::Vector3f c00, c10, c01, c11;
-      if (corner_point(u, v, c00) && corner_point(u + 1, v, c10) &&
-          corner_point(u, v + 1, c01) && corner_point(u + 1, v + 1, c11)) {
+      if (corner_point(u, v, c00) && corner_point(u + 1, v, c10) && corner_point(u, v + 1, c01) &&
+          corner_point(u + 1, v + 1, c11)) {
         truth_.footprint_m2.at<float>(v, u) = 0.5f * (c11 - c00).cross(c01 - c10).norm();
       }
       // Thermal model.
@@ -721,8 +727,7 @@ IrViewRenderer::IrViewRenderer(const IrCell& cell, const IrPart& part, int view,
                        (1.0 - fl.falloff * 0.5 * (xn * xn + yn * yn)) *
                        std::max(0.0f, -nrm.dot(dir));
       const double eps = m.tex->emissivity_at(p.x(), p.y());
-      m.amplitude[idx] =
-          static_cast<float>(eps * q / cfg.glue.effusivity) * counts_per_k;
+      m.amplitude[idx] = static_cast<float>(eps * q / cfg.glue.effusivity) * counts_per_k;
       for (int key = 0; key < nk; ++key) m.g[key][idx] = m.tex->g_at(key, p.x(), p.y());
     }
   }

@@ -62,7 +62,7 @@ struct GlueConfig {
   double meander_m = 0.0015;         // ± lateral wander of the bead centre
   double part_variation_m = 0.0004;  // part-to-part width noise (σ, smooth)
   double depth_min_m = 0.5e-3, depth_max_m = 1.5e-3;  // skin thickness over the interface
-  double effusivity = 1000.0;        // CFRP skin e, W s^½ /(m² K)
+  double effusivity = 1000.0;                         // CFRP skin e, W s^½ /(m² K)
   double diffusivity_z_m2_s = 0.4e-6;
   double lateral_x_m2_s = 4e-6, lateral_y_m2_s = 2e-6;  // in-plane diffusivities
   double gamma_glue = 0.25, gamma_air = 0.98, gamma_thin = 0.6;
@@ -73,12 +73,12 @@ const char* to_string(GlueDefectType type);
 
 struct GlueDefect {
   GlueDefectType type = GlueDefectType::kMissing;
-  double s_m = 0;          // start along the bead centre line
-  double length_m = 0.03;  // along the bead
-  double extra_m = 0.006;  // kExcess: how far beyond the bead edge
-  int side = 1;            // kExcess: +1 outward, −1 inward
+  double s_m = 0;                                       // start along the bead centre line
+  double length_m = 0.03;                               // along the bead
+  double extra_m = 0.006;                               // kExcess: how far beyond the bead edge
+  int side = 1;                                         // kExcess: +1 outward, −1 inward
   double pore_radius_m = 0.8e-3, void_fraction = 0.35;  // kPorosity
-  std::uint64_t seed = 1;  // kPorosity: pore layout
+  std::uint64_t seed = 1;                               // kPorosity: pore layout
 };
 
 struct IrCameraConfig {
@@ -94,8 +94,8 @@ struct IrCameraConfig {
 };
 
 struct FlashConfig {
-  double q_j_m2 = 8000;       // absorbed energy at the centre of the view
-  double duration_s = 0.003;  // square pulse
+  double q_j_m2 = 8000;         // absorbed energy at the centre of the view
+  double duration_s = 0.003;    // square pulse
   double nonuniformity = 0.12;  // σ of a smooth multiplicative field
   double falloff = 0.25;        // 1 − falloff·r² at the image corners (r = 1)
   double emissivity = 0.92, emissivity_noise = 0.03;
@@ -125,10 +125,10 @@ struct IrPart {
 
 // Truth of one rendered view (evaluation code only).
 struct IrViewTruth {
-  cv::Mat foreground;    // CV_8UC1 255 = the ray hits the part
-  cv::Mat glue;          // CV_8UC1 255 = glue under the pixel centre
-  cv::Mat defect;        // CV_8UC1 255 = defect (glue state differs from the nominal bead)
-  cv::Mat footprint_m2;  // CV_32FC1 surface area of the pixel (0 = not fully on the part)
+  cv::Mat foreground;           // CV_8UC1 255 = the ray hits the part
+  cv::Mat glue;                 // CV_8UC1 255 = glue under the pixel centre
+  cv::Mat defect;               // CV_8UC1 255 = defect (glue state differs from the nominal bead)
+  cv::Mat footprint_m2;         // CV_32FC1 surface area of the pixel (0 = not fully on the part)
   std::vector<int> defect_ids;  // indices into IrPart::defects seen in the view
 };
 

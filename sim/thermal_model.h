@@ -19,10 +19,10 @@
 namespace cfrp::sim {
 
 struct ThermalLayer {
-  double effusivity = 1000.0;  // e of the skin, W·s^½/(m²·K)
+  double effusivity = 1000.0;        // e of the skin, W·s^½/(m²·K)
   double diffusivity_m2_s = 0.4e-6;  // α through the thickness
-  double depth_m = 1e-3;  // L, depth of the interface
-  double gamma = 0.0;     // Γ of the interface, |Γ| ≤ 1
+  double depth_m = 1e-3;             // L, depth of the interface
+  double gamma = 0.0;                // Γ of the interface, |Γ| ≤ 1
 };
 
 // Reflection coefficient of the interface between materials of effusivity e1 (top) and e2.

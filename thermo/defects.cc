@@ -72,8 +72,9 @@ cv::Mat grabcut_foreground(const cv::Mat& image8, const cv::Rect& box, int itera
   }
   const cv::Rect r = box & cv::Rect(0, 0, image8.cols, image8.rows);
   if (r.area() <= 0 || r.area() == image8.cols * image8.rows) {
-    throw std::invalid_argument("grabcut_foreground: the box must lie inside the image and leave "
-                                "some background");
+    throw std::invalid_argument(
+        "grabcut_foreground: the box must lie inside the image and leave "
+        "some background");
   }
   cv::Mat color;
   if (image8.channels() == 1) {

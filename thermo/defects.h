@@ -40,10 +40,10 @@ cv::Mat grabcut_foreground(const cv::Mat& image8, const cv::Rect& box, int itera
 struct DefectRegion {
   int label = 0;
   int area_px = 0;
-  double area_m2 = 0;          // sum of the footprints of its pixels
+  double area_m2 = 0;           // sum of the footprints of its pixels
   int pixels_without_area = 0;  // pixels with footprint 0 (partly off the part)
   Eigen::Vector3d centroid_part = Eigen::Vector3d::Zero();  // area-weighted, part frame (m)
-  std::vector<int> faces;      // distinct triangle ids, ascending
+  std::vector<int> faces;                                   // distinct triangle ids, ascending
   cv::Rect bbox;
 };
 

@@ -4,11 +4,10 @@
 #include <cmath>
 #include <cstdint>
 #include <numbers>
+#include <opencv2/core.hpp>
 #include <semaphore>
 #include <stdexcept>
 #include <thread>
-
-#include <opencv2/core.hpp>
 
 namespace cfrp::thermo {
 namespace {
@@ -97,9 +96,12 @@ std::pair<int, int> band(int rows, int threads, int t) {
 
 const char* to_string(PptMethod method) {
   switch (method) {
-    case PptMethod::kDirect: return "direct";
-    case PptMethod::kGoertzel: return "goertzel";
-    case PptMethod::kFft: return "fft";
+    case PptMethod::kDirect:
+      return "direct";
+    case PptMethod::kGoertzel:
+      return "goertzel";
+    case PptMethod::kFft:
+      return "fft";
   }
   return "?";
 }
@@ -126,9 +128,8 @@ std::vector<std::string> PptConfig::validate() const {
       const double n = std::round(f / df);
       if (!std::isfinite(f) || n < 1 || 2 * n >= num_frames) {
         e.push_back("frequency " + std::to_string(f) + " Hz is outside the bins 1.." +
-                    std::to_string((num_frames - 1) / 2) + " of N = " +
-                    std::to_string(num_frames) + " frames at " + std::to_string(df) +
-                    " Hz per bin");
+                    std::to_string((num_frames - 1) / 2) + " of N = " + std::to_string(num_frames) +
+                    " frames at " + std::to_string(df) + " Hz per bin");
       }
     }
   }
@@ -195,8 +196,9 @@ PptAccumulator::PptAccumulator(const PptConfig& config, int width, int height)
     : impl_(std::make_unique<Impl>()) {
   throw_if_invalid(config);
   if (config.method == PptMethod::kFft) {
-    throw std::invalid_argument("PptAccumulator: the fft method needs the whole sequence "
-                                "(use compute_ppt)");
+    throw std::invalid_argument(
+        "PptAccumulator: the fft method needs the whole sequence "
+        "(use compute_ppt)");
   }
   if (width <= 0 || height <= 0) {
     throw std::invalid_argument("PptAccumulator: image size must be positive");
@@ -317,8 +319,7 @@ PptResult compute_ppt(std::span<const cv::Mat> frames, const PptConfig& config) 
   const int need = config.first_frame + config.num_frames;
   if (static_cast<int>(frames.size()) < need) {
     throw std::invalid_argument("compute_ppt: " + std::to_string(frames.size()) +
-                                " frames, need first_frame + num_frames = " +
-                                std::to_string(need));
+                                " frames, need first_frame + num_frames = " + std::to_string(need));
   }
   if (config.method != PptMethod::kFft) {
     PptAccumulator acc(config, size.width, size.height);

@@ -32,6 +32,7 @@ std::vector<std::string> PhaseImageConfig::validate() const {
   if (!(gain_levels_per_rad > 0) || !std::isfinite(gain_levels_per_rad)) {
     e.push_back("gain_levels_per_rad must be > 0");
   }
+  if (!(level >= 0 && level <= 255)) e.push_back("level must be in [0, 255]");
   return e;
 }
 
@@ -47,6 +48,10 @@ std::vector<std::string> GlueSegmentationConfig::validate() const {
     e.push_back("glue_threshold must be in (0, 256]");
   }
   if (!(min_contour_area_px >= 0)) e.push_back("min_contour_area_px must be ≥ 0");
+  if (blur_decimation != 1 && blur_decimation != 2 && blur_decimation != 4 &&
+      blur_decimation != 8) {
+    e.push_back("blur_decimation must be 1, 2, 4 or 8");
+  }
   return e;
 }
 
@@ -74,7 +79,9 @@ cv::Mat phase_to_8bit(const cv::Mat& phase, const cv::Mat& foreground,
     const std::uint8_t* f = foreground.ptr<std::uint8_t>(r);
     for (int u = 0; u < phase.cols; ++u) {
       if (!f[u] || !std::isfinite(p[u])) continue;
-      const int b = std::clamp(static_cast<int>((p[u] + std::numbers::pi) / (2 * std::numbers::pi) * kBins), 0, kBins - 1);
+      const int b =
+          std::clamp(static_cast<int>((p[u] + std::numbers::pi) / (2 * std::numbers::pi) * kBins),
+                     0, kBins - 1);
       ++hist[b];
       ++count;
     }
@@ -87,15 +94,20 @@ cv::Mat phase_to_8bit(const cv::Mat& phase, const cv::Mat& foreground,
       break;
     }
   }
-  const double s = (config.invert ? -1.0 : 1.0) * config.gain_levels_per_rad;
+  const float s = static_cast<float>((config.invert ? -1.0 : 1.0) * config.gain_levels_per_rad);
+  const float med = static_cast<float>(median), pi = static_cast<float>(std::numbers::pi);
+  const float level = static_cast<float>(config.level);
+  const auto bg = static_cast<std::uint8_t>(std::lround(config.level));
   cv::Mat o(phase.size(), CV_8UC1);
   for (int r = 0; r < phase.rows; ++r) {
     const float* p = phase.ptr<float>(r);
     const std::uint8_t* f = foreground.ptr<std::uint8_t>(r);
     std::uint8_t* out = o.ptr<std::uint8_t>(r);
     for (int u = 0; u < phase.cols; ++u) {
-      const double d = std::remainder(static_cast<double>(p[u]) - median, 2 * std::numbers::pi);
-      out[u] = f[u] ? cv::saturate_cast<std::uint8_t>(128.0 + s * d) : 128;
+      float d = p[u] - med;  // wrapped to (−π, π]: phases are in (−π, π] so one step suffices
+      if (d > pi) d -= 2 * pi;
+      if (d <= -pi) d += 2 * pi;
+      out[u] = f[u] ? cv::saturate_cast<std::uint8_t>(level + s * d) : bg;
     }
   }
   return o;
@@ -133,19 +145,34 @@ cv::Mat segment_glue(const cv::Mat& o8, const cv::Mat& foreground,
   } else {
     cv::Mat of;
     m.convertTo(of, CV_32F);
-    cv::Mat b;
-    const cv::Size k(config.usm_kernel_px, config.usm_kernel_px);
+    // B: Gaussian of kernel k (σ by OpenCV's rule), optionally inside the foreground only, at
+    // full size or on an area-decimated image (σ/d, minus the box's own σ ≈ 0.29·d px).
+    const int k = config.usm_kernel_px, dec = config.blur_decimation;
+    const double sigma = 0.3 * ((k - 1) * 0.5 - 1) + 0.8;
+    cv::Mat w;
     if (config.blur_within_foreground) {
-      cv::Mat w;
       foreground.convertTo(w, CV_32F, 1.0 / 255.0);
-      cv::Mat ow = of.mul(w), bw;
-      cv::GaussianBlur(ow, b, k, 0, 0, cv::BORDER_REPLICATE);
-      cv::GaussianBlur(w, bw, k, 0, 0, cv::BORDER_REPLICATE);
-      cv::max(bw, 1e-3f, bw);
-      cv::divide(b, bw, b);
     } else {
-      cv::GaussianBlur(of, b, k, 0, 0, cv::BORDER_REPLICATE);
+      w = cv::Mat(m.size(), CV_32FC1, cv::Scalar(1.0f));
     }
+    cv::Mat ow = of.mul(w), b, bw;
+    if (dec == 1) {
+      cv::GaussianBlur(ow, b, cv::Size(k, k), sigma, sigma, cv::BORDER_REPLICATE);
+      cv::GaussianBlur(w, bw, cv::Size(k, k), sigma, sigma, cv::BORDER_REPLICATE);
+    } else {
+      const cv::Size small((m.cols + dec - 1) / dec, (m.rows + dec - 1) / dec);
+      cv::Mat os, ws;
+      cv::resize(ow, os, small, 0, 0, cv::INTER_AREA);
+      cv::resize(w, ws, small, 0, 0, cv::INTER_AREA);
+      const double box = 0.29 * dec;
+      const double s_small = std::sqrt(std::max(0.25, sigma * sigma - box * box)) / dec;
+      cv::GaussianBlur(os, os, cv::Size(0, 0), s_small, s_small, cv::BORDER_REPLICATE);
+      cv::GaussianBlur(ws, ws, cv::Size(0, 0), s_small, s_small, cv::BORDER_REPLICATE);
+      cv::resize(os, b, m.size(), 0, 0, cv::INTER_LINEAR);
+      cv::resize(ws, bw, m.size(), 0, 0, cv::INTER_LINEAR);
+    }
+    cv::max(bw, 1e-3f, bw);
+    cv::divide(b, bw, b);
     mask.create(m.size(), CV_8UC1);
     const float a = static_cast<float>(config.usm_amount);
     const float th = static_cast<float>(config.usm_threshold);
@@ -206,8 +233,8 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
   cv::threshold(diff, c.defect_mask, config.diff_threshold, 255, cv::THRESH_BINARY);
   cv::bitwise_and(c.defect_mask, c.union_mask, c.defect_mask);
   cv::Mat stats, centroids;
-  const int n = cv::connectedComponentsWithStats(c.defect_mask, c.labels, stats, centroids, 8,
-                                                 CV_32S);
+  const int n =
+      cv::connectedComponentsWithStats(c.defect_mask, c.labels, stats, centroids, 8, CV_32S);
   // Drop small regions and renumber 1..k.
   std::vector<int> remap(n, 0);
   int k = 0;

@@ -1,10 +1,16 @@
 // Glue segmentation of a PPT phase image and comparison with a defect-free reference
 // (MODELS.md E, the published method and defaults).
 //
-//   phase → 8-bit O:  O = 128 + s·gain·(φ − median_foreground(φ)), s = −1 when `invert` (so the
-//                     glue, which lags less than the air-backed skin around it, is dark)
+//   phase → 8-bit O:  O = level + s·gain·(φ − median_foreground(φ)), s = −1 when `invert`. The
+//                     glue must come out dark and the flat air-backed skin (the majority, at
+//                     the median) above the threshold 180. At 0.04 Hz (bin 1 of a 25 s
+//                     sequence) the glue lags less than the air-backed skin on the simulated
+//                     parts, so the default inverts (less lag → darker); the sign depends on the
+//                     bin and the depth (docs/thermography.md)
 //   glue mask:        median filter (aperture 13) → unsharp mask: B = Gaussian of O (kernel
-//                     99 px, σ by OpenCV's rule 0.3·((k−1)/2 − 1) + 0.8 = 15.5 px), U = |O − B|,
+//                     99 px, σ by OpenCV's rule 0.3·((k−1)/2 − 1) + 0.8 = 15.5 px; computed on
+//                     a 4× area-decimated image with σ/4 and upsampled bilinearly — B is
+//                     smooth at that scale; blur_decimation = 1 is the exact blur), U = |O − B|,
 //                     C = a·O − a·B (a = 25), S = O where U < th else O + C (th = 0: everywhere)
 //                     → S < 180 → contours (border following) with area < min removed
 //   Otsu variant:     median → Otsu threshold of the foreground histogram (dark class = glue)
@@ -26,12 +32,13 @@
 namespace cfrp::thermo {
 
 struct PhaseImageConfig {
-  double gain_levels_per_rad = 250.0;  // 8-bit levels per radian of phase
-  bool invert = true;                  // glue dark (less phase lag → lower O)
+  double level = 200.0;                // 8-bit level of the foreground's median phase
+  double gain_levels_per_rad = 150.0;  // 8-bit levels per radian of phase
+  bool invert = true;                  // true: less lag → lower O (dark)
   std::vector<std::string> validate() const;
 };
 
-// CV_32FC1 phase (rad) + CV_8UC1 foreground (non-zero = part) → CV_8UC1 O (background 128).
+// CV_32FC1 phase (rad) + CV_8UC1 foreground (non-zero = part) → CV_8UC1 O (background: level).
 cv::Mat phase_to_8bit(const cv::Mat& phase, const cv::Mat& foreground,
                       const PhaseImageConfig& config = {});
 
@@ -39,13 +46,14 @@ enum class GlueThresholdMethod { kUnsharpMask, kOtsu };
 
 struct GlueSegmentationConfig {
   GlueThresholdMethod method = GlueThresholdMethod::kUnsharpMask;
-  int median_aperture_px = 13;    // odd, ≥ 1 (1: none)
-  int usm_kernel_px = 99;         // "radius r": Gaussian kernel size, odd
-  double usm_amount = 25.0;       // a
-  double usm_threshold = 0.0;     // th (0 disables the |O − B| test)
-  double glue_threshold = 180.0;  // keep S < this (8-bit)
+  int median_aperture_px = 13;         // odd, ≥ 1 (1: none)
+  int usm_kernel_px = 99;              // "radius r": Gaussian kernel size, odd
+  double usm_amount = 25.0;            // a
+  double usm_threshold = 0.0;          // th (0 disables the |O − B| test)
+  double glue_threshold = 180.0;       // keep S < this (8-bit)
   double min_contour_area_px = 150.0;  // contours with a smaller area are removed
   bool blur_within_foreground = true;
+  int blur_decimation = 4;  // 1: exact Gaussian at full size; 2, 4, 8: decimated (see above)
   std::vector<std::string> validate() const;
 };
 
@@ -55,9 +63,9 @@ cv::Mat segment_glue(const cv::Mat& o8, const cv::Mat& foreground,
                      const GlueSegmentationConfig& config = {});
 
 struct ComparisonConfig {
-  int soft_blur_px = 29;          // Gaussian kernel size, odd
-  double diff_threshold = 25.0;   // |A − R| > this (8-bit levels)
-  int min_region_px = 30;         // connected defect regions smaller than this are dropped
+  int soft_blur_px = 29;         // Gaussian kernel size, odd
+  double diff_threshold = 25.0;  // |A − R| > this (8-bit levels)
+  int min_region_px = 30;        // connected defect regions smaller than this are dropped
   std::vector<std::string> validate() const;
 };
 

@@ -7,3 +7,5 @@ target_link_libraries(cfrp-inspect PRIVATE cfrp_store)
 target_sources(cfrp-inspect PRIVATE sim_cell.cc)
 target_link_libraries(cfrp-inspect PRIVATE cfrp_daemon cfrp_drivers)  # eval sync
 target_sources(cfrp-inspect PRIVATE calib_commands.cc eval_calib.cc)  # calib …, eval calib
+target_sources(cfrp-inspect PRIVATE eval_thermo.cc)
+target_link_libraries(cfrp-inspect PRIVATE cfrp_thermo cfrp_sim_ir)  # eval thermo

@@ -18,5 +18,6 @@ void add_sim_cell_command(CLI::App& sim);  // sim_cell.cc: `sim cell` (the live 
 void add_eval_commands(CLI::App& app);
 void add_eval_sync_command(CLI::App& eval);  // eval_sync.cc: `eval sync` (drivers + synchronizer)
 void add_report_commands(CLI::App& app);  // report_commands.cc: exports of a stored scan
+void add_thermo_commands(CLI::App& app);  // eval_thermo.cc: `eval thermo` (after add_eval_commands)
 
 }  // namespace cfrp::tools

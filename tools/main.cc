@@ -12,6 +12,7 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   cfrp::tools::add_sim_commands(app);
   cfrp::tools::add_eval_commands(app);
+  cfrp::tools::add_thermo_commands(app);
   cfrp::tools::add_calib_commands(app);
   cfrp::tools::add_report_commands(app);
   try {

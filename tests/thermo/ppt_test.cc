@@ -61,13 +61,13 @@ TEST(PptAnalytic, PulseOnIsothermalInterfaceMatchesFrequencyResponse) {
       sim::ThermalLayer layer{1000.0, 0.4e-6, depths[u], -1.0};
       const std::complex<double> expected =
           std::polar(1.0, w * dt) *
-          (sim::frequency_response(layer, q, w) + kZetaHalf * std::sqrt(dt) / std::sqrt(std::numbers::pi)) *
+          (sim::frequency_response(layer, q, w) +
+           kZetaHalf * std::sqrt(dt) / std::sqrt(std::numbers::pi)) *
           1000.0;
       const double got = r.phase[b].at<float>(0, static_cast<int>(u));
       EXPECT_NEAR(wrap(got - std::arg(expected)), 0.0, 2e-3)
           << "f = " << r.frequencies_hz[b] << " Hz, L = " << depths[u];
-      EXPECT_NEAR(r.amplitude[b].at<float>(0, static_cast<int>(u)) / std::abs(expected), 1.0,
-                  5e-3);
+      EXPECT_NEAR(r.amplitude[b].at<float>(0, static_cast<int>(u)) / std::abs(expected), 1.0, 5e-3);
     }
   }
 }
@@ -78,8 +78,8 @@ TEST(PptAnalytic, PeriodicSteadyStateGivesArgOfFrequencyResponse) {
   struct Case {
     double gamma, depth;
   };
-  const std::vector<Case> cases = {{0.99, 0.5e-3}, {0.99, 1.5e-3}, {0.25, 1e-3}, {-0.5, 1e-3},
-                                   {0.6, 0.8e-3}};
+  const std::vector<Case> cases = {
+      {0.99, 0.5e-3}, {0.99, 1.5e-3}, {0.25, 1e-3}, {-0.5, 1e-3}, {0.6, 0.8e-3}};
   const double dt = 1.0 / 60.0;
   const int n = 1500;
   for (int bin : {1, 3, 10}) {

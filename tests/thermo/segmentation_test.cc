@@ -1,0 +1,179 @@
+// Glue segmentation, comparison, view geometry and defect regions (thermo/segmentation.h,
+// thermo/defects.h) on synthetic images and a flat plate.
+#include "thermo/segmentation.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <opencv2/imgproc.hpp>
+#include <random>
+
+#include "geometry/mesh.h"
+#include "mapping/surface_projector.h"
+#include "thermo/defects.h"
+
+namespace cfrp::thermo {
+namespace {
+
+double iou(const cv::Mat& a, const cv::Mat& b) {
+  cv::Mat i, u;
+  cv::bitwise_and(a, b, i);
+  cv::bitwise_or(a, b, u);
+  return static_cast<double>(cv::countNonZero(i)) / std::max(1, cv::countNonZero(u));
+}
+
+// A 640×512 8-bit "phase image": a dark 30 px band (the glue) over a background whose level
+// drifts by 60 levels across the image (depth variation), plus noise; flat areas sit above the
+// threshold 180 as the phase mapping puts them (PhaseImageConfig::level).
+struct BandImage {
+  cv::Mat o8, truth, fg;
+};
+BandImage band_image(int gap_from = -1, int gap_to = -1) {
+  BandImage b;
+  b.o8.create(512, 640, CV_8UC1);
+  b.truth = cv::Mat::zeros(512, 640, CV_8UC1);
+  b.fg = cv::Mat::zeros(512, 640, CV_8UC1);
+  std::mt19937 rng(5);
+  std::normal_distribution<double> n(0, 2.0);
+  for (int v = 0; v < 512; ++v) {
+    for (int u = 0; u < 640; ++u) {
+      const double bg = 190 + 60.0 * u / 639;
+      const bool band =
+          std::abs(v - 256 - 10 * std::sin(u / 80.0)) < 15 && !(u >= gap_from && u < gap_to);
+      b.o8.at<std::uint8_t>(v, u) = cv::saturate_cast<std::uint8_t>(bg - (band ? 60 : 0) + n(rng));
+      b.truth.at<std::uint8_t>(v, u) = band ? 255 : 0;
+      b.fg.at<std::uint8_t>(v, u) = v > 40 && v < 480 ? 255 : 0;
+    }
+  }
+  cv::bitwise_and(b.truth, b.fg, b.truth);
+  return b;
+}
+
+TEST(GlueSegmentation, UnsharpMaskFindsTheBandOverADriftingBackgroundWhereOtsuFails) {
+  const BandImage b = band_image();
+  const cv::Mat usm = segment_glue(b.o8, b.fg);
+  GlueSegmentationConfig oc;
+  oc.method = GlueThresholdMethod::kOtsu;
+  const cv::Mat otsu = segment_glue(b.o8, b.fg, oc);
+  const double iou_usm = iou(usm, b.truth), iou_otsu = iou(otsu, b.truth);
+  EXPECT_GT(iou_usm, 0.85);
+  EXPECT_LT(iou_otsu, 0.6);
+  // Nothing outside the foreground.
+  cv::Mat outside;
+  cv::bitwise_and(usm, ~b.fg, outside);
+  EXPECT_EQ(cv::countNonZero(outside), 0);
+}
+
+TEST(GlueSegmentation, SmallContoursAreRemoved) {
+  cv::Mat o8(200, 200, CV_8UC1, cv::Scalar(200)), fg(200, 200, CV_8UC1, cv::Scalar(255));
+  cv::rectangle(o8, cv::Rect(20, 20, 40, 40), cv::Scalar(80), cv::FILLED);    // 1600 px
+  cv::rectangle(o8, cv::Rect(140, 140, 12, 12), cv::Scalar(80), cv::FILLED);  // 144 px
+  GlueSegmentationConfig c;
+  c.median_aperture_px = 1;
+  c.usm_kernel_px = 51;
+  c.min_contour_area_px = 300;
+  const cv::Mat m = segment_glue(o8, fg, c);
+  EXPECT_GT(cv::countNonZero(m(cv::Rect(20, 20, 40, 40))), 1400);
+  EXPECT_EQ(cv::countNonZero(m(cv::Rect(130, 130, 40, 40))), 0);
+  c.min_contour_area_px = 0;
+  EXPECT_GT(cv::countNonZero(segment_glue(o8, fg, c)(cv::Rect(130, 130, 40, 40))), 100);
+}
+
+TEST(GlueSegmentation, ConfigErrorsAreListed) {
+  GlueSegmentationConfig c;
+  c.median_aperture_px = 4;
+  c.usm_kernel_px = 2;
+  c.glue_threshold = 0;
+  EXPECT_EQ(c.validate().size(), 3u);
+  cv::Mat a(10, 10, CV_8UC1), f(10, 11, CV_8UC1);
+  EXPECT_THROW(segment_glue(a, f), std::invalid_argument);
+}
+
+TEST(Comparison, FindsTheGapOfTheBandAndNothingElse) {
+  const BandImage ref = band_image();
+  const BandImage part = band_image(300, 360);  // 60 px of missing glue
+  const cv::Mat mr = segment_glue(ref.o8, ref.fg), ma = segment_glue(part.o8, part.fg);
+  const Comparison c = compare_with_reference(part.o8, ma, ref.o8, mr, ref.fg);
+  ASSERT_EQ(c.num_regions, 1);
+  cv::Mat gap;
+  cv::bitwise_and(ref.truth, ~part.truth, gap);
+  EXPECT_GT(iou(c.defect_mask, gap), 0.7);
+  // The union mask holds the reference's band where the part has none.
+  EXPECT_GT(cv::countNonZero(c.union_mask & gap), 0.9 * cv::countNonZero(gap));
+  // Identical images: no defect.
+  const Comparison same = compare_with_reference(ref.o8, mr, ref.o8, mr, ref.fg);
+  EXPECT_EQ(same.num_regions, 0);
+  EXPECT_EQ(cv::countNonZero(same.defect_mask), 0);
+}
+
+TEST(PhaseImage, MedianMapsToTheLevelAndLessLagIsDark) {
+  cv::Mat phase(4, 4, CV_32FC1, cv::Scalar(-1.0f)), fg(4, 4, CV_8UC1, cv::Scalar(255));
+  phase.at<float>(0, 0) = -0.6f;  // less lag (the glue at 0.04 Hz on the simulated parts)
+  phase.at<float>(0, 1) = -3.1f;  // wraps: −3.1 − (−1) = −2.1 rad, more lag → saturates bright
+  phase.at<float>(0, 2) = 3.1f;  // wraps: 3.1 + 1 − 2π = −2.18 rad → bright as well
+  fg.at<std::uint8_t>(3, 3) = 0;
+  const cv::Mat o = phase_to_8bit(phase, fg);
+  EXPECT_NEAR(o.at<std::uint8_t>(1, 1), 200, 1);
+  EXPECT_NEAR(o.at<std::uint8_t>(0, 0), 140, 1);  // 200 − 150·0.4
+  EXPECT_EQ(o.at<std::uint8_t>(0, 1), 255);
+  EXPECT_EQ(o.at<std::uint8_t>(0, 2), 255);
+  EXPECT_EQ(o.at<std::uint8_t>(3, 3), 200);
+  PhaseImageConfig keep;
+  keep.invert = false;
+  EXPECT_NEAR(phase_to_8bit(phase, fg, keep).at<std::uint8_t>(0, 0), 255, 1);  // 200 + 60
+}
+
+// A 0.2 × 0.2 m plate (two triangles, z = 0, facing +Z) seen straight down from 0.3 m.
+geometry::TriangleMesh plate() {
+  return geometry::TriangleMesh(
+      {{-0.1f, -0.1f, 0.f}, {0.1f, -0.1f, 0.f}, {0.1f, 0.1f, 0.f}, {-0.1f, 0.1f, 0.f}},
+      {{0, 1, 2}, {0, 2, 3}});
+}
+
+TEST(ViewGeometry, FootprintsSumToTheVisibleAreaAndRegionsAreMeasured) {
+  const auto mesh = plate();
+  auto proj = mapping::make_surface_projector("raster", mesh);
+  geometry::CameraIntrinsics k;
+  k.width = 320;
+  k.height = 256;
+  k.fx = k.fy = 400;
+  k.cx = 159.5;
+  k.cy = 127.5;
+  const geometry::PinholeCamera cam(k);
+  // Camera at z = 0.3 looking down (-Z): X right, Y down.
+  const geometry::Pose3 T =
+      geometry::look_at({0.03, 0.0, 0.3}, {0.03, 0.0, 0.0}, Eigen::Vector3d::UnitX());
+  const ViewGeometry g = compute_view_geometry(*proj, cam, T);
+  // Footprint of one pixel: (Z/f)² = (0.3/400)² m².
+  const double px = std::pow(0.3 / 400, 2);
+  EXPECT_NEAR(g.footprint_m2.at<float>(128, 100), px, 1e-3 * px);
+  // Image spans 0.24 × 0.192 m centred at x = 0.03; the plate clips x at 0.1: visible
+  // [-0.09, 0.1] × [-0.096, 0.096] → minus the partial pixels on the edge.
+  const double total = masked_area_m2(g.foreground, g.footprint_m2);
+  EXPECT_NEAR(total, 0.19 * 0.192, 0.19 * 0.192 * 0.01);
+  // A 40 × 20 px region around the image centre.
+  cv::Mat labels = cv::Mat::zeros(256, 320, CV_32SC1);
+  labels(cv::Rect(140, 118, 40, 20)).setTo(1);
+  const auto regions = measure_regions(labels, 1, g);
+  ASSERT_EQ(regions.size(), 1u);
+  EXPECT_EQ(regions[0].area_px, 800);
+  EXPECT_NEAR(regions[0].area_m2, 800 * px, 1e-3 * 800 * px);
+  // Centre of the region: pixel (159.5, 127.5) → the camera's axis point (0.03, 0, 0).
+  EXPECT_NEAR(regions[0].centroid_part.x(), 0.03, 1e-5);
+  EXPECT_NEAR(std::abs(regions[0].centroid_part.y()), 0.0, 1e-5);
+  EXPECT_NEAR(regions[0].centroid_part.z(), 0.0, 1e-6);
+  EXPECT_FALSE(regions[0].faces.empty());
+}
+
+TEST(GrabCut, BrightPartOnDarkBackground) {
+  cv::Mat img(120, 160, CV_8UC1, cv::Scalar(30));
+  cv::rectangle(img, cv::Rect(40, 30, 80, 60), cv::Scalar(200), cv::FILLED);
+  cv::Mat truth = cv::Mat::zeros(img.size(), CV_8UC1);
+  truth(cv::Rect(40, 30, 80, 60)).setTo(255);
+  const cv::Mat fg = grabcut_foreground(img, cv::Rect(20, 15, 120, 90));
+  EXPECT_GT(iou(fg, truth), 0.95);
+  EXPECT_THROW(grabcut_foreground(img, cv::Rect(0, 0, 160, 120)), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace cfrp::thermo

@@ -1,0 +1,353 @@
+// `cfrp-inspect eval thermo`: the published thermography evaluation on the simulated IR cell —
+// one defect-free reference part and --parts defective parts seen from --views viewpoints along
+// the perimeter; per view and part: IR sequence → PPT phase (streamed) → 8-bit phase image →
+// glue segmentation (unsharp mask, and Otsu for comparison) → comparison with the reference's
+// view → defect regions, areas on the mesh. Scored against the simulator's hidden truth
+// (evaluation code only): FP and FN pixels over |M| (union glue mask) and over |D| (detected
+// area), defect area error (mm²), time per image (segmentation + comparison + areas, one core)
+// and PPT seconds per sequence.
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
+#include <opencv2/core/utility.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <string>
+#include <vector>
+
+#include "mapping/surface_projector.h"
+#include "sim/ir_cell.h"
+#include "thermo/defects.h"
+#include "thermo/ppt.h"
+#include "thermo/segmentation.h"
+#include "tools/commands.h"
+
+namespace cfrp::tools {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double ms_since(Clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+}
+
+struct EvalThermoArgs {
+  int parts = 4, views = 17, defects_per_part = 5, frames = 1500, threads = 2;
+  std::uint64_t seed = 1;
+  double noise_mk = sim::IrCameraConfig{}.noise_mk;
+  double fps = 60;
+  double frequency_hz = 0.04;  // bin 1 of 25 s, the published choice
+  double min_gt_area_mm2 = 20;
+  std::string json, dump;
+  bool per_comparison = false;
+  std::vector<double> sweep_frequencies;  // diagnostics: also score these bins and polarities
+};
+
+struct MeanWorst {
+  std::vector<double> v;
+  void add(double x) { v.push_back(x); }
+  nlohmann::json json() const {
+    if (v.empty()) return {{"mean", nullptr}, {"worst", nullptr}, {"n", 0}};
+    double s = 0;
+    for (double x : v) s += x;
+    return {
+        {"mean", s / v.size()}, {"worst", *std::max_element(v.begin(), v.end())}, {"n", v.size()}};
+  }
+};
+
+struct Scores {
+  MeanWorst fp_m, fp_d, fn_m, fn_d, area;
+  nlohmann::json json() const {
+    return {{"fp_over_m", fp_m.json()},
+            {"fp_over_d", fp_d.json()},
+            {"fn_over_m", fn_m.json()},
+            {"fn_over_d", fn_d.json()},
+            {"area_error_pct", area.json()}};
+  }
+};
+
+struct ViewResult {
+  cv::Mat phase, o8, mask_usm, mask_otsu, blurred;
+};
+
+// Renders the sequence of `part` at `view` and streams it through the PPT.
+std::vector<cv::Mat> render_phase(const sim::IrCell& cell, const sim::IrPart& part, int view,
+                                  std::uint64_t seed, const thermo::PptConfig& ppt,
+                                  double& ppt_seconds, sim::IrViewTruth* truth) {
+  sim::IrViewRenderer renderer(cell, part, view, seed);
+  if (truth) *truth = renderer.truth();
+  thermo::PptConfig c = ppt;
+  c.first_frame = renderer.flash_frame() + 1;
+  thermo::PptAccumulator acc(c, cell.config().camera.width, cell.config().camera.height);
+  cv::Mat frame;
+  ppt_seconds = 0;
+  for (int k = 0; k < renderer.num_frames(); ++k) {
+    renderer.render_frame(k, frame);
+    const auto t0 = Clock::now();
+    acc.add_frame(frame);
+    ppt_seconds += ms_since(t0) * 1e-3;
+  }
+  const auto t0 = Clock::now();
+  std::vector<cv::Mat> phase = acc.result().phase;
+  ppt_seconds += ms_since(t0) * 1e-3;
+  return phase;
+}
+
+void write_png(const std::string& dir, const std::string& name, const cv::Mat& img) {
+  if (dir.empty()) return;
+  std::filesystem::create_directories(dir);
+  cv::imwrite(dir + "/" + name + ".png", img);
+}
+
+void run_eval_thermo(const EvalThermoArgs& a) {
+  if (a.parts < 1 || a.views < 1 || a.frames < 8 || a.defects_per_part < 0) {
+    throw UsageError("--parts, --views ≥ 1, --frames ≥ 8, --defects-per-part ≥ 0");
+  }
+  sim::IrCellConfig cc;
+  cc.views = a.views;
+  cc.camera.noise_mk = a.noise_mk;
+  cc.camera.frames_after_flash = a.frames;
+  cc.camera.fps = a.fps;
+  cc.threads = a.threads;
+  const auto errors = cc.validate();
+  if (!errors.empty()) throw UsageError("IR cell: " + errors.front());
+  thermo::PptConfig ppt;
+  ppt.frame_period_s = 1.0 / a.fps;
+  ppt.num_frames = a.frames;
+  ppt.frequencies_hz = {a.frequency_hz};
+  for (double f : a.sweep_frequencies) ppt.frequencies_hz.push_back(f);
+  ppt.threads = a.threads;
+  if (!ppt.validate().empty()) throw UsageError("PPT: " + ppt.validate().front());
+
+  const sim::IrCell cell(cc);
+  auto projector = mapping::make_surface_projector("raster", cell.mesh());
+  const geometry::PinholeCamera camera = cell.camera();
+  const thermo::PhaseImageConfig pc;
+  thermo::GlueSegmentationConfig usm;
+  thermo::GlueSegmentationConfig otsu;
+  otsu.method = thermo::GlueThresholdMethod::kOtsu;
+  const thermo::ComparisonConfig cmp;
+
+  std::fprintf(stderr, "eval thermo: building parts (1 reference + %d)...\n", a.parts);
+  const sim::IrPart reference = cell.make_part(a.seed * 1000, {});
+  std::vector<sim::IrPart> parts;
+  int defects_total = 0;
+  for (int p = 0; p < a.parts; ++p) {
+    parts.push_back(cell.make_part(a.seed * 1000 + 1 + p,
+                                   cell.random_defects(a.seed * 100 + p, a.defects_per_part)));
+    defects_total += static_cast<int>(parts.back().defects.size());
+  }
+  cv::setNumThreads(1);  // the per-image figure is for one core
+  Scores s_usm, s_otsu;
+  std::vector<double> ms_image, ppt_s, ms_geometry;
+  nlohmann::json per = nlohmann::json::array();
+  std::map<std::pair<std::size_t, int>, std::array<double, 3>> sweep;
+  for (int v = 0; v < a.views; ++v) {
+    double pt = 0;
+    const std::vector<cv::Mat> ref_phases =
+        render_phase(cell, reference, v, a.seed, ppt, pt, nullptr);
+    const cv::Mat& ref_phase = ref_phases[0];
+    ppt_s.push_back(pt);
+    for (int p = 0; p < a.parts; ++p) {
+      sim::IrViewTruth truth;
+      const std::vector<cv::Mat> phases = render_phase(cell, parts[p], v, a.seed, ppt, pt, &truth);
+      const cv::Mat& phase = phases[0];
+      ppt_s.push_back(pt);
+      // Geometry of the view from the robot's reported pose (computed once per viewpoint in a
+      // real cell; timed apart).
+      auto tg = Clock::now();
+      const thermo::ViewGeometry geo =
+          thermo::compute_view_geometry(*projector, camera, cell.reported_view_pose(v, a.seed + p));
+      ms_geometry.push_back(ms_since(tg));
+      // The reference's view: 8-bit image, masks and soft blur (the reference library's data).
+      const cv::Mat ref8 = thermo::phase_to_8bit(ref_phase, geo.foreground, pc);
+      const cv::Mat ref_usm = thermo::segment_glue(ref8, geo.foreground, usm);
+      const cv::Mat ref_otsu = thermo::segment_glue(ref8, geo.foreground, otsu);
+      const cv::Mat ref_blur = thermo::soft_blur(ref8, cmp);
+      // Timed: the image's own processing.
+      const auto t0 = Clock::now();
+      const cv::Mat o8 = thermo::phase_to_8bit(phase, geo.foreground, pc);
+      const cv::Mat mask = thermo::segment_glue(o8, geo.foreground, usm);
+      const thermo::Comparison c =
+          thermo::compare_with_reference(o8, mask, ref8, ref_usm, geo.foreground, cmp, ref_blur);
+      const auto regions = thermo::measure_regions(c.labels, c.num_regions, geo);
+      ms_image.push_back(ms_since(t0));
+      const cv::Mat mask_o = thermo::segment_glue(o8, geo.foreground, otsu);
+      const thermo::Comparison co =
+          thermo::compare_with_reference(o8, mask_o, ref8, ref_otsu, geo.foreground, cmp, ref_blur);
+
+      cv::Mat gt;
+      cv::bitwise_and(truth.defect, geo.foreground, gt);
+      const double gt_area_mm2 = thermo::masked_area_m2(gt, truth.footprint_m2) * 1e6;
+      // Diagnostics: every (bin, polarity, gain) on the same sequences.
+      for (std::size_t fi = 0; fi < phases.size() && !a.sweep_frequencies.empty(); ++fi) {
+        for (int inv = 0; inv < 2; ++inv) {
+          for (double gain : {80.0, 150.0, 250.0}) {
+            thermo::PhaseImageConfig q;
+            q.invert = inv == 1;
+            q.gain_levels_per_rad = gain;
+            const cv::Mat r8s = thermo::phase_to_8bit(ref_phases[fi], geo.foreground, q);
+            const cv::Mat a8s = thermo::phase_to_8bit(phases[fi], geo.foreground, q);
+            const auto cs = thermo::compare_with_reference(
+                a8s, thermo::segment_glue(a8s, geo.foreground, usm), r8s,
+                thermo::segment_glue(r8s, geo.foreground, usm), geo.foreground, cmp);
+            cv::Mat fp = cs.defect_mask & ~gt, fn = gt & ~cs.defect_mask;
+            const double m = std::max(1, cv::countNonZero(cs.union_mask));
+            auto& acc = sweep[{fi, inv * 1000 + static_cast<int>(gain)}];
+            acc[0] += cv::countNonZero(fp) / m;
+            acc[1] += cv::countNonZero(fn) / m;
+            acc[2] += 1;
+          }
+        }
+      }
+      auto score = [&](const thermo::Comparison& cm, Scores& sc, double det_area_mm2) {
+        cv::Mat fp, fn, not_gt, not_d;
+        cv::bitwise_not(gt, not_gt);
+        cv::bitwise_not(cm.defect_mask, not_d);
+        cv::bitwise_and(cm.defect_mask, not_gt, fp);
+        cv::bitwise_and(gt, not_d, fn);
+        const double m = std::max(1, cv::countNonZero(cm.union_mask));
+        const double d = cv::countNonZero(cm.defect_mask);
+        const double nfp = cv::countNonZero(fp), nfn = cv::countNonZero(fn);
+        sc.fp_m.add(nfp / m);
+        sc.fn_m.add(nfn / m);
+        sc.fp_d.add(d > 0 ? nfp / d : 0.0);
+        sc.fn_d.add(d > 0 ? nfn / d : (nfn > 0 ? 1.0 : 0.0));
+        double err = -1;
+        if (gt_area_mm2 >= a.min_gt_area_mm2) {
+          err = 100.0 * std::abs(det_area_mm2 - gt_area_mm2) / gt_area_mm2;
+          sc.area.add(err);
+        }
+        return nlohmann::json{
+            {"m_px", m},
+            {"d_px", d},
+            {"fp_px", nfp},
+            {"fn_px", nfn},
+            {"gt_px", cv::countNonZero(gt)},
+            {"detected_mm2", det_area_mm2},
+            {"gt_mm2", gt_area_mm2},
+            {"area_error_pct", err < 0 ? nlohmann::json(nullptr) : nlohmann::json(err)}};
+      };
+      double det_mm2 = 0;
+      nlohmann::json reg = nlohmann::json::array();
+      for (const auto& r : regions) {
+        det_mm2 += r.area_m2 * 1e6;
+        reg.push_back(
+            {{"area_px", r.area_px},
+             {"area_mm2", r.area_m2 * 1e6},
+             {"centroid_part_m", {r.centroid_part.x(), r.centroid_part.y(), r.centroid_part.z()}},
+             {"faces", r.faces.size()}});
+      }
+      const double det_o_mm2 = thermo::masked_area_m2(co.defect_mask, geo.footprint_m2) * 1e6;
+      const nlohmann::json ju = score(c, s_usm, det_mm2);
+      const nlohmann::json jo = score(co, s_otsu, det_o_mm2);
+      std::fprintf(stderr,
+                   "view %2d part %d: |M| %6.0f |D| %6.0f FP %5.0f FN %5.0f  GT %6.1f mm² "
+                   "det %6.1f mm²  (otsu FP %6.0f FN %5.0f)  %.1f ms, ppt %.2f s\n",
+                   v, p, ju["m_px"].get<double>(), ju["d_px"].get<double>(),
+                   ju["fp_px"].get<double>(), ju["fn_px"].get<double>(), gt_area_mm2, det_mm2,
+                   jo["fp_px"].get<double>(), jo["fn_px"].get<double>(), ms_image.back(), pt);
+      if (a.per_comparison) {
+        per.push_back({{"view", v},
+                       {"part", p},
+                       {"usm", ju},
+                       {"otsu", jo},
+                       {"regions", reg},
+                       {"defects_in_view", truth.defect_ids.size()}});
+      }
+      if (!a.dump.empty()) {
+        const std::string tag = "v" + std::to_string(v) + "_p" + std::to_string(p);
+        if (p == 0) {
+          std::ofstream col(a.dump + "/v" + std::to_string(v) + "_ref_column.txt");
+          for (int r = 0; r < ref_phase.rows; ++r) {
+            col << r << " " << ref_phase.at<float>(r, ref_phase.cols / 2) << " "
+                << int(truth.glue.at<std::uint8_t>(r, ref_phase.cols / 2)) << " "
+                << int(geo.foreground.at<std::uint8_t>(r, ref_phase.cols / 2)) << "\n";
+          }
+          write_png(a.dump, "v" + std::to_string(v) + "_ref_o8", ref8);
+          write_png(a.dump, "v" + std::to_string(v) + "_ref_mask", ref_usm);
+          write_png(a.dump, "v" + std::to_string(v) + "_ref_otsu", ref_otsu);
+        }
+        write_png(a.dump, tag + "_o8", o8);
+        write_png(a.dump, tag + "_mask", mask);
+        write_png(a.dump, tag + "_defects", c.defect_mask);
+        write_png(a.dump, tag + "_gt", gt);
+        write_png(a.dump, tag + "_truth_glue", truth.glue);
+      }
+    }
+  }
+  for (const auto& [key, acc] : sweep) {
+    std::fprintf(stderr, "sweep f %.3f Hz invert %d gain %3d: FP/|M| %.4f FN/|M| %.4f (n %g)\n",
+                 ppt.frequencies_hz[key.first], key.second / 1000, key.second % 1000,
+                 acc[0] / acc[2], acc[1] / acc[2], acc[2]);
+  }
+  auto mean = [](const std::vector<double>& v) {
+    double s = 0;
+    for (double x : v) s += x;
+    return v.empty() ? 0.0 : s / v.size();
+  };
+  nlohmann::json doc = s_usm.json();
+  doc["comparisons"] = a.parts * a.views;
+  doc["ms_per_image"] = mean(ms_image);
+  doc["ppt_seconds_per_sequence"] = mean(ppt_s);
+  doc["otsu"] = s_otsu.json();
+  doc["settings"] = {{"parts", a.parts},
+                     {"views", a.views},
+                     {"seed", a.seed},
+                     {"noise_mk", a.noise_mk},
+                     {"frames", a.frames},
+                     {"fps", a.fps},
+                     {"frequency_hz", a.frequency_hz},
+                     {"defects", defects_total},
+                     {"width", cc.camera.width},
+                     {"height", cc.camera.height},
+                     {"ms_view_geometry", mean(ms_geometry)},
+                     {"min_gt_area_mm2", a.min_gt_area_mm2}};
+  if (a.per_comparison) doc["per_comparison"] = per;
+  const std::string out = doc.dump(2);
+  std::printf("%s\n", out.c_str());
+  if (!a.json.empty()) {
+    std::ofstream f(a.json);
+    if (!f) throw std::runtime_error("cannot write " + a.json);
+    f << out << "\n";
+  }
+}
+
+}  // namespace
+
+void add_thermo_commands(CLI::App& app) {
+  CLI::App* eval = app.get_subcommand("eval");
+  auto* cmd = eval->add_subcommand(
+      "thermo", "thermography: PPT, glue segmentation and comparison on the simulated IR cell");
+  auto a = std::make_shared<EvalThermoArgs>();
+  cmd->add_option("--parts", a->parts, "defective parts")->capture_default_str();
+  cmd->add_option("--views", a->views, "viewpoints along the perimeter")->capture_default_str();
+  cmd->add_option("--seed", a->seed, "seed of the parts, defects and noise")->capture_default_str();
+  cmd->add_option("--noise-mk", a->noise_mk, "sensor noise σ (mK)")->capture_default_str();
+  cmd->add_option("--frames", a->frames, "frames after the flash (N of the PPT)")
+      ->capture_default_str();
+  cmd->add_option("--fps", a->fps, "IR frame rate")->capture_default_str();
+  cmd->add_option("--frequency-hz", a->frequency_hz, "PPT frequency")->capture_default_str();
+  cmd->add_option("--defects-per-part", a->defects_per_part, "random defects per part")
+      ->capture_default_str();
+  cmd->add_option("--threads", a->threads, "threads of the renderer and the PPT")
+      ->capture_default_str();
+  cmd->add_option("--min-gt-area-mm2", a->min_gt_area_mm2,
+                  "comparisons with less true defect area are left out of the area error")
+      ->capture_default_str();
+  cmd->add_option("--json", a->json, "write the results here");
+  cmd->add_option("--dump", a->dump, "write the 8-bit phase images and masks (PNG) here");
+  cmd->add_flag("--per-comparison", a->per_comparison, "add every comparison to the JSON");
+  cmd->add_option("--sweep-frequencies", a->sweep_frequencies,
+                  "diagnostics: also score these frequencies × polarity × gain (stderr)");
+  cmd->callback([a] { run_eval_thermo(*a); });
+}
+
+}  // namespace cfrp::tools
