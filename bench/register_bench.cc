@@ -56,7 +56,7 @@ struct StageTimes {
   double projection = 0, forward = 0, estimation = 0, mapping = 0;  // seconds, summed
   int sets = 0;
   double cpu_s = 0;
-  std::uint64_t accepted = 0, registered = 0;
+  std::uint64_t accepted = 0, registered = 0, grid_fallbacks = 0;
 };
 
 // One pipeline: a Registration and the estimation outputs, fed every frame of a round.
@@ -92,6 +92,7 @@ struct Pipeline {
       t.mapping += meas.timing.mapping_s;
       t.accepted += meas.accepted;
       t.registered += meas.registered;
+      t.grid_fallbacks += meas.grid_fallbacks;
       ++t.sets;
     }
     if (timed) t.cpu_s += thread_cpu_seconds() - c0;
@@ -107,7 +108,7 @@ int run_register(int argc, char** argv) {
   std::string res_arg = "400x200,800x400";
   std::string threads_arg = "1,2";
   std::string field_arg = "weave";
-  std::string solver_arg = "grid";
+  std::string solver_arg = "grid-gauss-newton";
   int sets = 16;
   double min_seconds = 1.0;
   app.add_option("--json", json_path, "write results as JSON to FILE");
@@ -117,7 +118,7 @@ int run_register(int argc, char** argv) {
   app.add_option("--resolutions", res_arg, "comma-separated WxH")->capture_default_str();
   app.add_option("--threads", threads_arg, "comma-separated thread counts")->capture_default_str();
   app.add_option("--field", field_arg, "fibre field preset")->capture_default_str();
-  app.add_option("--solver", solver_arg, "cone model solver: gauss-newton | grid")
+  app.add_option("--solver", solver_arg, "cone model solver: gauss-newton | grid-gauss-newton | grid")
       ->capture_default_str();
   app.add_option("--min-seconds", min_seconds, "repeat rounds until this much wall time")
       ->capture_default_str();
@@ -126,15 +127,13 @@ int run_register(int argc, char** argv) {
   } catch (const CLI::ParseError& e) {
     return app.exit(e) == 0 ? 0 : 2;
   }
-  mapping::ConeSolver solver;
-  if (solver_arg == "gauss-newton") {
-    solver = mapping::ConeSolver::kGaussNewton;
-  } else if (solver_arg == "grid") {
-    solver = mapping::ConeSolver::kGridSearch;
-  } else {
-    std::fprintf(stderr, "cfrp-bench register: --solver must be gauss-newton or grid\n");
+  const auto parsed_solver = mapping::cone_solver_from_string(solver_arg);
+  if (!parsed_solver) {
+    std::fprintf(stderr, "cfrp-bench register: --solver must be gauss-newton, grid-gauss-newton or grid\n");
     return 2;
   }
+  const mapping::ConeSolver solver = *parsed_solver;
+
   std::vector<std::pair<int, int>> resolutions;
   if (!parse_resolutions(res_arg, 16, "register", resolutions)) return 2;
   std::vector<int> thread_counts;
@@ -157,8 +156,9 @@ int run_register(int argc, char** argv) {
   nlohmann::json results = nlohmann::json::array();
   std::printf("cpu: %s\nregistration + estimation + mapping, field %s, cone solver %s\n\n",
               cpu_name(), field_arg.c_str(), solver_arg.c_str());
-  std::printf("%-15s %-8s %7s %5s %9s %9s %8s %8s %8s %8s %9s\n", "part", "size", "threads",
-              "sets", "sets_s", "cpu_sets_s", "proj_ms", "fwd_ms", "est_ms", "map_ms", "accepted");
+  std::printf("%-15s %-8s %7s %5s %9s %9s %8s %8s %8s %8s %9s %9s\n", "part", "size", "threads",
+              "sets", "sets_s", "cpu_sets_s", "proj_ms", "fwd_ms", "est_ms", "map_ms", "accepted",
+              "fallback");
   for (const auto& name : split_list(parts_arg)) {
     const auto mesh = sim::make_named_part(name);
     if (!mesh) {
@@ -254,6 +254,7 @@ int run_register(int argc, char** argv) {
           sum.sets += p->t.sets;
           sum.accepted += p->t.accepted;
           sum.registered += p->t.registered;
+          sum.grid_fallbacks += p->t.grid_fallbacks;
           max_cpu = std::max(max_cpu, p->t.cpu_s);
           failed = failed || p->failed;
         }
@@ -265,10 +266,13 @@ int run_register(int argc, char** argv) {
         const double sets_s = sum.sets / wall, cpu_sets_s = sum.sets / std::max(1e-9, max_cpu);
         const double accepted = static_cast<double>(sum.accepted) /
                                 (static_cast<double>(sum.sets) * w * h);
-        std::printf("%-15s %4dx%-4d %7d %5d %9.1f %9.1f %8.3f %8.3f %8.3f %8.3f %8.1f%%\n",
+        // Gauss–Newton pixels handed to the grid search, per registered pixel.
+        const double fallback = static_cast<double>(sum.grid_fallbacks) /
+                                std::max(1.0, static_cast<double>(sum.registered));
+        std::printf("%-15s %4dx%-4d %7d %5d %9.1f %9.1f %8.3f %8.3f %8.3f %8.3f %8.1f%% %8.2f%%\n",
                     name.c_str(), w, h, threads, sum.sets, sets_s, cpu_sets_s,
                     sum.projection * per, sum.forward * per, sum.estimation * per,
-                    sum.mapping * per, 100 * accepted);
+                    sum.mapping * per, 100 * accepted, 100 * fallback);
         std::fflush(stdout);
         results.push_back({{"part", name}, {"width", w}, {"height", h}, {"threads", threads},
                            {"sets", sum.sets}, {"rounds", rounds}, {"sets_per_s", sets_s},
@@ -278,6 +282,7 @@ int run_register(int argc, char** argv) {
                                            {"estimation", sum.estimation * per},
                                            {"mapping", sum.mapping * per}}},
                            {"accepted_pixel_fraction", accepted},
+                           {"grid_fallback_fraction", fallback},
                            {"registered_pixel_fraction",
                             static_cast<double>(sum.registered) / (static_cast<double>(sum.sets) * w * h)}});
       }

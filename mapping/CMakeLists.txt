@@ -32,3 +32,8 @@ set_source_files_properties(internal/raster_avx512.cc PROPERTIES
 set_source_files_properties(internal/raster_sse2.cc internal/raster_scalar.cc
   internal/raster_frame.cc internal/baseline_projectors.cc PROPERTIES
   COMPILE_OPTIONS "-ffp-contract=off;-O3")
+# The batched per-pixel fits (internal/cone_fit.h) and the forward projection (target clones)
+# are loops over SIMD lanes:
+# -O3 vectorises them, and -fno-trapping-math lets min/max and selects become vector blends (no
+# code here enables floating-point traps).
+set_source_files_properties(fibre_mapping.cc registration.cc PROPERTIES COMPILE_OPTIONS "-O3;-fno-trapping-math")

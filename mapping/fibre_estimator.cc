@@ -307,10 +307,16 @@ ConeFit fit_cone_model(std::span<const float> y, std::span<const Eigen::Vector3f
     b.hx[i][0] = h[i].x(), b.hy[i][0] = h[i].y(), b.hz[i][0] = h[i].z();
     b.lx[i][0] = l[i].x(), b.ly[i][0] = l[i].y(), b.lz[i][0] = l[i].z();
   }
-  internal::fit_cone_batch(b, static_cast<float>(model.lobe_sigma_rad),
-                           static_cast<float>(model.diffuse_ratio),
-                           static_cast<float>(std::clamp(model.max_tilt_rad, 0.0, 0.5)),
-                           std::clamp(model.gauss_newton_iterations, 1, 10));
+  const float sigma = static_cast<float>(model.lobe_sigma_rad);
+  const float kappa = static_cast<float>(model.diffuse_ratio);
+  const float tmax = static_cast<float>(std::clamp(model.max_tilt_rad, 0.0, 0.5));
+  const int iterations = std::clamp(model.gauss_newton_iterations, 1, 10);
+  if (model.solver == ConeSolver::kGridGaussNewton) {
+    internal::fit_cone_batch_grid(b, sigma, kappa, tmax, std::clamp(model.grid_psi_nodes, 6, 48),
+                                  iterations);
+  } else {
+    internal::fit_cone_batch(b, sigma, kappa, tmax, iterations);
+  }
   if (!b.ok[0]) return fit_cone_model_grid(y, h, l, model);
   ConeFit fit;
   fit.psi_rad = wrap_axial(std::atan2(b.spsi[0], b.cpsi[0]));
@@ -321,6 +327,22 @@ ConeFit fit_cone_model(std::span<const float> y, std::span<const Eigen::Vector3f
   fit.modulation = b.amp[0] * (b.gmax[0] - b.gmin[0]);
   fit.ok = std::isfinite(fit.psi_rad);
   return fit;
+}
+
+const char* to_string(ConeSolver s) {
+  switch (s) {
+    case ConeSolver::kGaussNewton: return "gauss-newton";
+    case ConeSolver::kGridGaussNewton: return "grid-gauss-newton";
+    case ConeSolver::kGridSearch: return "grid";
+  }
+  return "?";
+}
+
+std::optional<ConeSolver> cone_solver_from_string(std::string_view name) {
+  for (const ConeSolver s : {ConeSolver::kGaussNewton, ConeSolver::kGridGaussNewton, ConeSolver::kGridSearch}) {
+    if (name == to_string(s)) return s;
+  }
+  return std::nullopt;
 }
 
 void tangent_basis(const Eigen::Vector3d& n, Eigen::Vector3d& t1, Eigen::Vector3d& t2) {

@@ -19,7 +19,9 @@
 
 #include <Eigen/Core>
 #include <Eigen/Geometry>
+#include <optional>
 #include <span>
+#include <string_view>
 
 namespace cfrp::mapping {
 
@@ -101,20 +103,29 @@ HalfVectorFit fit_half_vector_model(std::span<const float> intensities,
 //                 the best angles. iterations + 3 model evaluations per pixel, in float.
 //                 estimate_fibres() hands a pixel whose fit ends without a positive amplitude to
 //                 the grid search.
-//   kGridSearch   (default) the ψ × θ grid with Newton refinement on a 3×3 stencil described
-//                 above (≈ 60 evaluations, double). Default because kGaussNewton misses the
-//                 global minimum at oblique views and for crimped tows (tilt 6°: up to 0.12° and
-//                 residuals far above the grid's in tests/mapping/fibre_estimator_test.cc; in
-//                 eval fibre weave: flat 0.315° vs 0.290°), from a start that can be tens of
-//                 degrees off there.
-enum class ConeSolver { kGaussNewton, kGridSearch };
+//                 It misses the global minimum at oblique views and for crimped tows (tilt 6°:
+//                 up to 0.12° and residuals far above the grid's in
+//                 tests/mapping/fibre_estimator_test.cc; in eval fibre weave: flat 0.315° vs
+//                 0.290°), from a start that can be tens of degrees off there.
+//   kGridGaussNewton  (default) the same Gauss–Newton started from the best node of the ψ × θ
+//                 grid (grid_psi_nodes × 3 tilts, each scored by its linear (A, C) fit, A > 0):
+//                 the start lies in the global minimum's basin. grid_psi_nodes × 3 + iterations + 2
+//                 model evaluations per pixel, in float, vectorised over pixels.
+//   kGridSearch   the reference: the ψ × θ grid with Newton refinement on a 3×3 stencil
+//                 described above (≈ 60 evaluations, double, one pixel at a time; slow).
+enum class ConeSolver { kGaussNewton, kGridGaussNewton, kGridSearch };
 struct ConeModel {
   double lobe_sigma_rad = 0.2;  // σ
   double diffuse_ratio = 0.2;   // κ = k_d / k_s
   double max_tilt_rad = 0.14;   // |θ| bound (8°); 0: in-plane fibres only
-  ConeSolver solver = ConeSolver::kGridSearch;  // the fast solver is less accurate (below)
-  int gauss_newton_iterations = 4;  // kGaussNewton: 1…10
+  ConeSolver solver = ConeSolver::kGridGaussNewton;
+  int gauss_newton_iterations = 8;  // kGaussNewton, kGridGaussNewton: 1…10
+  int grid_psi_nodes = 12;          // kGridGaussNewton: 6…48
 };
+// "gauss-newton", "grid-gauss-newton", "grid" (command lines and config files).
+const char* to_string(ConeSolver s);
+std::optional<ConeSolver> cone_solver_from_string(std::string_view name);
+
 struct ConeFit {
   double psi_rad = 0;   // ψ̂ ∈ [0, π)
   double tilt_rad = 0;  // θ̂ for that ψ̂ (positive: f rises towards +n along cos ψ t₁ + sin ψ t₂)

@@ -144,6 +144,10 @@ std::vector<std::string> FibreEstimationConfig::validate() const {
   if (!(cone.lobe_sigma_rad > 0.01 && cone.lobe_sigma_rad < 1.5)) e.push_back("cone.lobe_sigma_rad must be in (0.01, 1.5)");
   if (!(cone.diffuse_ratio >= 0)) e.push_back("cone.diffuse_ratio must be >= 0");
   if (!(cone.max_tilt_rad >= 0 && cone.max_tilt_rad <= 0.5)) e.push_back("cone.max_tilt_rad must be in [0, 0.5]");
+  if (cone.gauss_newton_iterations < 1 || cone.gauss_newton_iterations > 10) {
+    e.push_back("cone.gauss_newton_iterations must be in [1, 10]");
+  }
+  if (cone.grid_psi_nodes < 6 || cone.grid_psi_nodes > 48) e.push_back("cone.grid_psi_nodes must be in [6, 48]");
   if (!std::isfinite(black_level_dn) || black_level_dn < 0) e.push_back("black_level_dn must be >= 0");
   if (!std::isfinite(vignetting_r2) || !std::isfinite(vignetting_r4)) e.push_back("vignetting coefficients must be finite");
   if (!(min_modulation >= 0)) e.push_back("min_modulation must be >= 0");
@@ -183,7 +187,7 @@ struct SetConstants {
 // image at its own pose, and the corrected samples y_i = (I_i − black) / (G_i F_i V_i) divided by
 // their mean (fibre_mapping.h).
 template <int L>
-void fill_batch(const RegisteredSet& set, const FibreEstimationConfig& cfg, const SetConstants& k,
+[[gnu::always_inline]] inline void fill_batch(const RegisteredSet& set, const FibreEstimationConfig& cfg, const SetConstants& k,
                 const std::int32_t* pix, int count, internal::ConeBatch<L>& b, float* mean_y) {
   const int n = set.n;
   b.n = n;
@@ -261,10 +265,26 @@ void fill_batch(const RegisteredSet& set, const FibreEstimationConfig& cfg, cons
   }
 }
 
-// The kernel, compiled for the best vector ISA of the machine (chosen at load time).
+// The batched cone-model solvers (ConeSolver::kGaussNewton, kGridGaussNewton).
+struct BatchSolver {
+  bool grid_start = true;
+  float sigma = 0.2f, kappa = 0.2f, tmax = 0;
+  int iterations = 4, psi_nodes = 12;
+};
+
+// Fills and fits one batch; compiled for the best vector ISA of the machine (chosen at load
+// time).
 __attribute__((target_clones("avx512f", "avx2", "default"))) void fit_batch(
-    internal::ConeBatch<kLanes>& b, float sigma, float kappa, float tmax, int iterations) {
-  internal::fit_cone_batch(b, sigma, kappa, tmax, iterations);
+    const RegisteredSet& set, const FibreEstimationConfig& cfg, const SetConstants& k,
+    const std::int32_t* pix, int count, internal::ConeBatch<kLanes>& b, float* mean_y,
+    const BatchSolver& solver) {
+  fill_batch(set, cfg, k, pix, count, b, mean_y);
+  if (solver.grid_start) {
+    internal::fit_cone_batch_grid(b, solver.sigma, solver.kappa, solver.tmax, solver.psi_nodes,
+                                  solver.iterations);
+  } else {
+    internal::fit_cone_batch(b, solver.sigma, solver.kappa, solver.tmax, solver.iterations);
+  }
 }
 
 }  // namespace
@@ -373,24 +393,26 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
   s2.resize(np);
   cp.resize(np);
   sp.resize(np);
-  const bool fast = cfg.model == FibreModel::kCone && cfg.cone.solver == ConeSolver::kGaussNewton;
-  const float sigma = static_cast<float>(cfg.cone.lobe_sigma_rad);
-  const float kappa = static_cast<float>(cfg.cone.diffuse_ratio);
-  const float tmax = static_cast<float>(std::clamp(cfg.cone.max_tilt_rad, 0.0, 0.5));
-  const int iters = std::clamp(cfg.cone.gauss_newton_iterations, 1, 10);
+  const bool fast = cfg.model == FibreModel::kCone && cfg.cone.solver != ConeSolver::kGridSearch;
+  BatchSolver solver;
+  solver.grid_start = cfg.cone.solver == ConeSolver::kGridGaussNewton;
+  solver.sigma = static_cast<float>(cfg.cone.lobe_sigma_rad);
+  solver.kappa = static_cast<float>(cfg.cone.diffuse_ratio);
+  solver.tmax = static_cast<float>(std::clamp(cfg.cone.max_tilt_rad, 0.0, 0.5));
+  solver.iterations = std::clamp(cfg.cone.gauss_newton_iterations, 1, 10);
+  solver.psi_nodes = std::clamp(cfg.cone.grid_psi_nodes, 6, 48);
   const float max_res = static_cast<float>(cfg.max_residual);
   const float min_mod = static_cast<float>(cfg.min_modulation);
   internal::ConeBatch<kLanes> batch;
   float mean_y[kLanes];
   for (std::size_t b0 = 0; b0 < nc; b0 += kLanes) {
     const int count = static_cast<int>(std::min<std::size_t>(kLanes, nc - b0));
-    fill_batch(set, cfg, kc, &cand[b0], count, batch, mean_y);
     AngleFit fits[kLanes];
     if (fast) {
-      fit_batch(batch, sigma, kappa, tmax, iters);
+      fit_batch(set, cfg, kc, &cand[b0], count, batch, mean_y, solver);
       for (int j = 0; j < count; ++j) {
         AngleFit& f = fits[j];
-        if (!batch.ok[j] && mean_y[j] > 0) {
+        if (!batch.ok[j] && mean_y[j] > 0 && !solver.grid_start) {
           // No positive amplitude: the grid search decides (rare: resin, gaps, noise).
           ConeModel grid = cfg.cone;
           grid.solver = ConeSolver::kGridSearch;
@@ -414,6 +436,7 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
         f.residual = std::sqrt(batch.rss[j] / static_cast<float>(n));
       }
     } else {
+      fill_batch(set, cfg, kc, &cand[b0], count, batch, mean_y);
       for (int j = 0; j < count; ++j) {
         float y[kMaxImages];
         Eigen::Vector3f hv[kMaxImages], lv[kMaxImages];

@@ -4,6 +4,7 @@
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <stdexcept>
 
 #include "geometry/validation.h"
@@ -195,6 +196,86 @@ void Registration::begin_set(RegisteredSet& out, const Slot** set, SampleLocatio
   if (where) where->uv.assign(np * n, Eigen::Vector2f(NAN, NAN));
 }
 
+namespace {
+
+// Camera constants of the forward projection (float: the per-pixel work is all float).
+struct ForwardCamera {
+  float fx, fy, cx, cy, k1, k2, k3, p1, p2;
+  float wlim, hlim;              // pinhole grid bounds of the depth lookup: (−½, w − ½)
+  float umin, umax, vmin, vmax;  // sampling window in the distorted image (border_px)
+  float tol;                     // occlusion tolerance, m
+  int width, height;
+};
+
+// One image of the set.
+struct ForwardView {
+  float R[9], t[3];  // T_camera_part
+  const float* image;
+  int stride;          // floats per image row
+  const float* depth;  // camera Z per pinhole pixel (+inf: no surface)
+};
+
+// v inside [lo, hi], and lo for NaN (so the float-to-int conversions below are always defined).
+[[gnu::always_inline]] inline float clamp_low_nan(float v, float lo, float hi) {
+  return v > lo ? (v < hi ? v : hi) : lo;
+}
+
+// Forward-projects `count` part-frame points (structure of arrays) into one image: occlusion test
+// against the image's depth buffer (nearest pinhole pixel), lens distortion, bilinear sample.
+// ok[j] is cleared where the point is behind the camera, outside the image, occluded or outside
+// the sampling window; value[j] is the sample (meaningless where the test failed), (u[j], v[j])
+// the distorted sample position, NaN where the test failed. Branch-free over the points, so the
+// compiler vectorises it (gathers) for the widest ISA of the machine.
+__attribute__((target_clones("avx512f", "avx2", "default"))) void forward_project(
+    const ForwardCamera& c, const ForwardView& view, int count, const float* __restrict X,
+    const float* __restrict Y, const float* __restrict Z, std::int32_t* __restrict ok,
+    float* __restrict value, float* __restrict su, float* __restrict sv) {
+  const float r0 = view.R[0], r1 = view.R[1], r2 = view.R[2], r3 = view.R[3], r4 = view.R[4];
+  const float r5 = view.R[5], r6 = view.R[6], r7 = view.R[7], r8 = view.R[8];
+  const float t0 = view.t[0], t1 = view.t[1], t2 = view.t[2];
+  const float fx = c.fx, fy = c.fy, cx = c.cx, cy = c.cy;
+  const float k1 = c.k1, k2 = c.k2, k3 = c.k3, p1 = c.p1, p2 = c.p2;
+  const float* __restrict img = view.image;
+  const float* __restrict dep = view.depth;
+  const int stride = view.stride, w = c.width;
+  const float qu_max = static_cast<float>(c.width - 1), qv_max = static_cast<float>(c.height - 1);
+  const float su_max = static_cast<float>(c.width - 2), sv_max = static_cast<float>(c.height - 2);
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  for (int j = 0; j < count; ++j) {
+    const float xc = r0 * X[j] + r1 * Y[j] + r2 * Z[j] + t0;
+    const float yc = r3 * X[j] + r4 * Y[j] + r5 * Z[j] + t1;
+    const float zc = r6 * X[j] + r7 * Y[j] + r8 * Z[j] + t2;
+    const bool front = zc > 0;
+    const float iz = 1.0f / (front ? zc : 1.0f);
+    const float x = xc * iz, y = yc * iz;
+    // Occlusion: depth buffer of the image at the undistorted pinhole pixel (nearest).
+    const float uf = fx * x + cx, vf = fy * y + cy;
+    const bool inside = (uf > -0.5f) & (vf > -0.5f) & (uf < c.wlim) & (vf < c.hlim);
+    const int qu = static_cast<int>(clamp_low_nan(uf + 0.5f, 0.0f, qu_max));
+    const int qv = static_cast<int>(clamp_low_nan(vf + 0.5f, 0.0f, qv_max));
+    const bool visible = !(zc > dep[qv * w + qu] + c.tol);
+    // Sample the distorted image.
+    const float rr = x * x + y * y;
+    const float radial = 1 + rr * (k1 + rr * (k2 + rr * k3));
+    const float xd = x * radial + 2 * p1 * x * y + p2 * (rr + 2 * x * x);
+    const float yd = y * radial + p1 * (rr + 2 * y * y) + 2 * p2 * x * y;
+    const float u = fx * xd + cx, v = fy * yd + cy;
+    const bool sampled = (u >= c.umin) & (u <= c.umax) & (v >= c.vmin) & (v <= c.vmax);
+    const float uc = clamp_low_nan(u, 0.0f, su_max), vc = clamp_low_nan(v, 0.0f, sv_max);
+    const int u0 = static_cast<int>(uc), v0 = static_cast<int>(vc);  // truncation = floor (≥ 0)
+    const float a = uc - static_cast<float>(u0), b = vc - static_cast<float>(v0);
+    const int q = v0 * stride + u0;
+    value[j] = (1 - b) * ((1 - a) * img[q] + a * img[q + 1]) +
+               b * ((1 - a) * img[q + stride] + a * img[q + stride + 1]);
+    const bool pass = front & inside & visible & sampled;
+    ok[j] = pass ? ok[j] : 0;
+    su[j] = pass ? u : nan;
+    sv[j] = pass ? v : nan;
+  }
+}
+
+}  // namespace
+
 SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* where) {
   const int n = config_.set_size;
   if (filled_ < slots_.size()) return SetStatus::kNotEnoughFrames;
@@ -204,56 +285,56 @@ SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* whe
   const std::size_t np = static_cast<std::size_t>(w) * h;
   const auto& k = camera_.intrinsics();
   const auto& d = k.distortion;
-  const float umax = static_cast<float>(w - 1 - config_.border_px);
-  const float vmax = static_cast<float>(h - 1 - config_.border_px);
-  const float umin = static_cast<float>(config_.border_px), vmin = umin;
-  const float tol = static_cast<float>(config_.occlusion_tolerance_m);
-  Eigen::Matrix3f R[32];
-  Eigen::Vector3f t[32];
-  for (int i = 0; i < n; ++i) {
-    const geometry::Pose3 T_camera_part = out.T_part_camera[static_cast<std::size_t>(i)].inverse();
-    R[i] = T_camera_part.linear().cast<float>();
-    t[i] = T_camera_part.translation().cast<float>();
-  }
-  // Float constants of the camera model (the per-pixel work below is all float).
-  const float fx = static_cast<float>(k.fx), fy = static_cast<float>(k.fy);
-  const float cx = static_cast<float>(k.cx), cy = static_cast<float>(k.cy);
-  const float k1 = static_cast<float>(d.k1), k2 = static_cast<float>(d.k2), k3 = static_cast<float>(d.k3);
-  const float p1 = static_cast<float>(d.p1), p2 = static_cast<float>(d.p2);
-  const float wlim = static_cast<float>(w) - 0.5f, hlim = static_cast<float>(h) - 0.5f;
-  const float* depth[32];
-  for (int i = 0; i < n; ++i) depth[i] = set[i]->buffers.depth_m.data();
-  std::size_t num_valid = 0;
+  ForwardCamera c;
+  c.fx = static_cast<float>(k.fx), c.fy = static_cast<float>(k.fy);
+  c.cx = static_cast<float>(k.cx), c.cy = static_cast<float>(k.cy);
+  c.k1 = static_cast<float>(d.k1), c.k2 = static_cast<float>(d.k2), c.k3 = static_cast<float>(d.k3);
+  c.p1 = static_cast<float>(d.p1), c.p2 = static_cast<float>(d.p2);
+  c.wlim = static_cast<float>(w) - 0.5f, c.hlim = static_cast<float>(h) - 0.5f;
+  c.umin = static_cast<float>(config_.border_px), c.vmin = c.umin;
+  c.umax = static_cast<float>(w - 1 - config_.border_px);
+  c.vmax = static_cast<float>(h - 1 - config_.border_px);
+  c.tol = static_cast<float>(config_.occlusion_tolerance_m);
+  c.width = w, c.height = h;
+  // The reference pixels that hit the mesh, as structure of arrays (no allocation once sized).
+  fp_pixel_.resize(np), fp_ok_.resize(np), fp_x_.resize(np), fp_y_.resize(np), fp_z_.resize(np);
+  fp_value_.resize(np), fp_u_.resize(np), fp_v_.resize(np);
+  int m = 0;
   for (std::size_t p = 0; p < np; ++p) {
     if (out.triangle_id[p] < 0) continue;
-    const Eigen::Vector3f X = out.point[p];
-    bool ok = true;
-    float* vals = &out.values[p * n];
-    for (int i = 0; i < n && ok; ++i) {
-      const Eigen::Vector3f Xc = R[i] * X + t[i];
-      if (!(Xc.z() > 0)) { ok = false; break; }
-      const float iz = 1.0f / Xc.z();
-      const float x = Xc.x() * iz, y = Xc.y() * iz;
-      // Occlusion: depth buffer of image i at the undistorted pinhole pixel (nearest).
-      const float uf = fx * x + cx, vf = fy * y + cy;
-      if (!(uf > -0.5f && vf > -0.5f && uf < wlim && vf < hlim)) { ok = false; break; }
-      const std::size_t q = static_cast<std::size_t>(static_cast<int>(vf + 0.5f)) * w +
-                            static_cast<std::size_t>(static_cast<int>(uf + 0.5f));
-      if (Xc.z() > depth[i][q] + tol) { ok = false; break; }
-      // Sample the distorted image.
-      const float r2 = x * x + y * y;
-      const float radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3));
-      const float xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x);
-      const float yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y;
-      const float u = fx * xd + cx, v = fy * yd + cy;
-      if (!(u >= umin && u <= umax && v >= vmin && v <= vmax)) { ok = false; break; }
-      vals[i] = bilinear(set[i]->image, u, v);
-      if (where) where->uv[p * n + i] = Eigen::Vector2f(u, v);
+    fp_pixel_[m] = static_cast<std::int32_t>(p);
+    fp_x_[m] = out.point[p].x(), fp_y_[m] = out.point[p].y(), fp_z_[m] = out.point[p].z();
+    fp_ok_[m] = 1;
+    ++m;
+  }
+  const auto un = static_cast<std::size_t>(n);
+  for (int i = 0; i < n; ++i) {
+    const geometry::Pose3 T_camera_part = out.T_part_camera[static_cast<std::size_t>(i)].inverse();
+    ForwardView view;
+    for (int r = 0; r < 3; ++r) {
+      for (int col = 0; col < 3; ++col) view.R[3 * r + col] = static_cast<float>(T_camera_part.linear()(r, col));
+      view.t[r] = static_cast<float>(T_camera_part.translation()[r]);
     }
-    if (ok) {
-      out.valid[p] = 1;
-      ++num_valid;
+    const cv::Mat& img = set[i]->image;
+    view.image = img.ptr<float>(0);
+    view.stride = static_cast<int>(img.step1());
+    view.depth = set[i]->buffers.depth_m.data();
+    forward_project(c, view, m, fp_x_.data(), fp_y_.data(), fp_z_.data(), fp_ok_.data(),
+                    fp_value_.data(), fp_u_.data(), fp_v_.data());
+    float* values = out.values.data() + i;
+    for (int j = 0; j < m; ++j) values[static_cast<std::size_t>(fp_pixel_[j]) * un] = fp_value_[j];
+    if (where) {
+      for (int j = 0; j < m; ++j) {
+        where->uv[static_cast<std::size_t>(fp_pixel_[j]) * un + static_cast<std::size_t>(i)] =
+            Eigen::Vector2f(fp_u_[j], fp_v_[j]);
+      }
     }
+  }
+  std::size_t num_valid = 0;
+  for (int j = 0; j < m; ++j) {
+    if (!fp_ok_[j]) continue;
+    out.valid[static_cast<std::size_t>(fp_pixel_[j])] = 1;
+    ++num_valid;
   }
   out.num_valid = num_valid;
   ++counters_.sets;

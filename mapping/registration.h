@@ -137,6 +137,10 @@ class Registration {
   std::vector<std::unique_ptr<Slot>> slots_;  // ring of N
   std::size_t next_ = 0, filled_ = 0;
   RegistrationCounters counters_;
+  // Forward-projection scratch (structure of arrays over the reference pixels that hit the
+  // mesh), reused between sets.
+  std::vector<std::int32_t> fp_pixel_, fp_ok_;
+  std::vector<float> fp_x_, fp_y_, fp_z_, fp_value_, fp_u_, fp_v_;
 };
 
 }  // namespace cfrp::mapping

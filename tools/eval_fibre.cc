@@ -54,6 +54,7 @@ struct EvalFibreArgs {
   double speed_mps = 0.1, pose_noise_mm = 0.05, pose_noise_deg = 0.01;
   std::optional<double> lobe_sigma_rad;
   std::string estimator = "motion", registration = "6dof", model = "cone";
+  std::string solver = "grid-gauss-newton";  // cone model solver (fibre_estimator.h)
   std::string calibration = "sim";  // sim: technician procedure in the simulator; oracle; none;
                                     // or a calibration file (docs/calibration.md)
   std::string save_calibration;     // write the calibration used (sim or file) here
@@ -157,6 +158,11 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   ec.emission_exponent = sensor.nominal.ring.emission_exponent;
   ec.standoff_m = sensor.nominal.standoff_m;
   ec.cone.max_tilt_rad = geometry::deg_to_rad(a.max_tilt_deg);
+  const auto solver = mapping::cone_solver_from_string(a.solver);
+  if (!solver) {
+    throw UsageError("--solver must be gauss-newton, grid-gauss-newton or grid (got '" + a.solver + "')");
+  }
+  ec.cone.solver = *solver;
   mapping::SurfaceFilterConfig fc;
   fc.min_distance_m = cfg.sensor.standoff_m - 0.03;
   fc.max_distance_m = cfg.sensor.standoff_m + 0.03;
@@ -201,6 +207,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   } else if (!a.save_calibration.empty()) {
     throw UsageError("--save-calibration needs --calibration sim or a file");
   }
+  ec.cone.solver = *solver;  // the calibration sets σ and κ only
   const double calibration_s =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - cal0).count();
   std::fprintf(stderr, "calibration (%s, %.1f s): black %.1f DN, vignetting %.3f %.3f, sigma %.3f rad, "
@@ -351,7 +358,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   std::fprintf(stderr, "\n");
   nlohmann::json j{
       {"part", part.label}, {"field", a.field}, {"path", a.path}, {"speed_mps", a.speed_mps},
-      {"estimator", a.estimator}, {"model", a.model}, {"calibration", a.calibration},
+      {"estimator", a.estimator}, {"model", a.model}, {"solver", a.solver}, {"calibration", a.calibration},
       {"lobe_sigma_rad_calibrated", ec.cone.lobe_sigma_rad}, {"registration", a.registration},
       {"lobe_sigma_rad", cfg.sensor.lobe_sigma_rad}, {"pose_noise_mm", a.pose_noise_mm},
       {"pose_noise_deg", a.pose_noise_deg}, {"seed", a.seed}, {"width", camera.width()},
@@ -416,6 +423,8 @@ void add_eval_commands(CLI::App& app) {
   fibre->add_option("--pose-noise-mm", a->pose_noise_mm, "reported pose noise")->capture_default_str();
   fibre->add_option("--pose-noise-deg", a->pose_noise_deg, "reported pose noise")->capture_default_str();
   fibre->add_option("--lobe-sigma-rad", a->lobe_sigma_rad, "specular lobe width (default 0.2)");
+  fibre->add_option("--solver", a->solver, "cone model solver: grid-gauss-newton | gauss-newton | grid")
+      ->capture_default_str();
   fibre->add_option("--estimator", a->estimator, "motion | static | structure-tensor")
       ->capture_default_str();
   fibre->add_option("--rotation-deg-s", a->rotation_deg_s,

@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <bit>
+#include <cmath>
 #include <cstdint>
 
 namespace cfrp::mapping::internal {
@@ -101,6 +102,14 @@ template <int L>
   }
 }
 
+// Damped Gauss–Newton on (ψ, θ, A, C) from the start (c, s) = (cos ψ, sin ψ), th, A, C (A > 0),
+// then (A, C) re-solved linearly at the best angles; writes the outputs of `b`.
+template <int L>
+[[gnu::always_inline]] inline void gauss_newton_refine(ConeBatch<L>& b, float (&c)[L], float (&s)[L],
+                                                       float (&th)[L], float (&A)[L], float (&C)[L],
+                                                       float k2, float kappa, float tmax,
+                                                       int iterations);
+
 // The fit (fibre_estimator.h, kGaussNewton). tmax: tilt bound (0: in-plane). Always inlined, so
 // it is compiled for the instruction set of its caller (fibre_mapping.cc: target clones).
 template <int L>
@@ -143,6 +152,52 @@ template <int L>
       A[k] = std::max(0.1f, -A[k]);
     }
   }
+  gauss_newton_refine(b, c, s, th, A, C, k2, kappa, tmax, iterations);
+}
+
+// The fit (fibre_estimator.h, kGridGaussNewton): every node of a ψ × θ grid (psi_nodes over
+// [0, π), 3 tilts −tmax/2, 0, tmax/2 — one, 0, when tmax = 0) is scored by its linear (A, C) fit,
+// the lowest residual with A > 0 starts Gauss–Newton. The ψ spacing (15° for 12 nodes) is below
+// the cone's width in ψ (≥ 25° for σ ≥ 0.1 rad at the sensors of MODELS.md F), so the start lies
+// in the global minimum's basin where the harmonic start of fit_cone_batch can miss it (oblique
+// views, crimped tows).
+template <int L>
+[[gnu::always_inline]] inline void fit_cone_batch_grid(ConeBatch<L>& b, float sigma, float kappa,
+                                                       float tmax, int psi_nodes, int iterations) {
+  const float k2 = 1.0f / (2.0f * sigma * sigma);
+  float c[L], s[L], th[L], A[L], C[L], best[L];
+  for (int k = 0; k < L; ++k) {
+    c[k] = 1, s[k] = 0, th[k] = 0, A[k] = 0.1f, C[k] = 0, best[k] = 3e38f;
+  }
+  const int tilts = tmax > 0 ? 3 : 1;
+  for (int m = 0; m < psi_nodes; ++m) {
+    const float psi = 3.14159265f * static_cast<float>(m) / static_cast<float>(psi_nodes);
+    const float cm = std::cos(psi), sm = std::sin(psi);
+    for (int t = 0; t < tilts; ++t) {
+      const float tv = tilts == 1 ? 0.0f : 0.5f * tmax * static_cast<float>(t - 1);
+      float cn[L], sn[L], tn[L], An[L], Cn[L], rn[L], gmn[L], gmx[L];
+      for (int k = 0; k < L; ++k) cn[k] = cm, sn[k] = sm, tn[k] = tv;
+      cone_linear(b, cn, sn, tn, k2, kappa, An, Cn, rn, gmn, gmx);
+      for (int k = 0; k < L; ++k) {
+        const bool better = An[k] > 0 && rn[k] < best[k];
+        best[k] = better ? rn[k] : best[k];
+        c[k] = better ? cm : c[k];
+        s[k] = better ? sm : s[k];
+        th[k] = better ? tv : th[k];
+        A[k] = better ? An[k] : A[k];
+        C[k] = better ? Cn[k] : C[k];
+      }
+    }
+  }
+  gauss_newton_refine(b, c, s, th, A, C, k2, kappa, tmax, iterations);
+}
+
+template <int L>
+[[gnu::always_inline]] inline void gauss_newton_refine(ConeBatch<L>& b, float (&c)[L], float (&s)[L],
+                                                       float (&th)[L], float (&A)[L], float (&C)[L],
+                                                       float k2, float kappa, float tmax,
+                                                       int iterations) {
+  float gmn[L], gmx[L];
   const bool tilt = tmax > 0;
   // Best point so far (by the Gauss–Newton residual at its own A, C) and the last step from it:
   // a step that raises the residual is halved from the best point instead (backtracking).
@@ -269,7 +324,6 @@ template <int L>
     b.gmax[k] = gmx[k];
     b.ok[k] = A[k] > 0;
   }
-  (void)rss0;
 }
 
 }  // namespace cfrp::mapping::internal

@@ -120,7 +120,8 @@ TEST(SteadyState, NoHeapAllocationPerSetInRegistrationAndEstimation) {
   }
   SurfaceFilterConfig fc;
   fc.max_inclination_deg = 30;
-  for (const ConeSolver solver : {ConeSolver::kGaussNewton, ConeSolver::kGridSearch}) {
+  for (const ConeSolver solver :
+       {ConeSolver::kGaussNewton, ConeSolver::kGridGaussNewton, ConeSolver::kGridSearch}) {
     ec.cone.solver = solver;
     Registration reg(mesh, cam, RegistrationConfig{});
     RegisteredSet set;
@@ -139,7 +140,7 @@ TEST(SteadyState, NoHeapAllocationPerSetInRegistrationAndEstimation) {
     const long before = g_allocations.load();
     std::uint64_t fitted = 0;
     int sets = 0;
-    const int end = solver == ConeSolver::kGaussNewton ? k + 40 : k + 3;
+    const int end = solver == ConeSolver::kGridSearch ? k + 3 : k + 40;
     for (; k < end; ++k) {
       // A refused frame now and then (wrong size): counted, no allocation either.
       if (k % 17 == 0) {

@@ -137,11 +137,26 @@ TEST(FibreEstimatorTest, ConeFitHoldsAtTiltedViewsWhereTheHarmonicFitFails) {
   for (double psi_deg = 0; psi_deg < 180; psi_deg += 7.5) {
     const double psi = psi_deg * kPi / 180;
     const std::vector<float> y = cone_samples(h, l, psi, 0.2, 0.2);
-    const ConeFit f = fit_cone_model(y, h, l, ConeModel{0.2, 0.2});
-    ASSERT_TRUE(f.ok) << psi_deg;
-    EXPECT_LT(axial_difference_rad(f.psi_rad, psi) * 180 / kPi, 0.02) << psi_deg;
-    EXPECT_GT(f.modulation, 0.2);
-    EXPECT_LT(f.rms_residual, 0.1);
+    double mean = 0;
+    for (float v : y) mean += v / static_cast<double>(y.size());
+    // (kGaussNewton, started from the harmonic estimate, is not exact at this oblique view: the
+    // reason it is not the default.)
+    for (const ConeSolver solver : {ConeSolver::kGridGaussNewton, ConeSolver::kGridSearch}) {
+      ConeModel model{0.2, 0.2};
+      model.solver = solver;
+      const ConeFit f = fit_cone_model(y, h, l, model);
+      ASSERT_TRUE(f.ok) << psi_deg << " " << to_string(solver);
+      EXPECT_LT(axial_difference_rad(f.psi_rad, psi) * 180 / kPi, 0.02) << psi_deg << " " << to_string(solver);
+      EXPECT_GT(f.modulation, 0.2);
+      // Exact samples: the double-precision grid fits them to rounding; the float solver to its
+      // precision (≈ √ε_float of the mean; the residual is a relative rejection test,
+      // max_residual = 0.03).
+      if (solver == ConeSolver::kGridSearch) {
+        EXPECT_LT(f.rms_residual, 0.1);
+      } else {
+        EXPECT_LT(f.rms_residual / mean, 2e-3) << psi_deg << " " << to_string(solver);
+      }
+    }
     worst_harmonic = std::max(worst_harmonic, axial_difference_rad(fit_harmonics(y, phi).angle_rad(), psi));
     worst_half_vector = std::max(worst_half_vector,
                                  axial_difference_rad(fit_half_vector_model(y, ht).angle_rad(), psi));
