@@ -374,7 +374,8 @@ int run_fusion(int argc, char** argv) {
       // On a loaded machine the wall time includes time the threads waited for a core; the CPU
       // time per thread (process CPU / threads) is what an idle machine would show.
       std::printf("insert %d thread%s: %.1f M/s wall (median of %d; min %.3f s, max %.3f s), "
-                  "%.1f M/s by CPU time per thread; %zu voxels, %llu accepted, %llu replaced\n",
+                  "%.1f M/s by CPU time (window / (CPU s / threads)); %zu voxels, %llu accepted, "
+                  "%llu replaced\n",
                   threads, threads > 1 ? "s" : "", rate[threads] * 1e-6, repeat, times.front(),
                   times.back(), cpu_rate[threads] * 1e-6, voxels,
                   static_cast<unsigned long long>(accepted),
