@@ -17,7 +17,8 @@
 // Stream: generated on the fly in batches of whole frames of about --batch measurements (both
 // threads generate, then both insert; nothing is kept but the map) — seconds, peak RSS
 // (getrusage), voxels. --density sets the pixel grid independently of --stream, so that e.g.
-// --stream 1e8 --density 1e9 runs the first tenth of the acceptance stream. Insert rate: a window of
+// --stream 1e8 --density 1e9 runs the first tenth of the acceptance stream. Insert rate: a window
+// of
 // --window consecutive measurements from the middle of the scan, generated once into memory,
 // inserted into an empty map --repeat times with 1 and with 2 threads (median time; the
 // generation is not timed). bytes_per_voxel = FusionMap::memory_bytes() / voxels after the
@@ -54,10 +55,10 @@ double seconds_since(Clock::time_point t0) {
 struct TopView {
   double x0 = 0, y0 = 0, h = 0.0003, inv_h = 1 / 0.0003;
   int nx = 0, ny = 0;
-  std::vector<std::int32_t> face;                // -1: none
-  std::vector<Eigen::Vector3f> plane;            // z = a x + b y + c per face
-  std::vector<Eigen::Vector3f> direction;        // fibre axis per face (smooth field at the centroid)
-  std::vector<float> azimuth;                    // ψ of that axis in the face's tangent basis
+  std::vector<std::int32_t> face;          // -1: none
+  std::vector<Eigen::Vector3f> plane;      // z = a x + b y + c per face
+  std::vector<Eigen::Vector3f> direction;  // fibre axis per face (smooth field at the centroid)
+  std::vector<float> azimuth;              // ψ of that axis in the face's tangent basis
   const geometry::TriangleMesh* mesh = nullptr;
 
   explicit TopView(const geometry::TriangleMesh& m) : mesh(&m) {
@@ -93,9 +94,12 @@ struct TopView {
       // plane: n·(p − a) = 0 → z = a.z − (n.x (x − a.x) + n.y (y − a.y)) / n.z
       const double pa = -n.x() / n.z(), pb = -n.y() / n.z();
       const double pc = a.z() - pa * a.x() - pb * a.y();
-      plane[f] = Eigen::Vector3f(static_cast<float>(pa), static_cast<float>(pb), static_cast<float>(pc));
-      const double lo_x = std::min({a.x(), b1.x(), c1.x()}), hi_x = std::max({a.x(), b1.x(), c1.x()});
-      const double lo_y = std::min({a.y(), b1.y(), c1.y()}), hi_y = std::max({a.y(), b1.y(), c1.y()});
+      plane[f] =
+          Eigen::Vector3f(static_cast<float>(pa), static_cast<float>(pb), static_cast<float>(pc));
+      const double lo_x = std::min({a.x(), b1.x(), c1.x()}),
+                   hi_x = std::max({a.x(), b1.x(), c1.x()});
+      const double lo_y = std::min({a.y(), b1.y(), c1.y()}),
+                   hi_y = std::max({a.y(), b1.y(), c1.y()});
       const int i0 = std::max(0, static_cast<int>(std::ceil((lo_x - x0) * inv_h - 0.5)));
       const int i1 = std::min(nx - 1, static_cast<int>(std::floor((hi_x - x0) * inv_h - 0.5)));
       const int j0 = std::max(0, static_cast<int>(std::ceil((lo_y - y0) * inv_h - 0.5)));
@@ -120,7 +124,8 @@ struct TopView {
   std::int32_t at(float x, float y) const {
     const int i = static_cast<int>((x - x0) * inv_h), j = static_cast<int>((y - y0) * inv_h);
     if (i < 0 || j < 0 || i >= nx || j >= ny) return -1;
-    return face[static_cast<std::size_t>(j) * static_cast<std::size_t>(nx) + static_cast<std::size_t>(i)];
+    return face[static_cast<std::size_t>(j) * static_cast<std::size_t>(nx) +
+                static_cast<std::size_t>(i)];
   }
 };
 
@@ -153,9 +158,10 @@ void generate_frame(const Scan& s, const TopView& tv, std::int64_t f, int cols, 
   const float t_centre = 0.15f;
   const Eigen::Vector3f centre = c + t_centre * axis;
   const std::int32_t cf = tv.at(centre.x(), centre.y());
-  const float zref = cf >= 0 ? tv.plane[static_cast<std::size_t>(cf)].dot(
-                                   Eigen::Vector3f(centre.x(), centre.y(), 1.f))
-                             : centre.z();
+  const float zref =
+      cf >= 0
+          ? tv.plane[static_cast<std::size_t>(cf)].dot(Eigen::Vector3f(centre.x(), centre.y(), 1.f))
+          : centre.z();
   const std::uint32_t hf = hash32(static_cast<std::uint64_t>(f));
   const float ox = (hf & 0xFFFF) / 65536.f, oy = (hf >> 16) / 65536.f;
   const float du = static_cast<float>(s.k.width) / static_cast<float>(cols);
@@ -190,9 +196,12 @@ void generate_frame(const Scan& s, const TopView& tv, std::int64_t f, int cols, 
       m.inclination_rad = incl;
       m.direction = tv.direction[fu];
       m.azimuth_rad = tv.azimuth[fu];
-      m.confidence = 0.3f + 0.5f * static_cast<float>(hash32(static_cast<std::uint64_t>(f) * 1000003u +
-                                                             static_cast<std::uint64_t>(r * cols + q)) >> 8) /
-                                16777216.f;
+      m.confidence =
+          0.3f + 0.5f *
+                     static_cast<float>(hash32(static_cast<std::uint64_t>(f) * 1000003u +
+                                               static_cast<std::uint64_t>(r * cols + q)) >>
+                                        8) /
+                     16777216.f;
       m.triangle_id = face;
       m.time_ns = t.count();
       m.frame_id = static_cast<std::uint32_t>(f);
@@ -226,9 +235,11 @@ int run_fusion(int argc, char** argv) {
   double density_d = 0;
   std::int64_t stream_batch = 262144;  // measurements per batch, both threads
   app.add_option("--json", json_path, "write results as JSON to FILE");
-  app.add_option("--stream", stream_d, "measurements in the streamed run (1e9 for acceptance; 0: skip)");
+  app.add_option("--stream", stream_d,
+                 "measurements in the streamed run (1e9 for acceptance; 0: skip)");
   app.add_option("--window", window_d, "measurements held in memory for the insert-rate runs");
-  app.add_option("--repeat", repeat, "insert-rate repetitions (median)")->check(CLI::PositiveNumber);
+  app.add_option("--repeat", repeat, "insert-rate repetitions (median)")
+      ->check(CLI::PositiveNumber);
   app.add_option("--voxel-mm", voxel_mm, "voxel size (mm)");
   app.add_option("--density", density_d,
                  "measurements per full scan that set the pixel grid (default: --stream; e.g. "
@@ -264,10 +275,11 @@ int run_fusion(int argc, char** argv) {
   s.path = sim::plan_path(s.mesh, s.k, sim::ScanPathConfig{});
   s.frames = static_cast<std::int64_t>(geometry::to_seconds(s.path.duration()) * s.fps);
   const TopView tv(s.mesh);
-  std::printf("complex_part: %zu faces, %.3f m², scan %.1f s = %lld frames; top view %d × %d cells "
-              "(setup %.1f s)\n",
-              s.mesh.num_faces(), s.mesh.total_area(), geometry::to_seconds(s.path.duration()),
-              static_cast<long long>(s.frames), tv.nx, tv.ny, seconds_since(t_setup));
+  std::printf(
+      "complex_part: %zu faces, %.3f m², scan %.1f s = %lld frames; top view %d × %d cells "
+      "(setup %.1f s)\n",
+      s.mesh.num_faces(), s.mesh.total_area(), geometry::to_seconds(s.path.duration()),
+      static_cast<long long>(s.frames), tv.nx, tv.ny, seconds_since(t_setup));
 
   // Pixel grid per frame so that N measurements (about; pixels off the part are lost) span the
   // scan; 2:1 like the image.
@@ -303,13 +315,15 @@ int run_fusion(int argc, char** argv) {
         bufs[static_cast<std::size_t>(t)].clear();
         workers.emplace_back([&, t] {
           for (std::int64_t g = f + t; g < f_end; g += kThreads)
-            generate_frame(s, tv, g + pass * s.frames, cols, rows, bufs[static_cast<std::size_t>(t)]);
+            generate_frame(s, tv, g + pass * s.frames, cols, rows,
+                           bufs[static_cast<std::size_t>(t)]);
         });
       }
       for (auto& w : workers) w.join();
       gen_s += seconds_since(tg);
       for (auto& b : bufs) {
-        const auto n = std::min<std::int64_t>(static_cast<std::int64_t>(b.size()), stream_n - generated);
+        const auto n =
+            std::min<std::int64_t>(static_cast<std::int64_t>(b.size()), stream_n - generated);
         map.insert(std::span(b).first(static_cast<std::size_t>(n)), kThreads);
         generated += n;
       }
@@ -322,21 +336,30 @@ int run_fusion(int argc, char** argv) {
     const double secs = seconds_since(t0);
     const double cpu_s = process_cpu_s() - cpu0;
     const double rss = peak_rss_mb();
-    bytes_per_voxel = static_cast<double>(map.memory_bytes()) / static_cast<double>(map.num_voxels());
+    bytes_per_voxel =
+        static_cast<double>(map.memory_bytes()) / static_cast<double>(map.num_voxels());
     const auto& c = map.counters();
-    std::printf("stream: %lld measurements (%d × %d px per frame, %lld passes) in %.2f s "
-                "(%.2f s generating, both threads; %.1f s CPU), %.1f M/s; peak RSS %.0f MiB; %zu voxels in %zu "
-                "bricks, %.1f bytes/voxel; accepted %llu, rejected incl %llu dist %llu invalid %llu\n",
-                static_cast<long long>(generated), cols, rows, static_cast<long long>(pass + (f > 0)),
-                secs, gen_s, cpu_s, generated / secs * 1e-6, rss, map.num_voxels(), map.num_bricks(),
-                bytes_per_voxel, static_cast<unsigned long long>(c.accepted),
-                static_cast<unsigned long long>(c.rejected_inclination),
-                static_cast<unsigned long long>(c.rejected_distance),
-                static_cast<unsigned long long>(c.rejected_invalid));
+    std::printf(
+        "stream: %lld measurements (%d × %d px per frame, %lld passes) in %.2f s "
+        "(%.2f s generating, both threads; %.1f s CPU), %.1f M/s; peak RSS %.0f MiB; %zu voxels in "
+        "%zu "
+        "bricks, %.1f bytes/voxel; accepted %llu, rejected incl %llu dist %llu invalid %llu\n",
+        static_cast<long long>(generated), cols, rows, static_cast<long long>(pass + (f > 0)), secs,
+        gen_s, cpu_s, generated / secs * 1e-6, rss, map.num_voxels(), map.num_bricks(),
+        bytes_per_voxel, static_cast<unsigned long long>(c.accepted),
+        static_cast<unsigned long long>(c.rejected_inclination),
+        static_cast<unsigned long long>(c.rejected_distance),
+        static_cast<unsigned long long>(c.rejected_invalid));
     const std::string key = stream_n == 1000000000 ? "stream_1e9" : "stream";
-    doc[key] = {{"measurements", generated}, {"seconds", secs}, {"generate_seconds", gen_s}, {"cpu_seconds", cpu_s},
-                {"peak_rss_mb", rss}, {"voxels", map.num_voxels()}, {"bricks", map.num_bricks()},
-                {"threads", kThreads}, {"accepted", c.accepted},
+    doc[key] = {{"measurements", generated},
+                {"seconds", secs},
+                {"generate_seconds", gen_s},
+                {"cpu_seconds", cpu_s},
+                {"peak_rss_mb", rss},
+                {"voxels", map.num_voxels()},
+                {"bricks", map.num_bricks()},
+                {"threads", kThreads},
+                {"accepted", c.accepted},
                 {"rejected_inclination", c.rejected_inclination},
                 {"rejected_distance", c.rejected_distance}};
   }
@@ -373,13 +396,13 @@ int run_fusion(int argc, char** argv) {
       cpu_rate[threads] = static_cast<double>(window_n) / cpu[cpu.size() / 2];
       // On a loaded machine the wall time includes time the threads waited for a core; the CPU
       // time per thread (process CPU / threads) is what an idle machine would show.
-      std::printf("insert %d thread%s: %.1f M/s wall (median of %d; min %.3f s, max %.3f s), "
-                  "%.1f M/s by CPU time (window / (CPU s / threads)); %zu voxels, %llu accepted, "
-                  "%llu replaced\n",
-                  threads, threads > 1 ? "s" : "", rate[threads] * 1e-6, repeat, times.front(),
-                  times.back(), cpu_rate[threads] * 1e-6, voxels,
-                  static_cast<unsigned long long>(accepted),
-                  static_cast<unsigned long long>(replaced));
+      std::printf(
+          "insert %d thread%s: %.1f M/s wall (median of %d; min %.3f s, max %.3f s), "
+          "%.1f M/s by CPU time (window / (CPU s / threads)); %zu voxels, %llu accepted, "
+          "%llu replaced\n",
+          threads, threads > 1 ? "s" : "", rate[threads] * 1e-6, repeat, times.front(),
+          times.back(), cpu_rate[threads] * 1e-6, voxels, static_cast<unsigned long long>(accepted),
+          static_cast<unsigned long long>(replaced));
     }
     std::printf("scaling 2/1 threads: %.2f× wall, %.2f× by CPU time\n", rate[2] / rate[1],
                 cpu_rate[2] / cpu_rate[1]);

@@ -27,7 +27,7 @@ constexpr int kShardBits = 6;
 constexpr int kNumShards = 1 << kShardBits;  // fixed: layout does not depend on thread count
 constexpr int kMaxInsertThreads = kNumShards;
 constexpr int kBrickVoxels = kBrickDim * kBrickDim * kBrickDim;
-constexpr std::int64_t kCoordBias = std::int64_t{1} << 20;   // brick coordinate bias
+constexpr std::int64_t kCoordBias = std::int64_t{1} << 20;  // brick coordinate bias
 constexpr double kMaxVoxelCoord = static_cast<double>(kCoordBias * kBrickDim);
 constexpr double kInclScale = 65535.0 / (std::numbers::pi / 2);
 constexpr double kDistScale = 1e5;  // 10 µm units
@@ -251,7 +251,8 @@ struct FusionMap::Impl {
     std::vector<const Brick*> out;
     for (const auto& s : shards)
       for (const auto& b : s.bricks) out.push_back(b.get());
-    std::sort(out.begin(), out.end(), [](const Brick* a, const Brick* b) { return a->key < b->key; });
+    std::sort(out.begin(), out.end(),
+              [](const Brick* a, const Brick* b) { return a->key < b->key; });
     return out;
   }
 };
@@ -325,8 +326,8 @@ inline void encode(const Measurement& m, const double f[3], std::uint16_t incl_q
   }
   r.azimuth_q = static_cast<std::uint16_t>(
       static_cast<std::uint32_t>(round_to_int(psi / kPi * 65536.f)) & 0xFFFFu);
-  r.confidence_q = static_cast<std::uint16_t>(
-      round_to_int(std::clamp(m.confidence, 0.f, 1.f) * 65535.f));
+  r.confidence_q =
+      static_cast<std::uint16_t>(round_to_int(std::clamp(m.confidence, 0.f, 1.f) * 65535.f));
   r.reserved = 0;
 }
 
@@ -339,8 +340,8 @@ inline void voxel_fraction(const Measurement& m, double inv_s, double f[3]) {
 }
 
 struct alignas(64) LocalCounters {
-  std::uint64_t accepted = 0, rejected_invalid = 0, rejected_inclination = 0,
-                rejected_distance = 0, voxels_created = 0, best_replaced = 0;
+  std::uint64_t accepted = 0, rejected_invalid = 0, rejected_inclination = 0, rejected_distance = 0,
+                voxels_created = 0, best_replaced = 0;
   void add_to(FusionCounters& c) const {
     c.accepted += accepted;
     c.rejected_invalid += rejected_invalid;
@@ -397,8 +398,7 @@ void update_block(const Pending* p, int n, const InsertContext& c, LocalCounters
       const int dr = std::abs(int{h.distance_q} - c.standoff_q);
       if (dn > dr) continue;
       if (dn == dr) {
-        if (m.time_ns < r.time_ns || (m.time_ns == r.time_ns && m.frame_id < r.frame_id))
-          continue;
+        if (m.time_ns < r.time_ns || (m.time_ns == r.time_ns && m.frame_id < r.frame_id)) continue;
         if (m.time_ns == r.time_ns && m.frame_id == r.frame_id) {
           voxel_fraction(m, c.inv_s, f);
           PackedVoxel cand;
@@ -456,13 +456,14 @@ struct BlockRunner {
 
 // Filter + key of one measurement. Returns false (and counts the reason) when it is rejected.
 // The reason order is: invalid (non-finite or out of the key range), inclination, distance.
-[[gnu::always_inline]] inline bool classify(const Measurement& m, const InsertContext& c, LocalCounters& cnt,
-                     std::int64_t& key, std::uint16_t& vi) {
+[[gnu::always_inline]] inline bool classify(const Measurement& m, const InsertContext& c,
+                                            LocalCounters& cnt, std::int64_t& key,
+                                            std::uint16_t& vi) {
   const float incl = m.inclination_rad, dist = m.distance_m;
   const double x = m.point.x() * c.inv_s, y = m.point.y() * c.inv_s, z = m.point.z() * c.inv_s;
   // NaN fails every comparison and lands in the "invalid" branch.
-  const bool in_range = std::abs(x) < kMaxVoxelCoord && std::abs(y) < kMaxVoxelCoord &&
-                        std::abs(z) < kMaxVoxelCoord;
+  const bool in_range =
+      std::abs(x) < kMaxVoxelCoord && std::abs(y) < kMaxVoxelCoord && std::abs(z) < kMaxVoxelCoord;
   if (incl <= c.max_incl && dist >= c.min_dist && dist <= c.max_dist && in_range) {
     // fast path: every filter passed (a NaN inclination or distance cannot get here)
   } else {
@@ -475,9 +476,9 @@ struct BlockRunner {
     }
     return false;
   }
-  if (!(std::isfinite(m.normal.x()) && std::isfinite(m.normal.y()) &&
-        std::isfinite(m.normal.z()) && std::isfinite(m.direction.x()) &&
-        std::isfinite(m.direction.y()) && std::isfinite(m.direction.z()))) {
+  if (!(std::isfinite(m.normal.x()) && std::isfinite(m.normal.y()) && std::isfinite(m.normal.z()) &&
+        std::isfinite(m.direction.x()) && std::isfinite(m.direction.y()) &&
+        std::isfinite(m.direction.z()))) {
     ++cnt.rejected_invalid;
     return false;
   }
@@ -603,7 +604,8 @@ void FusionMap::insert(std::span<const Measurement> ms, int threads) {
     insert_single(impl_->shards, ms, c, cnt[0]);
   } else {
     auto& bufs = impl_->workers;
-    if (bufs.size() < static_cast<std::size_t>(threads)) bufs.resize(static_cast<std::size_t>(threads));
+    if (bufs.size() < static_cast<std::size_t>(threads))
+      bufs.resize(static_cast<std::size_t>(threads));
     std::barrier<> barrier(threads);
     std::vector<std::thread> workers;
     workers.reserve(static_cast<std::size_t>(threads - 1));
@@ -624,9 +626,8 @@ void FusionMap::insert_set(const RegisteredSet& set, const FibreMeasurements& fi
   buf.clear();
   if (fibres.width != set.width || fibres.height != set.height || set.point.size() < n ||
       set.normal.size() < n || set.triangle_id.size() < n || fibres.valid.size() < n ||
-      fibres.direction.size() < n || fibres.angle_rad.size() < n ||
-      fibres.modulation.size() < n || fibres.inclination_rad.size() < n ||
-      fibres.distance_m.size() < n) {
+      fibres.direction.size() < n || fibres.angle_rad.size() < n || fibres.modulation.size() < n ||
+      fibres.inclination_rad.size() < n || fibres.distance_m.size() < n) {
     counters_.offered += fibres.accepted;
     counters_.rejected_invalid += fibres.accepted;  // inconsistent input: dropped and counted
     return;
@@ -671,7 +672,8 @@ std::size_t FusionMap::memory_bytes() const {
     n += s.table.capacity() * sizeof(Shard::Entry) +
          s.bricks.capacity() * sizeof(std::unique_ptr<Brick>);
     for (const auto& b : s.bricks)
-      n += sizeof(Brick) + b->records.capacity() * sizeof(PackedVoxel) + b->hot.capacity() * sizeof(Hot);
+      n += sizeof(Brick) + b->records.capacity() * sizeof(PackedVoxel) +
+           b->hot.capacity() * sizeof(Hot);
   }
   return n;
 }
@@ -707,8 +709,8 @@ FusedVoxel FusionMap::decode(std::int64_t key, const PackedVoxel& v) const {
 }
 
 bool FusionMap::occupied(const Eigen::Vector3i& key) const {
-  const std::int64_t bk = brick_key(Eigen::Vector3i(key.x() >> kBrickLog2, key.y() >> kBrickLog2,
-                                                    key.z() >> kBrickLog2));
+  const std::int64_t bk = brick_key(
+      Eigen::Vector3i(key.x() >> kBrickLog2, key.y() >> kBrickLog2, key.z() >> kBrickLog2));
   const Brick* b = impl_->find(bk);
   if (b == nullptr) return false;
   const int vi = (key.x() & (kBrickDim - 1)) | ((key.y() & (kBrickDim - 1)) << kBrickLog2) |
@@ -717,8 +719,8 @@ bool FusionMap::occupied(const Eigen::Vector3i& key) const {
 }
 
 bool FusionMap::find(const Eigen::Vector3i& key, FusedVoxel& out) const {
-  const std::int64_t bk = brick_key(Eigen::Vector3i(key.x() >> kBrickLog2, key.y() >> kBrickLog2,
-                                                    key.z() >> kBrickLog2));
+  const std::int64_t bk = brick_key(
+      Eigen::Vector3i(key.x() >> kBrickLog2, key.y() >> kBrickLog2, key.z() >> kBrickLog2));
   const Brick* b = impl_->find(bk);
   if (b == nullptr) return false;
   const int vi = (key.x() & (kBrickDim - 1)) | ((key.y() & (kBrickDim - 1)) << kBrickLog2) |
@@ -827,7 +829,8 @@ std::vector<LodCell> FusionMap::summarize(int level) const {
       b->summary_stale = false;
     }
     Eigen::Vector3i k = brick_coords(b->key);
-    if (level == 2) k = Eigen::Vector3i(k.x() >> kBrickLog2, k.y() >> kBrickLog2, k.z() >> kBrickLog2);
+    if (level == 2)
+      k = Eigen::Vector3i(k.x() >> kBrickLog2, k.y() >> kBrickLog2, k.z() >> kBrickLog2);
     cells.push_back({k, b->summary});
   }
   std::sort(cells.begin(), cells.end(), [](const Acc& a, const Acc& b) {
