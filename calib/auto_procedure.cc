@@ -7,8 +7,8 @@
 namespace cfrp::calib {
 namespace {
 
-using geometry::Pose3;
 using Eigen::Vector3d;
+using geometry::Pose3;
 
 constexpr double kDeg = geometry::kPi / 180.0;
 
@@ -46,24 +46,33 @@ std::optional<std::vector<Eigen::Vector2d>> DriverPatternCamera::capture() {
 
 const char* to_string(AutoPhase p) {
   switch (p) {
-    case AutoPhase::kPhase1Translate: return "phase 1 (translations)";
-    case AutoPhase::kPhase1Roll: return "phase 1 (rotations about the flange axis)";
-    case AutoPhase::kPhase1Solve: return "phase 1 solve";
-    case AutoPhase::kPhase2: return "phase 2 (planes parallel to the pattern)";
-    case AutoPhase::kPhase2Solve: return "phase 2 solve";
-    case AutoPhase::kDone: return "done";
+    case AutoPhase::kPhase1Translate:
+      return "phase 1 (translations)";
+    case AutoPhase::kPhase1Roll:
+      return "phase 1 (rotations about the flange axis)";
+    case AutoPhase::kPhase1Solve:
+      return "phase 1 solve";
+    case AutoPhase::kPhase2:
+      return "phase 2 (planes parallel to the pattern)";
+    case AutoPhase::kPhase2Solve:
+      return "phase 2 solve";
+    case AutoPhase::kDone:
+      return "done";
   }
   return "?";
 }
 
 std::vector<std::string> AutoCalibrationConfig::validate() const {
   std::vector<std::string> e = hand_eye.pattern.validate();
-  if (!(phase1_step_m > 0 && phase1_step_m < 0.5)) e.push_back("phase1_step_m must be in (0, 0.5) m");
+  if (!(phase1_step_m > 0 && phase1_step_m < 0.5))
+    e.push_back("phase1_step_m must be in (0, 0.5) m");
   if (phase1_max_steps < 1) e.push_back("phase1_max_steps must be ≥ 1");
   if (plane_distances_m.empty()) e.push_back("plane_distances_m: give at least one plane");
   for (double d : plane_distances_m)
-    if (!(d > 0.05 && d < 5)) e.push_back("plane distance " + std::to_string(d) + " m outside (0.05, 5) m");
-  if (!(phase2_tilt_deg >= 0 && phase2_tilt_deg < 60)) e.push_back("phase2_tilt_deg must be in [0, 60)");
+    if (!(d > 0.05 && d < 5))
+      e.push_back("plane distance " + std::to_string(d) + " m outside (0.05, 5) m");
+  if (!(phase2_tilt_deg >= 0 && phase2_tilt_deg < 60))
+    e.push_back("phase2_tilt_deg must be in [0, 60)");
   if (phase2_grid < 0 || phase2_grid > 10) e.push_back("phase2_grid must be in 0…10");
   if (!(phase2_step_m > 0)) e.push_back("phase2_step_m must be > 0");
   if (intrinsics.width <= 0 || intrinsics.fx <= 0) e.push_back("intrinsics missing");
@@ -128,8 +137,8 @@ void AutoCalibration::solve_phase1() {
   const Eigen::Matrix3d R = hand_eye_rotation_from_translations(Tbf_t, Tcp_t);
   Pose3 X = Pose3::Identity();
   X.linear() = R;
-  X.translation() = Tbf.size() > Tbf_t.size() ? hand_eye_translation(Tbf, Tcp, R)
-                                              : Vector3d::Zero();
+  X.translation() =
+      Tbf.size() > Tbf_t.size() ? hand_eye_translation(Tbf, Tcp, R) : Vector3d::Zero();
   state_.phase1_T_flange_camera = X;
   state_.phase1_T_base_pattern = Tbf.back() * X * Tcp.back();
 }
@@ -191,8 +200,9 @@ void AutoCalibration::step() {
         s.T_base_flange_start = *pose;
         s.started = true;
         if (!visit(*pose, "p1-start")) {
-          throw HandEyeError("auto calibration: the pattern is not (completely) visible from the "
-                             "start pose; jog the robot so the whole pattern is in view");
+          throw HandEyeError(
+              "auto calibration: the pattern is not (completely) visible from the "
+              "start pose; jog the robot so the whole pattern is in view");
         }
         return;
       }
@@ -215,7 +225,8 @@ void AutoCalibration::step() {
       if (s.next < config_.phase1_roll_deg.size()) {
         const double r = config_.phase1_roll_deg[s.next];
         Pose3 target = s.T_base_flange_start;
-        target.linear() = target.linear() * Eigen::AngleAxisd(r * kDeg, Vector3d::UnitZ()).toRotationMatrix();
+        target.linear() =
+            target.linear() * Eigen::AngleAxisd(r * kDeg, Vector3d::UnitZ()).toRotationMatrix();
         visit(target, "p1-roll" + std::to_string(static_cast<int>(std::lround(r))));
         ++s.next;
       } else {
@@ -228,8 +239,9 @@ void AutoCalibration::step() {
       solve_phase1();
       plan_phase2();
       if (s.plan.empty()) {
-        throw HandEyeError("auto calibration: no phase-2 station keeps the pattern in view "
-                           "(plane distances too small or large for this camera and pattern?)");
+        throw HandEyeError(
+            "auto calibration: no phase-2 station keeps the pattern in view "
+            "(plane distances too small or large for this camera and pattern?)");
       }
       s.phase = AutoPhase::kPhase2;
       s.next = 0;
@@ -251,9 +263,14 @@ void AutoCalibration::step() {
       const auto& T = r.refined.T_base_flange;
       const auto& C = r.refined.T_camera_pattern;
       switch (config_.hand_eye.method) {
-        case HandEyeMethod::kTsai: r.closed_T_flange_camera = hand_eye_tsai(T, C); break;
-        case HandEyeMethod::kPark: r.closed_T_flange_camera = hand_eye_park(T, C); break;
-        default: r.closed_T_flange_camera = hand_eye_opencv(T, C, config_.hand_eye.method);
+        case HandEyeMethod::kTsai:
+          r.closed_T_flange_camera = hand_eye_tsai(T, C);
+          break;
+        case HandEyeMethod::kPark:
+          r.closed_T_flange_camera = hand_eye_park(T, C);
+          break;
+        default:
+          r.closed_T_flange_camera = hand_eye_opencv(T, C, config_.hand_eye.method);
       }
       r.closed_T_base_pattern = average_base_pattern(T, C, r.closed_T_flange_camera);
       r.stations = s.stations;

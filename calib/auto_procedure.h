@@ -62,8 +62,8 @@ class DriverPatternCamera final : public PatternCamera {
 };
 
 struct AutoCalibrationConfig {
-  HandEyeOptions hand_eye;                  // pattern, closed form, refinement
-  geometry::CameraIntrinsics intrinsics;    // calibrated beforehand (calib intrinsics)
+  HandEyeOptions hand_eye;                // pattern, closed form, refinement
+  geometry::CameraIntrinsics intrinsics;  // calibrated beforehand (calib intrinsics)
   double phase1_step_m = 0.02;
   int phase1_max_steps = 8;
   std::vector<double> phase1_roll_deg = {-30, -15, 15, 30};
@@ -99,7 +99,7 @@ struct AutoState {
 struct AutoResult {
   geometry::Pose3 phase1_T_flange_camera, phase1_T_base_pattern;
   geometry::Pose3 closed_T_flange_camera, closed_T_base_pattern;  // phase 2 closed form
-  HandEyeResult refined;                                           // phase 2 refined
+  HandEyeResult refined;                                          // phase 2 refined
   int stations = 0, samples = 0, phase1_samples = 0, not_seen = 0, move_failures = 0;
 };
 

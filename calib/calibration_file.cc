@@ -47,7 +47,8 @@ CellCalibration read(const config::Document& doc) {
   if (root.has("camera")) {
     const config::Table t = root.table("camera");
     geometry::CameraIntrinsics k;
-    for (const char* key : {"width_px", "height_px", "fx_px", "fy_px", "cx_px", "cy_px", "distortion"})
+    for (const char* key :
+         {"width_px", "height_px", "fx_px", "fy_px", "cx_px", "cy_px", "distortion"})
       t.require(key);
     t.get("width_px", k.width, config::Range::between(16, 16384));
     t.get("height_px", k.height, config::Range::between(16, 16384));

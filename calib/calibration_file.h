@@ -25,10 +25,10 @@ struct CellCalibration {
   std::optional<geometry::Pose3> T_base_pattern;
   std::optional<geometry::Pose3> T_base_part;
   // Provenance (informational).
-  std::string method;                 // e.g. "park + joint refinement (huber 1 px)"
+  std::string method;  // e.g. "park + joint refinement (huber 1 px)"
   int samples = 0;
   double rms_px = 0;
-  Eigen::Vector3d sigma_rotation_deg = Eigen::Vector3d::Zero();     // of T_flange_camera
+  Eigen::Vector3d sigma_rotation_deg = Eigen::Vector3d::Zero();  // of T_flange_camera
   Eigen::Vector3d sigma_translation_mm = Eigen::Vector3d::Zero();
 };
 

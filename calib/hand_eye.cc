@@ -13,10 +13,10 @@
 namespace cfrp::calib {
 namespace {
 
-using geometry::Pose3;
 using Eigen::Matrix3d;
 using Eigen::Vector2d;
 using Eigen::Vector3d;
+using geometry::Pose3;
 
 constexpr double kDeg = geometry::kPi / 180.0;
 
@@ -113,11 +113,16 @@ void to_cv(const std::vector<Pose3>& poses, std::vector<cv::Mat>& R, std::vector
 
 const char* to_string(HandEyeMethod m) {
   switch (m) {
-    case HandEyeMethod::kTsai: return "tsai";
-    case HandEyeMethod::kPark: return "park";
-    case HandEyeMethod::kHoraud: return "horaud";
-    case HandEyeMethod::kAndreff: return "andreff";
-    case HandEyeMethod::kDaniilidis: return "daniilidis";
+    case HandEyeMethod::kTsai:
+      return "tsai";
+    case HandEyeMethod::kPark:
+      return "park";
+    case HandEyeMethod::kHoraud:
+      return "horaud";
+    case HandEyeMethod::kAndreff:
+      return "andreff";
+    case HandEyeMethod::kDaniilidis:
+      return "daniilidis";
   }
   return "?";
 }
@@ -154,8 +159,9 @@ void check_pose_samples(const std::vector<std::string>& ids, const std::vector<P
     const double det = R.determinant();
     if (orth > c.orthonormal_tol || std::abs(det - 1) > c.orthonormal_tol) {
       std::ostringstream s;
-      s << "sample '" << ids[i] << "': the rotation of T_base_flange is not orthonormal (max |RᵀR − I| = "
-        << orth << ", det = " << det << "); give a proper rotation (unit quaternion or an "
+      s << "sample '" << ids[i]
+        << "': the rotation of T_base_flange is not orthonormal (max |RᵀR − I| = " << orth
+        << ", det = " << det << "); give a proper rotation (unit quaternion or an "
         << "orthonormal matrix, not Euler angles in the wrong unit)";
       errors.push_back(s.str());
     }
@@ -242,9 +248,8 @@ Pose3 hand_eye_tsai(const std::vector<Pose3>& Tbf, const std::vector<Pose3>& Tcp
   }
   const Vector3d g = M.colPivHouseholderQr().solve(rhs);
   const double gn = g.norm();
-  const Matrix3d R =
-      gn < 1e-300 ? Matrix3d::Identity()
-                  : Eigen::AngleAxisd(2 * std::atan(gn), g / gn).toRotationMatrix();
+  const Matrix3d R = gn < 1e-300 ? Matrix3d::Identity()
+                                 : Eigen::AngleAxisd(2 * std::atan(gn), g / gn).toRotationMatrix();
   return make_pose(R, hand_eye_translation(Tbf, Tcp, R));
 }
 
@@ -315,8 +320,9 @@ Eigen::Matrix3d hand_eye_rotation_from_translations(const std::vector<Pose3>& Tb
     }
   }
   if (best < std::sin(10 * kDeg)) {
-    throw HandEyeError("rotation from translations: the flange translations span less than 2 "
-                       "directions (need moves along at least two non-parallel axes)");
+    throw HandEyeError(
+        "rotation from translations: the flange translations span less than 2 "
+        "directions (need moves along at least two non-parallel axes)");
   }
   // H = Σ b aᵀ; R maximising Σ aᵀ R b is V D Uᵀ from H = U S Vᵀ.
   Eigen::JacobiSVD<Matrix3d> svd(H, Eigen::ComputeFullU | Eigen::ComputeFullV);
@@ -332,11 +338,21 @@ Pose3 hand_eye_opencv(const std::vector<Pose3>& Tbf, const std::vector<Pose3>& T
   to_cv(Tcp, Rc, tc);
   cv::HandEyeCalibrationMethod m = cv::CALIB_HAND_EYE_TSAI;
   switch (method) {
-    case HandEyeMethod::kTsai: m = cv::CALIB_HAND_EYE_TSAI; break;
-    case HandEyeMethod::kPark: m = cv::CALIB_HAND_EYE_PARK; break;
-    case HandEyeMethod::kHoraud: m = cv::CALIB_HAND_EYE_HORAUD; break;
-    case HandEyeMethod::kAndreff: m = cv::CALIB_HAND_EYE_ANDREFF; break;
-    case HandEyeMethod::kDaniilidis: m = cv::CALIB_HAND_EYE_DANIILIDIS; break;
+    case HandEyeMethod::kTsai:
+      m = cv::CALIB_HAND_EYE_TSAI;
+      break;
+    case HandEyeMethod::kPark:
+      m = cv::CALIB_HAND_EYE_PARK;
+      break;
+    case HandEyeMethod::kHoraud:
+      m = cv::CALIB_HAND_EYE_HORAUD;
+      break;
+    case HandEyeMethod::kAndreff:
+      m = cv::CALIB_HAND_EYE_ANDREFF;
+      break;
+    case HandEyeMethod::kDaniilidis:
+      m = cv::CALIB_HAND_EYE_DANIILIDIS;
+      break;
   }
   cv::Mat R, t;
   cv::calibrateHandEye(Rg, tg, Rc, tc, R, t, m);
@@ -351,7 +367,7 @@ Pose3 hand_eye_opencv(const std::vector<Pose3>& Tbf, const std::vector<Pose3>& T
 }
 
 std::pair<Pose3, Pose3> robot_world_hand_eye_opencv(const std::vector<Pose3>& Tbf,
-                                                     const std::vector<Pose3>& Tcp) {
+                                                    const std::vector<Pose3>& Tcp) {
   // OpenCV: A X = Z B with A = cTw (T_camera_pattern), B = gTb (T_flange_base);
   // outputs wTb (T_pattern_base) and cTg (T_camera_flange).
   std::vector<Pose3> Tfb;
@@ -386,7 +402,8 @@ Pose3 average_base_pattern(const std::vector<Pose3>& Tbf, const std::vector<Pose
     Rs += Y.linear();
     ts += Y.translation();
   }
-  return make_pose(project_to_so3(Rs), ts / static_cast<double>(std::max<std::size_t>(1, Tbf.size())));
+  return make_pose(project_to_so3(Rs),
+                   ts / static_cast<double>(std::max<std::size_t>(1, Tbf.size())));
 }
 
 std::optional<Pose3> pattern_pose(const std::vector<Vector2d>& corners,
@@ -461,8 +478,8 @@ RefineResult refine_hand_eye(const RefineInput& in, const geometry::CameraIntrin
       const Pose3 T_camera_pattern = Xi * T_flange_base[i] * s.Y;
       for (std::size_t j = 0; j < np; ++j) {
         const Vector3d p = T_camera_pattern * in.pattern_points[j];
-        const Vector2d e = p.z() > 1e-9 ? Vector2d(project(s.k, p) - in.corners[i][j])
-                                        : Vector2d(1e3, 1e3);
+        const Vector2d e =
+            p.z() > 1e-9 ? Vector2d(project(s.k, p) - in.corners[i][j]) : Vector2d(1e3, 1e3);
         r.segment<2>(static_cast<Eigen::Index>(2 * (i * np + j))) = e;
       }
     }
@@ -470,17 +487,23 @@ RefineResult refine_hand_eye(const RefineInput& in, const geometry::CameraIntrin
   const double c = o.loss_scale_px;
   auto weight = [&](double e) {
     switch (o.loss) {
-      case RobustLoss::kNone: return 1.0;
-      case RobustLoss::kHuber: return e <= c ? 1.0 : c / e;
-      case RobustLoss::kCauchy: return 1.0 / (1.0 + (e / c) * (e / c));
+      case RobustLoss::kNone:
+        return 1.0;
+      case RobustLoss::kHuber:
+        return e <= c ? 1.0 : c / e;
+      case RobustLoss::kCauchy:
+        return 1.0 / (1.0 + (e / c) * (e / c));
     }
     return 1.0;
   };
   auto rho = [&](double e) {
     switch (o.loss) {
-      case RobustLoss::kNone: return 0.5 * e * e;
-      case RobustLoss::kHuber: return e <= c ? 0.5 * e * e : c * (e - 0.5 * c);
-      case RobustLoss::kCauchy: return 0.5 * c * c * std::log1p((e / c) * (e / c));
+      case RobustLoss::kNone:
+        return 0.5 * e * e;
+      case RobustLoss::kHuber:
+        return e <= c ? 0.5 * e * e : c * (e - 0.5 * c);
+      case RobustLoss::kCauchy:
+        return 0.5 * c * c * std::log1p((e / c) * (e / c));
     }
     return 0.5 * e * e;
   };
@@ -591,8 +614,7 @@ RefineResult refine_hand_eye(const RefineInput& in, const geometry::CameraIntrin
 // The whole procedure.
 
 HandEyeResult calibrate_hand_eye(const std::vector<HandEyeSample>& samples,
-                                 const geometry::PinholeCamera& camera,
-                                 const HandEyeOptions& o) {
+                                 const geometry::PinholeCamera& camera, const HandEyeOptions& o) {
   if (auto e = o.pattern.validate(); !e.empty()) {
     std::string m = "hand-eye: invalid pattern:";
     for (const auto& s : e) m += "\n  " + s;

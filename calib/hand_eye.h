@@ -61,13 +61,13 @@ HandEyeMethod parse_hand_eye_method(const std::string& name);  // "tsai" … ; t
 enum class PoseConvention { kAuto, kAsGiven, kInverted };
 
 struct HandEyeChecks {
-  double min_pair_rotation_deg = 5.0;    // a relative motion counts as a rotation above this
-  double min_axis_angle_deg = 15.0;      // two rotation axes are "non-parallel" above this
-  double duplicate_translation_m = 1e-6; // two robot poses closer than this (and …)
-  double duplicate_rotation_deg = 1e-4;  // … this are the same pose
-  double stale_image_px = 2.0;           // same pose, corners moved more: the pose is stale
-  double orthonormal_tol = 1e-4;         // |RᵀR − I|, |det R − 1| (within: re-orthonormalised;
-                                         // 6-digit text files are off by ~1e-6)
+  double min_pair_rotation_deg = 5.0;     // a relative motion counts as a rotation above this
+  double min_axis_angle_deg = 15.0;       // two rotation axes are "non-parallel" above this
+  double duplicate_translation_m = 1e-6;  // two robot poses closer than this (and …)
+  double duplicate_rotation_deg = 1e-4;   // … this are the same pose
+  double stale_image_px = 2.0;            // same pose, corners moved more: the pose is stale
+  double orthonormal_tol = 1e-4;  // |RᵀR − I|, |det R − 1| (within: re-orthonormalised;
+                                  // 6-digit text files are off by ~1e-6)
   double max_closed_form_rms_px = 25.0;  // worse: wrong units or conventions
   int min_samples = 3;
 };
@@ -112,8 +112,8 @@ struct ClosedForm {
 struct HandEyeResult {
   geometry::Pose3 T_flange_camera = geometry::Pose3::Identity();
   geometry::Pose3 T_base_pattern = geometry::Pose3::Identity();
-  geometry::CameraIntrinsics intrinsics;  // refined if asked, else as given
-  bool poses_inverted = false;            // the sample poses were read as T_flange_base
+  geometry::CameraIntrinsics intrinsics;            // refined if asked, else as given
+  bool poses_inverted = false;                      // the sample poses were read as T_flange_base
   double rms_as_given_px = 0, rms_inverted_px = 0;  // closed-form residual of both readings
   std::vector<ClosedForm> closed_forms;
   double closed_form_rms_px = 0;  // of the seeding method

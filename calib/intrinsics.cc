@@ -58,16 +58,18 @@ IntrinsicsResult calibrate_intrinsics(const std::vector<IntrinsicsView>& views,
     cv::projectPoints(obj, r, t, fit.K, fit.dist, proj);
     double s = 0;
     for (std::size_t k = 0; k < proj.size(); ++k) {
-      const double dx = proj[k].x - views[i].corners[k].x(), dy = proj[k].y - views[i].corners[k].y();
+      const double dx = proj[k].x - views[i].corners[k].x(),
+                   dy = proj[k].y - views[i].corners[k].y();
       s += dx * dx + dy * dy;
     }
     return std::sqrt(s / static_cast<double>(proj.size()));
   };
   for (int round = 0;; ++round) {
     if (static_cast<int>(active.size()) < o.min_views) {
-      throw std::runtime_error("intrinsics: only " + std::to_string(active.size()) +
-                               " usable views (need ≥ " + std::to_string(o.min_views) +
-                               "); take more views of the whole pattern, tilted and in the corners");
+      throw std::runtime_error(
+          "intrinsics: only " + std::to_string(active.size()) + " usable views (need ≥ " +
+          std::to_string(o.min_views) +
+          "); take more views of the whole pattern, tilted and in the corners");
     }
     std::vector<std::vector<cv::Point3f>> objs(active.size(), obj);
     std::vector<std::vector<cv::Point2f>> imgs;
@@ -76,11 +78,12 @@ IntrinsicsResult calibrate_intrinsics(const std::vector<IntrinsicsView>& views,
       for (const auto& c : views[i].corners) v.emplace_back(float(c.x()), float(c.y()));
       imgs.push_back(v);
     }
-    fit.rms = cv::calibrateCamera(objs, imgs, size, fit.K, fit.dist, fit.rvecs, fit.tvecs, flags,
-                                  cv::TermCriteria(cv::TermCriteria::COUNT + cv::TermCriteria::EPS,
-                                                   100, 1e-12));
+    fit.rms = cv::calibrateCamera(
+        objs, imgs, size, fit.K, fit.dist, fit.rvecs, fit.tvecs, flags,
+        cv::TermCriteria(cv::TermCriteria::COUNT + cv::TermCriteria::EPS, 100, 1e-12));
     std::vector<double> rms(active.size());
-    for (std::size_t a = 0; a < active.size(); ++a) rms[a] = view_rms(active[a], fit.rvecs[a], fit.tvecs[a]);
+    for (std::size_t a = 0; a < active.size(); ++a)
+      rms[a] = view_rms(active[a], fit.rvecs[a], fit.tvecs[a]);
     std::vector<double> sorted = rms;
     std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
     const double limit = std::max(o.max_view_rms_px, o.outlier_factor * sorted[sorted.size() / 2]);
@@ -119,7 +122,9 @@ IntrinsicsResult calibrate_intrinsics(const std::vector<IntrinsicsView>& views,
   K.fy = fit.K.at<double>(1, 1);
   K.cx = fit.K.at<double>(0, 2);
   K.cy = fit.K.at<double>(1, 2);
-  const auto d = [&](int i) { return i < static_cast<int>(fit.dist.total()) ? fit.dist.at<double>(i) : 0.0; };
+  const auto d = [&](int i) {
+    return i < static_cast<int>(fit.dist.total()) ? fit.dist.at<double>(i) : 0.0;
+  };
   K.distortion = {d(0), d(1), d(2), d(3), d(4)};
   res.rms_px = fit.rms;
   res.used_views = static_cast<int>(active.size());

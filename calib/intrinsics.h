@@ -25,11 +25,11 @@ struct IntrinsicsView {
 
 struct IntrinsicsOptions {
   PatternSpec pattern;
-  int width = 0, height = 0;      // image size, px
-  bool fix_k3 = true;             // k3 = 0 (enough for most lenses; free it for wide angles)
-  bool fix_tangential = false;    // p1 = p2 = 0
-  double max_view_rms_px = 1.0;   // a view above this (and above the factor) is rejected
-  double outlier_factor = 3.0;    // × median view RMS
+  int width = 0, height = 0;     // image size, px
+  bool fix_k3 = true;            // k3 = 0 (enough for most lenses; free it for wide angles)
+  bool fix_tangential = false;   // p1 = p2 = 0
+  double max_view_rms_px = 1.0;  // a view above this (and above the factor) is rejected
+  double outlier_factor = 3.0;   // × median view RMS
   int max_rejection_rounds = 3;
   int min_views = 4;
 
@@ -38,11 +38,11 @@ struct IntrinsicsOptions {
 
 struct IntrinsicsViewResult {
   std::string id;
-  bool found = false;   // pattern detected
-  bool used = false;    // in the final fit
-  double rms_px = 0;    // reprojection RMS of this view with the final intrinsics
+  bool found = false;  // pattern detected
+  bool used = false;   // in the final fit
+  double rms_px = 0;   // reprojection RMS of this view with the final intrinsics
   geometry::Pose3 T_camera_pattern = geometry::Pose3::Identity();
-  std::string note;     // why not used
+  std::string note;  // why not used
 };
 
 struct IntrinsicsResult {

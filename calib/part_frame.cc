@@ -10,10 +10,11 @@ namespace cfrp::calib {
 PartFrameFit part_frame_from_points(const std::vector<Eigen::Vector3d>& pb,
                                     const std::vector<Eigen::Vector3d>& pp, double tol) {
   if (pb.size() != pp.size()) {
-    throw std::invalid_argument("part frame: " + std::to_string(pb.size()) + " touched points but " +
-                                std::to_string(pp.size()) + " CAD points");
+    throw std::invalid_argument("part frame: " + std::to_string(pb.size()) +
+                                " touched points but " + std::to_string(pp.size()) + " CAD points");
   }
-  if (pb.size() < 3) throw std::invalid_argument("part frame: need at least 3 points (origin, +X, XY plane)");
+  if (pb.size() < 3)
+    throw std::invalid_argument("part frame: need at least 3 points (origin, +X, XY plane)");
   for (std::size_t i = 0; i < pb.size(); ++i) {
     if (!pb[i].allFinite() || !pp[i].allFinite())
       throw std::invalid_argument("part frame: point " + std::to_string(i + 1) + " is not finite");
@@ -24,13 +25,16 @@ PartFrameFit part_frame_from_points(const std::vector<Eigen::Vector3d>& pb,
     for (std::size_t i = 1; i < p.size(); ++i)
       for (std::size_t j = i + 1; j < p.size(); ++j) {
         const Eigen::Vector3d a = p[i] - p[0], b = p[j] - p[0];
-        if (a.norm() > 0 && b.norm() > 0) best = std::max(best, a.normalized().cross(b.normalized()).norm());
+        if (a.norm() > 0 && b.norm() > 0)
+          best = std::max(best, a.normalized().cross(b.normalized()).norm());
       }
     return best;
   };
-  if (spread(pp) < std::sin(geometry::deg_to_rad(5)) || spread(pb) < std::sin(geometry::deg_to_rad(5))) {
-    throw std::invalid_argument("part frame: the points are (nearly) collinear; the third point must "
-                                "lie clearly off the line of the first two (≥ 5°)");
+  if (spread(pp) < std::sin(geometry::deg_to_rad(5)) ||
+      spread(pb) < std::sin(geometry::deg_to_rad(5))) {
+    throw std::invalid_argument(
+        "part frame: the points are (nearly) collinear; the third point must "
+        "lie clearly off the line of the first two (≥ 5°)");
   }
   std::ostringstream bad;
   bad.precision(4);
@@ -38,14 +42,14 @@ PartFrameFit part_frame_from_points(const std::vector<Eigen::Vector3d>& pb,
     for (std::size_t j = i + 1; j < pb.size(); ++j) {
       const double db = (pb[i] - pb[j]).norm(), dp = (pp[i] - pp[j]).norm();
       if (std::abs(db - dp) > tol) {
-        bad << "\n  points " << i + 1 << "–" << j + 1 << ": touched " << db * 1e3 << " mm apart, CAD "
-            << dp * 1e3 << " mm";
+        bad << "\n  points " << i + 1 << "–" << j + 1 << ": touched " << db * 1e3
+            << " mm apart, CAD " << dp * 1e3 << " mm";
       }
     }
   if (!bad.str().empty()) {
-    throw std::invalid_argument("part frame: the touched points do not match the CAD points (tolerance " +
-                                std::to_string(tol * 1e3) + " mm; wrong point order, unit or tool?):" +
-                                bad.str());
+    throw std::invalid_argument(
+        "part frame: the touched points do not match the CAD points (tolerance " +
+        std::to_string(tol * 1e3) + " mm; wrong point order, unit or tool?):" + bad.str());
   }
   Eigen::Vector3d cb = Eigen::Vector3d::Zero(), cp = Eigen::Vector3d::Zero();
   for (std::size_t i = 0; i < pb.size(); ++i) {

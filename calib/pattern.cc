@@ -9,8 +9,10 @@ namespace cfrp::calib {
 
 std::vector<std::string> PatternSpec::validate() const {
   std::vector<std::string> e;
-  if (cols < 2 || cols > 100) e.push_back("pattern cols must be in 2…100 (got " + std::to_string(cols) + ")");
-  if (rows < 2 || rows > 100) e.push_back("pattern rows must be in 2…100 (got " + std::to_string(rows) + ")");
+  if (cols < 2 || cols > 100)
+    e.push_back("pattern cols must be in 2…100 (got " + std::to_string(cols) + ")");
+  if (rows < 2 || rows > 100)
+    e.push_back("pattern rows must be in 2…100 (got " + std::to_string(rows) + ")");
   if (!(spacing_m > 1e-4 && spacing_m < 1.0))
     e.push_back("pattern spacing must be in (0.1 mm, 1 m) (got " + std::to_string(spacing_m) +
                 " m; give it in metres)");
@@ -24,8 +26,8 @@ std::vector<Eigen::Vector3d> PatternSpec::points() const {
   p.reserve(static_cast<std::size_t>(point_count()));
   for (int r = 0; r < rows; ++r) {
     for (int c = 0; c < cols; ++c) {
-      const double x = kind == PatternKind::kChessboard ? c * spacing_m
-                                                        : (2 * c + r % 2) * spacing_m;
+      const double x =
+          kind == PatternKind::kChessboard ? c * spacing_m : (2 * c + r % 2) * spacing_m;
       p.emplace_back(x, r * spacing_m, 0.0);
     }
   }
@@ -35,8 +37,7 @@ std::vector<Eigen::Vector3d> PatternSpec::points() const {
 PatternKind parse_pattern_kind(const std::string& name) {
   if (name == "chessboard" || name == "checkerboard") return PatternKind::kChessboard;
   if (name == "circles" || name == "asymmetric-circles") return PatternKind::kAsymmetricCircles;
-  throw std::invalid_argument("unknown pattern '" + name +
-                              "' (valid: chessboard, circles)");
+  throw std::invalid_argument("unknown pattern '" + name + "' (valid: chessboard, circles)");
 }
 
 const char* to_string(PatternKind kind) {
@@ -55,8 +56,7 @@ std::optional<std::vector<Eigen::Vector2d>> detect_pattern(const cv::Mat& gray,
         cv::CALIB_CB_ADAPTIVE_THRESH | cv::CALIB_CB_NORMALIZE_IMAGE | cv::CALIB_CB_FAST_CHECK);
     if (found) {
       cv::cornerSubPix(gray, pts, cv::Size(5, 5), cv::Size(-1, -1),
-                       cv::TermCriteria(cv::TermCriteria::EPS + cv::TermCriteria::COUNT, 50,
-                                        1e-3));
+                       cv::TermCriteria(cv::TermCriteria::EPS + cv::TermCriteria::COUNT, 50, 1e-3));
     }
   } else {
     found = cv::findCirclesGrid(gray, size, pts, cv::CALIB_CB_ASYMMETRIC_GRID);

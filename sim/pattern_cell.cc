@@ -5,8 +5,8 @@
 
 namespace cfrp::sim {
 
-using geometry::Pose3;
 using Eigen::Vector3d;
+using geometry::Pose3;
 
 SimulatedRobot::SimulatedRobot(const Pose3& initial, double noise_m, double noise_deg,
                                std::uint64_t seed)
@@ -17,7 +17,8 @@ Pose3 SimulatedRobot::reported(const Pose3& T) {
   Pose3 r = T;
   r.translation() += noise_m_ * Vector3d(g(rng_), g(rng_), g(rng_));
   const Vector3d w = geometry::deg_to_rad(noise_deg_) * Vector3d(g(rng_), g(rng_), g(rng_));
-  if (w.norm() > 0) r.linear() = Eigen::AngleAxisd(w.norm(), w.normalized()).toRotationMatrix() * T.linear();
+  if (w.norm() > 0)
+    r.linear() = Eigen::AngleAxisd(w.norm(), w.normalized()).toRotationMatrix() * T.linear();
   return r;
 }
 

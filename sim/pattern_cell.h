@@ -29,7 +29,8 @@ class SimulatedRobot final : public drivers::RobotMotion {
  public:
   SimulatedRobot(const geometry::Pose3& T_base_flange_initial, double noise_m, double noise_deg,
                  std::uint64_t seed);
-  drivers::MoveResult move_to(const geometry::Pose3& T_base_flange, geometry::Duration timeout) override;
+  drivers::MoveResult move_to(const geometry::Pose3& T_base_flange,
+                              geometry::Duration timeout) override;
   std::optional<geometry::Pose3> current_pose(geometry::Duration timeout) override;
   drivers::RobotMotionStats stats() const override { return stats_; }
   const geometry::Pose3& true_pose() const { return true_; }

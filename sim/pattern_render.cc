@@ -11,7 +11,8 @@ std::vector<Eigen::Vector3d> PatternTarget::points() const {
   std::vector<Eigen::Vector3d> p;
   for (int r = 0; r < rows; ++r)
     for (int c = 0; c < cols; ++c) {
-      const double x = kind == PatternTargetKind::kChessboard ? c * spacing_m : (2 * c + r % 2) * spacing_m;
+      const double x =
+          kind == PatternTargetKind::kChessboard ? c * spacing_m : (2 * c + r % 2) * spacing_m;
       p.emplace_back(x, r * spacing_m, 0.0);
     }
   return p;
@@ -23,8 +24,8 @@ PatternRenderer::PatternRenderer(const geometry::PinholeCamera& camera) : camera
   for (int v = 0; v <= H; ++v) {
     for (int u = 0; u <= W; ++u) {
       const auto ray = camera.unproject({u - 0.5, v - 0.5});
-      corner_rays_[static_cast<std::size_t>(v) * static_cast<std::size_t>(W + 1) + static_cast<std::size_t>(u)] =
-          ray ? *ray : Eigen::Vector3d(0, 0, -1);
+      corner_rays_[static_cast<std::size_t>(v) * static_cast<std::size_t>(W + 1) +
+                   static_cast<std::size_t>(u)] = ray ? *ray : Eigen::Vector3d(0, 0, -1);
     }
   }
 }
@@ -84,7 +85,10 @@ cv::Mat PatternRenderer::render(const geometry::Pose3& T_camera_pattern, const P
   }
   cv::Mat img(H, W, CV_64F);
   const int S = std::max(1, cfg.supersample);
-  const auto idx = [W](int u, int v) { return static_cast<std::size_t>(v) * static_cast<std::size_t>(W + 1) + static_cast<std::size_t>(u); };
+  const auto idx = [W](int u, int v) {
+    return static_cast<std::size_t>(v) * static_cast<std::size_t>(W + 1) +
+           static_cast<std::size_t>(u);
+  };
   for (int v = 0; v < H; ++v) {
     double* row = img.ptr<double>(v);
     for (int u = 0; u < W; ++u) {
@@ -98,8 +102,8 @@ cv::Mat PatternRenderer::render(const geometry::Pose3& T_camera_pattern, const P
         const double fy = (sy + 0.5) / S;
         for (int sx = 0; sx < S; ++sx) {
           const double fx = (sx + 0.5) / S;
-          const Eigen::Vector2d p = (1 - fy) * ((1 - fx) * hit[a] + fx * hit[b]) +
-                                    fy * ((1 - fx) * hit[c] + fx * hit[d]);
+          const Eigen::Vector2d p =
+              (1 - fy) * ((1 - fx) * hit[a] + fx * hit[b]) + fy * ((1 - fx) * hit[c] + fx * hit[d]);
           const double al = albedo(t, p.x(), p.y());
           sum += al < 0 ? cfg.background_dn : cfg.black_dn + al * (cfg.white_dn - cfg.black_dn);
         }

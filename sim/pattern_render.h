@@ -16,12 +16,11 @@
 // Thread-compatible: one PatternRenderer per thread.
 #pragma once
 
+#include <Eigen/Core>
 #include <cstdint>
+#include <opencv2/core.hpp>
 #include <optional>
 #include <vector>
-
-#include <Eigen/Core>
-#include <opencv2/core.hpp>
 
 #include "geometry/camera.h"
 #include "geometry/pose.h"

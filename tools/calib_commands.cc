@@ -1,4 +1,8 @@
 // cfrp-inspect calib intrinsics | hand-eye | auto | part-frame (docs/calibration.md).
+#include "tools/calib_commands.h"
+
+#include <unistd.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -9,7 +13,6 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <sstream>
-#include <unistd.h>
 
 #include "calib/calibration_file.h"
 #include "calib/hand_eye.h"
@@ -17,7 +20,6 @@
 #include "calib/part_frame.h"
 #include "calib/pattern.h"
 #include "sim/sensor.h"
-#include "tools/calib_commands.h"
 #include "tools/commands.h"
 
 namespace cfrp::tools {
@@ -48,7 +50,8 @@ struct PatternArgs {
 };
 
 void add_pattern_options(CLI::App* c, PatternArgs& p) {
-  c->add_option("--pattern", p.kind, "chessboard | circles (asymmetric grid)")->capture_default_str();
+  c->add_option("--pattern", p.kind, "chessboard | circles (asymmetric grid)")
+      ->capture_default_str();
   c->add_option("--cols", p.cols, "inner corners (circles) per row")->capture_default_str();
   c->add_option("--rows", p.rows, "inner corner (circle) rows")->capture_default_str();
   c->add_option("--spacing-mm", p.spacing_mm,
@@ -192,10 +195,14 @@ nlohmann::json pose_json(const Pose3& T) {
 }
 
 nlohmann::json intrinsics_json(const geometry::CameraIntrinsics& k) {
-  return {{"width_px", k.width}, {"height_px", k.height}, {"fx_px", k.fx}, {"fy_px", k.fy},
-          {"cx_px", k.cx}, {"cy_px", k.cy},
-          {"distortion", {k.distortion.k1, k.distortion.k2, k.distortion.p1, k.distortion.p2,
-                          k.distortion.k3}}};
+  return {{"width_px", k.width},
+          {"height_px", k.height},
+          {"fx_px", k.fx},
+          {"fy_px", k.fy},
+          {"cx_px", k.cx},
+          {"cy_px", k.cy},
+          {"distortion",
+           {k.distortion.k1, k.distortion.k2, k.distortion.p1, k.distortion.p2, k.distortion.k3}}};
 }
 
 void write_json(const std::string& path, const nlohmann::json& j) {
@@ -246,7 +253,10 @@ void run_intrinsics(const IntrinsicsArgs& a) {
   nlohmann::json jv = nlohmann::json::array();
   for (const auto& v : r.views) {
     if (!v.used) std::printf("  %s: %s\n", v.id.c_str(), v.note.c_str());
-    jv.push_back({{"id", v.id}, {"found", v.found}, {"used", v.used}, {"rms_px", v.rms_px},
+    jv.push_back({{"id", v.id},
+                  {"found", v.found},
+                  {"used", v.used},
+                  {"rms_px", v.rms_px},
                   {"note", v.note}});
   }
   if (!a.sensor_out.empty()) {
@@ -264,8 +274,10 @@ void run_intrinsics(const IntrinsicsArgs& a) {
     calib::write_cell_calibration(c, a.out);
     std::printf("wrote %s\n", a.out.c_str());
   }
-  write_json(a.json, {{"rms_px", r.rms_px}, {"used_views", r.used_views},
-                      {"intrinsics", intrinsics_json(r.intrinsics)}, {"views", jv}});
+  write_json(a.json, {{"rms_px", r.rms_px},
+                      {"used_views", r.used_views},
+                      {"intrinsics", intrinsics_json(r.intrinsics)},
+                      {"views", jv}});
 }
 
 // ----------------------------------------------------------------------------------------------
@@ -317,14 +329,22 @@ void run_hand_eye(const HandEyeArgs& a) {
   } catch (const std::invalid_argument& e) {
     throw UsageError(e.what());
   }
-  if (a.convention == "auto") o.convention = calib::PoseConvention::kAuto;
-  else if (a.convention == "as-given") o.convention = calib::PoseConvention::kAsGiven;
-  else if (a.convention == "inverted") o.convention = calib::PoseConvention::kInverted;
-  else throw UsageError("--convention: '" + a.convention + "' (valid: auto, as-given, inverted)");
-  if (a.loss == "huber") o.refinement.loss = calib::RobustLoss::kHuber;
-  else if (a.loss == "cauchy") o.refinement.loss = calib::RobustLoss::kCauchy;
-  else if (a.loss == "none") o.refinement.loss = calib::RobustLoss::kNone;
-  else throw UsageError("--loss: '" + a.loss + "' (valid: huber, cauchy, none)");
+  if (a.convention == "auto")
+    o.convention = calib::PoseConvention::kAuto;
+  else if (a.convention == "as-given")
+    o.convention = calib::PoseConvention::kAsGiven;
+  else if (a.convention == "inverted")
+    o.convention = calib::PoseConvention::kInverted;
+  else
+    throw UsageError("--convention: '" + a.convention + "' (valid: auto, as-given, inverted)");
+  if (a.loss == "huber")
+    o.refinement.loss = calib::RobustLoss::kHuber;
+  else if (a.loss == "cauchy")
+    o.refinement.loss = calib::RobustLoss::kCauchy;
+  else if (a.loss == "none")
+    o.refinement.loss = calib::RobustLoss::kNone;
+  else
+    throw UsageError("--loss: '" + a.loss + "' (valid: huber, cauchy, none)");
   o.refinement.loss_scale_px = a.loss_scale_px;
   o.refinement.refine_intrinsics = a.refine_intrinsics;
   std::fprintf(stderr, "hand-eye: %zu samples, refining…\n", samples.size());
@@ -366,15 +386,17 @@ void run_hand_eye(const HandEyeArgs& a) {
   const auto [Xo, Yo] = calib::robot_world_hand_eye_opencv(r.T_base_flange, Tcp);
   const double dq = geometry::rotation_angle_between(Xo, r.T_flange_camera) / kDeg;
   const double dt = geometry::translation_distance(Xo, r.T_flange_camera) * 1e3;
-  std::printf("OpenCV calibrateRobotWorldHandEye on the same detections: ΔT_flange_camera %.3f°, "
-              "%.2f mm; ΔT_base_pattern %.3f°, %.2f mm\n",
-              dq, dt, geometry::rotation_angle_between(Yo, r.T_base_pattern) / kDeg,
-              geometry::translation_distance(Yo, r.T_base_pattern) * 1e3);
+  std::printf(
+      "OpenCV calibrateRobotWorldHandEye on the same detections: ΔT_flange_camera %.3f°, "
+      "%.2f mm; ΔT_base_pattern %.3f°, %.2f mm\n",
+      dq, dt, geometry::rotation_angle_between(Yo, r.T_base_pattern) / kDeg,
+      geometry::translation_distance(Yo, r.T_base_pattern) * 1e3);
   std::vector<std::pair<double, std::string>> worst;
   nlohmann::json jr = nlohmann::json::array();
   for (const auto& s : r.residuals) {
     worst.push_back({s.rms_px, s.id});
-    jr.push_back({{"id", s.id}, {"rms_px", s.rms_px}, {"max_px", s.max_px}, {"flipped", s.flipped}});
+    jr.push_back(
+        {{"id", s.id}, {"rms_px", s.rms_px}, {"max_px", s.max_px}, {"flipped", s.flipped}});
   }
   std::sort(worst.rbegin(), worst.rend());
   std::printf("worst samples:");
@@ -397,27 +419,38 @@ void run_hand_eye(const HandEyeArgs& a) {
   }
   nlohmann::json cf = nlohmann::json::array();
   for (const auto& c : r.closed_forms)
-    cf.push_back({{"name", c.name}, {"T_flange_camera", pose_json(c.T_flange_camera)},
+    cf.push_back({{"name", c.name},
+                  {"T_flange_camera", pose_json(c.T_flange_camera)},
                   {"rms_px", c.rms_px}});
-  write_json(a.json,
-             {{"samples", samples.size()}, {"dropped_not_found", missing},
-              {"poses_inverted", r.poses_inverted}, {"rms_as_given_px", r.rms_as_given_px},
-              {"rms_inverted_px", r.rms_inverted_px}, {"flipped_samples", r.flipped_samples},
-              {"intrinsics_rms_px", intrinsics_rms}, {"intrinsics", intrinsics_json(r.intrinsics)},
-              {"closed_forms", cf}, {"closed_form_rms_px", r.closed_form_rms_px},
-              {"rms_px", r.rms_px}, {"iterations", r.iterations},
-              {"T_flange_camera", pose_json(r.T_flange_camera)},
-              {"T_base_pattern", pose_json(r.T_base_pattern)},
-              {"sigma_flange_camera", {{"rotation_deg", {r.sigma_flange_camera.rotation_deg.x(),
-                                                         r.sigma_flange_camera.rotation_deg.y(),
-                                                         r.sigma_flange_camera.rotation_deg.z()}},
-                                       {"translation_mm", {r.sigma_flange_camera.translation_mm.x(),
-                                                           r.sigma_flange_camera.translation_mm.y(),
-                                                           r.sigma_flange_camera.translation_mm.z()}}}},
-              {"opencv_robot_world",
-               {{"T_flange_camera", pose_json(Xo)}, {"T_base_pattern", pose_json(Yo)},
-                {"hand_eye_dq_deg", dq}, {"hand_eye_dt_mm", dt}}},
-              {"residuals", jr}});
+  write_json(
+      a.json,
+      {{"samples", samples.size()},
+       {"dropped_not_found", missing},
+       {"poses_inverted", r.poses_inverted},
+       {"rms_as_given_px", r.rms_as_given_px},
+       {"rms_inverted_px", r.rms_inverted_px},
+       {"flipped_samples", r.flipped_samples},
+       {"intrinsics_rms_px", intrinsics_rms},
+       {"intrinsics", intrinsics_json(r.intrinsics)},
+       {"closed_forms", cf},
+       {"closed_form_rms_px", r.closed_form_rms_px},
+       {"rms_px", r.rms_px},
+       {"iterations", r.iterations},
+       {"T_flange_camera", pose_json(r.T_flange_camera)},
+       {"T_base_pattern", pose_json(r.T_base_pattern)},
+       {"sigma_flange_camera",
+        {{"rotation_deg",
+          {r.sigma_flange_camera.rotation_deg.x(), r.sigma_flange_camera.rotation_deg.y(),
+           r.sigma_flange_camera.rotation_deg.z()}},
+         {"translation_mm",
+          {r.sigma_flange_camera.translation_mm.x(), r.sigma_flange_camera.translation_mm.y(),
+           r.sigma_flange_camera.translation_mm.z()}}}},
+       {"opencv_robot_world",
+        {{"T_flange_camera", pose_json(Xo)},
+         {"T_base_pattern", pose_json(Yo)},
+         {"hand_eye_dq_deg", dq},
+         {"hand_eye_dt_mm", dt}}},
+       {"residuals", jr}});
 }
 
 // ----------------------------------------------------------------------------------------------
@@ -434,7 +467,8 @@ std::vector<Eigen::Vector3d> parse_points_mm(const std::string& text, const char
     throw UsageError(std::string(option) + ": expected x,y,z;x,y,z;… in mm, got '" + text + "'");
   }
   std::vector<Eigen::Vector3d> p;
-  for (std::size_t i = 0; i < v.size(); i += 3) p.emplace_back(v[i] * 1e-3, v[i + 1] * 1e-3, v[i + 2] * 1e-3);
+  for (std::size_t i = 0; i < v.size(); i += 3)
+    p.emplace_back(v[i] * 1e-3, v[i + 1] * 1e-3, v[i + 2] * 1e-3);
   return p;
 }
 
@@ -449,7 +483,8 @@ void run_part_frame(const PartFrameArgs& a) {
   Pose3 T;
   if (!a.pattern_part.empty()) {
     if (!c.T_base_pattern) {
-      throw UsageError("--pattern-part needs T_base_pattern in " + a.out + " (run calib hand-eye first)");
+      throw UsageError("--pattern-part needs T_base_pattern in " + a.out +
+                       " (run calib hand-eye first)");
     }
     std::istringstream s(a.pattern_part);
     std::array<double, 7> v{};
@@ -492,7 +527,8 @@ void run_part_frame(const PartFrameArgs& a) {
 }  // namespace
 
 void add_calib_part_frame_command(CLI::App& calib) {
-  auto* pf = calib.add_subcommand("part-frame", "T_base_part from three touched points or the pattern");
+  auto* pf =
+      calib.add_subcommand("part-frame", "T_base_part from three touched points or the pattern");
   auto a = std::make_shared<PartFrameArgs>();
   pf->add_option("--touched-mm", a->touched,
                  "touched points in the base frame, 'x,y,z;x,y,z;x,y,z' (mm): origin, a point on "
@@ -507,8 +543,9 @@ void add_calib_part_frame_command(CLI::App& calib) {
 }
 
 void add_calib_commands(CLI::App& app) {
-  auto* calib = app.add_subcommand("calib", "calibrations: intrinsics, hand-eye, automatic "
-                                            "procedure, part frame (docs/calibration.md)");
+  auto* calib = app.add_subcommand("calib",
+                                   "calibrations: intrinsics, hand-eye, automatic "
+                                   "procedure, part frame (docs/calibration.md)");
   calib->require_subcommand(1);
 
   auto* in = calib->add_subcommand("intrinsics", "camera intrinsics from pattern images");
@@ -536,14 +573,18 @@ void add_calib_commands(CLI::App& app) {
                  "auto | as-given (T_base_flange) | inverted (T_flange_base)")
       ->capture_default_str();
   add_pattern_options(he, ha->pattern);
-  he->add_option("--intrinsics", ha->intrinsics,
-                 "sensor.toml or cell calibration with [camera]; default: calibrate from the images");
-  he->add_option("--method", ha->method, "closed form seeding the refinement: tsai | park | "
-                                         "horaud | andreff | daniilidis")->capture_default_str();
+  he->add_option(
+      "--intrinsics", ha->intrinsics,
+      "sensor.toml or cell calibration with [camera]; default: calibrate from the images");
+  he->add_option("--method", ha->method,
+                 "closed form seeding the refinement: tsai | park | "
+                 "horaud | andreff | daniilidis")
+      ->capture_default_str();
   he->add_option("--loss", ha->loss, "huber | cauchy | none")->capture_default_str();
   he->add_option("--loss-scale-px", ha->loss_scale_px, "robust loss scale")->capture_default_str();
   he->add_flag("--refine-intrinsics", ha->refine_intrinsics, "refine the intrinsics jointly");
-  he->add_flag("--drop-missing", ha->drop_missing, "drop images without the pattern (else an error)");
+  he->add_flag("--drop-missing", ha->drop_missing,
+               "drop images without the pattern (else an error)");
   he->add_option("--out", ha->out, "cell calibration file to write/update");
   he->add_option("--json", ha->json, "full report");
   he->callback([ha] { run_hand_eye(*ha); });

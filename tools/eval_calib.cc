@@ -24,8 +24,8 @@
 namespace cfrp::tools {
 namespace {
 
-using geometry::Pose3;
 using Eigen::Vector3d;
+using geometry::Pose3;
 
 constexpr double kDeg = geometry::kPi / 180.0;
 
@@ -36,8 +36,12 @@ class SimPatternCamera final : public calib::PatternCamera {
   SimPatternCamera(sim::PatternCell& cell, std::function<Pose3()> true_pose,
                    const calib::PatternSpec& spec, bool render, double corner_noise_px,
                    std::uint64_t seed)
-      : cell_(cell), true_pose_(std::move(true_pose)), spec_(spec), render_(render),
-        noise_(corner_noise_px), rng_(seed) {}
+      : cell_(cell),
+        true_pose_(std::move(true_pose)),
+        spec_(spec),
+        render_(render),
+        noise_(corner_noise_px),
+        rng_(seed) {}
   std::optional<std::vector<Eigen::Vector2d>> capture() override {
     ++captures_;
     if (!render_) return cell_.corners(true_pose_());
@@ -73,7 +77,8 @@ std::vector<std::string> split(const std::string& s) {
   std::vector<std::string> v;
   std::stringstream ss(s);
   std::string x;
-  while (std::getline(ss, x, ',')) if (!x.empty()) v.push_back(x);
+  while (std::getline(ss, x, ','))
+    if (!x.empty()) v.push_back(x);
   return v;
 }
 
@@ -141,8 +146,9 @@ void run_eval_calib(const EvalCalibArgs& a) {
       };
       if (a.robot == "inprocess") {
         sim::SimulatedRobot robot(start, a.robot_noise_mm * 1e-3, a.robot_noise_deg, rng());
-        SimPatternCamera cam(pcell, [&] { return robot.true_pose(); }, spec,
-                             a.detector == "render", a.corner_noise_px, rng());
+        SimPatternCamera cam(
+            pcell, [&] { return robot.true_pose(); }, spec, a.detector == "render",
+            a.corner_noise_px, rng());
         calib::AutoCalibration proc(config, robot, cam);
         r = proc.run(progress);
         captures = cam.captures();
@@ -158,8 +164,9 @@ void run_eval_calib(const EvalCalibArgs& a) {
         sim::RobotMotionServer server(sc);
         server.start();
         drivers::RobotMotionClient client("127.0.0.1", server.port());
-        SimPatternCamera cam(pcell, [&] { return server.pose(); }, spec, a.detector == "render",
-                             a.corner_noise_px, rng());
+        SimPatternCamera cam(
+            pcell, [&] { return server.pose(); }, spec, a.detector == "render", a.corner_noise_px,
+            rng());
         calib::AutoCalibration proc(config, client, cam);
         r = proc.run(progress);
         captures = cam.captures();
@@ -170,24 +177,31 @@ void run_eval_calib(const EvalCalibArgs& a) {
       std::fprintf(stderr, "\n");
       const Pose3 &Xt = cell.T_flange_camera, &Yt = cell.T_base_pattern;
       nlohmann::json run = {
-          {"placement", placement}, {"start", s + 1}, {"stations", r.stations},
-          {"samples", r.samples}, {"phase1_samples", r.phase1_samples}, {"not_seen", r.not_seen},
-          {"captures", captures}, {"time_s", seconds}, {"rms_px", r.refined.rms_px},
+          {"placement", placement},
+          {"start", s + 1},
+          {"stations", r.stations},
+          {"samples", r.samples},
+          {"phase1_samples", r.phase1_samples},
+          {"not_seen", r.not_seen},
+          {"captures", captures},
+          {"time_s", seconds},
+          {"rms_px", r.refined.rms_px},
           {"phase1", errors(r.phase1_T_flange_camera, r.phase1_T_base_pattern, Xt, Yt)},
           {"phase2_closed", errors(r.closed_T_flange_camera, r.closed_T_base_pattern, Xt, Yt)},
           {"phase2_refined", errors(r.refined.T_flange_camera, r.refined.T_base_pattern, Xt, Yt)}};
       for (const char* st : kStages)
         for (const char* k : kKeys) acc[st][k].push_back(run[st][k].get<double>());
-      std::printf("%-10s start %d: %3d stations (%3d samples) %5.1f s | phase 1 %7.2f mm %6.3f° | "
-                  "closed %6.3f mm %6.4f° | refined %6.3f mm %6.4f°, pattern %6.3f mm | RMS %.3f px\n",
-                  placement.c_str(), s + 1, r.stations, r.samples, seconds,
-                  run["phase1"]["hand_eye_dt_mm"].get<double>(),
-                  run["phase1"]["hand_eye_dq_deg"].get<double>(),
-                  run["phase2_closed"]["hand_eye_dt_mm"].get<double>(),
-                  run["phase2_closed"]["hand_eye_dq_deg"].get<double>(),
-                  run["phase2_refined"]["hand_eye_dt_mm"].get<double>(),
-                  run["phase2_refined"]["hand_eye_dq_deg"].get<double>(),
-                  run["phase2_refined"]["pattern_dt_mm"].get<double>(), r.refined.rms_px);
+      std::printf(
+          "%-10s start %d: %3d stations (%3d samples) %5.1f s | phase 1 %7.2f mm %6.3f° | "
+          "closed %6.3f mm %6.4f° | refined %6.3f mm %6.4f°, pattern %6.3f mm | RMS %.3f px\n",
+          placement.c_str(), s + 1, r.stations, r.samples, seconds,
+          run["phase1"]["hand_eye_dt_mm"].get<double>(),
+          run["phase1"]["hand_eye_dq_deg"].get<double>(),
+          run["phase2_closed"]["hand_eye_dt_mm"].get<double>(),
+          run["phase2_closed"]["hand_eye_dq_deg"].get<double>(),
+          run["phase2_refined"]["hand_eye_dt_mm"].get<double>(),
+          run["phase2_refined"]["hand_eye_dq_deg"].get<double>(),
+          run["phase2_refined"]["pattern_dt_mm"].get<double>(), r.refined.rms_px);
       std::fflush(stdout);
       runs.push_back(run);
     }
@@ -206,23 +220,29 @@ void run_eval_calib(const EvalCalibArgs& a) {
     }
   }
   for (const char* st : kStages) {
-    std::printf("%-15s hand-eye Δt mean %.3f max %.3f mm, Δq mean %.4f max %.4f°; pattern Δt "
-                "mean %.3f max %.3f mm, Δq max %.4f°\n",
-                st, summary[st]["hand_eye_dt_mm"]["mean"].get<double>(),
-                summary[st]["hand_eye_dt_mm"]["max"].get<double>(),
-                summary[st]["hand_eye_dq_deg"]["mean"].get<double>(),
-                summary[st]["hand_eye_dq_deg"]["max"].get<double>(),
-                summary[st]["pattern_dt_mm"]["mean"].get<double>(),
-                summary[st]["pattern_dt_mm"]["max"].get<double>(),
-                summary[st]["pattern_dq_deg"]["max"].get<double>());
+    std::printf(
+        "%-15s hand-eye Δt mean %.3f max %.3f mm, Δq mean %.4f max %.4f°; pattern Δt "
+        "mean %.3f max %.3f mm, Δq max %.4f°\n",
+        st, summary[st]["hand_eye_dt_mm"]["mean"].get<double>(),
+        summary[st]["hand_eye_dt_mm"]["max"].get<double>(),
+        summary[st]["hand_eye_dq_deg"]["mean"].get<double>(),
+        summary[st]["hand_eye_dq_deg"]["max"].get<double>(),
+        summary[st]["pattern_dt_mm"]["mean"].get<double>(),
+        summary[st]["pattern_dt_mm"]["max"].get<double>(),
+        summary[st]["pattern_dq_deg"]["max"].get<double>());
   }
-  const nlohmann::json out = {
-      {"config", {{"starts", a.starts}, {"placements", a.placements},
-                  {"corner_noise_px", a.corner_noise_px}, {"robot_noise_mm", a.robot_noise_mm},
-                  {"robot_noise_deg", a.robot_noise_deg}, {"seed", a.seed},
-                  {"detector", a.detector}, {"robot", a.robot}, {"method", a.method}}},
-      {"runs", runs},
-      {"summary", summary}};
+  const nlohmann::json out = {{"config",
+                               {{"starts", a.starts},
+                                {"placements", a.placements},
+                                {"corner_noise_px", a.corner_noise_px},
+                                {"robot_noise_mm", a.robot_noise_mm},
+                                {"robot_noise_deg", a.robot_noise_deg},
+                                {"seed", a.seed},
+                                {"detector", a.detector},
+                                {"robot", a.robot},
+                                {"method", a.method}}},
+                              {"runs", runs},
+                              {"summary", summary}};
   if (!a.json.empty()) {
     std::ofstream f(a.json);
     if (!f) throw std::runtime_error("cannot write " + a.json);
@@ -278,14 +298,15 @@ void run_calib_auto(const AutoArgs& a) {
   cc.id = a.camera_id;
   cc.width = K.width;
   cc.height = K.height;
-  cc.trigger = a.software_trigger ? drivers::TriggerMode::kSoftware : drivers::TriggerMode::kFreeRun;
+  cc.trigger =
+      a.software_trigger ? drivers::TriggerMode::kSoftware : drivers::TriggerMode::kFreeRun;
   drivers::AravisCamera camera(cc);
   camera.start();
   calib::DriverPatternCamera pcam(camera, spec, a.software_trigger, std::chrono::seconds(2));
   calib::AutoCalibration proc(config, robot, pcam);
   const auto r = proc.run([](const calib::AutoState& st) {
-    std::fprintf(stderr, "\r%-45s stations %4d, samples %4zu, not seen %3d", calib::to_string(st.phase),
-                 st.stations, st.samples.size(), st.not_seen);
+    std::fprintf(stderr, "\r%-45s stations %4d, samples %4zu, not seen %3d",
+                 calib::to_string(st.phase), st.stations, st.samples.size(), st.not_seen);
   });
   std::fprintf(stderr, "\n");
   camera.stop();
@@ -314,7 +335,8 @@ void add_calib_auto_command(CLI::App& calib) {
   auto* c = calib.add_subcommand(
       "auto", "automatic two-phase hand-eye calibration (robot motion server + GigE camera)");
   auto a = std::make_shared<AutoArgs>();
-  c->add_option("--robot", a->robot, "robot motion server HOST:PORT (docs/protocols.md)")->required();
+  c->add_option("--robot", a->robot, "robot motion server HOST:PORT (docs/protocols.md)")
+      ->required();
   c->add_option("--camera", a->camera_id, "camera id / serial / IP (\"\": first)");
   c->add_option("--intrinsics", a->intrinsics, "sensor.toml or cell calibration with [camera]")
       ->required();
@@ -331,21 +353,28 @@ void add_calib_auto_command(CLI::App& calib) {
 }
 
 void add_eval_calib_command(CLI::App& eval) {
-  auto* c = eval.add_subcommand("calib", "automatic hand-eye procedure against the simulator's "
-                                         "ground truth");
+  auto* c = eval.add_subcommand("calib",
+                                "automatic hand-eye procedure against the simulator's "
+                                "ground truth");
   auto a = std::make_shared<EvalCalibArgs>();
   c->add_option("--starts", a->starts, "random start poses per placement")->capture_default_str();
-  c->add_option("--placements", a->placements, "vertical,horizontal,inclined")->capture_default_str();
-  c->add_option("--corner-noise-px", a->corner_noise_px, "Gaussian corner noise")->capture_default_str();
-  c->add_option("--robot-noise-mm", a->robot_noise_mm, "reported-pose noise")->capture_default_str();
-  c->add_option("--robot-noise-deg", a->robot_noise_deg, "reported-pose noise")->capture_default_str();
+  c->add_option("--placements", a->placements, "vertical,horizontal,inclined")
+      ->capture_default_str();
+  c->add_option("--corner-noise-px", a->corner_noise_px, "Gaussian corner noise")
+      ->capture_default_str();
+  c->add_option("--robot-noise-mm", a->robot_noise_mm, "reported-pose noise")
+      ->capture_default_str();
+  c->add_option("--robot-noise-deg", a->robot_noise_deg, "reported-pose noise")
+      ->capture_default_str();
   c->add_option("--seed", a->seed, "seed")->capture_default_str();
   c->add_option("--detector", a->detector,
                 "render (images rendered + detected, plus the corner noise) | project (true "
-                "corners + noise)")->capture_default_str();
+                "corners + noise)")
+      ->capture_default_str();
   c->add_option("--robot", a->robot,
                 "inprocess (reported pose noisy) | loopback (RobotMotionClient ↔ simulated "
-                "server on 127.0.0.1)")->capture_default_str();
+                "server on 127.0.0.1)")
+      ->capture_default_str();
   c->add_option("--method", a->method, "closed form seeding the refinement")->capture_default_str();
   c->add_option("--json", a->json, "result file");
   c->callback([a] { run_eval_calib(*a); });

@@ -10,16 +10,19 @@
 namespace cfrp::calib {
 namespace {
 
-using geometry::Pose3;
 using Eigen::Vector3d;
+using geometry::Pose3;
 
 constexpr double kDeg = geometry::kPi / 180.0;
 
 // True corners + noise at the simulated robot's true pose (the renderer has its own tests).
 class ProjectedCamera final : public PatternCamera {
  public:
-  ProjectedCamera(sim::PatternCell& cell, const sim::SimulatedRobot& robot) : cell_(cell), robot_(robot) {}
-  std::optional<std::vector<Eigen::Vector2d>> capture() override { return cell_.corners(robot_.true_pose()); }
+  ProjectedCamera(sim::PatternCell& cell, const sim::SimulatedRobot& robot)
+      : cell_(cell), robot_(robot) {}
+  std::optional<std::vector<Eigen::Vector2d>> capture() override {
+    return cell_.corners(robot_.true_pose());
+  }
 
  private:
   sim::PatternCell& cell_;
@@ -41,7 +44,8 @@ Scene make_scene(const std::string& placement, std::uint64_t seed, double corner
   s.cell.corner_noise_px = corner_noise_px;
   s.cell.seed = seed;
   s.cell.T_flange_camera = geometry::from_translation_quaternion(
-      {0.03, -0.02, 0.11}, Eigen::Quaterniond(Eigen::AngleAxisd(6 * kDeg, Vector3d(1, -2, 0.5).normalized())));
+      {0.03, -0.02, 0.11},
+      Eigen::Quaterniond(Eigen::AngleAxisd(6 * kDeg, Vector3d(1, -2, 0.5).normalized())));
   s.cell.T_base_pattern = sim::pattern_placement(placement, {0.9, 0.02, 0.3}, s.cell.target);
   std::mt19937_64 rng(seed);
   s.start = sim::random_start_pose(s.cell, rng);
@@ -72,7 +76,8 @@ TEST(AutoCalibration, MeetsAccuracyWithNoiseForEveryPlacement) {
     EXPECT_LT(geometry::rotation_angle_between(X, s.cell.T_flange_camera), 0.1 * kDeg) << placement;
     EXPECT_LT(geometry::translation_distance(Y, s.cell.T_base_pattern), 1.5e-3) << placement;
     // Phase 1 is rough; phase 2 closed form better; refinement best.
-    EXPECT_LT(geometry::rotation_angle_between(r.phase1_T_flange_camera, s.cell.T_flange_camera), 2 * kDeg);
+    EXPECT_LT(geometry::rotation_angle_between(r.phase1_T_flange_camera, s.cell.T_flange_camera),
+              2 * kDeg);
     EXPECT_GT(r.samples, 50) << placement;
     EXPECT_GT(r.phase1_samples, 10) << placement;
   }
@@ -85,11 +90,14 @@ TEST(AutoCalibration, NoiseFreeRecoversTruth) {
   ProjectedCamera cam(cell, robot);
   AutoCalibration proc(config_for(s), robot, cam);
   const AutoResult r = proc.run();
-  EXPECT_LT(geometry::translation_distance(r.refined.T_flange_camera, s.cell.T_flange_camera), 1e-6);
-  EXPECT_LT(geometry::rotation_angle_between(r.refined.T_flange_camera, s.cell.T_flange_camera), 1e-6);
+  EXPECT_LT(geometry::translation_distance(r.refined.T_flange_camera, s.cell.T_flange_camera),
+            1e-6);
+  EXPECT_LT(geometry::rotation_angle_between(r.refined.T_flange_camera, s.cell.T_flange_camera),
+            1e-6);
   EXPECT_LT(geometry::translation_distance(r.closed_T_flange_camera, s.cell.T_flange_camera), 1e-6);
   // Phase 1 alone: rotation from translations exact.
-  EXPECT_LT(geometry::rotation_angle_between(r.phase1_T_flange_camera, s.cell.T_flange_camera), 1e-6);
+  EXPECT_LT(geometry::rotation_angle_between(r.phase1_T_flange_camera, s.cell.T_flange_camera),
+            1e-6);
 }
 
 TEST(AutoCalibration, ResumesFromSavedState) {
@@ -116,7 +124,9 @@ TEST(AutoCalibration, ResumesFromSavedState) {
   resumed.restore(saved);
   const AutoResult r = resumed.run();
   EXPECT_EQ(r.samples, whole.samples);
-  EXPECT_LT(geometry::translation_distance(r.refined.T_flange_camera, whole.refined.T_flange_camera), 1e-9);
+  EXPECT_LT(
+      geometry::translation_distance(r.refined.T_flange_camera, whole.refined.T_flange_camera),
+      1e-9);
 }
 
 TEST(AutoCalibration, PatternNotVisibleAtStartIsAnError) {
@@ -131,7 +141,8 @@ TEST(AutoCalibration, PatternNotVisibleAtStartIsAnError) {
     FAIL() << "no error";
   } catch (const HandEyeError& e) {
     EXPECT_NE(std::string(e.what()).find("not (completely) visible from the start pose"),
-              std::string::npos) << e.what();
+              std::string::npos)
+        << e.what();
   }
 }
 

@@ -9,8 +9,8 @@
 namespace cfrp::calib {
 namespace {
 
-using geometry::Pose3;
 using Eigen::Vector3d;
+using geometry::Pose3;
 
 constexpr double kDeg = geometry::kPi / 180.0;
 
@@ -22,7 +22,8 @@ PatternSpec test_pattern() { return {PatternKind::kChessboard, 9, 6, 0.025}; }
 
 Pose3 true_X() {
   return geometry::from_translation_quaternion(
-      {0.031, -0.052, 0.087}, Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Vector3d(1, 2, 3).normalized())));
+      {0.031, -0.052, 0.087},
+      Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Vector3d(1, 2, 3).normalized())));
 }
 Pose3 true_Y() {
   return geometry::from_translation_quaternion(
@@ -51,15 +52,17 @@ Synthetic make_samples(int n, std::uint64_t seed, double corner_noise_px = 0,
     if (single_axis) {
       // Rotations about the camera's optical axis only (plus translations).
       const Vector3d eye = centre + Y.linear() * Vector3d(0.05 * u(rng), 0.05 * u(rng), -0.45);
-      T_base_camera = geometry::look_at(eye, eye + Y.linear() * Vector3d(0, 0, 1),
-                                        Y.linear() * Vector3d(std::cos(u(rng)), std::sin(u(rng)), 0));
+      T_base_camera =
+          geometry::look_at(eye, eye + Y.linear() * Vector3d(0, 0, 1),
+                            Y.linear() * Vector3d(std::cos(u(rng)), std::sin(u(rng)), 0));
     } else {
       const double dist = 0.45 + 0.1 * u(rng);
       const Vector3d dir = Vector3d(0.45 * u(rng), 0.45 * u(rng), -1).normalized();
       const Vector3d eye = centre + Y.linear() * (dist * dir);
       const double roll = 1.2 * u(rng);
-      T_base_camera = geometry::look_at(eye, centre + Y.linear() * Vector3d(0.02 * u(rng), 0.02 * u(rng), 0),
-                                        Y.linear() * Vector3d(std::cos(roll), std::sin(roll), 0));
+      T_base_camera =
+          geometry::look_at(eye, centre + Y.linear() * Vector3d(0.02 * u(rng), 0.02 * u(rng), 0),
+                            Y.linear() * Vector3d(std::cos(roll), std::sin(roll), 0));
     }
     const Pose3 Tcp = T_base_camera.inverse() * Y;
     HandEyeSample smp;
@@ -149,9 +152,11 @@ TEST(HandEyeRefine, RecoversTruthNoiseFreeFromPerturbedStart) {
   in.pattern_points = test_pattern().points();
   Pose3 X0 = true_X(), Y0 = true_Y();
   X0.translation() += Vector3d(0.01, -0.008, 0.012);
-  X0.linear() = X0.linear() * Eigen::AngleAxisd(2 * kDeg, Vector3d(1, 1, 0).normalized()).toRotationMatrix();
+  X0.linear() =
+      X0.linear() * Eigen::AngleAxisd(2 * kDeg, Vector3d(1, 1, 0).normalized()).toRotationMatrix();
   Y0.translation() += Vector3d(-0.01, 0.02, 0.005);
-  Y0.linear() = Y0.linear() * Eigen::AngleAxisd(1.5 * kDeg, Vector3d(0, 1, 1).normalized()).toRotationMatrix();
+  Y0.linear() = Y0.linear() *
+                Eigen::AngleAxisd(1.5 * kDeg, Vector3d(0, 1, 1).normalized()).toRotationMatrix();
   RefineOptions o;
   const RefineResult r = refine_hand_eye(in, test_intrinsics(), X0, Y0, o);
   EXPECT_TRUE(r.converged);

@@ -10,8 +10,8 @@
 namespace cfrp::calib {
 namespace {
 
-using geometry::Pose3;
 using Eigen::Vector3d;
+using geometry::Pose3;
 
 geometry::CameraIntrinsics truth() {
   return {640, 480, 620.0, 618.0, 322.0, 236.0, {-0.15, 0.06, 0.0005, -0.0003, 0.0}};
@@ -34,7 +34,8 @@ std::vector<IntrinsicsView> rendered_views(const sim::PatternTarget& t, const Pa
     const Vector3d eye = c + (0.30 + 0.08 * u(rng)) * dir;
     const Vector3d look = c + Vector3d(0.04 * u(rng), 0.03 * u(rng), 0);
     const double roll = 0.4 * u(rng);
-    const Pose3 T_pattern_camera = geometry::look_at(eye, look, Vector3d(std::cos(roll), std::sin(roll), 0));
+    const Pose3 T_pattern_camera =
+        geometry::look_at(eye, look, Vector3d(std::cos(roll), std::sin(roll), 0));
     const cv::Mat img = r.render(T_pattern_camera.inverse(), t, {}, rng());
     auto corners = detect_pattern(img, spec);
     if (!corners) continue;

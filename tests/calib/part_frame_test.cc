@@ -12,7 +12,8 @@ using Eigen::Vector3d;
 
 geometry::Pose3 truth() {
   return geometry::from_translation_quaternion(
-      {0.8, -0.2, 0.05}, Eigen::Quaterniond(Eigen::AngleAxisd(0.7, Vector3d(0.1, 0.2, 1).normalized())));
+      {0.8, -0.2, 0.05},
+      Eigen::Quaterniond(Eigen::AngleAxisd(0.7, Vector3d(0.1, 0.2, 1).normalized())));
 }
 
 TEST(PartFrame, ThreeTouchedPoints) {
@@ -47,8 +48,8 @@ TEST(PartFrame, BadPointsAreErrors) {
 }
 
 TEST(PartFrame, FromPattern) {
-  const geometry::Pose3 T_pattern_part = geometry::from_translation_quaternion(
-      {0.01, 0.02, 0.0}, Eigen::Quaterniond::Identity());
+  const geometry::Pose3 T_pattern_part =
+      geometry::from_translation_quaternion({0.01, 0.02, 0.0}, Eigen::Quaterniond::Identity());
   const auto T = part_frame_from_pattern(truth(), T_pattern_part);
   EXPECT_LT((T.translation() - (truth() * Vector3d(0.01, 0.02, 0))).norm(), 1e-12);
 }
@@ -72,9 +73,10 @@ TEST(CellCalibrationFile, RoundTripAndStrictness) {
   EXPECT_THROW(parse_cell_calibration(text + "\nflange_offset = 3\n"), config::ConfigError);
   EXPECT_THROW(parse_cell_calibration("format = \"cfrp-cell-calibration\"\nversion = 2\n"),
                config::ConfigError);
-  EXPECT_THROW(parse_cell_calibration("format = \"cfrp-cell-calibration\"\nversion = 1\n"
-                                      "[T_flange_camera]\nxyz_m = [0, 0, 0]\nq_wxyz = [1, 1, 0, 0]\n"),
-               config::ConfigError);
+  EXPECT_THROW(
+      parse_cell_calibration("format = \"cfrp-cell-calibration\"\nversion = 1\n"
+                             "[T_flange_camera]\nxyz_m = [0, 0, 0]\nq_wxyz = [1, 1, 0, 0]\n"),
+      config::ConfigError);
 }
 
 }  // namespace

@@ -9,7 +9,8 @@ namespace {
 
 // The product's detector on the simulator's images finds the true corners (sub-pixel).
 TEST(PatternRender, DetectedCornersMatchTruth) {
-  const geometry::PinholeCamera cam({800, 400, 1000, 1000, 399.5, 199.5, {-0.08, 0.01, 0.0005, -0.0003, 0}});
+  const geometry::PinholeCamera cam(
+      {800, 400, 1000, 1000, 399.5, 199.5, {-0.08, 0.01, 0.0005, -0.0003, 0}});
   const PatternRenderer r(cam);
   PatternTarget t;
   t.cols = 8;
@@ -51,7 +52,8 @@ TEST(PatternRender, CirclesDetected) {
                                          {calib::PatternKind::kAsymmetricCircles, 4, 11, 0.008});
   ASSERT_TRUE(det);
   const auto truth = r.project_points(T_pattern_camera.inverse(), t);
-  for (std::size_t i = 0; i < truth.size(); ++i) EXPECT_LT(((*det)[i] - *truth[i]).norm(), 0.3) << i;
+  for (std::size_t i = 0; i < truth.size(); ++i)
+    EXPECT_LT(((*det)[i] - *truth[i]).norm(), 0.3) << i;
 }
 
 }  // namespace
