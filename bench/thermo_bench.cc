@@ -5,6 +5,8 @@
 // core (cv::setNumThreads(1)); median of --repeat runs. The image: a synthetic glue bead (dark,
 // 30 px, meandering) over an air-backed skin whose phase drifts with depth, noise, a 20 %
 // background border; the part has a 60 px gap in the bead. Acceptance (issue 8): ≤ 30 ms.
+// Reports wall time and the thread's CPU time (on a loaded machine the wall time includes the
+// time the thread waited for the core).
 //
 // cfrp-bench ppt: PPT phase of a --frames × WxH 16-bit sequence (default 1500 × 640×512, the
 // acceptance figure of issue 8: ≤ 1.5 s on two cores), streamed frame by frame through
@@ -197,10 +199,16 @@ int run_thermo_seg(int argc, char** argv) {
   const cv::Mat r8 = thermo::phase_to_8bit(phase_r, geo.foreground);
   const cv::Mat mr = thermo::segment_glue(r8, geo.foreground, sc);
   const cv::Mat rb = thermo::soft_blur(r8, cc);
-  std::vector<double> t_all, t_ref_blur, t_seg, t_otsu;
+  std::vector<double> t_all, t_ref_blur, t_seg, t_otsu, cpu_all;
+  auto thread_cpu_ms = [] {
+    timespec ts{};
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+    return 1e3 * static_cast<double>(ts.tv_sec) + 1e-6 * static_cast<double>(ts.tv_nsec);
+  };
   int regions = 0;
   double area_mm2 = 0;
   for (int i = 0; i < repeat; ++i) {
+    const double c0 = thread_cpu_ms();
     auto t0 = std::chrono::steady_clock::now();
     const cv::Mat a8 = thermo::phase_to_8bit(phase_a, geo.foreground);
     const cv::Mat ma = thermo::segment_glue(a8, geo.foreground, sc);
@@ -208,6 +216,7 @@ int run_thermo_seg(int argc, char** argv) {
     const auto c = thermo::compare_with_reference(a8, ma, r8, mr, geo.foreground, cc, rb);
     const auto reg = thermo::measure_regions(c.labels, c.num_regions, geo);
     auto t2 = std::chrono::steady_clock::now();
+    cpu_all.push_back(thread_cpu_ms() - c0);
     const auto c2 = thermo::compare_with_reference(a8, ma, r8, mr, geo.foreground, cc);
     const auto reg2 = thermo::measure_regions(c2.labels, c2.num_regions, geo);
     auto t3 = std::chrono::steady_clock::now();
@@ -231,6 +240,7 @@ int run_thermo_seg(int argc, char** argv) {
                               {"height", h},
                               {"repeat", repeat},
                               {"ms_per_image", median(t_all)},
+                              {"cpu_ms_per_image", median(cpu_all)},
                               {"ms_segmentation", median(t_seg)},
                               {"ms_per_image_reference_blurred_per_image", median(t_ref_blur)},
                               {"ms_otsu_segmentation", median(t_otsu)},
