@@ -107,9 +107,10 @@ HalfVectorFit fit_half_vector_model(std::span<const float> intensities,
 //                 up to 0.12° and residuals far above the grid's in
 //                 tests/mapping/fibre_estimator_test.cc; in eval fibre weave: flat 0.315° vs
 //                 0.290°), from a start that can be tens of degrees off there.
-//   kGridGaussNewton  (default) the same Gauss–Newton started from the best node of the ψ × θ
-//                 grid (grid_psi_nodes × 3 tilts, each scored by its linear (A, C) fit, A > 0):
-//                 the start lies in the global minimum's basin. grid_psi_nodes × 3 + iterations + 2
+//   kGridGaussNewton  (default) the same Gauss–Newton started from the best node of a ψ × θ
+//                 grid (grid_psi_nodes in-plane nodes, then the tilts ±max_tilt/2 at the best
+//                 node and its two neighbours; each scored by its linear (A, C) fit, A > 0): the
+//                 start lies in the global minimum's basin. grid_psi_nodes + 6 + iterations + 1
 //                 model evaluations per pixel, in float, vectorised over pixels.
 //   kGridSearch   the reference: the ψ × θ grid with Newton refinement on a 3×3 stencil
 //                 described above (≈ 60 evaluations, double, one pixel at a time; slow).

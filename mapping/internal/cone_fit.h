@@ -155,9 +155,30 @@ template <int L>
   gauss_newton_refine(b, c, s, th, A, C, k2, kappa, tmax, iterations);
 }
 
-// The fit (fibre_estimator.h, kGridGaussNewton): every node of a ψ × θ grid (psi_nodes over
-// [0, π), 3 tilts −tmax/2, 0, tmax/2 — one, 0, when tmax = 0) is scored by its linear (A, C) fit,
-// the lowest residual with A > 0 starts Gauss–Newton. The ψ spacing (15° for 12 nodes) is below
+// Scores the grid node (cn, sn, tn) of every lane by its linear (A, C) fit and keeps it where it
+// is better than the best so far (A > 0 only).
+template <int L>
+[[gnu::always_inline]] inline void grid_score(ConeBatch<L>& b, const float (&cn)[L],
+                                              const float (&sn)[L], const float (&tn)[L], float k2,
+                                              float kappa, float (&best)[L], float (&c)[L],
+                                              float (&s)[L], float (&th)[L], float (&A)[L],
+                                              float (&C)[L]) {
+  float An[L], Cn[L], rn[L], gmn[L], gmx[L];
+  cone_linear(b, cn, sn, tn, k2, kappa, An, Cn, rn, gmn, gmx);
+  for (int k = 0; k < L; ++k) {
+    const bool better = An[k] > 0 && rn[k] < best[k];
+    best[k] = better ? rn[k] : best[k];
+    c[k] = better ? cn[k] : c[k];
+    s[k] = better ? sn[k] : s[k];
+    th[k] = better ? tn[k] : th[k];
+    A[k] = better ? An[k] : A[k];
+    C[k] = better ? Cn[k] : C[k];
+  }
+}
+
+// The fit (fibre_estimator.h, kGridGaussNewton): nodes of a ψ × θ grid are scored by their
+// linear (A, C) fit — psi_nodes in-plane nodes over [0, π), then the tilts ±tmax/2 at the best of
+// them and its two neighbours — and the lowest residual with A > 0 starts Gauss–Newton. The ψ spacing (15° for 12 nodes) is below
 // the cone's width in ψ (≥ 25° for σ ≥ 0.1 rad at the sensors of MODELS.md F), so the start lies
 // in the global minimum's basin where the harmonic start of fit_cone_batch can miss it (oblique
 // views, crimped tows).
@@ -169,23 +190,28 @@ template <int L>
   for (int k = 0; k < L; ++k) {
     c[k] = 1, s[k] = 0, th[k] = 0, A[k] = 0.1f, C[k] = 0, best[k] = 3e38f;
   }
-  const int tilts = tmax > 0 ? 3 : 1;
+  // In-plane ψ nodes first, then the tilts ±tmax/2 at the best node and its two neighbours
+  // (a crimp moves the two peaks of the cone, which the in-plane grid can place one node off).
+  const float step = 3.14159265f / static_cast<float>(psi_nodes);
+  float cn[L], sn[L], tn[L];
   for (int m = 0; m < psi_nodes; ++m) {
-    const float psi = 3.14159265f * static_cast<float>(m) / static_cast<float>(psi_nodes);
-    const float cm = std::cos(psi), sm = std::sin(psi);
-    for (int t = 0; t < tilts; ++t) {
-      const float tv = tilts == 1 ? 0.0f : 0.5f * tmax * static_cast<float>(t - 1);
-      float cn[L], sn[L], tn[L], An[L], Cn[L], rn[L], gmn[L], gmx[L];
-      for (int k = 0; k < L; ++k) cn[k] = cm, sn[k] = sm, tn[k] = tv;
-      cone_linear(b, cn, sn, tn, k2, kappa, An, Cn, rn, gmn, gmx);
+    const float cm = std::cos(step * static_cast<float>(m)), sm = std::sin(step * static_cast<float>(m));
+    for (int k = 0; k < L; ++k) cn[k] = cm, sn[k] = sm, tn[k] = 0;
+    grid_score(b, cn, sn, tn, k2, kappa, best, c, s, th, A, C);
+  }
+  if (tmax > 0) {
+    float c0[L], s0[L];
+    for (int k = 0; k < L; ++k) c0[k] = c[k], s0[k] = s[k];
+    const float cd = std::cos(step), sd = std::sin(step);
+    for (int d = -1; d <= 1; ++d) {
       for (int k = 0; k < L; ++k) {
-        const bool better = An[k] > 0 && rn[k] < best[k];
-        best[k] = better ? rn[k] : best[k];
-        c[k] = better ? cm : c[k];
-        s[k] = better ? sm : s[k];
-        th[k] = better ? tv : th[k];
-        A[k] = better ? An[k] : A[k];
-        C[k] = better ? Cn[k] : C[k];
+        cn[k] = c0[k] * cd - static_cast<float>(d) * s0[k] * sd;  // rotate by d · step
+        sn[k] = s0[k] * cd + static_cast<float>(d) * c0[k] * sd;
+        if (d == 0) cn[k] = c0[k], sn[k] = s0[k];
+      }
+      for (const float t : {-0.5f * tmax, 0.5f * tmax}) {
+        for (int k = 0; k < L; ++k) tn[k] = t;
+        grid_score(b, cn, sn, tn, k2, kappa, best, c, s, th, A, C);
       }
     }
   }
