@@ -161,6 +161,13 @@ void read_estimation(const Table& t, mapping::FibreEstimationConfig& c) {
              {{"cone", mapping::FibreModel::kCone},
               {"half-vector", mapping::FibreModel::kHalfVector},
               {"harmonic", mapping::FibreModel::kHarmonic}});
+  t.get_enum("solver", c.cone.solver,
+             {{"grid-gauss-newton", mapping::ConeSolver::kGridGaussNewton},
+              {"gauss-newton", mapping::ConeSolver::kGaussNewton},
+              {"grid", mapping::ConeSolver::kGridSearch}});
+  t.get("gauss_newton_iterations", c.cone.gauss_newton_iterations, Range::between(1, 10));
+  t.get("grid_psi_nodes", c.cone.grid_psi_nodes, Range::between(6, 48));
+  t.get_angle("max_tilt_deg", c.cone.max_tilt_rad, Range::between(0, 28));
   t.get("min_modulation", c.min_modulation, Range::between(0, 1));
   t.get("max_residual", c.max_residual, Range::above(0));
   t.get("min_mean_dn", c.min_mean_dn, Range::at_least(0));
