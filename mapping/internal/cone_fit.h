@@ -65,15 +65,17 @@ template <int L>
 [[gnu::always_inline]] inline void cone_linear(ConeBatch<L>& b, const float (&c)[L], const float (&s)[L],
                         const float (&th)[L], float k2, float kappa, float (&A)[L],
                         float (&C)[L], float (&rss)[L], float (&gmin)[L], float (&gmax)[L]) {
-  float fx[L], fy[L], fz[L], sg[L], sgg[L], sgy[L], sy[L], syy[L];
+  // Everything accumulated lives in local arrays (no possible alias with b or the outputs), so
+  // the lane loops vectorise in every instantiation.
+  float fx[L], fy[L], fz[L], sg[L], sgg[L], sgy[L], sy[L], syy[L], gmn[L], gmx[L];
   for (int k = 0; k < L; ++k) {
     const float ct = cos_small(th[k]), st = sin_small(th[k]);
     fx[k] = ct * c[k];
     fy[k] = ct * s[k];
     fz[k] = st;
     sg[k] = sgg[k] = sgy[k] = sy[k] = syy[k] = 0;
-    gmin[k] = 1e30f;
-    gmax[k] = -1e30f;
+    gmn[k] = 1e30f;
+    gmx[k] = -1e30f;
   }
   for (int i = 0; i < b.n; ++i) {
     for (int k = 0; k < L; ++k) {
@@ -87,8 +89,8 @@ template <int L>
       sgy[k] += g * yi;
       sy[k] += yi;
       syy[k] += yi * yi;
-      gmin[k] = std::min(gmin[k], g);
-      gmax[k] = std::max(gmax[k], g);
+      gmn[k] = std::min(gmn[k], g);
+      gmx[k] = std::max(gmx[k], g);
     }
   }
   const float nd = static_cast<float>(b.n);
@@ -99,6 +101,8 @@ template <int L>
     C[k] = (sy[k] - a * sg[k]) / nd;
     // rss = Σ (A g + C − y)² expanded; the samples are normalised (mean 1), so float is enough.
     rss[k] = std::max(0.0f, syy[k] - a * sgy[k] - C[k] * sy[k]);
+    gmin[k] = gmn[k];
+    gmax[k] = gmx[k];
   }
 }
 
