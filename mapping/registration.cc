@@ -38,6 +38,8 @@ std::vector<std::string> RegistrationConfig::validate() const {
     e.push_back("occlusion_tolerance_mm must be in (0, 100)");
   }
   if (border_px < 1 || border_px > 64) e.push_back("border_px must be in [1, 64]");
+  if (!(pose_noise_m > 0 && pose_noise_m < 0.01)) e.push_back("pose_noise_mm must be in (0, 10)");
+  if (!(pose_noise_rad > 0 && pose_noise_rad < 0.1)) e.push_back("pose_noise_deg must be in (0, 5.7)");
   if (pose_smoothing_degree < -1 || pose_smoothing_degree > 3 || pose_smoothing_degree + 1 >= set_size) {
     e.push_back("pose_smoothing_degree must be in [-1, 3] and below set_size - 1");
   }
@@ -124,9 +126,14 @@ inline float bilinear(const cv::Mat& img, float u, float v) {
 // Least-squares polynomial of `degree` in the frame index through the poses of a set
 // (registration.h): translations directly, rotations as rotation vectors relative to the
 // reference pose (small within a set).
-void smooth_poses(std::vector<geometry::Pose3>& poses, int ref, int degree) {
+// Returns false (poses unchanged) when the fit's residuals are larger than the configured pose
+// noise explains (mean square per coordinate > 2 σ² for the translations or the rotations, with
+// the residual's degrees of freedom): then the motion within the set is not a polynomial of that
+// degree (fast motion over curved parts: a 28 mm set at 0.5 m/s) and smoothing would bias it.
+bool smooth_poses(std::vector<geometry::Pose3>& poses, int ref, int degree, double noise_m,
+                  double noise_rad) {
   const int n = static_cast<int>(poses.size());
-  if (degree < 0) return;
+  if (degree < 0) return false;
   // Fixed maximum sizes: no heap allocation per set.
   using Mat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 32, 6>;
   Mat A(n, degree + 1), Y(n, 6);
@@ -143,6 +150,10 @@ void smooth_poses(std::vector<geometry::Pose3>& poses, int ref, int degree) {
   const Mat AtY = A.transpose() * Y;
   const Mat C = AtA.ldlt().solve(AtY);
   const Mat F = A * C;
+  const double dof = 3.0 * (n - degree - 1);
+  const double ms_t = (Y.leftCols<3>() - F.leftCols<3>()).squaredNorm() / dof;
+  const double ms_r = (Y.rightCols<3>() - F.rightCols<3>()).squaredNorm() / dof;
+  if (ms_t > 2 * noise_m * noise_m || ms_r > 2 * noise_rad * noise_rad) return false;
   for (int i = 0; i < n; ++i) {
     geometry::Pose3& T = poses[static_cast<std::size_t>(i)];
     const Eigen::Vector3d w = F.row(i).tail<3>().transpose();
@@ -152,6 +163,7 @@ void smooth_poses(std::vector<geometry::Pose3>& poses, int ref, int degree) {
     T.linear() = R_ref * dR;
     T.translation() = F.row(i).head<3>().transpose();
   }
+  return true;
 }
 
 }  // namespace
@@ -180,7 +192,8 @@ void Registration::begin_set(RegisteredSet& out, const Slot** set, SampleLocatio
     out.led[i] = set[i]->led;
     out.frame_id[i] = set[i]->frame_id;
   }
-  smooth_poses(out.T_part_camera, n / 2, config_.pose_smoothing_degree);
+  out.poses_smoothed = smooth_poses(out.T_part_camera, n / 2, config_.pose_smoothing_degree,
+                                    config_.pose_noise_m, config_.pose_noise_rad);
   // The reference was projected with its reported pose: move its surface points with it to the
   // smoothed pose (the correction is ~0.05 mm; the points stay on the surface to that order).
   const geometry::Pose3 dT = out.T_part_camera[static_cast<std::size_t>(n / 2)] * ref.T_camera_part;

@@ -38,6 +38,12 @@ struct RegistrationConfig {
   // (translation, and rotation as a rotation vector relative to the reference), which cuts
   // the noise of each pose by ≈ √((degree + 1) / N). −1: use the reported poses as they are.
   int pose_smoothing_degree = 2;
+  // The robot's reported-pose noise (datasheet / measured repeatability of the stream, 1σ per
+  // axis): a set whose poses leave larger residuals around the polynomial (the motion is not a
+  // polynomial of that degree over the set: fast motion over curved surfaces) is not smoothed
+  // (RegisteredSet::poses_smoothed = false).
+  double pose_noise_m = 0.05e-3;
+  double pose_noise_rad = 0.01 * 3.14159265358979323846 / 180.0;
   std::vector<std::string> validate() const;
 };
 
@@ -74,6 +80,7 @@ struct RegisteredSet {
   std::vector<int> led;
   std::vector<std::uint64_t> frame_id;
   std::size_t num_valid = 0;
+  bool poses_smoothed = false;  // RegistrationConfig::pose_smoothing_degree applied to this set
 
   float value(std::size_t p, int i) const { return values[p * static_cast<std::size_t>(n) + i]; }
 };

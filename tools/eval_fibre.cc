@@ -238,7 +238,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
 
   Stats reg_px, az_flat, az_curved, az_all, o3d;
   double valid_fraction_sum = 0, accepted_fraction_sum = 0, compute_s = 0;
-  int sets_done = 0;
+  int sets_done = 0, sets_smoothed = 0;
   std::uint64_t rej_mod = 0, rej_incl = 0, rej_dist = 0, rej_sat = 0, registered = 0;
   std::uint64_t rej_res = 0, rej_dark = 0, rej_ill = 0;
   mapping::RegisteredSet set;
@@ -288,6 +288,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       }
       compute_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - c0).count();
       ++sets_done;
+      if (set.poses_smoothed) ++sets_smoothed;
 
       // Score against the truth.
       const int first = j - n + 1;
@@ -365,6 +366,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       {"height", camera.height()}, {"leds", n}, {"smoothing_radius_px", a.smoothing_radius},
       {"smoothing", a.smoothing}, {"smoothing_gate_deg", a.smoothing_gate_deg},
       {"sets", sets_done},
+      {"sets_pose_smoothed", sets_smoothed},
       {"valid_pixel_fraction", valid_fraction_sum / std::max(1, sets_done)},
       {"accepted_pixel_fraction", accepted_fraction_sum / std::max(1, sets_done)},
       {"registration_px", reg_px.json()},

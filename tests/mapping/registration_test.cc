@@ -17,12 +17,19 @@ namespace {
 // Mean distance between where the registration sampled the reference pixels in every image and
 // where the true surface point projects, for a sensor gliding over a plate at constant speed and
 // reported poses with white noise (the robot's, MODELS.md F: 0.05 mm, 0.01° — scaled up here).
-double mean_registration_error(int pose_smoothing_degree) {
+// `configured_noise` scales the pose noise the registration is told about (1: the injected one).
+struct RegistrationError {
+  double mean_px = 0;
+  bool smoothed = false;
+};
+RegistrationError registration_error(int pose_smoothing_degree, double configured_noise = 1.0) {
   const auto mesh = testing::make_grid(0.1, 8);
   const auto camera = testing::make_camera(160, 120, 200.0);
   RegistrationConfig rc;
   rc.set_size = 8;
   rc.pose_smoothing_degree = pose_smoothing_degree;
+  rc.pose_noise_m = 0.0005 * configured_noise;
+  rc.pose_noise_rad = 0.001 * configured_noise;
   Registration reg(mesh, camera, rc);
   std::mt19937_64 rng(5);
   std::normal_distribution<double> g(0.0, 1.0);
@@ -63,14 +70,27 @@ double mean_registration_error(int pose_smoothing_degree) {
     }
   }
   EXPECT_GT(count, 1000);
-  return sum / count;
+  return {sum / count, set.poses_smoothed};
 }
 
 TEST(RegistrationTest, SmoothingTheReportedPosesOfASetCutsTheRegistrationError) {
-  const double raw = mean_registration_error(-1);
-  const double smoothed = mean_registration_error(2);
-  EXPECT_GT(raw, 0.5);  // 0.5 mm at 0.75 mm/px, 0.06° at 200 px focal length
-  EXPECT_LT(smoothed, 0.75 * raw) << "raw " << raw << " smoothed " << smoothed;
+  const RegistrationError raw = registration_error(-1);
+  const RegistrationError smoothed = registration_error(2);
+  EXPECT_FALSE(raw.smoothed);
+  EXPECT_TRUE(smoothed.smoothed);
+  EXPECT_GT(raw.mean_px, 0.5);  // 0.5 mm at 0.75 mm/px, 0.06° at 200 px focal length
+  EXPECT_LT(smoothed.mean_px, 0.75 * raw.mean_px) << "raw " << raw.mean_px << " smoothed " << smoothed.mean_px;
+}
+
+TEST(RegistrationTest, ASetWhoseResidualsThePoseNoiseDoesNotExplainIsNotSmoothed) {
+  // The same poses, but the registration is told the robot is 10× quieter: the residuals around
+  // the polynomial are then evidence that the motion is not polynomial, and smoothing is skipped.
+  const RegistrationError raw = registration_error(-1);
+  const RegistrationError refused = registration_error(2, 0.1);
+  EXPECT_FALSE(refused.smoothed);
+  EXPECT_DOUBLE_EQ(refused.mean_px, raw.mean_px);
+  // Twice the injected noise is still consistent with it: smoothed.
+  EXPECT_TRUE(registration_error(2, 2.0).smoothed);
 }
 
 TEST(RegistrationTest, RejectsASmoothingDegreeTheSetCannotDetermine) {
