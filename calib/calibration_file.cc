@@ -5,6 +5,7 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "calib/internal/file_header.h"
 #include "config/document.h"
 #include "config/pose_keys.h"
 #include "config/table.h"
@@ -34,16 +35,7 @@ std::optional<geometry::Pose3> read_pose_table(const config::Table& root, const 
 CellCalibration read(const config::Document& doc) {
   const config::Table root = doc.root();
   CellCalibration c;
-  std::string format;
-  int version = 0;
-  if (root.require("format")) {
-    root.get("format", format);
-    root.check(format == kFormat, "format", std::string("must be \"") + kFormat + "\"");
-  }
-  if (root.require("version")) {
-    root.get("version", version);
-    root.check(version == 1, "version", "unsupported version (this build reads version 1)");
-  }
+  internal::read_file_header(root, kFormat, 1);
   if (root.has("camera")) {
     const config::Table t = root.table("camera");
     geometry::CameraIntrinsics k;
@@ -85,8 +77,8 @@ std::string format_cell_calibration(const CellCalibration& c) {
   std::ostringstream out;
   out << std::setprecision(12);
   out << "# cfrp-inspect cell calibration (docs/calibration.md). T_a_b maps points from b to a;\n"
-      << "# metres, Hamilton quaternions (w, x, y, z).\n"
-      << "format = \"" << kFormat << "\"\nversion = 1\n";
+      << "# metres, Hamilton quaternions (w, x, y, z).\n";
+  internal::write_file_header(out, kFormat, 1);
   if (c.camera) {
     const auto& k = *c.camera;
     out << "\n[camera]  # intrinsics, OpenCV plumb-bob model (same keys as sensor.toml)\n"

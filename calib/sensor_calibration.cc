@@ -7,6 +7,7 @@
 #include <numbers>
 #include <stdexcept>
 
+#include "calib/internal/file_header.h"
 #include "config/document.h"
 #include "geometry/validation.h"
 #include "mapping/registration.h"
@@ -211,8 +212,9 @@ SensorCalibration calibrate_in_simulator(const sim::Sensor& sensor,
 void save_sensor_calibration(const SensorCalibration& c, const std::filesystem::path& path) {
   geometry::throw_if_invalid(c.validate(), "sensor calibration");
   std::ofstream out(path);
-  out << "# cfrp-inspect sensor calibration (docs/calibration.md)\n"
-      << "format = \"" << kFormat << "\"\nversion = 1\nleds = " << c.leds << "\n\n"
+  out << "# cfrp-inspect sensor calibration (docs/calibration.md)\n";
+  internal::write_file_header(out, kFormat, 1);
+  out << "leds = " << c.leds << "\n\n"
       << "[flat_field]\n"
       << "black_level_dn = " << fmt(c.black_level_dn) << "\n"
       << "led_gains = " << fmt(c.led_gains) << "\n"
@@ -240,17 +242,8 @@ namespace {
 
 SensorCalibration read(const config::Document& doc) {
   const config::Table root = doc.root();
-  std::string format;
-  int version = 0;
   SensorCalibration c;
-  if (root.require("format")) {
-    root.get("format", format);
-    root.check(format == kFormat, "format", std::string("must be \"") + kFormat + "\"");
-  }
-  if (root.require("version")) {
-    root.get("version", version);
-    root.check(version == 1, "version", "unsupported version (this build reads version 1)");
-  }
+  internal::read_file_header(root, kFormat, 1);
   if (root.require("leds")) root.get("leds", c.leds, config::Range::between(5, 32));
   const config::Table ff = root.table("flat_field");
   if (root.require("flat_field")) {

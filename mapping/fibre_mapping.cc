@@ -97,13 +97,13 @@ struct AngleFit {
   bool ok = false;
 };
 
-AngleFit fit_model(const FibreEstimationConfig& cfg, int n, const float* y,
+AngleFit fit_model(FibreModel model, const ConeModel& cone, int n, const float* y,
                    const Eigen::Vector3f* h, const Eigen::Vector3f* l) {
   const auto un = static_cast<std::size_t>(n);
   AngleFit a;
-  switch (cfg.model) {
+  switch (model) {
     case FibreModel::kCone: {
-      const ConeFit f = fit_cone_model({y, un}, {h, un}, {l, un}, cfg.cone);
+      const ConeFit f = fit_cone_model({y, un}, {h, un}, {l, un}, cone);
       double mean = 0;
       for (int i = 0; i < n; ++i) mean += y[i] / n;
       a = {f.psi_rad, f.tilt_rad, f.modulation, mean > 0 ? f.rms_residual / mean : 1.0, f.ok};
@@ -175,6 +175,21 @@ bool set_is_consistent(const RegisteredSet& set, const FibreEstimationConfig& cf
     if (!set.T_part_camera[i].matrix().allFinite()) return false;
   }
   return true;
+}
+
+// Lane j of a filled batch through fit_model, one pixel at a time (the samples un-normalised).
+AngleFit fit_lane(FibreModel model, const ConeModel& cone, const internal::ConeBatch<kLanes>& b,
+                  int j, float mean_y) {
+  float y[kMaxImages];
+  Eigen::Vector3f hv[kMaxImages], lv[kMaxImages];
+  for (int i = 0; i < b.n; ++i) {
+    y[i] = b.y[i][j] * mean_y;
+    hv[i] = {b.hx[i][j], b.hy[i][j], b.hz[i][j]};
+    lv[i] = {b.lx[i][j], b.ly[i][j], b.lz[i][j]};
+  }
+  AngleFit f = fit_model(model, cone, b.n, y, hv, lv);
+  if (mean_y <= 0) f.ok = false;
+  return f;
 }
 
 // Per-set constants of the batched kernel (float).
@@ -416,16 +431,7 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
           // No positive amplitude: the grid search decides (rare: resin, gaps, noise).
           ConeModel grid = cfg.cone;
           grid.solver = ConeSolver::kGridSearch;
-          float y[kMaxImages];
-          Eigen::Vector3f hv[kMaxImages], lv[kMaxImages];
-          for (int i = 0; i < n; ++i) {
-            y[i] = batch.y[i][j] * mean_y[j];
-            hv[i] = {batch.hx[i][j], batch.hy[i][j], batch.hz[i][j]};
-            lv[i] = {batch.lx[i][j], batch.ly[i][j], batch.lz[i][j]};
-          }
-          const auto un = static_cast<std::size_t>(n);
-          const ConeFit cf = fit_cone_model({y, un}, {hv, un}, {lv, un}, grid);
-          f = {cf.psi_rad, cf.tilt_rad, cf.modulation, cf.rms_residual / mean_y[j], cf.ok};
+          f = fit_lane(FibreModel::kCone, grid, batch, j, mean_y[j]);
           ++out.grid_fallbacks;
           continue;
         }
@@ -437,17 +443,7 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
       }
     } else {
       fill_batch(set, cfg, kc, &cand[b0], count, batch, mean_y);
-      for (int j = 0; j < count; ++j) {
-        float y[kMaxImages];
-        Eigen::Vector3f hv[kMaxImages], lv[kMaxImages];
-        for (int i = 0; i < n; ++i) {
-          y[i] = batch.y[i][j] * mean_y[j];
-          hv[i] = {batch.hx[i][j], batch.hy[i][j], batch.hz[i][j]};
-          lv[i] = {batch.lx[i][j], batch.ly[i][j], batch.lz[i][j]};
-        }
-        fits[j] = fit_model(cfg, n, y, hv, lv);
-        if (mean_y[j] <= 0) fits[j].ok = false;
-      }
+      for (int j = 0; j < count; ++j) fits[j] = fit_lane(cfg.model, cfg.cone, batch, j, mean_y[j]);
     }
     for (int j = 0; j < count; ++j) {
       const std::size_t p = static_cast<std::size_t>(cand[b0 + static_cast<std::size_t>(j)]);

@@ -175,7 +175,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
     const sim::SensorTruth& t = sensor.truth;
     ec.led_gains = t.led_gains;
     ec.black_level_dn = t.ambient_fraction * t.full_well_e * ec.saturation_dn / t.full_well_e;
-    ec.cone = {t.lobe_sigma_rad, t.kd_over_ks, ec.cone.max_tilt_rad};
+    ec.cone.lobe_sigma_rad = t.lobe_sigma_rad;
+    ec.cone.diffuse_ratio = t.kd_over_ks;
     // cos^k of the ray angle = (1 + ρ²)^(−k/2) to second order in ρ².
     const double k = t.vignetting_exponent / 2;
     ec.vignetting_r2 = -k;
@@ -207,7 +208,6 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   } else if (!a.save_calibration.empty()) {
     throw UsageError("--save-calibration needs --calibration sim or a file");
   }
-  ec.cone.solver = *solver;  // the calibration sets σ and κ only
   const double calibration_s =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - cal0).count();
   std::fprintf(stderr, "calibration (%s, %.1f s): black %.1f DN, vignetting %.3f %.3f, sigma %.3f rad, "
