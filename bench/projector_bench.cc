@@ -179,24 +179,38 @@ int run_projector(int argc, char** argv) {
     for (const auto& [w, h] : resolutions) {
       const geometry::PinholeCamera cam(camera_for(w, h));
       mapping::ProjectionBuffers buf;
-      // Faces in view: distinct triangle ids per frame (from the first raster-family result).
+      // Faces in view: distinct triangle ids per frame; the raster's work counters per frame.
       double faces_in_view = 0;
+      mapping::ProjectionStats work_sum{};
       {
         auto ref = mapping::make_surface_projector("raster", part.mesh);
         std::vector<std::uint32_t> stamp(part.mesh.num_faces(), 0);
         std::uint32_t frame = 0;
         for (const auto& T : path) {
-          if (ref->project(cam, T, mapping::ProjectionMode::kDepthOnly, buf) !=
-              mapping::ProjectionStatus::kOk) {
+          if (ref->project(cam, T, mode, buf) != mapping::ProjectionStatus::kOk) {
             std::fprintf(stderr, "cfrp-bench projector: projection failed\n");
             return 1;
           }
           faces_in_view += static_cast<double>(distinct_ids(buf, stamp, ++frame));
+          const mapping::ProjectionStats st = ref->last_stats();
+          work_sum.clusters_tested += st.clusters_tested;
+          work_sum.clusters_drawn += st.clusters_drawn;
+          work_sum.triangles_setup += st.triangles_setup;
+          work_sum.triangles_rasterized += st.triangles_rasterized;
         }
         faces_in_view /= static_cast<double>(path.size());
       }
+      const double per_frame = 1.0 / static_cast<double>(path.size());
+      const nlohmann::json work = {
+          {"clusters_tested", static_cast<double>(work_sum.clusters_tested) * per_frame},
+          {"clusters_drawn", static_cast<double>(work_sum.clusters_drawn) * per_frame},
+          {"triangles_setup", static_cast<double>(work_sum.triangles_setup) * per_frame},
+          {"triangles_rasterized", static_cast<double>(work_sum.triangles_rasterized) * per_frame}};
       std::map<std::string, double> fps, cpu_fps;
       for (std::size_t bi = 0; bi < backends.size(); ++bi) {
+        // One backend after the other over the whole path: each runs with its own data warm in
+        // the caches, as in a real process (alternating backends pose by pose makes every one
+        // evict the other's tables and halves the rasterizer's rate).
         const std::string& b = backends[bi];
         mapping::SurfaceProjector& p = *projectors[bi];
         const bool slow = b == "rect" || b == "scanline-all";
@@ -229,8 +243,14 @@ int run_projector(int argc, char** argv) {
         results.push_back({{"part", part.name}, {"width", w}, {"height", h}, {"backend", b},
                            {"fps_median", f}, {"cpu_fps_median", f_cpu},
                            {"faces", part.mesh.num_faces()},
-                           {"faces_in_view_mean", faces_in_view}, {"poses", n}});
+                           {"faces_in_view_mean", faces_in_view}, {"poses", n},
+                           {"raster_work_per_frame", work}});
       }
+      std::printf("%-15s %4dx%-4d raster work per frame: clusters %.0f tested / %.0f drawn, "
+                  "triangles %.0f set up / %.0f rasterized\n",
+                  part.name.c_str(), w, h, work["clusters_tested"].get<double>(),
+                  work["clusters_drawn"].get<double>(), work["triangles_setup"].get<double>(),
+                  work["triangles_rasterized"].get<double>());
       for (const auto& b : backends) {
         const bool slow = b == "rect" || b == "scanline-all";
         const std::size_t n =
