@@ -19,3 +19,5 @@ cfrp_module(cfrp_sim_ir
 
 # Calibration pattern images (chessboard, asymmetric circles) through the camera model.
 target_sources(cfrp_sim PRIVATE pattern_render.cc pattern_cell.cc)
+target_sources(cfrp_sim PRIVATE pattern_cell_camera.cc)  # the pattern cell camera as a GigE Vision device
+target_sources(cfrp_sim PRIVATE seen_surface.cc)  # truth of what a scan saw (eval fibre --full-scan)
