@@ -451,7 +451,11 @@ RefineResult refine_hand_eye(const RefineInput& in, const geometry::CameraIntrin
     if (c.size() != np) throw HandEyeError("refine: every sample needs all pattern points");
   }
   if (in.corners.size() != ns || ns == 0) throw HandEyeError("refine: no samples");
-  const int n_par = o.refine_intrinsics ? 21 : 12;
+  // Parameters: δX (rotation, translation), δY (rotation, translation) — 12; then the pattern
+  // scale s (if refined; pattern points s · p, about the pattern origin); then the intrinsics.
+  const int i_scale = 12;
+  const int i_k = o.refine_pattern_scale ? 13 : 12;
+  const int n_par = i_k + (o.refine_intrinsics ? 9 : 0);
   const std::size_t m = 2 * ns * np;
   std::vector<Pose3> T_flange_base(ns);
   for (std::size_t i = 0; i < ns; ++i) T_flange_base[i] = in.T_base_flange[i].inverse();
@@ -459,6 +463,7 @@ RefineResult refine_hand_eye(const RefineInput& in, const geometry::CameraIntrin
   struct State {
     Pose3 X, Y;
     KBlock k;
+    double scale = 1.0;
   };
   auto apply = [&](const State& s, const Eigen::VectorXd& d) {
     State r = s;
@@ -466,8 +471,9 @@ RefineResult refine_hand_eye(const RefineInput& in, const geometry::CameraIntrin
     r.X.translation() = s.X.translation() + d.segment<3>(3);
     r.Y.linear() = s.Y.linear() * exp_so3(d.segment<3>(6));
     r.Y.translation() = s.Y.translation() + d.segment<3>(9);
-    if (n_par > 12) {
-      for (int i = 0; i < 9; ++i) r.k[static_cast<std::size_t>(i)] += d[12 + i];
+    if (o.refine_pattern_scale) r.scale += d[i_scale];
+    if (o.refine_intrinsics) {
+      for (int i = 0; i < 9; ++i) r.k[static_cast<std::size_t>(i)] += d[i_k + i];
     }
     return r;
   };
@@ -477,7 +483,7 @@ RefineResult refine_hand_eye(const RefineInput& in, const geometry::CameraIntrin
     for (std::size_t i = 0; i < ns; ++i) {
       const Pose3 T_camera_pattern = Xi * T_flange_base[i] * s.Y;
       for (std::size_t j = 0; j < np; ++j) {
-        const Vector3d p = T_camera_pattern * in.pattern_points[j];
+        const Vector3d p = T_camera_pattern * (s.scale * in.pattern_points[j]);
         const Vector2d e =
             p.z() > 1e-9 ? Vector2d(project(s.k, p) - in.corners[i][j]) : Vector2d(1e3, 1e3);
         r.segment<2>(static_cast<Eigen::Index>(2 * (i * np + j))) = e;
@@ -513,7 +519,7 @@ RefineResult refine_hand_eye(const RefineInput& in, const geometry::CameraIntrin
     return s;
   };
 
-  State s{X0, Y0, to_block(K0)};
+  State s{X0, Y0, to_block(K0), 1.0};
   Eigen::VectorXd r, r_try, rp, rm;
   residuals(s, r);
   double f = cost(r);
@@ -523,7 +529,7 @@ RefineResult refine_hand_eye(const RefineInput& in, const geometry::CameraIntrin
   RefineResult out;
   auto jacobian = [&](const State& st) {
     for (int p = 0; p < n_par; ++p) {
-      const double h = p < 12 ? 1e-6 : (p < 16 ? 1e-4 : 1e-7);
+      const double h = p < i_k ? 1e-6 : (p < i_k + 4 ? 1e-4 : 1e-7);
       Eigen::VectorXd d = Eigen::VectorXd::Zero(n_par);
       d[p] = h;
       residuals(apply(st, d), rp);
@@ -591,9 +597,11 @@ RefineResult refine_hand_eye(const RefineInput& in, const geometry::CameraIntrin
     out.sigma_base_pattern.rotation_deg[a] = std::sqrt(std::max(0.0, cov(6 + a, 6 + a))) / kDeg;
     out.sigma_base_pattern.translation_mm[a] = std::sqrt(std::max(0.0, cov(9 + a, 9 + a))) * 1e3;
   }
+  if (o.refine_pattern_scale) out.sigma_pattern_scale = std::sqrt(std::max(0.0, cov(12, 12)));
   out.T_flange_camera = s.X;
   out.T_base_pattern = s.Y;
   out.intrinsics = from_block(s.k, K0);
+  out.pattern_scale = s.scale;
   double total = 0;
   for (std::size_t i = 0; i < ns; ++i) {
     double sum = 0, mx = 0;
@@ -601,12 +609,14 @@ RefineResult refine_hand_eye(const RefineInput& in, const geometry::CameraIntrin
       const double e = r.segment<2>(static_cast<Eigen::Index>(2 * (i * np + j))).norm();
       sum += e * e;
       mx = std::max(mx, e);
+      if (o.loss != RobustLoss::kNone && e > o.loss_scale_px) ++out.downweighted_corners;
     }
     total += sum;
     out.sample_rms_px.push_back(std::sqrt(sum / static_cast<double>(np)));
     out.sample_max_px.push_back(mx);
   }
   out.rms_px = std::sqrt(total / static_cast<double>(ns * np));
+  out.rms_per_coordinate_px = std::sqrt(total / std::max(1.0, static_cast<double>(m) - n_par));
   return out;
 }
 
@@ -807,6 +817,7 @@ HandEyeResult calibrate_hand_eye(const std::vector<HandEyeSample>& samples,
     res.flipped_samples += flipped[i] ? 1 : 0;
   }
 
+  res.corners_used = static_cast<int>(n * np);
   res.T_base_flange = T;
   res.T_camera_pattern = Tcp;
   res.corners = corners;
@@ -819,16 +830,22 @@ HandEyeResult calibrate_hand_eye(const std::vector<HandEyeSample>& samples,
     res.T_base_pattern = rr.T_base_pattern;
     res.intrinsics = rr.intrinsics;
     res.rms_px = rr.rms_px;
+    res.rms_per_coordinate_px = rr.rms_per_coordinate_px;
     res.sigma_flange_camera = rr.sigma_flange_camera;
     res.sigma_base_pattern = rr.sigma_base_pattern;
     res.iterations = rr.iterations;
     res.converged = rr.converged;
+    res.pattern_scale = rr.pattern_scale;
+    res.sigma_pattern_scale = rr.sigma_pattern_scale;
+    res.downweighted_corners = rr.downweighted_corners;
     for (std::size_t i = 0; i < n; ++i) {
       res.residuals[i].rms_px = rr.sample_rms_px[i];
       res.residuals[i].max_px = rr.sample_max_px[i];
     }
   } else {
     res.rms_px = res.closed_form_rms_px;
+    res.rms_per_coordinate_px = res.rms_px * std::sqrt(static_cast<double>(n * np) /
+                                                       std::max(1.0, 2.0 * n * np - 12));
   }
   return res;
 }

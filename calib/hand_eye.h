@@ -78,6 +78,10 @@ struct RefineOptions {
   RobustLoss loss = RobustLoss::kHuber;
   double loss_scale_px = 1.0;
   bool refine_intrinsics = false;  // fx fy cx cy k1 k2 p1 p2 k3 as well
+  // The pattern's scale s as well (points s · p about the pattern origin): a printed pattern is
+  // rarely exactly the nominal size (printers scale by up to ~1 %), and the metric robot
+  // translations observe it. The camera intrinsics are scale-free; the hand-eye is not.
+  bool refine_pattern_scale = false;
   int max_iterations = 100;
 };
 
@@ -117,7 +121,18 @@ struct HandEyeResult {
   double rms_as_given_px = 0, rms_inverted_px = 0;  // closed-form residual of both readings
   std::vector<ClosedForm> closed_forms;
   double closed_form_rms_px = 0;  // of the seeding method
-  double rms_px = 0;              // after refinement (all corners)
+  // After refinement, over every corner of every sample. Two conventions are in use:
+  //   rms_px                 sqrt(Σ‖e‖² / N), N corners — per corner, as OpenCV's
+  //                          calibrateCamera reports it (the project's figure everywhere);
+  //   rms_per_coordinate_px  sqrt(Σ‖e‖² / (2N − p)), p refined parameters — per image
+  //                          coordinate with the degrees of freedom removed, as Ceres-based tools
+  //                          (e.g. Caliban: sqrt(2·cost / (n_residuals − p))) report it;
+  //                          ≈ rms_px / √2.
+  double rms_px = 0;
+  double rms_per_coordinate_px = 0;
+  double pattern_scale = 1.0, sigma_pattern_scale = 0.0;  // RefineOptions::refine_pattern_scale
+  int corners_used = 0;           // every corner of every sample enters rms_px
+  int downweighted_corners = 0;   // of those, residual above the robust loss scale
   std::vector<SampleResidual> residuals;
   PoseSigma sigma_flange_camera, sigma_base_pattern;
   int iterations = 0;
@@ -181,9 +196,12 @@ struct RefineInput {
 struct RefineResult {
   geometry::Pose3 T_flange_camera, T_base_pattern;
   geometry::CameraIntrinsics intrinsics;
-  double rms_px = 0;
+  double rms_px = 0;  // over every corner of every sample (none is left out)
+  double rms_per_coordinate_px = 0;  // see HandEyeResult
   std::vector<double> sample_rms_px, sample_max_px;
   PoseSigma sigma_flange_camera, sigma_base_pattern;
+  double pattern_scale = 1.0, sigma_pattern_scale = 0.0;  // 1 when not refined
+  int downweighted_corners = 0;  // residual above the loss scale (robust loss only)
   int iterations = 0;
   bool converged = false;
 };

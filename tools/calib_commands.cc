@@ -287,6 +287,7 @@ struct HandEyeArgs {
   std::string pose_units = "m", convention = "auto", method = "park", loss = "huber";
   double loss_scale_px = 1.0;
   bool refine_intrinsics = false;
+  bool refine_pattern_scale = false;
   bool drop_missing = false;
   PatternArgs pattern;
 };
@@ -347,6 +348,7 @@ void run_hand_eye(const HandEyeArgs& a) {
     throw UsageError("--loss: '" + a.loss + "' (valid: huber, cauchy, none)");
   o.refinement.loss_scale_px = a.loss_scale_px;
   o.refinement.refine_intrinsics = a.refine_intrinsics;
+  o.refinement.refine_pattern_scale = a.refine_pattern_scale;
   std::fprintf(stderr, "hand-eye: %zu samples, refining…\n", samples.size());
   const auto r = calib::calibrate_hand_eye(samples, geometry::PinholeCamera(*K), o);
 
@@ -366,6 +368,15 @@ void run_hand_eye(const HandEyeArgs& a) {
   std::printf("refined (%s loss %.2g px%s): RMS %.4f px after %d iterations%s\n", a.loss.c_str(),
               a.loss_scale_px, a.refine_intrinsics ? ", intrinsics free" : "", r.rms_px,
               r.iterations, r.converged ? "" : " (not converged)");
+  std::printf("  per image coordinate (Ceres/Caliban convention, sqrt(Σ‖e‖²/(2N − p))): %.4f px\n",
+              r.rms_per_coordinate_px);
+  std::printf("  %d samples, %d corners, all in the RMS; %d above the loss scale (down-weighted)\n",
+              static_cast<int>(samples.size()), r.corners_used, r.downweighted_corners);
+  if (a.refine_pattern_scale) {
+    std::printf("  pattern scale %.5f ± %.5f (square %.3f mm instead of %.3f mm)\n",
+                r.pattern_scale, r.sigma_pattern_scale, a.pattern.spacing_mm * r.pattern_scale,
+                a.pattern.spacing_mm);
+  }
   std::printf("  T_flange_camera t = (%.2f, %.2f, %.2f) mm, q_wxyz = (%.6f, %.6f, %.6f, %.6f)\n",
               tx.x(), tx.y(), tx.z(), q[3], q[4], q[5], q[6]);
   std::printf("  1σ: rotation (%.4f, %.4f, %.4f)°, translation (%.3f, %.3f, %.3f) mm\n",
@@ -375,12 +386,14 @@ void run_hand_eye(const HandEyeArgs& a) {
   const auto ty = r.T_base_pattern.translation() * 1e3;
   std::printf("  T_base_pattern  t = (%.2f, %.2f, %.2f) mm\n", ty.x(), ty.y(), ty.z());
   // Independent check: OpenCV's robot-world/hand-eye solver on the same detections.
-  // With the intrinsics refined, the pattern poses are recomputed with the refined intrinsics so
-  // that both solvers see the same camera model.
+  // With the intrinsics or the pattern scale refined, the pattern poses are recomputed with the
+  // refined intrinsics and pattern so that both solvers see the same camera and pattern model.
   std::vector<Pose3> Tcp = r.T_camera_pattern;
-  if (a.refine_intrinsics) {
+  if (a.refine_intrinsics || a.refine_pattern_scale) {
+    auto points = spec.points();
+    for (auto& p : points) p *= r.pattern_scale;
     for (std::size_t i = 0; i < Tcp.size(); ++i) {
-      if (auto p = calib::pattern_pose(r.corners[i], spec.points(), r.intrinsics)) Tcp[i] = *p;
+      if (auto p = calib::pattern_pose(r.corners[i], points, r.intrinsics)) Tcp[i] = *p;
     }
   }
   const auto [Xo, Yo] = calib::robot_world_hand_eye_opencv(r.T_base_flange, Tcp);
@@ -435,6 +448,11 @@ void run_hand_eye(const HandEyeArgs& a) {
        {"closed_forms", cf},
        {"closed_form_rms_px", r.closed_form_rms_px},
        {"rms_px", r.rms_px},
+       {"rms_per_coordinate_px", r.rms_per_coordinate_px},
+       {"corners_used", r.corners_used},
+       {"downweighted_corners", r.downweighted_corners},
+       {"pattern_scale", r.pattern_scale},
+       {"sigma_pattern_scale", r.sigma_pattern_scale},
        {"iterations", r.iterations},
        {"T_flange_camera", pose_json(r.T_flange_camera)},
        {"T_base_pattern", pose_json(r.T_base_pattern)},
@@ -583,6 +601,8 @@ void add_calib_commands(CLI::App& app) {
   he->add_option("--loss", ha->loss, "huber | cauchy | none")->capture_default_str();
   he->add_option("--loss-scale-px", ha->loss_scale_px, "robust loss scale")->capture_default_str();
   he->add_flag("--refine-intrinsics", ha->refine_intrinsics, "refine the intrinsics jointly");
+  he->add_flag("--refine-pattern-scale", ha->refine_pattern_scale,
+               "refine the printed pattern's scale jointly (the robot translations are metric)");
   he->add_flag("--drop-missing", ha->drop_missing,
                "drop images without the pattern (else an error)");
   he->add_option("--out", ha->out, "cell calibration file to write/update");

@@ -2,8 +2,13 @@
 // images of a fixed 8×6-corner chessboard (28.5 mm) and the robot poses (mm). No ground truth:
 // the checks are the pose-direction detection, the reprojection RMS after refinement and the
 // agreement with OpenCV's robot-world/hand-eye solver on the same detections.
+//
+// The peers' figure (Caliban, ~1.40 px) is Ceres's sqrt(2·cost / (n_residuals − p)): per image
+// coordinate. Ours is compared in that convention (rms_per_coordinate_px); rms_px is per corner
+// (OpenCV's calibrateCamera convention), ≈ √2 larger for the same fit.
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
@@ -65,14 +70,29 @@ TEST(HandEyeDs1, ConventionRmsAndAgreementWithOpenCv) {
   const auto r = calibrate_hand_eye(samples, geometry::PinholeCamera(K.intrinsics), o);
   EXPECT_TRUE(r.poses_inverted);  // the file holds T_flange_base, found from the residuals
   EXPECT_LT(r.rms_inverted_px, 0.2 * r.rms_as_given_px);
-  EXPECT_LT(r.rms_px, 1.65);  // fixed intrinsics; 1.59 px measured (Huber 1 px)
+  // Every corner of every view is in the RMS (none dropped; the Huber loss only down-weights).
+  EXPECT_EQ(r.corners_used, 88 * 48);
+  // Fixed intrinsics, Huber 1 px: measured 1.593 px per corner, 1.127 px per coordinate.
+  EXPECT_LT(r.rms_px, 1.65);
+  EXPECT_LT(r.rms_per_coordinate_px, 1.25);  // the peers' 1.40 px, same convention
+  EXPECT_NEAR(r.rms_per_coordinate_px, r.rms_px * std::sqrt(4224.0 / (2 * 4224.0 - 12)), 1e-9);
   const auto [Xo, Yo] = robot_world_hand_eye_opencv(r.T_base_flange, r.T_camera_pattern);
   EXPECT_LT(geometry::rotation_angle_between(Xo, r.T_flange_camera), geometry::deg_to_rad(1.0));
   EXPECT_LT(geometry::translation_distance(Xo, r.T_flange_camera), 0.050);
-  // Intrinsics refined jointly: the RMS reaches the peers' 1.4 px.
+  // The printed pattern's scale refined as well: within 1 % of nominal, the fit no worse.
+  o.refinement.refine_pattern_scale = true;
+  const auto rs = calibrate_hand_eye(samples, geometry::PinholeCamera(K.intrinsics), o);
+  EXPECT_NEAR(rs.pattern_scale, 1.0, 0.01);
+  EXPECT_LE(rs.rms_px, r.rms_px + 1e-6);
+  EXPECT_LT(geometry::rotation_angle_between(rs.T_flange_camera, r.T_flange_camera),
+            geometry::deg_to_rad(0.1));
+  // Intrinsics refined jointly as well: 1.37 px per corner, but on this set the intrinsics and
+  // the hand-eye trade off (the hand-eye moves by several degrees), so it is not the result to
+  // use (docs/calibration.md).
+  o.refinement.refine_pattern_scale = false;
   o.refinement.refine_intrinsics = true;
   const auto rk = calibrate_hand_eye(samples, geometry::PinholeCamera(K.intrinsics), o);
-  EXPECT_LE(rk.rms_px, 1.4);
+  EXPECT_LT(rk.rms_px, 1.4);
 }
 
 }  // namespace
