@@ -1,5 +1,6 @@
 #include "calib/auto_procedure.h"
 
+#include <algorithm>
 #include <cmath>
 #include <opencv2/core.hpp>
 #include <stdexcept>
@@ -23,15 +24,30 @@ const char* kDirectionNames[] = {"+x", "-x", "+y", "-y", "+z", "-z"};
 }  // namespace
 
 DriverPatternCamera::DriverPatternCamera(drivers::Camera& camera, const PatternSpec& pattern,
-                                         bool software_trigger, geometry::Duration timeout)
-    : camera_(camera), pattern_(pattern), trigger_(software_trigger), timeout_(timeout) {}
+                                         bool software_trigger, geometry::Duration timeout,
+                                         int attempts)
+    : camera_(camera),
+      pattern_(pattern),
+      trigger_(software_trigger),
+      timeout_(timeout),
+      attempts_(std::max(1, attempts)) {}
 
 std::optional<std::vector<Eigen::Vector2d>> DriverPatternCamera::capture() {
-  while (camera_.next_frame(geometry::Duration::zero())) {
-  }  // frames exposed while the robot moved
-  if (trigger_) camera_.software_trigger();
-  auto f = camera_.next_frame(timeout_);
-  if (!f || f->pixels.empty()) return std::nullopt;
+  std::optional<drivers::Frame> f;
+  for (int attempt = 0; attempt < attempts_ && !f; ++attempt) {
+    if (attempt > 0) ++retries_;
+    while (camera_.next_frame(geometry::Duration::zero())) {
+    }  // frames exposed while the robot moved
+    if (trigger_) camera_.software_trigger();
+    f = camera_.next_frame(timeout_);
+    if (f && f->pixels.empty()) f.reset();
+  }
+  if (!f) {
+    throw std::runtime_error("camera: no complete frame in " + std::to_string(attempts_) +
+                             " attempts of " +
+                             std::to_string(std::chrono::duration<double>(timeout_).count()) +
+                             " s (check the camera link, trigger mode and packet size)");
+  }
   cv::Mat gray;
   if (f->format == drivers::PixelFormat::kMono8) {
     gray = cv::Mat(f->height, f->width, CV_8UC1, f->pixels.data()).clone();

@@ -47,18 +47,24 @@ class PatternCamera {
 
 // PatternCamera over a camera driver (drivers/camera.h): discards queued frames, triggers
 // (software trigger mode) or waits for the next frame, converts Mono8/12/16 to 8 bits (scaled
-// by the image maximum) and detects the pattern. Borrows the camera; thread-compatible.
+// by the image maximum) and detects the pattern. A station with no complete frame within
+// `timeout` (the driver drops incomplete ones) is triggered again, up to `attempts` times; then
+// capture() throws std::runtime_error — a camera that delivers nothing is not "pattern out of
+// view". Borrows the camera; thread-compatible.
 class DriverPatternCamera final : public PatternCamera {
  public:
   DriverPatternCamera(drivers::Camera& camera, const PatternSpec& pattern, bool software_trigger,
-                      geometry::Duration timeout);
+                      geometry::Duration timeout, int attempts = 3);
   std::optional<std::vector<Eigen::Vector2d>> capture() override;
+  int retries() const { return retries_; }  // frames triggered again so far
 
  private:
   drivers::Camera& camera_;
   PatternSpec pattern_;
   bool trigger_;
   geometry::Duration timeout_;
+  int attempts_;
+  int retries_ = 0;
 };
 
 struct AutoCalibrationConfig {

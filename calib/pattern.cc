@@ -51,9 +51,13 @@ std::optional<std::vector<Eigen::Vector2d>> detect_pattern(const cv::Mat& gray,
   std::vector<cv::Point2f> pts;
   bool found = false;
   if (spec.kind == PatternKind::kChessboard) {
-    found = cv::findChessboardCorners(
-        gray, size, pts,
-        cv::CALIB_CB_ADAPTIVE_THRESH | cv::CALIB_CB_NORMALIZE_IMAGE | cv::CALIB_CB_FAST_CHECK);
+    // Global threshold first; then the sector-based detector. Not the adaptive-threshold search
+    // of findChessboardCorners: on a partly visible board (every phase-1 direction of the
+    // automatic procedure ends with one) it takes seconds (measured 9–12 s on 800 × 400 px)
+    // before it gives up, where these two take milliseconds to ~0.1 s.
+    found = cv::findChessboardCorners(gray, size, pts,
+                                      cv::CALIB_CB_NORMALIZE_IMAGE | cv::CALIB_CB_FAST_CHECK);
+    if (!found) found = cv::findChessboardCornersSB(gray, size, pts, cv::CALIB_CB_NORMALIZE_IMAGE);
     if (found) {
       cv::cornerSubPix(gray, pts, cv::Size(5, 5), cv::Size(-1, -1),
                        cv::TermCriteria(cv::TermCriteria::EPS + cv::TermCriteria::COUNT, 50, 1e-3));

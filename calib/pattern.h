@@ -38,8 +38,9 @@ struct PatternSpec {
 PatternKind parse_pattern_kind(const std::string& name);
 const char* to_string(PatternKind kind);
 
-// Finds the pattern in an 8-bit greyscale image; corners refined to sub-pixel (chessboard) or
-// blob centres (circles). nullopt when the pattern is not found completely.
+// Finds the pattern in an 8-bit greyscale image; corners refined to sub-pixel (chessboard:
+// findChessboardCorners with a global threshold, else findChessboardCornersSB, then cornerSubPix)
+// or blob centres (circles). nullopt when the pattern is not found completely.
 std::optional<std::vector<Eigen::Vector2d>> detect_pattern(const cv::Mat& gray,
                                                            const PatternSpec& spec);
 

@@ -1,8 +1,10 @@
 // cfrp-inspect eval calib: the automatic two-phase hand-eye procedure (calib/auto_procedure.h)
 // against the simulated cell (sim/pattern_cell.h) for several pattern placements and random
 // start poses; errors against the hidden truth for phase 1, the phase-2 closed form and the
-// phase-2 refinement. cfrp-inspect calib auto: the same procedure on a real (or simulated)
-// robot motion server.
+// phase-2 refinement. With --robot loopback --camera aravis the procedure reaches the simulated
+// robot and camera through the product's drivers over 127.0.0.1 (robot motion protocol, GigE
+// Vision), exactly as `calib auto` does in a cell. cfrp-inspect calib auto: the same procedure
+// on a real (or simulated) robot motion server and GigE camera.
 #include <chrono>
 #include <cstdio>
 #include <fstream>
@@ -16,6 +18,7 @@
 #include "calib/pattern.h"
 #include "drivers/aravis_camera.h"
 #include "sim/pattern_cell.h"
+#include "sim/pattern_cell_camera.h"
 #include "sim/robot_motion_server.h"
 #include "sim/sensor.h"
 #include "tools/calib_commands.h"
@@ -68,9 +71,11 @@ struct EvalCalibArgs {
   std::string placements = "vertical,horizontal,inclined";
   double corner_noise_px = 0.2, robot_noise_mm = 0.05, robot_noise_deg = 0.01;
   std::uint64_t seed = 1;
-  std::string json, detector = "render", robot = "inprocess", method = "park";
+  std::string json, detector = "render", robot = "inprocess", camera = "inprocess",
+      method = "park", out;
   int cols = 8, rows = 5;
   double spacing_mm = 15;
+  int phase2_grid = 1;
 };
 
 std::vector<std::string> split(const std::string& s) {
@@ -89,6 +94,40 @@ nlohmann::json errors(const Pose3& X, const Pose3& Y, const Pose3& Xt, const Pos
           {"pattern_dq_deg", geometry::rotation_angle_between(Y, Yt) / kDeg}};
 }
 
+// The cell calibration file's content from a finished procedure.
+calib::CellCalibration cell_calibration_of(const calib::AutoResult& r,
+                                           const geometry::CameraIntrinsics& K,
+                                           const std::string& method) {
+  calib::CellCalibration c;
+  c.camera = K;
+  c.T_flange_camera = r.refined.T_flange_camera;
+  c.T_base_pattern = r.refined.T_base_pattern;
+  c.method = "auto two-phase, " + method + " + joint refinement";
+  c.samples = r.samples;
+  c.rms_px = r.refined.rms_px;
+  c.sigma_rotation_deg = r.refined.sigma_flange_camera.rotation_deg;
+  c.sigma_translation_mm = r.refined.sigma_flange_camera.translation_mm;
+  return c;
+}
+
+// The camera driver settings for a pattern camera at the intrinsics' size (Mono8, software
+// trigger: one frame per station, exposed after the robot arrived).
+drivers::CameraConfig pattern_camera_config(const std::string& id,
+                                            const geometry::CameraIntrinsics& K,
+                                            bool software_trigger) {
+  drivers::CameraConfig cc;
+  cc.id = id;
+  cc.width = K.width;
+  cc.height = K.height;
+  cc.format = drivers::PixelFormat::kMono8;
+  cc.trigger =
+      software_trigger ? drivers::TriggerMode::kSoftware : drivers::TriggerMode::kFreeRun;
+  cc.stream_buffers = 4;
+  cc.pool_buffers = 4;
+  cc.queue_capacity = 2;
+  return cc;
+}
+
 calib::AutoCalibrationConfig procedure_config(const geometry::CameraIntrinsics& K,
                                               const calib::PatternSpec& spec,
                                               const std::string& method) {
@@ -105,7 +144,11 @@ void run_eval_calib(const EvalCalibArgs& a) {
     throw UsageError("--detector: '" + a.detector + "' (valid: render, project)");
   if (a.robot != "inprocess" && a.robot != "loopback")
     throw UsageError("--robot: '" + a.robot + "' (valid: inprocess, loopback)");
+  if (a.camera != "inprocess" && a.camera != "aravis")
+    throw UsageError("--camera: '" + a.camera + "' (valid: inprocess, aravis)");
   if (a.starts < 1) throw UsageError("--starts must be ≥ 1");
+  if (!a.out.empty() && (a.starts != 1 || split(a.placements).size() != 1))
+    throw UsageError("--out writes the calibration of one run: give --starts 1 and one placement");
   const auto K = sim::SensorConfig{}.camera;  // the simulator's default sensor camera
   calib::PatternSpec spec{calib::PatternKind::kChessboard, a.cols, a.rows, a.spacing_mm * 1e-3};
   if (auto e = spec.validate(); !e.empty()) throw UsageError(e.front());
@@ -137,21 +180,43 @@ void run_eval_calib(const EvalCalibArgs& a) {
       sim::PatternCell pcell(cell);
       const auto t0 = std::chrono::steady_clock::now();
       calib::AutoResult r;
-      int captures = 0;
-      const auto config = procedure_config(K, spec, a.method);
+      int captures = 0, camera_retries = 0;
+      auto config = procedure_config(K, spec, a.method);
+      config.phase2_grid = a.phase2_grid;
       auto progress = [&](const calib::AutoState& st) {
         if (st.stations % 20 == 0)
           std::fprintf(stderr, "\r%s start %d: %s, %d stations", placement.c_str(), s + 1,
                        calib::to_string(st.phase), st.stations);
       };
-      if (a.robot == "inprocess") {
-        sim::SimulatedRobot robot(start, a.robot_noise_mm * 1e-3, a.robot_noise_deg, rng());
-        SimPatternCamera cam(
-            pcell, [&] { return robot.true_pose(); }, spec, a.detector == "render",
-            a.corner_noise_px, rng());
+      // The camera: in-process (SimPatternCamera) or the cell camera as a GigE Vision device on
+      // 127.0.0.1 read through the real Aravis driver (rendered images, the driver's frames
+      // detected as in a cell; no corner noise added).
+      auto run_with = [&](drivers::RobotMotion& robot, std::function<Pose3()> true_pose) {
+        if (a.camera == "inprocess") {
+          SimPatternCamera cam(pcell, std::move(true_pose), spec, a.detector == "render",
+                               a.corner_noise_px, rng());
+          calib::AutoCalibration proc(config, robot, cam);
+          r = proc.run(progress);
+          captures = cam.captures();
+          return;
+        }
+        sim::PatternGvCamera device({}, pcell, std::move(true_pose));
+        device.start();
+        drivers::AravisCamera camera(pattern_camera_config(device.address(), K, true));
+        camera.start();
+        calib::DriverPatternCamera cam(camera, spec, true, std::chrono::seconds(2));
         calib::AutoCalibration proc(config, robot, cam);
         r = proc.run(progress);
-        captures = cam.captures();
+        camera_retries = cam.retries();
+        camera.stop();
+        device.stop();
+        captures = static_cast<int>(device.frames_served());
+        if (device.format_errors() > 0)
+          throw std::runtime_error("pattern camera: the driver asked for another size or format");
+      };
+      if (a.robot == "inprocess") {
+        sim::SimulatedRobot robot(start, a.robot_noise_mm * 1e-3, a.robot_noise_deg, rng());
+        run_with(robot, [&] { return robot.true_pose(); });
       } else {
         // The real robot motion client against the simulated server over 127.0.0.1 (its noise is
         // repeatability: it reports the pose it reached).
@@ -164,12 +229,7 @@ void run_eval_calib(const EvalCalibArgs& a) {
         sim::RobotMotionServer server(sc);
         server.start();
         drivers::RobotMotionClient client("127.0.0.1", server.port());
-        SimPatternCamera cam(
-            pcell, [&] { return server.pose(); }, spec, a.detector == "render", a.corner_noise_px,
-            rng());
-        calib::AutoCalibration proc(config, client, cam);
-        r = proc.run(progress);
-        captures = cam.captures();
+        run_with(client, [&] { return server.pose(); });
         server.stop();
       }
       const double seconds =
@@ -184,8 +244,12 @@ void run_eval_calib(const EvalCalibArgs& a) {
           {"phase1_samples", r.phase1_samples},
           {"not_seen", r.not_seen},
           {"captures", captures},
+          {"camera_retries", camera_retries},
           {"time_s", seconds},
           {"rms_px", r.refined.rms_px},
+          {"truth",
+           {{"T_flange_camera", geometry::to_xyz_wxyz(Xt)},
+            {"T_base_pattern", geometry::to_xyz_wxyz(Yt)}}},
           {"phase1", errors(r.phase1_T_flange_camera, r.phase1_T_base_pattern, Xt, Yt)},
           {"phase2_closed", errors(r.closed_T_flange_camera, r.closed_T_base_pattern, Xt, Yt)},
           {"phase2_refined", errors(r.refined.T_flange_camera, r.refined.T_base_pattern, Xt, Yt)}};
@@ -204,6 +268,10 @@ void run_eval_calib(const EvalCalibArgs& a) {
           run["phase2_refined"]["pattern_dt_mm"].get<double>(), r.refined.rms_px);
       std::fflush(stdout);
       runs.push_back(run);
+      if (!a.out.empty()) {
+        calib::write_cell_calibration(cell_calibration_of(r, K, a.method), a.out);
+        std::printf("wrote %s\n", a.out.c_str());
+      }
     }
   }
   nlohmann::json summary;
@@ -240,6 +308,7 @@ void run_eval_calib(const EvalCalibArgs& a) {
                                 {"seed", a.seed},
                                 {"detector", a.detector},
                                 {"robot", a.robot},
+                                {"camera", a.camera},
                                 {"method", a.method}}},
                               {"runs", runs},
                               {"summary", summary}};
@@ -258,6 +327,7 @@ struct AutoArgs {
   std::string pattern = "chessboard";
   std::vector<double> planes_m{0.40, 0.45, 0.50};
   double step_mm = 20, tilt_deg = 20;
+  int phase2_grid = 1;
   bool software_trigger = true;
 };
 
@@ -293,14 +363,9 @@ void run_calib_auto(const AutoArgs& a) {
   config.plane_distances_m = a.planes_m;
   config.phase1_step_m = a.step_mm * 1e-3;
   config.phase2_tilt_deg = a.tilt_deg;
+  config.phase2_grid = a.phase2_grid;
   drivers::RobotMotionClient robot(host, port);
-  drivers::CameraConfig cc;
-  cc.id = a.camera_id;
-  cc.width = K.width;
-  cc.height = K.height;
-  cc.trigger =
-      a.software_trigger ? drivers::TriggerMode::kSoftware : drivers::TriggerMode::kFreeRun;
-  drivers::AravisCamera camera(cc);
+  drivers::AravisCamera camera(pattern_camera_config(a.camera_id, K, a.software_trigger));
   camera.start();
   calib::DriverPatternCamera pcam(camera, spec, a.software_trigger, std::chrono::seconds(2));
   calib::AutoCalibration proc(config, robot, pcam);
@@ -312,15 +377,7 @@ void run_calib_auto(const AutoArgs& a) {
   camera.stop();
   std::printf("%d stations, %d samples, refined RMS %.3f px\n", r.stations, r.samples,
               r.refined.rms_px);
-  calib::CellCalibration c;
-  c.camera = K;
-  c.T_flange_camera = r.refined.T_flange_camera;
-  c.T_base_pattern = r.refined.T_base_pattern;
-  c.method = "auto two-phase, " + a.method + " + joint refinement";
-  c.samples = r.samples;
-  c.rms_px = r.refined.rms_px;
-  c.sigma_rotation_deg = r.refined.sigma_flange_camera.rotation_deg;
-  c.sigma_translation_mm = r.refined.sigma_flange_camera.translation_mm;
+  const calib::CellCalibration c = cell_calibration_of(r, K, a.method);
   if (!a.out.empty()) {
     calib::write_cell_calibration(c, a.out);
     std::printf("wrote %s\n", a.out.c_str());
@@ -347,6 +404,8 @@ void add_calib_auto_command(CLI::App& calib) {
   c->add_option("--planes-m", a->planes_m, "phase-2 plane distances")->capture_default_str();
   c->add_option("--step-mm", a->step_mm, "phase-1 step")->capture_default_str();
   c->add_option("--tilt-deg", a->tilt_deg, "phase-2 tilt")->capture_default_str();
+  c->add_option("--phase2-grid", a->phase2_grid, "phase-2 positions −n…n per axis")
+      ->capture_default_str();
   c->add_option("--method", a->method, "closed form")->capture_default_str();
   c->add_option("--out", a->out, "cell calibration file to write");
   c->callback([a] { run_calib_auto(*a); });
@@ -375,7 +434,15 @@ void add_eval_calib_command(CLI::App& eval) {
                 "inprocess (reported pose noisy) | loopback (RobotMotionClient ↔ simulated "
                 "server on 127.0.0.1)")
       ->capture_default_str();
+  c->add_option("--camera", a->camera,
+                "inprocess | aravis (the cell camera as a GigE Vision device on 127.0.0.1, read "
+                "through the Aravis driver; images rendered and detected)")
+      ->capture_default_str();
   c->add_option("--method", a->method, "closed form seeding the refinement")->capture_default_str();
+  c->add_option("--phase2-grid", a->phase2_grid,
+                "phase-2 positions −n…n per axis on each plane and orientation")
+      ->capture_default_str();
+  c->add_option("--out", a->out, "cell calibration file to write (one run only)");
   c->add_option("--json", a->json, "result file");
   c->callback([a] { run_eval_calib(*a); });
 }
