@@ -3,6 +3,7 @@
 #include <fstream>
 #include <sstream>
 
+#include "calib/calibration_file.h"
 #include "config/config_error.h"
 #include "config/document.h"
 #include "config/pose_keys.h"
@@ -37,6 +38,23 @@ void read_sensor(const Table& t, DaemonConfig& c) {
   t.get_path("file", c.sensor_file);
   t.get_path("calibration", c.sensor_calibration);
   config::read_pose(t.table("T_flange_camera"), c.T_flange_camera);
+  t.get_path("cell_calibration", c.cell_calibration);
+  if (c.cell_calibration.empty()) return;
+  t.check(!t.has("T_flange_camera"), "T_flange_camera",
+          "give either [sensor.T_flange_camera] or cell_calibration (which supplies it), not both");
+  const std::string file = c.cell_calibration.string();
+  try {
+    const calib::CellCalibration cal = calib::load_cell_calibration(c.cell_calibration);
+    if (cal.T_flange_camera) {
+      c.T_flange_camera = *cal.T_flange_camera;
+    } else {
+      t.report("cell_calibration", file + " has no [T_flange_camera] table (run `cfrp-inspect "
+                                          "calib hand-eye` or `calib auto` first)");
+    }
+    c.camera_intrinsics = cal.camera;
+  } catch (const std::exception& e) {
+    t.report("cell_calibration", "cannot load " + file + ": " + e.what());
+  }
 }
 
 void read_parts(const Table& root, DaemonConfig& c) {
@@ -239,6 +257,13 @@ DaemonConfig read(const config::Document& doc) {
   c.fusion.max_inclination_deg = c.filter.max_inclination_deg;
   c.fusion.min_distance_m = c.filter.min_distance_m;
   c.fusion.max_distance_m = c.filter.max_distance_m;
+  if (c.camera_intrinsics && (c.camera_intrinsics->width != c.camera.width ||
+                              c.camera_intrinsics->height != c.camera.height)) {
+    root.report("sensor.cell_calibration",
+                "its camera is " + std::to_string(c.camera_intrinsics->width) + "×" +
+                    std::to_string(c.camera_intrinsics->height) + " but [camera] streams " +
+                    std::to_string(c.camera.width) + "×" + std::to_string(c.camera.height));
+  }
   for (const auto& p : c.registration.validate()) root.report("registration", p);
   for (const auto& p : c.fusion.validate()) root.report("fusion", p);
   doc.finish();

@@ -9,6 +9,7 @@
 #pragma once
 
 #include <filesystem>
+#include <optional>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -20,6 +21,7 @@
 #include "drivers/illumination.h"
 #include "drivers/illumination_modbus.h"
 #include "drivers/pose_udp.h"
+#include "geometry/camera.h"
 #include "geometry/pose.h"
 #include "mapping/fibre_mapping.h"
 #include "mapping/fusion_map.h"
@@ -53,6 +55,11 @@ struct DaemonConfig {
   std::filesystem::path sensor_file;         // nominal camera + LED ring (sensor.toml format)
   std::filesystem::path sensor_calibration;  // optional (calib/sensor_calibration.h)
   geometry::Pose3 T_flange_camera = geometry::Pose3::Identity();
+  // Optional cell calibration file (calib/calibration_file.h, written by `cfrp-inspect calib
+  // hand-eye|auto`): loaded and validated with the config; its [T_flange_camera] (required in it)
+  // is T_flange_camera above, its [camera] (if present) replaces the sensor file's intrinsics.
+  std::filesystem::path cell_calibration;
+  std::optional<geometry::CameraIntrinsics> camera_intrinsics;  // from cell_calibration
 
   // [[part]]
   std::vector<PartConfig> parts;

@@ -179,7 +179,8 @@ struct Service::Impl {
     s.mesh = std::move(mesh);
     s.T_base_part = part.T_base_part;
     s.T_flange_camera = config.T_flange_camera;
-    s.camera = nominal.camera;
+    // [sensor] cell_calibration's [camera] when given, else the sensor file's.
+    s.camera = config.camera_intrinsics ? *config.camera_intrinsics : nominal.camera;
     s.registration = config.registration;
     s.estimation = config.estimation;
     s.estimation.led_positions_camera = nominal.led_positions_camera;

@@ -10,3 +10,10 @@ cfrp_test(calib_part_frame_test SOURCES part_frame_test.cc DEPS cfrp_calib)
 cfrp_test(calib_auto_procedure_test SOURCES auto_procedure_test.cc DEPS cfrp_calib)
 cfrp_test(calib_pattern_render_test SOURCES pattern_render_test.cc DEPS cfrp_calib)
 cfrp_test(calib_handeye_ds1_test SOURCES handeye_ds1_test.cc DEPS cfrp_calib LABELS integration)  # real data; skips when absent
+# Acceptance 4: eval calib through the real robot-motion and Aravis drivers on 127.0.0.1, then the
+# daemon config loads the cell calibration file it wrote (fake GV camera: one per address).
+cfrp_test(calib_auto_loopback_test SOURCES auto_loopback_test.cc
+  DEPS cfrp_daemon cfrp_sim nlohmann_json::nlohmann_json LABELS integration RESOURCE_LOCK aravis)
+target_compile_definitions(calib_auto_loopback_test PRIVATE
+  CFRP_INSPECT_BIN="$<TARGET_FILE:cfrp-inspect>" CFRP_INSPECTD="$<TARGET_FILE:cfrp-inspectd>")
+add_dependencies(calib_auto_loopback_test cfrp-inspect cfrp-inspectd)
