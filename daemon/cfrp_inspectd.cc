@@ -1,5 +1,6 @@
 // cfrp-inspectd: the inspection service of one work-cell (daemon/service.h; docs/operations.md).
 //   cfrp-inspectd --config FILE [--scan PART] [--auto-stop-idle-s S] [--exit-after-scan]
+//                 [--pair-log FILE]
 //   cfrp-inspectd --check-config FILE      validate and exit (0 valid, 2 invalid)
 #include <CLI/CLI.hpp>
 #include <cstdio>
@@ -20,6 +21,8 @@ int main(int argc, char** argv) {
   app.add_option("--auto-stop-idle-s", options.auto_stop_idle_s,
                  "finish a scan after this many seconds without a paired frame (0: never)");
   app.add_flag("--exit-after-scan", options.exit_after_scan, "stop when the first scan is done");
+  app.add_option("--pair-log", options.pair_log,
+                 "diagnostics: append every frame's pairing outcome and pose to FILE (CSV)");
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

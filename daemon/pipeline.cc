@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <condition_variable>
+#include <cstdio>
 #include <cstring>
 #include <map>
 #include <mutex>
@@ -322,6 +323,39 @@ struct Pipeline::Impl {
     release(slot);  // sync's own reference
   }
 
+  std::FILE* pair_log = nullptr;
+  std::vector<char> pair_log_buffer;
+
+  void open_pair_log() {
+    if (config.pair_log.empty() || pair_log) return;
+    pair_log = std::fopen(config.pair_log.c_str(), "a");  // appended across device restarts
+    if (!pair_log) throw std::runtime_error("cannot write the pair log " + config.pair_log);
+    pair_log_buffer.resize(1 << 20);
+    std::setvbuf(pair_log, pair_log_buffer.data(), _IOFBF, pair_log_buffer.size());
+    if (std::ftell(pair_log) == 0)
+      std::fputs("frame_id,device_ts_ns,outcome,exposure_mid_host_ns,x_m,y_m,z_m,qw,qx,qy,qz\n",
+               pair_log);
+  }
+
+  void log_pair(const SyncedFrame& sf) {
+    const long long dev = static_cast<long long>(
+        std::chrono::duration_cast<std::chrono::nanoseconds>(
+            sf.frame.exposure_start.time_since_epoch())
+            .count());
+    if (sf.outcome != FrameOutcome::kPaired) {
+      std::fprintf(pair_log, "%llu,%lld,%s,%lld,,,,,,,\n",
+                   static_cast<unsigned long long>(sf.frame.frame_id), dev, to_string(sf.outcome),
+                   static_cast<long long>(to_ns(sf.exposure_mid_host)));
+      return;
+    }
+    const Eigen::Quaterniond q(sf.T_base_flange.rotation());
+    const Eigen::Vector3d p = sf.T_base_flange.translation();
+    std::fprintf(pair_log, "%llu,%lld,paired,%lld,%.9f,%.9f,%.9f,%.12f,%.12f,%.12f,%.12f\n",
+                 static_cast<unsigned long long>(sf.frame.frame_id), dev,
+                 static_cast<long long>(to_ns(sf.exposure_mid_host)), p.x(), p.y(), p.z(), q.w(),
+                 q.x(), q.y(), q.z());
+  }
+
   void sync_loop(int hb) {
     std::vector<SyncedFrame> out;
     out.reserve(256);
@@ -354,6 +388,7 @@ struct Pipeline::Impl {
       out.clear();
       synchronizer.collect(Clock::now(), out);
       for (const SyncedFrame& sf : out) {
+        if (pair_log) log_pair(sf);
         auto it = std::find_if(pending.begin(), pending.end(),
                                [&](const auto& e) { return e.first == sf.frame.frame_id; });
         if (it == pending.end()) continue;
@@ -547,6 +582,10 @@ struct Pipeline::Impl {
       if (now - last_live >= config.live_update_period) {
         publish_changes();
         last_live = now;
+        if (publisher.map_reader_joined()) {  // a late subscriber: the whole map now
+          publish_snapshot();
+          last_snapshot = now;
+        }
       }
       if (now - last_snapshot >= config.snapshot_period) {
         publish_snapshot();
@@ -623,7 +662,9 @@ Pipeline::~Pipeline() {
 
 void Pipeline::start() {
   Impl& m = *impl_;
-  if (m.running.exchange(true)) return;
+  if (m.running.load()) return;
+  m.open_pair_log();
+  m.running = true;
   const int a = m.heartbeats.add("acquisition");
   const int p = m.heartbeats.add("pose rx");
   const int s = m.heartbeats.add("sync");
@@ -639,6 +680,10 @@ void Pipeline::stop() {
   m.pose_thread.join();
   m.sync_thread.join();
   if (m.camera_started.exchange(false)) m.camera.stop();
+  if (m.pair_log) {
+    std::fclose(m.pair_log);
+    m.pair_log = nullptr;
+  }
 }
 
 bool Pipeline::scanning() const { return impl_->scan_active.load(); }

@@ -73,6 +73,11 @@ struct PipelineConfig {
   LedIndex led_index = LedIndex::kFrameId;
   double frame_rate_hz = 125;  // for kDeviceTime
   geometry::Duration exposure = std::chrono::milliseconds(1);  // the camera's exposure time
+  // Diagnostics (not in the config file; cfrp-inspectd --pair-log): one CSV line per frame the
+  // synchronizer resolved — frame_id, device exposure start (ns), outcome, estimated exposure
+  // midpoint (host ns) and, when paired, the interpolated T_base_flange (m, quaternion w x y z).
+  // Written by the sync thread through a 1 MiB stdio buffer; "" = off.
+  std::string pair_log;
   std::vector<std::string> validate() const;
 };
 

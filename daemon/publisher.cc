@@ -308,6 +308,13 @@ bool DdsPublisher::publish_defect(const DefectReport& d) {
   return impl_->defects.write(o);
 }
 
+bool DdsPublisher::map_reader_joined() {
+  dds_publication_matched_status_t st{};
+  if (dds_get_publication_matched_status(impl_->snapshot.entity(), &st) != DDS_RETCODE_OK)
+    return false;
+  return st.total_count_change > 0;  // reading the status resets the change
+}
+
 // ---------------------------------------------------------------------------------------------
 // Commands
 

@@ -96,6 +96,10 @@ class Publisher {
   virtual bool publish_set(const SetReport& s) = 0;
   virtual bool publish_health(const HealthReport& h) = 0;
   virtual bool publish_defect(const DefectReport& d) = 0;
+  // True when a map snapshot reader has joined since the last call (the caller then publishes a
+  // fresh snapshot, so a late subscriber gets the current map at once rather than the latched
+  // one of up to snapshot_period ago plus only the updates after it joined).
+  virtual bool map_reader_joined() { return false; }
 };
 
 class CommandSource {
@@ -163,6 +167,7 @@ class DdsPublisher final : public Publisher {
   bool publish_set(const SetReport& s) override;
   bool publish_health(const HealthReport& h) override;
   bool publish_defect(const DefectReport& d) override;
+  bool map_reader_joined() override;
 
  private:
   struct Impl;

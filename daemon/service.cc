@@ -132,8 +132,10 @@ struct Service::Impl {
         log->warn("illumination controller at {}:{} not reachable yet (retrying)",
                   config.modbus.host, config.modbus.port);
     }
-    pipeline = std::make_unique<Pipeline>(config.pipeline, config.sync, *camera, *poses,
-                                          *publisher, store.get(), heartbeats);
+    PipelineConfig pc = config.pipeline;
+    pc.pair_log = options.pair_log;
+    pipeline = std::make_unique<Pipeline>(pc, config.sync, *camera, *poses, *publisher,
+                                          store.get(), heartbeats);
     pipeline->start();
   }
 

@@ -29,6 +29,7 @@ struct ServiceOptions {
   std::string scan_on_start;  // part name; "" = wait for a command
   double auto_stop_idle_s = 0;  // 0: scans end only by command
   bool exit_after_scan = false;  // stop the daemon when the first scan is done (demo, eval)
+  std::string pair_log;          // diagnostics: PipelineConfig::pair_log ("" = off)
 };
 
 class Service {

@@ -82,7 +82,8 @@ void GvCameraServer::fill_buffer(void* arv_buffer, std::uint32_t pixel_format) {
   const double since_ns = static_cast<double>(
       std::chrono::duration_cast<geometry::Duration>(geometry::HostClock::now() - config_.sim_epoch)
           .count());
-  const std::int64_t k = std::llround(since_ns / period_ns);
+  const auto k = static_cast<std::int64_t>(
+      std::floor((since_ns - config_.exposure_s * 1e9) / period_ns));
   const std::size_t n = frames_.size();
   const std::size_t image = static_cast<std::size_t>(((k % static_cast<std::int64_t>(n)) +
                                                       static_cast<std::int64_t>(n)) %

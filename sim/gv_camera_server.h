@@ -4,8 +4,9 @@
 //
 // The client configures it like any GigE camera (ROI, Mono16, frame rate). The fake's own thread
 // emits a frame every frame period of the wall clock; for each one the server picks the frame of
-// the pre-rendered scan whose exposure time is nearest the current simulated time,
-//   k = round((now − sim_epoch) / period),  image = frames[k mod N],
+// the pre-rendered scan whose exposure has ended most recently (a camera sends a frame only after
+// its exposure, so the receive time is never before the exposure end),
+//   k = floor((now − sim_epoch − exposure) / period),  image = frames[k mod N],
 // and stamps it with the device clock at that exposure start,
 //   device_ts = k · period + camera_offset  (ns; the fake's tick frequency is 1 GHz),
 // so pixels and timestamp belong to the same true instant (images loop after N frames,
@@ -38,6 +39,7 @@ struct GvCameraServerConfig {
   double frame_rate_hz = 125;         // period used for k and device_ts (the client sets the
                                       // device's own rate; configure both alike)
   double packet_loss = 0;             // fraction of GVSP packets dropped, [0, 1)
+  double exposure_s = 0.001;          // exposure time (k above)
   geometry::Duration camera_offset{0};  // device clock − sim clock
   geometry::HostTime sim_epoch{};     // sim time 0; default (epoch 0): the first start()
   int thread_priority = 0;            // SCHED_FIFO priority of the fake's thread; 0 = normal

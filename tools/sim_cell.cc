@@ -5,11 +5,16 @@
 // stream in the chosen protocol with its faults (sim/pose_streamer.h), whose start is the sim
 // clock's zero for the camera too. Runs in real time (the fake camera paces
 // itself on the wall clock) until --seconds have passed or SIGINT/SIGTERM.
+// --width/--height render at another resolution with the same field of view (fast cells for
+// tests); --truth-out writes every served exposure's true flange pose (fault tests check the
+// daemon's frame/pose pairing against it).
 #include <atomic>
 #include <chrono>
 #include <csignal>
 #include <cstdio>
+#include <fstream>
 #include <memory>
+#include <mutex>
 #include <optional>
 #include <string>
 #include <thread>
@@ -57,6 +62,19 @@ struct CellArgs {
   std::uint64_t seed = 1;
   int threads = 2;
   std::string sensor_out;  // write the nominal sensor model here (what the daemon loads)
+  int width = 800, height = 400;  // image size; the field of view is kept (focal length scaled)
+  std::string truth_out;  // CSV of every served frame with the true flange pose at exposure
+};
+
+// The served frames' ground truth (--truth-out): one row per exposure served, written at exit.
+struct TruthLog {
+  struct Row {
+    std::uint16_t device_frame_id;
+    std::int64_t index, device_ts_ns;
+    geometry::Pose3 T_base_flange;  // true, at the exposure midpoint
+  };
+  std::mutex mutex;
+  std::vector<Row> rows;
 };
 
 // Renders the first `seconds` of the scan at the sensor's frame rate, LED k mod N on frame k.
@@ -93,6 +111,8 @@ std::vector<std::vector<std::uint16_t>> prerender(const CellArgs& a, const sim::
 void run_cell(const CellArgs& a) {
   if (a.prerender_s <= 0) throw UsageError("--prerender-s must be > 0");
   if (a.seconds < 0) throw UsageError("--seconds must be >= 0");
+  if (a.width < 16 || a.height < 16 || a.width > 4096 || a.height > 4096)
+    throw UsageError("--width and --height must be in [16, 4096]");
   if (a.camera_packet_loss < 0 || a.camera_packet_loss >= 1)
     throw UsageError("--camera-packet-loss must be in [0, 1)");
   if (a.camera_stop_after_s < 0 || a.camera_down_s < 0)
@@ -104,6 +124,17 @@ void run_cell(const CellArgs& a) {
   const auto field = load_field(a.field, part.mesh);
   sim::SensorConfig sensor_config;
   sensor_config.seed = a.seed;
+  if (a.width != 800 || a.height != 400) {
+    // Same field of view at another resolution: focal length scales with the width.
+    const double s = a.width / 800.0;
+    auto& k = sensor_config.camera;
+    k.width = a.width;
+    k.height = a.height;
+    k.fx *= s;
+    k.fy *= s;
+    k.cx = 0.5 * (a.width - 1);
+    k.cy = 0.5 * (a.height - 1);
+  }
   const sim::Sensor sensor = sim::make_sensor(sensor_config);
   if (!a.sensor_out.empty()) sim::write_sensor_nominal(sensor.nominal, a.sensor_out);
   sim::ScanPathConfig path;
@@ -157,11 +188,29 @@ void run_cell(const CellArgs& a) {
   cc.height = sensor.nominal.camera.height;
   cc.frame_rate_hz = sensor.nominal.fps_hz;
   cc.packet_loss = a.camera_packet_loss;
+  cc.exposure_s = sensor.nominal.exposure_s;
   cc.camera_offset = geometry::from_seconds(a.camera_offset_s);
   cc.thread_priority = a.realtime_priority;
   cc.sim_epoch = epoch;
-  sim::GvCameraServer camera(cc, std::move(frames),
-                             [&illumination](const sim::ServedFrame&) { illumination.frame(); });
+  TruthLog truth;
+  const sim::CellConfig cell_geometry;
+  const double exposure_s = sensor.nominal.exposure_s;
+  const bool want_truth = !a.truth_out.empty();
+  if (want_truth) truth.rows.reserve(1 << 16);
+  sim::GvCameraServer camera(cc, std::move(frames), [&](const sim::ServedFrame& f) {
+    illumination.frame();
+    if (!want_truth) return;
+    const double t_mid = geometry::to_seconds(f.exposure.time_since_epoch()) + 0.5 * exposure_s;
+    const geometry::Pose3 T = cell_geometry.T_base_part *
+                              traj.at(geometry::from_seconds(std::max(0.0, t_mid))) *
+                              cell_geometry.T_flange_camera.inverse();
+    std::lock_guard lock(truth.mutex);
+    truth.rows.push_back({f.device_frame_id, f.index,
+                          std::chrono::duration_cast<std::chrono::nanoseconds>(
+                              f.device_ts.time_since_epoch())
+                              .count(),
+                          T});
+  });
 
   sim::ModbusIlluminationServer modbus(illumination, a.modbus_port);
   sim::RobotMotionServerConfig rc;
@@ -173,12 +222,35 @@ void run_cell(const CellArgs& a) {
 
   modbus.start();
   robot.start();
+  // Aravis's fake GV camera (0.8) wakes on multiples of its frame period of CLOCK_REALTIME and
+  // the server then serves the exposure that ended last. Put sim time 0 (every exposure's start)
+  // so that each exposure ends kReadout before a wake-up: frames then leave the camera a
+  // constant, short time after their exposure, as a real camera's do (otherwise the delay would
+  // be an arbitrary phase of up to one period, which no receiver can observe or remove).
+  {
+    constexpr double kReadout_s = 0.0003;
+    const auto period_ns = static_cast<std::int64_t>(std::llround(1e9 / sensor.nominal.fps_hz));
+    const auto lead_ns = static_cast<std::int64_t>(
+                             std::llround((sensor.nominal.exposure_s + kReadout_s) * 1e9)) %
+                         period_ns;
+    const auto host_now = geometry::HostClock::now();
+    const std::int64_t real_now = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                                      std::chrono::system_clock::now().time_since_epoch())
+                                      .count();
+    std::int64_t target = (real_now / period_ns + 1) * period_ns - lead_ns;
+    while (target <= real_now + 1'000'000) target += period_ns;
+    const geometry::HostTime at = host_now + geometry::Duration(target - real_now);
+    std::this_thread::sleep_until(at);
+    camera.reset_sim_epoch(at);
+  }
   if (poses) {
     poses->start();
     camera.reset_sim_epoch(poses->start_host_time());
   }
   camera.start();
   std::printf("live cell on 127.0.0.1 (sim time 0 = now):\n");
+  std::printf("  sim epoch     %lld ns of the host monotonic clock\n",
+              static_cast<long long>(camera.sim_epoch().time_since_epoch().count()));
   std::printf("  camera        GigE Vision %s, serial %s (open \"%s\" or \"Aravis-%s\"), "
               "%dx%d Mono16 at %.0f fps, packet loss %.3f\n",
               cc.address.c_str(), cc.serial.c_str(), cc.address.c_str(), cc.serial.c_str(),
@@ -231,6 +303,22 @@ void run_cell(const CellArgs& a) {
                 static_cast<unsigned long long>(ps.lost),
                 static_cast<unsigned long long>(ps.duplicated),
                 static_cast<unsigned long long>(ps.reordered));
+  }
+  if (want_truth) {
+    std::ofstream out(a.truth_out);
+    out << "device_frame_id,index,device_ts_ns,x_m,y_m,z_m,qw,qx,qy,qz\n";
+    std::lock_guard lock(truth.mutex);
+    char line[256];
+    for (const auto& r : truth.rows) {
+      const Eigen::Quaterniond q(r.T_base_flange.rotation());
+      const Eigen::Vector3d p = r.T_base_flange.translation();
+      std::snprintf(line, sizeof line, "%u,%lld,%lld,%.9f,%.9f,%.9f,%.12f,%.12f,%.12f,%.12f\n",
+                    r.device_frame_id, static_cast<long long>(r.index),
+                    static_cast<long long>(r.device_ts_ns), p.x(), p.y(), p.z(), q.w(), q.x(),
+                    q.y(), q.z());
+      out << line;
+    }
+    std::printf("truth: %zu served frames written to %s\n", truth.rows.size(), a.truth_out.c_str());
   }
   const auto st = illumination.status();
   std::printf("served %llu camera frames, %llu Modbus requests, %llu robot moves; illumination "
@@ -296,6 +384,11 @@ void add_sim_cell_command(CLI::App& sim) {
   cell->add_option("--sensor-out", a->sensor_out,
                    "write the sensor's nominal model (sensor.toml: camera + LED ring) to FILE");
   cell->add_option("--threads", a->threads, "render threads")->capture_default_str();
+  cell->add_option("--width", a->width, "image width (px; the field of view is kept)")
+      ->capture_default_str();
+  cell->add_option("--height", a->height, "image height (px)")->capture_default_str();
+  cell->add_option("--truth-out", a->truth_out,
+                   "write every served frame's true flange pose at its exposure midpoint (CSV)");
   cell->callback([a] { run_cell(*a); });
 }
 
