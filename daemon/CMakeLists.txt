@@ -18,3 +18,6 @@ target_link_libraries(cfrp_daemon PUBLIC spdlog::spdlog)
 
 add_executable(cfrp-inspectd cfrp_inspectd.cc)
 target_link_libraries(cfrp-inspectd PRIVATE cfrp_daemon CLI11::CLI11 cfrp_warnings)
+# Thermography scan runner (issue 8): flash, IR sequence, PPT, glue segmentation, defects.
+target_sources(cfrp_daemon PRIVATE thermo_scan.cc)
+target_link_libraries(cfrp_daemon PUBLIC cfrp_thermo)

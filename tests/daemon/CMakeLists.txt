@@ -16,3 +16,6 @@ cfrp_test(daemon_systemd_unit_test SOURCES systemd_unit_test.cc DEPS cfrp_daemon
 target_compile_definitions(daemon_systemd_unit_test PRIVATE
   CFRP_UNIT="${CMAKE_BINARY_DIR}/systemd/build-tree/cfrp-inspectd.service")
 add_dependencies(daemon_systemd_unit_test cfrp-inspectd cfrp-inspect)
+# Thermography scan runner: scripted camera; end to end against the simulated IR cell on loopback.
+cfrp_test(daemon_thermo_scan_test SOURCES thermo_scan_test.cc DEPS cfrp_daemon cfrp_sim_ir cfrp_sim
+  LABELS integration RESOURCE_LOCK aravis)

@@ -1,0 +1,467 @@
+#include "daemon/thermo_scan.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <nlohmann/json.hpp>
+#include <stdexcept>
+
+#include "mapping/surface_projector.h"
+
+namespace cfrp::daemon {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+constexpr const char* kReferencePrefix = "thermo-reference:";
+constexpr std::uint32_t kBrickMagic = 0x52544643;  // "CFTR"
+constexpr std::uint32_t kBrickVersion = 1;
+
+// Reference brick: magic, version, viewpoint (u32), pose (16 f64, column-major 4×4), width,
+// height (i32), width × height f32 phase (row-major). Little-endian host layout.
+std::vector<std::uint8_t> encode_reference(std::uint32_t viewpoint, const ThermoReference& r) {
+  if (r.phase.empty() || r.phase.type() != CV_32FC1) {
+    throw std::invalid_argument("thermo reference: phase must be a non-empty CV_32FC1 image");
+  }
+  std::vector<std::uint8_t> out;
+  auto put = [&](const void* p, std::size_t n) {
+    const auto* b = static_cast<const std::uint8_t*>(p);
+    out.insert(out.end(), b, b + n);
+  };
+  put(&kBrickMagic, 4);
+  put(&kBrickVersion, 4);
+  put(&viewpoint, 4);
+  const Eigen::Matrix4d m = r.T_part_camera.matrix();
+  put(m.data(), 16 * sizeof(double));
+  const std::int32_t w = r.phase.cols, h = r.phase.rows;
+  put(&w, 4);
+  put(&h, 4);
+  for (int v = 0; v < h; ++v) put(r.phase.ptr<float>(v), static_cast<std::size_t>(w) * 4);
+  return out;
+}
+
+ThermoReference decode_reference(std::span<const std::uint8_t> bytes, std::int64_t key) {
+  std::size_t at = 0;
+  auto get = [&](void* p, std::size_t n) {
+    if (at + n > bytes.size()) {
+      throw store::StoreError("thermo reference brick " + std::to_string(key) + ": truncated");
+    }
+    std::memcpy(p, bytes.data() + at, n);
+    at += n;
+  };
+  std::uint32_t magic = 0, version = 0, viewpoint = 0;
+  get(&magic, 4);
+  get(&version, 4);
+  get(&viewpoint, 4);
+  if (magic != kBrickMagic || version != kBrickVersion) {
+    throw store::StoreError("thermo reference brick " + std::to_string(key) +
+                            ": not a version-1 reference (magic/version)");
+  }
+  Eigen::Matrix4d m;
+  get(m.data(), 16 * sizeof(double));
+  std::int32_t w = 0, h = 0;
+  get(&w, 4);
+  get(&h, 4);
+  if (w <= 0 || h <= 0 || w > 16384 || h > 16384) {
+    throw store::StoreError("thermo reference brick " + std::to_string(key) + ": bad size");
+  }
+  ThermoReference r;
+  r.T_part_camera.matrix() = m;
+  r.phase.create(h, w, CV_32FC1);
+  for (int v = 0; v < h; ++v) get(r.phase.ptr<float>(v), static_cast<std::size_t>(w) * 4);
+  if (at != bytes.size()) {
+    throw store::StoreError("thermo reference brick " + std::to_string(key) + ": trailing bytes");
+  }
+  return r;
+}
+
+double sparse_mean(const drivers::Frame& f) {
+  const auto* p = reinterpret_cast<const std::uint16_t*>(f.pixels.data());
+  double s = 0;
+  std::size_t n = 0;
+  for (int v = 0; v < f.height; v += 8) {
+    for (int u = 0; u < f.width; u += 8) {
+      s += p[static_cast<std::size_t>(v) * f.width + u];
+      ++n;
+    }
+  }
+  return n ? s / static_cast<double>(n) : 0.0;
+}
+
+}  // namespace
+
+const char* to_string(ThermoReject reason) {
+  switch (reason) {
+    case ThermoReject::kNone:
+      return "none";
+    case ThermoReject::kFlashFailed:
+      return "flash_failed";
+    case ThermoReject::kNoFlash:
+      return "no_flash";
+    case ThermoReject::kWrongSize:
+      return "wrong_size";
+    case ThermoReject::kDroppedFrame:
+      return "dropped_frame";
+    case ThermoReject::kTooShort:
+      return "too_short";
+    case ThermoReject::kNoReference:
+      return "no_reference";
+    case ThermoReject::kProcessing:
+      return "processing";
+  }
+  return "?";
+}
+
+std::vector<std::string> ThermoScanConfig::validate() const {
+  std::vector<std::string> e;
+  if (width < 16 || height < 16 || width > 8192 || height > 8192) {
+    e.push_back("thermo: width/height must be 16 … 8192");
+  }
+  for (const auto& s : ppt.validate()) e.push_back("thermo.ppt: " + s);
+  if (ppt.method == thermo::PptMethod::kFft) e.push_back("thermo.ppt: method fft cannot stream");
+  if (!(flash_duration_s > 0 && flash_duration_s < 1)) {
+    e.push_back("thermo: flash_duration_s must be in (0, 1)");
+  }
+  if (!(flash_min_rise_counts > 0)) e.push_back("thermo: flash_min_rise_counts must be > 0");
+  if (max_frames_before_flash < 1) e.push_back("thermo: max_frames_before_flash must be ≥ 1");
+  if (!(frame_timeout_s > 0)) e.push_back("thermo: frame_timeout_s must be > 0");
+  for (const auto& s : phase.validate()) e.push_back("thermo.phase: " + s);
+  for (const auto& s : segmentation.validate()) e.push_back("thermo.segmentation: " + s);
+  for (const auto& s : comparison.validate()) e.push_back("thermo.comparison: " + s);
+  return e;
+}
+
+std::int64_t save_reference_library(store::ScanStore& store, const std::string& part_type,
+                                    const ThermoReferenceViews& views) {
+  std::vector<std::vector<std::uint8_t>> blobs;
+  std::vector<store::BrickView> bricks;
+  for (const auto& [vp, ref] : views) blobs.push_back(encode_reference(vp, ref));
+  std::size_t i = 0;
+  for (const auto& [vp, ref] : views) {
+    bricks.push_back({static_cast<std::int64_t>(vp), blobs[i++]});
+  }
+  store::ScanInfo info;
+  info.part_name = kReferencePrefix + part_type;
+  const std::int64_t id = store.create_scan(info);
+  store.set_state(id, store::ScanState::kScanning);
+  if (!bricks.empty()) store.checkpoint(id, bricks);
+  nlohmann::json summary = {{"thermo_reference", part_type}, {"views", views.size()}};
+  store.close_scan(id, store::ScanState::kDone, summary.dump());
+  return id;
+}
+
+std::optional<ThermoReferenceViews> load_reference_library(const store::ScanStore& store,
+                                                           const std::string& part_type) {
+  std::optional<std::int64_t> newest;
+  for (const auto& r : store.list_scans()) {
+    if (r.info.part_name == kReferencePrefix + part_type && r.state == store::ScanState::kDone) {
+      newest = r.id;  // list_scans is by id: the last match is the newest
+    }
+  }
+  if (!newest) return std::nullopt;
+  ThermoReferenceViews views;
+  store.for_each_brick(*newest, [&](std::int64_t key, std::span<const std::uint8_t> bytes) {
+    views[static_cast<std::uint32_t>(key)] = decode_reference(bytes, key);
+  });
+  return views;
+}
+
+struct ThermoScanRunner::Impl {
+  ThermoScanConfig config;
+  drivers::Camera* camera = nullptr;
+  drivers::IlluminationController* illumination = nullptr;
+  const geometry::TriangleMesh* mesh = nullptr;
+  std::optional<geometry::PinholeCamera> ir_camera;
+  Publisher* publisher = nullptr;
+  store::ScanStore* store = nullptr;
+  std::unique_ptr<mapping::SurfaceProjector> projector;
+  std::unique_ptr<thermo::PptAccumulator> ppt;
+
+  ThermoReferenceViews library;   // of the running scan's part type
+  ThermoReferenceViews recorded;  // reference mode
+  std::string scan_id, part_type;
+  std::optional<std::int64_t> store_scan;
+  std::map<std::string, std::uint64_t> rejected;
+  std::uint64_t defects = 0, publish_failures = 0, views_accepted = 0, views_total = 0;
+
+  ThermoViewResult record(std::uint32_t viewpoint);
+  void reject(ThermoViewResult& r, ThermoReject why, std::string reason) {
+    r.reject = why;
+    r.reason = std::move(reason);
+    ++rejected[to_string(why)];
+  }
+  void store_view(const ThermoViewResult& r);
+};
+
+ThermoScanRunner::ThermoScanRunner(const ThermoScanConfig& config, drivers::Camera& camera,
+                                   drivers::IlluminationController& illumination,
+                                   const geometry::TriangleMesh& mesh,
+                                   const geometry::PinholeCamera& ir_camera, Publisher& publisher,
+                                   store::ScanStore& store)
+    : impl_(std::make_unique<Impl>()) {
+  const auto errors = config.validate();
+  if (!errors.empty()) {
+    std::string msg = "ThermoScanConfig:";
+    for (const auto& e : errors) msg += " " + e + ";";
+    throw std::invalid_argument(msg);
+  }
+  if (ir_camera.intrinsics().width != config.width ||
+      ir_camera.intrinsics().height != config.height) {
+    throw std::invalid_argument("ThermoScanRunner: IR camera model size differs from the config");
+  }
+  Impl& m = *impl_;
+  m.config = config;
+  m.config.ppt.first_frame = 0;  // the runner feeds exactly the N frames after the flash
+  m.camera = &camera;
+  m.illumination = &illumination;
+  m.mesh = &mesh;
+  m.ir_camera = ir_camera;
+  m.publisher = &publisher;
+  m.store = &store;
+  m.projector = mapping::make_surface_projector(config.projector, mesh);
+  m.ppt = std::make_unique<thermo::PptAccumulator>(m.config.ppt, config.width, config.height);
+}
+
+ThermoScanRunner::~ThermoScanRunner() = default;
+
+ThermoViewResult ThermoScanRunner::Impl::record(std::uint32_t viewpoint) {
+  ThermoViewResult r;
+  r.viewpoint = viewpoint;
+  ++views_total;
+  const auto timeout = std::chrono::duration_cast<geometry::Duration>(
+      std::chrono::duration<double>(config.frame_timeout_s));
+  while (camera->next_frame(geometry::Duration::zero())) {
+  }  // stale frames from before the flash command
+  if (!illumination->flash(config.flash_duration_s)) {
+    reject(r, ThermoReject::kFlashFailed, "the illumination controller refused the flash");
+    return r;
+  }
+  const int n = config.ppt.num_frames;
+  auto size_ok = [&](const drivers::Frame& f) {
+    return f.width == config.width && f.height == config.height &&
+           (f.format == drivers::PixelFormat::kMono16 ||
+            f.format == drivers::PixelFormat::kMono12) &&
+           f.pixels.size() == static_cast<std::size_t>(f.width) * f.height * 2;
+  };
+  auto wrong_size = [&](const drivers::Frame& f) {
+    reject(r, ThermoReject::kWrongSize,
+           "wrong frame size " + std::to_string(f.width) + "x" + std::to_string(f.height) + " " +
+               drivers::to_string(f.format) + ", expected " + std::to_string(config.width) + "x" +
+               std::to_string(config.height) + " Mono16");
+  };
+  // Wait for the flash frame.
+  double last_mean = -1;
+  std::uint64_t last_id = 0;
+  bool flash = false;
+  for (int k = 0; k < config.max_frames_before_flash && !flash; ++k) {
+    auto f = camera->next_frame(timeout);
+    if (!f) {
+      reject(r, ThermoReject::kNoFlash,
+             "no frame for " + std::to_string(config.frame_timeout_s) +
+                 " s while waiting for the flash (" + std::to_string(k) + " frames seen)");
+      return r;
+    }
+    ++r.frames_recorded;
+    if (!size_ok(*f)) {
+      wrong_size(*f);
+      return r;
+    }
+    const double mean = sparse_mean(*f);
+    if (last_mean >= 0 && mean - last_mean > config.flash_min_rise_counts) flash = true;
+    last_mean = mean;
+    last_id = f->frame_id;
+  }
+  if (!flash) {
+    reject(r, ThermoReject::kNoFlash,
+           "no flash frame within " + std::to_string(config.max_frames_before_flash) +
+               " frames (mean rise > " + std::to_string(config.flash_min_rise_counts) + " counts)");
+    return r;
+  }
+  // The N frames after the flash, streamed into the PPT.
+  ppt->reset();
+  for (int k = 0; k < n; ++k) {
+    auto f = camera->next_frame(timeout);
+    if (!f) {
+      reject(r, ThermoReject::kTooShort,
+             "sequence too short: " + std::to_string(k) + " of " + std::to_string(n) +
+                 " frames after the flash (no frame for " + std::to_string(config.frame_timeout_s) +
+                 " s)");
+      return r;
+    }
+    ++r.frames_recorded;
+    if (!size_ok(*f)) {
+      wrong_size(*f);
+      return r;
+    }
+    if (f->frame_id != last_id + 1) {
+      reject(r, ThermoReject::kDroppedFrame,
+             "dropped frame: frame id " + std::to_string(last_id) + " → " +
+                 std::to_string(f->frame_id) + " (" + std::to_string(f->frame_id - last_id - 1) +
+                 " lost) at frame " + std::to_string(k) + " of " + std::to_string(n) +
+                 " after the flash");
+      return r;
+    }
+    last_id = f->frame_id;
+    const cv::Mat img(f->height, f->width, CV_16UC1, f->pixels.data());
+    ppt->add_frame(img);
+  }
+  r.phase = ppt->result().phase.at(0).clone();
+  ++views_accepted;
+  return r;
+}
+
+void ThermoScanRunner::Impl::store_view(const ThermoViewResult& r) {
+  if (!store_scan) return;
+  nlohmann::json j = {{"viewpoint", r.viewpoint},
+                      {"accepted", r.accepted()},
+                      {"reason", r.reason},
+                      {"frames_recorded", r.frames_recorded}};
+  nlohmann::json defects_json = nlohmann::json::array();
+  for (std::size_t i = 0; i < r.regions.size(); ++i) {
+    const auto& d = r.regions[i];
+    defects_json.push_back(
+        {{"index", i},
+         {"kind", r.kinds[i]},
+         {"area_px", d.area_px},
+         {"area_mm2", d.area_m2 * 1e6},
+         {"centroid_part_m", {d.centroid_part.x(), d.centroid_part.y(), d.centroid_part.z()}},
+         {"faces", d.faces}});
+  }
+  j["defects"] = defects_json;
+  const std::string text = j.dump();
+  const store::BrickView b{static_cast<std::int64_t>(r.viewpoint),
+                           {reinterpret_cast<const std::uint8_t*>(text.data()), text.size()}};
+  try {
+    store->checkpoint(*store_scan, {&b, 1});
+  } catch (const std::exception&) {
+    ++rejected["store_failed"];
+  }
+}
+
+void ThermoScanRunner::begin(const std::string& scan_id, const std::string& part_type,
+                             const store::ScanInfo& info) {
+  Impl& m = *impl_;
+  auto lib = load_reference_library(*m.store, part_type);
+  m.library = lib ? std::move(*lib) : ThermoReferenceViews{};
+  m.scan_id = scan_id;
+  m.part_type = part_type;
+  m.views_accepted = m.views_total = 0;
+  m.store_scan = m.store->create_scan(info);
+  m.store->set_state(*m.store_scan, store::ScanState::kScanning);
+}
+
+ThermoViewResult ThermoScanRunner::in_position(std::uint32_t viewpoint,
+                                               std::optional<geometry::Pose3> T_part_camera) {
+  Impl& m = *impl_;
+  ThermoViewResult r;
+  r.viewpoint = viewpoint;
+  const auto ref = m.library.find(viewpoint);
+  if (ref == m.library.end()) {
+    m.reject(
+        r, ThermoReject::kNoReference,
+        "no reference for part type '" + m.part_type + "' viewpoint " + std::to_string(viewpoint));
+    m.store_view(r);
+    return r;
+  }
+  try {
+    r = m.record(viewpoint);
+  } catch (const std::exception& e) {  // the drivers do not throw; belt and braces
+    m.reject(r, ThermoReject::kProcessing, std::string("recording: ") + e.what());
+  }
+  if (!r.accepted()) {
+    m.store_view(r);
+    return r;
+  }
+  try {
+    const geometry::Pose3 T = T_part_camera.value_or(ref->second.T_part_camera);
+    const thermo::ViewGeometry geo = thermo::compute_view_geometry(*m.projector, *m.ir_camera, T);
+    const auto t0 = Clock::now();
+    if (ref->second.phase.size() != r.phase.size()) {
+      throw std::runtime_error("reference phase image size differs from the camera's");
+    }
+    const cv::Mat ref8 = thermo::phase_to_8bit(ref->second.phase, geo.foreground, m.config.phase);
+    const cv::Mat ref_mask = thermo::segment_glue(ref8, geo.foreground, m.config.segmentation);
+    const cv::Mat a8 = thermo::phase_to_8bit(r.phase, geo.foreground, m.config.phase);
+    const cv::Mat mask = thermo::segment_glue(a8, geo.foreground, m.config.segmentation);
+    const thermo::Comparison c = thermo::compare_with_reference(
+        a8, mask, ref8, ref_mask, geo.foreground, m.config.comparison);
+    r.regions = thermo::measure_regions(c.labels, c.num_regions, geo);
+    r.processing_ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+    // Kind: the phase difference alone does not tell missing from thin glue or porosity, and
+    // its sign depends on the frequency and the depth (docs/thermography.md): "unknown".
+    r.kinds.assign(r.regions.size(), "unknown");
+  } catch (const std::exception& e) {
+    r.regions.clear();
+    r.kinds.clear();
+    m.reject(r, ThermoReject::kProcessing, e.what());
+    m.store_view(r);
+    return r;
+  }
+  for (std::size_t i = 0; i < r.regions.size(); ++i) {
+    const auto& reg = r.regions[i];
+    DefectReport d;
+    d.scan_id = m.scan_id;
+    d.kind = r.kinds[i];
+    d.viewpoint = viewpoint;
+    d.defect_index = static_cast<std::uint32_t>(i);
+    d.area_mm2 = reg.area_m2 * 1e6;
+    d.area_px = static_cast<std::uint32_t>(reg.area_px);
+    d.centroid_part = reg.centroid_part.cast<float>();
+    d.faces.assign(reg.faces.begin(), reg.faces.end());
+    if (m.publisher->publish_defect(d)) {
+      ++m.defects;
+    } else {
+      ++m.publish_failures;
+    }
+  }
+  m.store_view(r);
+  return r;
+}
+
+std::string ThermoScanRunner::finish() {
+  Impl& m = *impl_;
+  nlohmann::json j = {{"thermography", true},
+                      {"scan_id", m.scan_id},
+                      {"part_type", m.part_type},
+                      {"views", m.views_total},
+                      {"views_accepted", m.views_accepted},
+                      {"defects_published", m.defects},
+                      {"publish_failures", m.publish_failures},
+                      {"rejected", m.rejected}};
+  const std::string s = j.dump();
+  if (m.store_scan) {
+    m.store->close_scan(*m.store_scan, store::ScanState::kDone, s);
+    m.store_scan.reset();
+  }
+  return s;
+}
+
+ThermoViewResult ThermoScanRunner::record_reference(std::uint32_t viewpoint,
+                                                    const geometry::Pose3& T_part_camera) {
+  Impl& m = *impl_;
+  ThermoViewResult r;
+  try {
+    r = m.record(viewpoint);
+  } catch (const std::exception& e) {
+    r.viewpoint = viewpoint;
+    m.reject(r, ThermoReject::kProcessing, std::string("recording: ") + e.what());
+  }
+  if (r.accepted()) m.recorded[viewpoint] = {T_part_camera, r.phase.clone()};
+  return r;
+}
+
+std::int64_t ThermoScanRunner::save_references(const std::string& part_type) {
+  Impl& m = *impl_;
+  const std::int64_t id = save_reference_library(*m.store, part_type, m.recorded);
+  m.recorded.clear();
+  return id;
+}
+
+std::map<std::string, std::uint64_t> ThermoScanRunner::rejections() const {
+  return impl_->rejected;
+}
+std::uint64_t ThermoScanRunner::defects_published() const { return impl_->defects; }
+std::uint64_t ThermoScanRunner::publish_failures() const { return impl_->publish_failures; }
+
+}  // namespace cfrp::daemon
