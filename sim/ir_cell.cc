@@ -672,6 +672,7 @@ IrViewRenderer::IrViewRenderer(const IrCell& cell, const IrPart& part, int view,
   truth_.foreground = cv::Mat::zeros(m.height, m.width, CV_8UC1);
   truth_.glue = cv::Mat::zeros(m.height, m.width, CV_8UC1);
   truth_.defect = cv::Mat::zeros(m.height, m.width, CV_8UC1);
+  truth_.defect_label = cv::Mat::zeros(m.height, m.width, CV_16UC1);
   truth_.footprint_m2 = cv::Mat::zeros(m.height, m.width, CV_32FC1);
   m.amplitude.assign(n_px, 0.f);
   m.offset.assign(n_px, 0.f);
@@ -713,6 +714,7 @@ IrViewRenderer::IrViewRenderer(const IrCell& cell, const IrPart& part, int view,
       if (top && st != GlueState::kAir) truth_.glue.at<std::uint8_t>(v, u) = 255;
       if (top && id >= 0) {
         truth_.defect.at<std::uint8_t>(v, u) = 255;
+        truth_.defect_label.at<std::uint16_t>(v, u) = static_cast<std::uint16_t>(id + 1);
         seen[id] = 1;
       }
       // Footprint: the quadrilateral of the four corner hits.

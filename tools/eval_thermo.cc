@@ -44,10 +44,14 @@ struct EvalThermoArgs {
   double noise_mk = sim::IrCameraConfig{}.noise_mk;
   double fps = 60;
   double frequency_hz = 0.04;  // bin 1 of 25 s, the published choice
+  double gain_levels_per_rad = thermo::PhaseImageConfig{}.gain_levels_per_rad;
+  bool invert = thermo::PhaseImageConfig{}.invert;
   double min_gt_area_mm2 = 20;
   std::string json, dump;
   bool per_comparison = false;
+  bool oracle_twin = false;  // diagnostics: detectability against the same part without defects
   std::vector<double> sweep_frequencies;  // diagnostics: also score these bins and polarities
+  std::vector<double> sweep_gains = {80, 150, 250};  // levels/rad of the sweep
 };
 
 struct MeanWorst {
@@ -62,14 +66,34 @@ struct MeanWorst {
   }
 };
 
+struct TypeTotals {
+  double gt_px = 0, fn_px = 0, outside_m_px = 0;
+  int seen = 0;
+};
+
 struct Scores {
   MeanWorst fp_m, fp_d, fn_m, fn_d, area;
+  // Diagnostics: FN that lie outside the union glue mask M (no threshold can detect them), and
+  // the mm² computation alone: thermo's footprints vs the simulator's on the detected pixels.
+  MeanWorst fn_outside_m, area_measurement;
+  std::map<std::string, TypeTotals> types;
   nlohmann::json json() const {
+    nlohmann::json t = nlohmann::json::object();
+    for (const auto& [name, tt] : types) {
+      t[name] = {{"views_seen", tt.seen},
+                 {"gt_px", tt.gt_px},
+                 {"fn_px", tt.fn_px},
+                 {"fn_outside_m_px", tt.outside_m_px},
+                 {"recall", tt.gt_px > 0 ? 1.0 - tt.fn_px / tt.gt_px : 1.0}};
+    }
     return {{"fp_over_m", fp_m.json()},
             {"fp_over_d", fp_d.json()},
             {"fn_over_m", fn_m.json()},
             {"fn_over_d", fn_d.json()},
-            {"area_error_pct", area.json()}};
+            {"area_error_pct", area.json()},
+            {"fn_outside_union_over_m", fn_outside_m.json()},
+            {"area_measurement_error_pct", area_measurement.json()},
+            {"per_defect_type", t}};
   }
 };
 
@@ -129,7 +153,10 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   const sim::IrCell cell(cc);
   auto projector = mapping::make_surface_projector("raster", cell.mesh());
   const geometry::PinholeCamera camera = cell.camera();
-  const thermo::PhaseImageConfig pc;
+  thermo::PhaseImageConfig pc;
+  pc.gain_levels_per_rad = a.gain_levels_per_rad;
+  pc.invert = a.invert;
+  if (!pc.validate().empty()) throw UsageError("phase image: " + pc.validate().front());
   thermo::GlueSegmentationConfig usm;
   thermo::GlueSegmentationConfig otsu;
   otsu.method = thermo::GlueThresholdMethod::kOtsu;
@@ -144,11 +171,22 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                                    cell.random_defects(a.seed * 100 + p, a.defects_per_part)));
     defects_total += static_cast<int>(parts.back().defects.size());
   }
+  // Diagnostics (--oracle-twin): each defective part's twin — the same part (bead, skin, noise)
+  // without its defects — so that A − twin is the defect's own signal: which fraction of each
+  // defect's true pixels exceeds the comparison threshold even against a perfect reference.
+  std::vector<sim::IrPart> twins;
+  if (a.oracle_twin) {
+    for (int p = 0; p < a.parts; ++p) twins.push_back(cell.make_part(parts[p].seed, {}));
+  }
+  struct OracleAcc {
+    double gt = 0, over = 0, dphi = 0;
+  };
+  std::map<std::tuple<std::size_t, int, std::string>, OracleAcc> oracle;
   cv::setNumThreads(1);  // the per-image figure is for one core
   Scores s_usm, s_otsu;
   std::vector<double> ms_image, ppt_s, ms_geometry;
   nlohmann::json per = nlohmann::json::array();
-  std::map<std::pair<std::size_t, int>, std::array<double, 3>> sweep;
+  std::map<std::pair<std::size_t, int>, std::array<double, 5>> sweep;
   for (int v = 0; v < a.views; ++v) {
     double pt = 0;
     const std::vector<cv::Mat> ref_phases =
@@ -171,6 +209,36 @@ void run_eval_thermo(const EvalThermoArgs& a) {
       const cv::Mat ref_usm = thermo::segment_glue(ref8, geo.foreground, usm);
       const cv::Mat ref_otsu = thermo::segment_glue(ref8, geo.foreground, otsu);
       const cv::Mat ref_blur = thermo::soft_blur(ref8, cmp);
+      if (a.oracle_twin && !truth.defect_ids.empty()) {
+        double pt_twin = 0;
+        const std::vector<cv::Mat> twin =
+            render_phase(cell, twins[p], v, a.seed, ppt, pt_twin, nullptr);
+        std::vector<double> gains = {pc.gain_levels_per_rad};
+        for (double g : a.sweep_gains) gains.push_back(g);
+        for (std::size_t fi = 0; fi < phases.size(); ++fi) {
+          cv::Mat dphi, dphi_b;
+          cv::absdiff(phases[fi], twin[fi], dphi);
+          cv::GaussianBlur(dphi, dphi_b, cv::Size(cmp.soft_blur_px, cmp.soft_blur_px), 0);
+          for (double g : gains) {
+            thermo::PhaseImageConfig q = pc;
+            q.gain_levels_per_rad = g;
+            cv::Mat d8;
+            cv::absdiff(
+                thermo::soft_blur(thermo::phase_to_8bit(phases[fi], geo.foreground, q), cmp),
+                thermo::soft_blur(thermo::phase_to_8bit(twin[fi], geo.foreground, q), cmp), d8);
+            const cv::Mat over = d8 > cmp.diff_threshold;
+            for (int id : truth.defect_ids) {
+              const cv::Mat lab = truth.defect_label == id + 1;
+              auto& acc =
+                  oracle[{fi, static_cast<int>(g), sim::to_string(parts[p].defects[id].type)}];
+              const double n = cv::countNonZero(lab);
+              acc.gt += n;
+              acc.over += cv::countNonZero(lab & over);
+              acc.dphi += n > 0 && g == pc.gain_levels_per_rad ? cv::mean(dphi_b, lab)[0] * n : 0.0;
+            }
+          }
+        }
+      }
       // Timed: the image's own processing.
       const auto t0 = Clock::now();
       const cv::Mat o8 = thermo::phase_to_8bit(phase, geo.foreground, pc);
@@ -189,7 +257,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
       // Diagnostics: every (bin, polarity, gain) on the same sequences.
       for (std::size_t fi = 0; fi < phases.size() && !a.sweep_frequencies.empty(); ++fi) {
         for (int inv = 0; inv < 2; ++inv) {
-          for (double gain : {80.0, 150.0, 250.0}) {
+          for (double gain : a.sweep_gains) {
             thermo::PhaseImageConfig q;
             q.invert = inv == 1;
             q.gain_levels_per_rad = gain;
@@ -200,10 +268,15 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                 thermo::segment_glue(r8s, geo.foreground, usm), geo.foreground, cmp);
             cv::Mat fp = cs.defect_mask & ~gt, fn = gt & ~cs.defect_mask;
             const double m = std::max(1, cv::countNonZero(cs.union_mask));
-            auto& acc = sweep[{fi, inv * 1000 + static_cast<int>(gain)}];
+            auto& acc = sweep[{fi, inv * 100000 + static_cast<int>(gain)}];
             acc[0] += cv::countNonZero(fp) / m;
             acc[1] += cv::countNonZero(fn) / m;
             acc[2] += 1;
+            if (gt_area_mm2 >= a.min_gt_area_mm2) {
+              const double det = thermo::masked_area_m2(cs.defect_mask, geo.footprint_m2) * 1e6;
+              acc[3] += 100.0 * std::abs(det - gt_area_mm2) / gt_area_mm2;
+              acc[4] += 1;
+            }
           }
         }
       }
@@ -216,6 +289,36 @@ void run_eval_thermo(const EvalThermoArgs& a) {
         const double m = std::max(1, cv::countNonZero(cm.union_mask));
         const double d = cv::countNonZero(cm.defect_mask);
         const double nfp = cv::countNonZero(fp), nfn = cv::countNonZero(fn);
+        cv::Mat outside;
+        cv::bitwise_not(cm.union_mask, outside);
+        cv::bitwise_and(fn, outside, outside);
+        const double nout = cv::countNonZero(outside);
+        sc.fn_outside_m.add(nout / m);
+        nlohmann::json jt = nlohmann::json::array();
+        for (int id : truth.defect_ids) {
+          cv::Mat lab = truth.defect_label == id + 1;
+          cv::bitwise_and(lab, gt, lab);
+          const double g = cv::countNonZero(lab);
+          if (g == 0) continue;
+          cv::Mat lf, lo;
+          cv::bitwise_and(lab, fn, lf);
+          cv::bitwise_and(lab, outside, lo);
+          TypeTotals& tt = sc.types[sim::to_string(parts[p].defects[id].type)];
+          tt.gt_px += g;
+          tt.fn_px += cv::countNonZero(lf);
+          tt.outside_m_px += cv::countNonZero(lo);
+          ++tt.seen;
+          jt.push_back({{"type", sim::to_string(parts[p].defects[id].type)},
+                        {"gt_px", g},
+                        {"fn_px", cv::countNonZero(lf)}});
+        }
+        double meas = -1;
+        const double det_true_mm2 =
+            thermo::masked_area_m2(cm.defect_mask, truth.footprint_m2) * 1e6;
+        if (det_true_mm2 >= a.min_gt_area_mm2) {
+          meas = 100.0 * std::abs(det_area_mm2 - det_true_mm2) / det_true_mm2;
+          sc.area_measurement.add(meas);
+        }
         sc.fp_m.add(nfp / m);
         sc.fn_m.add(nfn / m);
         sc.fp_d.add(d > 0 ? nfp / d : 0.0);
@@ -233,6 +336,9 @@ void run_eval_thermo(const EvalThermoArgs& a) {
             {"gt_px", cv::countNonZero(gt)},
             {"detected_mm2", det_area_mm2},
             {"gt_mm2", gt_area_mm2},
+            {"fn_outside_m_px", nout},
+            {"defects", jt},
+            {"detected_true_mm2", det_true_mm2},
             {"area_error_pct", err < 0 ? nlohmann::json(nullptr) : nlohmann::json(err)}};
       };
       double det_mm2 = 0;
@@ -284,9 +390,28 @@ void run_eval_thermo(const EvalThermoArgs& a) {
     }
   }
   for (const auto& [key, acc] : sweep) {
-    std::fprintf(stderr, "sweep f %.3f Hz invert %d gain %3d: FP/|M| %.4f FN/|M| %.4f (n %g)\n",
-                 ppt.frequencies_hz[key.first], key.second / 1000, key.second % 1000,
-                 acc[0] / acc[2], acc[1] / acc[2], acc[2]);
+    std::fprintf(stderr,
+                 "sweep f %.3f Hz invert %d gain %4d: FP/|M| %.4f FN/|M| %.4f area error %.1f %% "
+                 "(n %g, %g)\n",
+                 ppt.frequencies_hz[key.first], key.second / 100000, key.second % 100000,
+                 acc[0] / acc[2], acc[1] / acc[2], acc[4] > 0 ? acc[3] / acc[4] : 0.0, acc[2],
+                 acc[4]);
+  }
+  nlohmann::json oracle_json = nlohmann::json::array();
+  for (const auto& [key, acc] : oracle) {
+    const auto& [fi, gain, type] = key;
+    const double frac = acc.gt > 0 ? acc.over / acc.gt : 0.0;
+    std::fprintf(
+        stderr, "oracle f %.3f Hz gain %4d %-9s: %.3f of the true pixels over the threshold%s\n",
+        ppt.frequencies_hz[fi], gain, type.c_str(), frac,
+        gain == static_cast<int>(pc.gain_levels_per_rad)
+            ? (", mean |dphi| " + std::to_string(acc.dphi / std::max(1.0, acc.gt)) + " rad").c_str()
+            : "");
+    oracle_json.push_back({{"frequency_hz", ppt.frequencies_hz[fi]},
+                           {"gain_levels_per_rad", gain},
+                           {"type", type},
+                           {"true_px", acc.gt},
+                           {"fraction_over_threshold", frac}});
   }
   auto mean = [](const std::vector<double>& v) {
     double s = 0;
@@ -305,12 +430,15 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                      {"frames", a.frames},
                      {"fps", a.fps},
                      {"frequency_hz", a.frequency_hz},
+                     {"gain_levels_per_rad", a.gain_levels_per_rad},
+                     {"invert", a.invert},
                      {"defects", defects_total},
                      {"width", cc.camera.width},
                      {"height", cc.camera.height},
                      {"ms_view_geometry", mean(ms_geometry)},
                      {"min_gt_area_mm2", a.min_gt_area_mm2}};
   if (a.per_comparison) doc["per_comparison"] = per;
+  if (a.oracle_twin) doc["oracle_twin"] = oracle_json;
   const std::string out = doc.dump(2);
   std::printf("%s\n", out.c_str());
   if (!a.json.empty()) {
@@ -335,6 +463,10 @@ void add_thermo_commands(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--fps", a->fps, "IR frame rate")->capture_default_str();
   cmd->add_option("--frequency-hz", a->frequency_hz, "PPT frequency")->capture_default_str();
+  cmd->add_option("--gain", a->gain_levels_per_rad, "phase → 8-bit gain (levels/rad)")
+      ->capture_default_str();
+  cmd->add_option("--invert", a->invert, "phase → 8-bit polarity: true = less lag is darker")
+      ->capture_default_str();
   cmd->add_option("--defects-per-part", a->defects_per_part, "random defects per part")
       ->capture_default_str();
   cmd->add_option("--threads", a->threads, "threads of the renderer and the PPT")
@@ -345,8 +477,12 @@ void add_thermo_commands(CLI::App& app) {
   cmd->add_option("--json", a->json, "write the results here");
   cmd->add_option("--dump", a->dump, "write the 8-bit phase images and masks (PNG) here");
   cmd->add_flag("--per-comparison", a->per_comparison, "add every comparison to the JSON");
+  cmd->add_flag("--oracle-twin", a->oracle_twin,
+                "diagnostics: score each defect against its part's defect-free twin");
   cmd->add_option("--sweep-frequencies", a->sweep_frequencies,
                   "diagnostics: also score these frequencies × polarity × gain (stderr)");
+  cmd->add_option("--sweep-gains", a->sweep_gains, "gains (levels/rad) of the sweep")
+      ->capture_default_str();
   cmd->callback([a] { run_eval_thermo(*a); });
 }
 
