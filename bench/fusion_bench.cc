@@ -169,10 +169,13 @@ void generate_frame(const Scan& s, const TopView& tv, std::int64_t f, int cols, 
   const float ifx = static_cast<float>(1 / s.k.fx), ify = static_cast<float>(1 / s.k.fy);
   const float cx = static_cast<float>(s.k.cx), cy = static_cast<float>(s.k.cy);
   const auto& normals = s.mesh.face_normals();
-  // The view inclination depends only on the face within a frame: computed once per run of
-  // pixels on the same face (consecutive pixels mostly share one).
-  std::int32_t incl_face = -1;
-  float incl = 0;
+  // Everything that depends only on the face within a frame (plane, normal, fibre, view
+  // inclination) is looked up once per run of pixels on the same face (consecutive pixels
+  // mostly share one), not per measurement.
+  std::int32_t run_face = -1;
+  float incl = 0, azimuth = 0;
+  Eigen::Vector3f plane = Eigen::Vector3f::Zero(), normal = Eigen::Vector3f::UnitZ(),
+                  direction = Eigen::Vector3f::UnitX();
   for (int r = 0; r < rows; ++r) {
     const float v = (r + oy) * dv - 0.5f;
     for (int q = 0; q < cols; ++q) {
@@ -183,19 +186,23 @@ void generate_frame(const Scan& s, const TopView& tv, std::int64_t f, int cols, 
       const float x = c.x() + tt * ray.x(), y = c.y() + tt * ray.y();
       const std::int32_t face = tv.at(x, y);
       if (face < 0) continue;
-      const auto fu = static_cast<std::size_t>(face);
+      if (face != run_face) {
+        const auto fu = static_cast<std::size_t>(face);
+        run_face = face;
+        plane = tv.plane[fu];
+        normal = normals[fu];
+        direction = tv.direction[fu];
+        azimuth = tv.azimuth[fu];
+        incl = std::acos(std::clamp(-axis.dot(normal), -1.f, 1.f));
+      }
       mapping::Measurement& m = out.emplace_back();
-      m.point = Eigen::Vector3f(x, y, tv.plane[fu].dot(Eigen::Vector3f(x, y, 1.f)));
-      m.normal = normals[fu];
+      m.point = Eigen::Vector3f(x, y, plane.dot(Eigen::Vector3f(x, y, 1.f)));
+      m.normal = normal;
       const Eigen::Vector3f to_cam = c - m.point;
       m.distance_m = to_cam.norm();
-      if (face != incl_face) {
-        incl_face = face;
-        incl = std::acos(std::clamp(-axis.dot(m.normal), -1.f, 1.f));
-      }
       m.inclination_rad = incl;
-      m.direction = tv.direction[fu];
-      m.azimuth_rad = tv.azimuth[fu];
+      m.direction = direction;
+      m.azimuth_rad = azimuth;
       m.confidence =
           0.3f + 0.5f *
                      static_cast<float>(hash32(static_cast<std::uint64_t>(f) * 1000003u +

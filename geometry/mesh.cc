@@ -50,6 +50,41 @@ void TriangleMesh::compute_derived() {
     const double norm = vn[i].norm();
     vertex_normals_[i] = norm > 0 ? Eigen::Vector3f((vn[i] / norm).cast<float>()) : Eigen::Vector3f::Zero();
   }
+  compute_corner_normals();
+}
+
+void TriangleMesh::compute_corner_normals() {
+  // Faces around each vertex (CSR), then per corner the area-weighted sum over the faces within
+  // the crease angle of the corner's own face (itself included).
+  const std::size_t nv = vertices_.size(), nf = faces_.size();
+  std::vector<std::uint32_t> begin(nv + 1, 0), adj(3 * nf);
+  for (const auto& f : faces_) {
+    for (int k = 0; k < 3; ++k) ++begin[static_cast<std::size_t>(f[k]) + 1];
+  }
+  for (std::size_t i = 0; i < nv; ++i) begin[i + 1] += begin[i];
+  std::vector<std::uint32_t> fill(begin.begin(), begin.end() - 1);
+  for (std::size_t f = 0; f < nf; ++f) {
+    for (int k = 0; k < 3; ++k) {
+      adj[fill[static_cast<std::size_t>(faces_[f][k])]++] = static_cast<std::uint32_t>(f);
+    }
+  }
+  const double cos_crease = std::cos(kCreaseAngleDeg * 3.14159265358979323846 / 180.0);
+  corner_normals_.assign(3 * nf, Eigen::Vector3f::Zero());
+  for (std::size_t f = 0; f < nf; ++f) {
+    const Eigen::Vector3d nfd = face_normals_[f].cast<double>();
+    for (int c = 0; c < 3; ++c) {
+      const auto v = static_cast<std::size_t>(faces_[f][c]);
+      Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+      for (std::uint32_t a = begin[v]; a < begin[v + 1]; ++a) {
+        const std::uint32_t g = adj[a];
+        const Eigen::Vector3d ng = face_normals_[g].cast<double>();
+        if (g == f || ng.dot(nfd) >= cos_crease) sum += 2.0 * face_areas_[g] * ng;
+      }
+      const double norm = sum.norm();
+      corner_normals_[3 * f + static_cast<std::size_t>(c)] =
+          norm > 0 ? Eigen::Vector3f((sum / norm).cast<float>()) : face_normals_[f];
+    }
+  }
 }
 
 TriangleMesh TriangleMesh::transformed(const Eigen::Isometry3d& T_new_old) const {

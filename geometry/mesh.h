@@ -2,8 +2,12 @@
 //
 // Faces are counter-clockwise seen from outside: the face normal (v1 - v0) × (v2 - v0) points out
 // of the material, towards where a camera may look from. Vertex normals are area-weighted means
-// of the adjacent face normals. Loading keeps the file's face order, so face index = triangle id
-// everywhere (projectors, ground truth, fusion statistics).
+// of the adjacent face normals. Corner normals (the shading normals interpolated over a face by
+// every projector, the renderer and the ground truth) respect creases: the normal at corner c of
+// face f is the area-weighted mean of the normals of the faces around that vertex that are
+// within kCreaseAngleDeg of f's own normal, so a sharp CAD edge (a plate's rim, a flange) keeps
+// its faces' normals instead of a 45° average across the edge. Loading keeps the file's face
+// order, so face index = triangle id everywhere (projectors, ground truth, fusion statistics).
 //
 // Thread-compatible value type; a const TriangleMesh may be shared between threads.
 #pragma once
@@ -30,6 +34,10 @@ struct AlignedBox3 {
   }
 };
 
+// Adjacent faces whose normals differ by more than this are not smoothed into each other's
+// corner normals (a feature edge of the CAD model).
+inline constexpr double kCreaseAngleDeg = 45.0;
+
 class TriangleMesh {
  public:
   TriangleMesh() = default;
@@ -41,6 +49,11 @@ class TriangleMesh {
   const std::vector<Eigen::Vector3i>& faces() const { return faces_; }
   const std::vector<Eigen::Vector3f>& face_normals() const { return face_normals_; }
   const std::vector<Eigen::Vector3f>& vertex_normals() const { return vertex_normals_; }
+  // Unit normal at corner c of face f: corner_normals()[3 f + c] (see the top of this file).
+  const std::vector<Eigen::Vector3f>& corner_normals() const { return corner_normals_; }
+  const Eigen::Vector3f& corner_normal(int face, int corner) const {
+    return corner_normals_[3 * static_cast<std::size_t>(face) + static_cast<std::size_t>(corner)];
+  }
   const std::vector<double>& face_areas() const { return face_areas_; }  // m²
   const AlignedBox3& bounds() const { return bounds_; }
   std::size_t num_faces() const { return faces_.size(); }
@@ -54,11 +67,13 @@ class TriangleMesh {
 
  private:
   void compute_derived();
+  void compute_corner_normals();
 
   std::vector<Eigen::Vector3f> vertices_;
   std::vector<Eigen::Vector3i> faces_;
   std::vector<Eigen::Vector3f> face_normals_;
   std::vector<Eigen::Vector3f> vertex_normals_;
+  std::vector<Eigen::Vector3f> corner_normals_;
   std::vector<double> face_areas_;
   AlignedBox3 bounds_;
   double total_area_ = 0;

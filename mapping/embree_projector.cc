@@ -228,7 +228,7 @@ EmbreeProjector::EmbreeProjector(const geometry::TriangleMesh& mesh,
     for (int c = 0; c < 3; ++c) {
       const int v = mesh.faces()[f][c];
       ib[3 * f + c] = static_cast<unsigned>(v);
-      for (int k = 0; k < 3; ++k) m.vertex_normals[9 * f + 3 * c + k] = mesh.vertex_normals()[v][k];
+      for (int k = 0; k < 3; ++k) m.vertex_normals[9 * f + 3 * c + k] = mesh.corner_normals()[3 * f + c][k];
     }
   }
   rtcSetGeometryIntersectFilterFunction(geom, backface_filter);

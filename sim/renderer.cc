@@ -167,7 +167,7 @@ void Renderer::render_rows(const geometry::Pose3& T_part_camera, int led, std::u
   const auto& mesh = caster_.mesh();
   const auto& faces = mesh.faces();
   const auto& verts = mesh.vertices();
-  const auto& vnormals = mesh.vertex_normals();
+  const auto& cnormals = mesh.corner_normals();  // crease-aware shading normals
   const auto& fnormals = mesh.face_normals();
 
   // Per packet of eight pixels: primary rays, then the surface and the field at each front hit,
@@ -223,8 +223,9 @@ void Renderer::render_rows(const geometry::Pose3& T_part_camera, int led, std::u
         // Hit point from the barycentrics (more accurate than origin + t·dir in float).
         p.X = b0 * verts[f[0]].cast<double>() + b1 * verts[f[1]].cast<double>() +
               b2 * verts[f[2]].cast<double>();
-        p.n = b0 * vnormals[f[0]].cast<double>() + b1 * vnormals[f[1]].cast<double>() +
-              b2 * vnormals[f[2]].cast<double>();
+        const std::size_t c0 = 3 * static_cast<std::size_t>(hit.face);
+        p.n = b0 * cnormals[c0].cast<double>() + b1 * cnormals[c0 + 1].cast<double>() +
+              b2 * cnormals[c0 + 2].cast<double>();
         if (p.n.squaredNorm() < 1e-20) p.n = ng;
         p.n.normalize();
         // Pixel footprint on the surface (diameter, m): sqrt(Ω·t²/cos θ), θ the incidence of

@@ -38,7 +38,7 @@ SeenSurface::SeenSurface(const geometry::TriangleMesh& mesh, const SeenSurfaceCo
   const double h = config.sample_spacing_m;
   const auto& V = mesh.vertices();
   const auto& F = mesh.faces();
-  const auto& VN = mesh.vertex_normals();
+  const auto& CN = mesh.corner_normals();
   double area_sum = 0;
   for (const auto& f : F) {
     const Eigen::Vector3d a = V[f[0]].cast<double>(), b = V[f[1]].cast<double>(),
@@ -59,8 +59,8 @@ SeenSurface::SeenSurface(const geometry::TriangleMesh& mesh, const SeenSurfaceCo
     const auto& f = F[fi];
     const Eigen::Vector3d P[3] = {V[f[0]].cast<double>(), V[f[1]].cast<double>(),
                                   V[f[2]].cast<double>()};
-    const Eigen::Vector3d N[3] = {VN[f[0]].cast<double>(), VN[f[1]].cast<double>(),
-                                  VN[f[2]].cast<double>()};
+    const Eigen::Vector3d N[3] = {CN[3 * fi].cast<double>(), CN[3 * fi + 1].cast<double>(),
+                                  CN[3 * fi + 2].cast<double>()};
     const Eigen::Vector3d centroid = (P[0] + P[1] + P[2]) / 3.0;
     double r = 0;
     for (const auto& p : P) r = std::max(r, (p - centroid).norm());

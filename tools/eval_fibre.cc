@@ -17,14 +17,19 @@
 
 #include "calib/sensor_calibration.h"
 #include "mapping/angle_lut.h"
+#include "mapping/coverage.h"
 #include "mapping/fibre_estimator.h"
 #include "mapping/fibre_mapping.h"
+#include "mapping/fusion_map.h"
 #include "mapping/registration.h"
 #include "mapping/structure_tensor.h"
+#include "sim/parts.h"
 #include "sim/recording.h"
 #include "sim/renderer.h"
 #include "sim/scan_path.h"
+#include "sim/seen_surface.h"
 #include "sim/sim_config.h"
+#include "store/scan_store.h"
 #include "tools/commands.h"
 #include "tools/part_args.h"
 
@@ -74,6 +79,17 @@ struct EvalFibreArgs {
   bool camera_noise = true;                // diagnostics: false renders noise-free images
   std::string dump;     // diagnostic CSV of scored pixels
   int dump_every = 97;  // every k-th scored pixel
+  // --full-scan: every frame of the whole path, a set registered every set_stride frames, fused
+  // into a FusionMap; coverage against the simulator's seen surface (sim/seen_surface.h).
+  bool full_scan = false;
+  int set_stride = 4;
+  int score_step = 4;            // full scan: score every k-th valid pixel of a set
+  double voxel_mm = mapping::FusionMapConfig{}.voxel_size_m * 1e3;
+  double seen_spacing_mm = sim::SeenSurfaceConfig{}.sample_spacing_m * 1e3;
+  std::string store;             // full scan: write the fused map as a scan into this store
+  std::string coverage_faces;    // full scan: CSV per face (area, fused and seen fractions)
+  std::string sets_csv;          // full scan: CSV per set (time, reference position, fractions)
+  int max_frames = 0;            // full scan: stop after this many frames (0: the whole path)
 };
 
 void run_eval_fibre(const EvalFibreArgs& a) {
@@ -227,11 +243,53 @@ void run_eval_fibre(const EvalFibreArgs& a) {
 
   const int n = rc.set_size;
   const double fps = sensor.nominal.fps_hz;
-  const int bursts = std::min(a.sets, 8);
-  const int per_burst = (a.sets + bursts - 1) / bursts;
-  const double burst_span = (n + per_burst) / fps;
   const double path_s = geometry::to_seconds(traj.duration());
-  if (path_s < burst_span) throw UsageError("the path is shorter than one burst of frames");
+  if (a.full_scan && (a.set_stride < 1 || a.score_step < 1)) {
+    throw UsageError("--set-stride and --score-step must be >= 1");
+  }
+  // Bursts of consecutive frames spread over the path; a full scan is one burst of every frame.
+  const int bursts = a.full_scan ? 1 : std::min(a.sets, 8);
+  const int per_burst = a.full_scan ? 0 : (a.sets + bursts - 1) / bursts;
+  const int scan_frames =
+      static_cast<int>(std::floor((path_s - sensor.nominal.exposure_s) * fps));
+  const int burst_frames =
+      a.full_scan ? (a.max_frames > 0 ? std::min(a.max_frames, scan_frames) : scan_frames)
+                  : n + per_burst - 1;
+  const double burst_span = a.full_scan ? path_s : (n + per_burst) / fps;
+  if (path_s < burst_span || burst_frames < n) {
+    throw UsageError("the path is shorter than one burst of frames");
+  }
+  const int max_sets = a.full_scan ? std::numeric_limits<int>::max() : a.sets;
+  std::optional<mapping::FusionMap> map;
+  std::optional<sim::SeenSurface> seen;
+  std::vector<sim::FrameTruth> truth_ring;
+  if (a.full_scan) {
+    mapping::FusionMapConfig mc;
+    mc.voxel_size_m = a.voxel_mm * 1e-3;
+    mc.max_inclination_deg = fc.max_inclination_deg;
+    mc.min_distance_m = fc.min_distance_m;
+    mc.max_distance_m = fc.max_distance_m;
+    sim::SeenSurfaceConfig sc;
+    sc.sample_spacing_m = a.seen_spacing_mm * 1e-3;
+    sc.max_inclination_deg = fc.max_inclination_deg;
+    sc.min_distance_m = fc.min_distance_m;
+    sc.max_distance_m = fc.max_distance_m;
+    sc.occlusion_tolerance_m = rc.occlusion_tolerance_m;
+    try {
+      map.emplace(mc);
+      seen.emplace(part.mesh, sc);
+    } catch (const std::invalid_argument& e) {
+      throw UsageError(std::string("--voxel-mm / --seen-spacing-mm: ") + e.what());
+    }
+    truth_ring.resize(static_cast<std::size_t>(n));
+  }
+  std::ofstream sets_csv;
+  if (!a.sets_csv.empty()) {
+    sets_csv.open(a.sets_csv);
+    if (!sets_csv) throw std::runtime_error("cannot write " + a.sets_csv);
+    sets_csv << "set,frame,t_s,x,y,z,valid_fraction,accepted_fraction,smoothed,seen_mm2,fused_voxels,"
+                "rej_incl,rej_dist,rej_res,rej_mod,rej_dark,rej_sat,rej_ill,axis_z\n";
+  }
   const Pose3 T_part_base = cfg.cell.T_base_part.inverse();
   const Pose3 T_camera_flange = cfg.cell.T_flange_camera.inverse();
   std::mt19937_64 rng(a.seed * 31 + 7);
@@ -255,24 +313,29 @@ void run_eval_fibre(const EvalFibreArgs& a) {
     for (int i = 0; i < n; ++i) dump << ",led" << i;
     dump << "\n";
   }
-  std::vector<Pose3> true_pose(static_cast<std::size_t>(n + per_burst));
+  // The true poses (and, in a full scan, the rendered truth) of the last n frames, by j mod n.
+  std::vector<Pose3> true_pose(static_cast<std::size_t>(n));
+  const auto ring = [n](int k) { return static_cast<std::size_t>(k % n); };
   std::uint64_t frame_id = 0;
-  for (int b = 0; b < bursts && sets_done < a.sets; ++b) {
-    const double t0 = (path_s - burst_span) * (b + 0.5) / bursts;
-    const int frames = n + per_burst - 1;
-    for (int j = 0; j < frames && sets_done < a.sets; ++j, ++frame_id) {
+  int frames_rendered = 0;
+  for (int b = 0; b < bursts && sets_done < max_sets; ++b) {
+    const double t0 = a.full_scan ? 0.0 : (path_s - burst_span) * (b + 0.5) / bursts;
+    const int frames = burst_frames;
+    for (int j = 0; j < frames && sets_done < max_sets; ++j, ++frame_id) {
       const double t_mid = t0 + j / fps + 0.5 * sensor.nominal.exposure_s;
       const Pose3 T_true = traj.at(geometry::from_seconds(t_mid));
-      true_pose[static_cast<std::size_t>(j)] = T_true;
+      true_pose[ring(j)] = T_true;
       const int led = static_cast<int>(frame_id % static_cast<std::uint64_t>(n));
-      renderer.render(T_true, led, frame_id, sim::RenderOptions{a.camera_noise, 2, false}, image, nullptr);
+      renderer.render(T_true, led, frame_id, sim::RenderOptions{a.camera_noise, 2, a.full_scan},
+                      image, a.full_scan ? &truth_ring[ring(j)] : nullptr);
+      ++frames_rendered;
       const Pose3 T_base_flange = cfg.cell.T_base_part * T_true * T_camera_flange;
       const Pose3 reported = sim::perturb_pose(T_base_flange, rng, cfg.cell.pose_noise_m,
                                                geometry::deg_to_rad(cfg.cell.pose_noise_deg));
       mapping::PosedImage pi{image, T_part_base * reported * cfg.cell.T_flange_camera, led, frame_id};
       const auto c0 = std::chrono::steady_clock::now();
       if (reg.add_frame(pi) != mapping::SetStatus::kOk) throw std::runtime_error("frame rejected");
-      if (j < n - 1) {
+      if (j < n - 1 || (a.full_scan && (j - (n - 1)) % a.set_stride != 0)) {
         compute_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - c0).count();
         continue;
       }
@@ -286,13 +349,38 @@ void run_eval_fibre(const EvalFibreArgs& a) {
         smoother->apply(set, meas);
         mapping::apply_angle_lut(lut, set, meas);
       }
+      if (map) {
+        map->insert_set(set, meas,
+                        static_cast<std::int64_t>(std::llround(t_mid * 1e9)), /*threads=*/2);
+      }
       compute_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - c0).count();
       ++sets_done;
       if (set.poses_smoothed) ++sets_smoothed;
 
       // Score against the truth.
       const int first = j - n + 1;
-      const Pose3& T_ref_true = true_pose[static_cast<std::size_t>(first + n / 2)];
+      const Pose3& T_ref_true = true_pose[ring(first + n / 2)];
+      if (seen) {
+        std::vector<const sim::FrameTruth*> tf;
+        std::vector<Pose3> tp;
+        for (int i = 0; i < n; ++i) {
+          tf.push_back(&truth_ring[ring(first + i)]);
+          tp.push_back(true_pose[ring(first + i)]);
+        }
+        seen->add_set(tf, tp, camera, n / 2);
+        if (sets_csv.is_open()) {
+          const Eigen::Vector3d c = T_ref_true.translation();
+          const double npx = static_cast<double>(set.width) * set.height;
+          sets_csv << sets_done << ',' << j << ',' << t_mid << ',' << c.x() << ',' << c.y() << ','
+                   << c.z() << ',' << set.num_valid / npx << ',' << meas.accepted / npx << ','
+                   << set.poses_smoothed << ',' << seen->seen_area_m2() * 1e6 << ','
+                   << map->num_voxels() << ',' << meas.rejected_inclination / npx << ','
+                   << meas.rejected_distance / npx << ',' << meas.rejected_residual / npx << ','
+                   << meas.rejected_low_modulation / npx << ',' << meas.rejected_dark / npx << ','
+                   << meas.rejected_saturated / npx << ',' << meas.rejected_ill_conditioned / npx
+                   << ',' << T_ref_true.linear()(2, 2) << '\n';
+        }
+      }
       const auto& K = pinhole.intrinsics();
       const std::size_t np = static_cast<std::size_t>(set.width) * set.height;
       valid_fraction_sum += static_cast<double>(set.num_valid) / static_cast<double>(np);
@@ -305,7 +393,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       rej_dark += meas.rejected_dark;
       rej_ill += meas.rejected_ill_conditioned;
       registered += meas.registered;
-      for (std::size_t p = 0; p < np; p += 1) {
+      const std::size_t step = a.full_scan ? static_cast<std::size_t>(a.score_step) : 1;
+      for (std::size_t p = 0; p < np; p += step) {
         if (!set.valid[p]) continue;
         const int u = static_cast<int>(p % static_cast<std::size_t>(set.width));
         const int v = static_cast<int>(p / static_cast<std::size_t>(set.width));
@@ -323,14 +412,16 @@ void run_eval_fibre(const EvalFibreArgs& a) {
         if (p % 7 == 0) {
           for (int i = 0; i < n; ++i) {
             const Eigen::Vector2f uv = where.uv[p * n + i];
-            const auto tr = camera.project(true_pose[static_cast<std::size_t>(first + i)].inverse() * Xt);
+            const auto tr = camera.project(true_pose[ring(first + i)].inverse() * Xt);
             if (tr && uv.allFinite()) reg_px.add((uv.cast<double>() - *tr).norm());
           }
         }
         if (!meas.valid[p]) continue;
-        const Eigen::Vector3d nt = (b0 * part.mesh.vertex_normals()[f[0]].cast<double>() +
-                                    b1 * part.mesh.vertex_normals()[f[1]].cast<double>() +
-                                    b2 * part.mesh.vertex_normals()[f[2]].cast<double>()).normalized();
+        const auto& cn = part.mesh.corner_normals();
+        const std::size_t corner0 = 3 * static_cast<std::size_t>(hit.face);
+        const Eigen::Vector3d nt = (b0 * cn[corner0].cast<double>() +
+                                    b1 * cn[corner0 + 1].cast<double>() +
+                                    b2 * cn[corner0 + 2].cast<double>()).normalized();
         const sim::FibreSample fs = field->sample(Xt, nt, hit.face);
         if (fs.coverage < 0.5) continue;  // a gap: no fibre to score against
         const Eigen::Vector3d fe = meas.direction[p].cast<double>();
@@ -353,7 +444,11 @@ void run_eval_fibre(const EvalFibreArgs& a) {
         az_all.add(az_err);
         o3d.add(geometry::rad_to_deg(std::acos(std::min(1.0, std::abs(fe.dot(fs.direction))))));
       }
-      std::fprintf(stderr, "\r  %d / %d sets", sets_done, a.sets);
+      if (a.full_scan) {
+        std::fprintf(stderr, "\r  frame %d / %d, %d sets", j + 1, frames, sets_done);
+      } else {
+        std::fprintf(stderr, "\r  %d / %d sets", sets_done, a.sets);
+      }
     }
   }
   std::fprintf(stderr, "\n");
@@ -401,6 +496,65 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   std::printf("  3D orientation error mean %.3f deg  p95 %.3f deg\n",
               num(j["orientation3d_error_deg"]["mean"]), num(j["orientation3d_error_deg"]["p95"]));
   std::printf("  registration + estimation: %.1f sets/s (single thread)\n", j["sets_per_second"].get<double>());
+  if (map) {
+    // Coverage of the fused map (mapping/coverage.h) against the area the simulator says the
+    // scan saw (sim/seen_surface.h).
+    const mapping::CoverageReport cov = mapping::compute_coverage(part.mesh, *map);
+    const double seen_m2 = seen->seen_area_m2();
+    const double rel = seen_m2 > 0 ? (cov.covered_area_m2 - seen_m2) / seen_m2 : NAN;
+    const auto& mc = map->counters();
+    j["full_scan"] = {{"frames", frames_rendered},
+                      {"set_stride", a.set_stride},
+                      {"path_s", path_s},
+                      {"voxel_mm", a.voxel_mm},
+                      {"voxels", map->num_voxels()},
+                      {"measurements_offered", mc.offered},
+                      {"measurements_accepted", mc.accepted},
+                      {"part_area_mm2", cov.total_area_m2 * 1e6},
+                      {"fused_coverage_mm2", cov.covered_area_m2 * 1e6},
+                      {"fused_coverage_fraction", cov.fraction},
+                      {"seen_area_mm2", seen_m2 * 1e6},
+                      {"seen_fraction", seen_m2 / std::max(1e-300, seen->total_area_m2())},
+                      {"seen_samples", seen->num_samples()},
+                      {"seen_spacing_mm", a.seen_spacing_mm},
+                      {"coverage_relative_error", rel},
+                      {"uncovered_regions", cov.regions.size()}};
+    std::printf("  full scan: %d frames over %.1f s, %d sets, %zu voxels\n", frames_rendered,
+                path_s, sets_done, map->num_voxels());
+    std::printf("  coverage: fused %.1f mm2 (%.2f %% of the part), seen by the scan (truth) %.1f "
+                "mm2: relative difference %+.3f %%\n",
+                cov.covered_area_m2 * 1e6, 100 * cov.fraction, seen_m2 * 1e6, 100 * rel);
+    if (!a.coverage_faces.empty()) {
+      std::ofstream csv(a.coverage_faces);
+      if (!csv) throw std::runtime_error("cannot write " + a.coverage_faces);
+      const std::vector<float> sf = seen->face_fraction();
+      csv << "face,area_mm2,cx,cy,cz,nz,fused_fraction,seen_fraction\n";
+      for (std::size_t f = 0; f < part.mesh.num_faces(); ++f) {
+        const Eigen::Vector3f c = (part.mesh.vertex(static_cast<int>(f), 0) +
+                                   part.mesh.vertex(static_cast<int>(f), 1) +
+                                   part.mesh.vertex(static_cast<int>(f), 2)) / 3.0f;
+        csv << f << ',' << part.mesh.face_areas()[f] * 1e6 << ',' << c.x() << ',' << c.y() << ','
+            << c.z() << ',' << part.mesh.face_normals()[f].z() << ',' << cov.face_fraction[f]
+            << ',' << sf[f] << '\n';
+      }
+    }
+    if (!a.store.empty()) {
+      store::ScanStore db(a.store);
+      const std::int64_t id = db.create_scan(
+          {part.label, sim::make_named_part(a.part) ? "" : store::mesh_file_hash(a.part),
+           a.calibration, "# cfrp-inspect eval fibre --full-scan --part " + a.part + " --field " +
+                              a.field + "\n"});
+      db.set_state(id, store::ScanState::kScanning);
+      const auto blobs = map->encode_dirty_bricks(true);
+      std::vector<store::BrickView> views;
+      views.reserve(blobs.size());
+      for (const auto& bl : blobs) views.push_back({bl.key, bl.bytes});
+      db.checkpoint(id, views);
+      db.close_scan(id, store::ScanState::kDone, j["full_scan"].dump());
+      std::printf("  fused map written as scan %lld to %s\n", static_cast<long long>(id),
+                  a.store.c_str());
+    }
+  }
   if (!a.json.empty()) {
     std::ofstream out(a.json);
     out << j.dump(2) << "\n";
@@ -463,6 +617,25 @@ void add_eval_commands(CLI::App& app) {
   fibre->add_flag("!--no-camera-noise", a->camera_noise, "diagnostics: noise-free images");
   fibre->add_option("--dump", a->dump, "diagnostics: CSV of every k-th scored pixel");
   fibre->add_option("--dump-every", a->dump_every, "k for --dump")->capture_default_str();
+  fibre->add_flag("--full-scan", a->full_scan,
+                  "every frame of the whole path, fused into a map; coverage vs the area the "
+                  "scan saw (truth); --sets is ignored");
+  fibre->add_option("--set-stride", a->set_stride, "full scan: register a set every k frames")
+      ->capture_default_str();
+  fibre->add_option("--score-step", a->score_step, "full scan: score every k-th valid pixel")
+      ->capture_default_str();
+  fibre->add_option("--voxel-mm", a->voxel_mm, "full scan: fusion map voxel size")
+      ->capture_default_str();
+  fibre->add_option("--seen-spacing-mm", a->seen_spacing_mm,
+                    "full scan: sample spacing of the truth's seen surface")->capture_default_str();
+  fibre->add_option("--coverage-faces", a->coverage_faces,
+                    "full scan: CSV per face (area, centroid, fused and seen coverage fractions)");
+  fibre->add_option("--sets-csv", a->sets_csv,
+                    "full scan: CSV per set (reference position, valid / accepted fractions)");
+  fibre->add_option("--max-frames", a->max_frames, "full scan: stop after this many frames")
+      ->capture_default_str();
+  fibre->add_option("--store", a->store,
+                    "full scan: write the fused map as a scan into this store (for `report`)");
   fibre->callback([a] { run_eval_fibre(*a); });
   add_eval_sync_command(*eval);
 }

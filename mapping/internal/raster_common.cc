@@ -17,7 +17,7 @@ MeshTables::MeshTables(const geometry::TriangleMesh& mesh) {
     for (int k = 0; k < 3; ++k) vertices[3 * i + k] = mesh.vertices()[i][k];
   }
   faces.resize(3 * nf);
-  const auto& vn = mesh.vertex_normals();
+  const auto& cn = mesh.corner_normals();  // crease-aware (geometry/mesh.h)
   for (std::size_t f = 0; f < nf; ++f) {
     const Eigen::Vector3i& idx = mesh.faces()[f];
     for (int k = 0; k < 3; ++k) faces[3 * f + k] = idx[k];
@@ -28,7 +28,7 @@ MeshTables::MeshTables(const geometry::TriangleMesh& mesh) {
     const double n2 = N.squaredNorm();
     const double scale = std::max({e1.squaredNorm(), e2.squaredNorm(), (e2 - e1).squaredNorm()});
     for (int c = 0; c < 3; ++c) {
-      for (int k = 0; k < 3; ++k) vertex_normals[9 * f + 3 * c + k] = vn[idx[c]][k];
+      for (int k = 0; k < 3; ++k) vertex_normals[9 * f + 3 * c + k] = cn[3 * f + c][k];
     }
     // Zero-area faces (and slivers with no well-defined plane) are never seen.
     if (!(n2 > 1e-24 * scale * scale) || !(n2 > 0)) continue;

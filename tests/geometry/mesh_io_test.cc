@@ -621,5 +621,46 @@ INSTANTIATE_TEST_SUITE_P(
       return name;
     });
 
+// Corner normals: a sharp edge keeps each side's face normal; a smooth tessellation equals the
+// vertex normals.
+TEST(MeshCornerNormalsTest, SharpEdgesKeepFaceNormalsSmoothSurfacesAverage) {
+  // An L-shaped fold: a 10 × 10 mm square in z = 0 (normal +Z) and one in x = 0.01 (normal +X)
+  // sharing the edge x = 0.01: a 90° crease.
+  const TriangleMesh fold({{0, 0, 0}, {0.01f, 0, 0}, {0.01f, 0.01f, 0}, {0, 0.01f, 0},
+                           {0.01f, 0, -0.01f}, {0.01f, 0.01f, -0.01f}},
+                          {{0, 1, 2}, {0, 2, 3}, {1, 4, 5}, {1, 5, 2}});
+  ASSERT_EQ(fold.corner_normals().size(), 12u);
+  for (int f = 0; f < 4; ++f) {
+    for (int c = 0; c < 3; ++c) {
+      EXPECT_TRUE(fold.corner_normal(f, c).isApprox(fold.face_normals()[f], 1e-6f))
+          << "face " << f << " corner " << c;
+    }
+  }
+  // The averaged vertex normal on the crease is far off both faces: what corner normals avoid.
+  EXPECT_LT(fold.vertex_normals()[1].dot(Eigen::Vector3f::UnitZ()), std::cos(0.35f));
+
+  // A gently curved strip (5° between neighbouring facets): corner normals = vertex normals.
+  std::vector<Eigen::Vector3f> v;
+  std::vector<Eigen::Vector3i> faces;
+  for (int i = 0; i <= 8; ++i) {
+    const double a = (i - 4) * 5.0 * 3.14159265358979323846 / 180.0;
+    v.emplace_back(static_cast<float>(std::sin(a)), 0.0f, static_cast<float>(std::cos(a)));
+    v.emplace_back(static_cast<float>(std::sin(a)), 1.0f, static_cast<float>(std::cos(a)));
+  }
+  for (int i = 0; i < 8; ++i) {
+    faces.emplace_back(2 * i, 2 * i + 3, 2 * i + 1);
+    faces.emplace_back(2 * i, 2 * i + 2, 2 * i + 3);
+  }
+  const TriangleMesh strip(v, faces);
+  for (std::size_t f = 0; f < strip.num_faces(); ++f) {
+    ASSERT_GT(strip.face_normals()[f].z(), 0.9f);  // outward (+Z side)
+    for (int c = 0; c < 3; ++c) {
+      const int vi = strip.faces()[f][c];
+      EXPECT_TRUE(strip.corner_normal(static_cast<int>(f), c)
+                      .isApprox(strip.vertex_normals()[static_cast<std::size_t>(vi)], 1e-6f));
+    }
+  }
+}
+
 }  // namespace
 }  // namespace cfrp::geometry
