@@ -49,7 +49,9 @@ struct EvalThermoArgs {
   double min_gt_area_mm2 = 20;
   std::string json, dump;
   bool per_comparison = false;
-  bool oracle_twin = false;  // diagnostics: detectability against the same part without defects
+  bool oracle_twin = false;
+  double lateral_scale = 1.0;  // diagnostics: scales the simulator's in-plane diffusivities  //
+                               // diagnostics: detectability against the same part without defects
   std::vector<double> sweep_frequencies;  // diagnostics: also score these bins and polarities
   std::vector<double> sweep_gains = {80, 150, 250};  // levels/rad of the sweep
 };
@@ -140,6 +142,8 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   cc.camera.frames_after_flash = a.frames;
   cc.camera.fps = a.fps;
   cc.threads = a.threads;
+  cc.glue.lateral_x_m2_s *= a.lateral_scale;
+  cc.glue.lateral_y_m2_s *= a.lateral_scale;
   const auto errors = cc.validate();
   if (!errors.empty()) throw UsageError("IR cell: " + errors.front());
   thermo::PptConfig ppt;
@@ -432,6 +436,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                      {"frequency_hz", a.frequency_hz},
                      {"gain_levels_per_rad", a.gain_levels_per_rad},
                      {"invert", a.invert},
+                     {"lateral_scale", a.lateral_scale},
                      {"defects", defects_total},
                      {"width", cc.camera.width},
                      {"height", cc.camera.height},
@@ -477,6 +482,9 @@ void add_thermo_commands(CLI::App& app) {
   cmd->add_option("--json", a->json, "write the results here");
   cmd->add_option("--dump", a->dump, "write the 8-bit phase images and masks (PNG) here");
   cmd->add_flag("--per-comparison", a->per_comparison, "add every comparison to the JSON");
+  cmd->add_option("--lateral-scale", a->lateral_scale,
+                  "diagnostics: scale the simulated in-plane diffusivities (lateral blur σ² ∝ it)")
+      ->capture_default_str();
   cmd->add_flag("--oracle-twin", a->oracle_twin,
                 "diagnostics: score each defect against its part's defect-free twin");
   cmd->add_option("--sweep-frequencies", a->sweep_frequencies,
