@@ -91,6 +91,7 @@ std::vector<std::string> AutoCalibrationConfig::validate() const {
     e.push_back("phase2_tilt_deg must be in [0, 60)");
   if (phase2_grid < 0 || phase2_grid > 10) e.push_back("phase2_grid must be in 0…10");
   if (!(phase2_step_m > 0)) e.push_back("phase2_step_m must be > 0");
+  if (!(max_view_rms_px > 0)) e.push_back("max_view_rms_px must be > 0");
   if (intrinsics.width <= 0 || intrinsics.fx <= 0) e.push_back("intrinsics missing");
   if (envelope.isEmpty()) e.push_back("work envelope is empty");
   return e;
@@ -122,6 +123,25 @@ bool AutoCalibration::visit(const Pose3& target, const std::string& id) {
   auto corners = camera_.capture();
   if (!corners) {
     ++state_.not_seen;
+    return false;
+  }
+  // The detection must fit a view of the planar pattern (its own PnP reprojection RMS).
+  const auto pts = config_.hand_eye.pattern.points();
+  const geometry::PinholeCamera cam(config_.intrinsics);
+  double sum = 0;
+  bool fits = corners->size() == pts.size();
+  if (fits) {
+    const auto T = pattern_pose(*corners, pts, config_.intrinsics);
+    fits = T.has_value();
+    for (std::size_t i = 0; fits && i < pts.size(); ++i) {
+      const auto uv = cam.project(*T * pts[i]);
+      fits = uv.has_value();
+      if (fits) sum += (*uv - (*corners)[i]).squaredNorm();
+    }
+  }
+  if (!fits || std::sqrt(sum / static_cast<double>(pts.size())) > config_.max_view_rms_px) {
+    ++state_.not_seen;
+    ++state_.bad_detections;
     return false;
   }
   state_.samples.push_back({id, m.T_base_flange, std::move(*corners)});
@@ -293,6 +313,7 @@ void AutoCalibration::step() {
       r.samples = static_cast<int>(s.samples.size());
       r.phase1_samples = static_cast<int>(s.phase1_samples);
       r.not_seen = s.not_seen;
+      r.bad_detections = s.bad_detections;
       r.move_failures = s.move_failures;
       result_ = r;
       s.phase = AutoPhase::kDone;

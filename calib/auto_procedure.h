@@ -79,6 +79,11 @@ struct AutoCalibrationConfig {
   int phase2_grid = 1;                                 // positions −n…n per axis
   double phase2_step_m = 0.03;
   double visibility_margin_px = 15;
+  // A detection whose own pattern pose (PnP with the intrinsics) leaves a reprojection RMS above
+  // this is a wrong detection (a corner on an edge of the view, a reflection): it is counted
+  // (AutoState::bad_detections) and treated like "pattern not seen", never a sample. A correct
+  // detection fits to ~0.1–0.3 px.
+  double max_view_rms_px = 1.0;
   Eigen::AlignedBox3d envelope{Eigen::Vector3d::Constant(-3.0), Eigen::Vector3d::Constant(3.0)};
   geometry::Duration move_timeout = std::chrono::seconds(60);
 
@@ -100,6 +105,7 @@ struct AutoState {
   geometry::Pose3 phase1_T_flange_camera = geometry::Pose3::Identity();
   geometry::Pose3 phase1_T_base_pattern = geometry::Pose3::Identity();
   int stations = 0, not_seen = 0, move_failures = 0, outside_envelope = 0;
+  int bad_detections = 0;  // of not_seen: detected, but rejected by max_view_rms_px
 };
 
 struct AutoResult {
@@ -107,6 +113,7 @@ struct AutoResult {
   geometry::Pose3 closed_T_flange_camera, closed_T_base_pattern;  // phase 2 closed form
   HandEyeResult refined;                                          // phase 2 refined
   int stations = 0, samples = 0, phase1_samples = 0, not_seen = 0, move_failures = 0;
+  int bad_detections = 0;
 };
 
 class AutoCalibration {

@@ -1,5 +1,6 @@
 #include "calib/pattern.h"
 
+#include <algorithm>
 #include <cmath>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
@@ -57,7 +58,12 @@ std::optional<std::vector<Eigen::Vector2d>> detect_pattern(const cv::Mat& gray,
     // before it gives up, where these two take milliseconds to ~0.1 s.
     found = cv::findChessboardCorners(gray, size, pts,
                                       cv::CALIB_CB_NORMALIZE_IMAGE | cv::CALIB_CB_FAST_CHECK);
-    if (!found) found = cv::findChessboardCornersSB(gray, size, pts, cv::CALIB_CB_NORMALIZE_IMAGE);
+    if (!found) {
+      found = cv::findChessboardCornersSB(gray, size, pts, cv::CALIB_CB_NORMALIZE_IMAGE);
+      // Both orient the board by its square colours, from opposite ends (measured on rendered
+      // boards, OpenCV 4.6): reversed, SB's order is findChessboardCorners's.
+      std::reverse(pts.begin(), pts.end());
+    }
     if (found) {
       cv::cornerSubPix(gray, pts, cv::Size(5, 5), cv::Size(-1, -1),
                        cv::TermCriteria(cv::TermCriteria::EPS + cv::TermCriteria::COUNT, 50, 1e-3));

@@ -5,6 +5,7 @@
 // robot and camera through the product's drivers over 127.0.0.1 (robot motion protocol, GigE
 // Vision), exactly as `calib auto` does in a cell. cfrp-inspect calib auto: the same procedure
 // on a real (or simulated) robot motion server and GigE camera.
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <fstream>
@@ -19,6 +20,7 @@
 #include "drivers/aravis_camera.h"
 #include "sim/pattern_cell.h"
 #include "sim/pattern_cell_camera.h"
+#include "sim/recording.h"
 #include "sim/robot_motion_server.h"
 #include "sim/sensor.h"
 #include "tools/calib_commands.h"
@@ -72,7 +74,7 @@ struct EvalCalibArgs {
   double corner_noise_px = 0.2, robot_noise_mm = 0.05, robot_noise_deg = 0.01;
   std::uint64_t seed = 1;
   std::string json, detector = "render", robot = "inprocess", camera = "inprocess",
-      method = "park", out;
+      method = "park", out, truth = "random";
   int cols = 8, rows = 5;
   double spacing_mm = 15;
   int phase2_grid = 1;
@@ -147,6 +149,8 @@ void run_eval_calib(const EvalCalibArgs& a) {
   if (a.camera != "inprocess" && a.camera != "aravis")
     throw UsageError("--camera: '" + a.camera + "' (valid: inprocess, aravis)");
   if (a.starts < 1) throw UsageError("--starts must be ≥ 1");
+  if (a.truth != "random" && a.truth != "sim-cell")
+    throw UsageError("--hand-eye-truth: '" + a.truth + "' (valid: random, sim-cell)");
   if (!a.out.empty() && (a.starts != 1 || split(a.placements).size() != 1))
     throw UsageError("--out writes the calibration of one run: give --starts 1 and one placement");
   const auto K = sim::SensorConfig{}.camera;  // the simulator's default sensor camera
@@ -174,6 +178,7 @@ void run_eval_calib(const EvalCalibArgs& a) {
       cell.T_flange_camera = geometry::from_translation_quaternion(
           Vector3d(0.04 * u(rng), 0.04 * u(rng), 0.10 + 0.03 * u(rng)),
           Eigen::Quaterniond(Eigen::AngleAxisd(w.norm(), w.normalized())));
+      if (a.truth == "sim-cell") cell.T_flange_camera = sim::CellConfig::default_T_flange_camera();
       cell.T_base_pattern = sim::pattern_placement(
           placement, Vector3d(0.9 + 0.05 * u(rng), 0.05 * u(rng), 0.3 + 0.05 * u(rng)), target);
       const Pose3 start = sim::random_start_pose(cell, rng);
@@ -183,6 +188,8 @@ void run_eval_calib(const EvalCalibArgs& a) {
       int captures = 0, camera_retries = 0;
       auto config = procedure_config(K, spec, a.method);
       config.phase2_grid = a.phase2_grid;
+      // Detections are checked by their own PnP fit; the added corner noise must pass it.
+      config.max_view_rms_px = std::max(config.max_view_rms_px, 5 * a.corner_noise_px);
       auto progress = [&](const calib::AutoState& st) {
         if (st.stations % 20 == 0)
           std::fprintf(stderr, "\r%s start %d: %s, %d stations", placement.c_str(), s + 1,
@@ -243,6 +250,7 @@ void run_eval_calib(const EvalCalibArgs& a) {
           {"samples", r.samples},
           {"phase1_samples", r.phase1_samples},
           {"not_seen", r.not_seen},
+          {"bad_detections", r.bad_detections},
           {"captures", captures},
           {"camera_retries", camera_retries},
           {"time_s", seconds},
@@ -253,6 +261,15 @@ void run_eval_calib(const EvalCalibArgs& a) {
           {"phase1", errors(r.phase1_T_flange_camera, r.phase1_T_base_pattern, Xt, Yt)},
           {"phase2_closed", errors(r.closed_T_flange_camera, r.closed_T_base_pattern, Xt, Yt)},
           {"phase2_refined", errors(r.refined.T_flange_camera, r.refined.T_base_pattern, Xt, Yt)}};
+      // The worst samples of the refinement (a wrong detection or a stale image shows here).
+      std::vector<calib::SampleResidual> worst = r.refined.residuals;
+      std::sort(worst.begin(), worst.end(),
+                [](const auto& x, const auto& y) { return x.rms_px > y.rms_px; });
+      worst.resize(std::min<std::size_t>(worst.size(), 3));
+      for (const auto& ws : worst)
+        run["worst_samples"].push_back(
+            {{"id", ws.id}, {"rms_px", ws.rms_px}, {"max_px", ws.max_px}, {"flipped", ws.flipped}});
+      run["flipped_samples"] = r.refined.flipped_samples;
       for (const char* st : kStages)
         for (const char* k : kKeys) acc[st][k].push_back(run[st][k].get<double>());
       std::printf(
@@ -441,6 +458,10 @@ void add_eval_calib_command(CLI::App& eval) {
   c->add_option("--method", a->method, "closed form seeding the refinement")->capture_default_str();
   c->add_option("--phase2-grid", a->phase2_grid,
                 "phase-2 positions −n…n per axis on each plane and orientation")
+      ->capture_default_str();
+  c->add_option("--hand-eye-truth", a->truth,
+                "random (≈ 0.1 m, 8° per run) | sim-cell (the hand-eye of `sim cell`, so that "
+                "--out calibrates the simulated scanning cell)")
       ->capture_default_str();
   c->add_option("--out", a->out, "cell calibration file to write (one run only)");
   c->add_option("--json", a->json, "result file");
