@@ -13,6 +13,7 @@
 #include <unordered_set>
 
 #include "geometry/validation.h"
+#include "mapping/coverage.h"
 
 namespace cfrp::daemon {
 namespace {
@@ -163,6 +164,7 @@ struct Pipeline::Impl {
   std::atomic<int> workers_running{0};
   mapping::FusionMap map;
   std::atomic<std::size_t> voxel_count{0};
+  std::atomic<double> coverage_fraction{0};
 
   // fusion → store
   std::mutex store_mutex;
@@ -558,8 +560,16 @@ struct Pipeline::Impl {
     }
   }
 
+  void update_coverage() {
+    mapping::CoverageConfig cc;
+    cc.sample_spacing_m = 4 * map.config().voxel_size_m;  // ~1/16 of the exact cost
+    coverage_fraction.store(mapping::compute_coverage(*setup.mesh, map, cc).fraction,
+                            std::memory_order_relaxed);
+  }
+
   void fusion_loop(int hb) {
     auto last_live = Clock::now(), last_snapshot = Clock::now(), last_checkpoint = Clock::now();
+    auto last_coverage = Clock::now();
     changed_bricks.reserve(1 << 14);
     while (true) {
       heartbeats.beat(hb);
@@ -595,6 +605,10 @@ struct Pipeline::Impl {
         hand_to_store();
         last_checkpoint = now;
       }
+      if (now - last_coverage >= std::chrono::seconds(1)) {
+        update_coverage();
+        last_coverage = now;
+      }
       if (!any) {
         if (workers_running.load() == 0) {
           // Workers are done: anything left in their queues was taken above.
@@ -607,6 +621,7 @@ struct Pipeline::Impl {
     }
     publish_changes();
     hand_to_store();
+    update_coverage();
     heartbeats.retire(hb);
   }
 
@@ -762,6 +777,7 @@ mapping::FusionMap Pipeline::end_scan() {
   mapping::FusionMap out = std::move(m.map);
   m.map = mapping::FusionMap(out.config());
   m.voxel_count = 0;
+  m.coverage_fraction = 0;
   return out;
 }
 
@@ -819,6 +835,7 @@ drivers::PoseSourceStats Pipeline::pose_stats() const {
   return impl_->pose_stats_copy;
 }
 std::size_t Pipeline::voxels() const { return impl_->voxel_count.load(); }
+double Pipeline::coverage() const { return impl_->coverage_fraction.load(); }
 
 bool Pipeline::camera_open() const { return impl_->camera_started.load(); }
 

@@ -141,8 +141,11 @@ class Pipeline {
   SynchronizerStats sync_stats() const;
   drivers::CameraStats camera_stats() const;
   drivers::PoseSourceStats pose_stats() const;
-  // Coverage proxy for status: occupied voxels of the running scan.
+  // Occupied voxels of the running scan.
   std::size_t voxels() const;
+  // Covered fraction of the running scan's mesh (mapping::compute_coverage sampled every 4
+  // voxels), refreshed about once a second by the fusion stage; 0 without a scan.
+  double coverage() const;
   bool camera_open() const;
   std::string camera_error() const;  // why the camera could not be opened ("" when open)
 

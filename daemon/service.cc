@@ -79,6 +79,7 @@ struct Service::Impl {
     Clock::time_point started;
     std::uint64_t paired_at_last_check = 0;
     Clock::time_point last_progress;
+    bool any_paired = false;
   };
   std::optional<Scan> scan;
   std::map<std::string, std::shared_ptr<const geometry::TriangleMesh>> meshes;
@@ -224,7 +225,7 @@ struct Service::Impl {
       store->set_state(id, store::ScanState::kScanning);
       pipeline->begin_scan(std::move(setup), mapping::FusionMap(config.fusion));
       scan = Scan{id, name, part, mesh, Clock::now(), pipeline->counters().frames_paired,
-                  Clock::now()};
+                  Clock::now(), false};
       last_message = "scanning " + part->name + " (" + name + ")";
       log->info("{}", last_message);
     } catch (const std::exception& e) {
@@ -249,7 +250,7 @@ struct Service::Impl {
       const std::string name = "scan-" + std::to_string(id);
       pipeline->begin_scan(make_setup(*part, mesh, name, id), std::move(map));
       scan = Scan{id, name, part, mesh, Clock::now(), pipeline->counters().frames_paired,
-                  Clock::now()};
+                  Clock::now(), false};
       last_message = "resumed " + name;
       log->info("{} ({} voxels from the store)", last_message, pipeline->voxels());
     } catch (const std::exception& e) {
@@ -395,7 +396,7 @@ struct Service::Impl {
     return s;
   }
 
-  void publish_status(double fps) {
+  void publish_status(double fps, double sets_per_s) {
     const PipelineCounters c = pipeline->counters();
     StatusReport r;
     r.cell = config.cell;
@@ -406,8 +407,9 @@ struct Service::Impl {
     r.pairs = c.frames_paired;
     r.sets = c.sets_fused;
     r.fps_in = fps;
+    r.sets_per_s = sets_per_s;
     r.dropped = c.dropped();
-    r.coverage = 0;
+    r.coverage = pipeline->coverage();
     r.latency_p50_ms = c.latency_p50_ms;
     r.latency_p99_ms = c.latency_p99_ms;
     r.stamp_ns = realtime_ns();
@@ -445,7 +447,7 @@ struct Service::Impl {
 
     const auto watchdog = notifier.watchdog_interval();
     auto last_ping = Clock::now(), last_status = Clock::now();
-    std::uint64_t frames_at_status = 0;
+    std::uint64_t frames_at_status = 0, sets_at_status = 0;
     while (!stop_requested) {
       heartbeats.beat(control_hb);
       pollfd p{sfd, POLLIN, 0};
@@ -461,11 +463,16 @@ struct Service::Impl {
       while (auto c = commands->poll()) handle(*c);
       if (scan && options.auto_stop_idle_s > 0) {
         const auto paired = pipeline->counters().frames_paired;
+        // Before the scan's first paired frame (camera still connecting, clocks not yet
+        // estimated) the limit is at least 10 s: a slow start is not the end of a scan.
+        const double limit = scan->any_paired ? options.auto_stop_idle_s
+                                              : std::max(10.0, options.auto_stop_idle_s);
         if (paired != scan->paired_at_last_check) {
           scan->paired_at_last_check = paired;
           scan->last_progress = Clock::now();
+          scan->any_paired = true;
         } else if (std::chrono::duration<double>(Clock::now() - scan->last_progress).count() >
-                   options.auto_stop_idle_s) {
+                   limit) {
           log->info("{}: no paired frame for {} s, finishing", scan->name, options.auto_stop_idle_s);
           finish_scan(store::ScanState::kDone);
         }
@@ -487,8 +494,11 @@ struct Service::Impl {
         const auto c = pipeline->counters();
         const double fps = static_cast<double>(c.frames_in - frames_at_status) /
                            std::chrono::duration<double>(now - last_status).count();
+        const double sets_per_s = static_cast<double>(c.sets_fused - sets_at_status) /
+                                  std::chrono::duration<double>(now - last_status).count();
         frames_at_status = c.frames_in;
-        publish_status(fps);
+        sets_at_status = c.sets_fused;
+        publish_status(fps, sets_per_s);
         notifier.status(status_line());
         last_status = now;
       }

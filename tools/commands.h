@@ -19,5 +19,6 @@ void add_eval_commands(CLI::App& app);
 void add_eval_sync_command(CLI::App& eval);  // eval_sync.cc: `eval sync` (drivers + synchronizer)
 void add_report_commands(CLI::App& app);  // report_commands.cc: exports of a stored scan
 void add_thermo_commands(CLI::App& app);  // eval_thermo.cc: `eval thermo` (after add_eval_commands)
+void add_view_command(CLI::App& app);  // view_command.cc: `view` (live DDS subscriber)
 
 }  // namespace cfrp::tools

@@ -286,7 +286,9 @@ void run_cell(const CellArgs& a) {
     if (restart_at && std::chrono::steady_clock::now() >= *restart_at) {
       camera.start();
       restart_at.reset();
-      std::printf("t=%.2f s: camera restarted\n", t);
+      std::printf("t=%.2f s: camera restarted (sim time %.4f s)\n", t,
+                  std::chrono::duration<double>(geometry::HostClock::now() - camera.sim_epoch())
+                      .count());
       std::fflush(stdout);
     }
   }

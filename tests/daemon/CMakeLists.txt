@@ -19,3 +19,11 @@ add_dependencies(daemon_systemd_unit_test cfrp-inspectd cfrp-inspect)
 # Thermography scan runner: scripted camera; end to end against the simulated IR cell on loopback.
 cfrp_test(daemon_thermo_scan_test SOURCES thermo_scan_test.cc DEPS cfrp_daemon cfrp_sim_ir cfrp_sim
   LABELS integration RESOURCE_LOCK aravis)
+# Acceptance 3: faults on the live simulated cell against the real cfrp-inspectd (loopback).
+cfrp_test(daemon_fault_test SOURCES fault_test.cc cell_harness.cc
+  DEPS cfrp_daemon cfrp_store cfrp_mapping SQLite::SQLite3 nlohmann_json::nlohmann_json
+  LABELS integration RESOURCE_LOCK aravis)
+target_include_directories(daemon_fault_test PRIVATE ${PROJECT_SOURCE_DIR})
+target_compile_definitions(daemon_fault_test PRIVATE CFRP_INSPECTD="$<TARGET_FILE:cfrp-inspectd>"
+  CFRP_INSPECT_BIN="$<TARGET_FILE:cfrp-inspect>")
+add_dependencies(daemon_fault_test cfrp-inspectd cfrp-inspect)
