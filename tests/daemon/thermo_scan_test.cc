@@ -280,6 +280,7 @@ TEST(ThermoScan, EndToEndAgainstTheSimulatedIrCellOverLoopback) {
   config.ppt.frequencies_hz = {fps / n};
   config.ppt.threads = 1;
   config.max_frames_before_flash = 2 * (n + 6) + 20;
+  config.frame_timeout_s = 1.0;  // a loaded test machine
   config.segmentation.median_aperture_px = 7;
   config.segmentation.usm_kernel_px = 49;
   config.segmentation.min_contour_area_px = 40;
@@ -323,12 +324,18 @@ TEST(ThermoScan, EndToEndAgainstTheSimulatedIrCellOverLoopback) {
   daemon::ThermoScanRunner runner(config, camera, illumination, cell.mesh(), cell.camera(),
                                   publisher, store);
 
-  auto wait_for_frames = [&] {
-    bool flowing = false;
-    for (int i = 0; i < 100 && !flowing; ++i) flowing = camera.next_frame(100ms).has_value();
-    return flowing;
+  // Streaming (after the device was swapped: reconnected) = 10 frames in a row, none late.
+  auto wait_for_frames = [&](std::uint64_t min_reconnects) {
+    int run = 0;
+    for (int i = 0; i < 300 && run < 10; ++i) {
+      const bool got =
+          camera.stats().reconnects >= min_reconnects && camera.next_frame(100ms).has_value();
+      run = got ? run + 1 : 0;
+      if (!got) std::this_thread::sleep_for(20ms);
+    }
+    return run >= 10;
   };
-  ASSERT_TRUE(wait_for_frames());
+  ASSERT_TRUE(wait_for_frames(0));
   // Reference library: viewpoint 0 of the defect-free part.
   auto r = runner.record_reference(0, cell.view_pose(0));
   ASSERT_TRUE(r.accepted()) << r.reason;
@@ -336,11 +343,12 @@ TEST(ThermoScan, EndToEndAgainstTheSimulatedIrCellOverLoopback) {
   runner.save_references("side-blade");
 
   // The defective part at the same viewpoint.
+  const std::uint64_t reconnects = camera.stats().reconnects;
   server->stop();
   server.reset();
   server = std::make_unique<sim::GvCameraServer>(sc, render(cell, defective, 0));
   server->start();
-  ASSERT_TRUE(wait_for_frames());  // the driver reconnects to the new device
+  ASSERT_TRUE(wait_for_frames(reconnects + 1));  // the driver reconnects to the new device
   runner.begin("thermo-1", "side-blade", {"side-blade #8", "", "", ""});
   r = runner.in_position(0, cell.reported_view_pose(0, 1));
   ASSERT_TRUE(r.accepted()) << r.reason;
