@@ -61,7 +61,8 @@ struct PipelineConfig {
   int results_per_worker = 4;      // set buffers in flight per worker (worker → fusion)
   geometry::Duration live_update_period = std::chrono::milliseconds(250);
   geometry::Duration snapshot_period = std::chrono::seconds(5);
-  geometry::Duration checkpoint_period = std::chrono::seconds(1);
+  // ≤ 1 s of measurements at risk (kill -9): the period plus a commit must stay under 1 s.
+  geometry::Duration checkpoint_period = std::chrono::milliseconds(500);
   // LED that lit frame k (the illumination sequence, drivers::LedSequence): led_order[(k +
   // led_offset) mod N]; empty led_order: LED (k + led_offset) mod N.
   int led_offset = 0;

@@ -248,11 +248,12 @@ struct Service::Impl {
         map.load_brick(key, bytes);
       });
       const std::string name = "scan-" + std::to_string(id);
+      const std::size_t loaded = map.num_voxels();
       pipeline->begin_scan(make_setup(*part, mesh, name, id), std::move(map));
       scan = Scan{id, name, part, mesh, Clock::now(), pipeline->counters().frames_paired,
                   Clock::now(), false};
       last_message = "resumed " + name;
-      log->info("{} ({} voxels from the store)", last_message, pipeline->voxels());
+      log->info("{} ({} voxels from the store)", last_message, loaded);
     } catch (const std::exception& e) {
       last_message = "resume scan " + std::to_string(id) + " failed: " + e.what();
       log->error("{}", last_message);

@@ -252,9 +252,19 @@ TEST(Faults, KillDashNineAndResume) {
   DdsDomain domain(rig.dds());
   DdsMapSubscriber sub(domain);
   Process daemon = rig.start_daemon({"--scan", "three_hills"});
-  ASSERT_TRUE(poll_until(sub, [&] { return sub.last_status() && sub.last_status()->sets > 150; },
+  ASSERT_TRUE(poll_until(sub, [&] { return sub.last_status() && sub.last_status()->sets > 100; },
                          40000ms))
       << daemon.log();
+  // Kill it late in a checkpoint interval (the worst case): 0.8 s after its third checkpoint.
+  const auto deadline = Clock::now() + 30s;
+  std::size_t seen = 0;
+  while (Clock::now() < deadline) {
+    const std::size_t n = checkpoint_times(rig.store_path(), 1).size();
+    if (n >= 3 && n > seen && seen > 0) break;
+    seen = std::max(seen, n);
+    std::this_thread::sleep_for(50ms);
+  }
+  std::this_thread::sleep_for(800ms);
   daemon.signal(SIGKILL);
   const std::int64_t killed_ns = realtime_ns();
   EXPECT_EQ(daemon.wait(10s), 128 + SIGKILL);
@@ -285,12 +295,16 @@ TEST(Faults, KillDashNineAndResume) {
   resume.kind = CommandKind::kResumeScan;
   resume.scan_id = "scan-1";
   ASSERT_TRUE(commands.send(resume));
-  ASSERT_TRUE(again.wait_for_log("resumed scan-1", 20s)) << again.log();
-  const std::uint64_t sets0 = sub.last_status() ? sub.last_status()->sets : 0;
-  EXPECT_TRUE(poll_until(sub, [&] {
-    return sub.last_status() && sub.last_status()->scan_id == "scan-1" &&
-           sub.last_status()->sets > sets0 + 30;
-  }, 30000ms)) << "the resumed scan fuses nothing";
+  ASSERT_TRUE(again.wait_for_log("resumed scan-1 (" + std::to_string(stored.size()) + " voxels",
+                                 20s))
+      << again.log();
+  // A fresh subscriber sees only the new daemon. The camera is available again once the dead
+  // daemon's GVCP control privilege has expired (heartbeat timeout, as with a real camera).
+  DdsMapSubscriber sub2(domain);
+  EXPECT_TRUE(poll_until(sub2, [&] {
+    return sub2.last_status() && sub2.last_status()->scan_id == "scan-1" &&
+           sub2.last_status()->sets > 30;
+  }, 40000ms)) << "the resumed scan fuses nothing\n" << again.log();
   Command stop;
   stop.kind = CommandKind::kStopScan;
   ASSERT_TRUE(commands.send(stop));
