@@ -27,3 +27,10 @@ target_include_directories(daemon_fault_test PRIVATE ${PROJECT_SOURCE_DIR})
 target_compile_definitions(daemon_fault_test PRIVATE CFRP_INSPECTD="$<TARGET_FILE:cfrp-inspectd>"
   CFRP_INSPECT_BIN="$<TARGET_FILE:cfrp-inspect>")
 add_dependencies(daemon_fault_test cfrp-inspectd cfrp-inspect)
+# cfrp-inspect view against an in-process DDS publisher: the PLY holds the published voxels.
+cfrp_test(daemon_view_test SOURCES view_test.cc cell_harness.cc
+  DEPS cfrp_daemon cfrp_store cfrp_mapping SQLite::SQLite3 LABELS integration)
+target_include_directories(daemon_view_test PRIVATE ${PROJECT_SOURCE_DIR})
+target_compile_definitions(daemon_view_test PRIVATE CFRP_INSPECTD="$<TARGET_FILE:cfrp-inspectd>"
+  CFRP_INSPECT_BIN="$<TARGET_FILE:cfrp-inspect>")
+add_dependencies(daemon_view_test cfrp-inspect)
