@@ -11,6 +11,7 @@
 #include <cerrno>
 #include <charconv>
 #include <cmath>
+#include <limits>
 #include <cstring>
 #include <queue>
 #include <random>
@@ -91,6 +92,7 @@ PoseStreamer::PoseStreamer(const Trajectory& trajectory, const CellConfig& cell,
   }
   duration_s_ =
       config.duration_s > 0 ? config.duration_s : geometry::to_seconds(trajectory.duration());
+  if (config.loop_path) duration_s_ = std::numeric_limits<double>::infinity();
   impl_->fd = socket(AF_INET, SOCK_DGRAM | SOCK_CLOEXEC | SOCK_NONBLOCK, 0);
   if (impl_->fd < 0)
     throw std::runtime_error(std::string("pose streamer: socket(): ") + std::strerror(errno));
@@ -144,6 +146,8 @@ geometry::ControllerTime PoseStreamer::controller_time_of(double true_s) const {
 }
 
 geometry::Pose3 PoseStreamer::true_T_base_flange(double true_s) const {
+  const double path_s = geometry::to_seconds(trajectory_.duration());
+  if (config_.loop_path && path_s > 0) true_s = std::fmod(std::max(true_s, 0.0), path_s);
   return cell_.T_base_part * trajectory_.at(geometry::from_seconds(std::max(true_s, 0.0))) *
          cell_.T_flange_camera.inverse();
 }

@@ -42,6 +42,7 @@ struct PoseStreamerConfig {
   int target_port = 0;                 // required
   double speed = 1.0;                  // true seconds per host second
   double duration_s = 0;               // 0: the trajectory's duration
+  bool loop_path = false;              // run until stopped, the path repeated (soak runs)
   double latency_s = 0, jitter_s = 0;  // one-sided: delay in [latency, latency + jitter]
   double loss = 0, duplication = 0, reordering = 0;  // probabilities per datagram
   double controller_offset_s = 1000.0;

@@ -10,3 +10,4 @@ target_sources(cfrp-inspect PRIVATE calib_commands.cc eval_calib.cc)  # calib â€
 target_sources(cfrp-inspect PRIVATE eval_thermo.cc)
 target_link_libraries(cfrp-inspect PRIVATE cfrp_thermo cfrp_sim_ir)  # eval thermo
 target_sources(cfrp-inspect PRIVATE view_command.cc)  # view (DDS subscriber)
+target_sources(cfrp-inspect PRIVATE eval_daemon.cc)  # eval daemon

@@ -63,6 +63,7 @@ struct CellArgs {
   int threads = 2;
   std::string sensor_out;  // write the nominal sensor model here (what the daemon loads)
   int width = 800, height = 400;  // image size; the field of view is kept (focal length scaled)
+  bool loop_path = false;  // the pose stream repeats the path until stopped
   std::string truth_out;  // CSV of every served frame with the true flange pose at exposure
 };
 
@@ -171,6 +172,7 @@ void run_cell(const CellArgs& a) {
     pc.controller_offset_s = a.controller_offset_s;
     pc.controller_drift_ppm = a.controller_drift_ppm;
     pc.seed = a.seed;
+    pc.loop_path = a.loop_path;
     const auto problems = pc.validate();
     if (!problems.empty()) {
       std::string m = "pose stream options:";
@@ -389,6 +391,8 @@ void add_sim_cell_command(CLI::App& sim) {
   cell->add_option("--width", a->width, "image width (px; the field of view is kept)")
       ->capture_default_str();
   cell->add_option("--height", a->height, "image height (px)")->capture_default_str();
+  cell->add_flag("--loop-path", a->loop_path,
+                 "repeat the path until stopped (soak runs; frames loop after --prerender-s)");
   cell->add_option("--truth-out", a->truth_out,
                    "write every served frame's true flange pose at its exposure midpoint (CSV)");
   cell->callback([a] { run_cell(*a); });
