@@ -33,14 +33,25 @@ CoverageReport compute_coverage(const geometry::TriangleMesh& mesh, const Fusion
     const int k = std::clamp(static_cast<int>(std::ceil(longest / spacing)), 1, 4096);
     const Eigen::Vector3f n = mesh.face_normals()[f];
     std::int64_t covered = 0;
-    Eigen::Vector3i last_key(INT32_MIN, 0, 0);
+    // A surface lying on a voxel boundary (a flat face at z = k · voxel) puts its measurements
+    // on either side of it by float rounding: the sample looks in its own voxel and in the
+    // voxels half a voxel above and below it along the face normal.
+    const Eigen::Vector3d half_n = 0.5 * map.config().voxel_size_m * n.cast<double>();
+    Eigen::Vector3i last_key[3] = {{INT32_MIN, 0, 0}, {INT32_MIN, 0, 0}, {INT32_MIN, 0, 0}};
     bool last_ok = false;
     const auto test = [&](double u, double w) {
-      const Eigen::Vector3f p = (a + u * e1 + w * e2).cast<float>();
-      const Eigen::Vector3i key = map.voxel_of(p);
-      if (key != last_key) {
-        last_key = key;
-        last_ok = map.find(key, v) && v.normal.dot(n) >= cos_max;
+      const Eigen::Vector3d pd = a + u * e1 + w * e2;
+      const Eigen::Vector3i keys[3] = {map.voxel_of(pd.cast<float>()),
+                                       map.voxel_of((pd + half_n).cast<float>()),
+                                       map.voxel_of((pd - half_n).cast<float>())};
+      if (keys[0] != last_key[0] || keys[1] != last_key[1] || keys[2] != last_key[2]) {
+        last_ok = false;
+        for (int c = 0; c < 3 && !last_ok; ++c) {
+          last_key[c] = keys[c];
+          if (c > 0 && (keys[c] == keys[0] || keys[c] == keys[c - 1])) continue;
+          last_ok = map.find(keys[c], v) && v.normal.dot(n) >= cos_max;
+        }
+        for (int c = 0; c < 3; ++c) last_key[c] = keys[c];
       }
       covered += last_ok ? 1 : 0;
     };

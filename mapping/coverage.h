@@ -2,7 +2,8 @@
 //
 // Definition: each face is split into k² congruent sub-triangles (barycentric grid, k = ⌈longest
 // edge / sample_spacing_m⌉); a sub-triangle's centroid is covered when the voxel containing it
-// holds a fused measurement whose normal is within max_normal_angle_deg of the face normal (so a
+// (or a voxel half a voxel above or below it along the face normal: a face on a voxel boundary
+// has its measurements on either side by rounding) holds a fused measurement whose normal is within max_normal_angle_deg of the face normal (so a
 // voxel at a crease does not cover the other side of the crease). The face's
 // covered area = its area × covered sub-triangles / k². Total coverage = Σ covered area / Σ area
 // over all faces (or over the faces with include_face, e.g. the inspected side).

@@ -90,6 +90,7 @@ struct EvalFibreArgs {
   std::string coverage_faces;    // full scan: CSV per face (area, fused and seen fractions)
   std::string sets_csv;          // full scan: CSV per set (time, reference position, fractions)
   int max_frames = 0;            // full scan: stop after this many frames (0: the whole path)
+  std::vector<int> debug_faces;  // full scan: per set, seen / registered / accepted on these faces
 };
 
 void run_eval_fibre(const EvalFibreArgs& a) {
@@ -367,7 +368,26 @@ void run_eval_fibre(const EvalFibreArgs& a) {
           tf.push_back(&truth_ring[ring(first + i)]);
           tp.push_back(true_pose[ring(first + i)]);
         }
+        std::vector<float> before;
+        if (!a.debug_faces.empty()) before = seen->face_fraction();
         seen->add_set(tf, tp, camera, n / 2);
+        if (!a.debug_faces.empty()) {
+          const std::vector<float> after = seen->face_fraction();
+          for (const int df : a.debug_faces) {
+            if (df < 0 || static_cast<std::size_t>(df) >= after.size()) continue;
+            std::size_t n_reg = 0, n_acc = 0;
+            for (std::size_t p = 0; p < set.triangle_id.size(); ++p) {
+              if (set.triangle_id[p] != df) continue;
+              n_reg += set.valid[p] != 0;
+              n_acc += meas.valid[p] != 0;
+            }
+            const std::size_t fdf = static_cast<std::size_t>(df);
+            if (after[fdf] > before[fdf] || n_reg > 0) {
+              std::fprintf(stderr, "\n  debug set %d face %d: seen %.3f -> %.3f, registered %zu px, "
+                           "accepted %zu px\n", sets_done, df, before[fdf], after[fdf], n_reg, n_acc);
+            }
+          }
+        }
         if (sets_csv.is_open()) {
           const Eigen::Vector3d c = T_ref_true.translation();
           const double npx = static_cast<double>(set.width) * set.height;
@@ -634,6 +654,9 @@ void add_eval_commands(CLI::App& app) {
                     "full scan: CSV per set (reference position, valid / accepted fractions)");
   fibre->add_option("--max-frames", a->max_frames, "full scan: stop after this many frames")
       ->capture_default_str();
+  fibre->add_option("--debug-faces", a->debug_faces,
+                    "full scan, diagnostics: per set, seen fraction and registered / accepted "
+                    "pixels on these faces")->delimiter(',');
   fibre->add_option("--store", a->store,
                     "full scan: write the fused map as a scan into this store (for `report`)");
   fibre->callback([a] { run_eval_fibre(*a); });
