@@ -844,8 +844,8 @@ HandEyeResult calibrate_hand_eye(const std::vector<HandEyeSample>& samples,
     }
   } else {
     res.rms_px = res.closed_form_rms_px;
-    res.rms_per_coordinate_px = res.rms_px * std::sqrt(static_cast<double>(n * np) /
-                                                       std::max(1.0, 2.0 * n * np - 12));
+    res.rms_per_coordinate_px =
+        res.rms_px * std::sqrt(static_cast<double>(n * np) / std::max(1.0, 2.0 * n * np - 12));
   }
   return res;
 }

@@ -131,8 +131,8 @@ struct HandEyeResult {
   double rms_px = 0;
   double rms_per_coordinate_px = 0;
   double pattern_scale = 1.0, sigma_pattern_scale = 0.0;  // RefineOptions::refine_pattern_scale
-  int corners_used = 0;           // every corner of every sample enters rms_px
-  int downweighted_corners = 0;   // of those, residual above the robust loss scale
+  int corners_used = 0;          // every corner of every sample enters rms_px
+  int downweighted_corners = 0;  // of those, residual above the robust loss scale
   std::vector<SampleResidual> residuals;
   PoseSigma sigma_flange_camera, sigma_base_pattern;
   int iterations = 0;
@@ -196,7 +196,7 @@ struct RefineInput {
 struct RefineResult {
   geometry::Pose3 T_flange_camera, T_base_pattern;
   geometry::CameraIntrinsics intrinsics;
-  double rms_px = 0;  // over every corner of every sample (none is left out)
+  double rms_px = 0;                 // over every corner of every sample (none is left out)
   double rms_per_coordinate_px = 0;  // see HandEyeResult
   std::vector<double> sample_rms_px, sample_max_px;
   PoseSigma sigma_flange_camera, sigma_base_pattern;

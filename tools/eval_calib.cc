@@ -73,8 +73,8 @@ struct EvalCalibArgs {
   std::string placements = "vertical,horizontal,inclined";
   double corner_noise_px = 0.2, robot_noise_mm = 0.05, robot_noise_deg = 0.01;
   std::uint64_t seed = 1;
-  std::string json, detector = "render", robot = "inprocess", camera = "inprocess",
-      method = "park", out, truth = "random";
+  std::string json, detector = "render", robot = "inprocess", camera = "inprocess", method = "park",
+                    out, truth = "random";
   int cols = 8, rows = 5;
   double spacing_mm = 15;
   int phase2_grid = 1;
@@ -122,8 +122,7 @@ drivers::CameraConfig pattern_camera_config(const std::string& id,
   cc.width = K.width;
   cc.height = K.height;
   cc.format = drivers::PixelFormat::kMono8;
-  cc.trigger =
-      software_trigger ? drivers::TriggerMode::kSoftware : drivers::TriggerMode::kFreeRun;
+  cc.trigger = software_trigger ? drivers::TriggerMode::kSoftware : drivers::TriggerMode::kFreeRun;
   cc.stream_buffers = 4;
   cc.pool_buffers = 4;
   cc.queue_capacity = 2;

@@ -68,8 +68,8 @@ std::string daemon_config(const fs::path& dir, const std::string& sensor) {
 
 Pose3 pose_of(const nlohmann::json& xyz_wxyz) {
   const auto v = xyz_wxyz.get<std::array<double, 7>>();
-  return cfrp::geometry::from_translation_quaternion(
-      Eigen::Vector3d(v[0], v[1], v[2]), Eigen::Quaterniond(v[3], v[4], v[5], v[6]));
+  return cfrp::geometry::from_translation_quaternion(Eigen::Vector3d(v[0], v[1], v[2]),
+                                                     Eigen::Quaterniond(v[3], v[4], v[5], v[6]));
 }
 
 TEST(AutoCalibrationLoopback, ThroughTheRealDriversIntoTheDaemonConfig) {
@@ -147,8 +147,7 @@ TEST(AutoCalibrationLoopback, BadCellCalibrationFilesAreConfigErrors) {
           << k.name << ": " << e.what();
       EXPECT_NE(std::string(e.what()).find("cell_calibration"), std::string::npos) << e.what();
     }
-    const ProcessResult check =
-        run(std::string(CFRP_INSPECTD) + " --check-config " + cfg.string());
+    const ProcessResult check = run(std::string(CFRP_INSPECTD) + " --check-config " + cfg.string());
     EXPECT_EQ(check.exit_code, 2) << k.name << ": " << check.output;
   }
   // The good file loads, and its camera and hand-eye are what the daemon takes.
