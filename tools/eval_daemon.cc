@@ -16,7 +16,9 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
+#include <csignal>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -39,6 +41,9 @@ namespace {
 namespace fs = std::filesystem;
 using nlohmann::json;
 using Clock = std::chrono::steady_clock;
+
+std::atomic<bool> g_eval_stop{false};
+extern "C" void on_eval_signal(int) { g_eval_stop.store(true); }
 
 struct EvalDaemonArgs {
   double seconds = 120;
@@ -129,10 +134,11 @@ void run_eval_daemon(const EvalDaemonArgs& a) {
   const fs::path self = fs::read_symlink("/proc/self/exe");
   const fs::path inspectd = self.parent_path() / "cfrp-inspectd";
   if (!fs::exists(inspectd)) throw std::runtime_error(inspectd.string() + " not found");
-  const fs::path dir = a.out_dir.empty()
-                           ? fs::temp_directory_path() / ("cfrp-eval-daemon-" +
-                                                          std::to_string(getpid()))
-                           : fs::path(a.out_dir);
+  // Absolute: the daemon resolves the config's paths against the config file's directory.
+  const fs::path dir = fs::absolute(
+      a.out_dir.empty()
+          ? fs::temp_directory_path() / ("cfrp-eval-daemon-" + std::to_string(getpid()))
+          : fs::path(a.out_dir));
   fs::remove_all(dir / "scans.db");
   fs::create_directories(dir);
   const int port = 30000 + getpid() % 20000;
@@ -183,12 +189,17 @@ void run_eval_daemon(const EvalDaemonArgs& a) {
   const pid_t d = spawn_logged(daemon_args, dir / "daemon.log");
   std::fprintf(stderr, "eval daemon: running %.0f s (logs in %s)\n", a.seconds, dir.c_str());
 
+  // SIGINT/SIGTERM end the run early (results so far are still written); the children are
+  // always stopped.
+  g_eval_stop.store(false);
+  std::signal(SIGINT, on_eval_signal);
+  std::signal(SIGTERM, on_eval_signal);
   const auto t0 = Clock::now();
   json samples = json::array();
   std::vector<double> p50s, p99s;
   double peak_rss = 0, rss_at_minute = -1, max_after_minute = 0;
   auto next_sample = t0;
-  while (Clock::now() - t0 < std::chrono::duration<double>(a.seconds)) {
+  while (Clock::now() - t0 < std::chrono::duration<double>(a.seconds) && !g_eval_stop.load()) {
     sub.wait_and_poll(50'000'000);
     const auto now = Clock::now();
     if (now < next_sample) continue;
