@@ -47,7 +47,6 @@ CoverageReport compute_coverage(const geometry::TriangleMesh& mesh, const Fusion
       if (keys[0] != last_key[0] || keys[1] != last_key[1] || keys[2] != last_key[2]) {
         last_ok = false;
         for (int c = 0; c < 3 && !last_ok; ++c) {
-          last_key[c] = keys[c];
           if (c > 0 && (keys[c] == keys[0] || keys[c] == keys[c - 1])) continue;
           last_ok = map.find(keys[c], v) && v.normal.dot(n) >= cos_max;
         }
