@@ -88,7 +88,9 @@ TEST(AutoCalibrationLoopback, ThroughTheRealDriversIntoTheDaemonConfig) {
   EXPECT_EQ(j["config"]["camera"], "aravis");
   EXPECT_EQ(j["config"]["robot"], "loopback");
   EXPECT_GE(run0["samples"].get<int>(), 30);
-  EXPECT_EQ(run0["camera_retries"].get<int>(), 0);  // every trigger gave a complete frame
+  // A GVSP frame on loopback can be lost when the machine is loaded (UDP): the procedure triggers
+  // that station again. Retries stay rare; the result below must still be exact.
+  EXPECT_LE(run0["camera_retries"].get<int>(), run0["samples"].get<int>() / 10);
   const Pose3 X_true = pose_of(run0["truth"]["T_flange_camera"]);
 
   // The daemon loads the file the procedure wrote (relative path: next to the config).
