@@ -20,4 +20,6 @@ add_executable(cfrp-inspectd cfrp_inspectd.cc)
 target_link_libraries(cfrp-inspectd PRIVATE cfrp_daemon CLI11::CLI11 cfrp_warnings)
 # Thermography scan runner (issue 8): flash, IR sequence, PPT, glue segmentation, defects.
 target_sources(cfrp_daemon PRIVATE thermo_scan.cc)
+# Thermography mode of the service ([thermo], START_SCAN / THERMO_IN_POSITION / STOP_SCAN).
+target_sources(cfrp_daemon PRIVATE thermo_station.cc)
 target_link_libraries(cfrp_daemon PUBLIC cfrp_thermo)

@@ -79,6 +79,10 @@ void read_parts(const Table& root, DaemonConfig& c) {
     p.unit_scale = units == Units::kMm ? 0.001 : 1.0;
     config::read_pose(t.table("T_base_part"), p.T_base_part);
     t.get_path("nominal_field", p.nominal_field);
+    t.get("thermography", p.thermo_part_type);
+    t.get("thermo_reference", p.thermo_reference);
+    t.check(!p.thermo_reference || !p.thermo_part_type.empty(), "thermo_reference",
+            "needs 'thermography' (the part type whose reference library it records)");
     for (const auto& q : c.parts) t.check(q.name != p.name, "name", "duplicate part name");
     c.parts.push_back(std::move(p));
   }
@@ -249,6 +253,18 @@ DaemonConfig read(const config::Document& doc) {
   read_fusion(doc.table("fusion"), c);
   read_pipeline(doc.table("pipeline"), c.pipeline);
   read_dds(doc.table("dds"), c.dds);
+  if (root.has("thermo")) {  // thermography mode (daemon/thermo_station.h)
+    ThermoModeConfig thermo;
+    read_camera(doc.table("thermo").table("camera"), thermo.camera);
+    read_thermo_config(doc.table("thermo"), thermo);
+    root.check(c.illumination == IlluminationTransport::kModbus, "thermo",
+               "thermography fires the flash through [illumination] transport = \"modbus\"");
+    c.thermo = std::move(thermo);
+  }
+  for (const auto& p : c.parts) {
+    root.check(p.thermo_part_type.empty() || c.thermo.has_value(), "part",
+               "part '" + p.name + "' is a thermography part but there is no [thermo] section");
+  }
   // Derived and cross-checked settings.
   c.registration.set_size = c.leds.led_count;
   c.pipeline.led_order = c.leds.order;

@@ -17,6 +17,7 @@
 #include "daemon/dds_bus.h"
 #include "daemon/pipeline.h"
 #include "daemon/synchronizer.h"
+#include "daemon/thermo_station.h"
 #include "drivers/camera.h"
 #include "drivers/illumination.h"
 #include "drivers/illumination_modbus.h"
@@ -38,6 +39,10 @@ struct PartConfig {
   double unit_scale = 0.001;           // mesh units → m ("mm" default)
   geometry::Pose3 T_base_part = geometry::Pose3::Identity();
   std::filesystem::path nominal_field; // optional, for deviation reports
+  // Thermography (docs/thermography.md): START_SCAN of this part runs a thermography scan of
+  // this part type ("" = a fibre scan); thermo_reference: records its reference library instead.
+  std::string thermo_part_type;
+  bool thermo_reference = false;
 };
 
 enum class IlluminationTransport { kNone, kModbus, kCan };
@@ -76,6 +81,7 @@ struct DaemonConfig {
   mapping::FusionMapConfig fusion;          // [fusion]
   PipelineConfig pipeline;                  // [pipeline]
   DdsConfig dds;                            // [dds]
+  std::optional<ThermoModeConfig> thermo;   // [thermo] (thermography mode; daemon/thermo_station.h)
 
   std::string text;  // the file as read (stored with every scan)
   const PartConfig* find_part(std::string_view name) const;

@@ -88,6 +88,9 @@ struct Service::Impl {
   std::string last_message = "starting";
   bool stop_requested = false;
   int scans_finished = 0;
+  // Thermography mode ([thermo]; daemon/thermo_station.h). Declared last: stopped first.
+  std::unique_ptr<ThermoStation> thermo;
+  std::uint64_t thermo_events = 0;
 
   Impl(DaemonConfig c, ServiceOptions o) : config(std::move(c)), options(std::move(o)) {
     log = make_logger(config.log_level);
@@ -138,6 +141,59 @@ struct Service::Impl {
     pipeline = std::make_unique<Pipeline>(pc, config.sync, *camera, *poses, *publisher,
                                           store.get(), heartbeats);
     pipeline->start();
+  }
+
+  // The thermography station: its own IR camera and flash controller connection.
+  void open_thermo() {
+    thermo.reset();
+    if (!config.thermo) return;
+    auto ir = std::make_unique<drivers::AravisCamera>(
+        config.thermo->camera, [this](const std::string& e) { log->warn("IR camera: {}", e); });
+    auto flash = std::make_unique<drivers::ModbusIllumination>(config.modbus);
+    auto logger = log;
+    thermo = std::make_unique<ThermoStation>(
+        *config.thermo, std::move(ir), std::move(flash), *publisher, *store,
+        [logger](bool error, const std::string& m) {
+          if (error) {
+            logger->warn("{}", m);
+          } else {
+            logger->info("{}", m);
+          }
+        });
+  }
+
+  // START_SCAN while thermography is configured: thermography parts go to the station, and
+  // nothing else starts while its scan is open. True when the command was handled here.
+  bool start_thermo_scan(const std::string& part_name) {
+    const PartConfig* part = config.find_part(part_name);
+    if (thermo && thermo->active()) {
+      last_message = "start scan " + part_name + ": a thermography scan is open (STOP_SCAN first)";
+      log->warn("{}", last_message);
+      return true;
+    }
+    if (!part || part->thermo_part_type.empty() || !thermo) return false;
+    if (scan) {
+      last_message = "start scan " + part_name + ": scan " + scan->name + " is still running";
+      log->warn("{}", last_message);
+      return true;
+    }
+    try {
+      store::ScanInfo info;
+      info.part_name = part->name;
+      info.mesh_hash = part->mesh.empty() ? "procedural:" + part->procedural
+                                          : store::mesh_file_hash(part->mesh);
+      info.config_text = config.text;
+      std::string why;
+      if (!thermo->start(part->name, part->thermo_part_type, part->thermo_reference,
+                         mesh_of(*part), info, &why)) {
+        last_message = "start scan " + part_name + ": " + why;
+        log->warn("{}", last_message);
+      }
+    } catch (const std::exception& e) {
+      last_message = "start scan " + part_name + " failed: " + e.what();
+      log->error("{}", last_message);
+    }
+    return true;
   }
 
   // --- scans -----------------------------------------------------------------------------------
@@ -315,9 +371,22 @@ struct Service::Impl {
   }
 
   void handle(const Command& c) {
+    if (thermo && thermo->active() &&
+        (c.kind == CommandKind::kResumeScan || c.kind == CommandKind::kCloseScan)) {
+      log->warn("resume/close scan {}: refused while a thermography scan is open", c.scan_id);
+      return;
+    }
     switch (c.kind) {
-      case CommandKind::kStartScan: start_scan(c.part); break;
-      case CommandKind::kStopScan: finish_scan(store::ScanState::kDone); break;
+      case CommandKind::kStartScan:
+        if (!start_thermo_scan(c.part)) start_scan(c.part);
+        break;
+      case CommandKind::kStopScan:
+        if (thermo && thermo->active()) {
+          thermo->stop();
+        } else {
+          finish_scan(store::ScanState::kDone);
+        }
+        break;
       case CommandKind::kResumeScan: resume_scan(std::atoll(c.scan_id.c_str() + (c.scan_id.rfind("scan-", 0) == 0 ? 5 : 0))); break;
       case CommandKind::kCloseScan:
         try {
@@ -330,7 +399,14 @@ struct Service::Impl {
         }
         break;
       case CommandKind::kThermoInPosition:
-        log->warn("thermography viewpoint {}: no thermography mode configured", c.viewpoint);
+        if (!thermo) {
+          log->warn("thermography viewpoint {}: no thermography mode configured ([thermo])",
+                    c.viewpoint);
+        } else if (!thermo->in_position(c.viewpoint)) {
+          log->warn("thermography viewpoint {}: no thermography scan open (START_SCAN a "
+                    "thermography part first)",
+                    c.viewpoint);
+        }
         break;
     }
   }
@@ -366,9 +442,14 @@ struct Service::Impl {
       config_status = "new config validated; applied when the scan ends";
       return;
     }
+    if (thermo && thermo->active()) {
+      config_status = "new config validated; applied when the thermography scan ends";
+      return;
+    }
     DaemonConfig old = std::move(config);
     config = std::move(*pending);
     pending.reset();
+    thermo.reset();  // holds the store, DDS and the flash settings: reopened below
     try {
       if (has("service") && old.store_path != config.store_path) {
         pipeline.reset();
@@ -382,6 +463,7 @@ struct Service::Impl {
           has("pipeline")) {
         open_devices();
       }
+      open_thermo();
       config_status = "applied";
     } catch (const std::exception& e) {
       config_status = std::string("applying the new config failed: ") + e.what();
@@ -393,6 +475,7 @@ struct Service::Impl {
   std::string status_line() const {
     std::string s = scan ? "scanning " + scan->name : "idle";
     if (pipeline && !pipeline->camera_open()) s += "; camera not connected: " + pipeline->camera_error();
+    if (thermo && thermo->active()) s += "; thermography " + thermo->status().scan_id;
     if (config_status != "applied") s += "; " + config_status;
     return s;
   }
@@ -414,6 +497,19 @@ struct Service::Impl {
     r.latency_p50_ms = c.latency_p50_ms;
     r.latency_p99_ms = c.latency_p99_ms;
     r.stamp_ns = realtime_ns();
+    if (thermo) {  // thermography: its scan, last event and rejected sequences by reason
+      const ThermoStationStatus ts = thermo->status();
+      for (const auto& [reason, n] : ts.rejected) r.dropped.push_back({"thermo_" + reason, n});
+      if (ts.active) {
+        r.scan_id = ts.scan_id;
+        r.state = store::ScanState::kScanning;
+      }
+      if (ts.events != thermo_events) {
+        thermo_events = ts.events;
+        last_message = ts.message;
+      }
+      r.message = last_message;
+    }
     publisher->publish_status(r);
     HealthReport h;
     h.cell = config.cell;
@@ -441,6 +537,7 @@ struct Service::Impl {
     open_store();
     open_dds();
     open_devices();
+    open_thermo();
     const int control_hb = heartbeats.add("control");
     if (!options.scan_on_start.empty()) start_scan(options.scan_on_start);
     notifier.ready(status_line());
@@ -507,6 +604,7 @@ struct Service::Impl {
     notifier.stopping("stopping");
     log->info("stopping");
     if (scan) finish_scan(store::ScanState::kDone);
+    thermo.reset();  // an open thermography scan is closed done
     pipeline.reset();
     close(sfd);
     return 0;

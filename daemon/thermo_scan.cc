@@ -339,16 +339,17 @@ void ThermoScanRunner::Impl::store_view(const ThermoViewResult& r) {
   }
 }
 
-void ThermoScanRunner::begin(const std::string& scan_id, const std::string& part_type,
-                             const store::ScanInfo& info) {
+std::int64_t ThermoScanRunner::begin(const std::string& scan_id, const std::string& part_type,
+                                     const store::ScanInfo& info) {
   Impl& m = *impl_;
   auto lib = load_reference_library(*m.store, part_type);
   m.library = lib ? std::move(*lib) : ThermoReferenceViews{};
-  m.scan_id = scan_id;
   m.part_type = part_type;
   m.views_accepted = m.views_total = 0;
   m.store_scan = m.store->create_scan(info);
   m.store->set_state(*m.store_scan, store::ScanState::kScanning);
+  m.scan_id = scan_id.empty() ? "scan-" + std::to_string(*m.store_scan) : scan_id;
+  return *m.store_scan;
 }
 
 ThermoViewResult ThermoScanRunner::in_position(std::uint32_t viewpoint,

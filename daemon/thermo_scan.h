@@ -29,9 +29,8 @@
 // or rejection) is one brick (key = viewpoint, JSON); finish() closes it done with a summary JSON
 // (defects, views, rejections by reason).
 //
-// Service hook (not wired here): on Command kThermoInPosition (viewpoint), call
-// ThermoScanRunner::in_position(viewpoint, pose) — pose from the robot, or nullopt to use the
-// reference's pose.
+// The daemon drives a runner through ThermoStation (daemon/thermo_station.h: its own thread,
+// commands START_SCAN / THERMO_IN_POSITION / STOP_SCAN).
 //
 // Threading: thread-compatible; one control thread runs a scan. in_position blocks for the
 // sequence (N frame periods plus the wait for the flash).
@@ -121,8 +120,10 @@ class ThermoScanRunner {
   ~ThermoScanRunner();
 
   // Starts a defect scan of a part of `part_type` (loads its reference library, creates the
-  // store scan). Throws store::StoreError.
-  void begin(const std::string& scan_id, const std::string& part_type, const store::ScanInfo& info);
+  // store scan) and returns the store scan id; `scan_id` names the scan on DDS ("" = "scan-<store
+  // id>"). Throws store::StoreError.
+  std::int64_t begin(const std::string& scan_id, const std::string& part_type,
+                     const store::ScanInfo& info);
   // One viewpoint: flash, record, validate, process, publish, store. Never throws.
   ThermoViewResult in_position(std::uint32_t viewpoint,
                                std::optional<geometry::Pose3> T_part_camera = std::nullopt);
