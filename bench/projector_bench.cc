@@ -3,8 +3,9 @@
 // For each part (the three procedural parts and $CFRP_DATA_DIR/meshes/plate_holes.STL, in mm)
 // × resolution × backend: project along a coverage scan path (plan_path, 0.15 m stand-off,
 // 800×400-equivalent camera with fx = 1.25 × width, i.e. a 120 × 60 mm footprint at every
-// resolution), time every frame (wall clock and thread CPU time), report the median fps. Every backend produces the same
-// outputs (ids, depth, part-frame points, barycentrics; --mode depth for ids + depth only).
+// resolution), time every frame (wall clock and thread CPU time), report the median fps (with
+// --passes P, each pose's time is the best of P passes over the path). Every backend produces
+// the same outputs (ids, depth, part-frame points, barycentrics; --mode depth for ids + depth only).
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
@@ -91,12 +92,17 @@ int run_projector(int argc, char** argv) {
   std::string mode_arg = "surface";
   int poses = 200;
   int slow_poses = 0;
+  int passes = 1;
   app.add_option("--json", json_path, "write results as JSON to FILE");
   app.add_option("--parts", parts_arg, "comma-separated parts (procedural names, plate_holes)");
   app.add_option("--poses", poses, "poses along the scan path (≥ 1)")->check(CLI::PositiveNumber);
   app.add_option("--resolutions", res_arg, "comma-separated WxH");
   app.add_option("--backends", backends_arg, "comma-separated backends (default: all available)");
   app.add_option("--mode", mode_arg, "surface (ids, depth, points, barycentrics) or depth");
+  app.add_option("--passes", passes,
+                 "passes over the path; each pose's time is the best of its passes (robust on a "
+                 "shared machine: preemption only lengthens a time)")
+      ->check(CLI::PositiveNumber);
   app.add_option("--slow-poses", slow_poses,
                  "poses for the baselines rect and scanline-all (0 = same as --poses)");
   try {
@@ -218,10 +224,9 @@ int run_projector(int argc, char** argv) {
             slow && slow_poses > 0 ? std::min<std::size_t>(path.size(), slow_poses) : path.size();
         const std::size_t stride = path.size() / n;
         for (int warm = 0; warm < 3; ++warm) (void)p.project(cam, path[0], mode, buf);
-        std::vector<double> times, cpu_times;
-        times.reserve(n);
-        cpu_times.reserve(n);
-        for (std::size_t i = 0; i < n; ++i) {
+        std::vector<double> times(n, 1e30), cpu_times(n, 1e30);
+        for (std::size_t k = 0; k < n * static_cast<std::size_t>(passes); ++k) {
+          const std::size_t i = k % n;
           const auto& T = path[i * stride];
           const double c0 = thread_cpu_s();
           const auto t0 = std::chrono::steady_clock::now();
@@ -233,8 +238,8 @@ int run_projector(int argc, char** argv) {
                          mapping::to_string(status));
             return 1;
           }
-          times.push_back(std::chrono::duration<double>(t1 - t0).count());
-          cpu_times.push_back(c1 - c0);
+          times[i] = std::min(times[i], std::chrono::duration<double>(t1 - t0).count());
+          cpu_times[i] = std::min(cpu_times[i], c1 - c0);
         }
         const double f = 1.0 / median(times);
         const double f_cpu = 1.0 / median(cpu_times);
@@ -244,6 +249,7 @@ int run_projector(int argc, char** argv) {
                            {"fps_median", f}, {"cpu_fps_median", f_cpu},
                            {"faces", part.mesh.num_faces()},
                            {"faces_in_view_mean", faces_in_view}, {"poses", n},
+                           {"passes", passes},
                            {"raster_work_per_frame", work}});
       }
       std::printf("%-15s %4dx%-4d raster work per frame: clusters %.0f tested / %.0f drawn, "

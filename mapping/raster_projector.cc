@@ -16,7 +16,9 @@ using internal::RasterTriangle;
 
 namespace {
 
-constexpr std::size_t kBatchCapacity = 1024;  // RasterTriangles per kernel call
+constexpr std::size_t kInitialBatch = 1024;  // RasterTriangles of a frame (grows when needed)
+// Bytes of z-buffer per band (4 planes): small enough to stay in L2 with the band's output rows.
+constexpr std::size_t kBandBytes = 384 * 1024;
 
 struct Cluster {
   float box_c[3], box_e[3];  // AABB centre and half extents (part frame)
@@ -97,11 +99,6 @@ struct RasterProjector::Impl {
   ProjectionStats stats;
 
   void build_clusters(const geometry::TriangleMesh& mesh);
-  void flush(std::size_t& n) {
-    if (n == 0) return;
-    internal::rasterize_batch(isa, batch.data(), n, zbuffer.target());
-    n = 0;
-  }
 };
 
 void RasterProjector::Impl::build_clusters(const geometry::TriangleMesh& mesh) {
@@ -245,7 +242,7 @@ RasterProjector::RasterProjector(const geometry::TriangleMesh& mesh,
   impl_->vneed.resize(impl_->max_cluster_vertices);
   impl_->vlist.resize(impl_->max_cluster_vertices);
   impl_->tri_dcam.resize(static_cast<std::size_t>(config.cluster_size));
-  impl_->batch.resize(kBatchCapacity);
+  impl_->batch.resize(kInitialBatch);
   impl_->preprocessing_ms =
       std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
 }
@@ -290,7 +287,7 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
       internal::begin_frame(camera, T_part_camera, mode, m.config.near_m, out, m.frame);
   if (status != ProjectionStatus::kOk) return status;
   const internal::CameraFrame& f = m.frame;
-  m.zbuffer.prepare(f.width, f.height);
+  m.zbuffer.prepare(f.width, f.height, internal::ZBuffer::rows_for_bytes(f.width, kBandBytes));
 
   // Frustum planes n · p ≥ k in the part frame (camera-frame planes through the centre, one
   // pixel of margin, and the near plane), from n_cam · p_cam ≥ k_cam.
@@ -380,12 +377,18 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
                                          m.batch.data() + nbatch);
       nbatch += static_cast<std::size_t>(n);
       m.stats.triangles_rasterized += static_cast<std::size_t>(n);
-      if (nbatch + internal::kMaxClipTriangles > kBatchCapacity) m.flush(nbatch);
+      if (nbatch + internal::kMaxClipTriangles > m.batch.size()) m.batch.resize(2 * m.batch.size());
     }
   }
   }
-  m.flush(nbatch);
-  internal::resolve_frame(m.isa, m.zbuffer, f, m.tables, out);
+  // Band by band: draw the triangles that reach the band, then resolve it while it is in cache.
+  const int band = m.zbuffer.band_rows();
+  for (int y0 = 0; y0 < f.height; y0 += band) {
+    m.zbuffer.set_band(y0, std::min(band, f.height - y0));
+    internal::rasterize_batch(m.isa, m.batch.data(), nbatch, m.zbuffer.target());
+    internal::resolve_band(m.isa, m.zbuffer, f, m.tables, out);
+  }
+  out.valid = true;
   return ProjectionStatus::kOk;
 }
 

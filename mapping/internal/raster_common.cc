@@ -67,10 +67,12 @@ void set_resolve(ResolveTriangle& rt, const CameraFrame& f, const CamVertex& a, 
   rt.g2 = static_cast<float>(at_ref(c2));
 }
 
-void ZBuffer::prepare(int width, int height) {
+void ZBuffer::prepare(int width, int height, int band_rows) {
   // Padded so that SIMD groups starting at any column ≤ width - 1 stay inside the row.
-  const int stride = (width + 16 + 15) & ~15;
-  const std::size_t n = static_cast<std::size_t>(stride) * height;
+  const int stride = stride_for(width);
+  const int rows = band_rows > 0 ? std::min(band_rows, height) : height;
+  band_rows_ = rows;
+  const std::size_t n = static_cast<std::size_t>(stride) * rows;
   if (w_.size() < n) {
     w_.resize(n);
     id_.resize(n);
@@ -84,15 +86,17 @@ void ZBuffer::prepare(int width, int height) {
   target_.stride = stride;
   target_.width = width;
   target_.height = height;
+  target_.row0 = 0;
+  target_.rows = rows;
   // w = 0 marks an empty sample (ids and L1, L2 need no clearing). The resolve pass zeroes
   // every w it reads: whole SIMD groups, columns [0, width rounded up to its lane count), which
   // covers every sample its raster pass can write (lane-aligned groups starting at a column
   // < width). So only a new layout needs clearing here.
-  if (width != cleared_width_ || stride != cleared_stride_ || height != cleared_height_) {
+  if (width != cleared_width_ || stride != cleared_stride_ || rows != cleared_height_) {
     std::memset(w_.data(), 0, n * sizeof(float));
     cleared_width_ = width;
     cleared_stride_ = stride;
-    cleared_height_ = height;
+    cleared_height_ = rows;
   }
 }
 
@@ -147,6 +151,12 @@ void rasterize_batch(Isa isa, const RasterTriangle* tris, std::size_t n, const R
 
 void resolve_frame(Isa isa, const ZBuffer& zbuffer, const CameraFrame& frame,
                    const MeshTables& tables, ProjectionBuffers& out) {
+  resolve_band(isa, zbuffer, frame, tables, out);
+  out.valid = true;
+}
+
+void resolve_band(Isa isa, const ZBuffer& zbuffer, const CameraFrame& frame,
+                  const MeshTables& tables, ProjectionBuffers& out) {
   ResolveOutput ro;
   ro.id = out.triangle_id.data();
   ro.depth = out.depth_m.data();
@@ -186,7 +196,6 @@ void resolve_frame(Isa isa, const ZBuffer& zbuffer, const CameraFrame& frame,
       sse2::resolve(zbuffer.target(), frame.resolve, in, ro);
       break;
   }
-  out.valid = true;
 }
 
 }  // namespace cfrp::mapping::internal

@@ -3,6 +3,8 @@
 // and the resolve dispatch.
 #pragma once
 
+#include <algorithm>
+#include <cstddef>
 #include <cstdint>
 #include <vector>
 
@@ -30,12 +32,24 @@ struct MeshTables {
 void set_resolve(ResolveTriangle& rt, const CameraFrame& f, const CamVertex& a, const CamVertex& b,
                  const CamVertex& c, const RasterTriangle& ref);
 
-// Inverse-depth z-buffer with padded rows. prepare() only allocates when the image grows, and
-// only clears for a new layout: every frame must be resolved over the whole image, which
-// leaves w zeroed for the next one.
+// Inverse-depth z-buffer with padded rows for a band of up to `band_rows` image rows (the whole
+// image by default). prepare() only allocates when the band grows, and only clears for a new
+// layout: every band drawn must be resolved, which leaves w zeroed for the next one.
 class ZBuffer {
  public:
-  void prepare(int width, int height);
+  void prepare(int width, int height, int band_rows = 0);  // 0: the whole image
+  // Selects the band of rows [row0, row0 + rows) (rows ≤ band_rows of prepare()).
+  void set_band(int row0, int rows) {
+    target_.row0 = row0;
+    target_.rows = rows;
+  }
+  int band_rows() const { return band_rows_; }
+  // Row stride (entries) for an image `width` wide, and the rows of a band of ≤ `bytes` (≥ 8).
+  static int stride_for(int width) { return (width + 16 + 15) & ~15; }
+  static int rows_for_bytes(int width, std::size_t bytes) {
+    const std::size_t row = 4 * sizeof(float) * static_cast<std::size_t>(stride_for(width));
+    return static_cast<int>(std::max<std::size_t>(8, bytes / row));
+  }
   const RasterTarget& target() const { return target_; }
 
  private:
@@ -45,6 +59,7 @@ class ZBuffer {
   RasterTarget target_;
   // Layout whose w is all zero after the last resolve (see prepare()).
   int cleared_width_ = -1, cleared_stride_ = -1, cleared_height_ = -1;
+  int band_rows_ = 0;
 };
 
 // Validates the view, sizes `out` and records the view in it. On a non-kOk status `out` is
@@ -61,7 +76,11 @@ int setup_face(const CameraFrame& f, const CamVertex& a, const CamVertex& b, con
 // Scan conversion of a batch with the kernels of `isa`.
 void rasterize_batch(Isa isa, const RasterTriangle* tris, std::size_t n, const RasterTarget& t);
 
-// Resolve pass: z-buffer → ProjectionBuffers (ids, depth, points, barycentrics, normals).
+// Resolve pass: z-buffer → ProjectionBuffers (ids, depth, points, barycentrics, normals) for
+// the rows of the z-buffer's band.
+void resolve_band(Isa isa, const ZBuffer& zbuffer, const CameraFrame& frame,
+                  const MeshTables& tables, ProjectionBuffers& out);
+// The same for a z-buffer holding the whole image; marks `out` valid.
 void resolve_frame(Isa isa, const ZBuffer& zbuffer, const CameraFrame& frame,
                    const MeshTables& tables, ProjectionBuffers& out);
 

@@ -102,7 +102,7 @@ struct RowWriter {
     vc = S::fset(t.w_b * yf + t.w_c);
     vr1 = S::fset(t.bary.b1 * dv + t.bary.g1);
     vr2 = S::fset(t.bary.b2 * dv + t.bary.g2);
-    const std::size_t row = static_cast<std::size_t>(y) * target.stride;
+    const std::size_t row = static_cast<std::size_t>(y - target.row0) * target.stride;
     w = target.w + row;
     id = target.id + row;
     l1 = target.l1 + row;
@@ -152,9 +152,14 @@ inline void fill_fixed(const RowWriter<S>& rw, int c0, int groups, int lo, int h
 template <class S>
 void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarget& target) {
   const std::int64_t last_col = target.width - 1;
+  const std::int32_t band_begin = target.row0, band_end = target.row0 + target.rows;
   for (std::size_t k = 0; k < n; ++k) {
     const RasterTriangle& t = tris[k];
-    std::int32_t row_begin = t.row_begin, row_end = t.row_end;
+    if (t.row_end <= band_begin || t.row_begin >= band_end) continue;
+    // Rows of the triangle within the band.
+    const std::int32_t tb = t.row_begin > band_begin ? t.row_begin : band_begin;
+    const std::int32_t te = t.row_end < band_end ? t.row_end : band_end;
+    std::int32_t row_begin = tb, row_end = te;
     // Horizontal edges only limit the rows: a top edge (dx > 0) includes its row, a bottom
     // edge (dx < 0) excludes it. The others bound x from below (dy < 0) or above (dy > 0).
     std::int64_t dxs[3], dys[3];
@@ -188,8 +193,8 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
       const typename S::I iota = S::iota();
       for (int i = 0; i < 3; ++i) {
         const std::int64_t bias = (dys[i] < 0 || (dys[i] == 0 && dxs[i] > 0)) ? 0 : -1;
-        // E_i(x, y) + bias at (c0, row_begin), and its steps per column and per row.
-        const std::int64_t e0 = dxs[i] * (std::int64_t{t.row_begin} * kSubpixelScale - t.y[i]) -
+        // E_i(x, y) + bias at (c0, tb), and its steps per column and per row.
+        const std::int64_t e0 = dxs[i] * (std::int64_t{tb} * kSubpixelScale - t.y[i]) -
                                 dys[i] * (std::int64_t{c0} * kSubpixelScale - t.x[i]) + bias;
         const std::int32_t a = static_cast<std::int32_t>(-dys[i] * kSubpixelScale);
         e_row[i] = S::iadd(S::iset(static_cast<std::int32_t>(e0)), S::iramp(a));
@@ -200,7 +205,7 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
       const typename S::I step = S::iset(S::kLanes);
       const typename S::I lane0 = S::iadd(S::iset(c0), iota);
       RowWriter<S> rw(t, target);
-      for (std::int32_t y = t.row_begin; y < t.row_end; ++y) {
+      for (std::int32_t y = tb; y < te; ++y) {
         rw.set_row(y);
         typename S::I e0 = e_row[0], e1 = e_row[1], e2 = e_row[2], lane = lane0;
         for (int g = 0; g < groups; ++g) {
@@ -320,12 +325,12 @@ void resolve_level(const RasterTarget& target, const ResolveFrame& fr, const Res
   float* const o_ny = out.ny;
   float* const o_nz = out.nz;
   const std::size_t stride = static_cast<std::size_t>(target.stride);
-  for (int y = 0; y < target.height; ++y) {
+  for (int y = target.row0; y < target.row0 + target.rows; ++y) {
     const float yf = static_cast<float>(y);
     const F drx = S::fset(fr.d0[0] + yf * fr.dv[0]);
     const F dry = S::fset(fr.d0[1] + yf * fr.dv[1]);
     const F drz = S::fset(fr.d0[2] + yf * fr.dv[2]);
-    const std::size_t src_row = static_cast<std::size_t>(y) * stride;
+    const std::size_t src_row = static_cast<std::size_t>(y - target.row0) * stride;
     const std::size_t dst_row = static_cast<std::size_t>(y) * static_cast<std::size_t>(W);
     // One group of `count` pixels from column gx (count == L except at the end of a row).
     auto group = [&](int gx, int count) {

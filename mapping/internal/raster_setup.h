@@ -44,9 +44,11 @@ struct RasterTriangle {
   ResolveTriangle bary;     // L1, L2 are written to the z-buffer with 1/Z
 };
 
-// The internal z-buffer: inverse depth (0 = empty; larger = closer), face id and the two
-// barycentric numerators L1 = b1/Z, L2 = b2/Z of the closest face, rows of `stride` entries (stride ≥ width + 16, so a SIMD group starting at any column stays in the
-// row's storage).
+// The internal z-buffer of one band of image rows [row0, row0 + rows): inverse depth (0 = empty;
+// larger = closer), face id and the two barycentric numerators L1 = b1/Z, L2 = b2/Z of the
+// closest face. Image row y is held at (y - row0) · stride (stride ≥ width + 16, so a SIMD group
+// starting at any column stays in the row's storage). The kernels draw and resolve only the
+// band's rows, so a frame is done band by band with a z-buffer small enough to stay in cache.
 struct RasterTarget {
   float* w = nullptr;
   std::int32_t* id = nullptr;
@@ -54,7 +56,9 @@ struct RasterTarget {
   float* l2 = nullptr;
   int stride = 0;
   int width = 0;
-  int height = 0;
+  int height = 0;  // of the image
+  int row0 = 0;    // first image row of the band
+  int rows = 0;    // rows of the band
 };
 
 // Per-frame constants of the resolve pass: the ray of pixel (u, v) in the part frame is
