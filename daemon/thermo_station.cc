@@ -290,11 +290,13 @@ struct ThermoStation::Impl {
       say(true, "thermography viewpoint " + std::to_string(vp) + ": no scan open");
       return;
     }
+    std::uint64_t sequence = 0;
     {
       std::lock_guard lock(mu);
-      ++st.sequences;
+      sequence = ++st.sequences;
     }
-    const std::string who = scan_name + " viewpoint " + std::to_string(vp);
+    const std::string who =
+        scan_name + " viewpoint " + std::to_string(vp) + " (sequence " + std::to_string(sequence) + ")";
     if (!ensure_camera()) {
       ++rejected_before["camera_unavailable"];
       say(true, who + " rejected (camera_unavailable): IR camera not open: " + camera_error);

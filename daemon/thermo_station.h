@@ -69,6 +69,8 @@ struct ThermoStationStatus {
   bool reference = false;  // reference mode
   std::string scan_id;     // "scan-<id>" (defect scan) or "thermo-reference:<type>"
   std::string part;
+  // sequences: THERMO_IN_POSITION carried out since the station started (messages say
+  // "(sequence k)"); accepted: of them, accepted.
   std::uint64_t sequences = 0, accepted = 0, defects = 0, publish_failures = 0;
   std::map<std::string, std::uint64_t> rejected;  // since the station started, by reason
   std::string message;        // the last event (with the reason of a rejection)

@@ -34,3 +34,11 @@ target_include_directories(daemon_view_test PRIVATE ${PROJECT_SOURCE_DIR})
 target_compile_definitions(daemon_view_test PRIVATE CFRP_INSPECTD="$<TARGET_FILE:cfrp-inspectd>"
   CFRP_INSPECT_BIN="$<TARGET_FILE:cfrp-inspect>")
 add_dependencies(daemon_view_test cfrp-inspect)
+# Thermography through cfrp-inspectd ([thermo], ThermoStation): config, scripted sequences, and the
+# daemon end to end against the simulated IR cell (GigE Vision + Modbus flash + DDS, loopback).
+cfrp_test(daemon_thermo_service_test SOURCES thermo_scan_service_test.cc
+  DEPS cfrp_daemon cfrp_sim_ir cfrp_sim SQLite::SQLite3 nlohmann_json::nlohmann_json
+  LABELS integration RESOURCE_LOCK aravis)
+target_compile_definitions(daemon_thermo_service_test PRIVATE
+  CFRP_INSPECTD="$<TARGET_FILE:cfrp-inspectd>")
+add_dependencies(daemon_thermo_service_test cfrp-inspectd)
