@@ -27,6 +27,7 @@
 
 #include <CLI/CLI.hpp>
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -176,11 +177,19 @@ void generate_frame(const Scan& s, const TopView& tv, std::int64_t f, int cols, 
   float incl = 0, azimuth = 0;
   Eigen::Vector3f plane = Eigen::Vector3f::Zero(), normal = Eigen::Vector3f::UnitZ(),
                   direction = Eigen::Vector3f::UnitX();
+  constexpr std::size_t kInclCache = 2048;
+  std::array<std::int32_t, kInclCache> incl_face;
+  std::array<float, kInclCache> incl_value{};
+  incl_face.fill(-1);
+  // The ray of pixel (u, v) is R (a(v) + u e), linear in u along a row.
+  const Eigen::Vector3f ray_du = R.col(0) * (du * ifx);
+  out.reserve(out.size() + static_cast<std::size_t>(rows) * static_cast<std::size_t>(cols));
   for (int r = 0; r < rows; ++r) {
     const float v = (r + oy) * dv - 0.5f;
+    const float u0 = ox * du - 0.5f;
+    const Eigen::Vector3f ray0 = R * Eigen::Vector3f((u0 - cx) * ifx, (v - cy) * ify, 1.f);
     for (int q = 0; q < cols; ++q) {
-      const float u = (q + ox) * du - 0.5f;
-      const Eigen::Vector3f ray = R * Eigen::Vector3f((u - cx) * ifx, (v - cy) * ify, 1.f);
+      const Eigen::Vector3f ray = ray0 + static_cast<float>(q) * ray_du;
       if (ray.z() > -1e-3f) continue;
       const float tt = (zref - c.z()) / ray.z();
       const float x = c.x() + tt * ray.x(), y = c.y() + tt * ray.y();
@@ -193,13 +202,18 @@ void generate_frame(const Scan& s, const TopView& tv, std::int64_t f, int cols, 
         normal = normals[fu];
         direction = tv.direction[fu];
         azimuth = tv.azimuth[fu];
-        incl = std::acos(std::clamp(-axis.dot(normal), -1.f, 1.f));
+        // The view inclination of a face is the same all over the frame: cached by face.
+        const std::size_t slot = fu & (kInclCache - 1);
+        if (incl_face[slot] != face) {
+          incl_face[slot] = face;
+          incl_value[slot] = std::acos(std::clamp(-axis.dot(normal), -1.f, 1.f));
+        }
+        incl = incl_value[slot];
       }
-      mapping::Measurement& m = out.emplace_back();
+      mapping::Measurement m;
       m.point = Eigen::Vector3f(x, y, plane.dot(Eigen::Vector3f(x, y, 1.f)));
       m.normal = normal;
-      const Eigen::Vector3f to_cam = c - m.point;
-      m.distance_m = to_cam.norm();
+      m.distance_m = (c - m.point).norm();
       m.inclination_rad = incl;
       m.direction = direction;
       m.azimuth_rad = azimuth;
@@ -212,6 +226,7 @@ void generate_frame(const Scan& s, const TopView& tv, std::int64_t f, int cols, 
       m.triangle_id = face;
       m.time_ns = t.count();
       m.frame_id = static_cast<std::uint32_t>(f);
+      out.push_back(m);
     }
   }
 }
