@@ -85,8 +85,14 @@ std::vector<std::vector<std::uint16_t>> prerender(const CellArgs& a, const sim::
                                                   const sim::FibreField& field) {
   const double fps = sensor.nominal.fps_hz;
   const double path_s = geometry::to_seconds(traj.duration());
-  const int frames = std::max(
+  int frames = std::max(
       1, static_cast<int>(std::min(a.prerender_s, path_s - sensor.nominal.exposure_s) * fps));
+  // The camera serves frame k as image k mod frames, while the strobe follows the camera clock
+  // (LED k mod N, `led_index = "device-time"`): a whole number of LED cycles keeps the LEDs of
+  // the looped frames right (375 frames with 8 LEDs put every looped frame one LED off: a 45°
+  // fibre angle error in whatever the daemon fused after the loop).
+  const int leds = sensor.nominal.ring.count;
+  if (frames >= leds) frames -= frames % leds;
   const sim::RayCaster caster(mesh);
   const sim::Renderer renderer(caster, field, sensor);
   sim::RenderOptions opts;
