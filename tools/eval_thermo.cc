@@ -6,9 +6,13 @@
 // (evaluation code only): FP and FN pixels over |M| (union glue mask) and over |D| (detected
 // area), defect area error (mm²), time per image (segmentation + comparison + areas, one core)
 // and PPT seconds per sequence.
+// Also `sim ir-cell` and `thermo start|in-position|stop` (the live IR cell and the daemon's
+// thermography commands; see the section "live" below).
 #include <algorithm>
 #include <array>
+#include <atomic>
 #include <chrono>
+#include <csignal>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -21,9 +25,17 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <string>
+#include <thread>
 #include <vector>
 
+#include "cfrp.h"  // idlc: cfrp_dds_Defect
+#include "daemon/daemon_config.h"
+#include "daemon/dds_bus.h"
+#include "daemon/publisher.h"
+#include "geometry/mesh.h"
 #include "mapping/surface_projector.h"
+#include "sim/gv_camera_server.h"
+#include "sim/illumination_server.h"
 #include "sim/ir_cell.h"
 #include "thermo/defects.h"
 #include "thermo/ppt.h"
@@ -455,6 +467,250 @@ void run_eval_thermo(const EvalThermoArgs& a) {
 
 }  // namespace
 
+// --- live: the simulated IR cell for cfrp-inspectd and the thermography commands ---------------
+// `sim ir-cell`: one viewpoint of a simulated IR part served as a GigE Vision IR camera (looped
+// sequence: ambient, flash, cooling) and a Modbus TCP flash controller; --config-out writes a
+// cfrp-inspectd config for it. `thermo start|in-position|stop`: the DDS commands of a
+// thermography scan (docs/thermography.md "Through the daemon"), answered from cfrp/status.
+namespace {
+
+std::atomic<bool> g_ir_cell_stop{false};
+extern "C" void on_ir_cell_signal(int) { g_ir_cell_stop.store(true); }
+
+struct IrCellLiveArgs {
+  double defect_length_mm = 0;  // 0: the defect-free reference part
+  std::uint64_t seed = 7;
+  int view = 0, width = 320, height = 256, frames = 200;
+  double fx = 400, fps = 100, skin_mm = 0.5, seconds = 0;
+  std::string address = "127.0.0.1";
+  int modbus_port = 1502;
+  std::string config_out;
+};
+
+void write_daemon_config(const IrCellLiveArgs& a, const sim::IrCell& cell, int modbus_port) {
+  const std::filesystem::path out(a.config_out);
+  const std::filesystem::path dir = out.parent_path().empty() ? "." : out.parent_path();
+  std::filesystem::create_directories(dir);
+  geometry::write_ply(cell.mesh(), dir / "ir_blade.ply");
+  const auto k = cell.camera().intrinsics();
+  const geometry::Pose3 T = cell.view_pose(a.view);
+  const Eigen::Quaterniond q(T.rotation());
+  std::ofstream f(out);
+  f.precision(17);
+  f << "# cfrp-inspectd against `cfrp-inspect sim ir-cell` (written by it)\n"
+    << "[service]\ncell = \"ir-sim\"\nstore = \"thermo-scans.db\"\nreport_dir = \"reports\"\n"
+    << "[camera]\nid = \"no-fibre-camera\"\n"
+    << "[pose]\nbind_address = \"127.0.0.1\"\nport = 0\n"
+    << "[illumination]\ntransport = \"modbus\"\nhost = \"" << a.address << "\"\nport = "
+    << modbus_port << "\n"
+    << "[dds]\ninterface_address = \"127.0.0.1\"\nmulticast = false\npeers = [\"127.0.0.1\"]\n"
+    << "[[part]]\nname = \"blade-ref\"\nmesh = \"ir_blade.ply\"\nthermography = \"side-blade\"\n"
+    << "thermo_reference = true\n"
+    << "[[part]]\nname = \"blade\"\nmesh = \"ir_blade.ply\"\nthermography = \"side-blade\"\n"
+    << "[thermo]\nframes = " << a.frames << "\nfrequencies_hz = [" << a.fps / a.frames
+    << "]\nmax_frames_before_flash = " << 2 * (a.frames + 6) + 20 << "\nframe_timeout_s = 1.0\n"
+    << "[thermo.camera]\nid = \"" << a.address << "\"\nwidth = " << a.width
+    << "\nheight = " << a.height << "\npixel_format = \"Mono16\"\nframe_rate_hz = " << a.fps
+    << "\npacket_resend = false\npool_buffers = 64\nqueue_capacity = 48\n"
+    << "[thermo.intrinsics]\nfx_px = " << k.fx << "\nfy_px = " << k.fy << "\ncx_px = " << k.cx
+    << "\ncy_px = " << k.cy << "\n";
+  if (a.width < 640) {  // the published pixel sizes scaled with the resolution
+    const double r = a.width / 640.0;
+    auto odd = [](double v) { return std::max(1, static_cast<int>(std::lround(v)) | 1); };
+    f << "[thermo.segmentation]\nmedian_aperture_px = " << odd(13 * r)
+      << "\nusm_kernel_px = " << odd(99 * r) << "\nmin_contour_area_px = " << 150 * r * r * 1.07
+      << "\n[thermo.comparison]\nsoft_blur_px = " << odd(29 * r)
+      << "\nmin_region_px = " << std::max(1, static_cast<int>(30 * r * r * 1.33)) << "\n";
+  }
+  f << "[[thermo.viewpoint]]\nindex = " << a.view << "\n[thermo.viewpoint.T_part_camera]\n"
+    << "xyz_m = [" << T.translation().x() << ", " << T.translation().y() << ", "
+    << T.translation().z() << "]\nq_wxyz = [" << q.w() << ", " << q.x() << ", " << q.y() << ", "
+    << q.z() << "]\n";
+  std::printf("wrote %s (and ir_blade.ply beside it)\n", out.c_str());
+}
+
+void run_ir_cell(const IrCellLiveArgs& a) {
+  sim::IrCellConfig c;
+  c.camera.width = a.width;
+  c.camera.height = a.height;
+  c.camera.fx = c.camera.fy = a.fx;
+  c.camera.fps = a.fps;
+  c.camera.frames_after_flash = a.frames;
+  c.glue.depth_min_m = c.glue.depth_max_m = a.skin_mm * 1e-3;
+  if (a.view < 0 || a.view >= c.views) throw UsageError("--view must be in 0 … 16");
+  const sim::IrCell cell(c);
+  std::vector<sim::GlueDefect> defects;
+  if (a.defect_length_mm > 0) {
+    sim::GlueDefect d;
+    d.type = sim::GlueDefectType::kMissing;
+    d.length_m = a.defect_length_mm * 1e-3;
+    const double s = cell.perimeter_m() * a.view / c.views - d.length_m / 2;
+    d.s_m = s < 0 ? s + cell.perimeter_m() : s;  // centred on the viewpoint
+    defects.push_back(d);
+  }
+  const sim::IrPart part = cell.make_part(a.seed, defects);
+  sim::IrViewRenderer r(cell, part, a.view, 1);
+  std::vector<std::vector<std::uint16_t>> frames;
+  cv::Mat f;
+  for (int k = 0; k < r.num_frames(); ++k) {
+    r.render_frame(k, f);
+    frames.emplace_back(reinterpret_cast<const std::uint16_t*>(f.data),
+                        reinterpret_cast<const std::uint16_t*>(f.data) + f.total());
+  }
+  sim::IlluminationModel light;
+  sim::ModbusIlluminationServer modbus(light, a.modbus_port, a.address.c_str());
+  modbus.start();
+  sim::GvCameraServerConfig sc;
+  sc.address = a.address;
+  sc.serial = "CFRP-SIM-IR";
+  sc.width = a.width;
+  sc.height = a.height;
+  sc.frame_rate_hz = a.fps;
+  sim::GvCameraServer camera(sc, std::move(frames));
+  camera.start();
+  if (!a.config_out.empty()) write_daemon_config(a, cell, modbus.port());
+  std::printf("serving viewpoint %d of the %s (seed %llu): IR camera %s (%dx%d Mono16, %g Hz, "
+              "%d frames looped), flash controller Modbus %s:%d; Ctrl-C ends\n",
+              a.view, defects.empty() ? "defect-free part" : "part with missing glue",
+              static_cast<unsigned long long>(a.seed), a.address.c_str(), a.width, a.height, a.fps,
+              r.num_frames(), a.address.c_str(), modbus.port());
+  std::fflush(stdout);
+  std::signal(SIGINT, on_ir_cell_signal);
+  std::signal(SIGTERM, on_ir_cell_signal);
+  const auto t0 = Clock::now();
+  while (!g_ir_cell_stop.load() &&
+         (a.seconds <= 0 || std::chrono::duration<double>(Clock::now() - t0).count() < a.seconds)) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  camera.stop();
+  modbus.stop();
+  std::printf("served %llu frames, %u flash(es)\n",
+              static_cast<unsigned long long>(camera.frames_served()), light.status().flashes);
+}
+
+struct ThermoCommandArgs {
+  std::string config, part;
+  std::uint32_t viewpoint = 0;
+  double timeout_s = 120;
+};
+
+// Sends one command and waits for the daemon's answer (a new status message); prints it and the
+// defects published meanwhile. Throws std::runtime_error when the answer is a rejection/failure.
+void run_thermo_command(daemon::CommandKind kind, const ThermoCommandArgs& a) {
+  const daemon::DaemonConfig cfg = daemon::load_daemon_config(a.config);
+  daemon::DdsDomain domain(cfg.dds);
+  daemon::DdsCommandSender sender(domain);
+  daemon::DdsMapSubscriber status(domain);
+  daemon::DdsReader<cfrp_dds_Defect> defects(domain, &cfrp_dds_Defect_desc,
+                                             daemon::topics::kDefects,
+                                             daemon::QosProfile::kCommands);
+  const auto until = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                        std::chrono::duration<double>(a.timeout_s));
+  while (Clock::now() < until && (sender.matched_readers() == 0 || !status.last_status())) {
+    status.wait_and_poll(100'000'000);
+  }
+  if (!status.last_status()) {
+    throw std::runtime_error("no cfrp-inspectd answers on DDS (domain " +
+                             std::to_string(cfg.dds.domain_id) + ", partition " +
+                             cfg.dds.partition + ")");
+  }
+  const std::string before = status.last_status()->message;
+  daemon::Command c;
+  c.cell = cfg.cell;
+  c.kind = kind;
+  c.part = a.part;
+  c.viewpoint = a.viewpoint;
+  if (!sender.send(c)) throw std::runtime_error("the command was not sent (DDS refused it)");
+  std::string answer;
+  int received = 0;
+  while (Clock::now() < until) {
+    status.wait_and_poll(100'000'000);
+    defects.take([&](const cfrp_dds_Defect& d) {
+      ++received;
+      std::printf("defect %s viewpoint %u #%u: %.1f mm² (%u px), centroid (%.1f, %.1f, %.1f) mm, "
+                  "%u faces\n",
+                  d.scan_id, d.viewpoint, d.defect_index, d.area_mm2, d.area_px, d.cx * 1e3,
+                  d.cy * 1e3, d.cz * 1e3, d.faces._length);
+    });
+    const auto s = status.last_status();
+    if (s && s->message != before) {
+      answer = s->message;
+      break;
+    }
+  }
+  if (answer.empty()) throw std::runtime_error("no answer from the daemon within --timeout-s");
+  std::printf("%s\n", answer.c_str());
+  // The station's answers (daemon/thermo_station.cc): anything else is a refusal or a failure.
+  bool ok = false;
+  switch (kind) {
+    case daemon::CommandKind::kStartScan:
+      ok = answer.rfind("thermography scan ", 0) == 0 ||
+           answer.rfind("thermography: recording the reference library", 0) == 0;
+      break;
+    case daemon::CommandKind::kThermoInPosition:
+      ok = answer.find(": accepted, ") != std::string::npos ||
+           answer.find(": reference recorded") != std::string::npos;
+      break;
+    default:
+      ok = answer.find(" done: ") != std::string::npos ||
+           answer.find("' saved: ") != std::string::npos;
+      break;
+  }
+  const bool failed = !ok;
+  if (failed) throw std::runtime_error("the daemon did not carry the command out");
+}
+
+void add_live_commands(CLI::App& app) {
+  CLI::App* sim = app.get_subcommand("sim");
+  auto* cell = sim->add_subcommand(
+      "ir-cell", "one viewpoint of the simulated IR cell as a GigE Vision IR camera + Modbus flash");
+  auto a = std::make_shared<IrCellLiveArgs>();
+  cell->add_option("--defect-length-mm", a->defect_length_mm,
+                   "missing glue centred on the viewpoint (0: the defect-free reference part)")
+      ->capture_default_str();
+  cell->add_option("--seed", a->seed, "part seed")->capture_default_str();
+  cell->add_option("--view", a->view, "viewpoint 0 … 16")->capture_default_str();
+  cell->add_option("--width", a->width)->capture_default_str();
+  cell->add_option("--height", a->height)->capture_default_str();
+  cell->add_option("--fx", a->fx, "focal length (px)")->capture_default_str();
+  cell->add_option("--fps", a->fps)->capture_default_str();
+  cell->add_option("--frames", a->frames, "frames after the flash")->capture_default_str();
+  cell->add_option("--skin-mm", a->skin_mm, "glue depth")->capture_default_str();
+  cell->add_option("--address", a->address, "IPv4 address of both devices")->capture_default_str();
+  cell->add_option("--modbus-port", a->modbus_port, "0: any")->capture_default_str();
+  cell->add_option("--seconds", a->seconds, "0: until Ctrl-C")->capture_default_str();
+  cell->add_option("--config-out", a->config_out, "write a cfrp-inspectd config for this cell");
+  cell->callback([a] { run_ir_cell(*a); });
+
+  auto* thermo = app.add_subcommand(
+      "thermo", "thermography scan commands to cfrp-inspectd over DDS (docs/thermography.md)");
+  thermo->require_subcommand(1);
+  const struct {
+    const char* name;
+    const char* help;
+    daemon::CommandKind kind;
+  } kinds[] = {{"start", "START_SCAN --part (thermography or reference part)",
+                daemon::CommandKind::kStartScan},
+               {"in-position", "THERMO_IN_POSITION --viewpoint: flash, sequence, defects",
+                daemon::CommandKind::kThermoInPosition},
+               {"stop", "STOP_SCAN: close the scan / save the reference library",
+                daemon::CommandKind::kStopScan}};
+  for (const auto& k : kinds) {
+    auto* c = thermo->add_subcommand(k.name, k.help);
+    auto t = std::make_shared<ThermoCommandArgs>();
+    c->add_option("--config", t->config, "the daemon's config file ([dds], cell)")->required();
+    if (k.kind == daemon::CommandKind::kStartScan) c->add_option("--part", t->part)->required();
+    if (k.kind == daemon::CommandKind::kThermoInPosition) {
+      c->add_option("--viewpoint", t->viewpoint)->required();
+    }
+    c->add_option("--timeout-s", t->timeout_s)->capture_default_str();
+    const daemon::CommandKind kind = k.kind;
+    c->callback([t, kind] { run_thermo_command(kind, *t); });
+  }
+}
+
+}  // namespace
+
 void add_thermo_commands(CLI::App& app) {
   CLI::App* eval = app.get_subcommand("eval");
   auto* cmd = eval->add_subcommand(
@@ -492,6 +748,7 @@ void add_thermo_commands(CLI::App& app) {
   cmd->add_option("--sweep-gains", a->sweep_gains, "gains (levels/rad) of the sweep")
       ->capture_default_str();
   cmd->callback([a] { run_eval_thermo(*a); });
+  add_live_commands(app);
 }
 
 }  // namespace cfrp::tools
