@@ -598,6 +598,10 @@ struct Pipeline::Impl {
         }
       }
       if (now - last_snapshot >= config.snapshot_period) {
+        // The snapshot tagged seq S is the map exactly as of update S: what was fused since the
+        // last update goes out first as update S (a subscriber applies updates > S on top).
+        publish_changes();
+        last_live = now;
         publish_snapshot();
         last_snapshot = now;
       }

@@ -309,10 +309,16 @@ bool DdsPublisher::publish_defect(const DefectReport& d) {
 }
 
 bool DdsPublisher::map_reader_joined() {
-  dds_publication_matched_status_t st{};
-  if (dds_get_publication_matched_status(impl_->snapshot.entity(), &st) != DDS_RETCODE_OK)
-    return false;
-  return st.total_count_change > 0;  // reading the status resets the change
+  // A subscriber's snapshot and update readers are matched separately, in either order. A
+  // snapshot is owed to it after both: answer each match (the one on the update stream too, or
+  // the updates published between the snapshot's match and the stream's would never reach it).
+  bool joined = false;
+  for (dds_entity_t w : {impl_->snapshot.entity(), impl_->updates.entity()}) {
+    dds_publication_matched_status_t st{};
+    if (dds_get_publication_matched_status(w, &st) != DDS_RETCODE_OK) continue;
+    joined = joined || st.total_count_change > 0;  // reading the status resets the change
+  }
+  return joined;
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -406,6 +412,16 @@ struct DdsMapSubscriber::Impl {
   std::uint64_t snapshots = 0, update_count = 0, seq = 0;
   float voxel_size = 0;
   std::map<std::int64_t, LiveVoxel> map;
+  // True while `map` is a snapshot plus every update after it (no seq missing).
+  bool complete = false;
+  // Updates newer than the last snapshot, by seq: a snapshot may arrive after updates newer
+  // than itself (two topics, no order between them); they are applied again on top of it.
+  std::map<std::uint64_t, std::vector<LiveVoxel>> recent;
+  static constexpr std::size_t kMaxRecent = 64;  // ~16 s of updates at 4 Hz
+
+  void apply(const std::vector<LiveVoxel>& voxels) {
+    for (const LiveVoxel& v : voxels) map[v.key] = v;
+  }
 };
 
 DdsMapSubscriber::DdsMapSubscriber(DdsDomain& domain) : impl_(std::make_unique<Impl>(domain)) {}
@@ -416,31 +432,48 @@ int DdsMapSubscriber::poll() {
   int n = 0;
   n += m.status.take([&](const cfrp_dds_ScanStatus& s) { m.last_status = from_dds(s); });
   n += m.health.take([&](const cfrp_dds_Health& h) { m.last_health = from_dds(h); });
+  // Updates first: a snapshot taken in the same poll then finds them in `recent`.
+  n += m.updates.take([&](const cfrp_dds_MapUpdate& u) {
+    ++m.update_count;
+    const std::string id = str(u.scan_id);
+    if (id != m.scan_id) {  // a new scan: its snapshot (seq 0) follows or came first
+      m.map.clear();
+      m.recent.clear();
+      m.scan_id = id;
+      m.seq = 0;
+      m.complete = false;
+    }
+    if (u.seq <= m.seq && m.snapshots > 0) return;  // already in the map
+    std::vector<LiveVoxel> voxels(u.voxels._length);
+    for (std::uint32_t i = 0; i < u.voxels._length; ++i) voxels[i] = from_dds(u.voxels._buffer[i]);
+    // A missing seq leaves the map incomplete until the next snapshot (the daemon sends one to
+    // every new reader and every snapshot period); it is still applied, so `view` keeps moving.
+    if (u.seq != m.seq + 1) m.complete = false;
+    m.apply(voxels);
+    m.seq = u.seq;
+    m.recent[u.seq] = std::move(voxels);
+    while (m.recent.size() > Impl::kMaxRecent) m.recent.erase(m.recent.begin());
+  });
   n += m.snapshot.take([&](const cfrp_dds_MapSnapshot& s) {
+    const std::string id = str(s.scan_id);
+    if (id != m.scan_id) m.recent.clear();
     m.map.clear();
     for (std::uint32_t i = 0; i < s.voxels._length; ++i) {
       const LiveVoxel v = from_dds(s.voxels._buffer[i]);
       m.map[v.key] = v;
     }
-    m.scan_id = str(s.scan_id);
+    m.scan_id = id;
     m.seq = s.seq;
     m.voxel_size = s.voxel_size_m;
+    m.complete = true;
     ++m.snapshots;
-  });
-  n += m.updates.take([&](const cfrp_dds_MapUpdate& u) {
-    ++m.update_count;
-    const std::string id = str(u.scan_id);
-    if (id != m.scan_id) {  // a new scan: its snapshot will follow; start from empty
-      m.map.clear();
-      m.scan_id = id;
-      m.seq = 0;
+    // Updates newer than the snapshot that arrived before it, in order while contiguous.
+    m.recent.erase(m.recent.begin(), m.recent.upper_bound(s.seq));
+    for (const auto& [seq, voxels] : m.recent) {
+      if (seq != m.seq + 1) m.complete = false;
+      m.apply(voxels);
+      m.seq = seq;
     }
-    if (u.seq <= m.seq && m.snapshots > 0) return;  // already in the snapshot
-    for (std::uint32_t i = 0; i < u.voxels._length; ++i) {
-      const LiveVoxel v = from_dds(u.voxels._buffer[i]);
-      m.map[v.key] = v;
-    }
-    m.seq = u.seq;
   });
   return n;
 }
@@ -456,6 +489,7 @@ const std::string& DdsMapSubscriber::scan_id() const { return impl_->scan_id; }
 std::uint64_t DdsMapSubscriber::snapshots_received() const { return impl_->snapshots; }
 std::uint64_t DdsMapSubscriber::updates_received() const { return impl_->update_count; }
 std::uint64_t DdsMapSubscriber::last_seq() const { return impl_->seq; }
+bool DdsMapSubscriber::map_complete() const { return impl_->complete; }
 float DdsMapSubscriber::voxel_size_m() const { return impl_->voxel_size; }
 
 std::vector<LiveVoxel> DdsMapSubscriber::map() const {

@@ -96,9 +96,10 @@ class Publisher {
   virtual bool publish_set(const SetReport& s) = 0;
   virtual bool publish_health(const HealthReport& h) = 0;
   virtual bool publish_defect(const DefectReport& d) = 0;
-  // True when a map snapshot reader has joined since the last call (the caller then publishes a
-  // fresh snapshot, so a late subscriber gets the current map at once rather than the latched
-  // one of up to snapshot_period ago plus only the updates after it joined).
+  // True when a map snapshot or map update reader has been matched since the last call (the
+  // caller then publishes the pending update and a fresh snapshot, so a late subscriber gets the
+  // current map at once rather than the latched one of up to snapshot_period ago plus only the
+  // updates after it joined).
   virtual bool map_reader_joined() { return false; }
 };
 
@@ -200,7 +201,9 @@ class DdsCommandSender {
 };
 
 // Reads the daemon's status and map topics (`cfrp-inspect view`, tests). Map updates are applied
-// to the latest snapshot, so `map()` is the live map as far as this reader knows it.
+// to the latest snapshot, so `map()` is the live map as far as this reader knows it. Sequence
+// numbers: update k carries the voxels of the bricks changed since update k-1; the snapshot
+// tagged k is the whole map as of update k (updates > k go on top of it, in order).
 class DdsMapSubscriber {
  public:
   explicit DdsMapSubscriber(DdsDomain& domain);
@@ -215,6 +218,11 @@ class DdsMapSubscriber {
   std::uint64_t snapshots_received() const;
   std::uint64_t updates_received() const;
   std::uint64_t last_seq() const;
+  // True when map() is exactly the daemon's map at last_seq(): a snapshot and every update after
+  // it. A reader that joined late holds the latched snapshot (up to a snapshot period old) plus
+  // the updates since it joined — incomplete — until the fresh snapshot the daemon sends to a
+  // new reader arrives; a missed update makes it incomplete until the next snapshot.
+  bool map_complete() const;
   float voxel_size_m() const;
   std::vector<LiveVoxel> map() const;  // sorted by key
 

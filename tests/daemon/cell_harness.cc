@@ -9,6 +9,8 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <cstdio>
+#include <cstdlib>
 #include <fstream>
 #include <sstream>
 #include <thread>
@@ -113,8 +115,20 @@ void Process::signal(int sig) {
 
 int Process::wait(std::chrono::seconds limit) {
   const auto end = std::chrono::steady_clock::now() + limit;
+  bool dumped = false;
   while (running()) {
-    if (std::chrono::steady_clock::now() > end) kill(pid_, SIGKILL);
+    if (std::chrono::steady_clock::now() > end) {
+      if (!dumped) {  // why it did not exit: every thread's stack next to its log
+        dumped = true;
+        const std::string cmd = "gdb -p " + std::to_string(pid_) +
+                                " -batch -ex 'thread apply all bt' > '" + log_.string() +
+                                ".stacks' 2>&1";
+        if (std::system(cmd.c_str()) != 0) std::fprintf(stderr, "no stacks: %s\n", cmd.c_str());
+        std::fprintf(stderr, "process %d did not exit in time; stacks in %s.stacks\n", pid_,
+                     log_.c_str());
+      }
+      kill(pid_, SIGKILL);
+    }
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
   }
   return status_.value_or(-1);

@@ -197,6 +197,45 @@ TEST(DdsBus, LateSubscriberGetsTheLatchedSnapshotThenUpdates) {
   EXPECT_EQ(map.back().key, 5000);
 }
 
+// Update k carries the bricks changed since k-1 and the snapshot tagged k is the map as of update
+// k: a subscriber that misses an update knows its map is incomplete until the next snapshot, and
+// updates newer than a snapshot that arrived before it are applied again on top of it.
+TEST(DdsBus, MissedUpdateLeavesTheMapIncompleteUntilTheNextSnapshot) {
+  DdsPublisher pub(domain());
+  std::vector<LiveVoxel> all;
+  for (int k = 0; k < 100; ++k) all.push_back(voxel(k));
+  ASSERT_TRUE(pub.publish_map_snapshot("scan-2", 5, 0.0005f, all));
+  DdsMapSubscriber sub(domain());
+  ASSERT_TRUE(poll_until(sub, [&] { return sub.snapshots_received() > 0; }));
+  EXPECT_TRUE(sub.map_complete());
+
+  // Update 6 never reaches the subscriber; 7 does.
+  all.push_back(voxel(106));
+  all.push_back(voxel(107));
+  const std::vector<LiveVoxel> u7 = {voxel(107)};
+  ASSERT_TRUE(poll_until(sub, [&] {
+    if (sub.updates_received() == 0) pub.publish_map_update("scan-2", 7, u7);
+    return sub.last_seq() == 7;
+  }));
+  EXPECT_FALSE(sub.map_complete()) << "update 6 is missing";
+  EXPECT_EQ(sub.map().size(), 101u);
+
+  // Update 8 arrives before the snapshot tagged 7 (the map as of update 7, without 8's voxel).
+  const std::vector<LiveVoxel> u8 = {voxel(108)};
+  ASSERT_TRUE(poll_until(sub, [&] {
+    if (sub.updates_received() == 1) pub.publish_map_update("scan-2", 8, u8);
+    return sub.last_seq() == 8;
+  }));
+  ASSERT_TRUE(pub.publish_map_snapshot("scan-2", 7, 0.0005f, all));
+  ASSERT_TRUE(poll_until(sub, [&] { return sub.snapshots_received() == 2; }));
+  EXPECT_TRUE(sub.map_complete());
+  EXPECT_EQ(sub.last_seq(), 8u);
+  const auto map = sub.map();
+  ASSERT_EQ(map.size(), 103u);  // the snapshot's 102 and update 8's voxel
+  EXPECT_EQ(map.back().key, 108);
+  EXPECT_EQ(map[100].key, 106);
+}
+
 TEST(DdsBus, LargeSnapshotArrivesWhole) {
   DdsPublisher pub(domain());
   std::vector<LiveVoxel> all;

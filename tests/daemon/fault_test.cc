@@ -61,9 +61,10 @@ struct SubscriberProcess {
     const auto end = Clock::now() + 30s;
     while (Clock::now() < end) {
       sub.wait_and_poll(20'000'000);
-      // The latched snapshot may be older than the live map when this reader started; the
-      // daemon answers a new reader with a fresh one.
-      if (sub.snapshots_received() > 0 && sub.last_seq() >= min_seq) {
+      // The latched snapshot may be older than the live map when this reader started (plus
+      // the updates since it joined: not the whole map); the daemon answers a new reader with a
+      // fresh one, after which the map is complete.
+      if (sub.map_complete() && sub.last_seq() >= min_seq) {
         std::ofstream f(std::string(out) + ".tmp");
         const auto map = sub.map();
         f << sub.last_seq() << " " << map.size();
@@ -325,7 +326,7 @@ TEST(Faults, KillDashNineAndResume) {
 // load): the snapshot published when a subscriber joins and the map updates disagree on what a
 // seq means. A daemon bug to fix (issue 7), not a test to loosen; run it with
 // --gtest_also_run_disabled_tests.
-TEST(Faults, DISABLED_SubscriberKilledAndRestarted) {
+TEST(Faults, SubscriberKilledAndRestarted) {
   CellRig rig("fault-subscriber");
   CellOptions o;
   o.prerender_s = 8;
@@ -340,7 +341,8 @@ TEST(Faults, DISABLED_SubscriberKilledAndRestarted) {
   auto follow = [&](std::chrono::milliseconds d) {
     const auto end = Clock::now() + d;
     while (Clock::now() < end) {
-      if (sub.wait_and_poll(10'000'000) > 0) count_at_seq[sub.last_seq()] = sub.map().size();
+      if (sub.wait_and_poll(10'000'000) > 0 && sub.map_complete())
+        count_at_seq[sub.last_seq()] = sub.map().size();
     }
   };
   ASSERT_TRUE(poll_until(sub, [&] { return sub.last_status() && sub.last_status()->sets > 60; },
