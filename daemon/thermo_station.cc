@@ -158,8 +158,8 @@ struct ThermoStation::Impl {
   std::thread thread;
 
   Impl(const ThermoModeConfig& c, std::unique_ptr<drivers::Camera> cam,
-       std::unique_ptr<drivers::IlluminationController> fl, Publisher& pub,
-       store::ScanStore& sto, LogFn lg)
+       std::unique_ptr<drivers::IlluminationController> fl, Publisher& pub, store::ScanStore& sto,
+       LogFn lg)
       : config(c),
         camera(std::move(cam)),
         flash(std::move(fl)),
@@ -295,8 +295,8 @@ struct ThermoStation::Impl {
       std::lock_guard lock(mu);
       sequence = ++st.sequences;
     }
-    const std::string who =
-        scan_name + " viewpoint " + std::to_string(vp) + " (sequence " + std::to_string(sequence) + ")";
+    const std::string who = scan_name + " viewpoint " + std::to_string(vp) + " (sequence " +
+                            std::to_string(sequence) + ")";
     if (!ensure_camera()) {
       ++rejected_before["camera_unavailable"];
       say(true, who + " rejected (camera_unavailable): IR camera not open: " + camera_error);
@@ -351,9 +351,9 @@ struct ThermoStation::Impl {
                     "' ended without an accepted view: the library is unchanged";
         } else {
           const std::int64_t id = runner->save_references(part_type);
-          message = "reference library of '" + part_type + "' saved: " +
-                    std::to_string(reference_views) + " view(s) (store scan " + std::to_string(id) +
-                    ")";
+          message = "reference library of '" + part_type +
+                    "' saved: " + std::to_string(reference_views) + " view(s) (store scan " +
+                    std::to_string(id) + ")";
         }
       } else {
         message = scan_name + " done: " + runner->finish();

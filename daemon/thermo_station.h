@@ -55,8 +55,8 @@ drivers::CameraConfig default_ir_camera_config();
 struct ThermoModeConfig {
   // [thermo.camera]: the IR camera (same keys as [camera]).
   drivers::CameraConfig camera = default_ir_camera_config();
-  geometry::CameraIntrinsics intrinsics; // [thermo.intrinsics] fx_px … (size: the camera's)
-  ThermoScanConfig scan;                 // sequence, PPT, [thermo.phase|segmentation|comparison]
+  geometry::CameraIntrinsics intrinsics;  // [thermo.intrinsics] fx_px … (size: the camera's)
+  ThermoScanConfig scan;                  // sequence, PPT, [thermo.phase|segmentation|comparison]
   std::map<std::uint32_t, geometry::Pose3> viewpoints;  // [[thermo.viewpoint]] T_part_camera
 };
 
@@ -73,8 +73,8 @@ struct ThermoStationStatus {
   // "(sequence k)"); accepted: of them, accepted.
   std::uint64_t sequences = 0, accepted = 0, defects = 0, publish_failures = 0;
   std::map<std::string, std::uint64_t> rejected;  // since the station started, by reason
-  std::string message;        // the last event (with the reason of a rejection)
-  std::uint64_t events = 0;   // +1 per message
+  std::string message;                            // the last event (with the reason of a rejection)
+  std::uint64_t events = 0;                       // +1 per message
   bool camera_connected = false;
 };
 

@@ -12,8 +12,8 @@
 #include <array>
 #include <atomic>
 #include <chrono>
-#include <csignal>
 #include <cmath>
+#include <csignal>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -501,8 +501,8 @@ void write_daemon_config(const IrCellLiveArgs& a, const sim::IrCell& cell, int m
     << "[service]\ncell = \"ir-sim\"\nstore = \"thermo-scans.db\"\nreport_dir = \"reports\"\n"
     << "[camera]\nid = \"no-fibre-camera\"\n"
     << "[pose]\nbind_address = \"127.0.0.1\"\nport = 0\n"
-    << "[illumination]\ntransport = \"modbus\"\nhost = \"" << a.address << "\"\nport = "
-    << modbus_port << "\n"
+    << "[illumination]\ntransport = \"modbus\"\nhost = \"" << a.address
+    << "\"\nport = " << modbus_port << "\n"
     << "[dds]\ninterface_address = \"127.0.0.1\"\nmulticast = false\npeers = [\"127.0.0.1\"]\n"
     << "[[part]]\nname = \"blade-ref\"\nmesh = \"ir_blade.ply\"\nthermography = \"side-blade\"\n"
     << "thermo_reference = true\n"
@@ -569,11 +569,12 @@ void run_ir_cell(const IrCellLiveArgs& a) {
   sim::GvCameraServer camera(sc, std::move(frames));
   camera.start();
   if (!a.config_out.empty()) write_daemon_config(a, cell, modbus.port());
-  std::printf("serving viewpoint %d of the %s (seed %llu): IR camera %s (%dx%d Mono16, %g Hz, "
-              "%d frames looped), flash controller Modbus %s:%d; Ctrl-C ends\n",
-              a.view, defects.empty() ? "defect-free part" : "part with missing glue",
-              static_cast<unsigned long long>(a.seed), a.address.c_str(), a.width, a.height, a.fps,
-              r.num_frames(), a.address.c_str(), modbus.port());
+  std::printf(
+      "serving viewpoint %d of the %s (seed %llu): IR camera %s (%dx%d Mono16, %g Hz, "
+      "%d frames looped), flash controller Modbus %s:%d; Ctrl-C ends\n",
+      a.view, defects.empty() ? "defect-free part" : "part with missing glue",
+      static_cast<unsigned long long>(a.seed), a.address.c_str(), a.width, a.height, a.fps,
+      r.num_frames(), a.address.c_str(), modbus.port());
   std::fflush(stdout);
   std::signal(SIGINT, on_ir_cell_signal);
   std::signal(SIGTERM, on_ir_cell_signal);
@@ -601,9 +602,8 @@ void run_thermo_command(daemon::CommandKind kind, const ThermoCommandArgs& a) {
   daemon::DdsDomain domain(cfg.dds);
   daemon::DdsCommandSender sender(domain);
   daemon::DdsMapSubscriber status(domain);
-  daemon::DdsReader<cfrp_dds_Defect> defects(domain, &cfrp_dds_Defect_desc,
-                                             daemon::topics::kDefects,
-                                             daemon::QosProfile::kCommands);
+  daemon::DdsReader<cfrp_dds_Defect> defects(
+      domain, &cfrp_dds_Defect_desc, daemon::topics::kDefects, daemon::QosProfile::kCommands);
   const auto until = Clock::now() + std::chrono::duration_cast<Clock::duration>(
                                         std::chrono::duration<double>(a.timeout_s));
   while (Clock::now() < until && (sender.matched_readers() == 0 || !status.last_status())) {
@@ -627,10 +627,11 @@ void run_thermo_command(daemon::CommandKind kind, const ThermoCommandArgs& a) {
     status.wait_and_poll(100'000'000);
     defects.take([&](const cfrp_dds_Defect& d) {
       ++received;
-      std::printf("defect %s viewpoint %u #%u: %.1f mm² (%u px), centroid (%.1f, %.1f, %.1f) mm, "
-                  "%u faces\n",
-                  d.scan_id, d.viewpoint, d.defect_index, d.area_mm2, d.area_px, d.cx * 1e3,
-                  d.cy * 1e3, d.cz * 1e3, d.faces._length);
+      std::printf(
+          "defect %s viewpoint %u #%u: %.1f mm² (%u px), centroid (%.1f, %.1f, %.1f) mm, "
+          "%u faces\n",
+          d.scan_id, d.viewpoint, d.defect_index, d.area_mm2, d.area_px, d.cx * 1e3, d.cy * 1e3,
+          d.cz * 1e3, d.faces._length);
     });
     const auto s = status.last_status();
     if (s && s->message != before) {
@@ -663,7 +664,8 @@ void run_thermo_command(daemon::CommandKind kind, const ThermoCommandArgs& a) {
 void add_live_commands(CLI::App& app) {
   CLI::App* sim = app.get_subcommand("sim");
   auto* cell = sim->add_subcommand(
-      "ir-cell", "one viewpoint of the simulated IR cell as a GigE Vision IR camera + Modbus flash");
+      "ir-cell",
+      "one viewpoint of the simulated IR cell as a GigE Vision IR camera + Modbus flash");
   auto a = std::make_shared<IrCellLiveArgs>();
   cell->add_option("--defect-length-mm", a->defect_length_mm,
                    "missing glue centred on the viewpoint (0: the defect-free reference part)")

@@ -58,9 +58,9 @@ fs::path temp_dir(const std::string& name) {
 std::string pose_toml(const geometry::Pose3& T) {
   const Eigen::Quaterniond q(T.rotation());
   char b[256];
-  std::snprintf(b, sizeof b, "xyz_m = [%.17g, %.17g, %.17g]\nq_wxyz = [%.17g, %.17g, %.17g, %.17g]\n",
-                T.translation().x(), T.translation().y(), T.translation().z(), q.w(), q.x(), q.y(),
-                q.z());
+  std::snprintf(
+      b, sizeof b, "xyz_m = [%.17g, %.17g, %.17g]\nq_wxyz = [%.17g, %.17g, %.17g, %.17g]\n",
+      T.translation().x(), T.translation().y(), T.translation().z(), q.w(), q.x(), q.y(), q.z());
   return b;
 }
 
@@ -131,7 +131,8 @@ fy_px = 400
     EXPECT_NE(m.find("fx_px"), std::string::npos) << m;
     EXPECT_NE(m.find("transport = \"modbus\""), std::string::npos) << m;
     EXPECT_NE(m.find("needs 'thermography'"), std::string::npos) << m;
-    EXPECT_NE(m.find("thermo.ppt"), std::string::npos) << m;  // 40 Hz: beyond Nyquist (30 Hz at 60 fps)
+    EXPECT_NE(m.find("thermo.ppt"), std::string::npos)
+        << m;  // 40 Hz: beyond Nyquist (30 Hz at 60 fps)
   }
   try {
     daemon::parse_daemon_config(
@@ -307,7 +308,8 @@ TEST(ThermoStation, WrongSizeAndShortSequencesAreRejectedCountedAndTheNextAccept
   EXPECT_TRUE(found);
 }
 
-// --- cfrp-inspectd end to end ---------------------------------------------------------------------
+// --- cfrp-inspectd end to end
+// ---------------------------------------------------------------------
 
 std::vector<std::vector<std::uint16_t>> render(const sim::IrCell& cell, const sim::IrPart& part,
                                                int view) {
@@ -407,8 +409,7 @@ std::vector<std::pair<std::int64_t, std::string>> stored_bricks(const fs::path& 
   sqlite3_bind_int64(st, 1, scan);
   while (sqlite3_step(st) == SQLITE_ROW) {
     const auto* p = static_cast<const char*>(sqlite3_column_blob(st, 1));
-    out.emplace_back(sqlite3_column_int64(st, 0),
-                     std::string(p, p + sqlite3_column_bytes(st, 1)));
+    out.emplace_back(sqlite3_column_int64(st, 0), std::string(p, p + sqlite3_column_bytes(st, 1)));
   }
   sqlite3_finalize(st);
   sqlite3_close(s);
@@ -450,8 +451,7 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
   sc.width = w;
   sc.height = h;
   sc.frame_rate_hz = fps;
-  auto server =
-      std::make_unique<sim::GvCameraServer>(sc, render(cell, reference, 0), on_served);
+  auto server = std::make_unique<sim::GvCameraServer>(sc, render(cell, reference, 0), on_served);
   server->start();
 
   const std::uint32_t domain = 1 + static_cast<std::uint32_t>(getpid() % 200);
@@ -475,7 +475,8 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
     << "\npixel_format = \"Mono16\"\nframe_rate_hz = " << fps
     << "\npacket_resend = false\npool_buffers = 64\nqueue_capacity = 48\n"
     << "[thermo.intrinsics]\nfx_px = " << k.fx << "\nfy_px = " << k.fy << "\ncx_px = " << k.cx
-    << "\ncy_px = " << k.cy << "\n"
+    << "\ncy_px = " << k.cy
+    << "\n"
     // The published pixel sizes halved (half the 640 × 512 camera's resolution).
     << "[thermo.segmentation]\nmedian_aperture_px = 7\nusm_kernel_px = 49\n"
     << "min_contour_area_px = 40\n"
@@ -505,8 +506,8 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
   std::vector<Got> got;
   auto take_defects = [&] {
     defects.take([&](const cfrp_dds_Defect& d) {
-      got.push_back({d.scan_id, d.viewpoint, d.area_mm2, Eigen::Vector3d(d.cx, d.cy, d.cz),
-                     d.faces._length});
+      got.push_back(
+          {d.scan_id, d.viewpoint, d.area_mm2, Eigen::Vector3d(d.cx, d.cy, d.cz), d.faces._length});
     });
   };
 
@@ -523,7 +524,8 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
     return false;
   };
   ASSERT_TRUE(wait_for([](const auto&) { return true; }, 30s)) << daemon.log();
-  for (int i = 0; i < 100 && commands.matched_readers() == 0; ++i) std::this_thread::sleep_for(50ms);
+  for (int i = 0; i < 100 && commands.matched_readers() == 0; ++i)
+    std::this_thread::sleep_for(50ms);
   ASSERT_GT(commands.matched_readers(), 0u);
   auto send = [&](daemon::CommandKind kind, const std::string& part, std::uint32_t vp = 0) {
     daemon::Command cmd;
