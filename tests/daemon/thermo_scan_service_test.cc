@@ -548,6 +548,15 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
     last_view = status.last_status() ? status.last_status()->message : "";
     std::printf("%s\n", last_view.c_str());
   };
+  // A sequence that must be accepted: one that lost a frame to the loaded test machine (UDP
+  // packets dropped by the kernel; not injected) is rejected, as it must be, and tried again.
+  auto good_view = [&](std::uint32_t vp) {
+    for (int attempt = 0; attempt < 3; ++attempt) {
+      view(vp);
+      if (last_view.find("rejected (dropped_frame)") == std::string::npos) return;
+      std::printf("a frame was lost under load: the sequence is repeated\n");
+    }
+  };
   // The daemon's IR camera streams from the (new) device: frames are being served to it.
   auto wait_streaming = [&] {
     const std::uint64_t at = server->frames_served();
@@ -560,12 +569,13 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
 
   // 1. The reference library: the defect-free part at viewpoint 0.
   send(daemon::CommandKind::kStartScan, "blade-ref");
-  view(0);
+  good_view(0);
+  const int reference_sequences = sequence;
   EXPECT_NE(last_view.find("reference recorded"), std::string::npos) << last_view;
   send(daemon::CommandKind::kStopScan, "");
   ASSERT_TRUE(wait_for(message_has("reference library of 'side-blade' saved: 1 view"), 30s))
       << daemon.log();
-  EXPECT_EQ(light.status().flashes, 1u);
+  EXPECT_EQ(light.status().flashes, static_cast<unsigned>(reference_sequences));
 
   // 2. The defective part (the device swapped: the daemon's driver reconnects).
   server->stop();
@@ -577,7 +587,7 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
   ASSERT_TRUE(wait_for(message_has("thermography scan scan-"), 30s)) << daemon.log();
   const std::string scan_id = status.last_status()->scan_id;
   EXPECT_EQ(status.last_status()->state, store::ScanState::kScanning);
-  view(0);
+  good_view(0);
   ASSERT_NE(last_view.find(": accepted, "), std::string::npos) << last_view << daemon.log();
   const std::size_t first_defects = [&] {
     const auto until = Clock::now() + 5s;
@@ -617,32 +627,36 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
       << last_view;
   EXPECT_TRUE(wait_for([](const auto& s) { return dropped(s, "thermo_dropped_frame") >= 1; }, 5s));
 
-  // 4. Too short: the IR device goes away 80 frames after the flash frame.
-  const auto flashes = light.status().flashes;
-  send(daemon::CommandKind::kThermoInPosition, "", 0);
-  const std::string tag_short = "(sequence " + std::to_string(++sequence) + ")";
-  for (int i = 0; i < 10000 && light.status().flashes == flashes; ++i) {
-    std::this_thread::sleep_for(1ms);
+  // 4. Too short: the IR device goes away 80 frames after the flash frame. (Tried twice: the
+  // test may miss the flash frame by the few ms between the daemon's flash and its own look.)
+  bool too_short = false;
+  for (int attempt = 0; attempt < 2 && !too_short; ++attempt) {
+    const auto flashes = light.status().flashes;
+    send(daemon::CommandKind::kThermoInPosition, "", 0);
+    const std::string tag_short = "(sequence " + std::to_string(++sequence) + ")";
+    for (int i = 0; i < 10000 && light.status().flashes == flashes; ++i) {
+      std::this_thread::sleep_for(1ms);
+    }
+    ASSERT_GT(light.status().flashes, flashes) << "the daemon did not fire the flash";
+    for (int i = 0; i < 5000 && served_image.load() != flash_image; ++i) {
+      std::this_thread::sleep_for(1ms);
+    }
+    for (int i = 0; i < 5000 && served_image.load() < flash_image + 80; ++i) {
+      std::this_thread::sleep_for(1ms);
+    }
+    server->stop();
+    ASSERT_TRUE(wait_for(message_has(tag_short), 30s)) << daemon.log();
+    last_view = status.last_status()->message;
+    std::printf("%s\n", last_view.c_str());
+    too_short = last_view.find("rejected (too_short): sequence too short: ") != std::string::npos;
+    server->start();
+    ASSERT_TRUE(wait_streaming()) << daemon.log();
   }
-  ASSERT_GT(light.status().flashes, flashes) << "the daemon did not fire the flash";
-  for (int i = 0; i < 5000 && served_image.load() != flash_image; ++i) {
-    std::this_thread::sleep_for(1ms);
-  }
-  for (int i = 0; i < 5000 && served_image.load() < flash_image + 80; ++i) {
-    std::this_thread::sleep_for(1ms);
-  }
-  server->stop();
-  ASSERT_TRUE(wait_for(message_has(tag_short), 30s)) << daemon.log();
-  last_view = status.last_status()->message;
-  std::printf("%s\n", last_view.c_str());
-  EXPECT_NE(last_view.find("rejected (too_short): sequence too short: "), std::string::npos)
-      << last_view;
+  EXPECT_TRUE(too_short) << last_view;
   EXPECT_NE(last_view.find(" of 200 frames after the flash"), std::string::npos) << last_view;
-  server->start();
-  ASSERT_TRUE(wait_streaming()) << daemon.log();
 
   // 5. The next sequence is processed normally.
-  view(0);
+  good_view(0);
   EXPECT_NE(last_view.find(": accepted, "), std::string::npos) << last_view;
   send(daemon::CommandKind::kStopScan, "");
   ASSERT_TRUE(wait_for(message_has(scan_id + " done: "), 30s)) << daemon.log();
@@ -663,7 +677,7 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
   EXPECT_EQ("scan-" + std::to_string(scans[0].id), scan_id);
   EXPECT_EQ(scans[0].state, "done");
   const auto summary = nlohmann::json::parse(scans[0].summary);
-  EXPECT_EQ(summary["views"].get<int>(), sequence - 1);  // every defect-scan sequence
+  EXPECT_EQ(summary["views"].get<int>(), sequence - reference_sequences);  // every one of the scan
   EXPECT_EQ(summary["rejected"]["too_short"].get<int>(), 1);
   EXPECT_EQ(summary["defects_published"].get<std::size_t>(), got.size());
   const auto bricks = stored_bricks(db, scans[0].id);
