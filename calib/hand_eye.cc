@@ -109,6 +109,14 @@ void to_cv(const std::vector<Pose3>& poses, std::vector<cv::Mat>& R, std::vector
   }
 }
 
+// Median (upper median for an even count); 0 for none.
+double median_of(std::vector<double> v) {
+  if (v.empty()) return 0;
+  const auto mid = v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2);
+  std::nth_element(v.begin(), mid, v.end());
+  return *mid;
+}
+
 }  // namespace
 
 const char* to_string(HandEyeMethod m) {
@@ -617,6 +625,23 @@ RefineResult refine_hand_eye(const RefineInput& in, const geometry::CameraIntrin
   }
   out.rms_px = std::sqrt(total / static_cast<double>(ns * np));
   out.rms_per_coordinate_px = std::sqrt(total / std::max(1.0, static_cast<double>(m) - n_par));
+  // Inlier corners and outlier views, reported with their criteria (see HandEyeResult).
+  std::vector<double> norms(ns * np);
+  for (std::size_t k = 0; k < ns * np; ++k)
+    norms[k] = r.segment<2>(static_cast<Eigen::Index>(2 * k)).norm();
+  out.inlier_threshold_px = 3.0 * median_of(norms) / std::sqrt(2.0 * std::log(2.0));
+  double inlier_sum = 0;
+  for (double e : norms) {
+    if (e > out.inlier_threshold_px) continue;
+    inlier_sum += e * e;
+    ++out.inlier_corners;
+  }
+  out.rms_inliers_px = std::sqrt(inlier_sum / std::max(1, out.inlier_corners));
+  const double view_median = median_of(out.sample_rms_px);
+  std::vector<double> deviation;
+  for (double v : out.sample_rms_px) deviation.push_back(std::abs(v - view_median));
+  out.outlier_view_threshold_px = view_median + 3.0 * 1.4826 * median_of(deviation);
+  for (double v : out.sample_rms_px) out.outlier_view.push_back(v > out.outlier_view_threshold_px);
   return out;
 }
 
@@ -838,9 +863,15 @@ HandEyeResult calibrate_hand_eye(const std::vector<HandEyeSample>& samples,
     res.pattern_scale = rr.pattern_scale;
     res.sigma_pattern_scale = rr.sigma_pattern_scale;
     res.downweighted_corners = rr.downweighted_corners;
+    res.inlier_threshold_px = rr.inlier_threshold_px;
+    res.rms_inliers_px = rr.rms_inliers_px;
+    res.inlier_corners = rr.inlier_corners;
+    res.outlier_view_threshold_px = rr.outlier_view_threshold_px;
     for (std::size_t i = 0; i < n; ++i) {
       res.residuals[i].rms_px = rr.sample_rms_px[i];
       res.residuals[i].max_px = rr.sample_max_px[i];
+      res.residuals[i].outlier_view = rr.outlier_view[i];
+      res.outlier_views += rr.outlier_view[i] ? 1 : 0;
     }
   } else {
     res.rms_px = res.closed_form_rms_px;

@@ -98,7 +98,8 @@ struct HandEyeOptions {
 struct SampleResidual {
   std::string id;
   double rms_px = 0, max_px = 0;
-  bool flipped = false;  // corner order reversed to match the others
+  bool flipped = false;       // corner order reversed to match the others
+  bool outlier_view = false;  // see HandEyeResult::outlier_view_threshold_px (reported only)
 };
 
 // 1σ per axis: rotation (deg, about the axes of the pose's own frame), translation (mm).
@@ -133,6 +134,14 @@ struct HandEyeResult {
   double pattern_scale = 1.0, sigma_pattern_scale = 0.0;  // RefineOptions::refine_pattern_scale
   int corners_used = 0;          // every corner of every sample enters rms_px
   int downweighted_corners = 0;  // of those, residual above the robust loss scale
+  // Reported, never used to drop anything (rms_px stays over every corner):
+  //   inliers: corners with ‖e‖ ≤ 3σ̂, σ̂ = median ‖e‖ / √(2 ln 2) (the median norm of a 2-D
+  //            Gaussian error is σ√(2 ln 2)); rms_inliers_px is their RMS per corner;
+  //   outlier views: view RMS > median + 3 · 1.4826 · MAD over the views' RMS values.
+  double inlier_threshold_px = 0, rms_inliers_px = 0;
+  int inlier_corners = 0;
+  double outlier_view_threshold_px = 0;
+  int outlier_views = 0;
   std::vector<SampleResidual> residuals;
   PoseSigma sigma_flange_camera, sigma_base_pattern;
   int iterations = 0;
@@ -202,6 +211,10 @@ struct RefineResult {
   PoseSigma sigma_flange_camera, sigma_base_pattern;
   double pattern_scale = 1.0, sigma_pattern_scale = 0.0;  // 1 when not refined
   int downweighted_corners = 0;  // residual above the loss scale (robust loss only)
+  double inlier_threshold_px = 0, rms_inliers_px = 0;  // see HandEyeResult
+  int inlier_corners = 0;
+  double outlier_view_threshold_px = 0;
+  std::vector<bool> outlier_view;  // per sample
   int iterations = 0;
   bool converged = false;
 };

@@ -372,6 +372,11 @@ void run_hand_eye(const HandEyeArgs& a) {
               r.rms_per_coordinate_px);
   std::printf("  %d samples, %d corners, all in the RMS; %d above the loss scale (down-weighted)\n",
               static_cast<int>(samples.size()), r.corners_used, r.downweighted_corners);
+  std::printf(
+      "  reported only: inliers (‖e‖ ≤ 3σ̂ = %.2f px) %d of %d corners, RMS %.4f px; "
+      "outlier views (RMS > median + 3·1.4826·MAD = %.2f px): %d\n",
+      r.inlier_threshold_px, r.inlier_corners, r.corners_used, r.rms_inliers_px,
+      r.outlier_view_threshold_px, r.outlier_views);
   if (a.refine_pattern_scale) {
     std::printf("  pattern scale %.5f ± %.5f (square %.3f mm instead of %.3f mm)\n",
                 r.pattern_scale, r.sigma_pattern_scale, a.pattern.spacing_mm * r.pattern_scale,
@@ -408,8 +413,11 @@ void run_hand_eye(const HandEyeArgs& a) {
   nlohmann::json jr = nlohmann::json::array();
   for (const auto& s : r.residuals) {
     worst.push_back({s.rms_px, s.id});
-    jr.push_back(
-        {{"id", s.id}, {"rms_px", s.rms_px}, {"max_px", s.max_px}, {"flipped", s.flipped}});
+    jr.push_back({{"id", s.id},
+                  {"rms_px", s.rms_px},
+                  {"max_px", s.max_px},
+                  {"flipped", s.flipped},
+                  {"outlier_view", s.outlier_view}});
   }
   std::sort(worst.rbegin(), worst.rend());
   std::printf("worst samples:");
@@ -451,6 +459,11 @@ void run_hand_eye(const HandEyeArgs& a) {
        {"rms_per_coordinate_px", r.rms_per_coordinate_px},
        {"corners_used", r.corners_used},
        {"downweighted_corners", r.downweighted_corners},
+       {"inlier_threshold_px", r.inlier_threshold_px},
+       {"inlier_corners", r.inlier_corners},
+       {"rms_inliers_px", r.rms_inliers_px},
+       {"outlier_view_threshold_px", r.outlier_view_threshold_px},
+       {"outlier_views", r.outlier_views},
        {"pattern_scale", r.pattern_scale},
        {"sigma_pattern_scale", r.sigma_pattern_scale},
        {"iterations", r.iterations},

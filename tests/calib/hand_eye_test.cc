@@ -200,6 +200,31 @@ TEST(HandEyeCalibrate, NoisyCornersAccurateWithUncertainty) {
   EXPECT_EQ(r.residuals[3].id, "s3");
 }
 
+TEST(HandEyeCalibrate, ReportsInliersAndOutlierViewsWithoutDroppingThem) {
+  // Gaussian corner noise σ = 0.2 px per coordinate: σ̂ from the median norm is σ, so the inlier
+  // threshold is ≈ 0.6 px and P(‖e‖ > 3σ) = e^−4.5 ≈ 1.1 % of the corners fall outside; no view
+  // stands out.
+  auto s = make_samples(25, 5, 0.2);
+  const geometry::PinholeCamera cam(test_intrinsics());
+  const int np = test_pattern().point_count();
+  const HandEyeResult clean = calibrate_hand_eye(s.samples, cam, options());
+  EXPECT_NEAR(clean.inlier_threshold_px, 0.6, 0.06);
+  EXPECT_GT(clean.inlier_corners, static_cast<int>(0.97 * 25 * np));
+  EXPECT_LT(clean.inlier_corners, clean.corners_used);
+  EXPECT_NEAR(clean.rms_inliers_px, clean.rms_px, 0.03);
+  EXPECT_EQ(clean.outlier_views, 0);
+  // One view's corners displaced by (3, −2) px (a bent pattern, a detection off by a blur): that
+  // view is flagged by median + 3·1.4826·MAD, and nothing is dropped from rms_px.
+  for (auto& c : s.samples[7].corners) c += Eigen::Vector2d(3.0, -2.0);
+  const HandEyeResult r = calibrate_hand_eye(s.samples, cam, options());
+  EXPECT_EQ(r.outlier_views, 1);
+  EXPECT_TRUE(r.residuals[7].outlier_view);
+  EXPECT_GT(r.residuals[7].rms_px, r.outlier_view_threshold_px);
+  EXPECT_EQ(r.corners_used, 25 * np);
+  EXPECT_LT(r.rms_inliers_px, r.rms_px);
+  EXPECT_LE(r.inlier_corners, r.corners_used - np / 2);
+}
+
 TEST(HandEyeCalibrate, DetectsInvertedPoseConvention) {
   auto s = make_samples(15, 4);
   for (auto& x : s.samples) x.T_base_flange = x.T_base_flange.inverse();

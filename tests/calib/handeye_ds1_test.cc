@@ -76,6 +76,11 @@ TEST(HandEyeDs1, ConventionRmsAndAgreementWithOpenCv) {
   EXPECT_LT(r.rms_px, 1.65);
   EXPECT_LT(r.rms_per_coordinate_px, 1.25);  // the peers' 1.40 px, same convention
   EXPECT_NEAR(r.rms_per_coordinate_px, r.rms_px * std::sqrt(4224.0 / (2 * 4224.0 - 12)), 1e-9);
+  // No view stands out (the error is in every view: the robot's, docs/calibration.md); over the
+  // inlier corners (‖e‖ ≤ 3σ̂, measured 3.21 px: 4074 of 4224) the RMS is 1.485 px.
+  EXPECT_EQ(r.outlier_views, 0);
+  EXPECT_GT(r.inlier_corners, 4000);
+  EXPECT_LT(r.rms_inliers_px, r.rms_px);
   const auto [Xo, Yo] = robot_world_hand_eye_opencv(r.T_base_flange, r.T_camera_pattern);
   EXPECT_LT(geometry::rotation_angle_between(Xo, r.T_flange_camera), geometry::deg_to_rad(1.0));
   EXPECT_LT(geometry::translation_distance(Xo, r.T_flange_camera), 0.050);
