@@ -151,8 +151,10 @@ struct Service::Impl {
         config.thermo->camera, [this](const std::string& e) { log->warn("IR camera: {}", e); });
     auto flash = std::make_unique<drivers::ModbusIllumination>(config.modbus);
     auto logger = log;
+    ThermoModeConfig tc = *config.thermo;
+    tc.report_dir = config.report_dir;  // <report_dir>/<scan id>/defects.json, defects_top.png
     thermo = std::make_unique<ThermoStation>(
-        *config.thermo, std::move(ir), std::move(flash), *publisher, *store,
+        tc, std::move(ir), std::move(flash), *publisher, *store,
         [logger](bool error, const std::string& m) {
           if (error) {
             logger->warn("{}", m);

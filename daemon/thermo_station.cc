@@ -10,6 +10,8 @@
 
 #include "config/pose_keys.h"
 #include "config/table.h"
+#include "mapping/surface_projector.h"
+#include "thermo/defect_report.h"
 
 namespace cfrp::daemon {
 namespace {
@@ -149,9 +151,10 @@ struct ThermoStation::Impl {
   std::unique_ptr<ThermoScanRunner> runner;
   std::shared_ptr<const geometry::TriangleMesh> mesh;
   bool reference = false;
-  std::string part_type, scan_name;
+  std::string part_type, part_name, scan_name;
   int reference_views = 0;
-  std::map<std::string, std::uint64_t> rejected_before;  // of earlier runners
+  std::map<std::uint32_t, std::vector<thermo::ReportedDefect>> report;  // last accepted per view
+  std::map<std::string, std::uint64_t> rejected_before;                 // of earlier runners
   std::uint64_t defects_before = 0, publish_failures_before = 0;
   bool camera_started = false;
   std::string camera_error;
@@ -256,7 +259,9 @@ struct ThermoStation::Impl {
                                                   *publisher, *store);
       reference = c.reference;
       part_type = c.part_type;
+      part_name = c.part;
       reference_views = 0;
+      report.clear();
       if (reference) {
         scan_name = "thermo-reference:" + part_type;
       } else {
@@ -331,7 +336,12 @@ struct ThermoStation::Impl {
       return;
     }
     double mm2 = 0;
-    for (const auto& reg : r.regions) mm2 += reg.area_m2 * 1e6;
+    auto& listed = report[vp];
+    listed.clear();
+    for (std::size_t i = 0; i < r.regions.size(); ++i) {
+      mm2 += r.regions[i].area_m2 * 1e6;
+      listed.push_back({vp, static_cast<int>(i), r.kinds[i], r.regions[i]});
+    }
     say(false, who + ": accepted, " + std::to_string(r.regions.size()) + " defect(s), " +
                    format_mm2(mm2) + " mm² (" + std::to_string(r.frames_recorded) + " frames)");
   }
@@ -357,6 +367,19 @@ struct ThermoStation::Impl {
         }
       } else {
         message = scan_name + " done: " + runner->finish();
+        if (!config.report_dir.empty()) {
+          std::vector<thermo::ReportedDefect> all;
+          for (const auto& [vp, list] : report) all.insert(all.end(), list.begin(), list.end());
+          const std::filesystem::path dir = config.report_dir / scan_name;
+          try {
+            auto projector = mapping::make_surface_projector(config.scan.projector, *mesh);
+            thermo::write_defect_report(dir, scan_name, part_name, *mesh, *projector, all);
+            message += "; report " + dir.string();
+          } catch (const std::exception& e) {
+            error = true;
+            message += "; report not written: " + std::string(e.what());
+          }
+        }
       }
     } catch (const std::exception& e) {
       error = true;

@@ -8,7 +8,10 @@
 //   THERMO_IN_POSITION viewpoint → flash, IR sequence, validation, PPT, segmentation, comparison,
 //                     defects (mm² on the mesh) published on cfrp/defects and stored; in
 //                     reference mode the view's phase is kept with the viewpoint's pose
-//   STOP_SCAN         → the scan is closed done with its summary; in reference mode the views
+//   STOP_SCAN         → the scan is closed done with its summary and its report (the last
+//                     accepted result of each viewpoint: defects.json and a top-view picture
+//                     with the defects on the mesh, in report_dir/<scan id>/); in reference
+//                     mode the views
 //                     recorded are written as a new version of the part type's library
 //
 // Poses: T_part_camera of a viewpoint comes from [[thermo.viewpoint]] (the robot program's
@@ -26,6 +29,7 @@
 #pragma once
 
 #include <cstdint>
+#include <filesystem>
 #include <functional>
 #include <map>
 #include <memory>
@@ -58,6 +62,9 @@ struct ThermoModeConfig {
   geometry::CameraIntrinsics intrinsics;  // [thermo.intrinsics] fx_px … (size: the camera's)
   ThermoScanConfig scan;                  // sequence, PPT, [thermo.phase|segmentation|comparison]
   std::map<std::uint32_t, geometry::Pose3> viewpoints;  // [[thermo.viewpoint]] T_part_camera
+  // Where a defect scan's report goes (<report_dir>/<scan id>/defects.json, defects_top.png;
+  // thermo/defect_report.h): [service] report_dir. Empty: none.
+  std::filesystem::path report_dir;
 };
 
 // Reads [thermo] except its [thermo.camera] (read like [camera] by the caller, first); records

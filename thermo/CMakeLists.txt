@@ -4,3 +4,6 @@ cfrp_module(cfrp_thermo
   DEPS cfrp_geometry cfrp_mapping ${OpenCV_LIBS} Threads::Threads)
 # The PPT inner loop (u16 → float, two multiply-adds per pixel and bin) must vectorise.
 set_source_files_properties(ppt.cc PROPERTIES COMPILE_OPTIONS "-O3")
+# The defect report of a thermography scan (defects.json, top-view picture).
+target_sources(cfrp_thermo PRIVATE defect_report.cc)
+target_link_libraries(cfrp_thermo PUBLIC nlohmann_json::nlohmann_json)

@@ -688,6 +688,18 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
   EXPECT_GT(j["defects"][0]["area_mm2"].get<double>(), 0);
   std::printf("summary: %s\n", scans[0].summary.c_str());
 
+  // The report: the last accepted result of viewpoint 0 as a JSON list and a picture.
+  const fs::path report = dir / "reports" / scan_id;
+  std::ifstream report_json(report / "defects.json");
+  ASSERT_TRUE(report_json.good()) << final_status.message;
+  const auto listed = nlohmann::json::parse(report_json);
+  EXPECT_EQ(listed["scan_id"], scan_id);
+  EXPECT_EQ(listed["defects"].size(), j["defects"].size());
+  EXPECT_GT(listed["total_area_mm2"].get<double>(), 0);
+  ASSERT_TRUE(fs::exists(report / "defects_top.png"));
+  EXPECT_GT(fs::file_size(report / "defects_top.png"), 1000u);
+  EXPECT_NE(final_status.message.find("; report "), std::string::npos) << final_status.message;
+
   // The daemon kept running through all of it and stops cleanly.
   const std::string log = daemon.log();
   EXPECT_NE(log.find("rejected (too_short)"), std::string::npos);
