@@ -55,6 +55,7 @@ std::vector<std::string> PoseStreamerConfig::validate() const {
   if (source_port < 0 || source_port > 65535) p.push_back("source_port must be in [0, 65535]");
   if (!(speed > 0 && speed <= 1000)) p.push_back("speed must be in (0, 1000]");
   if (!(duration_s >= 0)) p.push_back("duration_s must be >= 0");
+  if (!(loop_segment_s >= 0)) p.push_back("loop_segment_s must be >= 0");
   if (!(latency_s >= 0 && latency_s < 10)) p.push_back("latency_s must be in [0, 10)");
   if (!(jitter_s >= 0 && jitter_s < 10)) p.push_back("jitter_s must be in [0, 10)");
   for (auto [name, v] :
@@ -145,9 +146,18 @@ geometry::ControllerTime PoseStreamer::controller_time_of(double true_s) const {
   return geometry::ControllerTime(Duration(std::llround(c * 1e9)));
 }
 
+double looped_path_time(double true_s, double path_s, double segment_s) {
+  true_s = std::max(true_s, 0.0);
+  if (segment_s > 0) {
+    const double u = std::fmod(true_s, 2 * segment_s);
+    return u <= segment_s ? u : 2 * segment_s - u;
+  }
+  return path_s > 0 ? std::fmod(true_s, path_s) : true_s;
+}
+
 geometry::Pose3 PoseStreamer::true_T_base_flange(double true_s) const {
   const double path_s = geometry::to_seconds(trajectory_.duration());
-  if (config_.loop_path && path_s > 0) true_s = std::fmod(std::max(true_s, 0.0), path_s);
+  if (config_.loop_path) true_s = looped_path_time(true_s, path_s, config_.loop_segment_s);
   return cell_.T_base_part * trajectory_.at(geometry::from_seconds(std::max(true_s, 0.0))) *
          cell_.T_flange_camera.inverse();
 }

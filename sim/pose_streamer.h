@@ -43,6 +43,10 @@ struct PoseStreamerConfig {
   double speed = 1.0;                  // true seconds per host second
   double duration_s = 0;               // 0: the trajectory's duration
   bool loop_path = false;              // run until stopped, the path repeated (soak runs)
+  // With loop_path: > 0 shuttles over the path's first loop_segment_s seconds, forward then
+  // back (period 2 × loop_segment_s; the motion stays continuous, the part of the surface seen
+  // stays the same: a soak's map saturates); 0 repeats the whole path forward.
+  double loop_segment_s = 0;
   double latency_s = 0, jitter_s = 0;  // one-sided: delay in [latency, latency + jitter]
   double loss = 0, duplication = 0, reordering = 0;  // probabilities per datagram
   double controller_offset_s = 1000.0;
@@ -53,6 +57,10 @@ struct PoseStreamerConfig {
 
   std::vector<std::string> validate() const;
 };
+
+// The path time of true time `true_s` when the path is looped (PoseStreamerConfig::loop_path):
+// segment_s > 0: forward over [0, segment_s] and back, repeated; otherwise t mod path_s.
+double looped_path_time(double true_s, double path_s, double segment_s);
 
 struct PoseStreamerStats {
   std::uint64_t generated = 0;  // controller cycles sampled

@@ -63,7 +63,9 @@ struct CellArgs {
   int threads = 2;
   std::string sensor_out;  // write the nominal sensor model here (what the daemon loads)
   int width = 800, height = 400;  // image size; the field of view is kept (focal length scaled)
-  bool loop_path = false;  // the pose stream repeats the path until stopped
+  // The cell runs until stopped, shuttling forward and back over the pre-rendered segment:
+  // frames and poses follow the same motion (soak runs; see loop_segment_s).
+  bool loop_path = false;
   std::string truth_out;  // CSV of every served frame with the true flange pose at exposure
 };
 
@@ -77,6 +79,13 @@ struct TruthLog {
   std::mutex mutex;
   std::vector<Row> rows;
 };
+
+// --loop-path: the pre-rendered frames are one period of the shuttle, forward over the first half
+// of their duration and back (sim::looped_path_time), so the camera's loop of the frames and the
+// pose stream's loop of the path are the same motion.
+double loop_segment_s(std::size_t frames, double fps) {
+  return 0.5 * static_cast<double>(frames) / fps;
+}
 
 // Renders the first `seconds` of the scan at the sensor's frame rate, LED k mod N on frame k.
 std::vector<std::vector<std::uint16_t>> prerender(const CellArgs& a, const sim::Sensor& sensor,
@@ -102,7 +111,8 @@ std::vector<std::vector<std::uint16_t>> prerender(const CellArgs& a, const sim::
   cv::Mat image;
   const auto t0 = std::chrono::steady_clock::now();
   for (int k = 0; k < frames; ++k) {
-    const double t_mid = k / fps + 0.5 * sensor.nominal.exposure_s;
+    double t_mid = k / fps + 0.5 * sensor.nominal.exposure_s;
+    if (a.loop_path) t_mid = sim::looped_path_time(t_mid, path_s, loop_segment_s(static_cast<std::size_t>(frames), fps));
     renderer.render(traj.at(geometry::from_seconds(t_mid)), k % sensor.nominal.ring.count,
                     static_cast<std::uint64_t>(k), opts, image, nullptr);
     auto& f = out[static_cast<std::size_t>(k)];
@@ -179,6 +189,7 @@ void run_cell(const CellArgs& a) {
     pc.controller_drift_ppm = a.controller_drift_ppm;
     pc.seed = a.seed;
     pc.loop_path = a.loop_path;
+    pc.loop_segment_s = loop_segment_s(frames.size(), sensor.nominal.fps_hz);
     const auto problems = pc.validate();
     if (!problems.empty()) {
       std::string m = "pose stream options:";
@@ -204,11 +215,13 @@ void run_cell(const CellArgs& a) {
   const sim::CellConfig cell_geometry;
   const double exposure_s = sensor.nominal.exposure_s;
   const bool want_truth = !a.truth_out.empty();
+  const double loop_segment = loop_segment_s(frames.size(), sensor.nominal.fps_hz);
   if (want_truth) truth.rows.reserve(1 << 16);
   sim::GvCameraServer camera(cc, std::move(frames), [&](const sim::ServedFrame& f) {
     illumination.frame();
     if (!want_truth) return;
-    const double t_mid = geometry::to_seconds(f.exposure.time_since_epoch()) + 0.5 * exposure_s;
+    double t_mid = geometry::to_seconds(f.exposure.time_since_epoch()) + 0.5 * exposure_s;
+    if (a.loop_path) t_mid = sim::looped_path_time(t_mid, 0, loop_segment);
     const geometry::Pose3 T = cell_geometry.T_base_part *
                               traj.at(geometry::from_seconds(std::max(0.0, t_mid))) *
                               cell_geometry.T_flange_camera.inverse();
@@ -398,7 +411,8 @@ void add_sim_cell_command(CLI::App& sim) {
       ->capture_default_str();
   cell->add_option("--height", a->height, "image height (px)")->capture_default_str();
   cell->add_flag("--loop-path", a->loop_path,
-                 "repeat the path until stopped (soak runs; frames loop after --prerender-s)");
+                 "run until stopped, shuttling forward and back over the first half of the "
+                 "--prerender-s segment: frames and poses follow the same motion (soak runs)");
   cell->add_option("--truth-out", a->truth_out,
                    "write every served frame's true flange pose at its exposure midpoint (CSV)");
   cell->callback([a] { run_cell(*a); });
