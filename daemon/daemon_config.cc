@@ -221,6 +221,7 @@ void read_pipeline(const Table& t, PipelineConfig& c) {
   t.get_duration("live_update_ms", c.live_update_period, Range::above(0));
   t.get_duration("snapshot_s", c.snapshot_period, Range::above(0));
   t.get_duration("checkpoint_ms", c.checkpoint_period, Range::between(1, 1000));
+  t.get_duration("max_frame_age_ms", c.max_frame_age, Range::between(0, 60000));
   for (const auto& p : c.validate()) t.report("", p);
 }
 

@@ -75,6 +75,8 @@ std::vector<std::string> PipelineConfig::validate() const {
   if (frame_slots < 2 * worker_queue + 8)
     p.push_back("pipeline.frame_slots must be ≥ 2 × worker_queue + 8");
   if (results_per_worker < 1) p.push_back("pipeline.results_per_worker must be ≥ 1");
+  if (max_frame_age < geometry::Duration::zero())
+    p.push_back("pipeline.max_frame_age must be ≥ 0");
   if (live_update_period <= geometry::Duration::zero())
     p.push_back("pipeline.live_update_period must be > 0");
   if (snapshot_period <= geometry::Duration::zero())
@@ -108,6 +110,7 @@ std::vector<DropCounter> PipelineCounters::dropped() const {
   add("frame_ring_full", frame_ring_full);
   add("worker_queue_full", worker_queue_full);
   add("window_gap", window_gap);
+  add("stale_frame", stale_frame);
   add("set_rejected", set_rejected);
   add("fusion_backlog", result_pool_empty);
   add("checkpoint_failures", checkpoint_failures);
@@ -181,7 +184,7 @@ struct Pipeline::Impl {
 
   Counter frames_in, poses_in, frames_paired, frames_idle, sets_registered, sets_fused,
       measurements_fused, frame_queue_full, pose_queue_full, frame_bad_size, frame_ring_full,
-      worker_queue_full, window_gap, set_rejected, result_pool_empty, checkpoints,
+      worker_queue_full, window_gap, stale_frame, set_rejected, result_pool_empty, checkpoints,
       checkpoint_failures, bricks_checkpointed, live_updates, snapshots, publish_failures,
       camera_open_failures;
 
@@ -422,12 +425,22 @@ struct Pipeline::Impl {
     int run = 0;
     bool gap_seen = false;
     const std::uint64_t nw = workers.size();
+    const std::int64_t max_age_ns =
+        std::chrono::duration_cast<std::chrono::nanoseconds>(config.max_frame_age).count();
     PosedFrameMsg msg;
     while (true) {
       heartbeats.beat(w.heartbeat);
       if (!w.in->try_dequeue(msg)) {
         if (scan_draining.load()) break;
         std::this_thread::sleep_for(std::chrono::microseconds(200));
+        continue;
+      }
+      if (max_age_ns > 0 && !scan_draining.load() &&
+          to_ns(Clock::now()) - msg.exposure_host_ns > max_age_ns) {
+        // Behind: this frame would only add latency. The window restarts with fresh frames.
+        release(msg.slot);
+        stale_frame.add();
+        run = 0;
         continue;
       }
       mapping::PosedImage image{slots[static_cast<std::size_t>(msg.slot)].image, msg.T_part_camera,
@@ -807,6 +820,7 @@ PipelineCounters Pipeline::counters() const {
   c.frame_ring_full = m.frame_ring_full.get();
   c.worker_queue_full = m.worker_queue_full.get();
   c.window_gap = m.window_gap.get();
+  c.stale_frame = m.stale_frame.get();
   c.set_rejected = m.set_rejected.get();
   c.result_pool_empty = m.result_pool_empty.get();
   c.checkpoints = m.checkpoints.get();

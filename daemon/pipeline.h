@@ -15,7 +15,9 @@
 //   dropped or unpaired frame), so a frame is never mixed with the wrong pose or LED; otherwise
 //   the set is dropped and counted (window_gap).
 // * when the machine cannot keep up, whole sets are dropped (worker queue full, no free result
-//   buffer): acquisition is never stalled.
+//   buffer): acquisition is never stalled. A worker that has fallen behind skips the frames older
+//   than max_frame_age (stale_frame) instead of working through a queue of old ones, so the
+//   latency stays bounded and every set it registers is made of fresh, consecutive frames.
 // * fusion inserts sets into the FusionMap (one owner), publishes changed voxels at
 //   live_update_period and the whole map at snapshot_period, and hands changed bricks to the
 //   store stage every checkpoint_period (the store commits them in one transaction; a failed
@@ -59,6 +61,10 @@ struct PipelineConfig {
   int frame_slots = 96;            // pixel ring shared by the workers
   int worker_queue = 16;           // sync → each worker (posed frames)
   int results_per_worker = 4;      // set buffers in flight per worker (worker → fusion)
+  // Overload: a worker skips (counted stale_frame) every frame older than this when it takes it
+  // (exposure → dequeue), so what it registers is fresh and the latency stays bounded by about
+  // this plus one set's processing; it then waits for N fresh consecutive frames. 0: never.
+  geometry::Duration max_frame_age = std::chrono::milliseconds(100);
   geometry::Duration live_update_period = std::chrono::milliseconds(250);
   geometry::Duration snapshot_period = std::chrono::seconds(5);
   // ≤ 1 s of measurements at risk (kill -9): the period plus a commit must stay under 1 s.
@@ -106,7 +112,7 @@ struct PipelineCounters {
   std::uint64_t frame_queue_full = 0, pose_queue_full = 0, frame_bad_size = 0;
   std::uint64_t sync_pose_gap = 0, sync_too_old = 0, sync_timeout = 0, sync_clock_not_ready = 0,
                 sync_queue_full = 0;
-  std::uint64_t frame_ring_full = 0, worker_queue_full = 0, window_gap = 0;
+  std::uint64_t frame_ring_full = 0, worker_queue_full = 0, window_gap = 0, stale_frame = 0;
   std::uint64_t set_rejected = 0, result_pool_empty = 0;
   std::uint64_t checkpoints = 0, checkpoint_failures = 0, bricks_checkpointed = 0;
   std::uint64_t live_updates = 0, snapshots = 0, publish_failures = 0;

@@ -118,6 +118,9 @@ PipelineConfig pipeline_config() {
   PipelineConfig c;
   c.exposure = geometry::from_seconds(world().sensor.nominal.exposure_s);
   c.led_offset = 0;  // LED = device frame id mod 8
+  // The frames are pushed at once, ahead of real time, and checked one by one: never skipped as
+  // stale, however slowly a loaded machine works through them.
+  c.max_frame_age = geometry::Duration::zero();
   return c;
 }
 
