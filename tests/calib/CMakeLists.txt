@@ -23,3 +23,7 @@ add_test(NAME calib_calibrated_scan_check
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/calibrated_scan_check.sh $<TARGET_FILE_DIR:cfrp-inspect>)
 set_tests_properties(calib_calibrated_scan_check PROPERTIES LABELS "slow;integration"
   RESOURCE_LOCK aravis SKIP_RETURN_CODE 77 TIMEOUT 900)
+# DS1 method study (docs/calibration.md): a diagnostic program, not a test; not built by default.
+add_executable(calib_ds1_methods EXCLUDE_FROM_ALL ds1_methods.cc)
+target_link_libraries(calib_ds1_methods PRIVATE cfrp_calib cfrp_warnings)
+target_compile_definitions(calib_ds1_methods PRIVATE CFRP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
