@@ -477,7 +477,11 @@ struct Service::Impl {
   std::string status_line() const {
     std::string s = scan ? "scanning " + scan->name : "idle";
     if (pipeline && !pipeline->camera_open()) s += "; camera not connected: " + pipeline->camera_error();
-    if (thermo && thermo->active()) s += "; thermography " + thermo->status().scan_id;
+    if (thermo) {
+      const ThermoStationStatus ts = thermo->status();
+      if (ts.active) s += "; thermography " + ts.scan_id;
+      if (!ts.camera_error.empty()) s += "; IR camera not connected: " + ts.camera_error;
+    }
     if (config_status != "applied") s += "; " + config_status;
     return s;
   }

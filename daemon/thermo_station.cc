@@ -189,6 +189,7 @@ struct ThermoStation::Impl {
       st.publish_failures += runner->publish_failures();
     }
     st.camera_connected = camera_started && camera->stats().connected;
+    st.camera_error = camera_error;
   }
 
   bool ensure_camera() {

@@ -82,7 +82,8 @@ struct ThermoStationStatus {
   std::map<std::string, std::uint64_t> rejected;  // since the station started, by reason
   std::string message;                            // the last event (with the reason of a rejection)
   std::uint64_t events = 0;                       // +1 per message
-  bool camera_connected = false;
+  bool camera_connected = false;                  // the IR camera is open and streaming
+  std::string camera_error;  // why it is not open (last attempt), "" when it is
 };
 
 class ThermoStation {

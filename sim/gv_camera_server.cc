@@ -43,6 +43,7 @@ GvCameraServer::~GvCameraServer() { stop(); }
 void GvCameraServer::start() {
   if (fake_) return;
   if (config_.sim_epoch == geometry::HostTime{}) config_.sim_epoch = geometry::HostClock::now();
+  sequential_k_ = 0;
   {
     std::lock_guard lock(log_mutex_);
     std::fill(logged_.begin(), logged_.end(), false);
@@ -82,8 +83,9 @@ void GvCameraServer::fill_buffer(void* arv_buffer, std::uint32_t pixel_format) {
   const double since_ns = static_cast<double>(
       std::chrono::duration_cast<geometry::Duration>(geometry::HostClock::now() - config_.sim_epoch)
           .count());
-  const auto k = static_cast<std::int64_t>(
-      std::floor((since_ns - config_.exposure_s * 1e9) / period_ns));
+  const auto k = config_.sequential ? sequential_k_++
+                                    : static_cast<std::int64_t>(std::floor(
+                                          (since_ns - config_.exposure_s * 1e9) / period_ns));
   const std::size_t n = frames_.size();
   const std::size_t image = static_cast<std::size_t>(((k % static_cast<std::int64_t>(n)) +
                                                       static_cast<std::int64_t>(n)) %

@@ -43,6 +43,10 @@ struct GvCameraServerConfig {
   geometry::Duration camera_offset{0};  // device clock − sim clock
   geometry::HostTime sim_epoch{};     // sim time 0; default (epoch 0): the first start()
   int thread_priority = 0;            // SCHED_FIFO priority of the fake's thread; 0 = normal
+  // true: image k = the number of frames served since start() (mod N) instead of the wall
+  // clock's k, so a late fake thread repeats no image and skips none (thermography sequences on
+  // a loaded machine); device_ts still k · period.
+  bool sequential = false;
 };
 
 struct ServedFrame;
@@ -94,6 +98,7 @@ class GvCameraServer {
   std::vector<ServedFrame> log_;  // indexed by device_frame_id (65536 slots)
   std::vector<bool> logged_;
   std::atomic<std::uint64_t> served_count_{0};
+  std::int64_t sequential_k_ = 0;  // GvCameraServerConfig::sequential (fill thread; 0 at start)
 };
 
 }  // namespace cfrp::sim

@@ -566,6 +566,7 @@ void run_ir_cell(const IrCellLiveArgs& a) {
   sc.width = a.width;
   sc.height = a.height;
   sc.frame_rate_hz = a.fps;
+  sc.sequential = true;  // every sequence contiguous, even on a loaded machine
   sim::GvCameraServer camera(sc, std::move(frames));
   camera.start();
   if (!a.config_out.empty()) write_daemon_config(a, cell, modbus.port());

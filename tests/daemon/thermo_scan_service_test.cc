@@ -355,6 +355,9 @@ class Daemon {
     }
     return true;
   }
+  void hangup() {
+    if (running()) kill(pid_, SIGHUP);
+  }
   int terminate() {
     if (running()) {
       kill(pid_, SIGTERM);
@@ -451,6 +454,7 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
   sc.width = w;
   sc.height = h;
   sc.frame_rate_hz = fps;
+  sc.sequential = true;  // contiguous sequences even when the machine is loaded
   auto server = std::make_unique<sim::GvCameraServer>(sc, render(cell, reference, 0), on_served);
   server->start();
 
@@ -470,7 +474,7 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
     << "thermo_reference = true\n"
     << "[[part]]\nname = \"blade-8\"\nmesh = \"blade.ply\"\nthermography = \"side-blade\"\n"
     << "[thermo]\nframes = " << n << "\nfrequencies_hz = [" << fps / n << "]\nppt_threads = 1\n"
-    << "max_frames_before_flash = " << 2 * (n + 6) + 20 << "\nframe_timeout_s = 1.0\n"
+    << "max_frames_before_flash = " << 2 * (n + 6) + 20 << "\nframe_timeout_s = 3.0\n"
     << "[thermo.camera]\nid = \"127.0.0.1\"\nwidth = " << w << "\nheight = " << h
     << "\npixel_format = \"Mono16\"\nframe_rate_hz = " << fps
     << "\npacket_resend = false\npool_buffers = 64\nqueue_capacity = 48\n"
@@ -699,6 +703,31 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
   ASSERT_TRUE(fs::exists(report / "defects_top.png"));
   EXPECT_GT(fs::file_size(report / "defects_top.png"), 1000u);
   EXPECT_NE(final_status.message.find("; report "), std::string::npos) << final_status.message;
+
+  // A reload (SIGHUP) with a changed [thermo] restarts the station (IR camera, flash
+  // connection); the next scan runs with it.
+  {
+    std::string text = c.str();
+    const std::string key = "frame_timeout_s = 3.0";
+    ASSERT_NE(text.find(key), std::string::npos);
+    text.replace(text.find(key), key.size(), "frame_timeout_s = 2.5");
+    std::ofstream(dir / "cfrp-inspect.toml") << text;
+  }
+  daemon.hangup();
+  for (int i = 0; i < 200 && daemon.log().find("reload: ") == std::string::npos; ++i) {
+    std::this_thread::sleep_for(50ms);
+  }
+  ASSERT_NE(daemon.log().find("reload: "), std::string::npos) << daemon.log();
+  sequence = 0;  // a new station counts its sequences from 1
+  ASSERT_TRUE(wait_streaming()) << daemon.log();
+  send(daemon::CommandKind::kStartScan, "blade-8");
+  ASSERT_TRUE(wait_for(message_has("thermography scan scan-"), 30s)) << daemon.log();
+  EXPECT_NE(status.last_status()->scan_id, scan_id);
+  good_view(0);
+  EXPECT_NE(last_view.find(": accepted, "), std::string::npos) << last_view;
+  send(daemon::CommandKind::kStopScan, "");
+  ASSERT_TRUE(wait_for(message_has(" done: "), 30s)) << daemon.log();
+  EXPECT_EQ(stored_scans(db, "blade-8").size(), 2u);
 
   // The daemon kept running through all of it and stops cleanly.
   const std::string log = daemon.log();
