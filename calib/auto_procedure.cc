@@ -34,13 +34,24 @@ DriverPatternCamera::DriverPatternCamera(drivers::Camera& camera, const PatternS
 
 std::optional<std::vector<Eigen::Vector2d>> DriverPatternCamera::capture() {
   std::optional<drivers::Frame> f;
+  int unanswered = 0;  // triggers whose frame did not come within the timeout
   for (int attempt = 0; attempt < attempts_ && !f; ++attempt) {
     if (attempt > 0) ++retries_;
     while (camera_.next_frame(geometry::Duration::zero())) {
     }  // frames exposed while the robot moved
     if (trigger_) camera_.software_trigger();
     f = camera_.next_frame(timeout_);
+    if (!f) ++unanswered;
     if (f && f->pixels.empty()) f.reset();
+  }
+  // A trigger that timed out may still be answered late (a loaded host): then one frame more is
+  // on its way, and it would be taken as the next station's image although it shows this one
+  // (seen under load: a 36 px sample 20 mm off). Wait for it here, while the robot is still at
+  // this station; a frame that is really lost costs one timeout.
+  if (f && trigger_) {
+    for (int k = 0; k < unanswered; ++k) {
+      if (!camera_.next_frame(timeout_)) break;
+    }
   }
   if (!f) {
     throw std::runtime_error("camera: no complete frame in " + std::to_string(attempts_) +

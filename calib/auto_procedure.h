@@ -50,7 +50,9 @@ class PatternCamera {
 // by the image maximum) and detects the pattern. A station with no complete frame within
 // `timeout` (the driver drops incomplete ones) is triggered again, up to `attempts` times; then
 // capture() throws std::runtime_error — a camera that delivers nothing is not "pattern out of
-// view". Borrows the camera; thread-compatible.
+// view". After a retry it also waits (up to `timeout` each) for the late frames of the triggers
+// that timed out, so that none is taken as the next station's image. Borrows the camera;
+// thread-compatible.
 class DriverPatternCamera final : public PatternCamera {
  public:
   DriverPatternCamera(drivers::Camera& camera, const PatternSpec& pattern, bool software_trigger,

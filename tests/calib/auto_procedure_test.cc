@@ -2,8 +2,11 @@
 
 #include <gtest/gtest.h>
 
+#include <deque>
+#include <opencv2/imgproc.hpp>
 #include <random>
 
+#include "drivers/camera.h"
 #include "sim/pattern_cell.h"
 #include "sim/sensor.h"
 
@@ -58,6 +61,67 @@ AutoCalibrationConfig config_for(const Scene& s) {
   c.hand_eye.pattern = s.spec;
   c.hand_eye.convention = PoseConvention::kAsGiven;
   return c;
+}
+
+// A driver camera whose answer to the first software trigger is late (a loaded host): it misses
+// the timeout, arrives during the retry, and the retry's own frame is still on its way when the
+// robot reaches the next station (invisible to a zero-timeout drain, there for a waiting call).
+class LateFirstFrameCamera final : public drivers::Camera {
+ public:
+  LateFirstFrameCamera() : frames_(kW, kH, drivers::PixelFormat::kMono8) { frames_.start(); }
+  void start() override {}
+  void stop() override {}
+  void software_trigger() override {
+    frames_.push(image_, geometry::CameraTime{}, geometry::HostTime{});
+    queue_.push_back(std::move(*frames_.next_frame(geometry::Duration::zero())));
+  }
+  std::optional<drivers::Frame> next_frame(geometry::Duration timeout) override {
+    if (timeout == geometry::Duration::zero() || queue_.empty()) return std::nullopt;
+    if (waits_++ == 0) return std::nullopt;  // the first trigger's frame misses its timeout
+    drivers::Frame f = std::move(queue_.front());
+    queue_.pop_front();
+    return f;
+  }
+  drivers::CameraStats stats() const override { return {}; }
+  // The scene: a chessboard of 9 × 7 squares of 24 px with its first inner corner at (x0, y0).
+  void show_board_at(int x0, int y0) {
+    cv::Mat img(kH, kW, CV_8UC1, cv::Scalar(255));
+    for (int r = 0; r < 7; ++r)
+      for (int c = 0; c < 9; ++c)
+        if ((r + c) % 2 == 0)
+          cv::rectangle(img, cv::Rect(x0 - 24 + 24 * c, y0 - 24 + 24 * r, 24, 24), cv::Scalar(0),
+                        cv::FILLED);
+    image_.assign(img.data, img.data + img.total());
+  }
+  static constexpr int kW = 400, kH = 300;
+
+ private:
+  drivers::FakeCamera frames_;  // makes the pooled frames
+  std::vector<std::uint8_t> image_;
+  std::deque<drivers::Frame> queue_;
+  int waits_ = 0;
+};
+
+TEST(DriverPatternCamera, LateFrameOfARetryIsNotTheNextStationsImage) {
+  LateFirstFrameCamera camera;
+  const PatternSpec spec{PatternKind::kChessboard, 8, 6, 0.02};
+  DriverPatternCamera cam(camera, spec, true, std::chrono::milliseconds(10));
+  auto near = [](const std::vector<Eigen::Vector2d>& c, double x, double y) {
+    for (const auto& p : c)  // the corner order may start at either end of the board
+      if ((p - Eigen::Vector2d(x, y)).norm() < 2.0) return true;
+    return false;
+  };
+  camera.show_board_at(60, 50);  // station 1
+  const auto first = cam.capture();
+  ASSERT_TRUE(first.has_value());
+  EXPECT_EQ(cam.retries(), 1);
+  EXPECT_TRUE(near(*first, 60 - 0.5, 50 - 0.5) || near(*first, 60, 50));
+  camera.show_board_at(150, 110);  // the robot moved: station 2
+  const auto second = cam.capture();
+  ASSERT_TRUE(second.has_value());
+  EXPECT_EQ(cam.retries(), 1);
+  EXPECT_FALSE(near(*second, 60 - 0.5, 50 - 0.5) || near(*second, 60, 50))
+      << "station 2 got station 1's image";
 }
 
 TEST(AutoCalibration, MeetsAccuracyWithNoiseForEveryPlacement) {
