@@ -17,12 +17,13 @@ cfrp_test(calib_auto_loopback_test SOURCES auto_loopback_test.cc
 target_compile_definitions(calib_auto_loopback_test PRIVATE
   CFRP_INSPECT_BIN="$<TARGET_FILE:cfrp-inspect>" CFRP_INSPECTD="$<TARGET_FILE:cfrp-inspectd>")
 add_dependencies(calib_auto_loopback_test cfrp-inspect cfrp-inspectd)
-# Acceptance 4, second half (slow, ~2 min): calibrate through the real drivers, then the daemon
+# Acceptance 4, second half (slow: ~7 min at load 6, ~25 at load 15 on 2 cores, mostly the cell's
+# pre-rendering): calibrate through the real drivers, then the daemon
 # scans the simulated cell with the file it wrote; azimuth error vs the true hand-eye's scan.
 add_test(NAME calib_calibrated_scan_check
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/calibrated_scan_check.sh $<TARGET_FILE_DIR:cfrp-inspect>)
 set_tests_properties(calib_calibrated_scan_check PROPERTIES LABELS "slow;integration"
-  RESOURCE_LOCK aravis SKIP_RETURN_CODE 77 TIMEOUT 900)
+  RESOURCE_LOCK aravis SKIP_RETURN_CODE 77 TIMEOUT 3600)
 # DS1 method study (docs/calibration.md): a diagnostic program, not a test; not built by default.
 add_executable(calib_ds1_methods EXCLUDE_FROM_ALL ds1_methods.cc)
 target_link_libraries(calib_ds1_methods PRIVATE cfrp_calib cfrp_warnings)

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Acceptance 4 of the calibration, second half (ctest label `slow`, ~2 min): the automatic
+# Acceptance 4 of the calibration, second half (ctest label `slow`; ~7 min at load 6 on 2 cores,
+# ~25 min at load 15, mostly the cell pre-rendering its 800 × 400 frames): the automatic
 # two-phase procedure runs against the simulated robot and camera through the real drivers over
 # loopback and writes the cell calibration file; cfrp-inspectd then scans the simulated cell
 # (Three Hills, UD 30°) configured with that file ([sensor] cell_calibration), and the fibre
