@@ -6,9 +6,12 @@
 //   rss_growth_after_first_minute (max RSS after 60 s vs RSS at 60 s, fraction), samples [every
 //   --sample-s: t, rss_mb, frames_in, pairs, sets, dropped total, voxels, daemon/cell CPU s],
 //   cpu_s {daemon, cell}, the daemon's scan report (report.json) and the command lines.
-// The cell pre-renders --prerender-s of the scan and serves it looped (poses keep going along
-// the path): beyond it the frames no longer match the poses, which costs accuracy, not load.
+// The cell pre-renders --prerender-s of the scan as one period of a shuttle (`sim cell
+// --loop-path`: forward over the first half of the path's --prerender-s segment, then back,
+// repeated), frames and poses on the same motion: the map saturates once the segment is covered,
+// so a long run is a steady state (memory, rates) with right frame/pose pairs throughout.
 // The soak of acceptance 6 is `eval daemon --seconds 1800 --json soak.json` (docs/daemon.md).
+// --in-process: the Pipeline alone in this process, frames injected at --fps (capacity).
 #include <fcntl.h>
 #include <signal.h>
 #include <spawn.h>
@@ -18,20 +21,34 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <cmath>
+#include <cstring>
 #include <csignal>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <memory>
 #include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
 #include <sstream>
 #include <string>
 #include <thread>
 #include <vector>
 
+#include "daemon/daemon_config.h"
 #include "daemon/dds_bus.h"
+#include "daemon/pipeline.h"
 #include "daemon/publisher.h"
+#include "drivers/camera.h"
+#include "drivers/pose_source.h"
+#include "sim/pose_streamer.h"
+#include "sim/ray_caster.h"
+#include "sim/renderer.h"
+#include "sim/scan_path.h"
+#include "sim/sensor.h"
+#include "store/scan_store.h"
 #include "tools/commands.h"
+#include "tools/part_args.h"
 
 extern char** environ;
 
@@ -53,6 +70,8 @@ struct EvalDaemonArgs {
   int width = 800, height = 400;
   double prerender_s = 4;
   std::vector<std::string> cell_options;  // passed to `sim cell` (faults)
+  bool in_process = false;  // the pipeline alone, frames injected in-process
+  double fps = 125;         // --in-process: input frame rate
   std::string out_dir;                    // default: a temp dir
   std::string json_path;
 };
@@ -129,6 +148,225 @@ int wait_exit(pid_t pid, double limit_s) {
   return WIFEXITED(st) ? WEXITSTATUS(st) : 128 + WTERMSIG(st);
 }
 
+// --in-process: the daemon's Pipeline alone (no network, no simulator process): pre-rendered
+// frames pushed into a FakeCamera at --fps and poses at 250 Hz into a FakePoseSource, on the
+// same shuttle motion as `sim cell --loop-path`; a store in --out; a publisher that only counts
+// (the snapshot/update buffers are still built). The world is slowed to --fps: frame k is the
+// k-th pre-rendered exposure (sim time k / sensor fps) wherever it is played, and the poses
+// follow the same path time, so any rate pairs and registers correctly.
+class CountingPublisher final : public daemon::Publisher {
+ public:
+  bool publish_status(const daemon::StatusReport&) override { return true; }
+  bool publish_map_update(const std::string&, std::uint64_t,
+                          std::span<const daemon::LiveVoxel> changed) override {
+    ++updates;
+    voxels_sent += changed.size();
+    return true;
+  }
+  bool publish_map_snapshot(const std::string&, std::uint64_t, float,
+                            std::span<const daemon::LiveVoxel> all) override {
+    ++snapshots;
+    last_snapshot_voxels = all.size();
+    return true;
+  }
+  bool publish_set(const daemon::SetReport&) override { return true; }
+  bool publish_health(const daemon::HealthReport&) override { return true; }
+  bool publish_defect(const daemon::DefectReport&) override { return true; }
+  std::atomic<std::uint64_t> updates{0}, snapshots{0}, voxels_sent{0}, last_snapshot_voxels{0};
+};
+
+json counters_json(const daemon::PipelineCounters& c) {
+  json dropped = json::object();
+  for (const auto& d : c.dropped()) dropped[d.reason] = d.count;
+  return {{"frames_in", c.frames_in},         {"pairs", c.frames_paired},
+          {"sets", c.sets_fused},             {"dropped", dropped},
+          {"latency_p50_ms", c.latency_p50_ms}, {"latency_p99_ms", c.latency_p99_ms},
+          {"checkpoints", c.checkpoints}};
+}
+
+void run_in_process(const EvalDaemonArgs& a, const fs::path& dir) {
+  if (!(a.fps > 0 && a.fps <= 1000)) throw UsageError("--fps must be in (0, 1000]");
+  PartArg part = load_part(a.part, "mm");
+  const auto field = load_field(a.field, part.mesh);
+  sim::SensorConfig sc;
+  if (a.width != 800 || a.height != 400) {  // as `sim cell`: same field of view
+    const double scale = a.width / 800.0;
+    sc.camera.width = a.width;
+    sc.camera.height = a.height;
+    sc.camera.fx *= scale;
+    sc.camera.fy *= scale;
+    sc.camera.cx = 0.5 * (a.width - 1);
+    sc.camera.cy = 0.5 * (a.height - 1);
+  }
+  const sim::Sensor sensor = sim::make_sensor(sc);
+  sim::write_sensor_nominal(sensor.nominal, dir / "sensor.toml");
+  sim::ScanPathConfig pc;
+  pc.speed_mps = a.speed_mps;
+  const sim::Trajectory traj = sim::plan_path(part.mesh, sensor.nominal.camera, pc);
+  const double path_s = geometry::to_seconds(traj.duration());
+  const double sensor_fps = sensor.nominal.fps_hz;
+  const int leds = sensor.nominal.ring.count;
+  int n = static_cast<int>(std::min(a.prerender_s, path_s) * sensor_fps);
+  n -= n % (2 * leds);  // whole LED cycles, an even shuttle
+  if (n < 2 * leds) throw UsageError("--prerender-s is too short");
+  const double segment_s = 0.5 * n / sensor_fps;
+  const double exposure_s = sensor.nominal.exposure_s;
+  const auto T_of = [&](double sim_s) {  // T_part_camera at sim time sim_s (shuttle)
+    return traj.at(geometry::from_seconds(sim::looped_path_time(sim_s, path_s, segment_s)));
+  };
+
+  // The daemon's own defaults: a minimal config file through the daemon's loader.
+  std::ofstream(dir / "in-process.toml")
+      << "[service]\ncell = \"eval\"\n[sensor]\nfile = \"" << (dir / "sensor.toml").string()
+      << "\"\n[[part]]\nname = \"" << a.part << "\"\nprocedural = \"" << a.part << "\"\n"
+      << "[camera]\nid = \"fake\"\nwidth = " << a.width << "\nheight = " << a.height
+      << "\nframe_rate_hz = " << a.fps << "\n[illumination]\nled_index = \"device-time\"\n"
+      // The camera clock model wants 50 samples in its 10 s window: fewer at low rates.
+      << "[sync]\ncamera_clock_min_samples = "
+      << std::clamp(static_cast<int>(a.fps * 5), 4, 50) << "\n";
+  const daemon::DaemonConfig config = daemon::load_daemon_config(dir / "in-process.toml");
+
+  std::fprintf(stderr, "eval daemon --in-process: rendering %d frames (%dx%d) ...\n", n, a.width,
+               a.height);
+  std::vector<std::vector<std::uint8_t>> frames(static_cast<std::size_t>(n));
+  {
+    const sim::RayCaster caster(part.mesh);
+    const sim::Renderer renderer(caster, *field, sensor);
+    sim::RenderOptions ro;
+    ro.want_truth = false;
+    cv::Mat image;
+    for (int k = 0; k < n; ++k) {
+      renderer.render(T_of(k / sensor_fps + 0.5 * exposure_s), k % leds,
+                      static_cast<std::uint64_t>(k), ro, image, nullptr);
+      auto& f = frames[static_cast<std::size_t>(k)];
+      f.resize(image.total() * image.elemSize());
+      std::memcpy(f.data(), image.data, f.size());
+    }
+  }
+
+  drivers::FakeCamera camera(a.width, a.height, drivers::PixelFormat::kMono16, 64);
+  drivers::FakePoseSource poses;
+  CountingPublisher publisher;
+  daemon::Heartbeats heartbeats;
+  fs::remove(dir / "in-process.db");
+  store::ScanStore store(dir / "in-process.db");
+  const std::int64_t scan_id = store.create_scan({a.part, "procedural:" + a.part, "", ""});
+  store.set_state(scan_id, store::ScanState::kScanning);
+  daemon::Pipeline pipeline(config.pipeline, config.sync, camera, poses, publisher, &store,
+                            heartbeats);
+  daemon::ScanSetup setup;
+  setup.scan_id = "in-process";
+  setup.store_scan_id = scan_id;
+  setup.mesh = std::make_shared<const geometry::TriangleMesh>(part.mesh);
+  setup.camera = sensor.nominal.camera;
+  setup.registration = config.registration;
+  setup.estimation = config.estimation;
+  setup.estimation.led_positions_camera = sensor.nominal.led_positions_camera;
+  setup.estimation.emission_exponent = sensor.nominal.ring.emission_exponent;
+  setup.estimation.standoff_m = sensor.nominal.standoff_m;
+  setup.estimation.saturation_dn = std::pow(2.0, sensor.nominal.bit_depth) - 1;
+  setup.filter = config.filter;
+  setup.fusion = config.fusion;
+  pipeline.start();
+  pipeline.begin_scan(setup, mapping::FusionMap(setup.fusion));
+
+  // Real time t (s since host0) ↔ sim time t × fps / sensor_fps. Poses at 250 Hz, received
+  // 0.5 ms after their sample; frame k exposed at real k / fps, received 0.3 ms after its
+  // exposure; each pushed at its reception time.
+  const double slow = a.fps / sensor_fps;
+  const auto host0 = geometry::HostClock::now() + std::chrono::milliseconds(200);
+  const auto host = [&](double t) {
+    return host0 + std::chrono::duration_cast<geometry::Duration>(std::chrono::duration<double>(t));
+  };
+  const auto ns = [](double t) { return static_cast<std::int64_t>(std::llround(t * 1e9)); };
+  std::atomic<bool> stop{false};
+  std::thread feeder([&] {
+    const double pose_period = 1.0 / 250;
+    std::int64_t next_pose = 0;
+    std::uint64_t pose_seq = 0;
+    for (std::int64_t k = 0; !stop.load(); ++k) {
+      const double t_frame = static_cast<double>(k) / a.fps;
+      // Every pose sampled up to this frame's reception goes first.
+      const double t_rx = t_frame + exposure_s / slow + 0.0003;
+      while (static_cast<double>(next_pose) * pose_period + 0.0005 <= t_rx) {
+        const double tp = static_cast<double>(next_pose) * pose_period;
+        std::this_thread::sleep_until(host(tp + 0.0005));
+        drivers::PoseSample p;
+        p.T_base_flange = T_of(tp * slow);
+        p.controller_time = geometry::ControllerTime(geometry::Duration(ns(tp + 1000.0)));
+        p.host_receive_time = host(tp + 0.0005);  // as scheduled (a late push: a slow NIC)
+        p.seq = ++pose_seq;
+        poses.push(p);
+        ++next_pose;
+      }
+      std::this_thread::sleep_until(host(t_rx));
+      camera.push(frames[static_cast<std::size_t>(k % n)],
+                  geometry::CameraTime(geometry::Duration(ns(t_frame))), host(t_rx));
+    }
+  });
+
+  const auto t0 = Clock::now();
+  json samples = json::array();
+  daemon::PipelineCounters prev{};
+  double prev_t = 0;
+  while (Clock::now() - t0 < std::chrono::duration<double>(a.seconds) && !g_eval_stop.load()) {
+    std::this_thread::sleep_for(std::chrono::duration<double>(a.sample_s));
+    const double t = std::chrono::duration<double>(Clock::now() - t0).count();
+    const daemon::PipelineCounters c = pipeline.counters();
+    const ProcSample me = sample_proc(getpid());
+    json s = counters_json(c);
+    s["t_s"] = t;
+    s["rss_mb"] = me.rss_mb;
+    s["cpu_s"] = me.cpu_s;
+    s["voxels"] = pipeline.voxels();
+    s["sets_per_s"] = static_cast<double>(c.sets_fused - prev.sets_fused) / (t - prev_t);
+    s["fps_in"] = static_cast<double>(c.frames_in - prev.frames_in) / (t - prev_t);
+    samples.push_back(s);
+    std::fprintf(stderr, "  t %5.0f s  rss %.0f MB  fps_in %.1f  sets/s %.2f  voxels %zu  p99 %.0f ms\n",
+                 t, me.rss_mb, s["fps_in"].get<double>(), s["sets_per_s"].get<double>(),
+                 pipeline.voxels(), c.latency_p99_ms);
+    prev = c;
+    prev_t = t;
+  }
+  stop = true;
+  feeder.join();
+  const daemon::PipelineCounters c = pipeline.counters();
+  const double t_end = std::chrono::duration<double>(Clock::now() - t0).count();
+  const ProcSample me = sample_proc(getpid());
+  mapping::FusionMap map = pipeline.end_scan();
+  pipeline.stop();
+
+  json out = counters_json(c);
+  out["mode"] = "in-process";
+  out["seconds"] = t_end;
+  out["image"] = {{"width", a.width}, {"height", a.height}};
+  out["fps_requested"] = a.fps;
+  out["fps_in"] = static_cast<double>(c.frames_in) / t_end;
+  out["sets_per_s"] = static_cast<double>(c.sets_fused) / t_end;
+  // Steady state: after the first sample (warm-up, clock models).
+  if (samples.size() >= 3) {
+    const json& first = samples[0];
+    const json& last = samples.back();
+    const double dt = last["t_s"].get<double>() - first["t_s"].get<double>();
+    out["steady_sets_per_s"] =
+        static_cast<double>(last["sets"].get<std::uint64_t>() - first["sets"].get<std::uint64_t>()) / dt;
+    out["steady_fps_in"] = static_cast<double>(last["frames_in"].get<std::uint64_t>() -
+                                               first["frames_in"].get<std::uint64_t>()) / dt;
+  }
+  out["voxels"] = map.num_voxels();
+  out["peak_rss_mb"] = me.hwm_mb;
+  out["cpu_s"] = me.cpu_s;
+  out["published"] = {{"updates", publisher.updates.load()},
+                      {"snapshots", publisher.snapshots.load()},
+                      {"voxels_in_updates", publisher.voxels_sent.load()}};
+  out["frames_rendered"] = n;
+  out["samples"] = samples;
+  out["out_dir"] = dir.string();
+  const std::string text = out.dump(2);
+  if (!a.json_path.empty()) std::ofstream(a.json_path) << text << "\n";
+  std::printf("%s\n", text.c_str());
+}
+
 void run_eval_daemon(const EvalDaemonArgs& a) {
   if (a.seconds <= 0 || a.sample_s <= 0) throw UsageError("--seconds and --sample-s must be > 0");
   const fs::path self = fs::read_symlink("/proc/self/exe");
@@ -141,6 +379,13 @@ void run_eval_daemon(const EvalDaemonArgs& a) {
           : fs::path(a.out_dir));
   fs::remove_all(dir / "scans.db");
   fs::create_directories(dir);
+  g_eval_stop.store(false);
+  if (a.in_process) {
+    std::signal(SIGINT, on_eval_signal);
+    std::signal(SIGTERM, on_eval_signal);
+    run_in_process(a, dir);
+    return;
+  }
   const int port = 30000 + getpid() % 20000;
   daemon::DdsConfig dds;
   dds.domain_id = 1 + static_cast<std::uint32_t>(getpid() % 200);
@@ -295,6 +540,10 @@ void add_eval_daemon_command(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--cell-option", a->cell_options,
                   "extra `sim cell` option, repeatable (e.g. --cell-option=--pose-loss=0.2)");
+  cmd->add_flag("--in-process", a->in_process,
+                "the pipeline alone with frames injected in-process at --fps (capacity; no "
+                "network, no simulator process)");
+  cmd->add_option("--fps", a->fps, "--in-process: input frame rate")->capture_default_str();
   cmd->add_option("--out", a->out_dir, "working directory (config, logs, store, report)");
   cmd->add_option("--json", a->json_path, "write the result here");
   cmd->callback([a] { run_eval_daemon(*a); });
