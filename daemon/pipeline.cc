@@ -436,8 +436,10 @@ struct Pipeline::Impl {
         continue;
       }
       if (max_age_ns > 0 && !scan_draining.load() &&
+          w.in->size_approx() >= static_cast<std::size_t>(set_size) &&
           to_ns(Clock::now()) - msg.exposure_host_ns > max_age_ns) {
-        // Behind: this frame would only add latency. The window restarts with fresh frames.
+        // Behind (old, and a whole window of newer frames waits behind it): this frame would only
+        // add latency. The window restarts with the fresher frames.
         release(msg.slot);
         stale_frame.add();
         run = 0;

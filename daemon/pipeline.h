@@ -61,9 +61,10 @@ struct PipelineConfig {
   int frame_slots = 96;            // pixel ring shared by the workers
   int worker_queue = 16;           // sync → each worker (posed frames)
   int results_per_worker = 4;      // set buffers in flight per worker (worker → fusion)
-  // Overload: a worker skips (counted stale_frame) every frame older than this when it takes it
-  // (exposure → dequeue), so what it registers is fresh and the latency stays bounded by about
-  // this plus one set's processing; it then waits for N fresh consecutive frames. 0: never.
+  // Overload: a worker skips (counted stale_frame) a frame older than this when it takes it
+  // (exposure → dequeue) while at least N newer frames wait behind it, so what it registers is
+  // fresh and the latency stays bounded by about a queue of N frames plus one set's processing.
+  // Below capacity nothing waits behind and nothing is skipped. 0: never.
   geometry::Duration max_frame_age = std::chrono::milliseconds(100);
   geometry::Duration live_update_period = std::chrono::milliseconds(250);
   geometry::Duration snapshot_period = std::chrono::seconds(5);
