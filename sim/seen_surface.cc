@@ -98,10 +98,10 @@ SeenSurface::SeenSurface(const geometry::TriangleMesh& mesh, const SeenSurfaceCo
       const double y = y0 + (static_cast<double>(j) + 0.5) * h;
       for (long i = 0; i < nx; ++i) {
         const double x = x0 + (static_cast<double>(i) + 0.5) * h;
-        const double b1 = ((x - q[0].x()) * (q[2].y() - q[0].y()) -
-                           (q[2].x() - q[0].x()) * (y - q[0].y())) / det;
-        const double b2 = ((q[1].x() - q[0].x()) * (y - q[0].y()) -
-                           (x - q[0].x()) * (q[1].y() - q[0].y())) / det;
+        const double b1 =
+            ((x - q[0].x()) * (q[2].y() - q[0].y()) - (q[2].x() - q[0].x()) * (y - q[0].y())) / det;
+        const double b2 =
+            ((q[1].x() - q[0].x()) * (y - q[0].y()) - (x - q[0].x()) * (q[1].y() - q[0].y())) / det;
         if (b1 >= 0 && b2 >= 0 && b1 + b2 <= 1) add(b1, b2);
       }
     }
@@ -135,10 +135,11 @@ void SeenSurface::add_set(std::span<const FrameTruth* const> frames,
   // The reference view's cone: the widest angle between the optical axis and a ray through
   // the image border (corners and edge midpoints of the distorted image).
   double cos_fov = 1;
-  for (const auto& uv : {Eigen::Vector2d(0, 0), Eigen::Vector2d(W - 1, 0), Eigen::Vector2d(0, H - 1),
-                         Eigen::Vector2d(W - 1, H - 1), Eigen::Vector2d(0.5 * (W - 1), 0),
-                         Eigen::Vector2d(0.5 * (W - 1), H - 1), Eigen::Vector2d(0, 0.5 * (H - 1)),
-                         Eigen::Vector2d(W - 1, 0.5 * (H - 1))}) {
+  for (const auto& uv :
+       {Eigen::Vector2d(0, 0), Eigen::Vector2d(W - 1, 0), Eigen::Vector2d(0, H - 1),
+        Eigen::Vector2d(W - 1, H - 1), Eigen::Vector2d(0.5 * (W - 1), 0),
+        Eigen::Vector2d(0.5 * (W - 1), H - 1), Eigen::Vector2d(0, 0.5 * (H - 1)),
+        Eigen::Vector2d(W - 1, 0.5 * (H - 1))}) {
     const auto ray = camera.unproject(uv);
     if (ray) cos_fov = std::min(cos_fov, ray->normalized().z());
   }
@@ -157,8 +158,9 @@ void SeenSurface::add_set(std::span<const FrameTruth* const> frames,
     if (!uv || !(uv->x() >= 0 && uv->x() <= W - 1 && uv->y() >= 0 && uv->y() <= H - 1)) {
       return false;
     }
-    const std::size_t pix = static_cast<std::size_t>(std::lround(uv->y())) * static_cast<std::size_t>(W) +
-                            static_cast<std::size_t>(std::lround(uv->x()));
+    const std::size_t pix =
+        static_cast<std::size_t>(std::lround(uv->y())) * static_cast<std::size_t>(W) +
+        static_cast<std::size_t>(std::lround(uv->x()));
     const FrameTruth& t = *frames[i];
     if (t.face[pix] < 0) return false;
     const double z_pix = (T_camera_part[i] * t.point[pix].cast<double>()).z();
@@ -198,6 +200,16 @@ double SeenSurface::seen_area_m2() const {
   double a = 0;
   for (std::size_t s = 0; s < seen_.size(); ++s) {
     if (seen_[s]) a += weight_m2_[s];
+  }
+  return a;
+}
+
+double SeenSurface::seen_area_m2_where(
+    const std::function<bool(const Eigen::Vector3f&, const Eigen::Vector3f&, std::int32_t)>& keep)
+    const {
+  double a = 0;
+  for (std::size_t s = 0; s < seen_.size(); ++s) {
+    if (seen_[s] && keep(point_[s], normal_[s], face_[s])) a += weight_m2_[s];
   }
   return a;
 }

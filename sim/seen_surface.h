@@ -22,6 +22,7 @@
 
 #include <Eigen/Core>
 #include <cstdint>
+#include <functional>
 #include <span>
 #include <vector>
 
@@ -53,11 +54,16 @@ class SeenSurface {
   // std::invalid_argument when the spans differ in size, the reference is outside them, or a
   // truth does not match the camera's image size.
   void add_set(std::span<const FrameTruth* const> frames,
-               std::span<const geometry::Pose3> T_part_camera, const geometry::PinholeCamera& camera,
-               int reference);
+               std::span<const geometry::Pose3> T_part_camera,
+               const geometry::PinholeCamera& camera, int reference);
 
   double total_area_m2() const { return total_area_m2_; }
   double seen_area_m2() const;
+  // The seen area of the samples for which keep(point, normal, face) holds (part frame), e.g.
+  // where the true fibre field deviates from a nominal one.
+  double seen_area_m2_where(
+      const std::function<bool(const Eigen::Vector3f& point, const Eigen::Vector3f& normal,
+                               std::int32_t face)>& keep) const;
   // Per face: seen area / face area (0 for zero-area faces).
   std::vector<float> face_fraction() const;
   std::size_t num_samples() const { return face_.size(); }

@@ -1,6 +1,8 @@
 // `cfrp-inspect eval fibre`: renders sets with the simulator, runs registration → estimation →
 // mapping on the *reported* poses (true + noise), and scores against the hidden ground truth.
 // Evaluation code: the only place besides the simulator that reads the truth.
+#include <unistd.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -18,12 +20,14 @@
 #include "calib/sensor_calibration.h"
 #include "mapping/angle_lut.h"
 #include "mapping/coverage.h"
+#include "mapping/deviation.h"
 #include "mapping/fibre_estimator.h"
 #include "mapping/fibre_mapping.h"
 #include "mapping/fusion_map.h"
 #include "mapping/registration.h"
 #include "mapping/structure_tensor.h"
 #include "sim/parts.h"
+#include "sim/fibre_field.h"
 #include "sim/recording.h"
 #include "sim/renderer.h"
 #include "sim/scan_path.h"
@@ -544,6 +548,57 @@ void run_eval_fibre(const EvalFibreArgs& a) {
     std::printf("  coverage: fused %.1f mm2 (%.2f %% of the part), seen by the scan (truth) %.1f "
                 "mm2: relative difference %+.3f %%\n",
                 cov.covered_area_m2 * 1e6, 100 * cov.fraction, seen_m2 * 1e6, 100 * rel);
+    // With a misalignment patch in a preset field: the fused map against the nominal field (the
+    // same preset without the patch, written and read back as a per-face PLY, as a plant would
+    // get it from its draping simulation), failing where δ > half the patch angle; the truth is
+    // the seen area where the true field deviates from that nominal by more than the same bound.
+    std::optional<sim::FibreFieldConfig> preset;
+    try {
+      preset = sim::fibre_field_preset(a.field);
+    } catch (const std::invalid_argument&) {
+    }
+    if (preset && preset->patch.radius_mm > 0 && !a.texture_contrast && !a.gap_width_mm &&
+        !a.crimp_deg) {
+      sim::FibreFieldConfig nominal_cfg = *preset;
+      nominal_cfg.patch.radius_mm = 0;
+      const auto nominal_field = sim::make_fibre_field(nominal_cfg);
+      const std::filesystem::path ply =
+          std::filesystem::temp_directory_path() /
+          ("cfrp-eval-nominal-" + std::to_string(::getpid()) + ".ply");
+      sim::write_fibre_field(ply, part.mesh, *nominal_field);
+      const std::vector<Eigen::Vector3f> nominal = mapping::load_nominal_field(ply, part.mesh);
+      std::filesystem::remove(ply);
+      mapping::DeviationConfig dc;
+      dc.tolerance_deg = 0.5 * std::abs(preset->patch.delta_deg);
+      const mapping::DeviationReport dev = mapping::compute_deviation(part.mesh, *map, nominal, dc);
+      const double tol = geometry::deg_to_rad(dc.tolerance_deg);
+      const double truth_m2 = seen->seen_area_m2_where(
+          [&](const Eigen::Vector3f& p, const Eigen::Vector3f& nrm, std::int32_t face) {
+            const Eigen::Vector3f d =
+                field->sample(p.cast<double>(), nrm.cast<double>(), face).direction.cast<float>();
+            return mapping::axial_deviation_rad(d, nominal[static_cast<std::size_t>(face)], nrm) >
+                   tol;
+          });
+      const double rel_faces = truth_m2 > 0 ? (dev.failed_area_faces_m2 - truth_m2) / truth_m2 : NAN;
+      const double rel_voxels =
+          truth_m2 > 0 ? (dev.failed_area_voxels_m2 - truth_m2) / truth_m2 : NAN;
+      j["full_scan"]["deviation"] = {{"tolerance_deg", dc.tolerance_deg},
+                                     {"patch_delta_deg", preset->patch.delta_deg},
+                                     {"patch_radius_mm", preset->patch.radius_mm},
+                                     {"mean_deg", dev.mean_deg},
+                                     {"p95_deg", dev.p95_deg},
+                                     {"max_deg", dev.max_deg},
+                                     {"failed_area_faces_mm2", dev.failed_area_faces_m2 * 1e6},
+                                     {"failed_area_voxels_mm2", dev.failed_area_voxels_m2 * 1e6},
+                                     {"truth_area_mm2", truth_m2 * 1e6},
+                                     {"relative_error_faces", rel_faces},
+                                     {"relative_error_voxels", rel_voxels}};
+      std::printf("  deviation from the nominal field (no patch), tolerance %.2f deg: failing %.1f "
+                  "mm2 (faces; %.1f mm2 voxels) vs %.1f mm2 truth (seen area beyond the "
+                  "tolerance): %+.2f %% (faces), %+.2f %% (voxels); mean %.3f deg, p95 %.3f deg\n",
+                  dc.tolerance_deg, dev.failed_area_faces_m2 * 1e6, dev.failed_area_voxels_m2 * 1e6,
+                  truth_m2 * 1e6, 100 * rel_faces, 100 * rel_voxels, dev.mean_deg, dev.p95_deg);
+    }
     if (!a.coverage_faces.empty()) {
       std::ofstream csv(a.coverage_faces);
       if (!csv) throw std::runtime_error("cannot write " + a.coverage_faces);

@@ -18,11 +18,11 @@
 namespace cfrp::mapping::internal {
 
 struct MeshTables {
-  std::vector<double> planes;              // 4 per face: unit outward normal n, d = n · v0
-  std::vector<float> vertex_normals;       // 9 per face
-  std::vector<std::uint8_t> usable;        // 0 for zero-area (degenerate) faces
-  std::vector<float> vertices;             // 3 per mesh vertex (part frame)
-  std::vector<std::int32_t> faces;         // 3 per face
+  std::vector<double> planes;         // 4 per face: unit outward normal n, d = n · v0
+  std::vector<float> vertex_normals;  // 9 per face
+  std::vector<std::uint8_t> usable;   // 0 for zero-area (degenerate) faces
+  std::vector<float> vertices;        // 3 per mesh vertex (part frame)
+  std::vector<std::int32_t> faces;    // 3 per face
 
   explicit MeshTables(const geometry::TriangleMesh& mesh);
 };

@@ -15,8 +15,9 @@ using geometry::Pose3;
 
 // A 0.2 × 0.2 m plate in z = 0 (normal +Z), two triangles.
 geometry::TriangleMesh plate() {
-  return geometry::TriangleMesh({{-0.1f, -0.1f, 0}, {0.1f, -0.1f, 0}, {0.1f, 0.1f, 0}, {-0.1f, 0.1f, 0}},
-                                {{0, 1, 2}, {0, 2, 3}});
+  return geometry::TriangleMesh(
+      {{-0.1f, -0.1f, 0}, {0.1f, -0.1f, 0}, {0.1f, 0.1f, 0}, {-0.1f, 0.1f, 0}},
+      {{0, 1, 2}, {0, 2, 3}});
 }
 
 geometry::PinholeCamera small_camera() {
@@ -104,6 +105,23 @@ TEST(SeenSurface, OneSetSeesTheFootprint) {
   ASSERT_EQ(ff.size(), 2u);
   EXPECT_GT(ff[0], 0.0f);
   EXPECT_LT(ff[0], 1.0f);
+  // Restricted by a predicate on the samples: the footprint is centred on x = 0.01 m, so the
+  // samples with x > 0.01 carry half of it; every sample → all of it; none → 0; by face → the
+  // face fractions.
+  using V = Eigen::Vector3f;
+  EXPECT_NEAR(s.seen_area_m2_where([](const V& p, const V&, std::int32_t) {
+    return p.x() > 0.01f;
+  }) / s.seen_area_m2(),
+              0.5, 0.01);
+  EXPECT_EQ(s.seen_area_m2_where([](const V&, const V&, std::int32_t) { return true; }),
+            s.seen_area_m2());
+  EXPECT_EQ(s.seen_area_m2_where([](const V&, const V&, std::int32_t) { return false; }), 0.0);
+  const double face0 = s.seen_area_m2_where(
+      [](const V&, const V& n, std::int32_t f) { return f == 0 && n.z() > 0.99f; });
+  EXPECT_NEAR(
+      face0 + s.seen_area_m2_where([](const V&, const V&, std::int32_t f) { return f == 1; }),
+      s.seen_area_m2(), 1e-12);
+  EXPECT_GT(face0, 0.0);
 }
 
 TEST(SeenSurface, PointsMustBeVisibleInEveryFrameOfTheSet) {
@@ -149,8 +167,9 @@ TEST(SeenSurface, ViewFiltersApplyAtTheReference) {
   c.sample_spacing_m = 0.5e-3;
   // Tilted 15° about x: inclination 15° > 10°: nothing seen; with a 20° limit: seen.
   Pose3 T = looking_down(0, 0, 0.15);
-  T.linear() = T.linear() * Eigen::AngleAxisd(geometry::deg_to_rad(15), Eigen::Vector3d::UnitX())
-                                .toRotationMatrix();
+  T.linear() =
+      T.linear() *
+      Eigen::AngleAxisd(geometry::deg_to_rad(15), Eigen::Vector3d::UnitX()).toRotationMatrix();
   const FrameTruth t = plate_truth(cam, T);
   const FrameTruth* frames[] = {&t};
   const Pose3 poses[] = {T};
