@@ -624,9 +624,13 @@ struct Pipeline::Impl {
         hand_to_store();
         last_checkpoint = now;
       }
-      if (now - last_coverage >= std::chrono::seconds(1)) {
+      // The coverage pass holds the fusion thread (a whole-mesh sampling): only when no result
+      // is waiting, so it does not exhaust the workers' result buffers (fusion_backlog).
+      bool waiting = false;
+      for (auto& w : workers) waiting = waiting || w->out->peek() != nullptr;
+      if (!waiting && now - last_coverage >= std::chrono::seconds(1)) {
         update_coverage();
-        last_coverage = now;
+        last_coverage = Clock::now();
       }
       if (!any) {
         if (workers_running.load() == 0) {

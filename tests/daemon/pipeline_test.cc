@@ -180,7 +180,8 @@ TEST(Pipeline, FusesEveryCompleteSetWithTheRightPoses) {
   EXPECT_LE(c.sync_clock_not_ready, 8u);
   EXPECT_EQ(c.sync_pose_gap + c.sync_timeout + c.sync_too_old, 0u);
   // Consecutive paired frames: every frame from the 8th on closes a set.
-  EXPECT_EQ(c.sets_fused, c.frames_paired - 7);
+  EXPECT_EQ(c.sets_fused, c.frames_paired - 7)
+      << "fusion_backlog " << c.result_pool_empty << ", rejected " << c.set_rejected;
   EXPECT_EQ(c.window_gap + c.set_rejected + c.worker_queue_full + c.frame_ring_full, 0u);
   ASSERT_GT(map.num_voxels(), 1000u);
   // Uncalibrated sensor (true LED gains ±5 % unknown), 400×200: ≈ 1.7°; a wrong LED assignment
