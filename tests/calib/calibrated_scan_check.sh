@@ -85,8 +85,6 @@ port = $port
 robot_address = "127.0.0.1"
 [illumination]
 led_index = "device-time"
-[pipeline]
-max_frame_age_ms = 0  # accuracy, not latency: under load a worker keeps older frames
 [dds]
 interface_address = "127.0.0.1"
 multicast = false
