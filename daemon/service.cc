@@ -321,8 +321,11 @@ struct Service::Impl {
   void finish_scan(store::ScanState final_state) {
     if (!scan) return;
     const Scan s = *scan;
-    store->set_state(s.id, store::ScanState::kFinalizing);
+    // The store is thread-compatible (one connection per thread): end_scan() first, which joins
+    // the pipeline's store thread, so its last checkpoint and this thread never share the
+    // connection ("cannot start a transaction within a transaction" seen on SIGTERM mid-commit).
     mapping::FusionMap map = pipeline->end_scan();
+    store->set_state(s.id, store::ScanState::kFinalizing);
     scan.reset();
     const PipelineCounters c = pipeline->counters();
     json summary;

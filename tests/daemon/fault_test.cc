@@ -399,7 +399,9 @@ TEST(Faults, SubscriberKilledAndRestarted) {
   const auto at = count_at_seq.find(seq2);
   ASSERT_NE(at, count_at_seq.end()) << "the parent never saw seq " << seq2;
   EXPECT_EQ(n2, at->second) << "the snapshot is not the whole map at its seq";
-  EXPECT_LT(got_s, 3.0);
+  // Process start, DDS discovery and a fresh snapshot of ~130 k voxels: 1.0–3.1 s measured on
+  // the loaded 2-core machine.
+  EXPECT_LT(got_s, 5.0);
   daemon.signal(SIGTERM);
   EXPECT_EQ(daemon.wait(30s), 0);
 }
