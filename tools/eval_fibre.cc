@@ -79,6 +79,7 @@ struct EvalFibreArgs {
   std::optional<double> texture_contrast;  // diagnostics: override the field preset's
   std::optional<double> gap_width_mm;      //   striation contrast, gap width
   std::optional<double> crimp_deg;         //   and weave crimp amplitude
+  std::optional<double> waviness_deg;      //   and in-plane waviness (std)
   double max_tilt_deg = mapping::ConeModel{}.max_tilt_rad * 180.0 / 3.14159265358979323846;
   bool camera_noise = true;                // diagnostics: false renders noise-free images
   std::string dump;     // diagnostic CSV of scored pixels
@@ -127,14 +128,27 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   cfg.cell.pose_noise_deg = a.pose_noise_deg;
 
   PartArg part = load_part(a.part, a.units);
+  // A preset field (with the diagnostic overrides) keeps its config: the full scan's deviation
+  // check derives the nominal field from it.
   std::unique_ptr<sim::FibreField> field;
-  if (a.texture_contrast || a.gap_width_mm || a.crimp_deg) {
-    sim::FibreFieldConfig fcfg = sim::fibre_field_preset(a.field);
-    if (a.texture_contrast) fcfg.texture_contrast = *a.texture_contrast;
-    if (a.gap_width_mm) fcfg.gap_width_mm = *a.gap_width_mm;
-    if (a.crimp_deg) fcfg.crimp_deg = *a.crimp_deg;
-    field = sim::make_fibre_field(fcfg);
+  std::optional<sim::FibreFieldConfig> field_cfg;
+  if (!std::filesystem::is_regular_file(a.field)) {
+    try {
+      field_cfg = sim::fibre_field_preset(a.field);
+    } catch (const std::invalid_argument&) {
+    }
+  }
+  if (field_cfg) {
+    if (a.texture_contrast) field_cfg->texture_contrast = *a.texture_contrast;
+    if (a.gap_width_mm) field_cfg->gap_width_mm = *a.gap_width_mm;
+    if (a.crimp_deg) field_cfg->crimp_deg = *a.crimp_deg;
+    if (a.waviness_deg) field_cfg->waviness_std_deg = *a.waviness_deg;
+    field = sim::make_fibre_field(*field_cfg);
   } else {
+    if (a.texture_contrast || a.gap_width_mm || a.crimp_deg || a.waviness_deg) {
+      throw UsageError("--texture-contrast / --gap-width-mm / --crimp-deg / --waviness-deg need a "
+                       "preset --field");
+    }
     field = load_field(a.field, part.mesh);
   }
   const sim::Sensor sensor = sim::make_sensor(cfg.sensor);
@@ -552,13 +566,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
     // same preset without the patch, written and read back as a per-face PLY, as a plant would
     // get it from its draping simulation), failing where δ > half the patch angle; the truth is
     // the seen area where the true field deviates from that nominal by more than the same bound.
-    std::optional<sim::FibreFieldConfig> preset;
-    try {
-      preset = sim::fibre_field_preset(a.field);
-    } catch (const std::invalid_argument&) {
-    }
-    if (preset && preset->patch.radius_mm > 0 && !a.texture_contrast && !a.gap_width_mm &&
-        !a.crimp_deg) {
+    const std::optional<sim::FibreFieldConfig>& preset = field_cfg;
+    if (preset && preset->patch.radius_mm > 0) {
       sim::FibreFieldConfig nominal_cfg = *preset;
       nominal_cfg.patch.radius_mm = 0;
       const auto nominal_field = sim::make_fibre_field(nominal_cfg);
@@ -687,6 +696,8 @@ void add_eval_commands(CLI::App& app) {
       ->capture_default_str();
   fibre->add_option("--gap-width-mm", a->gap_width_mm, "diagnostics: override the preset's gap width");
   fibre->add_option("--crimp-deg", a->crimp_deg, "diagnostics: override the preset's weave crimp amplitude");
+  fibre->add_option("--waviness-deg", a->waviness_deg,
+                    "diagnostics: override the preset's in-plane waviness (std, deg)");
   fibre->add_option("--max-tilt-deg", a->max_tilt_deg, "cone fit: bound of the fitted out-of-plane tilt (0: in-plane)")
       ->capture_default_str();
   fibre->add_flag("!--no-camera-noise", a->camera_noise, "diagnostics: noise-free images");
