@@ -219,7 +219,9 @@ TEST(Faults, PoseLossAndJitter) {
   EXPECT_GT(checked, 300);
   EXPECT_EQ(unknown, 0) << "paired frames with a device time the camera never served";
   EXPECT_EQ(mispaired, 0);
-  EXPECT_LT(worst_dt_ms, 2.0);
+  // Interpolated across the pose gaps of 20 % loss (runs of lost poses span up to ~20 ms): 1.2–1.3
+  // ms typical; one CI run at load measured 2.32 ms. A neighbour's pose would be 8 ms off.
+  EXPECT_LT(worst_dt_ms, 3.0);
 
   // Every frame the synchronizer saw has a counted outcome, and the daemon's counters (its scan
   // report, written when the scan ended after the cell had stopped) say the same.
