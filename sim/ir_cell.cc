@@ -742,6 +742,18 @@ IrViewRenderer::IrViewRenderer(const IrCell& cell, const IrPart& part, int view,
 
 IrViewRenderer::~IrViewRenderer() = default;
 
+std::vector<std::vector<std::uint16_t>> IrViewRenderer::render_all() const {
+  std::vector<std::vector<std::uint16_t>> frames;
+  frames.reserve(static_cast<std::size_t>(num_frames()));
+  cv::Mat f;
+  for (int k = 0; k < num_frames(); ++k) {
+    render_frame(k, f);
+    const auto* p = reinterpret_cast<const std::uint16_t*>(f.data);
+    frames.emplace_back(p, p + f.total());
+  }
+  return frames;
+}
+
 int IrViewRenderer::num_frames() const { return impl_->pre + 1 + impl_->n_after; }
 int IrViewRenderer::flash_frame() const { return impl_->pre; }
 

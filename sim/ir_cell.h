@@ -175,6 +175,8 @@ class IrViewRenderer {
   int flash_frame() const;
   // Frame k (CV_16UC1; `out` is reused).
   void render_frame(int k, cv::Mat& out) const;
+  // Every frame, each as row-major 16-bit pixels (the form a GvCameraServer serves).
+  std::vector<std::vector<std::uint16_t>> render_all() const;
   const IrViewTruth& truth() const { return truth_; }
 
  private:

@@ -549,14 +549,8 @@ void run_ir_cell(const IrCellLiveArgs& a) {
     defects.push_back(d);
   }
   const sim::IrPart part = cell.make_part(a.seed, defects);
-  sim::IrViewRenderer r(cell, part, a.view, 1);
-  std::vector<std::vector<std::uint16_t>> frames;
-  cv::Mat f;
-  for (int k = 0; k < r.num_frames(); ++k) {
-    r.render_frame(k, f);
-    frames.emplace_back(reinterpret_cast<const std::uint16_t*>(f.data),
-                        reinterpret_cast<const std::uint16_t*>(f.data) + f.total());
-  }
+  const sim::IrViewRenderer r(cell, part, a.view, 1);
+  std::vector<std::vector<std::uint16_t>> frames = r.render_all();
   sim::IlluminationModel light;
   sim::ModbusIlluminationServer modbus(light, a.modbus_port, a.address.c_str());
   modbus.start();

@@ -253,15 +253,7 @@ TEST(ThermoStation, WrongSizeAndShortSequencesAreRejectedCountedAndTheNextAccept
 
 std::vector<std::vector<std::uint16_t>> render(const sim::IrCell& cell, const sim::IrPart& part,
                                                int view) {
-  sim::IrViewRenderer r(cell, part, view, 1);
-  std::vector<std::vector<std::uint16_t>> frames;
-  cv::Mat f;
-  for (int k = 0; k < r.num_frames(); ++k) {
-    r.render_frame(k, f);
-    frames.emplace_back(reinterpret_cast<const std::uint16_t*>(f.data),
-                        reinterpret_cast<const std::uint16_t*>(f.data) + f.total());
-  }
-  return frames;
+  return sim::IrViewRenderer(cell, part, view, 1).render_all();
 }
 
 // cfrp-inspectd with stdout + stderr in `log`; SIGKILLed if still running at destruction.
