@@ -8,7 +8,7 @@ target_link_libraries(cfrp_egm_proto PUBLIC protobuf::libprotobuf)
 
 # Pose stream: wire protocols (also compiled into the fuzz targets) and the UDP source.
 set(pose_protocol_sources protocols/pose_protocols.cc protocols/internal/xml_lite.cc)
-set(pose_sources ${pose_protocol_sources} pose_source.cc pose_sequence.cc pose_udp.cc)
+set(pose_sources ${pose_protocol_sources} pose_source.cc pose_sequence.cc pose_udp.cc host_clock.cc)
 
 # Camera (Aravis), illumination (libmodbus, CAN on a file descriptor), robot motion client.
 set(io_sources camera.cc aravis_camera.cc thread_priority.cc illumination.cc illumination_modbus.cc

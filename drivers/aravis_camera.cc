@@ -1,4 +1,5 @@
 #include "drivers/aravis_camera.h"
+#include "drivers/host_clock.h"
 #include "drivers/thread_priority.h"
 
 #include <arv.h>
@@ -268,10 +269,13 @@ struct AravisCamera::Impl {
     // Aravis has already scaled the leader's ticks to ns with the device's tick frequency.
     f.device_ts = geometry::CameraTime(
         geometry::Duration(static_cast<std::int64_t>(arv_buffer_get_timestamp(buffer))));
-    // System timestamp: CLOCK_REALTIME ns at the first packet → host monotonic.
+    // System timestamp: CLOCK_REALTIME ns at the first packet → host monotonic, with an offset
+    // read now and bracketed (host_clock.h): never `now` minus a realtime difference, which
+    // the copy above and any preemption since `now` would make early.
     const std::int64_t sys_ns = static_cast<std::int64_t>(arv_buffer_get_system_timestamp(buffer));
-    const std::int64_t real_now_ns = g_get_real_time() * 1000;
-    f.host_ts = sys_ns > 0 ? now - std::chrono::nanoseconds(real_now_ns - sys_ns) : now;
+    f.host_ts = sys_ns > 0 ? Clock::time_point(std::chrono::nanoseconds(
+                                 realtime_to_monotonic_ns(sys_ns)))
+                           : now;
     lock.lock();
     queue.push_back(std::move(f));
     ++stats.completed;

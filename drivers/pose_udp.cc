@@ -11,6 +11,7 @@
 #include <ctime>
 #include <stdexcept>
 
+#include "drivers/host_clock.h"
 #include "drivers/pose_sequence.h"
 
 namespace cfrp::drivers {
@@ -229,11 +230,12 @@ std::size_t UdpPoseSource::poll(std::vector<PoseSample>& out, geometry::Duration
     if (n <= 0) break;
     ++m.stats.batches;
     // CLOCK_REALTIME kernel stamps -> host monotonic. Sampled per batch, so a clock step only
-    // affects the batch it happens in.
+    // affects the batch it happens in; bracketed, so a preemption cannot bias it (host_clock.h).
+    const RealtimeOffset offset = monotonic_minus_realtime();
     const std::int64_t mono = clock_ns(CLOCK_MONOTONIC);
-    const std::int64_t real = clock_ns(CLOCK_REALTIME);
     for (int i = 0; i < n; ++i)
-      m.handle(static_cast<std::size_t>(i), mono - real, mono, out, appended);
+      m.handle(static_cast<std::size_t>(i), offset.monotonic_minus_realtime_ns, mono, out,
+               appended);
     if (n < static_cast<int>(m.msgs.size())) break;
   }
   return appended;
