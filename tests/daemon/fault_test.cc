@@ -143,11 +143,10 @@ TEST(Faults, CameraKilledAndRestarted) {
   EXPECT_GT(after.size(), before.size());
 }
 
-// Disabled: intermittently (1 of 5 runs on a quiet machine, 2026-12-14) a run of frames is
-// paired with a neighbour's pose (84 mispaired, worst time error 6.5 ms; a loaded CI run: 0
-// mispaired but 2.32 ms); the other runs measure 0 mispaired and 1.1–1.4 ms. A synchronizer bug
-// to find (issue 7), not a bound to loosen; run it with --gtest_also_run_disabled_tests.
-TEST(Faults, DISABLED_PoseLossAndJitter) {
+// Measured worst time error: 0.9–1.1 ms at load 2–9. A frame stamped early by a preempted
+// receive thread once made it 6.5 ms for every later frame (fixed: drivers/host_clock.h); the
+// 2 ms bound and the mispaired count both catch that.
+TEST(Faults, PoseLossAndJitter) {
   CellRig rig("fault-pose");
   CellOptions o;
   o.prerender_s = 6;
@@ -325,11 +324,9 @@ TEST(Faults, KillDashNineAndResume) {
   EXPECT_GT(final_keys.size(), stored.size());
 }
 
-// Disabled: on a quiet machine the restarted subscriber's snapshot holds fewer voxels than the
-// live map had at the same seq (e.g. 84 752 vs 94 244 at seq 12, reproducible; it passed under
-// load): the snapshot published when a subscriber joins and the map updates disagree on what a
-// seq means. A daemon bug to fix (issue 7), not a test to loosen; run it with
-// --gtest_also_run_disabled_tests.
+// The restarted subscriber must hold the whole live map: the snapshot the daemon publishes for a
+// new reader is the map as of its seq (a latched older snapshot plus the updates since joining
+// is not the whole map; DdsMapSubscriber::map_complete() says so).
 TEST(Faults, SubscriberKilledAndRestarted) {
   CellRig rig("fault-subscriber");
   CellOptions o;
