@@ -674,6 +674,7 @@ IrViewRenderer::IrViewRenderer(const IrCell& cell, const IrPart& part, int view,
   truth_.defect = cv::Mat::zeros(m.height, m.width, CV_8UC1);
   truth_.defect_label = cv::Mat::zeros(m.height, m.width, CV_16UC1);
   truth_.footprint_m2 = cv::Mat::zeros(m.height, m.width, CV_32FC1);
+  truth_.skin_depth_m = cv::Mat::zeros(m.height, m.width, CV_32FC1);
   m.amplitude.assign(n_px, 0.f);
   m.offset.assign(n_px, 0.f);
   const int nk = static_cast<int>(m.tex->t_key.size());
@@ -706,6 +707,7 @@ IrViewRenderer::IrViewRenderer(const IrCell& cell, const IrPart& part, int view,
       const Eigen::Vector3f p = o + hit.t * dir;
       const Eigen::Vector3f nrm = mesh.face_normals()[hit.face];
       truth_.foreground.at<std::uint8_t>(v, u) = 255;
+      truth_.skin_depth_m.at<float>(v, u) = static_cast<float>(m.tex->depth(p.x(), p.y()));
       // Glue truth at the pixel centre.
       const Eigen::Vector2d sn = cell.perimeter_coords(p.x(), p.y());
       int id = -1;

@@ -130,6 +130,7 @@ struct IrViewTruth {
   cv::Mat defect;               // CV_8UC1 255 = defect (glue state differs from the nominal bead)
   cv::Mat defect_label;         // CV_16UC1 index into IrPart::defects + 1 (0 = no defect)
   cv::Mat footprint_m2;         // CV_32FC1 surface area of the pixel (0 = not fully on the part)
+  cv::Mat skin_depth_m;         // CV_32FC1 skin thickness L over the interface (0 = background)
   std::vector<int> defect_ids;  // indices into IrPart::defects seen in the view
 };
 

@@ -60,6 +60,9 @@ std::vector<std::string> ComparisonConfig::validate() const {
   if (!odd_positive(soft_blur_px)) e.push_back("soft_blur_px must be odd and ≥ 1");
   if (!(diff_threshold >= 0)) e.push_back("diff_threshold must be ≥ 0");
   if (min_region_px < 1) e.push_back("min_region_px must be ≥ 1");
+  if (!(sizing_fraction > 0 && sizing_fraction <= 1)) {
+    e.push_back("sizing_fraction must be in (0, 1]");
+  }
   return e;
 }
 
@@ -228,10 +231,41 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
   cv::bitwise_and(c.union_mask, foreground, c.union_mask);
   const cv::Mat ab = soft_blur(a8, config);
   const cv::Mat rb = reference_blurred.empty() ? soft_blur(r8, config) : reference_blurred;
-  cv::Mat diff;
-  cv::absdiff(ab, rb, diff);
-  cv::threshold(diff, c.defect_mask, config.diff_threshold, 255, cv::THRESH_BINARY);
-  cv::bitwise_and(c.defect_mask, c.union_mask, c.defect_mask);
+  cv::absdiff(ab, rb, c.difference);
+  const cv::Mat& diff = c.difference;
+  if (config.sizing == DefectSizing::kHalfMaximum) {
+    // Candidates: |A − R| ≥ fraction·threshold inside M (every region's half-maximum contour
+    // lies inside, since its peak exceeds the threshold). Per candidate component: its peak;
+    // kept when the peak exceeds the threshold, then only where |A − R| ≥ fraction·peak.
+    cv::Mat low;
+    cv::threshold(diff, low, std::ceil(config.sizing_fraction * config.diff_threshold) - 0.5,
+                  255, cv::THRESH_BINARY);
+    cv::bitwise_and(low, c.union_mask, low);
+    cv::Mat cand;
+    const int nc = cv::connectedComponents(low, cand, 8, CV_32S);
+    std::vector<int> peak(nc, 0);
+    for (int r = 0; r < diff.rows; ++r) {
+      const int* l = cand.ptr<int>(r);
+      const std::uint8_t* d = diff.ptr<std::uint8_t>(r);
+      for (int u = 0; u < diff.cols; ++u) peak[l[u]] = std::max<int>(peak[l[u]], d[u]);
+    }
+    std::vector<float> level(nc, 256.f);  // 256: dropped
+    for (int i = 1; i < nc; ++i) {
+      if (peak[i] > config.diff_threshold) {
+        level[i] = static_cast<float>(config.sizing_fraction * peak[i]);
+      }
+    }
+    c.defect_mask.create(diff.size(), CV_8UC1);
+    for (int r = 0; r < diff.rows; ++r) {
+      const int* l = cand.ptr<int>(r);
+      const std::uint8_t* d = diff.ptr<std::uint8_t>(r);
+      std::uint8_t* out = c.defect_mask.ptr<std::uint8_t>(r);
+      for (int u = 0; u < diff.cols; ++u) out[u] = l[u] && d[u] >= level[l[u]] ? 255 : 0;
+    }
+  } else {
+    cv::threshold(diff, c.defect_mask, config.diff_threshold, 255, cv::THRESH_BINARY);
+    cv::bitwise_and(c.defect_mask, c.union_mask, c.defect_mask);
+  }
   cv::Mat stats, centroids;
   const int n =
       cv::connectedComponentsWithStats(c.defect_mask, c.labels, stats, centroids, 8, CV_32S);

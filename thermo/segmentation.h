@@ -62,16 +62,30 @@ struct GlueSegmentationConfig {
 cv::Mat segment_glue(const cv::Mat& o8, const cv::Mat& foreground,
                      const GlueSegmentationConfig& config = {});
 
+// How far a detected region extends (its area):
+//   kThreshold:   the pixels with |A − R| > diff_threshold (the published rule; the area then
+//                 depends on the defect's contrast: a strong defect's blurred flanks are kept,
+//                 a weak one's centre only)
+//   kHalfMaximum: detection as above, then each region's extent is where |A − R| ≥
+//                 sizing_fraction × its own peak (connected to it, inside M): the half-maximum
+//                 (−6 dB) sizing rule of NDT — a step blurred by any symmetric kernel (lateral
+//                 diffusion, the soft blur) crosses half its height at the step, so the
+//                 extent of a defect wider than the blur does not depend on its contrast
+enum class DefectSizing { kThreshold, kHalfMaximum };
+
 struct ComparisonConfig {
   int soft_blur_px = 29;         // Gaussian kernel size, odd
-  double diff_threshold = 25.0;  // |A − R| > this (8-bit levels)
+  double diff_threshold = 25.0;  // |A − R| > this (8-bit levels): detection
   int min_region_px = 30;        // connected defect regions smaller than this are dropped
+  DefectSizing sizing = DefectSizing::kThreshold;
+  double sizing_fraction = 0.5;  // kHalfMaximum: fraction of the region's peak, (0, 1]
   std::vector<std::string> validate() const;
 };
 
 struct Comparison {
   cv::Mat union_mask;   // CV_8UC1 M = mask(A) ∪ mask(R) (∩ foreground)
-  cv::Mat defect_mask;  // CV_8UC1 255 = |A − R| > threshold inside M
+  cv::Mat difference;   // CV_8UC1 |blur(A) − blur(R)| (everywhere)
+  cv::Mat defect_mask;  // CV_8UC1 255 = defect pixels inside M (rule: ComparisonConfig::sizing)
   cv::Mat labels;       // CV_32SC1 connected regions of defect_mask (0 = none)
   int num_regions = 0;
 };

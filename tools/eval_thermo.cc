@@ -38,6 +38,7 @@
 #include "sim/illumination_server.h"
 #include "sim/ir_cell.h"
 #include "thermo/defects.h"
+#include "thermo/frequency_choice.h"
 #include "thermo/ppt.h"
 #include "thermo/segmentation.h"
 #include "tools/commands.h"
@@ -62,10 +63,15 @@ struct EvalThermoArgs {
   std::string json, dump;
   bool per_comparison = false;
   bool oracle_twin = false;
+  bool choose_frequency = false;  // per viewpoint from the reference (thermo/frequency_choice.h)
+  bool variants = false;          // also score fixed/chosen bin × threshold/half-max sizing
+  int candidate_bins = 8;
   double lateral_scale = 1.0;  // diagnostics: scales the simulator's in-plane diffusivities  //
                                // diagnostics: detectability against the same part without defects
   std::vector<double> sweep_frequencies;  // diagnostics: also score these bins and polarities
   std::vector<double> sweep_gains = {80, 150, 250};  // levels/rad of the sweep
+  std::string sizing = "threshold";
+  double sizing_fraction = thermo::ComparisonConfig{}.sizing_fraction;
 };
 
 struct MeanWorst {
@@ -85,13 +91,46 @@ struct TypeTotals {
   int seen = 0;
 };
 
+// One true defect seen in one view, scored as a quality engineer reads a defect list: detected
+// when a reported region overlaps its true pixels; its reported area is the sum of those
+// regions' mm² (thermo's footprints, reported pose), its true area the mm² of its true pixels in
+// the view (the simulator's footprints, true pose); area error = |reported − true| / true, over
+// the detected defects with ≥ min_gt_area_mm2 in view.
+struct DefectTotals {
+  int seen = 0, detected = 0;
+  double gt_px = 0, fn_px = 0, in_m_px = 0;
+  MeanWorst area;    // % per detected defect
+  MeanWorst signed_area;  // (reported − true) / true, %
+  nlohmann::json json() const {
+    nlohmann::json a = area.json(), sa = signed_area.json();
+    return {{"seen", seen},
+            {"detected", detected},
+            {"gt_px", gt_px},
+            {"fn_px", fn_px},
+            {"recall_px", gt_px > 0 ? 1.0 - fn_px / gt_px : 1.0},
+            {"fraction_in_union_mask", gt_px > 0 ? in_m_px / gt_px : 1.0},
+            {"area_error_pct", a},
+            {"signed_area_error_pct_mean", sa["mean"]}};
+  }
+};
+
 struct Scores {
   MeanWorst fp_m, fp_d, fn_m, fn_d, area;
   // Diagnostics: FN that lie outside the union glue mask M (no threshold can detect them), and
   // the mm² computation alone: thermo's footprints vs the simulator's on the detected pixels.
   MeanWorst fn_outside_m, area_measurement;
   std::map<std::string, TypeTotals> types;
+  // Per defect (DefectTotals): all, and by type, skin depth and viewpoint.
+  DefectTotals all_defects;
+  std::map<std::string, DefectTotals> by_type, by_depth, by_view;
+  int false_regions = 0;  // reported regions that overlap no true defect
+  double false_region_mm2 = 0;
   nlohmann::json json() const {
+    auto group = [](const std::map<std::string, DefectTotals>& g) {
+      nlohmann::json j = nlohmann::json::object();
+      for (const auto& [k, t] : g) j[k] = t.json();
+      return j;
+    };
     nlohmann::json t = nlohmann::json::object();
     for (const auto& [name, tt] : types) {
       t[name] = {{"views_seen", tt.seen},
@@ -104,7 +143,15 @@ struct Scores {
             {"fp_over_d", fp_d.json()},
             {"fn_over_m", fn_m.json()},
             {"fn_over_d", fn_d.json()},
-            {"area_error_pct", area.json()},
+            {"area_error_pct", all_defects.area.json()},
+            {"area_error_per_comparison_pct", area.json()},
+            {"per_defect",
+             {{"all", all_defects.json()},
+              {"by_type", group(by_type)},
+              {"by_depth_mm", group(by_depth)},
+              {"by_view", group(by_view)},
+              {"false_regions", false_regions},
+              {"false_region_mm2", false_region_mm2}}},
             {"fn_outside_union_over_m", fn_outside_m.json()},
             {"area_measurement_error_pct", area_measurement.json()},
             {"per_defect_type", t}};
@@ -162,6 +209,18 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   ppt.frame_period_s = 1.0 / a.fps;
   ppt.num_frames = a.frames;
   ppt.frequencies_hz = {a.frequency_hz};
+  // --choose-frequency: the candidates are the first bins (the frequency of each viewpoint is
+  // chosen from the reference part's own sequence, thermo/frequency_choice.h).
+  // Index 0 is the fixed frequency; the candidates follow it (1 … n_candidates).
+  const int n_candidates = a.choose_frequency || a.variants ? a.candidate_bins : 0;
+  if (n_candidates > 0) {
+    if (a.candidate_bins < 1 || a.candidate_bins >= a.frames / 2) {
+      throw UsageError("--candidate-bins must be in 1 … frames/2 − 1");
+    }
+    for (int n = 1; n <= a.candidate_bins; ++n) {
+      ppt.frequencies_hz.push_back(n / (a.frames / a.fps));
+    }
+  }
   for (double f : a.sweep_frequencies) ppt.frequencies_hz.push_back(f);
   ppt.threads = a.threads;
   if (!ppt.validate().empty()) throw UsageError("PPT: " + ppt.validate().front());
@@ -176,7 +235,14 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   thermo::GlueSegmentationConfig usm;
   thermo::GlueSegmentationConfig otsu;
   otsu.method = thermo::GlueThresholdMethod::kOtsu;
-  const thermo::ComparisonConfig cmp;
+  thermo::ComparisonConfig cmp;
+  if (a.sizing == "half-max") {
+    cmp.sizing = thermo::DefectSizing::kHalfMaximum;
+  } else if (a.sizing != "threshold") {
+    throw UsageError("--sizing must be threshold or half-max");
+  }
+  cmp.sizing_fraction = a.sizing_fraction;
+  if (!cmp.validate().empty()) throw UsageError("comparison: " + cmp.validate().front());
 
   std::fprintf(stderr, "eval thermo: building parts (1 reference + %d)...\n", a.parts);
   const sim::IrPart reference = cell.make_part(a.seed * 1000, {});
@@ -203,16 +269,66 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   std::vector<double> ms_image, ppt_s, ms_geometry;
   nlohmann::json per = nlohmann::json::array();
   std::map<std::pair<std::size_t, int>, std::array<double, 5>> sweep;
+  nlohmann::json choices = nlohmann::json::array();
+  struct Variant {
+    std::string name;
+    bool chosen;
+    thermo::DefectSizing sizing;
+    Scores usm, otsu;
+  };
+  std::vector<Variant> variants;
+  if (a.variants) {
+    variants.push_back({"fixed_threshold", false, thermo::DefectSizing::kThreshold, {}, {}});
+    variants.push_back({"fixed_half_max", false, thermo::DefectSizing::kHalfMaximum, {}, {}});
+    variants.push_back({"chosen_threshold", true, thermo::DefectSizing::kThreshold, {}, {}});
+    variants.push_back({"chosen_half_max", true, thermo::DefectSizing::kHalfMaximum, {}, {}});
+  }
   for (int v = 0; v < a.views; ++v) {
     double pt = 0;
     const std::vector<cv::Mat> ref_phases =
         render_phase(cell, reference, v, a.seed, ppt, pt, nullptr);
-    const cv::Mat& ref_phase = ref_phases[0];
+    std::size_t fsel = 0, fsel_chosen = 0;
+    bool invert_chosen = a.invert;
+    if (n_candidates > 0) {
+      // From the reference alone (its reported pose and phase images).
+      const thermo::ViewGeometry rgeo = thermo::compute_view_geometry(
+          *projector, camera, cell.reported_view_pose(v, a.seed + 500));
+      const std::vector<cv::Mat> cand(ref_phases.begin() + 1,
+                                      ref_phases.begin() + 1 + n_candidates);
+      const thermo::FrequencyChoice ch = thermo::choose_frequency(cand, rgeo.foreground);
+      fsel_chosen = 1 + static_cast<std::size_t>(ch.index);
+      invert_chosen = ch.invert;
+      if (a.choose_frequency) {
+        fsel = fsel_chosen;
+        pc.invert = ch.invert;
+      }
+      nlohmann::json js = nlohmann::json::array();
+      std::string line;
+      for (std::size_t i = 0; i < ch.scores.size(); ++i) {
+        const auto& b = ch.scores[i];
+        js.push_back({{"frequency_hz", ppt.frequencies_hz[i + 1]},
+                      {"contrast_rad", b.contrast_rad},
+                      {"noise_rad", b.noise_rad},
+                      {"score", b.score},
+                      {"glue_fraction", b.glue_fraction}});
+        char buf[96];
+        std::snprintf(buf, sizeof buf, " %.2f:%+.3f/%.3f", ppt.frequencies_hz[i + 1], b.contrast_rad,
+                      b.noise_rad);
+        line += buf;
+      }
+      std::fprintf(stderr, "view %2d: chose %.3f Hz, invert %d;%s\n", v,
+                   ppt.frequencies_hz[fsel_chosen], ch.invert ? 1 : 0, line.c_str());
+      choices.push_back({{"view", v},
+                         {"frequency_hz", ppt.frequencies_hz[fsel_chosen]},
+                         {"invert", ch.invert},
+                         {"candidates", js}});
+    }
+    const cv::Mat& ref_phase = ref_phases[fsel];
     ppt_s.push_back(pt);
     for (int p = 0; p < a.parts; ++p) {
       sim::IrViewTruth truth;
       const std::vector<cv::Mat> phases = render_phase(cell, parts[p], v, a.seed, ppt, pt, &truth);
-      const cv::Mat& phase = phases[0];
+      const cv::Mat& phase = phases[fsel];
       ppt_s.push_back(pt);
       // Geometry of the view from the robot's reported pose (computed once per viewpoint in a
       // real cell; timed apart).
@@ -266,6 +382,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
       const cv::Mat mask_o = thermo::segment_glue(o8, geo.foreground, otsu);
       const thermo::Comparison co =
           thermo::compare_with_reference(o8, mask_o, ref8, ref_otsu, geo.foreground, cmp, ref_blur);
+      const auto regions_o = thermo::measure_regions(co.labels, co.num_regions, geo);
 
       cv::Mat gt;
       cv::bitwise_and(truth.defect, geo.foreground, gt);
@@ -296,7 +413,8 @@ void run_eval_thermo(const EvalThermoArgs& a) {
           }
         }
       }
-      auto score = [&](const thermo::Comparison& cm, Scores& sc, double det_area_mm2) {
+      auto score = [&](const thermo::Comparison& cm, Scores& sc, double det_area_mm2,
+                       const std::vector<thermo::DefectRegion>& regs) {
         cv::Mat fp, fn, not_gt, not_d;
         cv::bitwise_not(gt, not_gt);
         cv::bitwise_not(cm.defect_mask, not_d);
@@ -311,6 +429,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
         const double nout = cv::countNonZero(outside);
         sc.fn_outside_m.add(nout / m);
         nlohmann::json jt = nlohmann::json::array();
+        std::vector<char> region_matched(regs.size() + 1, 0);
         for (int id : truth.defect_ids) {
           cv::Mat lab = truth.defect_label == id + 1;
           cv::bitwise_and(lab, gt, lab);
@@ -319,14 +438,76 @@ void run_eval_thermo(const EvalThermoArgs& a) {
           cv::Mat lf, lo;
           cv::bitwise_and(lab, fn, lf);
           cv::bitwise_and(lab, outside, lo);
-          TypeTotals& tt = sc.types[sim::to_string(parts[p].defects[id].type)];
+          const std::string type = sim::to_string(parts[p].defects[id].type);
+          TypeTotals& tt = sc.types[type];
+          const double nlf = cv::countNonZero(lf), nlo = cv::countNonZero(lo);
           tt.gt_px += g;
-          tt.fn_px += cv::countNonZero(lf);
-          tt.outside_m_px += cv::countNonZero(lo);
+          tt.fn_px += nlf;
+          tt.outside_m_px += nlo;
           ++tt.seen;
-          jt.push_back({{"type", sim::to_string(parts[p].defects[id].type)},
+          // The regions that overlap it, the true mm², the skin depth and the difference.
+          std::vector<char> hit(regs.size() + 1, 0);
+          double depth_sum = 0, diff_sum = 0;
+          int diff_peak = 0;
+          for (int r = 0; r < lab.rows; ++r) {
+            const std::uint8_t* l = lab.ptr<std::uint8_t>(r);
+            const int* rl = cm.labels.ptr<int>(r);
+            const float* dp = truth.skin_depth_m.ptr<float>(r);
+            const std::uint8_t* df = cm.difference.ptr<std::uint8_t>(r);
+            for (int u = 0; u < lab.cols; ++u) {
+              if (!l[u]) continue;
+              hit[rl[u]] = 1;
+              depth_sum += dp[u];
+              diff_sum += df[u];
+              diff_peak = std::max<int>(diff_peak, df[u]);
+            }
+          }
+          double reported = 0;
+          bool detected = false;
+          for (std::size_t i = 1; i < hit.size(); ++i) {
+            if (!hit[i]) continue;
+            detected = true;
+            region_matched[i] = 1;
+            reported += regs[i - 1].area_m2 * 1e6;
+          }
+          const double true_mm2 = thermo::masked_area_m2(lab, truth.footprint_m2) * 1e6;
+          const double depth_mm = depth_sum / g * 1e3;
+          char dbin[32];
+          const double lo_mm = std::floor(depth_mm * 4) / 4;
+          std::snprintf(dbin, sizeof dbin, "%.2f-%.2f", lo_mm, lo_mm + 0.25);
+          char vbin[16];
+          std::snprintf(vbin, sizeof vbin, "%02d", v);
+          double err = -1;
+          for (DefectTotals* t : {&sc.all_defects, &sc.by_type[type], &sc.by_depth[dbin],
+                                  &sc.by_view[vbin]}) {
+            ++t->seen;
+            t->detected += detected ? 1 : 0;
+            t->gt_px += g;
+            t->fn_px += nlf;
+            t->in_m_px += g - nlo;
+            if (detected && true_mm2 >= a.min_gt_area_mm2) {
+              err = 100.0 * std::abs(reported - true_mm2) / true_mm2;
+              t->area.add(err);
+              t->signed_area.add(100.0 * (reported - true_mm2) / true_mm2);
+            }
+          }
+          jt.push_back({{"type", type},
+                        {"id", id},
                         {"gt_px", g},
-                        {"fn_px", cv::countNonZero(lf)}});
+                        {"fn_px", nlf},
+                        {"fn_outside_m_px", nlo},
+                        {"true_mm2", true_mm2},
+                        {"reported_mm2", reported},
+                        {"detected", detected},
+                        {"area_error_pct", err < 0 ? nlohmann::json(nullptr) : nlohmann::json(err)},
+                        {"skin_depth_mm", depth_mm},
+                        {"diff_mean", diff_sum / g},
+                        {"diff_peak", diff_peak}});
+        }
+        for (std::size_t i = 1; i < region_matched.size(); ++i) {
+          if (region_matched[i]) continue;
+          ++sc.false_regions;
+          sc.false_region_mm2 += regs[i - 1].area_m2 * 1e6;
         }
         double meas = -1;
         const double det_true_mm2 =
@@ -368,8 +549,30 @@ void run_eval_thermo(const EvalThermoArgs& a) {
              {"faces", r.faces.size()}});
       }
       const double det_o_mm2 = thermo::masked_area_m2(co.defect_mask, geo.footprint_m2) * 1e6;
-      const nlohmann::json ju = score(c, s_usm, det_mm2);
-      const nlohmann::json jo = score(co, s_otsu, det_o_mm2);
+      const nlohmann::json ju = score(c, s_usm, det_mm2, regions);
+      const nlohmann::json jo = score(co, s_otsu, det_o_mm2, regions_o);
+      // --variants: the same sequences with the fixed / chosen bin × threshold / half-max sizing.
+      for (std::size_t vi = 0; vi < variants.size(); ++vi) {
+        Variant& va = variants[vi];
+        const std::size_t fi = va.chosen ? fsel_chosen : 0;
+        thermo::PhaseImageConfig q = pc;
+        q.invert = va.chosen ? invert_chosen : a.invert;
+        thermo::ComparisonConfig cv_cmp = cmp;
+        cv_cmp.sizing = va.sizing;
+        const cv::Mat r8v = thermo::phase_to_8bit(ref_phases[fi], geo.foreground, q);
+        const cv::Mat a8v = thermo::phase_to_8bit(phases[fi], geo.foreground, q);
+        const cv::Mat rbv = thermo::soft_blur(r8v, cv_cmp);
+        for (int mth = 0; mth < 2; ++mth) {
+          const thermo::GlueSegmentationConfig& sg = mth == 0 ? usm : otsu;
+          const thermo::Comparison cvv = thermo::compare_with_reference(
+              a8v, thermo::segment_glue(a8v, geo.foreground, sg), r8v,
+              thermo::segment_glue(r8v, geo.foreground, sg), geo.foreground, cv_cmp, rbv);
+          const auto rv = thermo::measure_regions(cvv.labels, cvv.num_regions, geo);
+          double dm = 0;
+          for (const auto& r : rv) dm += r.area_m2 * 1e6;
+          score(cvv, mth == 0 ? va.usm : va.otsu, dm, rv);
+        }
+      }
       std::fprintf(stderr,
                    "view %2d part %d: |M| %6.0f |D| %6.0f FP %5.0f FN %5.0f  GT %6.1f mm² "
                    "det %6.1f mm²  (otsu FP %6.0f FN %5.0f)  %.1f ms, ppt %.2f s\n",
@@ -413,6 +616,31 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                  acc[0] / acc[2], acc[1] / acc[2], acc[4] > 0 ? acc[3] / acc[4] : 0.0, acc[2],
                  acc[4]);
   }
+  // Per-defect breakdown (stderr): where FN and the area error come from.
+  for (const auto& [name, sc] : {std::pair<const char*, const Scores*>{"usm", &s_usm},
+                                 std::pair<const char*, const Scores*>{"otsu", &s_otsu}}) {
+    auto line = [&](const std::string& key, const DefectTotals& t) {
+      const auto j = t.json();
+      std::fprintf(stderr,
+                   "%s %-18s seen %3d detected %3d recall_px %.3f in M %.3f area err %6.1f %% "
+                   "(signed %+6.1f %%, n %d)\n",
+                   name, key.c_str(), t.seen, t.detected, j["recall_px"].get<double>(),
+                   j["fraction_in_union_mask"].get<double>(),
+                   j["area_error_pct"]["mean"].is_null()
+                       ? -1.0
+                       : j["area_error_pct"]["mean"].get<double>(),
+                   j["signed_area_error_pct_mean"].is_null()
+                       ? 0.0
+                       : j["signed_area_error_pct_mean"].get<double>(),
+                   static_cast<int>(t.area.v.size()));
+    };
+    line("all", sc->all_defects);
+    for (const auto& [k, t] : sc->by_type) line("type " + k, t);
+    for (const auto& [k, t] : sc->by_depth) line("depth " + k, t);
+    for (const auto& [k, t] : sc->by_view) line("view " + k, t);
+    std::fprintf(stderr, "%s false regions %d, %.1f mm²\n", name, sc->false_regions,
+                 sc->false_region_mm2);
+  }
   nlohmann::json oracle_json = nlohmann::json::array();
   for (const auto& [key, acc] : oracle) {
     const auto& [fi, gain, type] = key;
@@ -449,6 +677,10 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                      {"gain_levels_per_rad", a.gain_levels_per_rad},
                      {"invert", a.invert},
                      {"lateral_scale", a.lateral_scale},
+                     {"sizing", a.sizing},
+                     {"choose_frequency", a.choose_frequency},
+                     {"candidate_bins", a.candidate_bins},
+                     {"sizing_fraction", a.sizing_fraction},
                      {"defects", defects_total},
                      {"width", cc.camera.width},
                      {"height", cc.camera.height},
@@ -456,6 +688,36 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                      {"min_gt_area_mm2", a.min_gt_area_mm2}};
   if (a.per_comparison) doc["per_comparison"] = per;
   if (a.oracle_twin) doc["oracle_twin"] = oracle_json;
+  if (n_candidates > 0) doc["frequency_choice"] = choices;
+  if (!variants.empty()) {
+    nlohmann::json jv = nlohmann::json::object();
+    for (const Variant& va : variants) {
+      jv[va.name] = {{"usm", va.usm.json()}, {"otsu", va.otsu.json()}};
+      for (const auto& [mname, sc] : {std::pair<const char*, const Scores*>{"usm", &va.usm},
+                                      std::pair<const char*, const Scores*>{"otsu", &va.otsu}}) {
+        const auto j = sc->json();
+        auto num = [](const nlohmann::json& x) { return x.is_null() ? -1.0 : x.get<double>(); };
+        std::fprintf(stderr,
+                     "variant %-16s %-4s FP/|M| %.4f / %.4f  FN/|M| %.4f / %.4f  FP/|D| %.3f  "
+                     "FN/|D| %.3f  area err/defect %.1f %% (n %d)  per comparison %.1f %%  "
+                     "detected %d of %d\n",
+                     va.name.c_str(), mname, num(j["fp_over_m"]["mean"]),
+                     num(j["fp_over_m"]["worst"]), num(j["fn_over_m"]["mean"]),
+                     num(j["fn_over_m"]["worst"]), num(j["fp_over_d"]["mean"]),
+                     num(j["fn_over_d"]["mean"]), num(j["area_error_pct"]["mean"]),
+                     static_cast<int>(sc->all_defects.area.v.size()),
+                     num(j["area_error_per_comparison_pct"]["mean"]), sc->all_defects.detected,
+                     sc->all_defects.seen);
+        for (const auto& [k, t] : sc->by_type) {
+          const auto jt = t.json();
+          std::fprintf(stderr, "variant %-16s %-4s   %-9s seen %3d det %3d recall_px %.3f area %.1f %%\n",
+                       va.name.c_str(), mname, k.c_str(), t.seen, t.detected,
+                       jt["recall_px"].get<double>(), num(jt["area_error_pct"]["mean"]));
+        }
+      }
+    }
+    doc["variants"] = jv;
+  }
   const std::string out = doc.dump(2);
   std::printf("%s\n", out.c_str());
   if (!a.json.empty()) {
@@ -731,6 +993,17 @@ void add_thermo_commands(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--min-gt-area-mm2", a->min_gt_area_mm2,
                   "comparisons with less true defect area are left out of the area error")
+      ->capture_default_str();
+  cmd->add_option("--sizing", a->sizing,
+                  "defect extent: threshold (published) or half-max (of each region's peak)")
+      ->capture_default_str();
+  cmd->add_option("--sizing-fraction", a->sizing_fraction, "half-max: fraction of the peak")
+      ->capture_default_str();
+  cmd->add_flag("--choose-frequency", a->choose_frequency,
+                "choose each viewpoint's PPT bin and polarity from the reference part's sequence");
+  cmd->add_flag("--variants", a->variants,
+                "also score the fixed and the chosen bin, each with threshold and half-max sizing");
+  cmd->add_option("--candidate-bins", a->candidate_bins, "--choose-frequency: bins 1 … this")
       ->capture_default_str();
   cmd->add_option("--json", a->json, "write the results here");
   cmd->add_option("--dump", a->dump, "write the 8-bit phase images and masks (PNG) here");

@@ -11,6 +11,7 @@
 #include "geometry/mesh.h"
 #include "mapping/surface_projector.h"
 #include "thermo/defects.h"
+#include "thermo/frequency_choice.h"
 
 namespace cfrp::thermo {
 namespace {
@@ -106,6 +107,51 @@ TEST(Comparison, FindsTheGapOfTheBandAndNothingElse) {
   EXPECT_EQ(cv::countNonZero(same.defect_mask), 0);
 }
 
+// A defect of 80 × 40 px blurred like the lateral diffusion (σ 8 px) at a weak and a strong
+// contrast: the published threshold rule sizes them very differently, the half-maximum rule
+// gives the true size for both.
+TEST(Comparison, HalfMaximumSizingDoesNotDependOnTheContrast) {
+  const cv::Rect defect(200, 200, 80, 40);
+  cv::Mat fg(480, 480, CV_8UC1, cv::Scalar(255));
+  cv::Mat r8(480, 480, CV_8UC1, cv::Scalar(200)), all(480, 480, CV_8UC1, cv::Scalar(255));
+  ComparisonConfig half;
+  half.sizing = DefectSizing::kHalfMaximum;
+  half.soft_blur_px = 1;
+  ComparisonConfig thr = half;
+  thr.sizing = DefectSizing::kThreshold;
+  std::vector<double> areas;
+  for (double contrast : {40.0, 120.0}) {
+    cv::Mat step(480, 480, CV_32FC1, cv::Scalar(0.f));
+    step(defect).setTo(contrast);
+    cv::GaussianBlur(step, step, cv::Size(0, 0), 8.0);
+    cv::Mat a8;
+    step.convertTo(a8, CV_8UC1, -1.0, 200.0);
+    const Comparison h = compare_with_reference(a8, all, r8, all, fg, half);
+    const Comparison t = compare_with_reference(a8, all, r8, all, fg, thr);
+    ASSERT_EQ(h.num_regions, 1);
+    // Within 10 % of the true area: a blurred rectangle's half-maximum contour rounds its
+    // corners (≈ 50 px each at σ = 8 px).
+    const double area = cv::countNonZero(h.defect_mask);
+    areas.push_back(area);
+    EXPECT_NEAR(area, defect.area(), 0.10 * defect.area()) << contrast;
+    cv::Mat inside = h.defect_mask(defect);
+    EXPECT_GT(cv::countNonZero(inside), 0.9 * defect.area()) << contrast;
+    if (contrast > 100) {
+      EXPECT_GT(cv::countNonZero(t.defect_mask), 1.4 * defect.area());  // threshold: too big
+    } else {
+      EXPECT_LT(cv::countNonZero(t.defect_mask), 0.85 * defect.area());  // … too small
+    }
+  }
+  EXPECT_NEAR(areas[0], areas[1], 0.03 * areas[1]);  // the contrast does not matter
+  // Below the detection threshold: nothing, whatever the sizing.
+  cv::Mat weak(480, 480, CV_8UC1, cv::Scalar(200));
+  weak(defect).setTo(180);
+  EXPECT_EQ(compare_with_reference(weak, all, r8, all, fg, half).num_regions, 0);
+  ComparisonConfig bad;
+  bad.sizing_fraction = 0;
+  EXPECT_EQ(bad.validate().size(), 1u);
+}
+
 TEST(PhaseImage, MedianMapsToTheLevelAndLessLagIsDark) {
   cv::Mat phase(4, 4, CV_32FC1, cv::Scalar(-1.0f)), fg(4, 4, CV_8UC1, cv::Scalar(255));
   phase.at<float>(0, 0) = -0.6f;  // less lag (the glue at 0.04 Hz on the simulated parts)
@@ -121,6 +167,36 @@ TEST(PhaseImage, MedianMapsToTheLevelAndLessLagIsDark) {
   PhaseImageConfig keep;
   keep.invert = false;
   EXPECT_NEAR(phase_to_8bit(phase, fg, keep).at<std::uint8_t>(0, 0), 255, 1);  // 200 + 60
+}
+
+// Two candidate bins of a reference view: a glue band (10 % of the view) over a drifting phase;
+// bin 0 has the weaker contrast over its noise, bin 1 (the other sign) the stronger.
+TEST(FrequencyChoice, PicksTheBinWithTheBestGlueContrastOverNoiseAndItsPolarity) {
+  std::mt19937 rng(3);
+  auto image = [&](double contrast, double noise) {
+    std::normal_distribution<double> n(0, noise);
+    cv::Mat p(240, 320, CV_32FC1);
+    for (int v = 0; v < p.rows; ++v) {
+      for (int u = 0; u < p.cols; ++u) {
+        const bool band = std::abs(v - 120 - 8 * std::sin(u / 40.0)) < 12;
+        p.at<float>(v, u) = static_cast<float>(-1.0 + 0.2 * u / 319 + (band ? contrast : 0) + n(rng));
+      }
+    }
+    return p;
+  };
+  cv::Mat fg(240, 320, CV_8UC1, cv::Scalar(255));
+  fg(cv::Rect(0, 0, 320, 10)).setTo(0);
+  const FrequencyChoice c = choose_frequency({image(0.10, 0.02), image(-0.30, 0.03)}, fg);
+  ASSERT_EQ(c.scores.size(), 2u);
+  EXPECT_EQ(c.index, 1);
+  EXPECT_FALSE(c.invert);  // the glue lags more: already dark without inverting
+  EXPECT_GT(c.scores[0].contrast_rad, 0.03);
+  EXPECT_LT(c.scores[1].contrast_rad, -0.1);
+  EXPECT_NEAR(c.scores[0].noise_rad, 0.02, 0.004);
+  EXPECT_NEAR(c.scores[1].noise_rad, 0.03, 0.006);
+  EXPECT_NEAR(c.scores[1].glue_fraction, 0.1, 0.04);
+  EXPECT_GT(c.scores[1].score, 1.5 * c.scores[0].score);
+  EXPECT_THROW(choose_frequency({}, fg), std::invalid_argument);
 }
 
 // A 0.2 × 0.2 m plate (two triangles, z = 0, facing +Z) seen straight down from 0.3 m.
