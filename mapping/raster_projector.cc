@@ -28,7 +28,16 @@ struct Cluster {
   float radius;              // bounding sphere about box_c
   std::uint32_t tri_begin, tri_end;    // into the cluster-ordered triangle arrays
   std::uint32_t vert_begin, vert_end;  // into the cluster vertex array
+  std::uint32_t sub_begin;             // its first SubBox (one per kSubFaces faces)
 };
+
+// Bounding box of kSubFaces consecutive faces of a cluster (neighbours in Morton order): a
+// frustum test per sub-box skips the faces of a partly visible cluster that lie outside the
+// view before their back-face test and vertex transform.
+struct SubBox {
+  float c[3], e[3];
+};
+constexpr std::uint32_t kSubFaces = 16;
 
 // Consecutive clusters (same normal bucket, neighbours in Morton order) under one box: a
 // frustum test of the group skips all of them at once.
@@ -85,6 +94,7 @@ struct RasterProjector::Impl {
   std::vector<std::array<std::uint16_t, 3>> tri_local;
   std::vector<double> tri_plane;  // 4 per triangle
   std::vector<float> cluster_vertices;  // 3 per cluster vertex
+  std::vector<SubBox> sub_boxes;
   std::size_t max_cluster_vertices = 0;
   double preprocessing_ms = 0;
 
@@ -95,6 +105,7 @@ struct RasterProjector::Impl {
   std::vector<std::uint8_t> vneed;    // per cluster vertex: used by a front-facing face
   std::vector<std::uint16_t> vlist;   // those vertices
   std::vector<double> tri_dcam;       // per face of the cluster: plane offset d_cam
+  std::vector<std::uint16_t> tri_list;  // faces of the cluster still to draw (local indices)
   std::vector<RasterTriangle> batch;
   ProjectionStats stats;
 
@@ -168,6 +179,25 @@ void RasterProjector::Impl::build_clusters(const geometry::TriangleMesh& mesh) {
     }
     for (const std::int32_t v : touched) remap[v] = -1;
     cl.tri_end = static_cast<std::uint32_t>(tri_face.size());
+    cl.sub_begin = static_cast<std::uint32_t>(sub_boxes.size());
+    for (std::uint32_t s0 = cl.tri_begin; s0 < cl.tri_end; s0 += kSubFaces) {
+      Eigen::Vector3d smin = Eigen::Vector3d::Constant(1e300), smax = -smin;
+      for (std::uint32_t t = s0; t < std::min(cl.tri_end, s0 + kSubFaces); ++t) {
+        for (int c = 0; c < 3; ++c) {
+          const Eigen::Vector3d p = mesh.vertices()[tables.faces[3 * tri_face[t] + c]].cast<double>();
+          smin = smin.cwiseMin(p);
+          smax = smax.cwiseMax(p);
+        }
+      }
+      const Eigen::Vector3d sc = 0.5 * (smin + smax), se = 0.5 * (smax - smin);
+      SubBox sb{};
+      for (int a = 0; a < 3; ++a) {
+        // Rounded outwards like the cluster box.
+        sb.c[a] = static_cast<float>(sc[a]);
+        sb.e[a] = static_cast<float>(se[a] * (1 + 1e-6) + 1e-7);
+      }
+      sub_boxes.push_back(sb);
+    }
     cl.vert_end = static_cast<std::uint32_t>(cluster_vertices.size() / 3);
     max_cluster_vertices = std::max<std::size_t>(max_cluster_vertices, touched.size());
     const Eigen::Vector3d c = 0.5 * (bmin + bmax), e = 0.5 * (bmax - bmin);
@@ -242,6 +272,7 @@ RasterProjector::RasterProjector(const geometry::TriangleMesh& mesh,
   impl_->vneed.resize(impl_->max_cluster_vertices);
   impl_->vlist.resize(impl_->max_cluster_vertices);
   impl_->tri_dcam.resize(static_cast<std::size_t>(config.cluster_size));
+  impl_->tri_list.resize(static_cast<std::size_t>(config.cluster_size));
   impl_->batch.resize(kInitialBatch);
   impl_->preprocessing_ms =
       std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
@@ -349,14 +380,25 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
     std::uint8_t* const need = m.vneed.data();
     std::fill_n(need, nv, std::uint8_t{0});
     double* const dcam = m.tri_dcam.data();
-    for (std::uint32_t t = cl.tri_begin; t < cl.tri_end; ++t) {
-      const double d_cam = f.plane_offset(&m.tri_plane[4 * static_cast<std::size_t>(t)]);
-      dcam[t - cl.tri_begin] = d_cam;
-      const std::uint8_t front = d_cam < 0 ? 1 : 0;
-      const auto& loc = m.tri_local[t];
-      need[loc[0]] |= front;
-      need[loc[1]] |= front;
-      need[loc[2]] |= front;
+    std::uint16_t* const flist = m.tri_list.data();
+    // Branch-free: the front-facing faces (d_cam < 0) are listed, so the loops below do not
+    // mispredict on faces of both orientations interleaved in a cluster.
+    std::uint32_t nfront = 0;
+    const SubBox* sub = m.sub_boxes.data() + cl.sub_begin;
+    for (std::uint32_t s0 = cl.tri_begin; s0 < cl.tri_end; s0 += kSubFaces, ++sub) {
+      if (box_outside(sub->c, sub->e)) continue;
+      const std::uint32_t s1 = std::min(cl.tri_end, s0 + kSubFaces);
+      for (std::uint32_t t = s0; t < s1; ++t) {
+        const double d_cam = f.plane_offset(&m.tri_plane[4 * static_cast<std::size_t>(t)]);
+        dcam[t - cl.tri_begin] = d_cam;
+        const std::uint8_t front = d_cam < 0 ? 1 : 0;
+        const auto& loc = m.tri_local[t];
+        need[loc[0]] |= front;
+        need[loc[1]] |= front;
+        need[loc[2]] |= front;
+        flist[nfront] = static_cast<std::uint16_t>(t - cl.tri_begin);
+        nfront += front;
+      }
     }
     std::uint32_t nneed = 0;
     for (std::uint32_t v = 0; v < nv; ++v) {
@@ -364,17 +406,23 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
       nneed += need[v];
     }
     f.transform_list(cv, m.vlist.data(), nneed, m.vcache.data());
-    for (std::uint32_t t = cl.tri_begin; t < cl.tri_end; ++t) {
-      const double d_cam = dcam[t - cl.tri_begin];
-      if (!(d_cam < 0)) continue;  // back-facing or edge-on
+    // Faces with all three vertices beyond the same side of the sample grid have no sample;
+    // the others are listed (again branch-free) and set up.
+    const CamVertex* const vc = m.vcache.data();
+    std::uint32_t nvis = 0;
+    for (std::uint32_t k = 0; k < nfront; ++k) {
+      const std::uint16_t i = flist[k];
+      const auto& loc = m.tri_local[cl.tri_begin + i];
+      flist[nvis] = i;
+      nvis += (vc[loc[0]].outcode & vc[loc[1]].outcode & vc[loc[2]].outcode) == 0 ? 1 : 0;
+    }
+    for (std::uint32_t k = 0; k < nvis; ++k) {
+      const std::uint32_t t = cl.tri_begin + flist[k];
       const auto& loc = m.tri_local[t];
-      // All three vertices beyond the same side of the sample grid: no sample.
-      if (m.vcache[loc[0]].outcode & m.vcache[loc[1]].outcode & m.vcache[loc[2]].outcode) continue;
       const double* plane = &m.tri_plane[4 * static_cast<std::size_t>(t)];
       ++m.stats.triangles_setup;
-      const int n = internal::setup_face(f, m.vcache[loc[0]], m.vcache[loc[1]],
-                                         m.vcache[loc[2]], plane, d_cam, m.tri_face[t],
-                                         m.batch.data() + nbatch);
+      const int n = internal::setup_face(f, vc[loc[0]], vc[loc[1]], vc[loc[2]], plane,
+                                         dcam[flist[k]], m.tri_face[t], m.batch.data() + nbatch);
       nbatch += static_cast<std::size_t>(n);
       m.stats.triangles_rasterized += static_cast<std::size_t>(n);
       if (nbatch + internal::kMaxClipTriangles > m.batch.size()) m.batch.resize(2 * m.batch.size());
