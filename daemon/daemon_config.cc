@@ -112,6 +112,7 @@ void read_camera(const Table& t, drivers::CameraConfig& c) {
   t.get("packet_size", c.packet_size, Range::between(0, 16384));
   t.get("packet_resend", c.packet_resend);
   t.get("stall_timeout_s", c.stall_timeout_s, Range::above(0));
+  t.get("stream_thread_priority", c.stream_thread_priority, Range::between(0, 99));
   for (const auto& p : c.validate()) t.report("", p);
 }
 

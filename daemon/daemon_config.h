@@ -69,7 +69,14 @@ struct DaemonConfig {
   // [[part]]
   std::vector<PartConfig> parts;
 
-  drivers::CameraConfig camera;             // [camera]
+  // [camera]. The receive threads run SCHED_FIFO 10 by default: Aravis stamps a frame's arrival
+  // in user space, so scheduling delay on a busy cell PC would otherwise shift every exposure
+  // time the synchronizer infers (its clock model takes the smallest delay seen as transport).
+  drivers::CameraConfig camera = [] {
+    drivers::CameraConfig c;
+    c.stream_thread_priority = 10;
+    return c;
+  }();
   drivers::UdpPoseSourceConfig pose;        // [pose]
   IlluminationTransport illumination = IlluminationTransport::kNone;  // [illumination]
   drivers::ModbusConfig modbus;

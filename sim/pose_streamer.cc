@@ -119,11 +119,11 @@ int PoseStreamer::local_port() const {
   return ntohs(sa.sin_port);
 }
 
-void PoseStreamer::start() {
+void PoseStreamer::start(geometry::HostTime true_zero) {
   if (thread_.joinable()) return;
   stop_ = false;
   finished_ = false;
-  start_ = geometry::HostClock::now();
+  start_ = true_zero;
   thread_ = std::thread([this] { run(); });
 }
 

@@ -92,7 +92,10 @@ class PoseStreamer {
   PoseStreamer(const PoseStreamer&) = delete;
   PoseStreamer& operator=(const PoseStreamer&) = delete;
 
-  void start();  // true time 0 = now
+  void start() { start(geometry::HostClock::now()); }  // true time 0 = now
+  // True time 0 = `true_zero` (e.g. the camera's sim epoch, so both share one timeline however
+  // late this thread runs; cycles already due are streamed at once).
+  void start(geometry::HostTime true_zero);
   void stop();
   bool finished() const { return finished_.load(); }  // the duration has been streamed
   int local_port() const;

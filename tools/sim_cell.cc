@@ -19,6 +19,7 @@
 #include <string>
 #include <thread>
 
+#include "drivers/host_clock.h"
 #include "sim/gv_camera_server.h"
 #include "sim/illumination_server.h"
 #include "sim/pose_streamer.h"
@@ -254,19 +255,18 @@ void run_cell(const CellArgs& a) {
     const auto lead_ns = static_cast<std::int64_t>(
                              std::llround((sensor.nominal.exposure_s + kReadout_s) * 1e9)) %
                          period_ns;
-    const auto host_now = geometry::HostClock::now();
     const std::int64_t real_now = std::chrono::duration_cast<std::chrono::nanoseconds>(
                                       std::chrono::system_clock::now().time_since_epoch())
                                       .count();
     std::int64_t target = (real_now / period_ns + 1) * period_ns - lead_ns;
     while (target <= real_now + 1'000'000) target += period_ns;
-    const geometry::HostTime at = host_now + geometry::Duration(target - real_now);
-    std::this_thread::sleep_until(at);
+    const geometry::HostTime at(geometry::Duration(drivers::realtime_to_monotonic_ns(target)));
+    // One timeline for the camera and the robot, fixed here: not the time this thread wakes
+    // (late by scheduling delay on a busy machine, which would put the exposures' ends after
+    // the camera's wake-ups and serve each frame a period late).
     camera.reset_sim_epoch(at);
-  }
-  if (poses) {
-    poses->start();
-    camera.reset_sim_epoch(poses->start_host_time());
+    if (poses) poses->start(at);
+    std::this_thread::sleep_until(at);
   }
   camera.start();
   std::printf("live cell on 127.0.0.1 (sim time 0 = now):\n");
