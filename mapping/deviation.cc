@@ -9,6 +9,9 @@
 #include <sstream>
 #include <stdexcept>
 #include <string>
+#include <unordered_map>
+
+#include "mapping/coverage.h"
 
 namespace cfrp::mapping {
 
@@ -252,6 +255,281 @@ DeviationReport compute_deviation(const geometry::TriangleMesh& mesh, const Fusi
     rep.max_deg = valid.back();
   }
   return rep;
+}
+
+double signed_axial_deviation_rad(const Eigen::Vector3f& d, const Eigen::Vector3f& f,
+                                  const Eigen::Vector3f& n) {
+  const Eigen::Vector3d nn = n.cast<double>();
+  if (!(nn.squaredNorm() > 0)) return std::numeric_limits<double>::quiet_NaN();
+  const Eigen::Vector3d u = nn.normalized();
+  Eigen::Vector3d a = d.cast<double>(), b = f.cast<double>();
+  a -= a.dot(u) * u;
+  b -= b.dot(u) * u;
+  const double la = a.norm(), lb = b.norm();
+  if (!(la > 1e-9 && lb > 1e-9)) return std::numeric_limits<double>::quiet_NaN();
+  // angle from b to a about u, in (−π, π]; axial: reduce to (−π/2, π/2].
+  double t = std::atan2(u.dot(b.cross(a)), a.dot(b));
+  if (t > std::numbers::pi / 2) t -= std::numbers::pi;
+  if (t <= -std::numbers::pi / 2) t += std::numbers::pi;
+  return t;
+}
+
+std::vector<std::string> RegionalDeviationConfig::validate() const {
+  std::vector<std::string> p;
+  if (!(tolerance_deg >= 0 && tolerance_deg < 90))
+    p.push_back("deviation.tolerance_deg must be in [0, 90), got " + std::to_string(tolerance_deg));
+  if (!(smoothing_radius_m >= 0 && smoothing_radius_m <= 0.1))
+    p.push_back("deviation.smoothing_radius_m must be in [0, 0.1] m, got " +
+                std::to_string(smoothing_radius_m));
+  if (!(max_normal_angle_deg >= 0 && max_normal_angle_deg <= 180))
+    p.push_back("deviation.max_normal_angle_deg must be in [0, 180], got " +
+                std::to_string(max_normal_angle_deg));
+  if (!(min_region_area_m2 >= 0 && std::isfinite(min_region_area_m2)))
+    p.push_back("deviation.min_region_area_m2 must be finite and >= 0, got " +
+                std::to_string(min_region_area_m2));
+  return p;
+}
+
+namespace {
+
+// 21 bits per axis, biased: keys of cells / voxels within ±2²⁰.
+inline std::uint64_t pack_key(const Eigen::Vector3i& k) {
+  const auto u = [](int c) {
+    return static_cast<std::uint64_t>(static_cast<std::int64_t>(c) + (std::int64_t{1} << 20)) &
+           ((std::uint64_t{1} << 21) - 1);
+  };
+  return u(k.x()) | (u(k.y()) << 21) | (u(k.z()) << 42);
+}
+
+}  // namespace
+
+RegionalDeviationReport regional_deviation(std::span<const DeviationSample> samples,
+                                           const RegionalDeviationConfig& config) {
+  if (const auto problems = config.validate(); !problems.empty()) {
+    std::string msg = "invalid regional deviation config:";
+    for (const auto& p : problems) msg += "\n  " + p;
+    throw std::invalid_argument(msg);
+  }
+  const std::size_t n = samples.size();
+  RegionalDeviationReport rep;
+  rep.samples = n;
+  rep.smoothed_deg.assign(n, NAN);
+  rep.region.assign(n, -1);
+  constexpr double kDeg = 180 / std::numbers::pi;
+  std::vector<std::uint32_t> valid;
+  valid.reserve(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    const auto& s = samples[i];
+    if (std::isfinite(s.signed_rad) && s.point.allFinite() && s.normal.allFinite() &&
+        std::isfinite(s.area_m2) && s.area_m2 >= 0) {
+      valid.push_back(static_cast<std::uint32_t>(i));
+      rep.area_m2 += s.area_m2;
+    } else {
+      ++rep.samples_skipped;
+    }
+  }
+  // 1–2. Smoothed signed angle: axial mean over the neighbourhood (uniform grid of cells of the
+  // radius; a sample's neighbours lie in the 27 cells around its own).
+  std::vector<float> smoothed(n, NAN);
+  const double r = config.smoothing_radius_m;
+  if (r <= 0) {
+    for (std::uint32_t i : valid) smoothed[i] = samples[i].signed_rad;
+  } else {
+    const float r2 = static_cast<float>(r * r);
+    const float cos_max =
+        static_cast<float>(std::cos(config.max_normal_angle_deg * std::numbers::pi / 180));
+    const double inv = 1 / r;
+    std::vector<std::pair<std::uint64_t, std::uint32_t>> cell(valid.size());
+    for (std::size_t k = 0; k < valid.size(); ++k) {
+      const Eigen::Vector3f& p = samples[valid[k]].point;
+      cell[k] = {pack_key(Eigen::Vector3i(static_cast<int>(std::floor(p.x() * inv)),
+                                          static_cast<int>(std::floor(p.y() * inv)),
+                                          static_cast<int>(std::floor(p.z() * inv)))),
+                 valid[k]};
+    }
+    std::sort(cell.begin(), cell.end());
+    // Doubled angle and weight of every sample, in cell order (contiguous reads in the loop).
+    struct Item {
+      Eigen::Vector3f p, nrm;
+      float c2, s2;
+    };
+    std::vector<Item> items(cell.size());
+    for (std::size_t k = 0; k < cell.size(); ++k) {
+      const auto& s = samples[cell[k].second];
+      const float t2 = 2 * s.signed_rad;
+      items[k] = {s.point, s.normal, s.area_m2 * std::cos(t2), s.area_m2 * std::sin(t2)};
+    }
+    std::unordered_map<std::uint64_t, std::pair<std::uint32_t, std::uint32_t>> range;
+    range.reserve(cell.size() / 8 + 16);
+    for (std::size_t k = 0; k < cell.size();) {
+      std::size_t e = k;
+      while (e < cell.size() && cell[e].first == cell[k].first) ++e;
+      range[cell[k].first] = {static_cast<std::uint32_t>(k), static_cast<std::uint32_t>(e)};
+      k = e;
+    }
+    constexpr std::uint64_t kM = (std::uint64_t{1} << 21) - 1;
+    std::vector<std::pair<std::uint32_t, std::uint32_t>> near;
+    for (const auto& [key, own] : range) {
+      const int cx = static_cast<int>(key & kM), cy = static_cast<int>((key >> 21) & kM),
+                cz = static_cast<int>((key >> 42) & kM);
+      near.clear();
+      for (int dz = -1; dz <= 1; ++dz)
+        for (int dy = -1; dy <= 1; ++dy)
+          for (int dx = -1; dx <= 1; ++dx) {
+            const int x = cx + dx, y = cy + dy, z = cz + dz;
+            if (x < 0 || y < 0 || z < 0 || x > static_cast<int>(kM) || y > static_cast<int>(kM) ||
+                z > static_cast<int>(kM))
+              continue;
+            const auto it = range.find(static_cast<std::uint64_t>(x) |
+                                       (static_cast<std::uint64_t>(y) << 21) |
+                                       (static_cast<std::uint64_t>(z) << 42));
+            if (it != range.end()) near.push_back(it->second);
+          }
+      for (std::uint32_t k = own.first; k < own.second; ++k) {
+        const Item& a = items[k];
+        double c = 0, s = 0;
+        for (const auto& [b0, b1] : near)
+          for (std::uint32_t m = b0; m < b1; ++m) {
+            const Item& b = items[m];
+            if ((b.p - a.p).squaredNorm() > r2 || b.nrm.dot(a.nrm) < cos_max) continue;
+            c += b.c2;
+            s += b.s2;
+          }
+        // All weights 0 (zero-area samples): the sample's own angle.
+        smoothed[cell[k].second] = (c == 0 && s == 0)
+                                       ? samples[cell[k].second].signed_rad
+                                       : static_cast<float>(0.5 * std::atan2(s, c));
+      }
+    }
+  }
+  // 3. Failing samples, connected through the 26 neighbours of the voxel grid.
+  const double tol = config.tolerance_deg / kDeg;
+  std::unordered_map<std::uint64_t, std::uint32_t> failing;
+  for (std::uint32_t i : valid) {
+    rep.smoothed_deg[i] = static_cast<float>(std::abs(smoothed[i]) * kDeg);
+    if (std::abs(smoothed[i]) > tol) {
+      ++rep.samples_failed;
+      failing.emplace(pack_key(samples[i].key), i);
+    }
+  }
+  std::vector<std::uint32_t> order;  // failing samples ascending (deterministic regions)
+  order.reserve(failing.size());
+  for (std::uint32_t i : valid)
+    if (std::abs(smoothed[i]) > tol) order.push_back(i);
+  std::vector<std::uint8_t> done(n, 0);
+  std::vector<std::uint32_t> stack, members;
+  struct Found {
+    DeviationRegion r;
+    std::vector<std::uint32_t> members;
+  };
+  std::vector<Found> found;
+  for (std::uint32_t i0 : order) {
+    if (done[i0]) continue;
+    members.clear();
+    stack.assign(1, i0);
+    done[i0] = 1;
+    while (!stack.empty()) {
+      const std::uint32_t i = stack.back();
+      stack.pop_back();
+      members.push_back(i);
+      const Eigen::Vector3i& k = samples[i].key;
+      for (int dz = -1; dz <= 1; ++dz)
+        for (int dy = -1; dy <= 1; ++dy)
+          for (int dx = -1; dx <= 1; ++dx) {
+            if (dx == 0 && dy == 0 && dz == 0) continue;
+            const auto it = failing.find(pack_key(k + Eigen::Vector3i(dx, dy, dz)));
+            if (it == failing.end() || done[it->second]) continue;
+            done[it->second] = 1;
+            stack.push_back(it->second);
+          }
+    }
+    DeviationRegion g;
+    g.box_min = Eigen::Vector3f::Constant(INFINITY);
+    g.box_max = Eigen::Vector3f::Constant(-INFINITY);
+    Eigen::Vector3d cen = Eigen::Vector3d::Zero();
+    double sum_abs = 0, sum_signed = 0;
+    for (std::uint32_t i : members) {
+      const auto& s = samples[i];
+      const double w = s.area_m2;
+      g.area_m2 += w;
+      cen += w * s.point.cast<double>();
+      sum_abs += w * std::abs(smoothed[i]);
+      sum_signed += w * smoothed[i];
+      g.max_deg = std::max(g.max_deg, static_cast<float>(std::abs(smoothed[i]) * kDeg));
+      g.box_min = g.box_min.cwiseMin(s.point);
+      g.box_max = g.box_max.cwiseMax(s.point);
+    }
+    g.voxels = static_cast<std::uint32_t>(members.size());
+    if (g.area_m2 > 0) {
+      g.centroid = (cen / g.area_m2).cast<float>();
+      g.mean_deg = static_cast<float>(sum_abs / g.area_m2 * kDeg);
+      g.mean_signed_deg = static_cast<float>(sum_signed / g.area_m2 * kDeg);
+    }
+    if (g.area_m2 < config.min_region_area_m2) {
+      ++rep.small_regions;
+      rep.small_regions_area_m2 += g.area_m2;
+      continue;
+    }
+    found.push_back({g, members});
+  }
+  std::stable_sort(found.begin(), found.end(),
+                   [](const Found& a, const Found& b) { return a.r.area_m2 > b.r.area_m2; });
+  for (std::size_t g = 0; g < found.size(); ++g) {
+    for (std::uint32_t i : found[g].members) rep.region[i] = static_cast<std::int32_t>(g);
+    rep.failed_area_m2 += found[g].r.area_m2;
+    rep.regions.push_back(found[g].r);
+  }
+  return rep;
+}
+
+std::vector<DeviationSample> deviation_samples(const geometry::TriangleMesh& mesh,
+                                               const FusionMap& map,
+                                               const std::vector<Eigen::Vector3f>& nominal,
+                                               std::span<const float> face_fraction) {
+  const std::size_t nf = mesh.num_faces();
+  if (nominal.size() != nf)
+    throw std::invalid_argument("deviation: nominal field has " + std::to_string(nominal.size()) +
+                                " faces but the mesh has " + std::to_string(nf));
+  std::vector<float> computed;
+  if (face_fraction.empty()) {
+    computed = compute_coverage(mesh, map).face_fraction;
+    face_fraction = computed;
+  }
+  if (face_fraction.size() != nf)
+    throw std::invalid_argument("deviation: face_fraction has " +
+                                std::to_string(face_fraction.size()) + " entries but the mesh has " +
+                                std::to_string(nf) + " faces");
+  std::vector<std::uint32_t> per_face(nf, 0);
+  std::vector<DeviationSample> out;
+  out.reserve(map.num_voxels());
+  map.for_each_voxel([&](const FusedVoxel& v) {
+    DeviationSample s;
+    s.key = v.key;
+    s.point = v.point;
+    s.normal = v.normal;
+    s.triangle_id = v.triangle_id;
+    if (v.triangle_id >= 0 && static_cast<std::size_t>(v.triangle_id) < nf) {
+      const auto f = static_cast<std::size_t>(v.triangle_id);
+      s.signed_rad = static_cast<float>(signed_axial_deviation_rad(v.direction, nominal[f], v.normal));
+      ++per_face[f];
+    }
+    out.push_back(s);
+  });
+  for (auto& s : out) {
+    if (s.triangle_id < 0 || static_cast<std::size_t>(s.triangle_id) >= nf) continue;
+    const auto f = static_cast<std::size_t>(s.triangle_id);
+    s.area_m2 = static_cast<float>(mesh.face_areas()[f] * face_fraction[f] / per_face[f]);
+  }
+  return out;
+}
+
+RegionalDeviationReport compute_regional_deviation(const geometry::TriangleMesh& mesh,
+                                                   const FusionMap& map,
+                                                   const std::vector<Eigen::Vector3f>& nominal,
+                                                   const RegionalDeviationConfig& config,
+                                                   std::span<const float> face_fraction) {
+  const auto samples = deviation_samples(mesh, map, nominal, face_fraction);
+  return regional_deviation(samples, config);
 }
 
 }  // namespace cfrp::mapping

@@ -13,12 +13,28 @@
 // each on a flat surface; docs say where this over-counts) and as Σ face area × failing fraction.
 // Voxels with a triangle id outside the field, or a degenerate projection, are skipped (counted).
 //
+// Regional rule (compute_regional_deviation; docs/fusion-map.md "Regional deviation"): what a
+// quality engineer wants is the misaligned REGION, not every voxel of the estimator's tail.
+//   1. per voxel the signed in-plane deviation θ ∈ (−90°, 90°] (rotation of the measured axis
+//      from the nominal one about the voxel normal; signed_axial_deviation_rad);
+//   2. smoothed: the axial mean ½·atan2(Σ w sin 2θ, Σ w cos 2θ) over the voxels whose stored
+//      point is within smoothing_radius_m and whose normal is within max_normal_angle_deg
+//      (no averaging across creases), w = the voxel's area; zero-mean estimator noise averages
+//      out, a patch (a coherent rotation) does not;
+//   3. a voxel fails when |θ̄| > tolerance_deg; failing voxels connected through the 26
+//      neighbours of the voxel grid form regions; regions below min_region_area_m2 are dropped
+//      (counted) as noise.
+// A voxel's area is face area × covered fraction / voxels of its face (so Σ over a fully seen
+// face is its area, on any orientation of the surface to the grid).
+//
 // Thread-compatible; pure functions.
 #pragma once
 
 #include <Eigen/Core>
 #include <cstdint>
 #include <filesystem>
+#include <span>
+#include <string>
 #include <vector>
 
 #include "geometry/mesh.h"
@@ -63,5 +79,71 @@ double axial_deviation_rad(const Eigen::Vector3f& d, const Eigen::Vector3f& f,
 DeviationReport compute_deviation(const geometry::TriangleMesh& mesh, const FusionMap& map,
                                   const std::vector<Eigen::Vector3f>& nominal,
                                   const DeviationConfig& config = {});
+
+// Signed axial angle (rad, (−π/2, π/2]) that turns f onto d about n (right hand), both
+// projected onto the plane ⊥ n; NaN for a degenerate projection or n = 0.
+double signed_axial_deviation_rad(const Eigen::Vector3f& d, const Eigen::Vector3f& f,
+                                  const Eigen::Vector3f& n);
+
+struct RegionalDeviationConfig {
+  double tolerance_deg = 3.0;
+  // 3 mm: the estimator's error is correlated over about a pixel footprint (≈ 1 mm at the
+  // stand-off), so a 3 mm disc (≈ 110 voxels at 0.5 mm) averages tens of independent errors
+  // (σ ≈ 0.6° per voxel → ≈ 0.1°) while a patch's boundary moves by ≈ r²/8 · ∇²δ / |∇δ|
+  // (0.1 mm for the 30 mm, 5° patch). 0: no smoothing (the per-voxel angle).
+  double smoothing_radius_m = 0.003;
+  double max_normal_angle_deg = 30;  // neighbours with normals further apart are not averaged
+  // 30 mm² ≈ the smoothing disc (π · 3²): a failing region smaller than the neighbourhood that
+  // decided it is below the rule's resolution.
+  double min_region_area_m2 = 30e-6;
+  std::vector<std::string> validate() const;  // every violation, empty when valid
+};
+
+// Input of the regional rule, one per voxel (compute_regional_deviation builds them from a map;
+// evaluations build them from a true field to get the truth on the same voxels).
+struct DeviationSample {
+  Eigen::Vector3i key;             // voxel coordinates (connectivity)
+  Eigen::Vector3f point, normal;   // part frame; unit normal
+  float signed_rad = NAN;          // θ, (−π/2, π/2]; NaN: skipped
+  float area_m2 = 0;               // the surface area this voxel stands for
+  std::int32_t triangle_id = -1;   // informational (the nominal's face)
+};
+
+struct DeviationRegion {
+  double area_m2 = 0;
+  std::uint32_t voxels = 0;
+  Eigen::Vector3f centroid = Eigen::Vector3f::Zero();  // area weighted
+  Eigen::Vector3f box_min, box_max;
+  float mean_deg = 0, max_deg = 0;  // |θ̄| over the region
+  float mean_signed_deg = 0;        // θ̄ area-weighted: the sense of the rotation about n
+};
+
+struct RegionalDeviationReport {
+  std::vector<float> smoothed_deg;        // per sample / voxel (for_each_voxel order): |θ̄|, NaN
+  std::vector<std::int32_t> region;       // per sample: index into regions, −1 none
+  std::vector<DeviationRegion> regions;   // ≥ min_region_area_m2, largest first
+  double failed_area_m2 = 0;              // Σ regions' area
+  double area_m2 = 0;                     // Σ area of the samples that were evaluated
+  std::uint64_t samples = 0, samples_skipped = 0;
+  std::uint64_t samples_failed = 0;       // |θ̄| > tolerance (before the region filter)
+  std::uint32_t small_regions = 0;        // dropped: below min_region_area_m2
+  double small_regions_area_m2 = 0;
+};
+
+// Throws std::invalid_argument for an invalid config (every problem).
+RegionalDeviationReport regional_deviation(std::span<const DeviationSample> samples,
+                                           const RegionalDeviationConfig& config = {});
+
+// The map's voxels against the per-face nominal (in-plane angle, whatever the mode). face_fraction:
+// covered fraction per face (compute_coverage().face_fraction); empty: computed here.
+std::vector<DeviationSample> deviation_samples(const geometry::TriangleMesh& mesh,
+                                               const FusionMap& map,
+                                               const std::vector<Eigen::Vector3f>& nominal,
+                                               std::span<const float> face_fraction = {});
+RegionalDeviationReport compute_regional_deviation(const geometry::TriangleMesh& mesh,
+                                                   const FusionMap& map,
+                                                   const std::vector<Eigen::Vector3f>& nominal,
+                                                   const RegionalDeviationConfig& config = {},
+                                                   std::span<const float> face_fraction = {});
 
 }  // namespace cfrp::mapping

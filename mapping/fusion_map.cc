@@ -9,6 +9,11 @@
 #include <numbers>
 #include <stdexcept>
 #include <thread>
+#ifdef CFRP_FUSION_PROFILE
+#include <time.h>
+
+#include <cstdio>
+#endif
 
 #if defined(__SSE__)
 #include <xmmintrin.h>
@@ -513,21 +518,60 @@ void insert_single(Shard* shards, std::span<const Measurement> ms, const InsertC
   run.flush();
 }
 
-// Worker `t` of `threads`: the input goes in rounds of kRound measurements per worker. In a
-// round, worker t filters its own slice and updates the measurements whose brick it owns
-// (shard % threads == t); the others go into a handoff buffer for their owner. After the round's
-// barrier, every worker updates what the others handed to it in that round (while they already
-// filter the next one; buffers alternate between rounds). Each brick has exactly one writer, no
-// locks or atomics on the hot path, and every worker reads only its share of the input.
-constexpr std::size_t kRound = 65536;
+// Worker `t` of `threads`. The input goes in rounds of `per_round` measurements, each cut into
+// chunks of `chunk` consecutive measurements dealt round-robin: worker t takes chunks t,
+// t + threads, … of the round. It filters them and updates the measurements whose brick it
+// owns (shard % threads == t); the others go into a handoff buffer for their owner. After the
+// round's barrier, every worker updates what the others handed to it in that round (while they
+// already filter the next one; buffers alternate between rounds). Each brick has exactly one
+// writer, no locks or atomics on the hot path, and every worker reads only its share of the
+// input.
+// Why interleaved chunks and not one contiguous slice per worker: the cost of an update depends
+// on the order the measurements of a voxel arrive in (a scan approaching a surface delivers
+// better and better views: in time order 1.31 M of the bench window's 3.41 M accepted
+// measurements rewrite the record, fewer in any other order). With contiguous slices, worker 0
+// (the first slice) received the later half's measurements after the barrier and rewrote records
+// for them, worker 1 received the earlier half's and mostly counted: worker 0 spent ~40 % more
+// CPU per round and the other waited at every barrier (2 threads: 1.39× by wall, 1.61× by CPU
+// time). With chunks of ~4 k dealt
+// round-robin, what each worker receives is as much earlier as later than what it kept.
+constexpr std::size_t kRound = 65536;  // measurements per worker and round
+constexpr std::size_t kChunk = 4096;   // ≈ 1/6 of a 400 × 200 frame's pixels
+
+struct RoundPlan {
+  std::size_t per_round = 0;  // measurements per round (all workers)
+  std::size_t chunk = 0;      // measurements per chunk
+  std::size_t capacity = 0;   // most measurements one worker takes in a round
+};
+
+RoundPlan plan_rounds(std::size_t n, int threads) {
+  const auto T = static_cast<std::size_t>(threads);
+  RoundPlan p;
+  p.per_round = std::min(n, kRound * T);
+  p.chunk = std::max<std::size_t>(1, std::min(kChunk, (p.per_round + T - 1) / T));
+  const std::size_t chunks = (p.per_round + p.chunk - 1) / p.chunk;
+  p.capacity = (chunks + T - 1) / T * p.chunk;
+  return p;
+}
+
+#ifdef CFRP_FUSION_PROFILE
+// Build with -DCFRP_FUSION_PROFILE to print, per worker and insert() call, the thread CPU time
+// spent filtering + own updates, waiting at the barrier and updating the handed-over
+// measurements (docs/fusion-map.md "Threads").
+inline double thread_cpu_s() {
+  timespec ts;
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
+}
+#endif
 
 void insert_worker(Shard* shards, std::span<const Measurement> ms, const InsertContext& c, int t,
-                   int threads, std::size_t slice, std::vector<WorkerBuffers>& bufs,
+                   int threads, const RoundPlan& plan, std::vector<WorkerBuffers>& bufs,
                    std::barrier<>& barrier, LocalCounters& cnt) {
   BlockRunner run(shards, c, cnt);
   WorkerBuffers& mine = bufs[static_cast<std::size_t>(t)];
-  const std::size_t per_round = slice * static_cast<std::size_t>(threads);
-  const std::size_t rounds = (ms.size() + per_round - 1) / per_round;
+  const std::size_t rounds = (ms.size() + plan.per_round - 1) / plan.per_round;
+  const auto T = static_cast<std::size_t>(threads);
   const auto consume = [&](std::size_t gen) {
     for (int s = 0; s < threads; ++s) {
       if (s == t) continue;
@@ -546,42 +590,73 @@ void insert_worker(Shard* shards, std::span<const Measurement> ms, const InsertC
     }
     run.flush();
   };
+#ifdef CFRP_FUSION_PROFILE
+  double t_fill = 0, t_wait = 0, t_consume = 0;
+  std::size_t handed = 0;
+#endif
   for (std::size_t r = 0; r < rounds; ++r) {
+#ifdef CFRP_FUSION_PROFILE
+    const double t0 = thread_cpu_s();
+#endif
     const std::size_t gen = r & 1;
-    const std::size_t lo = std::min(ms.size(), r * per_round + static_cast<std::size_t>(t) * slice);
-    const std::size_t hi = std::min(ms.size(), lo + slice);
+    const std::size_t round_lo = r * plan.per_round;
+    const std::size_t round_hi = std::min(ms.size(), round_lo + plan.per_round);
     for (int u = 0; u < threads; ++u) {
       auto& v = mine.to[gen][u];
-      if (u != t && v.size() < slice) v.resize(slice);
+      if (u != t && v.size() < plan.capacity) v.resize(plan.capacity);
       mine.used[gen][u] = 0;
     }
     std::uint64_t h = 0;
     std::int64_t prev = -1;
     int owner = 0;
-    for (std::size_t i = lo; i < hi; ++i) {
-      const Measurement& m = ms[i];
-      __builtin_prefetch(&m + kPrefetchAhead, 0);
-      std::int64_t key;
-      std::uint16_t vi;
-      if (!classify(m, c, cnt, key, vi)) continue;
-      if (key != prev) {
-        prev = key;
-        h = mix(key);
-        owner = shard_of(h) % threads;
-      }
-      const std::uint16_t incl_q = quantize_inclination(m.inclination_rad);
-      const std::uint16_t dist_q = quantize_distance(m.distance_m);
-      if (owner == t) {
-        run.add(&m, key, h, vi, incl_q, dist_q);
-      } else {
-        auto u = static_cast<std::size_t>(owner);
-        mine.to[gen][u][mine.used[gen][u]++] = {&m, key, vi, incl_q, dist_q};
+    for (std::size_t lo = round_lo + static_cast<std::size_t>(t) * plan.chunk; lo < round_hi;
+         lo += T * plan.chunk) {
+      const std::size_t hi = std::min(round_hi, lo + plan.chunk);
+      for (std::size_t i = lo; i < hi; ++i) {
+        const Measurement& m = ms[i];
+        __builtin_prefetch(&m + kPrefetchAhead, 0);
+        std::int64_t key;
+        std::uint16_t vi;
+        if (!classify(m, c, cnt, key, vi)) continue;
+        if (key != prev) {
+          prev = key;
+          h = mix(key);
+          owner = shard_of(h) % threads;
+        }
+        const std::uint16_t incl_q = quantize_inclination(m.inclination_rad);
+        const std::uint16_t dist_q = quantize_distance(m.distance_m);
+        if (owner == t) {
+          run.add(&m, key, h, vi, incl_q, dist_q);
+        } else {
+          auto u = static_cast<std::size_t>(owner);
+          mine.to[gen][u][mine.used[gen][u]++] = {&m, key, vi, incl_q, dist_q};
+        }
       }
     }
     run.flush();
+#ifdef CFRP_FUSION_PROFILE
+    const double t1 = thread_cpu_s();
+    for (int u = 0; u < threads; ++u) handed += u == t ? 0 : mine.used[gen][u];
+#endif
     barrier.arrive_and_wait();
+#ifdef CFRP_FUSION_PROFILE
+    const double t2 = thread_cpu_s();
+#endif
     consume(gen);
+#ifdef CFRP_FUSION_PROFILE
+    const double t3 = thread_cpu_s();
+    t_fill += t1 - t0;
+    t_wait += t2 - t1;
+    t_consume += t3 - t2;
+#endif
   }
+#ifdef CFRP_FUSION_PROFILE
+  std::fprintf(stderr,
+               "fusion worker %d: %zu rounds, CPU ms: filter + own updates %.2f, barrier %.2f, "
+               "handed-over updates %.2f; handed %zu, voxels created %llu\n",
+               t, rounds, t_fill * 1e3, t_wait * 1e3, t_consume * 1e3, handed,
+               static_cast<unsigned long long>(cnt.voxels_created));
+#endif
 }
 
 }  // namespace
@@ -596,13 +671,11 @@ void FusionMap::insert(std::span<const Measurement> ms, int threads) {
   c.standoff_q = quantize_distance(static_cast<float>(config_.standoff_m));
   counters_.offered += ms.size();
   if (ms.empty()) return;
-  // Rounds of kRound per worker; a smaller batch is split evenly.
-  const std::size_t slice = std::min(kRound, (ms.size() + static_cast<std::size_t>(threads) - 1) /
-                                                 static_cast<std::size_t>(threads));
   std::vector<LocalCounters> cnt(static_cast<std::size_t>(threads));
   if (threads == 1) {
     insert_single(impl_->shards, ms, c, cnt[0]);
   } else {
+    const RoundPlan plan = plan_rounds(ms.size(), threads);
     auto& bufs = impl_->workers;
     if (bufs.size() < static_cast<std::size_t>(threads))
       bufs.resize(static_cast<std::size_t>(threads));
@@ -610,10 +683,10 @@ void FusionMap::insert(std::span<const Measurement> ms, int threads) {
     std::vector<std::thread> workers;
     workers.reserve(static_cast<std::size_t>(threads - 1));
     for (int t = 1; t < threads; ++t)
-      workers.emplace_back(insert_worker, impl_->shards, ms, std::cref(c), t, threads, slice,
-                           std::ref(bufs), std::ref(barrier),
+      workers.emplace_back(insert_worker, impl_->shards, ms, std::cref(c), t, threads,
+                           std::cref(plan), std::ref(bufs), std::ref(barrier),
                            std::ref(cnt[static_cast<std::size_t>(t)]));
-    insert_worker(impl_->shards, ms, c, 0, threads, slice, bufs, barrier, cnt[0]);
+    insert_worker(impl_->shards, ms, c, 0, threads, plan, bufs, barrier, cnt[0]);
     for (auto& w : workers) w.join();
   }
   for (const auto& k : cnt) k.add_to(counters_);

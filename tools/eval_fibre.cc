@@ -80,6 +80,11 @@ struct EvalFibreArgs {
   std::optional<double> gap_width_mm;      //   striation contrast, gap width
   std::optional<double> crimp_deg;         //   and weave crimp amplitude
   std::optional<double> waviness_deg;      //   and in-plane waviness (std)
+  std::optional<double> patch_deg;         //   and the misalignment patch's angle
+  std::optional<double> patch_radius_mm;   //   and radius (adds a patch at the origin)
+  // full scan, regional deviation rule (mapping/deviation.h)
+  double deviation_radius_mm = mapping::RegionalDeviationConfig{}.smoothing_radius_m * 1e3;
+  double deviation_min_area_mm2 = mapping::RegionalDeviationConfig{}.min_region_area_m2 * 1e6;
   double max_tilt_deg = mapping::ConeModel{}.max_tilt_rad * 180.0 / 3.14159265358979323846;
   bool camera_noise = true;                // diagnostics: false renders noise-free images
   std::string dump;     // diagnostic CSV of scored pixels
@@ -143,11 +148,17 @@ void run_eval_fibre(const EvalFibreArgs& a) {
     if (a.gap_width_mm) field_cfg->gap_width_mm = *a.gap_width_mm;
     if (a.crimp_deg) field_cfg->crimp_deg = *a.crimp_deg;
     if (a.waviness_deg) field_cfg->waviness_std_deg = *a.waviness_deg;
+    if (a.patch_radius_mm) field_cfg->patch.radius_mm = *a.patch_radius_mm;
+    if (a.patch_deg) field_cfg->patch.delta_deg = *a.patch_deg;
+    if (const auto problems = field_cfg->validate(); !problems.empty()) {
+      throw UsageError("--field " + a.field + " with the overrides: " + problems.front());
+    }
     field = sim::make_fibre_field(*field_cfg);
   } else {
-    if (a.texture_contrast || a.gap_width_mm || a.crimp_deg || a.waviness_deg) {
-      throw UsageError("--texture-contrast / --gap-width-mm / --crimp-deg / --waviness-deg need a "
-                       "preset --field");
+    if (a.texture_contrast || a.gap_width_mm || a.crimp_deg || a.waviness_deg || a.patch_deg ||
+        a.patch_radius_mm) {
+      throw UsageError("--texture-contrast / --gap-width-mm / --crimp-deg / --waviness-deg / "
+                       "--patch-deg / --patch-radius-mm need a preset --field");
     }
     field = load_field(a.field, part.mesh);
   }
@@ -588,6 +599,105 @@ void run_eval_fibre(const EvalFibreArgs& a) {
             return mapping::axial_deviation_rad(d, nominal[static_cast<std::size_t>(face)], nrm) >
                    tol;
           });
+      // The patch alone: where the true field deviates from the same field without the patch
+      // (point by point; the waviness, common to both, cancels) — the patch's seen area.
+      const auto patch_only = [&](const Eigen::Vector3f& p, const Eigen::Vector3f& nrm,
+                                  std::int32_t face) {
+        const Eigen::Vector3d pd = p.cast<double>(), nd = nrm.cast<double>();
+        return mapping::axial_deviation_rad(
+                   field->sample(pd, nd, face).direction.cast<float>(),
+                   nominal_field->sample(pd, nd, face).direction.cast<float>(), nrm) > tol;
+      };
+      const double patch_truth_m2 = seen->seen_area_m2_where(patch_only);
+      // Regional rule (mapping/deviation.h) on the map, and the same rule's regions of the truth
+      // on the same voxels (true field at the voxel's point; no smoothing: the truth has no noise).
+      const std::vector<mapping::DeviationSample> samples =
+          mapping::deviation_samples(part.mesh, *map, nominal, cov.face_fraction);
+      std::vector<mapping::DeviationSample> truth_samples = samples, patch_samples = samples;
+      for (std::size_t i = 0; i < samples.size(); ++i) {
+        const auto& sm = samples[i];
+        if (!std::isfinite(sm.signed_rad)) continue;
+        const Eigen::Vector3d pd = sm.point.cast<double>(), nd = sm.normal.cast<double>();
+        const Eigen::Vector3f d = field->sample(pd, nd, sm.triangle_id).direction.cast<float>();
+        truth_samples[i].signed_rad = static_cast<float>(mapping::signed_axial_deviation_rad(
+            d, nominal[static_cast<std::size_t>(sm.triangle_id)], sm.normal));
+        patch_samples[i].signed_rad = static_cast<float>(mapping::signed_axial_deviation_rad(
+            d, nominal_field->sample(pd, nd, sm.triangle_id).direction.cast<float>(), sm.normal));
+      }
+      mapping::RegionalDeviationConfig rdc;
+      rdc.tolerance_deg = dc.tolerance_deg;
+      rdc.smoothing_radius_m = a.deviation_radius_mm * 1e-3;
+      rdc.min_region_area_m2 = a.deviation_min_area_mm2 * 1e-6;
+      if (const auto problems = rdc.validate(); !problems.empty()) {
+        throw UsageError("--deviation-radius-mm / --deviation-min-area-mm2: " + problems.front());
+      }
+      mapping::RegionalDeviationConfig rc_truth = rdc;
+      rc_truth.smoothing_radius_m = 0;
+      const auto regional = mapping::regional_deviation(samples, rdc);
+      const auto truth_regions = mapping::regional_deviation(truth_samples, rc_truth);
+      const auto patch_regions = mapping::regional_deviation(patch_samples, rc_truth);
+      // The map's regions that share a voxel with the patch's (truth) regions: "the patch found".
+      const auto overlap_area = [&](const mapping::RegionalDeviationReport& r) {
+        std::vector<std::uint8_t> hit(r.regions.size(), 0);
+        for (std::size_t i = 0; i < r.region.size(); ++i)
+          if (r.region[i] >= 0 && patch_regions.region[i] >= 0)
+            hit[static_cast<std::size_t>(r.region[i])] = 1;
+        double area = 0;
+        int found = 0;
+        for (std::size_t g = 0; g < hit.size(); ++g)
+          if (hit[g]) {
+            area += r.regions[g].area_m2;
+            ++found;
+          }
+        return std::pair<double, int>(area, found);
+      };
+      const auto [patch_found_m2, patch_found_regions] = overlap_area(regional);
+      const auto region_json = [](const mapping::RegionalDeviationReport& r) {
+        nlohmann::json arr = nlohmann::json::array();
+        for (std::size_t g = 0; g < r.regions.size() && g < 20; ++g) {
+          const auto& x = r.regions[g];
+          arr.push_back({{"area_mm2", x.area_m2 * 1e6},
+                         {"voxels", x.voxels},
+                         {"centroid_mm",
+                          {x.centroid.x() * 1e3, x.centroid.y() * 1e3, x.centroid.z() * 1e3}},
+                         {"mean_deg", x.mean_deg},
+                         {"max_deg", x.max_deg},
+                         {"mean_signed_deg", x.mean_signed_deg}});
+        }
+        return nlohmann::json{{"failed_area_mm2", r.failed_area_m2 * 1e6},
+                              {"regions", r.regions.size()},
+                              {"small_regions", r.small_regions},
+                              {"small_regions_area_mm2", r.small_regions_area_m2 * 1e6},
+                              {"voxels_failed", r.samples_failed},
+                              {"largest", arr}};
+      };
+      // Sensitivity: radius × minimum area (regions for a larger minimum area are a subset).
+      nlohmann::json sens = nlohmann::json::array();
+      for (double r_mm : {0.0, 1.5, 3.0, 5.0}) {
+        mapping::RegionalDeviationConfig rs = rdc;
+        rs.smoothing_radius_m = r_mm * 1e-3;
+        rs.min_region_area_m2 = 0;
+        const auto rr = mapping::regional_deviation(samples, rs);
+        for (double min_mm2 : {0.0, 10.0, 30.0, 100.0}) {
+          double total = 0, on_patch = 0;
+          int count = 0;
+          std::vector<std::uint8_t> hit(rr.regions.size(), 0);
+          for (std::size_t i = 0; i < rr.region.size(); ++i)
+            if (rr.region[i] >= 0 && patch_regions.region[i] >= 0)
+              hit[static_cast<std::size_t>(rr.region[i])] = 1;
+          for (std::size_t g = 0; g < rr.regions.size(); ++g) {
+            if (rr.regions[g].area_m2 * 1e6 < min_mm2) continue;
+            total += rr.regions[g].area_m2;
+            ++count;
+            if (hit[g]) on_patch += rr.regions[g].area_m2;
+          }
+          sens.push_back({{"radius_mm", r_mm},
+                          {"min_area_mm2", min_mm2},
+                          {"regions", count},
+                          {"failed_area_mm2", total * 1e6},
+                          {"patch_regions_area_mm2", on_patch * 1e6}});
+        }
+      }
       const double rel_faces = truth_m2 > 0 ? (dev.failed_area_faces_m2 - truth_m2) / truth_m2 : NAN;
       const double rel_voxels =
           truth_m2 > 0 ? (dev.failed_area_voxels_m2 - truth_m2) / truth_m2 : NAN;
@@ -601,12 +711,41 @@ void run_eval_fibre(const EvalFibreArgs& a) {
                                      {"failed_area_voxels_mm2", dev.failed_area_voxels_m2 * 1e6},
                                      {"truth_area_mm2", truth_m2 * 1e6},
                                      {"relative_error_faces", rel_faces},
-                                     {"relative_error_voxels", rel_voxels}};
+                                     {"relative_error_voxels", rel_voxels},
+                                     {"patch_truth_seen_mm2", patch_truth_m2 * 1e6},
+                                     {"regional",
+                                      {{"smoothing_radius_mm", a.deviation_radius_mm},
+                                       {"min_region_area_mm2", a.deviation_min_area_mm2},
+                                       {"map", region_json(regional)},
+                                       {"truth_on_voxels", region_json(truth_regions)},
+                                       {"patch_truth_on_voxels", region_json(patch_regions)},
+                                       {"patch_found_area_mm2", patch_found_m2 * 1e6},
+                                       {"patch_found_regions", patch_found_regions},
+                                       {"patch_found_relative_error",
+                                        patch_truth_m2 > 0
+                                            ? (patch_found_m2 - patch_truth_m2) / patch_truth_m2
+                                            : NAN},
+                                       {"sensitivity", sens}}}};
       std::printf("  deviation from the nominal field (no patch), tolerance %.2f deg: failing %.1f "
                   "mm2 (faces; %.1f mm2 voxels) vs %.1f mm2 truth (seen area beyond the "
                   "tolerance): %+.2f %% (faces), %+.2f %% (voxels); mean %.3f deg, p95 %.3f deg\n",
                   dc.tolerance_deg, dev.failed_area_faces_m2 * 1e6, dev.failed_area_voxels_m2 * 1e6,
                   truth_m2 * 1e6, 100 * rel_faces, 100 * rel_voxels, dev.mean_deg, dev.p95_deg);
+      std::printf("  regional rule (radius %.1f mm, min area %.0f mm2): %zu regions, %.1f mm2 "
+                  "(truth on the voxels: %zu regions, %.1f mm2); the patch: %d region(s), %.1f mm2 "
+                  "vs %.1f mm2 seen patch area (%+.2f %%; on the voxels %.1f mm2)\n",
+                  a.deviation_radius_mm, a.deviation_min_area_mm2, regional.regions.size(),
+                  regional.failed_area_m2 * 1e6, truth_regions.regions.size(),
+                  truth_regions.failed_area_m2 * 1e6, patch_found_regions, patch_found_m2 * 1e6,
+                  patch_truth_m2 * 1e6,
+                  patch_truth_m2 > 0 ? 100 * (patch_found_m2 - patch_truth_m2) / patch_truth_m2 : NAN,
+                  patch_regions.failed_area_m2 * 1e6);
+      for (std::size_t g = 0; g < regional.regions.size() && g < 5; ++g) {
+        const auto& x = regional.regions[g];
+        std::printf("    region %zu: %.1f mm2 at (%.1f, %.1f, %.1f) mm, mean %.2f deg, max %.2f deg\n",
+                    g, x.area_m2 * 1e6, x.centroid.x() * 1e3, x.centroid.y() * 1e3,
+                    x.centroid.z() * 1e3, x.mean_deg, x.max_deg);
+      }
     }
     if (!a.coverage_faces.empty()) {
       std::ofstream csv(a.coverage_faces);
@@ -698,6 +837,17 @@ void add_eval_commands(CLI::App& app) {
   fibre->add_option("--crimp-deg", a->crimp_deg, "diagnostics: override the preset's weave crimp amplitude");
   fibre->add_option("--waviness-deg", a->waviness_deg,
                     "diagnostics: override the preset's in-plane waviness (std, deg)");
+  fibre->add_option("--patch-deg", a->patch_deg,
+                    "diagnostics: override the preset's misalignment patch angle (deg)");
+  fibre->add_option("--patch-radius-mm", a->patch_radius_mm,
+                    "diagnostics: override the preset's misalignment patch radius (mm; at the "
+                    "origin; 0: none)");
+  fibre->add_option("--deviation-radius-mm", a->deviation_radius_mm,
+                    "full scan: regional deviation rule, smoothing radius on the surface (0: none)")
+      ->capture_default_str();
+  fibre->add_option("--deviation-min-area-mm2", a->deviation_min_area_mm2,
+                    "full scan: regional deviation rule, smallest region reported")
+      ->capture_default_str();
   fibre->add_option("--max-tilt-deg", a->max_tilt_deg, "cone fit: bound of the fitted out-of-plane tilt (0: in-plane)")
       ->capture_default_str();
   fibre->add_flag("!--no-camera-noise", a->camera_noise, "diagnostics: noise-free images");

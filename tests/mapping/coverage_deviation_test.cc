@@ -3,6 +3,7 @@
 // view (inclination = angle between the face normal and +Z) at the stand-off.
 #include <gtest/gtest.h>
 
+#include <Eigen/Geometry>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -181,6 +182,148 @@ TEST(Deviation, InjectedPatchFoundWithItsArea) {
   EXPECT_LT(rep.median_deg, 0.1);  // most of the plate is nominal
   EXPECT_EQ(rep.voxels_skipped, 0u);
   EXPECT_EQ(rep.voxels, map.num_voxels());
+}
+
+// A plate in the plane spanned by the columns u, v of R (normal R·z), n × n quads over
+// [-s, s]² of the plate's own coordinates, placed at the part origin.
+geometry::TriangleMesh rotated_grid(double s, int n, const Eigen::Matrix3f& R) {
+  auto flat = flat_grid(s, n);
+  std::vector<Eigen::Vector3f> v = flat.vertices();
+  for (auto& p : v) p = R * p;
+  std::vector<Eigen::Vector3i> f = flat.faces();
+  return geometry::TriangleMesh(std::move(v), std::move(f));
+}
+
+// Patch profile of the simulator (sim/fibre_field.cc): b(r) = (1 − r²/R²)² inside R.
+double patch_profile(double r, double radius) {
+  if (r >= radius) return 0;
+  const double x = 1 - r * r / (radius * radius);
+  return x * x;
+}
+
+TEST(Deviation, RegionalRuleFindsPatchesAndRejectsNoise) {
+  // Tilted plate (normal 40° off +Z: voxel counts × s² would over-count its area by ≈ 1.5×),
+  // nominal fibre axis = the plate's u axis everywhere. The true axis turns about the normal by
+  // δ(p) = 5° b(|p − c₁|, 30 mm) + 5° b(|p − c₂|, 20 mm) (two patches, plate coordinates), plus a
+  // 2 × 2 mm cluster at 8° (too small to be a region) and per-measurement estimator noise:
+  // σ = 0.8° plus 5 % outliers up to ±7° (the per-voxel rule counts those).
+  const Eigen::Matrix3f R =
+      Eigen::AngleAxisf(0.7f, Eigen::Vector3f(1, 1, 0).normalized()).toRotationMatrix();
+  const auto mesh = rotated_grid(0.08, 64, R);  // 160 × 160 mm
+  const Eigen::Vector3f u = R.col(0);
+  const Eigen::Vector2d c1(-0.035, 0.0), c2(0.040, 0.035), cluster(0.030, -0.045);
+  const double deg = std::numbers::pi / 180;
+  const auto true_delta = [&](const Eigen::Vector2d& q) {
+    double d = 5 * deg * patch_profile((q - c1).norm(), 0.030) +
+               5 * deg * patch_profile((q - c2).norm(), 0.020);
+    if (std::abs(q.x() - cluster.x()) < 0.001 && std::abs(q.y() - cluster.y()) < 0.001) d = 8 * deg;
+    return d;
+  };
+  const auto local = [&](const Eigen::Vector3f& p) {
+    const Eigen::Vector3f l = R.transpose() * p;
+    return Eigen::Vector2d(l.x(), l.y());
+  };
+  std::mt19937_64 rng(11);
+  std::normal_distribution<double> noise(0, 0.8 * deg);
+  std::uniform_real_distribution<double> uni(0, 1);
+  const auto dir = [&](const Eigen::Vector3f& p, const Eigen::Vector3f& n, int) -> Eigen::Vector3f {
+    double a = true_delta(local(p)) + noise(rng);
+    if (uni(rng) < 0.05) a += (uni(rng) * 2 - 1) * 7 * deg;
+    const Eigen::Matrix3f turn = Eigen::AngleAxisf(static_cast<float>(a), n).toRotationMatrix();
+    return turn * u;
+  };
+  auto ms = sample_surface(mesh, 0.0005, 12, [](std::size_t) { return true; }, dir, 5);
+  for (auto& m : ms) m.inclination_rad = 0;  // the sensor looks along the plate's normal
+  FusionMap map;
+  map.insert(ms, 2);
+  const std::vector<Eigen::Vector3f> nominal(mesh.num_faces(), u);
+
+  // Truth: analytic per patch, π (0.5412 R)² for δ > 2.5° (b > ½); the cluster is not a region.
+  const double k = 1 - std::sqrt(0.5);
+  const double truth1 = std::numbers::pi * k * 0.030 * 0.030;  // 828 mm²
+  const double truth2 = std::numbers::pi * k * 0.020 * 0.020;  // 368 mm²
+
+  DeviationConfig dc;
+  dc.tolerance_deg = 2.5;
+  const auto per_voxel = compute_deviation(mesh, map, nominal, dc);
+  RegionalDeviationConfig rc;
+  rc.tolerance_deg = 2.5;
+  const auto rep = compute_regional_deviation(mesh, map, nominal, rc);
+  std::printf("regional: truth %.1f + %.1f mm²; per-voxel rule %.1f mm² (faces); %zu regions:",
+              truth1 * 1e6, truth2 * 1e6, per_voxel.failed_area_faces_m2 * 1e6, rep.regions.size());
+  for (const auto& g : rep.regions)
+    std::printf(" %.1f mm² (max %.2f°, mean signed %.2f°)", g.area_m2 * 1e6, g.max_deg,
+                g.mean_signed_deg);
+  std::printf("; %u small regions (%.1f mm²)\n", rep.small_regions, rep.small_regions_area_m2 * 1e6);
+  // The per-voxel rule counts the noise: well above the truth.
+  EXPECT_GT(per_voxel.failed_area_faces_m2, 1.3 * (truth1 + truth2));
+  ASSERT_EQ(rep.regions.size(), 2u);
+  EXPECT_NEAR(rep.regions[0].area_m2, truth1, 0.1 * truth1);
+  EXPECT_NEAR(rep.regions[1].area_m2, truth2, 0.1 * truth2);
+  EXPECT_NEAR(rep.failed_area_m2, truth1 + truth2, 0.1 * (truth1 + truth2));
+  EXPECT_LT((local(rep.regions[0].centroid) - c1).norm(), 0.002);
+  EXPECT_LT((local(rep.regions[1].centroid) - c2).norm(), 0.002);
+  EXPECT_GT(rep.regions[0].mean_signed_deg, 2.5f);  // turned about +n
+  EXPECT_NEAR(rep.regions[0].max_deg, 5.0, 0.5);
+  EXPECT_NEAR(rep.area_m2, mesh.total_area(), 0.02 * mesh.total_area());
+  EXPECT_EQ(rep.samples, map.num_voxels());
+  EXPECT_EQ(rep.samples_skipped, 0u);
+  // Region labels agree with the regions.
+  std::vector<std::uint32_t> labelled(rep.regions.size(), 0);
+  for (std::int32_t g : rep.region)
+    if (g >= 0) ++labelled[static_cast<std::size_t>(g)];
+  for (std::size_t g = 0; g < rep.regions.size(); ++g) EXPECT_EQ(labelled[g], rep.regions[g].voxels);
+
+  // Without smoothing the noise fails voxel by voxel: the minimum area drops those (and the 2 mm
+  // cluster, 4 mm² < 30 mm²) as small regions, the patches stay.
+  rc.smoothing_radius_m = 0;
+  const auto raw = compute_regional_deviation(mesh, map, nominal, rc);
+  std::printf("unsmoothed: %zu regions, %.1f mm²; %u small regions (%.1f mm²)\n", raw.regions.size(),
+              raw.failed_area_m2 * 1e6, raw.small_regions, raw.small_regions_area_m2 * 1e6);
+  EXPECT_GT(raw.small_regions, 50u);
+  ASSERT_GE(raw.regions.size(), 2u);
+  EXPECT_LT((local(raw.regions[0].centroid) - c1).norm(), 0.003);
+  for (const auto& g : raw.regions) {
+    const Eigen::Vector2d q = local(g.centroid);
+    EXPECT_GT((q - cluster).norm(), 0.003) << "the 4 mm² cluster is not a region";
+  }
+  // And with neither, every failing voxel counts (the per-voxel rule's area, by face weights).
+  rc.min_region_area_m2 = 0;
+  const auto all = compute_regional_deviation(mesh, map, nominal, rc);
+  EXPECT_NEAR(static_cast<double>(all.samples_failed), static_cast<double>(per_voxel.voxels_failed), 3);
+  EXPECT_NEAR(all.failed_area_m2, per_voxel.failed_area_faces_m2, 0.02 * per_voxel.failed_area_faces_m2);
+}
+
+TEST(Deviation, SignedAngleAndRegionalConfig) {
+  const Eigen::Vector3f n = Eigen::Vector3f::UnitZ();
+  const float r = std::numbers::pi_v<float> / 180;
+  const auto sdeg = [&](float a, float b) {
+    return signed_axial_deviation_rad(Eigen::Vector3f(std::cos(a), std::sin(a), 0),
+                                      Eigen::Vector3f(std::cos(b), std::sin(b), 0), n) /
+           r;
+  };
+  EXPECT_NEAR(sdeg(5 * r, 0), 5.0, 1e-4);
+  EXPECT_NEAR(sdeg(0, 5 * r), -5.0, 1e-4);
+  EXPECT_NEAR(sdeg(178 * r, 0), -2.0, 1e-4);  // axial: 178° ≡ −2°
+  EXPECT_NEAR(sdeg(185 * r, 0), 5.0, 1e-4);
+  EXPECT_NEAR(sdeg(89 * r, 0), 89.0, 1e-4);
+  EXPECT_NEAR(sdeg(91 * r, 0), -89.0, 1e-4);
+  EXPECT_TRUE(std::isnan(signed_axial_deviation_rad(n, Eigen::Vector3f::UnitX(), n)));
+  // Flipping the normal flips the sign.
+  EXPECT_NEAR(signed_axial_deviation_rad(Eigen::Vector3f(std::cos(5 * r), std::sin(5 * r), 0),
+                                         Eigen::Vector3f::UnitX(), -n) / r,
+              -5.0, 1e-4);
+  RegionalDeviationConfig bad;
+  bad.tolerance_deg = -1;
+  bad.smoothing_radius_m = NAN;
+  bad.min_region_area_m2 = -1;
+  EXPECT_EQ(bad.validate().size(), 3u);
+  EXPECT_THROW(regional_deviation({}, bad), std::invalid_argument);
+  EXPECT_TRUE(RegionalDeviationConfig{}.validate().empty());
+  // Empty input: no regions.
+  const auto none = regional_deviation({});
+  EXPECT_TRUE(none.regions.empty());
+  EXPECT_EQ(none.samples, 0u);
 }
 
 TEST(Deviation, AxialAngleIsModulo180) {
