@@ -196,10 +196,12 @@ int run_thermo_seg(int argc, char** argv) {
   thermo::GlueSegmentationConfig oc;
   oc.method = thermo::GlueThresholdMethod::kOtsu;
   const thermo::ComparisonConfig cc;
+  thermo::ComparisonConfig hc = cc;  // half-maximum sizing (segmentation.h)
+  hc.sizing = thermo::DefectSizing::kHalfMaximum;
   const cv::Mat r8 = thermo::phase_to_8bit(phase_r, geo.foreground);
   const cv::Mat mr = thermo::segment_glue(r8, geo.foreground, sc);
   const cv::Mat rb = thermo::soft_blur(r8, cc);
-  std::vector<double> t_all, t_ref_blur, t_seg, t_otsu, cpu_all;
+  std::vector<double> t_all, t_ref_blur, t_seg, t_otsu, cpu_all, t_half, cpu_half;
   auto thread_cpu_ms = [] {
     timespec ts{};
     clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
@@ -222,6 +224,16 @@ int run_thermo_seg(int argc, char** argv) {
     auto t3 = std::chrono::steady_clock::now();
     const cv::Mat mo = thermo::segment_glue(a8, geo.foreground, oc);
     auto t4 = std::chrono::steady_clock::now();
+    // Segmentation + comparison with half-maximum sizing + areas.
+    const double c5 = thread_cpu_ms();
+    const auto t5 = std::chrono::steady_clock::now();
+    const cv::Mat ah = thermo::phase_to_8bit(phase_a, geo.foreground);
+    const cv::Mat mh = thermo::segment_glue(ah, geo.foreground, sc);
+    const auto ch = thermo::compare_with_reference(ah, mh, r8, mr, geo.foreground, hc, rb);
+    const auto regh = thermo::measure_regions(ch.labels, ch.num_regions, geo);
+    const auto t6 = std::chrono::steady_clock::now();
+    cpu_half.push_back(thread_cpu_ms() - c5);
+    (void)regh;
     auto ms = [](auto a, auto b) {
       return std::chrono::duration<double, std::milli>(b - a).count();
     };
@@ -229,6 +241,7 @@ int run_thermo_seg(int argc, char** argv) {
     t_all.push_back(ms(t0, t2));
     t_ref_blur.push_back(ms(t0, t1) + ms(t2, t3));
     t_otsu.push_back(ms(t3, t4));
+    t_half.push_back(ms(t5, t6));
     regions = c.num_regions;
     area_mm2 = 0;
     for (const auto& r : reg) area_mm2 += r.area_m2 * 1e6;
@@ -244,6 +257,8 @@ int run_thermo_seg(int argc, char** argv) {
                               {"ms_segmentation", median(t_seg)},
                               {"ms_per_image_reference_blurred_per_image", median(t_ref_blur)},
                               {"ms_otsu_segmentation", median(t_otsu)},
+                              {"ms_per_image_half_max", median(t_half)},
+                              {"cpu_ms_per_image_half_max", median(cpu_half)},
                               {"regions", regions},
                               {"defect_area_mm2", area_mm2}};
   std::printf("%s\n", doc.dump(2).c_str());

@@ -4,9 +4,10 @@
 //   phase → 8-bit O:  O = level + s·gain·(φ − median_foreground(φ)), s = −1 when `invert`. The
 //                     glue must come out dark and the flat air-backed skin (the majority, at
 //                     the median) above the threshold 180. At 0.04 Hz (bin 1 of a 25 s
-//                     sequence) the glue lags less than the air-backed skin on the simulated
-//                     parts, so the default inverts (less lag → darker); the sign depends on the
-//                     bin and the depth (docs/thermography.md)
+//                     sequence) the glue lags less than the air-backed skin in 12 of the 17
+//                     simulated viewpoints, so the default inverts (less lag → darker); the
+//                     sign depends on the bin and the depth: choose_frequency
+//                     (frequency_choice.h) gives it per viewpoint from the reference
 //   glue mask:        median filter (aperture 13) → unsharp mask: B = Gaussian of O (kernel
 //                     99 px, σ by OpenCV's rule 0.3·((k−1)/2 − 1) + 0.8 = 15.5 px; computed on
 //                     a 4× area-decimated image with σ/4 and upsampled bilinearly — B is
