@@ -56,14 +56,18 @@ const World& world() {
 }
 
 // Feeds the fakes: frames k = 0 … kFrames−1 exposed at t_k = t0 + k / fps, poses at 250 Hz from
-// 0.4 s before the first frame, skipping poses in [gap_start, gap_end) (path time).
+// 0.4 s before the first frame, skipping poses in [gap_start, gap_end) (path time). Each frame is
+// pushed as soon as it is rendered, or, with `age_s` > 0, all at once after rendering, with every
+// host time that far in the past (a pipeline that has fallen behind).
 void feed(drivers::FakeCamera& camera, drivers::FakePoseSource& poses, double gap_start,
-          double gap_end) {
+          double gap_end, double age_s = 0) {
   const World& w = world();
   const sim::RayCaster caster(*w.mesh);
   const sim::Renderer renderer(caster, *w.field, w.sensor);
   const double t0 = 1.0;
-  const auto host0 = geometry::HostClock::now();
+  const auto host0 =
+      geometry::HostClock::now() -
+      (age_s > 0 ? geometry::from_seconds(age_s + t0 + kFrames / kFps) : geometry::Duration{});
   const auto host = [&](double t) {
     return host0 + std::chrono::duration_cast<geometry::Duration>(std::chrono::duration<double>(t));
   };
@@ -81,6 +85,13 @@ void feed(drivers::FakeCamera& camera, drivers::FakePoseSource& poses, double ga
     p.seq = ++seq;
     poses.push(p);
   }
+  std::vector<std::vector<std::uint8_t>> frames(kFrames);
+  const auto push = [&](int k) {
+    const double start = t0 + k / kFps;
+    return camera.push(frames[static_cast<std::size_t>(k)],
+                       geometry::CameraTime(geometry::Duration(ns(start + 5.0))),
+                       host(start + exposure + 0.0003));
+  };
   cv::Mat image;
   for (int k = 0; k < kFrames; ++k) {
     const double start = t0 + k / kFps;
@@ -88,10 +99,14 @@ void feed(drivers::FakeCamera& camera, drivers::FakePoseSource& poses, double ga
     // Device frame id k + 1, LED (id + 0) mod 8 as the illumination sequences it.
     renderer.render(T, static_cast<int>((k + 1) % 8), static_cast<std::uint64_t>(k),
                     sim::RenderOptions{true, 2, false}, image, nullptr);
-    std::vector<std::uint8_t> bytes(image.total() * 2);
-    std::memcpy(bytes.data(), image.data, bytes.size());
-    ASSERT_TRUE(camera.push(bytes, geometry::CameraTime(geometry::Duration(ns(start + 5.0))),
-                            host(start + exposure + 0.0003)));
+    frames[static_cast<std::size_t>(k)].resize(image.total() * 2);
+    std::memcpy(frames[static_cast<std::size_t>(k)].data(), image.data, image.total() * 2);
+    if (age_s == 0) {
+      ASSERT_TRUE(push(k));
+    }
+  }
+  if (age_s > 0) {
+    for (int k = 0; k < kFrames; ++k) ASSERT_TRUE(push(k));
   }
 }
 
@@ -121,6 +136,10 @@ PipelineConfig pipeline_config() {
   // The frames are pushed at once, ahead of real time, and checked one by one: never skipped as
   // stale, however slowly a loaded machine works through them.
   c.max_frame_age = geometry::Duration::zero();
+  // Room for every set of the test in flight, so a starved fusion thread (a loaded machine)
+  // delays sets instead of dropping them (fusion_backlog): these tests check pairing and fusion,
+  // not capacity.
+  c.results_per_worker = kFrames;
   return c;
 }
 
@@ -183,6 +202,7 @@ TEST(Pipeline, FusesEveryCompleteSetWithTheRightPoses) {
   EXPECT_EQ(c.sets_fused, c.frames_paired - 7)
       << "fusion_backlog " << c.result_pool_empty << ", rejected " << c.set_rejected;
   EXPECT_EQ(c.window_gap + c.set_rejected + c.worker_queue_full + c.frame_ring_full, 0u);
+  EXPECT_EQ(c.stale_frame, 0u);  // max_frame_age 0: never skipped
   ASSERT_GT(map.num_voxels(), 1000u);
   // Uncalibrated sensor (true LED gains ±5 % unknown), 400×200: ≈ 1.7°; a wrong LED assignment
   // gives ≈ 44° (checked by hand with led_offset = 1), mispaired poses scatter the angles.
@@ -237,6 +257,44 @@ TEST(Pipeline, NoSetSpansAPoseGap) {
   ASSERT_LE(c.sync_clock_not_ready, 8u);
   EXPECT_EQ(c.sets_fused, c.frames_paired - 14);
   EXPECT_GT(c.window_gap, 0u);
+}
+
+// Overload: frames that are already older than max_frame_age while a whole window of newer ones
+// waits behind them are skipped (counted stale_frame) instead of adding their age to every later
+// result; the newest window is still fused, with the right poses.
+TEST(Pipeline, BehindItSkipsStaleFramesAndFusesTheNewestWindow) {
+  drivers::FakeCamera camera(400, 200, drivers::PixelFormat::kMono16, 64);
+  drivers::FakePoseSource poses;
+  FakePublisher publisher;
+  Heartbeats heartbeats;
+  PipelineConfig config = pipeline_config();
+  config.max_frame_age = std::chrono::milliseconds(100);
+  config.workers = 1;        // one worker sees every frame once: the counts add up per frame
+  config.worker_queue = 48;  // the whole burst fits: nothing dropped for a full queue
+  config.frame_slots = 2 * config.worker_queue + 8;
+  Pipeline pipeline(config, sync_config(), camera, poses, publisher, nullptr, heartbeats);
+  pipeline.start();
+  const ScanSetup setup = make_setup();
+  pipeline.begin_scan(setup, mapping::FusionMap(setup.fusion));
+  feed(camera, poses, -1, -1, /*age_s=*/2.0);  // every frame arrives 2 s old, all at once
+  wait_for([&] {
+    const auto c = pipeline.counters();
+    return c.frames_paired + c.sync_clock_not_ready >= static_cast<std::uint64_t>(kFrames) &&
+           c.sets_fused >= 1;
+  });
+  std::this_thread::sleep_for(500ms);
+  mapping::FusionMap map = pipeline.end_scan();
+  pipeline.stop();
+  const PipelineCounters c = pipeline.counters();
+  EXPECT_EQ(c.frames_paired + c.sync_clock_not_ready, static_cast<std::uint64_t>(kFrames));
+  EXPECT_GT(c.stale_frame, 0u);
+  EXPECT_GE(c.sets_fused, 1u);
+  // A frame is either skipped or registered; a run of L consecutive registered frames closes
+  // L − 7 sets, so the skipped frames' sets are never fused.
+  EXPECT_LE(c.sets_fused, c.frames_paired - c.stale_frame - 7);
+  EXPECT_EQ(c.set_rejected + c.worker_queue_full + c.frame_ring_full, 0u);
+  ASSERT_GT(map.num_voxels(), 100u);
+  EXPECT_LT(median_flat_azimuth_error_deg(map), 3.0);
 }
 
 }  // namespace
