@@ -13,7 +13,9 @@
 // receives every frame (its sliding window needs each frame's depth buffer) and registers and
 // estimates the sets whose last frame index ≡ its rank (mod T). Reported: sets/s over the wall
 // time of the round, sets/s over the busiest thread's CPU time (meaningful on a loaded machine),
-// and mean ms per set of each stage (projection counts every frame a pipeline projects).
+// and mean ms per set of each stage (projection counts every frame a pipeline projects), with
+// their thread CPU time and the cheapest single set's; --passes P measures P times and reports
+// the fastest pass (the figures to take on a shared, loaded machine).
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
@@ -54,6 +56,12 @@ double seconds_since(std::chrono::steady_clock::time_point t0) {
 
 struct StageTimes {
   double projection = 0, forward = 0, estimation = 0, mapping = 0;  // seconds, summed
+  // Thread CPU time of the same stages (estimation and mapping together): what the stages cost
+  // on a loaded machine, where wall time includes waiting for the CPU.
+  double projection_cpu = 0, forward_cpu = 0, estimate_cpu = 0;
+  // The cheapest single set (frame for projection) by CPU time: on a shared machine the figure
+  // least inflated by other processes (cache and core sharing).
+  double min_projection_cpu = 1e9, min_forward_cpu = 1e9, min_estimate_cpu = 1e9;
   int sets = 0;
   double cpu_s = 0;
   std::uint64_t accepted = 0, registered = 0, grid_fallbacks = 0;
@@ -78,15 +86,26 @@ struct Pipeline {
     const double c0 = thread_cpu_seconds();
     for (std::size_t j = 0; j < frames.size(); ++j) {
       auto t0 = std::chrono::steady_clock::now();
+      double u0 = thread_cpu_seconds();
       if (reg.add_frame(frames[j]) != mapping::SetStatus::kOk) failed = true;
       const double tp = seconds_since(t0);
-      if (timed) t.projection += tp;
+      double u1 = thread_cpu_seconds();
+      if (timed) {
+        t.projection += tp, t.projection_cpu += u1 - u0;
+        t.min_projection_cpu = std::min(t.min_projection_cpu, u1 - u0);
+      }
       if (static_cast<int>(j) < n - 1 || static_cast<int>(j) % threads != rank) continue;
       t0 = std::chrono::steady_clock::now();
       if (reg.register_latest(set) != mapping::SetStatus::kOk) failed = true;
       const double tf = seconds_since(t0);
+      const double u2 = thread_cpu_seconds();
       mapping::estimate_fibres(set, ec, fc, meas);
+      const double u3 = thread_cpu_seconds();
       if (!timed) continue;
+      t.forward_cpu += u2 - u1;
+      t.estimate_cpu += u3 - u2;
+      t.min_forward_cpu = std::min(t.min_forward_cpu, u2 - u1);
+      t.min_estimate_cpu = std::min(t.min_estimate_cpu, u3 - u2);
       t.forward += tf;
       t.estimation += meas.timing.estimation_s;
       t.mapping += meas.timing.mapping_s;
@@ -111,6 +130,7 @@ int run_register(int argc, char** argv) {
   std::string solver_arg = "grid-gauss-newton";
   int sets = 16;
   double min_seconds = 1.0;
+  int passes = 1;
   app.add_option("--json", json_path, "write results as JSON to FILE");
   app.add_option("--parts", parts_arg, "comma-separated procedural parts")->capture_default_str();
   app.add_option("--sets", sets, "sets per round (frames rendered: sets + N - 1)")
@@ -122,6 +142,10 @@ int run_register(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--min-seconds", min_seconds, "repeat rounds until this much wall time")
       ->capture_default_str();
+  app.add_option("--passes", passes,
+                 "measure this many times (each --min-seconds long) and report the fastest pass "
+                 "(by the busiest thread's CPU time): the figure to take on a shared machine")
+      ->check(CLI::Range(1, 100))->capture_default_str();
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -235,28 +259,50 @@ int run_register(int argc, char** argv) {
           for (auto& th : pool) th.join();
         };
         round(false);  // warm-up: sizes every buffer
-        double wall = 0;
-        int rounds = 0;
-        do {
-          const auto w0 = std::chrono::steady_clock::now();
-          round(true);
-          wall += seconds_since(w0);
-          ++rounds;
-        } while (wall < min_seconds);
         StageTimes sum;
-        double max_cpu = 0;
+        double max_cpu = 0, wall = 0, min_proj = 1e9, min_fwd = 1e9, min_est = 1e9;
+        int rounds = 0;
         bool failed = false;
-        for (const auto& p : pipes) {
-          sum.projection += p->t.projection;
-          sum.forward += p->t.forward;
-          sum.estimation += p->t.estimation;
-          sum.mapping += p->t.mapping;
-          sum.sets += p->t.sets;
-          sum.accepted += p->t.accepted;
-          sum.registered += p->t.registered;
-          sum.grid_fallbacks += p->t.grid_fallbacks;
-          max_cpu = std::max(max_cpu, p->t.cpu_s);
-          failed = failed || p->failed;
+        for (int pass = 0; pass < passes; ++pass) {
+          for (auto& p : pipes) p->t = StageTimes{};
+          double pass_wall = 0;
+          int pass_rounds = 0;
+          do {
+            const auto w0 = std::chrono::steady_clock::now();
+            round(true);
+            pass_wall += seconds_since(w0);
+            ++pass_rounds;
+          } while (pass_wall < min_seconds);
+          StageTimes s;
+          double pass_cpu = 0;
+          for (const auto& p : pipes) {
+            s.projection += p->t.projection;
+            s.forward += p->t.forward;
+            s.estimation += p->t.estimation;
+            s.mapping += p->t.mapping;
+            s.projection_cpu += p->t.projection_cpu;
+            s.forward_cpu += p->t.forward_cpu;
+            s.estimate_cpu += p->t.estimate_cpu;
+            s.min_projection_cpu = std::min(s.min_projection_cpu, p->t.min_projection_cpu);
+            s.min_forward_cpu = std::min(s.min_forward_cpu, p->t.min_forward_cpu);
+            s.min_estimate_cpu = std::min(s.min_estimate_cpu, p->t.min_estimate_cpu);
+            s.sets += p->t.sets;
+            s.accepted += p->t.accepted;
+            s.registered += p->t.registered;
+            s.grid_fallbacks += p->t.grid_fallbacks;
+            pass_cpu = std::max(pass_cpu, p->t.cpu_s);
+            failed = failed || p->failed;
+          }
+          // Fastest pass by CPU time per set of the busiest thread.
+          min_proj = std::min(min_proj, s.min_projection_cpu);
+          min_fwd = std::min(min_fwd, s.min_forward_cpu);
+          min_est = std::min(min_est, s.min_estimate_cpu);
+          if (pass == 0 || pass_cpu / s.sets < max_cpu / sum.sets) {
+            sum = s;
+            max_cpu = pass_cpu;
+            wall = pass_wall;
+            rounds = pass_rounds;
+          }
         }
         if (failed) {
           std::fprintf(stderr, "cfrp-bench register: a frame or set was rejected\n");
@@ -269,10 +315,13 @@ int run_register(int argc, char** argv) {
         // Gauss–Newton pixels handed to the grid search, per registered pixel.
         const double fallback = static_cast<double>(sum.grid_fallbacks) /
                                 std::max(1.0, static_cast<double>(sum.registered));
-        std::printf("%-15s %4dx%-4d %7d %5d %9.1f %9.1f %8.3f %8.3f %8.3f %8.3f %8.1f%% %8.2f%%\n",
+        std::printf("%-15s %4dx%-4d %7d %5d %9.1f %9.1f %8.3f %8.3f %8.3f %8.3f %8.1f%% %8.2f%%"
+                    "   cpu ms: proj %.3f fwd %.3f est+map %.3f (cheapest: %.3f %.3f %.3f)\n",
                     name.c_str(), w, h, threads, sum.sets, sets_s, cpu_sets_s,
                     sum.projection * per, sum.forward * per, sum.estimation * per,
-                    sum.mapping * per, 100 * accepted, 100 * fallback);
+                    sum.mapping * per, 100 * accepted, 100 * fallback, sum.projection_cpu * per,
+                    sum.forward_cpu * per, sum.estimate_cpu * per, 1e3 * min_proj, 1e3 * min_fwd,
+                    1e3 * min_est);
         std::fflush(stdout);
         results.push_back({{"part", name}, {"width", w}, {"height", h}, {"threads", threads},
                            {"sets", sum.sets}, {"rounds", rounds}, {"sets_per_s", sets_s},
@@ -281,6 +330,13 @@ int run_register(int argc, char** argv) {
                                            {"forward_projection", sum.forward * per},
                                            {"estimation", sum.estimation * per},
                                            {"mapping", sum.mapping * per}}},
+                           {"cpu_ms_per_set", {{"projection", sum.projection_cpu * per},
+                                               {"forward_projection", sum.forward_cpu * per},
+                                               {"estimation_and_mapping", sum.estimate_cpu * per}}},
+                           {"cheapest_cpu_ms", {{"projection_per_frame", 1e3 * min_proj},
+                                                {"forward_projection", 1e3 * min_fwd},
+                                                {"estimation_and_mapping", 1e3 * min_est}}},
+                           {"passes", passes},
                            {"accepted_pixel_fraction", accepted},
                            {"grid_fallback_fraction", fallback},
                            {"registered_pixel_fraction",

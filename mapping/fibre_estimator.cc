@@ -296,16 +296,20 @@ ConeFit fit_cone_model(std::span<const float> y, std::span<const Eigen::Vector3f
     return {};
   }
   if (model.solver == ConeSolver::kGridSearch) return fit_cone_model_grid(y, h, l, model);
-  internal::ConeBatch<1> b;
+  // One pixel in every lane of the smallest batch (the kernels are written for whole vectors).
+  constexpr int kL = 4;
+  internal::ConeBatch<kL> b;
   b.n = static_cast<int>(n);
   double sy = 0;
   for (float v : y) sy += v;
   const double mean = sy / static_cast<double>(n);
   if (!(mean > 0)) return fit_cone_model_grid(y, h, l, model);
   for (std::size_t i = 0; i < n; ++i) {
-    b.y[i][0] = static_cast<float>(y[i] / mean);
-    b.hx[i][0] = h[i].x(), b.hy[i][0] = h[i].y(), b.hz[i][0] = h[i].z();
-    b.lx[i][0] = l[i].x(), b.ly[i][0] = l[i].y(), b.lz[i][0] = l[i].z();
+    for (int k = 0; k < kL; ++k) {
+      b.y[i][k] = static_cast<float>(y[i] / mean);
+      b.hx[i][k] = h[i].x(), b.hy[i][k] = h[i].y(), b.hz[i][k] = h[i].z();
+      b.lx[i][k] = l[i].x(), b.ly[i][k] = l[i].y(), b.lz[i][k] = l[i].z();
+    }
   }
   const float sigma = static_cast<float>(model.lobe_sigma_rad);
   const float kappa = static_cast<float>(model.diffuse_ratio);

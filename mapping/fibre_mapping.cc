@@ -9,6 +9,11 @@
 #include "mapping/fibre_estimator.h"
 #include "mapping/internal/cone_fit.h"
 
+// The vector kernels (internal/cone_fit.h) are instantiated for AVX2 and AVX-512 inside this
+// file; GCC's -Wpsabi note about passing such vectors without AVX enabled is reported for the
+// translation unit's end, where a push/pop cannot reach it. No vector crosses a call boundary.
+#pragma GCC diagnostic ignored "-Wpsabi"
+
 namespace cfrp::mapping {
 namespace {
 
@@ -158,8 +163,6 @@ std::vector<std::string> FibreEstimationConfig::validate() const {
 
 namespace {
 
-constexpr int kLanes = 16;
-
 // True when the set can be estimated: sizes consistent, LEDs known to the sensor model, poses
 // finite (the real-time path refuses such a set instead of throwing).
 bool set_is_consistent(const RegisteredSet& set, const FibreEstimationConfig& cfg) {
@@ -178,7 +181,8 @@ bool set_is_consistent(const RegisteredSet& set, const FibreEstimationConfig& cf
 }
 
 // Lane j of a filled batch through fit_model, one pixel at a time (the samples un-normalised).
-AngleFit fit_lane(FibreModel model, const ConeModel& cone, const internal::ConeBatch<kLanes>& b,
+template <int L>
+AngleFit fit_lane(FibreModel model, const ConeModel& cone, const internal::ConeBatch<L>& b,
                   int j, float mean_y) {
   float y[kMaxImages];
   Eigen::Vector3f hv[kMaxImages], lv[kMaxImages];
@@ -287,19 +291,120 @@ struct BatchSolver {
   int iterations = 4, psi_nodes = 12;
 };
 
-// Fills and fits one batch; compiled for the best vector ISA of the machine (chosen at load
-// time).
-__attribute__((target_clones("avx512f", "avx2", "default"))) void fit_batch(
-    const RegisteredSet& set, const FibreEstimationConfig& cfg, const SetConstants& k,
-    const std::int32_t* pix, int count, internal::ConeBatch<kLanes>& b, float* mean_y,
-    const BatchSolver& solver) {
-  fill_batch(set, cfg, k, pix, count, b, mean_y);
-  if (solver.grid_start) {
-    internal::fit_cone_batch_grid(b, solver.sigma, solver.kappa, solver.tmax, solver.psi_nodes,
-                                  solver.iterations);
-  } else {
-    internal::fit_cone_batch(b, solver.sigma, solver.kappa, solver.tmax, solver.iterations);
+// Pass 2 of estimate_fibres(): the fits of the candidate pixels in batches of L (one vector of
+// the ISA the caller is compiled for) and the fit filters; accepted pixels get their angle,
+// modulation, residual and tilt, (cos ψ, sin ψ) and m (cos 2ψ, sin 2ψ) for pass 3 (which
+// writes angle_rad).
+struct FitPass {
+  const RegisteredSet* set;
+  const FibreEstimationConfig* cfg;
+  const SetConstants* kc;
+  const std::int32_t* cand;
+  std::size_t nc;
+  BatchSolver solver;
+  bool fast;          // cone model, batched solver
+  FibreMeasurements* out;
+  std::uint8_t* ok;
+  float *cp, *sp, *c2, *s2;
+};
+
+template <int L>
+[[gnu::always_inline]] inline void fit_pass(const FitPass& a) {
+  const RegisteredSet& set = *a.set;
+  const FibreEstimationConfig& cfg = *a.cfg;
+  FibreMeasurements& out = *a.out;
+  const BatchSolver& solver = a.solver;
+  const int n = set.n;
+  const float max_res = static_cast<float>(cfg.max_residual);
+  const float min_mod = static_cast<float>(cfg.min_modulation);
+  const float inv_n = 1.0f / static_cast<float>(n);
+  internal::ConeBatch<L> batch;
+  alignas(64) float mean_y[L];
+  for (std::size_t b0 = 0; b0 < a.nc; b0 += L) {
+    const int count = static_cast<int>(std::min<std::size_t>(L, a.nc - b0));
+    const std::int32_t* pix = a.cand + b0;
+    struct LaneFit {
+      float c = 1, s = 0, tilt = 0, modulation = 0, residual = 0;
+      bool ok = false;
+    } fits[L];
+    auto from_angle = [](const AngleFit& f, LaneFit& r) {
+      r.ok = f.ok && std::isfinite(f.psi);
+      r.c = static_cast<float>(std::cos(f.psi));
+      r.s = static_cast<float>(std::sin(f.psi));
+      // (cos ψ, sin ψ) with ψ ∈ [0, π) as the batched solvers return it.
+      if (r.s < 0 || (r.s == 0 && r.c < 0)) r.c = -r.c, r.s = -r.s;
+      r.tilt = static_cast<float>(f.tilt);
+      r.modulation = static_cast<float>(f.modulation);
+      r.residual = static_cast<float>(f.residual);
+    };
+    fill_batch(set, cfg, *a.kc, pix, count, batch, mean_y);
+    if (a.fast) {
+      if (solver.grid_start) {
+        internal::fit_cone_batch_grid(batch, solver.sigma, solver.kappa, solver.tmax,
+                                      solver.psi_nodes, solver.iterations);
+      } else {
+        internal::fit_cone_batch(batch, solver.sigma, solver.kappa, solver.tmax, solver.iterations);
+      }
+      for (int j = 0; j < count; ++j) {
+        LaneFit& f = fits[j];
+        if (!batch.ok[j] && mean_y[j] > 0 && !solver.grid_start) {
+          // No positive amplitude: the grid search decides (rare: resin, gaps, noise).
+          ConeModel grid = cfg.cone;
+          grid.solver = ConeSolver::kGridSearch;
+          from_angle(fit_lane(FibreModel::kCone, grid, batch, j, mean_y[j]), f);
+          ++out.grid_fallbacks;
+          continue;
+        }
+        f.ok = batch.ok[j] && mean_y[j] > 0 && std::isfinite(batch.cpsi[j]) &&
+               std::isfinite(batch.spsi[j]);
+        f.c = batch.cpsi[j];
+        f.s = batch.spsi[j];
+        f.tilt = batch.tilt[j];
+        f.modulation = batch.amp[j] * (batch.gmax[j] - batch.gmin[j]);
+        f.residual = std::sqrt(batch.rss[j] * inv_n);
+      }
+    } else {
+      for (int j = 0; j < count; ++j) from_angle(fit_lane(cfg.model, cfg.cone, batch, j, mean_y[j]), fits[j]);
+    }
+    for (int j = 0; j < count; ++j) {
+      const std::size_t p = static_cast<std::size_t>(pix[j]);
+      const LaneFit& f = fits[j];
+      if (!f.ok) {
+        ++out.rejected_ill_conditioned;
+        continue;
+      }
+      if (!(f.modulation >= min_mod)) {
+        ++out.rejected_low_modulation;
+        continue;
+      }
+      if (!(f.residual <= max_res)) {
+        ++out.rejected_residual;
+        continue;
+      }
+      a.ok[p] = 1;
+      const float m = f.modulation;
+      out.modulation[p] = m;
+      out.residual[p] = f.residual;
+      out.tilt_rad[p] = f.tilt;
+      a.cp[p] = f.c;
+      a.sp[p] = f.s;
+      a.c2[p] = m * (f.c * f.c - f.s * f.s);
+      a.s2[p] = m * 2.0f * f.c * f.s;
+    }
   }
+}
+
+// One instantiation per vector ISA; the best the CPU has is chosen once (fit_pass_for_cpu).
+__attribute__((target("arch=x86-64-v4"))) void fit_pass_avx512(const FitPass& a) { fit_pass<16>(a); }
+__attribute__((target("arch=x86-64-v3"))) void fit_pass_avx2(const FitPass& a) { fit_pass<8>(a); }
+void fit_pass_baseline(const FitPass& a) { fit_pass<4>(a); }
+
+using FitPassFn = void (*)(const FitPass&);
+FitPassFn fit_pass_for_cpu() {
+  __builtin_cpu_init();
+  if (__builtin_cpu_supports("x86-64-v4")) return fit_pass_avx512;
+  if (__builtin_cpu_supports("x86-64-v3")) return fit_pass_avx2;
+  return fit_pass_baseline;
 }
 
 }  // namespace
@@ -363,7 +468,7 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
   auto& ok = out.scratch_ok;
   ok.assign(np, 0);
   auto& cand = out.scratch_candidates;
-  cand.resize(np + kLanes);
+  cand.resize(np + 16);
   std::size_t nc = 0;
   for (std::size_t p = 0; p < np; ++p) {
     if (!set.valid[p] || set.normal[p].squaredNorm() < 1e-12f) continue;
@@ -399,7 +504,7 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
     cand[nc++] = static_cast<std::int32_t>(p);
   }
 
-  // Pass 2: per-pixel fits with the light geometry of each pixel, in batches of kLanes.
+  // Pass 2: per-pixel fits with the light geometry of each pixel, in batches (fit_pass).
   auto& c2 = out.scratch_c2;
   auto& s2 = out.scratch_s2;
   auto& cp = out.scratch_cpsi;
@@ -408,70 +513,24 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
   s2.resize(np);
   cp.resize(np);
   sp.resize(np);
-  const bool fast = cfg.model == FibreModel::kCone && cfg.cone.solver != ConeSolver::kGridSearch;
-  BatchSolver solver;
-  solver.grid_start = cfg.cone.solver == ConeSolver::kGridGaussNewton;
-  solver.sigma = static_cast<float>(cfg.cone.lobe_sigma_rad);
-  solver.kappa = static_cast<float>(cfg.cone.diffuse_ratio);
-  solver.tmax = static_cast<float>(std::clamp(cfg.cone.max_tilt_rad, 0.0, 0.5));
-  solver.iterations = std::clamp(cfg.cone.gauss_newton_iterations, 1, 10);
-  solver.psi_nodes = std::clamp(cfg.cone.grid_psi_nodes, 6, 48);
-  const float max_res = static_cast<float>(cfg.max_residual);
-  const float min_mod = static_cast<float>(cfg.min_modulation);
-  internal::ConeBatch<kLanes> batch;
-  float mean_y[kLanes];
-  for (std::size_t b0 = 0; b0 < nc; b0 += kLanes) {
-    const int count = static_cast<int>(std::min<std::size_t>(kLanes, nc - b0));
-    AngleFit fits[kLanes];
-    if (fast) {
-      fit_batch(set, cfg, kc, &cand[b0], count, batch, mean_y, solver);
-      for (int j = 0; j < count; ++j) {
-        AngleFit& f = fits[j];
-        if (!batch.ok[j] && mean_y[j] > 0 && !solver.grid_start) {
-          // No positive amplitude: the grid search decides (rare: resin, gaps, noise).
-          ConeModel grid = cfg.cone;
-          grid.solver = ConeSolver::kGridSearch;
-          f = fit_lane(FibreModel::kCone, grid, batch, j, mean_y[j]);
-          ++out.grid_fallbacks;
-          continue;
-        }
-        f.ok = batch.ok[j] && mean_y[j] > 0;
-        f.psi = std::atan2(batch.spsi[j], batch.cpsi[j]);
-        f.tilt = batch.tilt[j];
-        f.modulation = batch.amp[j] * (batch.gmax[j] - batch.gmin[j]);
-        f.residual = std::sqrt(batch.rss[j] / static_cast<float>(n));
-      }
-    } else {
-      fill_batch(set, cfg, kc, &cand[b0], count, batch, mean_y);
-      for (int j = 0; j < count; ++j) fits[j] = fit_lane(cfg.model, cfg.cone, batch, j, mean_y[j]);
-    }
-    for (int j = 0; j < count; ++j) {
-      const std::size_t p = static_cast<std::size_t>(cand[b0 + static_cast<std::size_t>(j)]);
-      const AngleFit& f = fits[j];
-      if (!f.ok || !std::isfinite(f.psi)) {
-        ++out.rejected_ill_conditioned;
-        continue;
-      }
-      if (!(f.modulation >= min_mod)) {
-        ++out.rejected_low_modulation;
-        continue;
-      }
-      if (!(f.residual <= max_res)) {
-        ++out.rejected_residual;
-        continue;
-      }
-      ok[p] = 1;
-      const float a = static_cast<float>(f.psi), m = static_cast<float>(f.modulation);
-      out.angle_rad[p] = a;
-      out.modulation[p] = m;
-      out.residual[p] = static_cast<float>(f.residual);
-      out.tilt_rad[p] = static_cast<float>(f.tilt);
-      cp[p] = std::cos(a);
-      sp[p] = std::sin(a);
-      c2[p] = m * (cp[p] * cp[p] - sp[p] * sp[p]);
-      s2[p] = m * 2.0f * cp[p] * sp[p];
-    }
-  }
+  FitPass pass;
+  pass.set = &set;
+  pass.cfg = &cfg;
+  pass.kc = &kc;
+  pass.cand = cand.data();
+  pass.nc = nc;
+  pass.fast = cfg.model == FibreModel::kCone && cfg.cone.solver != ConeSolver::kGridSearch;
+  pass.solver.grid_start = cfg.cone.solver == ConeSolver::kGridGaussNewton;
+  pass.solver.sigma = static_cast<float>(cfg.cone.lobe_sigma_rad);
+  pass.solver.kappa = static_cast<float>(cfg.cone.diffuse_ratio);
+  pass.solver.tmax = static_cast<float>(std::clamp(cfg.cone.max_tilt_rad, 0.0, 0.5));
+  pass.solver.iterations = std::clamp(cfg.cone.gauss_newton_iterations, 1, 10);
+  pass.solver.psi_nodes = std::clamp(cfg.cone.grid_psi_nodes, 6, 48);
+  pass.out = &out;
+  pass.ok = ok.data();
+  pass.cp = cp.data(), pass.sp = sp.data(), pass.c2 = c2.data(), pass.s2 = s2.data();
+  static const FitPassFn fit_pass_best = fit_pass_for_cpu();
+  fit_pass_best(pass);
   const auto t_mid = std::chrono::steady_clock::now();
 
   // Pass 3: average over the accepted pixels of the (2r+1)² neighbourhood as axial vectors
@@ -513,26 +572,26 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
           }
         }
         th = sw > 0 ? st / sw : 0.0f;
-        // Stored after the whole pass: neighbours still read the unsmoothed values.
-        float a = std::atan2(sa, ca);
-        if (a < 0) a += 3.14159265f;
-        if (a >= 3.14159265f) a -= 3.14159265f;
-        out.direction[p] = Eigen::Vector3f(a, th, 0);  // ψ̄, θ̄ parked until the pass ends
-      } else {
-        out.direction[p] = Eigen::Vector3f(out.angle_rad[p], th, 0);
       }
+      // Stored after the whole pass: neighbours still read the unsmoothed values.
+      out.direction[p] = Eigen::Vector3f(ca, sa, th);  // (cos ψ̄, sin ψ̄), θ̄ parked until then
     }
   }
   for (std::size_t p = 0; p < np; ++p) {
     if (!ok[p]) continue;
-    const float a = out.direction[p].x(), th = out.direction[p].y();
+    float ca = out.direction[p].x(), sa = out.direction[p].y();
+    const float th = out.direction[p].z();
+    if (sa < 0 || (sa == 0 && ca < 0)) ca = -ca, sa = -sa;  // ψ̄ ∈ [0, π)
+    float a = std::atan2(sa, ca);
+    if (a >= 3.14159265f) a -= 3.14159265f;
     const Eigen::Vector3f nrm = set.normal[p].normalized();
     Eigen::Vector3f t1, t2;
     tangent_basis_f(nrm, t1, t2);
     out.angle_rad[p] = a;
     out.tilt_rad[p] = th;
     out.valid[p] = 1;
-    out.direction[p] = std::cos(th) * (std::cos(a) * t1 + std::sin(a) * t2) + std::sin(th) * nrm;
+    // |θ̄| ≤ max_tilt ≤ 0.5 rad: the small-angle series are exact in float there.
+    out.direction[p] = internal::cos_small(th) * (ca * t1 + sa * t2) + internal::sin_small(th) * nrm;
     ++out.accepted;
   }
   const auto t_end = std::chrono::steady_clock::now();

@@ -239,7 +239,7 @@ struct ForwardView {
 // the sampling window; value[j] is the sample (meaningless where the test failed), (u[j], v[j])
 // the distorted sample position, NaN where the test failed. Branch-free over the points, so the
 // compiler vectorises it (gathers) for the widest ISA of the machine.
-__attribute__((target_clones("avx512f", "avx2", "default"))) void forward_project(
+__attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"))) void forward_project(
     const ForwardCamera& c, const ForwardView& view, int count, const float* __restrict X,
     const float* __restrict Y, const float* __restrict Z, std::int32_t* __restrict ok,
     float* __restrict value, float* __restrict su, float* __restrict sv) {
@@ -311,7 +311,7 @@ SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* whe
   c.width = w, c.height = h;
   // The reference pixels that hit the mesh, as structure of arrays (no allocation once sized).
   fp_pixel_.resize(np), fp_ok_.resize(np), fp_x_.resize(np), fp_y_.resize(np), fp_z_.resize(np);
-  fp_value_.resize(np), fp_u_.resize(np), fp_v_.resize(np);
+  fp_value_.resize(np * static_cast<std::size_t>(n)), fp_u_.resize(np), fp_v_.resize(np);
   int m = 0;
   for (std::size_t p = 0; p < np; ++p) {
     if (out.triangle_id[p] < 0) continue;
@@ -332,10 +332,11 @@ SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* whe
     view.image = img.ptr<float>(0);
     view.stride = static_cast<int>(img.step1());
     view.depth = set[i]->buffers.depth_m.data();
-    forward_project(c, view, m, fp_x_.data(), fp_y_.data(), fp_z_.data(), fp_ok_.data(),
-                    fp_value_.data(), fp_u_.data(), fp_v_.data());
-    float* values = out.values.data() + i;
-    for (int j = 0; j < m; ++j) values[static_cast<std::size_t>(fp_pixel_[j]) * un] = fp_value_[j];
+    // Samples of image i over the hit pixels, image-major; transposed into the pixel-major
+    // virtual image once all N are done (one pass over it instead of N strided ones).
+    float* value_i = fp_value_.data() + static_cast<std::size_t>(i) * static_cast<std::size_t>(m);
+    forward_project(c, view, m, fp_x_.data(), fp_y_.data(), fp_z_.data(), fp_ok_.data(), value_i,
+                    fp_u_.data(), fp_v_.data());
     if (where) {
       for (int j = 0; j < m; ++j) {
         where->uv[static_cast<std::size_t>(fp_pixel_[j]) * un + static_cast<std::size_t>(i)] =
@@ -344,9 +345,14 @@ SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* whe
     }
   }
   std::size_t num_valid = 0;
+  const auto um = static_cast<std::size_t>(m);
   for (int j = 0; j < m; ++j) {
+    const auto p = static_cast<std::size_t>(fp_pixel_[j]);
+    float* v = out.values.data() + p * un;
+    const float* src = fp_value_.data() + static_cast<std::size_t>(j);
+    for (std::size_t i = 0; i < un; ++i) v[i] = src[i * um];
     if (!fp_ok_[j]) continue;
-    out.valid[static_cast<std::size_t>(fp_pixel_[j])] = 1;
+    out.valid[p] = 1;
     ++num_valid;
   }
   out.num_valid = num_valid;
