@@ -87,8 +87,8 @@ double signed_axial_deviation_rad(const Eigen::Vector3f& d, const Eigen::Vector3
 
 struct RegionalDeviationConfig {
   double tolerance_deg = 3.0;
-  // 3 mm: the estimator's error is correlated over about a pixel footprint (≈ 1 mm at the
-  // stand-off), so a 3 mm disc (≈ 110 voxels at 0.5 mm) averages tens of independent errors
+  // 3 mm: the estimator's error is correlated over its smoothing window (3 × 3 px ≈ 1 mm at
+  // 400 × 200 px and the stand-off), so a 3 mm disc (≈ 110 voxels at 0.5 mm) averages tens of independent errors
   // (σ ≈ 0.6° per voxel → ≈ 0.1°) while a patch's boundary moves by ≈ r²/8 · ∇²δ / |∇δ|
   // (0.1 mm for the 30 mm, 5° patch). 0: no smoothing (the per-voxel angle).
   double smoothing_radius_m = 0.003;
