@@ -613,16 +613,29 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       // on the same voxels (true field at the voxel's point; no smoothing: the truth has no noise).
       const std::vector<mapping::DeviationSample> samples =
           mapping::deviation_samples(part.mesh, *map, nominal, cov.face_fraction);
-      std::vector<mapping::DeviationSample> truth_samples = samples, patch_samples = samples;
+      // pointwise_samples: the measured axis against the nominal FIELD at the voxel's point
+      // instead of the per-face file (a per-face nominal cannot hold a weave's tows: against it
+      // half a twill fails; this is what a dense nominal would give).
+      std::vector<mapping::DeviationSample> truth_samples = samples, patch_samples = samples,
+                                            pointwise_samples = samples;
+      std::vector<Eigen::Vector3f> measured(samples.size(), Eigen::Vector3f::Zero());
+      {
+        std::size_t i = 0;
+        map->for_each_voxel([&](const mapping::FusedVoxel& v) { measured[i++] = v.direction; });
+      }
       for (std::size_t i = 0; i < samples.size(); ++i) {
         const auto& sm = samples[i];
         if (!std::isfinite(sm.signed_rad)) continue;
         const Eigen::Vector3d pd = sm.point.cast<double>(), nd = sm.normal.cast<double>();
         const Eigen::Vector3f d = field->sample(pd, nd, sm.triangle_id).direction.cast<float>();
+        const Eigen::Vector3f f0 =
+            nominal_field->sample(pd, nd, sm.triangle_id).direction.cast<float>();
         truth_samples[i].signed_rad = static_cast<float>(mapping::signed_axial_deviation_rad(
             d, nominal[static_cast<std::size_t>(sm.triangle_id)], sm.normal));
-        patch_samples[i].signed_rad = static_cast<float>(mapping::signed_axial_deviation_rad(
-            d, nominal_field->sample(pd, nd, sm.triangle_id).direction.cast<float>(), sm.normal));
+        patch_samples[i].signed_rad =
+            static_cast<float>(mapping::signed_axial_deviation_rad(d, f0, sm.normal));
+        pointwise_samples[i].signed_rad =
+            static_cast<float>(mapping::signed_axial_deviation_rad(measured[i], f0, sm.normal));
       }
       mapping::RegionalDeviationConfig rdc;
       rdc.tolerance_deg = dc.tolerance_deg;
@@ -652,6 +665,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
         return std::pair<double, int>(area, found);
       };
       const auto [patch_found_m2, patch_found_regions] = overlap_area(regional);
+      const auto pointwise = mapping::regional_deviation(pointwise_samples, rdc);
+      const auto [pw_found_m2, pw_found_regions] = overlap_area(pointwise);
       const auto region_json = [](const mapping::RegionalDeviationReport& r) {
         nlohmann::json arr = nlohmann::json::array();
         for (std::size_t g = 0; g < r.regions.size() && g < 20; ++g) {
@@ -725,7 +740,11 @@ void run_eval_fibre(const EvalFibreArgs& a) {
                                         patch_truth_m2 > 0
                                             ? (patch_found_m2 - patch_truth_m2) / patch_truth_m2
                                             : NAN},
-                                       {"sensitivity", sens}}}};
+                                       {"sensitivity", sens},
+                                       {"pointwise_nominal",
+                                        {{"map", region_json(pointwise)},
+                                         {"patch_found_area_mm2", pw_found_m2 * 1e6},
+                                         {"patch_found_regions", pw_found_regions}}}}}};
       std::printf("  deviation from the nominal field (no patch), tolerance %.2f deg: failing %.1f "
                   "mm2 (faces; %.1f mm2 voxels) vs %.1f mm2 truth (seen area beyond the "
                   "tolerance): %+.2f %% (faces), %+.2f %% (voxels); mean %.3f deg, p95 %.3f deg\n",
@@ -740,6 +759,11 @@ void run_eval_fibre(const EvalFibreArgs& a) {
                   patch_truth_m2 * 1e6,
                   patch_truth_m2 > 0 ? 100 * (patch_found_m2 - patch_truth_m2) / patch_truth_m2 : NAN,
                   patch_regions.failed_area_m2 * 1e6);
+      std::printf("  regional rule against the nominal field at each voxel's point (not per face): "
+                  "%zu regions, %.1f mm2; the patch: %d region(s), %.1f mm2 (%+.2f %%)\n",
+                  pointwise.regions.size(), pointwise.failed_area_m2 * 1e6, pw_found_regions,
+                  pw_found_m2 * 1e6,
+                  patch_truth_m2 > 0 ? 100 * (pw_found_m2 - patch_truth_m2) / patch_truth_m2 : NAN);
       for (std::size_t g = 0; g < regional.regions.size() && g < 5; ++g) {
         const auto& x = regional.regions[g];
         std::printf("    region %zu: %.1f mm2 at (%.1f, %.1f, %.1f) mm, mean %.2f deg, max %.2f deg\n",
