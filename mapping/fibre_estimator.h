@@ -120,10 +120,11 @@ struct ConeModel {
   double diffuse_ratio = 0.2;   // κ = k_d / k_s
   double max_tilt_rad = 0.14;   // |θ| bound (8°); 0: in-plane fibres only
   ConeSolver solver = ConeSolver::kGridGaussNewton;
-  // Defaults measured with `eval fibre` (docs/registration.md): from the grid start, 2 steps and
-  // 8 ψ nodes (22.5°) hold every figure of 8 steps and 12 nodes; 1 step or 6 nodes do not.
-  int gauss_newton_iterations = 2;  // kGaussNewton, kGridGaussNewton: 1…10
-  int grid_psi_nodes = 8;           // kGridGaussNewton: 6…48
+  // 2 steps and 8 ψ nodes hold the noisy `eval fibre` figures (docs/registration.md) at ≈ 2/3 of
+  // the cost, but do not converge on the exact samples of the unit tests (0.024° at an oblique
+  // view, 0.17° on crimped tows): the defaults stay 8 and 12 until a start needs fewer.
+  int gauss_newton_iterations = 8;  // kGaussNewton, kGridGaussNewton: 1…10
+  int grid_psi_nodes = 12;          // kGridGaussNewton: 6…48
 };
 // "gauss-newton", "grid-gauss-newton", "grid" (command lines and config files).
 const char* to_string(ConeSolver s);

@@ -377,7 +377,7 @@ template <int L>
 // The fit (fibre_estimator.h, kGridGaussNewton): nodes of a ψ × θ grid are scored by their
 // linear (A, C) fit — psi_nodes in-plane nodes over [0, π), then the tilts ±tmax/2 at the best of
 // them and its two neighbours — and the lowest residual with A > 0 starts Gauss–Newton. The ψ
-// spacing (22.5° for the default 8 nodes) is below the cone's width in ψ (≥ 25° for σ ≥ 0.1 rad at the sensors
+// spacing (15° for the default 12 nodes) is below the cone's width in ψ (≥ 25° for σ ≥ 0.1 rad at the sensors
 // of MODELS.md F), so the start lies in the global minimum's basin where the harmonic start of
 // fit_cone_batch can miss it (oblique views, crimped tows).
 template <int L>
