@@ -1,24 +1,19 @@
 #include "drivers/host_clock.h"
 
-#include <time.h>
-
 namespace cfrp::drivers {
-namespace {
 
-std::int64_t read_ns(clockid_t id) {
+std::int64_t clock_now_ns(clockid_t id) {
   timespec ts{};
   clock_gettime(id, &ts);
   return static_cast<std::int64_t>(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec;
 }
 
-}  // namespace
-
 RealtimeOffset monotonic_minus_realtime(int tries) {
   RealtimeOffset best{0, -1};
   for (int i = 0; i < tries || best.bracket_ns < 0; ++i) {
-    const std::int64_t m0 = read_ns(CLOCK_MONOTONIC);
-    const std::int64_t r = read_ns(CLOCK_REALTIME);
-    const std::int64_t m1 = read_ns(CLOCK_MONOTONIC);
+    const std::int64_t m0 = clock_now_ns(CLOCK_MONOTONIC);
+    const std::int64_t r = clock_now_ns(CLOCK_REALTIME);
+    const std::int64_t m1 = clock_now_ns(CLOCK_MONOTONIC);
     const std::int64_t width = m1 - m0;
     if (best.bracket_ns < 0 || width < best.bracket_ns) {
       best.bracket_ns = width;

@@ -10,9 +10,14 @@
 // monotonic reads, and the tightest of a few brackets gives the offset to within its width.
 #pragma once
 
+#include <time.h>
+
 #include <cstdint>
 
 namespace cfrp::drivers {
+
+// clock_gettime(id) in ns.
+std::int64_t clock_now_ns(clockid_t id);
 
 struct RealtimeOffset {
   std::int64_t monotonic_minus_realtime_ns = 0;

@@ -21,12 +21,6 @@ bool parse_ipv4(const std::string& s, in_addr& out) {
   return inet_pton(AF_INET, s.c_str(), &out) == 1;
 }
 
-std::int64_t clock_ns(clockid_t id) {
-  timespec ts{};
-  clock_gettime(id, &ts);
-  return static_cast<std::int64_t>(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec;
-}
-
 }  // namespace
 
 std::vector<std::string> UdpPoseSourceConfig::validate() const {
@@ -232,7 +226,7 @@ std::size_t UdpPoseSource::poll(std::vector<PoseSample>& out, geometry::Duration
     // CLOCK_REALTIME kernel stamps -> host monotonic. Sampled per batch, so a clock step only
     // affects the batch it happens in; bracketed, so a preemption cannot bias it (host_clock.h).
     const RealtimeOffset offset = monotonic_minus_realtime();
-    const std::int64_t mono = clock_ns(CLOCK_MONOTONIC);
+    const std::int64_t mono = clock_now_ns(CLOCK_MONOTONIC);
     for (int i = 0; i < n; ++i)
       m.handle(static_cast<std::size_t>(i), offset.monotonic_minus_realtime_ns, mono, out,
                appended);

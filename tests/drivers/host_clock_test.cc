@@ -10,12 +10,6 @@
 namespace cfrp::drivers {
 namespace {
 
-std::int64_t read_ns(clockid_t id) {
-  timespec ts{};
-  clock_gettime(id, &ts);
-  return static_cast<std::int64_t>(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec;
-}
-
 // A realtime stamp taken between two monotonic reads converts to a time between them (give or
 // take the offset's own bracket), on an idle and on a busy machine alike.
 TEST(HostClock, RealtimeStampLandsInsideItsMonotonicBracket) {
@@ -26,9 +20,9 @@ TEST(HostClock, RealtimeStampLandsInsideItsMonotonicBracket) {
   });
   int checked = 0;
   for (int i = 0; i < 2000; ++i) {
-    const std::int64_t m0 = read_ns(CLOCK_MONOTONIC);
-    const std::int64_t r = read_ns(CLOCK_REALTIME);
-    const std::int64_t m1 = read_ns(CLOCK_MONOTONIC);
+    const std::int64_t m0 = clock_now_ns(CLOCK_MONOTONIC);
+    const std::int64_t r = clock_now_ns(CLOCK_REALTIME);
+    const std::int64_t m1 = clock_now_ns(CLOCK_MONOTONIC);
     if (m1 - m0 > 50'000) continue;  // this sample's own bracket is too wide to judge by
     const RealtimeOffset o = monotonic_minus_realtime();
     EXPECT_GE(o.bracket_ns, 0);
