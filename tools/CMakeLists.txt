@@ -1,4 +1,4 @@
-add_executable(cfrp-inspect main.cc part_args.cc sim_commands.cc eval_fibre.cc
+add_executable(cfrp-inspect main.cc part_args.cc sim_commands.cc eval_fibre.cc eval_map.cc
   report_commands.cc eval_sync.cc)
 target_include_directories(cfrp-inspect PRIVATE ${PROJECT_SOURCE_DIR})
 target_link_libraries(cfrp-inspect PRIVATE cfrp_sim cfrp_mapping nlohmann_json::nlohmann_json CLI11::CLI11 cfrp_warnings)

@@ -21,5 +21,6 @@ void add_report_commands(CLI::App& app);  // report_commands.cc: exports of a st
 void add_thermo_commands(CLI::App& app);  // eval_thermo.cc: `eval thermo` (after add_eval_commands)
 void add_view_command(CLI::App& app);  // view_command.cc: `view` (live DDS subscriber)
 void add_eval_daemon_command(CLI::App& app);  // eval_daemon.cc: `eval daemon` (after eval)
+void add_eval_map_command(CLI::App& app);  // eval_map.cc: `eval map` (after eval)
 
 }  // namespace cfrp::tools

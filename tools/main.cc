@@ -17,6 +17,7 @@ int main(int argc, char** argv) {
   cfrp::tools::add_report_commands(app);
   cfrp::tools::add_view_command(app);
   cfrp::tools::add_eval_daemon_command(app);
+  cfrp::tools::add_eval_map_command(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -24,6 +24,7 @@
 #include "store/scan_store.h"
 #include "tools/commands.h"
 #include "tools/part_args.h"
+#include "tools/stored_map.h"
 
 namespace cfrp::tools {
 namespace {
@@ -61,22 +62,25 @@ json quantiles(std::vector<double> v) {
           {"p95", q(0.95)},         {"max", v.back()}};
 }
 
-void run_report(const ReportArgs& a) {
+}  // namespace
+
+StoredMap load_stored_map(const std::string& store_path, std::int64_t scan_id,
+                          const std::string& part_arg, const std::string& units) {
+  if (!fs::exists(store_path)) throw UsageError("--store " + store_path + ": no such file");
   // Open as the writer when no daemon holds the store (this also recovers interrupted scans);
   // otherwise read what has been committed.
-  std::unique_ptr<store::ScanStore> db;
-  if (a.store.empty() || a.out.empty()) throw UsageError("report needs --store FILE and --out DIR");
-  if (!fs::exists(a.store)) throw UsageError("--store " + a.store + ": no such file");
+  StoredMap r;
+  auto& db = r.db;
   try {
-    db = std::make_unique<store::ScanStore>(a.store);
+    db = std::make_unique<store::ScanStore>(store_path);
   } catch (const store::StoreBusyError&) {
-    db = std::make_unique<store::ScanStore>(a.store,
+    db = std::make_unique<store::ScanStore>(store_path,
                                             store::StoreConfig{.mode = store::StoreMode::kReader});
   }
   std::optional<store::ScanRecord> scan;
-  if (a.scan != 0) {
-    scan = db->scan(a.scan);
-    if (!scan) throw UsageError("--scan " + std::to_string(a.scan) + ": no such scan in " + a.store);
+  if (scan_id != 0) {
+    scan = db->scan(scan_id);
+    if (!scan) throw UsageError("--scan " + std::to_string(scan_id) + ": no such scan in " + store_path);
   } else {
     const auto scans = db->list_scans();
     for (auto it = scans.rbegin(); it != scans.rend(); ++it) {
@@ -85,12 +89,12 @@ void run_report(const ReportArgs& a) {
         break;
       }
     }
-    if (!scan) throw UsageError(a.store + ": no scan with a fused map (give --scan ID)");
+    if (!scan) throw UsageError(store_path + ": no scan with a fused map (give --scan ID)");
   }
   // The mesh: --part, else the part recorded with the scan.
-  const std::string part = a.part.empty() ? scan->info.part_name : a.part;
+  const std::string part = part_arg.empty() ? scan->info.part_name : part_arg;
   if (part.empty()) throw UsageError("the scan records no part name; give --part NAME|FILE");
-  const PartArg mesh = load_part(part, a.units);
+  r.part = load_part(part, units);
   if (!sim::make_named_part(part) && scan->info.mesh_hash.rfind("fnv1a64:", 0) == 0) {
     const std::string h = store::mesh_file_hash(part);
     if (h != scan->info.mesh_hash) {
@@ -105,15 +109,28 @@ void run_report(const ReportArgs& a) {
   });
   mapping::FusionMapConfig map_config;
   if (voxel > 0) map_config.voxel_size_m = voxel;
-  mapping::FusionMap map(map_config);
+  r.map = mapping::FusionMap(map_config);
   db->for_each_brick(scan->id, [&](std::int64_t key, std::span<const std::uint8_t> b) {
     try {
-      map.load_brick(key, b);
+      r.map.load_brick(key, b);
     } catch (const std::exception& e) {
-      throw std::runtime_error(a.store + ": scan " + std::to_string(scan->id) + ", brick " +
+      throw std::runtime_error(store_path + ": scan " + std::to_string(scan->id) + ", brick " +
                                std::to_string(key) + ": " + e.what());
     }
   });
+  r.scan = *scan;
+  return r;
+}
+
+namespace {
+
+void run_report(const ReportArgs& a) {
+  if (a.store.empty() || a.out.empty()) throw UsageError("report needs --store FILE and --out DIR");
+  StoredMap stored = load_stored_map(a.store, a.scan, a.part, a.units);
+  const std::optional<store::ScanRecord> scan = stored.scan;
+  const PartArg& mesh = stored.part;
+  mapping::FusionMap& map = stored.map;
+  const std::string part = a.part.empty() ? scan->info.part_name : a.part;
   fs::create_directories(a.out);
   const fs::path out(a.out);
 

@@ -181,4 +181,31 @@ TEST(CliTest, RendersEveryProceduralPartOnEveryPath) {
   }
 }
 
+// eval map scores a stored map against the field at each voxel: a map synthesised from the UD 30°
+// field itself scores ≈ 0, and against the UD 0° field ≈ 30°.
+TEST(CliTest, EvalMapScoresAStoredMapAgainstTheFieldAtEachVoxel) {
+  const fs::path d = temp_dir("evalmap");
+  const std::string store = (d / "scans.db").string();
+  const ProcessResult s =
+      run("report synth --part three_hills --field ud30 --density 0.5 --store " + store);
+  ASSERT_EQ(s.exit_code, 0) << s.output;
+  const auto score = [&](const std::string& field) {
+    const std::string out = (d / (field + ".json")).string();
+    const ProcessResult r = run("eval map --store " + store + " --field " + field + " --json " + out);
+    EXPECT_EQ(r.exit_code, 0) << r.output;
+    std::ifstream f(out);
+    return nlohmann::json::parse(f)["azimuth_error_deg"]["all"];
+  };
+  const auto same = score("ud30");
+  EXPECT_GT(same["voxels"].get<int>(), 1000);
+  // Not exactly 0: a voxel keeps one sample's direction, and the waviness varies across a voxel.
+  EXPECT_LT(same["median"].get<double>(), 0.1);
+  EXPECT_LT(same["p95"].get<double>(), 0.5);
+  const auto other = score("ud0");
+  EXPECT_NEAR(other["median"].get<double>(), 30.0, 2.0);
+  const ProcessResult bad = run("eval map --store " + (d / "missing.db").string() + " --field ud30");
+  EXPECT_EQ(bad.exit_code, 2) << bad.output;
+  fs::remove_all(d);
+}
+
 }  // namespace

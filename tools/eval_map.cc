@@ -1,0 +1,112 @@
+// cfrp-inspect eval map: a stored scan's fused map scored against the simulator's fibre field at
+// each voxel's own point (evaluation only: reads the simulator's truth).
+//   eval map --store FILE [--scan ID] --part NAME --field PRESET|FILE [--json FILE]
+// Per voxel: the in-plane axial angle between the fused direction and the true direction at the
+// voxel's point and normal (sim::FibreField::sample), the figure `eval fibre` gives per pixel.
+// `report --nominal` compares with a per-face field instead, which misses the field's variation
+// inside a face.
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <numbers>
+#include <string>
+#include <vector>
+
+#include "mapping/deviation.h"
+#include "tools/commands.h"
+#include "tools/part_args.h"
+#include "tools/stored_map.h"
+
+namespace cfrp::tools {
+namespace {
+
+struct EvalMapArgs {
+  std::string store, part, field, units = "mm", json;
+  std::int64_t scan = 0;
+  double flat_deg = 2.0;  // a voxel is "flat" when its normal is within this of the part's +z
+};
+
+nlohmann::json stats(std::vector<double> v) {
+  if (v.empty()) return nullptr;
+  std::sort(v.begin(), v.end());
+  const auto q = [&](double p) { return v[static_cast<std::size_t>(p * (v.size() - 1) + 0.5)]; };
+  double sum = 0;
+  for (double x : v) sum += x;
+  return {{"voxels", v.size()}, {"mean", sum / static_cast<double>(v.size())},
+          {"median", q(0.5)},   {"p95", q(0.95)}, {"max", v.back()}};
+}
+
+void run_eval_map(const EvalMapArgs& a) {
+  if (a.store.empty() || a.field.empty()) throw UsageError("eval map needs --store FILE and --field F");
+  if (!(a.flat_deg > 0 && a.flat_deg < 90)) throw UsageError("--flat-deg must be in (0, 90)");
+  StoredMap stored = load_stored_map(a.store, a.scan, a.part, a.units);
+  const auto field = load_field(a.field, stored.part.mesh);
+  const double cos_flat = std::cos(a.flat_deg * std::numbers::pi / 180);
+  std::vector<double> all, flat, curved;
+  std::uint64_t skipped = 0;
+  stored.map.for_each_voxel([&](const mapping::FusedVoxel& v) {
+    const int faces = static_cast<int>(stored.part.mesh.num_faces());
+    if (v.triangle_id < 0 || v.triangle_id >= faces || !v.direction.allFinite()) {
+      ++skipped;
+      return;
+    }
+    const Eigen::Vector3f truth =
+        field->sample(v.point.cast<double>(), v.normal.cast<double>(), v.triangle_id)
+            .direction.cast<float>();
+    const double deg = mapping::axial_deviation_rad(v.direction, truth, v.normal) * 180 /
+                       std::numbers::pi;
+    if (!std::isfinite(deg)) {
+      ++skipped;
+      return;
+    }
+    all.push_back(deg);
+    (std::abs(v.normal.z()) >= cos_flat ? flat : curved).push_back(deg);
+  });
+  const nlohmann::json j = {{"store", a.store},
+                            {"scan", stored.scan.id},
+                            {"part", stored.part.label},
+                            {"field", a.field},
+                            {"flat_deg", a.flat_deg},
+                            {"voxels_skipped", skipped},
+                            {"azimuth_error_deg",
+                             {{"all", stats(all)}, {"flat", stats(flat)}, {"curved", stats(curved)}}}};
+  const auto line = [&](const char* name, const nlohmann::json& s) {
+    if (s.is_null()) return;
+    std::printf("  %-7s %8llu voxels  mean %.3f°  median %.3f°  p95 %.3f°\n", name,
+                static_cast<unsigned long long>(s["voxels"].get<std::uint64_t>()),
+                s["mean"].get<double>(), s["median"].get<double>(), s["p95"].get<double>());
+  };
+  std::printf("scan %lld of %s against the field %s (at each voxel's point):\n",
+              static_cast<long long>(stored.scan.id), a.store.c_str(), a.field.c_str());
+  line("all", j["azimuth_error_deg"]["all"]);
+  line("flat", j["azimuth_error_deg"]["flat"]);
+  line("curved", j["azimuth_error_deg"]["curved"]);
+  if (!a.json.empty()) {
+    std::ofstream out(a.json);
+    out << j.dump(2) << "\n";
+    if (!out) throw std::runtime_error("cannot write " + a.json);
+  }
+}
+
+}  // namespace
+
+void add_eval_map_command(CLI::App& app) {
+  CLI::App* eval = app.get_subcommand("eval");
+  auto* cmd = eval->add_subcommand(
+      "map", "a stored scan's fused map against the simulator's fibre field at each voxel");
+  auto a = std::make_shared<EvalMapArgs>();
+  cmd->add_option("--store", a->store, "scan store (SQLite)")->required();
+  cmd->add_option("--scan", a->scan, "scan id (default: the newest with a fused map)");
+  cmd->add_option("--part", a->part, "procedural part or mesh file (default: the scan's part)");
+  cmd->add_option("--units", a->units, "mesh file units")->capture_default_str();
+  cmd->add_option("--field", a->field, "fibre field preset or per-face file (the truth)")
+      ->required();
+  cmd->add_option("--flat-deg", a->flat_deg, "flat: normal within this of +z")
+      ->capture_default_str();
+  cmd->add_option("--json", a->json, "write the result here");
+  cmd->callback([a] { run_eval_map(*a); });
+}
+
+}  // namespace cfrp::tools
