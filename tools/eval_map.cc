@@ -28,14 +28,11 @@ struct EvalMapArgs {
   double flat_deg = 2.0;  // a voxel is "flat" when its normal is within this of the part's +z
 };
 
-nlohmann::json stats(std::vector<double> v) {
-  if (v.empty()) return nullptr;
-  std::sort(v.begin(), v.end());
-  const auto q = [&](double p) { return v[static_cast<std::size_t>(p * (v.size() - 1) + 0.5)]; };
-  double sum = 0;
-  for (double x : v) sum += x;
-  return {{"voxels", v.size()}, {"mean", sum / static_cast<double>(v.size())},
-          {"median", q(0.5)},   {"p95", q(0.95)}, {"max", v.back()}};
+// quantiles() (stored_map.h) with the voxel count.
+nlohmann::json stats(const std::vector<double>& v) {
+  nlohmann::json j = quantiles(v);
+  if (!j.is_null()) j["voxels"] = v.size();
+  return j;
 }
 
 void run_eval_map(const EvalMapArgs& a) {

@@ -52,15 +52,6 @@ double brick_voxel_size(std::span<const std::uint8_t> bytes) {
   return s;
 }
 
-json quantiles(std::vector<double> v) {
-  if (v.empty()) return nullptr;
-  std::sort(v.begin(), v.end());
-  auto q = [&](double p) { return v[static_cast<std::size_t>(p * (v.size() - 1) + 0.5)]; };
-  double sum = 0;
-  for (const double x : v) sum += x;
-  return {{"mean", sum / v.size()}, {"p05", q(0.05)}, {"median", q(0.5)},
-          {"p95", q(0.95)},         {"max", v.back()}};
-}
 
 }  // namespace
 
@@ -120,6 +111,16 @@ StoredMap load_stored_map(const std::string& store_path, std::int64_t scan_id,
   });
   r.scan = *scan;
   return r;
+}
+
+nlohmann::json quantiles(std::vector<double> v) {
+  if (v.empty()) return nullptr;
+  std::sort(v.begin(), v.end());
+  auto q = [&](double p) { return v[static_cast<std::size_t>(p * (v.size() - 1) + 0.5)]; };
+  double sum = 0;
+  for (const double x : v) sum += x;
+  return {{"mean", sum / v.size()}, {"p05", q(0.05)}, {"median", q(0.5)},
+          {"p95", q(0.95)},         {"max", v.back()}};
 }
 
 namespace {

@@ -6,7 +6,9 @@
 
 #include <cstdint>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <string>
+#include <vector>
 
 #include "mapping/fusion_map.h"
 #include "store/scan_store.h"
@@ -24,5 +26,8 @@ struct StoredMap {
 // scan_id 0: the newest scan with a fused map; part "": the part recorded with the scan.
 StoredMap load_stored_map(const std::string& store_path, std::int64_t scan_id,
                           const std::string& part, const std::string& units);
+
+// Summary of per-voxel figures for the JSON reports: mean, p05, median, p95, max (null if empty).
+nlohmann::json quantiles(std::vector<double> v);
 
 }  // namespace cfrp::tools
