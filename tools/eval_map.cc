@@ -1,6 +1,7 @@
 // cfrp-inspect eval map: a stored scan's fused map scored against the simulator's fibre field at
 // each voxel's own point (evaluation only: reads the simulator's truth).
 //   eval map --store FILE [--scan ID] --part NAME --field PRESET|FILE [--json FILE]
+//            [--voxels-csv FILE]
 // Per voxel: the in-plane axial angle between the fused direction and the true direction at the
 // voxel's point and normal (sim::FibreField::sample), the figure `eval fibre` gives per pixel.
 // `report --nominal` compares with a per-face field instead, which misses the field's variation
@@ -23,7 +24,7 @@ namespace cfrp::tools {
 namespace {
 
 struct EvalMapArgs {
-  std::string store, part, field, units = "mm", json;
+  std::string store, part, field, units = "mm", json, voxels_csv;
   std::int64_t scan = 0;
   double flat_deg = 2.0;  // a voxel is "flat" when its normal is within this of the part's +z
 };
@@ -43,6 +44,13 @@ void run_eval_map(const EvalMapArgs& a) {
   const double cos_flat = std::cos(a.flat_deg * std::numbers::pi / 180);
   std::vector<double> all, flat, curved;
   std::uint64_t skipped = 0;
+  std::ofstream csv;
+  if (!a.voxels_csv.empty()) {
+    csv.open(a.voxels_csv);
+    if (!csv) throw std::runtime_error("cannot write " + a.voxels_csv);
+    csv << "x_mm,y_mm,z_mm,nx,ny,nz,error_deg,confidence,inclination_deg,distance_mm,count,"
+           "frame_id,triangle_id\n";
+  }
   stored.map.for_each_voxel([&](const mapping::FusedVoxel& v) {
     const int faces = static_cast<int>(stored.part.mesh.num_faces());
     if (v.triangle_id < 0 || v.triangle_id >= faces || !v.direction.allFinite()) {
@@ -59,6 +67,15 @@ void run_eval_map(const EvalMapArgs& a) {
       return;
     }
     all.push_back(deg);
+    if (csv.is_open()) {
+      char row[256];
+      std::snprintf(row, sizeof row, "%.3f,%.3f,%.3f,%.4f,%.4f,%.4f,%.4f,%.4f,%.3f,%.3f,%u,%u,%d\n",
+                    v.point.x() * 1e3, v.point.y() * 1e3, v.point.z() * 1e3, v.normal.x(),
+                    v.normal.y(), v.normal.z(), deg, v.confidence,
+                    v.inclination_rad * 180 / std::numbers::pi, v.distance_m * 1e3, v.count,
+                    v.frame_id, v.triangle_id);
+      csv << row;
+    }
     (std::abs(v.normal.z()) >= cos_flat ? flat : curved).push_back(deg);
   });
   const nlohmann::json j = {{"store", a.store},
@@ -80,6 +97,7 @@ void run_eval_map(const EvalMapArgs& a) {
   line("all", j["azimuth_error_deg"]["all"]);
   line("flat", j["azimuth_error_deg"]["flat"]);
   line("curved", j["azimuth_error_deg"]["curved"]);
+  if (csv.is_open() && !csv.flush()) throw std::runtime_error("cannot write " + a.voxels_csv);
   if (!a.json.empty()) {
     std::ofstream out(a.json);
     out << j.dump(2) << "\n";
@@ -103,6 +121,8 @@ void add_eval_map_command(CLI::App& app) {
   cmd->add_option("--flat-deg", a->flat_deg, "flat: normal within this of +z")
       ->capture_default_str();
   cmd->add_option("--json", a->json, "write the result here");
+  cmd->add_option("--voxels-csv", a->voxels_csv,
+                  "write one row per scored voxel (point, normal, error, view quality)");
   cmd->callback([a] { run_eval_map(*a); });
 }
 

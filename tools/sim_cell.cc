@@ -4,7 +4,9 @@
 // the camera's exposures), the robot motion server, and (with --pose-port) the robot's pose
 // stream in the chosen protocol with its faults (sim/pose_streamer.h), whose start is the sim
 // clock's zero for the camera too. Runs in real time (the fake camera paces
-// itself on the wall clock) until --seconds have passed or SIGINT/SIGTERM.
+// itself on the wall clock) until --seconds have passed or SIGINT/SIGTERM. The camera serves
+// the pre-rendered --prerender-s and then stops (the pose stream goes on); --loop-path instead
+// shuttles over the segment for ever, frames and poses together.
 // --width/--height render at another resolution with the same field of view (fast cells for
 // tests); --truth-out writes every served exposure's true flange pose (fault tests check the
 // daemon's frame/pose pairing against it).
@@ -217,9 +219,16 @@ void run_cell(const CellArgs& a) {
   const double exposure_s = sensor.nominal.exposure_s;
   const bool want_truth = !a.truth_out.empty();
   const double loop_segment = loop_segment_s(frames.size(), sensor.nominal.fps_hz);
+  // Without --loop-path the pre-rendered frames are the scan's first seconds only: the camera
+  // would serve frame k as image k mod N while the pose stream goes on along the path, so the
+  // camera stops after its last pre-rendered frame (a looped frame would pair the start of the
+  // scan's images with later poses). Frames served past that anyway are counted and reported.
+  const auto rendered = static_cast<std::int64_t>(frames.size());
+  std::atomic<std::uint64_t> served_past_end{0};
   if (want_truth) truth.rows.reserve(1 << 16);
   sim::GvCameraServer camera(cc, std::move(frames), [&](const sim::ServedFrame& f) {
     illumination.frame();
+    if (!a.loop_path && f.index >= rendered) served_past_end.fetch_add(1);
     if (!want_truth) return;
     double t_mid = geometry::to_seconds(f.exposure.time_since_epoch()) + 0.5 * exposure_s;
     if (a.loop_path) t_mid = sim::looped_path_time(t_mid, 0, loop_segment);
@@ -291,12 +300,30 @@ void run_cell(const CellArgs& a) {
   std::signal(SIGINT, on_signal);
   std::signal(SIGTERM, on_signal);
   const auto start = std::chrono::steady_clock::now();
-  bool stopped_once = false;
+  bool stopped_once = false, ended = false;
   std::optional<std::chrono::steady_clock::time_point> restart_at;
+  // The end of the pre-rendered segment (no --loop-path): half a period after the last frame's
+  // serve time (its exposure's end plus the readout), half a period before the next one's.
+  const double period_s = 1.0 / sensor.nominal.fps_hz;
+  const geometry::HostTime segment_end =
+      camera.sim_epoch() +
+      std::chrono::duration_cast<geometry::Duration>(std::chrono::duration<double>(
+          static_cast<double>(rendered - 1) * period_s + exposure_s + 0.0003 + 0.5 * period_s));
   while (!g_stop.load()) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    const geometry::HostTime wake = geometry::HostClock::now() + std::chrono::milliseconds(20);
+    std::this_thread::sleep_until(!a.loop_path && !ended ? std::min(wake, segment_end) : wake);
+    if (!a.loop_path && !ended && geometry::HostClock::now() >= segment_end) {
+      camera.stop();
+      ended = true;
+      restart_at.reset();
+      std::printf("end of the pre-rendered scan (%lld frames, %.2f s): the camera stops serving "
+                  "(--loop-path loops frames and poses together)\n",
+                  static_cast<long long>(rendered), static_cast<double>(rendered) * period_s);
+      std::fflush(stdout);
+    }
     const double t = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     if (a.seconds > 0 && t >= a.seconds) break;
+    if (ended) continue;
     if (a.camera_stop_after_s > 0 && !stopped_once && t >= a.camera_stop_after_s) {
       camera.stop();
       stopped_once = true;
@@ -342,6 +369,12 @@ void run_cell(const CellArgs& a) {
       out << line;
     }
     std::printf("truth: %zu served frames written to %s\n", truth.rows.size(), a.truth_out.c_str());
+  }
+  if (served_past_end.load() > 0) {
+    std::fprintf(stderr,
+                 "warning: %llu frame(s) served past the pre-rendered scan (the camera's stop came "
+                 "late): their images repeat the scan's start and do not match their poses\n",
+                 static_cast<unsigned long long>(served_past_end.load()));
   }
   const auto st = illumination.status();
   std::printf("served %llu camera frames, %llu Modbus requests, %llu robot moves; illumination "

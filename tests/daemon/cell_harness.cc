@@ -203,6 +203,7 @@ bool CellRig::start_cell(const CellOptions& o) {
                                    std::to_string(pose_port_), "--sensor-out",
                                    (dir_ / "sensor.toml").string(), "--truth-out",
                                    truth_path().string()};
+  if (o.loop_path) args.push_back("--loop-path");
   args.insert(args.end(), o.faults.begin(), o.faults.end());
   cell_ = Process(args, dir_ / "cell.log");
   if (!cell_.wait_for_log("sim epoch", std::chrono::seconds(120))) {

@@ -53,6 +53,9 @@ struct CellOptions {
   int width = 160, height = 80;
   double prerender_s = 5;
   double seconds = 0;  // 0: until stopped
+  // false: the camera stops after the pre-rendered segment; true: `sim cell --loop-path` (frames
+  // and poses shuttle over it until stopped: tests that outlast the segment).
+  bool loop_path = false;
   std::vector<std::string> faults;  // extra `sim cell` options
 };
 

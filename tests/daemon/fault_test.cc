@@ -252,6 +252,7 @@ TEST(Faults, KillDashNineAndResume) {
   CellOptions o;
   o.prerender_s = 8;
   o.seconds = 0;
+  o.loop_path = true;  // runs longer than the pre-rendered segment
   ASSERT_TRUE(rig.start_cell(o));
   DdsDomain domain(rig.dds());
   DdsMapSubscriber sub(domain);
@@ -332,6 +333,7 @@ TEST(Faults, SubscriberKilledAndRestarted) {
   CellOptions o;
   o.prerender_s = 8;
   o.seconds = 0;
+  o.loop_path = true;  // runs longer than the pre-rendered segment
   ASSERT_TRUE(rig.start_cell(o));
   const DdsConfig dc = rig.dds();
   DdsDomain domain(dc);
