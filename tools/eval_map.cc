@@ -3,7 +3,8 @@
 //   eval map --store FILE [--scan ID] --part NAME --field PRESET|FILE [--json FILE]
 //            [--voxels-csv FILE]
 // Per voxel: the in-plane axial angle between the fused direction and the true direction at the
-// voxel's point and normal (sim::FibreField::sample), the figure `eval fibre` gives per pixel.
+// voxel's point and normal (sim::FibreField::sample), the figure `eval fibre` gives per pixel;
+// like eval fibre, voxels on a gap of the field (coverage < 0.5: no fibre) are not scored.
 // `report --nominal` compares with a per-face field instead, which misses the field's variation
 // inside a face.
 #include <algorithm>
@@ -43,7 +44,7 @@ void run_eval_map(const EvalMapArgs& a) {
   const auto field = load_field(a.field, stored.part.mesh);
   const double cos_flat = std::cos(a.flat_deg * std::numbers::pi / 180);
   std::vector<double> all, flat, curved;
-  std::uint64_t skipped = 0;
+  std::uint64_t skipped = 0, on_gaps = 0;
   std::ofstream csv;
   if (!a.voxels_csv.empty()) {
     csv.open(a.voxels_csv);
@@ -57,9 +58,15 @@ void run_eval_map(const EvalMapArgs& a) {
       ++skipped;
       return;
     }
-    const Eigen::Vector3f truth =
-        field->sample(v.point.cast<double>(), v.normal.cast<double>(), v.triangle_id)
-            .direction.cast<float>();
+    const sim::FibreSample sample =
+        field->sample(v.point.cast<double>(), v.normal.cast<double>(), v.triangle_id);
+    // A gap (resin between tows): no fibre to score against, as in eval fibre; its voxels are
+    // counted apart (their modulation, the voxel's confidence, is low where the map is right).
+    if (sample.coverage < 0.5) {
+      ++on_gaps;
+      return;
+    }
+    const Eigen::Vector3f truth = sample.direction.cast<float>();
     const double deg = mapping::axial_deviation_rad(v.direction, truth, v.normal) * 180 /
                        std::numbers::pi;
     if (!std::isfinite(deg)) {
@@ -83,7 +90,9 @@ void run_eval_map(const EvalMapArgs& a) {
                             {"part", stored.part.label},
                             {"field", a.field},
                             {"flat_deg", a.flat_deg},
+                            {"voxels_in_map", stored.map.num_voxels()},
                             {"voxels_skipped", skipped},
+                            {"voxels_on_gaps", on_gaps},
                             {"azimuth_error_deg",
                              {{"all", stats(all)}, {"flat", stats(flat)}, {"curved", stats(curved)}}}};
   const auto line = [&](const char* name, const nlohmann::json& s) {
@@ -97,6 +106,8 @@ void run_eval_map(const EvalMapArgs& a) {
   line("all", j["azimuth_error_deg"]["all"]);
   line("flat", j["azimuth_error_deg"]["flat"]);
   line("curved", j["azimuth_error_deg"]["curved"]);
+  std::printf("  not scored: %llu voxels on gaps (no fibre in the field), %llu invalid\n",
+              static_cast<unsigned long long>(on_gaps), static_cast<unsigned long long>(skipped));
   if (csv.is_open() && !csv.flush()) throw std::runtime_error("cannot write " + a.voxels_csv);
   if (!a.json.empty()) {
     std::ofstream out(a.json);

@@ -181,8 +181,9 @@ TEST(CliTest, RendersEveryProceduralPartOnEveryPath) {
   }
 }
 
-// eval map scores a stored map against the field at each voxel: a map synthesised from the UD 30°
-// field itself scores ≈ 0, and against the UD 0° field ≈ 30°.
+// eval map scores a stored map against the field at each voxel (not on the field's gaps, which
+// have no fibre): a map synthesised from the UD 30° field itself scores ≈ 0, and against the
+// UD 0° field ≈ 30°.
 TEST(CliTest, EvalMapScoresAStoredMapAgainstTheFieldAtEachVoxel) {
   const fs::path d = temp_dir("evalmap");
   const std::string store = (d / "scans.db").string();
@@ -194,7 +195,13 @@ TEST(CliTest, EvalMapScoresAStoredMapAgainstTheFieldAtEachVoxel) {
     const ProcessResult r = run("eval map --store " + store + " --field " + field + " --json " + out);
     EXPECT_EQ(r.exit_code, 0) << r.output;
     std::ifstream f(out);
-    return nlohmann::json::parse(f)["azimuth_error_deg"]["all"];
+    const nlohmann::json j = nlohmann::json::parse(f);
+    // Every voxel is scored, or counted as on a gap (no fibre there) or invalid.
+    EXPECT_EQ(j["azimuth_error_deg"]["all"]["voxels"].get<std::uint64_t>() +
+                  j["voxels_on_gaps"].get<std::uint64_t>() + j["voxels_skipped"].get<std::uint64_t>(),
+              j["voxels_in_map"].get<std::uint64_t>());
+    EXPECT_GT(j["voxels_on_gaps"].get<std::uint64_t>(), 0u) << "the UD fields have gaps";
+    return j["azimuth_error_deg"]["all"];
   };
   const auto same = score("ud30");
   EXPECT_GT(same["voxels"].get<int>(), 1000);
