@@ -63,6 +63,11 @@ std::vector<std::string> ComparisonConfig::validate() const {
   if (!(sizing_fraction > 0 && sizing_fraction <= 1)) {
     e.push_back("sizing_fraction must be in (0, 1]");
   }
+  if (!(contrast_fraction > 0 && contrast_fraction <= 1)) {
+    e.push_back("contrast_fraction must be in (0, 1]");
+  }
+  if (!(min_diff_threshold >= 0)) e.push_back("min_diff_threshold must be ≥ 0");
+  if (!odd_positive(contrast_window_px)) e.push_back("contrast_window_px must be odd and ≥ 1");
   return e;
 }
 
@@ -217,10 +222,54 @@ cv::Mat soft_blur(const cv::Mat& o8, const ComparisonConfig& config) {
   return b;
 }
 
+cv::Mat detection_threshold(const cv::Mat& rb, const cv::Mat& mask_r, const cv::Mat& foreground,
+                            const ComparisonConfig& config) {
+  throw_if(config.validate(), "ComparisonConfig");
+  check_pair(rb, foreground, "detection_threshold (R)");
+  check_pair(mask_r, foreground, "detection_threshold (mask R)");
+  const auto fixed = static_cast<float>(config.diff_threshold);
+  if (config.threshold == DetectionThreshold::kFixed) {
+    return cv::Mat(rb.size(), CV_32FC1, cv::Scalar(fixed));
+  }
+  // Normalised convolutions over the glue G and the skin S = foreground ∖ G.
+  cv::Mat g, sk, r;
+  cv::bitwise_and(mask_r, foreground, g);
+  cv::bitwise_and(foreground, ~mask_r, sk);
+  g.convertTo(g, CV_32F, 1.0 / 255);
+  sk.convertTo(sk, CV_32F, 1.0 / 255);
+  rb.convertTo(r, CV_32F);
+  const cv::Size k(config.contrast_window_px, config.contrast_window_px);
+  cv::Mat wg, ws, rg, rs;
+  cv::GaussianBlur(g, wg, k, 0, 0, cv::BORDER_CONSTANT);
+  cv::GaussianBlur(sk, ws, k, 0, 0, cv::BORDER_CONSTANT);
+  cv::GaussianBlur(r.mul(g), rg, k, 0, 0, cv::BORDER_CONSTANT);
+  cv::GaussianBlur(r.mul(sk), rs, k, 0, 0, cv::BORDER_CONSTANT);
+  constexpr float kMinWeight = 0.05f;  // the window must hold ≥ 5 % of glue and of skin
+  const auto frac = static_cast<float>(config.contrast_fraction);
+  const auto floor = static_cast<float>(config.min_diff_threshold);
+  cv::Mat t(rb.size(), CV_32FC1);
+  for (int y = 0; y < t.rows; ++y) {
+    const float* pwg = wg.ptr<float>(y);
+    const float* pws = ws.ptr<float>(y);
+    const float* prg = rg.ptr<float>(y);
+    const float* prs = rs.ptr<float>(y);
+    float* out = t.ptr<float>(y);
+    for (int x = 0; x < t.cols; ++x) {
+      if (pwg[x] < kMinWeight || pws[x] < kMinWeight) {
+        out[x] = fixed;
+        continue;
+      }
+      const float contrast = std::abs(prs[x] / pws[x] - prg[x] / pwg[x]);
+      out[x] = std::min(fixed, std::max(floor, frac * contrast));
+    }
+  }
+  return t;
+}
+
 Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, const cv::Mat& r8,
                                   const cv::Mat& mask_r, const cv::Mat& foreground,
                                   const ComparisonConfig& config,
-                                  const cv::Mat& reference_blurred) {
+                                  const cv::Mat& reference_blurred, const cv::Mat& threshold_map) {
   throw_if(config.validate(), "ComparisonConfig");
   check_pair(a8, foreground, "compare_with_reference (A)");
   check_pair(r8, foreground, "compare_with_reference (R)");
@@ -233,27 +282,45 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
   const cv::Mat rb = reference_blurred.empty() ? soft_blur(r8, config) : reference_blurred;
   cv::absdiff(ab, rb, c.difference);
   const cv::Mat& diff = c.difference;
+  const bool fixed = config.threshold == DetectionThreshold::kFixed;
+  cv::Mat tmap;
+  if (!fixed) {
+    tmap = threshold_map.empty() ? detection_threshold(rb, mask_r, foreground, config)
+                                 : threshold_map;
+    if (tmap.size() != diff.size() || tmap.type() != CV_32FC1) {
+      throw std::invalid_argument("compare_with_reference: threshold map of another size/type");
+    }
+  }
   if (config.sizing == DefectSizing::kHalfMaximum) {
-    // Candidates: |A − R| ≥ fraction·threshold inside M (every region's half-maximum contour
-    // lies inside, since its peak exceeds the threshold). Per candidate component: its peak;
-    // kept when the peak exceeds the threshold, then only where |A − R| ≥ fraction·peak.
+    // Candidates: |A − R| ≥ fraction·T(x) inside M (every region's half-maximum contour lies
+    // inside, since its peak exceeds the threshold). Per candidate component: its peak and
+    // whether it exceeds T there; kept when it does, then only where |A − R| ≥ fraction·peak.
     cv::Mat low;
-    cv::threshold(diff, low, std::ceil(config.sizing_fraction * config.diff_threshold) - 0.5,
-                  255, cv::THRESH_BINARY);
+    if (fixed) {
+      cv::threshold(diff, low, std::ceil(config.sizing_fraction * config.diff_threshold) - 0.5,
+                    255, cv::THRESH_BINARY);
+    } else {
+      cv::Mat d32;
+      diff.convertTo(d32, CV_32F);
+      cv::compare(d32, tmap * config.sizing_fraction, low, cv::CMP_GE);
+    }
     cv::bitwise_and(low, c.union_mask, low);
     cv::Mat cand;
     const int nc = cv::connectedComponents(low, cand, 8, CV_32S);
     std::vector<int> peak(nc, 0);
+    std::vector<char> over(nc, 0);
     for (int r = 0; r < diff.rows; ++r) {
       const int* l = cand.ptr<int>(r);
       const std::uint8_t* d = diff.ptr<std::uint8_t>(r);
-      for (int u = 0; u < diff.cols; ++u) peak[l[u]] = std::max<int>(peak[l[u]], d[u]);
+      const float* t = fixed ? nullptr : tmap.ptr<float>(r);
+      for (int u = 0; u < diff.cols; ++u) {
+        peak[l[u]] = std::max<int>(peak[l[u]], d[u]);
+        if (d[u] > (fixed ? config.diff_threshold : t[u])) over[l[u]] = 1;
+      }
     }
     std::vector<float> level(nc, 256.f);  // 256: dropped
     for (int i = 1; i < nc; ++i) {
-      if (peak[i] > config.diff_threshold) {
-        level[i] = static_cast<float>(config.sizing_fraction * peak[i]);
-      }
+      if (over[i]) level[i] = static_cast<float>(config.sizing_fraction * peak[i]);
     }
     c.defect_mask.create(diff.size(), CV_8UC1);
     for (int r = 0; r < diff.rows; ++r) {
@@ -263,7 +330,13 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
       for (int u = 0; u < diff.cols; ++u) out[u] = l[u] && d[u] >= level[l[u]] ? 255 : 0;
     }
   } else {
-    cv::threshold(diff, c.defect_mask, config.diff_threshold, 255, cv::THRESH_BINARY);
+    if (fixed) {
+      cv::threshold(diff, c.defect_mask, config.diff_threshold, 255, cv::THRESH_BINARY);
+    } else {
+      cv::Mat d32;
+      diff.convertTo(d32, CV_32F);
+      cv::compare(d32, tmap, c.defect_mask, cv::CMP_GT);
+    }
     cv::bitwise_and(c.defect_mask, c.union_mask, c.defect_mask);
   }
   cv::Mat stats, centroids;

@@ -74,12 +74,32 @@ cv::Mat segment_glue(const cv::Mat& o8, const cv::Mat& foreground,
 //                 extent of a defect wider than the blur does not depend on its contrast
 enum class DefectSizing { kThreshold, kHalfMaximum };
 
+// The detection threshold T(x) on |A − R| (8-bit levels):
+//   kFixed:             diff_threshold everywhere (the published rule)
+//   kReferenceContrast: T(x) = min(diff_threshold, max(min_diff_threshold,
+//                       contrast_fraction · C(x))), C(x) the reference's own glue contrast near
+//                       x: |mean of blur(R) over its skin − mean over its glue| in a Gaussian
+//                       window of contrast_window_px (normalised convolutions inside the
+//                       foreground; diff_threshold where the window holds too little of either).
+//                       Why: the signal of a missing or misplaced bead (|A − R| ≈ C where A has
+//                       skin and R glue, or the reverse) and the part-to-part variation along a
+//                       bead (its width and the skin moving the blurred edges: ∝ C) are both
+//                       attenuated with the skin depth by the same lateral diffusion, so a fixed
+//                       threshold loses deep defects while a fraction of C keeps the same share
+//                       of the glue's contrast at every depth. Never above the fixed threshold:
+//                       where the bead's contrast is strong the rule is the published one.
+enum class DetectionThreshold { kFixed, kReferenceContrast };
+
 struct ComparisonConfig {
   int soft_blur_px = 29;         // Gaussian kernel size, odd
   double diff_threshold = 25.0;  // |A − R| > this (8-bit levels): detection
   int min_region_px = 30;        // connected defect regions smaller than this are dropped
   DefectSizing sizing = DefectSizing::kThreshold;
   double sizing_fraction = 0.5;  // kHalfMaximum: fraction of the region's peak, (0, 1]
+  DetectionThreshold threshold = DetectionThreshold::kFixed;
+  double contrast_fraction = 0.5;   // kReferenceContrast: T = this · C(x), (0, 1]
+  double min_diff_threshold = 8.0;  // kReferenceContrast: T never below this (noise floor)
+  int contrast_window_px = 61;      // kReferenceContrast: Gaussian kernel size for C(x), odd
   std::vector<std::string> validate() const;
 };
 
@@ -92,13 +112,20 @@ struct Comparison {
 };
 
 // Comparison of image A with the reference R of the same view. `reference_blurred` may be the
-// precomputed soft blur of R (empty: computed here).
+// precomputed soft blur of R and `threshold_map` the precomputed detection_threshold() of R
+// (empty: computed here).
 Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, const cv::Mat& r8,
                                   const cv::Mat& mask_r, const cv::Mat& foreground,
                                   const ComparisonConfig& config = {},
-                                  const cv::Mat& reference_blurred = {});
+                                  const cv::Mat& reference_blurred = {},
+                                  const cv::Mat& threshold_map = {});
 
 // The soft blur of the comparison (for precomputing the reference's).
 cv::Mat soft_blur(const cv::Mat& o8, const ComparisonConfig& config = {});
+
+// T(x) of `config.threshold` (CV_32FC1, levels) for the reference's soft blur `rb` and glue mask
+// `mask_r` (for precomputing it once per reference).
+cv::Mat detection_threshold(const cv::Mat& rb, const cv::Mat& mask_r, const cv::Mat& foreground,
+                            const ComparisonConfig& config = {});
 
 }  // namespace cfrp::thermo

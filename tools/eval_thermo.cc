@@ -72,6 +72,10 @@ struct EvalThermoArgs {
   std::vector<double> sweep_gains = {80, 150, 250};  // levels/rad of the sweep
   std::string sizing = "threshold";
   double sizing_fraction = thermo::ComparisonConfig{}.sizing_fraction;
+  std::string threshold = "fixed";
+  double contrast_fraction = thermo::ComparisonConfig{}.contrast_fraction;
+  double min_diff_threshold = thermo::ComparisonConfig{}.min_diff_threshold;
+  int contrast_window_px = thermo::ComparisonConfig{}.contrast_window_px;
 };
 
 struct MeanWorst {
@@ -242,6 +246,14 @@ void run_eval_thermo(const EvalThermoArgs& a) {
     throw UsageError("--sizing must be threshold or half-max");
   }
   cmp.sizing_fraction = a.sizing_fraction;
+  if (a.threshold == "reference-contrast") {
+    cmp.threshold = thermo::DetectionThreshold::kReferenceContrast;
+  } else if (a.threshold != "fixed") {
+    throw UsageError("--threshold must be fixed or reference-contrast");
+  }
+  cmp.contrast_fraction = a.contrast_fraction;
+  cmp.min_diff_threshold = a.min_diff_threshold;
+  cmp.contrast_window_px = a.contrast_window_px;
   if (!cmp.validate().empty()) throw UsageError("comparison: " + cmp.validate().front());
 
   std::fprintf(stderr, "eval thermo: building parts (1 reference + %d)...\n", a.parts);
@@ -274,14 +286,21 @@ void run_eval_thermo(const EvalThermoArgs& a) {
     std::string name;
     bool chosen;
     thermo::DefectSizing sizing;
+    thermo::DetectionThreshold threshold;
     Scores usm, otsu;
   };
   std::vector<Variant> variants;
   if (a.variants) {
-    variants.push_back({"fixed_threshold", false, thermo::DefectSizing::kThreshold, {}, {}});
-    variants.push_back({"fixed_half_max", false, thermo::DefectSizing::kHalfMaximum, {}, {}});
-    variants.push_back({"chosen_threshold", true, thermo::DefectSizing::kThreshold, {}, {}});
-    variants.push_back({"chosen_half_max", true, thermo::DefectSizing::kHalfMaximum, {}, {}});
+    using S = thermo::DefectSizing;
+    using T = thermo::DetectionThreshold;
+    variants.push_back({"fixed_threshold", false, S::kThreshold, T::kFixed, {}, {}});
+    variants.push_back({"fixed_half_max", false, S::kHalfMaximum, T::kFixed, {}, {}});
+    variants.push_back({"chosen_threshold", true, S::kThreshold, T::kFixed, {}, {}});
+    variants.push_back({"chosen_half_max", true, S::kHalfMaximum, T::kFixed, {}, {}});
+    variants.push_back({"fixed_reference_contrast", false, S::kThreshold, T::kReferenceContrast,
+                        {}, {}});
+    variants.push_back({"fixed_reference_contrast_half_max", false, S::kHalfMaximum,
+                        T::kReferenceContrast, {}, {}});
   }
   for (int v = 0; v < a.views; ++v) {
     double pt = 0;
@@ -341,6 +360,12 @@ void run_eval_thermo(const EvalThermoArgs& a) {
       const cv::Mat ref_usm = thermo::segment_glue(ref8, geo.foreground, usm);
       const cv::Mat ref_otsu = thermo::segment_glue(ref8, geo.foreground, otsu);
       const cv::Mat ref_blur = thermo::soft_blur(ref8, cmp);
+      // The reference's detection thresholds (per reference, like its blur; fixed: unused).
+      const bool per_pixel = cmp.threshold != thermo::DetectionThreshold::kFixed;
+      const cv::Mat thr_usm =
+          per_pixel ? thermo::detection_threshold(ref_blur, ref_usm, geo.foreground, cmp) : cv::Mat();
+      const cv::Mat thr_otsu =
+          per_pixel ? thermo::detection_threshold(ref_blur, ref_otsu, geo.foreground, cmp) : cv::Mat();
       if (a.oracle_twin && !truth.defect_ids.empty()) {
         double pt_twin = 0;
         const std::vector<cv::Mat> twin =
@@ -376,12 +401,14 @@ void run_eval_thermo(const EvalThermoArgs& a) {
       const cv::Mat o8 = thermo::phase_to_8bit(phase, geo.foreground, pc);
       const cv::Mat mask = thermo::segment_glue(o8, geo.foreground, usm);
       const thermo::Comparison c =
-          thermo::compare_with_reference(o8, mask, ref8, ref_usm, geo.foreground, cmp, ref_blur);
+          thermo::compare_with_reference(o8, mask, ref8, ref_usm, geo.foreground, cmp, ref_blur,
+                                         thr_usm);
       const auto regions = thermo::measure_regions(c.labels, c.num_regions, geo);
       ms_image.push_back(ms_since(t0));
       const cv::Mat mask_o = thermo::segment_glue(o8, geo.foreground, otsu);
       const thermo::Comparison co =
-          thermo::compare_with_reference(o8, mask_o, ref8, ref_otsu, geo.foreground, cmp, ref_blur);
+          thermo::compare_with_reference(o8, mask_o, ref8, ref_otsu, geo.foreground, cmp, ref_blur,
+                                         thr_otsu);
       const auto regions_o = thermo::measure_regions(co.labels, co.num_regions, geo);
 
       cv::Mat gt;
@@ -559,6 +586,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
         q.invert = va.chosen ? invert_chosen : a.invert;
         thermo::ComparisonConfig cv_cmp = cmp;
         cv_cmp.sizing = va.sizing;
+        cv_cmp.threshold = va.threshold;
         const cv::Mat r8v = thermo::phase_to_8bit(ref_phases[fi], geo.foreground, q);
         const cv::Mat a8v = thermo::phase_to_8bit(phases[fi], geo.foreground, q);
         const cv::Mat rbv = thermo::soft_blur(r8v, cv_cmp);
@@ -681,6 +709,10 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                      {"choose_frequency", a.choose_frequency},
                      {"candidate_bins", a.candidate_bins},
                      {"sizing_fraction", a.sizing_fraction},
+                     {"threshold", a.threshold},
+                     {"contrast_fraction", a.contrast_fraction},
+                     {"min_diff_threshold", a.min_diff_threshold},
+                     {"contrast_window_px", a.contrast_window_px},
                      {"defects", defects_total},
                      {"width", cc.camera.width},
                      {"height", cc.camera.height},
@@ -1001,8 +1033,22 @@ void add_thermo_commands(CLI::App& app) {
       ->capture_default_str();
   cmd->add_flag("--choose-frequency", a->choose_frequency,
                 "choose each viewpoint's PPT bin and polarity from the reference part's sequence");
+  cmd->add_option("--threshold", a->threshold,
+                  "detection threshold: fixed (published) | reference-contrast (a fraction of "
+                  "the reference's own glue contrast, thermo/segmentation.h)")
+      ->capture_default_str();
+  cmd->add_option("--contrast-fraction", a->contrast_fraction,
+                  "reference-contrast: threshold = this × the local glue contrast")
+      ->capture_default_str();
+  cmd->add_option("--min-diff-threshold", a->min_diff_threshold,
+                  "reference-contrast: lowest threshold (8-bit levels)")
+      ->capture_default_str();
+  cmd->add_option("--contrast-window-px", a->contrast_window_px,
+                  "reference-contrast: Gaussian window of the local contrast (odd)")
+      ->capture_default_str();
   cmd->add_flag("--variants", a->variants,
-                "also score the fixed and the chosen bin, each with threshold and half-max sizing");
+                "also score the fixed and the chosen bin, each with threshold and half-max "
+                "sizing, and the fixed bin with the reference-contrast threshold (both sizings)");
   cmd->add_option("--candidate-bins", a->candidate_bins, "--choose-frequency: bins 1 … this")
       ->capture_default_str();
   cmd->add_option("--json", a->json, "write the results here");

@@ -29,7 +29,7 @@ double iou(const cv::Mat& a, const cv::Mat& b) {
 struct BandImage {
   cv::Mat o8, truth, fg;
 };
-BandImage band_image(int gap_from = -1, int gap_to = -1) {
+BandImage band_image(int gap_from = -1, int gap_to = -1, double band_depth = 60) {
   BandImage b;
   b.o8.create(512, 640, CV_8UC1);
   b.truth = cv::Mat::zeros(512, 640, CV_8UC1);
@@ -41,7 +41,8 @@ BandImage band_image(int gap_from = -1, int gap_to = -1) {
       const double bg = 190 + 60.0 * u / 639;
       const bool band =
           std::abs(v - 256 - 10 * std::sin(u / 80.0)) < 15 && !(u >= gap_from && u < gap_to);
-      b.o8.at<std::uint8_t>(v, u) = cv::saturate_cast<std::uint8_t>(bg - (band ? 60 : 0) + n(rng));
+      b.o8.at<std::uint8_t>(v, u) =
+          cv::saturate_cast<std::uint8_t>(bg - (band ? band_depth : 0) + n(rng));
       b.truth.at<std::uint8_t>(v, u) = band ? 255 : 0;
       b.fg.at<std::uint8_t>(v, u) = v > 40 && v < 480 ? 255 : 0;
     }
@@ -150,6 +151,49 @@ TEST(Comparison, HalfMaximumSizingDoesNotDependOnTheContrast) {
   ComparisonConfig bad;
   bad.sizing_fraction = 0;
   EXPECT_EQ(bad.validate().size(), 1u);
+}
+
+// A bead under deep skin: its contrast is 20 levels, so its 60 px gap differs from the reference
+// by ≈ 20, under the published threshold 25. The reference-contrast threshold (half of the
+// reference's own 20) finds the gap and nothing else; where the bead is strong (100 levels) and
+// where there is no bead, the threshold is the fixed one.
+TEST(Comparison, ReferenceContrastThresholdFindsAWeakBeadsGap) {
+  const BandImage ref = band_image(-1, -1, 20);
+  const BandImage part = band_image(300, 360, 20);
+  ComparisonConfig fixed;
+  ComparisonConfig rel;
+  rel.threshold = DetectionThreshold::kReferenceContrast;
+  EXPECT_EQ(compare_with_reference(part.o8, part.truth, ref.o8, ref.truth, ref.fg, fixed)
+                .num_regions,
+            0);
+  const Comparison c = compare_with_reference(part.o8, part.truth, ref.o8, ref.truth, ref.fg, rel);
+  ASSERT_EQ(c.num_regions, 1);
+  cv::Mat gap;
+  cv::bitwise_and(ref.truth, ~part.truth, gap);
+  EXPECT_GT(iou(c.defect_mask, gap), 0.6);
+  EXPECT_EQ(compare_with_reference(ref.o8, ref.truth, ref.o8, ref.truth, ref.fg, rel).num_regions,
+            0);
+  // The map: half the weak bead's blurred contrast (at most 0.5 × 20, at least the floor 8) on
+  // it, the fixed 25 on the strong bead and far from any bead.
+  const cv::Mat weak = detection_threshold(soft_blur(ref.o8, rel), ref.truth, ref.fg, rel);
+  EXPECT_GE(weak.at<float>(256, 320), 8.0f);
+  EXPECT_LE(weak.at<float>(256, 320), 10.0f);
+  EXPECT_FLOAT_EQ(weak.at<float>(60, 320), 25.0f);  // 190 px from the bead: no glue in view
+  const BandImage strong = band_image(-1, -1, 100);  // blurred contrast ≈ 70 > 2 × 25
+  const cv::Mat st = detection_threshold(soft_blur(strong.o8, rel), strong.truth, strong.fg, rel);
+  EXPECT_FLOAT_EQ(st.at<float>(256, 320), 25.0f);
+  ComparisonConfig fixed_map;
+  EXPECT_FLOAT_EQ(detection_threshold(soft_blur(ref.o8), ref.truth, ref.fg, fixed_map)
+                      .at<float>(256, 320),
+                  25.0f);
+  ComparisonConfig bad = rel;
+  bad.contrast_fraction = 0;
+  bad.contrast_window_px = 60;
+  bad.min_diff_threshold = -1;
+  EXPECT_EQ(bad.validate().size(), 3u);
+  EXPECT_THROW(compare_with_reference(part.o8, part.truth, ref.o8, ref.truth, ref.fg, rel, {},
+                                      cv::Mat(10, 10, CV_32FC1)),
+               std::invalid_argument);
 }
 
 TEST(PhaseImage, MedianMapsToTheLevelAndLessLagIsDark) {
