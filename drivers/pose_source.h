@@ -9,6 +9,7 @@
 // FakePoseSource below (in-memory, for unit tests).
 #pragma once
 
+#include <condition_variable>
 #include <cstdint>
 #include <deque>
 #include <mutex>
@@ -57,8 +58,9 @@ class PoseSource {
   virtual PoseSourceStats stats() const = 0;
 };
 
-// In-memory source for tests: push() samples (from any thread), poll() hands them out. poll()
-// does not wait: it returns what is queued.
+// In-memory source for tests and in-process runs: push() samples (from any thread), poll()
+// hands them out, waiting up to its timeout while none is queued (as the UDP source blocks in
+// its receive: a caller's poll loop does not spin).
 class FakePoseSource final : public PoseSource {
  public:
   void push(const PoseSample& sample);
@@ -67,6 +69,7 @@ class FakePoseSource final : public PoseSource {
 
  private:
   mutable std::mutex mutex_;
+  std::condition_variable queued_;
   std::deque<PoseSample> queue_;
   PoseSourceStats stats_;
 };
