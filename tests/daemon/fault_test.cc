@@ -179,6 +179,14 @@ TEST(Faults, PoseLossAndJitter) {
   // Every paired frame against the truth: its pose must be the pose at its own exposure, i.e.
   // nearer to it than to the neighbouring exposures', and within 2 ms of it along the path.
   const auto truth = read_truth(rig.truth_path());
+  // The cell's camera stopped after its pre-rendered frames (7 s of cell, 6 s of frames): no
+  // frame past them was served, so no image of the scan's start met a later pose.
+  const std::string cell_log = rig.cell().log();
+  const auto end_at = cell_log.find("end of the pre-rendered scan (");
+  ASSERT_NE(end_at, std::string::npos) << cell_log;
+  const long long rendered = std::stoll(cell_log.substr(end_at + 30));
+  EXPECT_EQ(cell_log.find("served past the pre-rendered scan"), std::string::npos) << cell_log;
+  for (const auto& t : truth) ASSERT_LT(t.index, rendered) << "a frame past the pre-render";
   std::map<std::int64_t, const TruthRow*> by_ts, by_index;
   for (const auto& t : truth) {
     by_ts[t.device_ts_ns] = &t;
