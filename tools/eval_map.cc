@@ -61,7 +61,7 @@ void run_eval_map(const EvalMapArgs& a) {
     const sim::FibreSample sample =
         field->sample(v.point.cast<double>(), v.normal.cast<double>(), v.triangle_id);
     // A gap (resin between tows): no fibre to score against, as in eval fibre; its voxels are
-    // counted apart (their modulation, the voxel's confidence, is low where the map is right).
+    // counted apart (the map marks them itself: their confidence, the modulation, is low).
     if (sample.coverage < 0.5) {
       ++on_gaps;
       return;
