@@ -307,10 +307,16 @@ TEST(Faults, KillDashNineAndResume) {
   Command resume;
   resume.kind = CommandKind::kResumeScan;
   resume.scan_id = "scan-1";
-  ASSERT_TRUE(commands.send(resume));
-  ASSERT_TRUE(again.wait_for_log("resumed scan-1 (" + std::to_string(stored.size()) + " voxels",
-                                 20s))
-      << again.log();
+  // The writer seeing the daemon's reader does not mean the daemon's reader has discovered the
+  // writer yet (discovery is per side), and a volatile sample written before that is not
+  // delivered: resend until it is acted on (a second RESUME_SCAN of a running scan is ignored).
+  const std::string resumed = "resumed scan-1 (" + std::to_string(stored.size()) + " voxels";
+  bool resumed_seen = false;
+  for (int attempt = 0; attempt < 10 && !resumed_seen; ++attempt) {
+    ASSERT_TRUE(commands.send(resume));
+    resumed_seen = again.wait_for_log(resumed, 2s);
+  }
+  ASSERT_TRUE(resumed_seen) << again.log();
   // A fresh subscriber sees only the new daemon. The camera is available again once the dead
   // daemon's GVCP control privilege has expired (heartbeat timeout, as with a real camera).
   DdsMapSubscriber sub2(domain);
