@@ -283,8 +283,9 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
   cv::absdiff(ab, rb, c.difference);
   const cv::Mat& diff = c.difference;
   const bool fixed = config.threshold == DetectionThreshold::kFixed;
-  cv::Mat tmap;
+  cv::Mat tmap, d32;  // the per-pixel threshold, and |A − R| as float to compare with it
   if (!fixed) {
+    diff.convertTo(d32, CV_32F);
     tmap = threshold_map.empty() ? detection_threshold(rb, mask_r, foreground, config)
                                  : threshold_map;
     if (tmap.size() != diff.size() || tmap.type() != CV_32FC1) {
@@ -300,8 +301,6 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
       cv::threshold(diff, low, std::ceil(config.sizing_fraction * config.diff_threshold) - 0.5,
                     255, cv::THRESH_BINARY);
     } else {
-      cv::Mat d32;
-      diff.convertTo(d32, CV_32F);
       cv::compare(d32, tmap * config.sizing_fraction, low, cv::CMP_GE);
     }
     cv::bitwise_and(low, c.union_mask, low);
@@ -333,8 +332,6 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
     if (fixed) {
       cv::threshold(diff, c.defect_mask, config.diff_threshold, 255, cv::THRESH_BINARY);
     } else {
-      cv::Mat d32;
-      diff.convertTo(d32, CV_32F);
       cv::compare(d32, tmap, c.defect_mask, cv::CMP_GT);
     }
     cv::bitwise_and(c.defect_mask, c.union_mask, c.defect_mask);

@@ -64,7 +64,8 @@ struct EvalThermoArgs {
   bool per_comparison = false;
   bool oracle_twin = false;
   bool choose_frequency = false;  // per viewpoint from the reference (thermo/frequency_choice.h)
-  bool variants = false;          // also score fixed/chosen bin × threshold/half-max sizing
+  bool variants = false;          // also score fixed/chosen bin × threshold/half-max sizing,
+                                  // and the fixed bin with the reference-contrast threshold
   int candidate_bins = 8;
   double lateral_scale = 1.0;  // diagnostics: scales the simulator's in-plane diffusivities  //
                                // diagnostics: detectability against the same part without defects
