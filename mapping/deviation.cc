@@ -70,8 +70,8 @@ double read_value(std::istream& in, const std::string& t, PlyFormat f) {
 
 }  // namespace
 
-std::vector<Eigen::Vector3f> load_nominal_field(const std::filesystem::path& path,
-                                                const geometry::TriangleMesh& mesh) {
+NominalField load_nominal_field(const std::filesystem::path& path,
+                                const geometry::TriangleMesh& mesh) {
   const std::string where = "nominal fibre field '" + path.string() + "': ";
   std::ifstream in(path, std::ios::binary);
   if (!in) throw std::runtime_error(where + "cannot open the file");
@@ -123,25 +123,32 @@ std::vector<Eigen::Vector3f> load_nominal_field(const std::filesystem::path& pat
     const auto face_it = std::find_if(elements.begin(), elements.end(),
                                       [](const PlyElement& e) { return e.name == "face"; });
     if (face_it == elements.end()) throw std::runtime_error("no face element");
-    int ix = -1, iy = -1, iz = -1;
+    int ix = -1, iy = -1, iz = -1, iwx = -1, iwy = -1, iwz = -1;
     for (std::size_t i = 0; i < face_it->props.size(); ++i) {
       const auto& n = face_it->props[i].name;
       if (face_it->props[i].count_type.empty()) {
         if (n == "fx") ix = static_cast<int>(i);
         if (n == "fy") iy = static_cast<int>(i);
         if (n == "fz") iz = static_cast<int>(i);
+        if (n == "wx") iwx = static_cast<int>(i);
+        if (n == "wy") iwy = static_cast<int>(i);
+        if (n == "wz") iwz = static_cast<int>(i);
       }
     }
     if (ix < 0 || iy < 0 || iz < 0) throw std::runtime_error("no fx/fy/fz face properties");
+    const bool has_other = iwx >= 0 || iwy >= 0 || iwz >= 0;
+    if (has_other && (iwx < 0 || iwy < 0 || iwz < 0))
+      throw std::runtime_error("only some of the wx/wy/wz face properties (the other yarn axis)");
     if (face_it->count != mesh.num_faces())
       throw std::runtime_error("has " + std::to_string(face_it->count) + " faces but the mesh has " +
                                std::to_string(mesh.num_faces()));
-    std::vector<Eigen::Vector3f> out;
-    out.reserve(face_it->count);
+    NominalField out;
+    out.axis.reserve(face_it->count);
+    if (has_other) out.other.reserve(face_it->count);
     for (auto e = elements.begin(); e != elements.end(); ++e) {
       const bool is_face = e == face_it;
       for (std::size_t r = 0; r < e->count; ++r) {
-        double v[3] = {0, 0, 0};
+        double v[3] = {0, 0, 0}, w[3] = {0, 0, 0};
         for (std::size_t i = 0; i < e->props.size(); ++i) {
           const auto& p = e->props[i];
           if (!p.count_type.empty()) {
@@ -154,13 +161,23 @@ std::vector<Eigen::Vector3f> load_nominal_field(const std::filesystem::path& pat
             if (static_cast<int>(i) == ix) v[0] = x;
             if (static_cast<int>(i) == iy) v[1] = x;
             if (static_cast<int>(i) == iz) v[2] = x;
+            if (static_cast<int>(i) == iwx) w[0] = x;
+            if (static_cast<int>(i) == iwy) w[1] = x;
+            if (static_cast<int>(i) == iwz) w[2] = x;
           }
         }
         if (!is_face) continue;
         const Eigen::Vector3d d(v[0], v[1], v[2]);
         if (!d.allFinite() || d.norm() == 0)
           throw std::runtime_error("face " + std::to_string(r) + " has a zero or non-finite direction");
-        out.push_back(d.normalized().cast<float>());
+        out.axis.push_back(d.normalized().cast<float>());
+        if (has_other) {
+          const Eigen::Vector3d o(w[0], w[1], w[2]);
+          if (!o.allFinite())
+            throw std::runtime_error("face " + std::to_string(r) + " has a non-finite wx/wy/wz");
+          out.other.push_back(o.norm() > 1e-6 ? Eigen::Vector3f(o.normalized().cast<float>())
+                                              : Eigen::Vector3f::Zero());
+        }
       }
       if (is_face) break;  // later elements are not needed
     }
@@ -168,6 +185,14 @@ std::vector<Eigen::Vector3f> load_nominal_field(const std::filesystem::path& pat
   } catch (const std::runtime_error& e) {
     throw std::runtime_error(where + e.what());
   }
+}
+
+const Eigen::Vector3f& NominalField::nearest(std::size_t face, const Eigen::Vector3f& d,
+                                             const Eigen::Vector3f& n) const {
+  const Eigen::Vector3f& a = axis[face];
+  if (other.empty() || other[face].squaredNorm() == 0) return a;
+  const double da = axial_deviation_rad(d, a, n), db = axial_deviation_rad(d, other[face], n);
+  return db < da ? other[face] : a;  // NaN (degenerate): the first axis
 }
 
 double axial_deviation_rad(const Eigen::Vector3f& d, const Eigen::Vector3f& f,
@@ -187,12 +212,21 @@ double axial_deviation_rad(const Eigen::Vector3f& d, const Eigen::Vector3f& f,
   return std::atan2(s, c);
 }
 
+namespace {
+
+void check_nominal(const NominalField& nominal, std::size_t faces) {
+  if (nominal.num_faces() != faces || (!nominal.other.empty() && nominal.other.size() != faces))
+    throw std::invalid_argument("deviation: nominal field has " +
+                                std::to_string(nominal.num_faces()) + " faces (" +
+                                std::to_string(nominal.other.size()) + " other axes) but the mesh has " +
+                                std::to_string(faces));
+}
+
+}  // namespace
+
 DeviationReport compute_deviation(const geometry::TriangleMesh& mesh, const FusionMap& map,
-                                  const std::vector<Eigen::Vector3f>& nominal,
-                                  const DeviationConfig& config) {
-  if (nominal.size() != mesh.num_faces())
-    throw std::invalid_argument("deviation: nominal field has " + std::to_string(nominal.size()) +
-                                " faces but the mesh has " + std::to_string(mesh.num_faces()));
+                                  const NominalField& nominal, const DeviationConfig& config) {
+  check_nominal(nominal, mesh.num_faces());
   DeviationReport rep;
   const std::size_t nf = mesh.num_faces();
   rep.faces.assign(nf, {});
@@ -210,7 +244,8 @@ DeviationReport compute_deviation(const geometry::TriangleMesh& mesh, const Fusi
     const auto f = static_cast<std::size_t>(v.triangle_id);
     const Eigen::Vector3f n =
         config.mode == DeviationMode::kInPlane ? v.normal : Eigen::Vector3f::Zero();
-    const double dev = axial_deviation_rad(v.direction, nominal[f], n) * 180 / std::numbers::pi;
+    const double dev =
+        axial_deviation_rad(v.direction, nominal.nearest(f, v.direction, n), n) * 180 / std::numbers::pi;
     if (!std::isfinite(dev)) {
       ++rep.voxels_skipped;
       rep.voxel_deg.push_back(NAN);
@@ -276,8 +311,12 @@ double signed_axial_deviation_rad(const Eigen::Vector3f& d, const Eigen::Vector3
 
 std::vector<std::string> RegionalDeviationConfig::validate() const {
   std::vector<std::string> p;
-  if (!(tolerance_deg >= 0 && tolerance_deg < 90))
-    p.push_back("deviation.tolerance_deg must be in [0, 90), got " + std::to_string(tolerance_deg));
+  if (!(period_deg == 180 || period_deg == 90))
+    p.push_back("deviation.period_deg must be 180 (one fibre family) or 90 (an orthogonal fabric), got " +
+                std::to_string(period_deg));
+  if (!(tolerance_deg >= 0 && tolerance_deg < period_deg / 2))
+    p.push_back("deviation.tolerance_deg must be in [0, " + std::to_string(period_deg / 2) +
+                "), got " + std::to_string(tolerance_deg));
   if (!(smoothing_radius_m >= 0 && smoothing_radius_m <= 0.1))
     p.push_back("deviation.smoothing_radius_m must be in [0, 0.1] m, got " +
                 std::to_string(smoothing_radius_m));
@@ -328,12 +367,19 @@ RegionalDeviationReport regional_deviation(std::span<const DeviationSample> samp
       ++rep.samples_skipped;
     }
   }
-  // 1–2. Smoothed signed angle: axial mean over the neighbourhood (uniform grid of cells of the
-  // radius; a sample's neighbours lie in the 27 cells around its own).
+  // 1–2. Smoothed signed angle over the neighbourhood (uniform grid of cells of the radius; a
+  // sample's neighbours lie in the 27 cells around its own): the weighted median of the angles
+  // about their circular mean (period P: angles m·θ with m = 2π/P on the unit circle).
+  const double period = config.period_deg * std::numbers::pi / 180;
+  const double mult = 2 * std::numbers::pi / period;
+  const auto wrap = [period](double t) {  // into (−P/2, P/2]
+    t -= period * std::round(t / period);
+    return t <= -period / 2 ? t + period : t;
+  };
   std::vector<float> smoothed(n, NAN);
   const double r = config.smoothing_radius_m;
   if (r <= 0) {
-    for (std::uint32_t i : valid) smoothed[i] = samples[i].signed_rad;
+    for (std::uint32_t i : valid) smoothed[i] = static_cast<float>(wrap(samples[i].signed_rad));
   } else {
     const float r2 = static_cast<float>(r * r);
     const float cos_max =
@@ -348,16 +394,22 @@ RegionalDeviationReport regional_deviation(std::span<const DeviationSample> samp
                  valid[k]};
     }
     std::sort(cell.begin(), cell.end());
-    // Doubled angle and weight of every sample, in cell order (contiguous reads in the loop).
+    // Angle, weight and the weighted point on the circle of every sample, in cell order
+    // (contiguous reads in the loop).
     struct Item {
       Eigen::Vector3f p, nrm;
-      float c2, s2;
+      float theta, w, c, s;
     };
     std::vector<Item> items(cell.size());
     for (std::size_t k = 0; k < cell.size(); ++k) {
-      const auto& s = samples[cell[k].second];
-      const float t2 = 2 * s.signed_rad;
-      items[k] = {s.point, s.normal, s.area_m2 * std::cos(t2), s.area_m2 * std::sin(t2)};
+      const auto& sm = samples[cell[k].second];
+      const double t = wrap(sm.signed_rad);
+      items[k] = {sm.point,
+                  sm.normal,
+                  static_cast<float>(t),
+                  sm.area_m2,
+                  static_cast<float>(sm.area_m2 * std::cos(mult * t)),
+                  static_cast<float>(sm.area_m2 * std::sin(mult * t))};
     }
     std::unordered_map<std::uint64_t, std::pair<std::uint32_t, std::uint32_t>> range;
     range.reserve(cell.size() / 8 + 16);
@@ -369,6 +421,8 @@ RegionalDeviationReport regional_deviation(std::span<const DeviationSample> samp
     }
     constexpr std::uint64_t kM = (std::uint64_t{1} << 21) - 1;
     std::vector<std::pair<std::uint32_t, std::uint32_t>> near;
+    std::vector<std::uint32_t> nb;                  // the neighbours of one sample
+    std::vector<std::pair<float, float>> offsets;   // (θ − centre wrapped, w)
     for (const auto& [key, own] : range) {
       const int cx = static_cast<int>(key & kM), cy = static_cast<int>((key >> 21) & kM),
                 cz = static_cast<int>((key >> 42) & kM);
@@ -387,18 +441,39 @@ RegionalDeviationReport regional_deviation(std::span<const DeviationSample> samp
           }
       for (std::uint32_t k = own.first; k < own.second; ++k) {
         const Item& a = items[k];
-        double c = 0, s = 0;
+        double c = 0, s = 0, wsum = 0;
+        nb.clear();
         for (const auto& [b0, b1] : near)
           for (std::uint32_t m = b0; m < b1; ++m) {
             const Item& b = items[m];
             if ((b.p - a.p).squaredNorm() > r2 || b.nrm.dot(a.nrm) < cos_max) continue;
-            c += b.c2;
-            s += b.s2;
+            c += b.c;
+            s += b.s;
+            wsum += b.w;
+            nb.push_back(m);
           }
-        // All weights 0 (zero-area samples): the sample's own angle.
-        smoothed[cell[k].second] = (c == 0 && s == 0)
-                                       ? samples[cell[k].second].signed_rad
-                                       : static_cast<float>(0.5 * std::atan2(s, c));
+        // All weights 0 (zero-area samples), or no direction: the sample's own angle.
+        if (!(wsum > 0) || (c == 0 && s == 0)) {
+          smoothed[cell[k].second] = a.theta;
+          continue;
+        }
+        // The circular mean is pulled towards 0 by outliers spread over the period (pixels
+        // straddling tow boundaries: their weight adds to c, not to s); the weighted median
+        // of the offsets from it is not.
+        const double centre = std::atan2(s, c) / mult;
+        offsets.clear();
+        for (std::uint32_t m : nb)
+          offsets.emplace_back(static_cast<float>(wrap(items[m].theta - centre)), items[m].w);
+        std::sort(offsets.begin(), offsets.end());
+        double acc = 0, med = offsets.back().first;
+        for (const auto& [off, w] : offsets) {
+          acc += w;
+          if (acc >= 0.5 * wsum) {
+            med = off;
+            break;
+          }
+        }
+        smoothed[cell[k].second] = static_cast<float>(wrap(centre + med));
       }
     }
   }
@@ -483,13 +558,10 @@ RegionalDeviationReport regional_deviation(std::span<const DeviationSample> samp
 }
 
 std::vector<DeviationSample> deviation_samples(const geometry::TriangleMesh& mesh,
-                                               const FusionMap& map,
-                                               const std::vector<Eigen::Vector3f>& nominal,
+                                               const FusionMap& map, const NominalField& nominal,
                                                std::span<const float> face_fraction) {
   const std::size_t nf = mesh.num_faces();
-  if (nominal.size() != nf)
-    throw std::invalid_argument("deviation: nominal field has " + std::to_string(nominal.size()) +
-                                " faces but the mesh has " + std::to_string(nf));
+  check_nominal(nominal, nf);
   std::vector<float> computed;
   if (face_fraction.empty()) {
     computed = compute_coverage(mesh, map).face_fraction;
@@ -510,7 +582,8 @@ std::vector<DeviationSample> deviation_samples(const geometry::TriangleMesh& mes
     s.triangle_id = v.triangle_id;
     if (v.triangle_id >= 0 && static_cast<std::size_t>(v.triangle_id) < nf) {
       const auto f = static_cast<std::size_t>(v.triangle_id);
-      s.signed_rad = static_cast<float>(signed_axial_deviation_rad(v.direction, nominal[f], v.normal));
+      s.signed_rad = static_cast<float>(signed_axial_deviation_rad(
+          v.direction, nominal.nearest(f, v.direction, v.normal), v.normal));
       ++per_face[f];
     }
     out.push_back(s);
@@ -525,11 +598,13 @@ std::vector<DeviationSample> deviation_samples(const geometry::TriangleMesh& mes
 
 RegionalDeviationReport compute_regional_deviation(const geometry::TriangleMesh& mesh,
                                                    const FusionMap& map,
-                                                   const std::vector<Eigen::Vector3f>& nominal,
+                                                   const NominalField& nominal,
                                                    const RegionalDeviationConfig& config,
                                                    std::span<const float> face_fraction) {
   const auto samples = deviation_samples(mesh, map, nominal, face_fraction);
-  return regional_deviation(samples, config);
+  RegionalDeviationConfig c = config;
+  c.period_deg = nominal.other.empty() ? 180 : 90;
+  return regional_deviation(samples, c);
 }
 
 }  // namespace cfrp::mapping

@@ -1,9 +1,11 @@
 // Deviation of the fused fibre map from a nominal fibre field (docs/fusion-map.md "Deviation").
 //
-// The nominal field is per mesh face (one fibre axis per triangle), read from the simulator's
-// per-face field file (docs/fibre-field.md: a PLY whose face element has fx fy fz), e.g. the
-// output of a draping simulation. Per voxel, with n its stored normal, d its fibre direction and
-// f the nominal of its triangle:
+// The nominal field is per mesh face (one fibre axis per triangle; for a fabric also the other
+// yarn family's axis), read from the simulator's per-face field file (docs/fibre-field.md: a PLY
+// whose face element has fx fy fz and optionally wx wy wz), e.g. the output of a draping
+// simulation. Per voxel, with n its stored normal, d its fibre direction and f the nominal axis
+// of its triangle — for a fabric the one of its two axes nearer to d (the fused map holds the
+// family on top at each voxel, which a rotated weave changes from tow to tow):
 //   kInPlane (default): d and f projected onto the tangent plane ⊥ n, deviation
 //                       δ = acos(|d̂·f̂|) ∈ [0°, 90°] — the axial angle (mod 180°);
 //   k3D:                δ = acos(|d·f|) on the 3D axes (includes out-of-plane tilt).
@@ -17,10 +19,12 @@
 // quality engineer wants is the misaligned REGION, not every voxel of the estimator's tail.
 //   1. per voxel the signed in-plane deviation θ ∈ (−90°, 90°] (rotation of the measured axis
 //      from the nominal one about the voxel normal; signed_axial_deviation_rad);
-//   2. smoothed: the axial mean ½·atan2(Σ w sin 2θ, Σ w cos 2θ) over the voxels whose stored
-//      point is within smoothing_radius_m and whose normal is within max_normal_angle_deg
-//      (no averaging across creases), w = the voxel's area; zero-mean estimator noise averages
-//      out, a patch (a coherent rotation) does not;
+//   2. smoothed over the voxels whose stored point is within smoothing_radius_m and whose
+//      normal is within max_normal_angle_deg (no averaging across creases): the area-weighted
+//      median of θ about the neighbourhood's circular mean (angles m·θ on the unit circle,
+//      m = 360° / period: 2 for one family, 4 for an orthogonal fabric); zero-mean estimator
+//      noise averages out, a patch (a coherent rotation) does not, and outliers spread over
+//      the period (pixels straddling tow boundaries) do not pull it towards 0 as a mean would;
 //   3. a voxel fails when |θ̄| > tolerance_deg; failing voxels connected through the 26
 //      neighbours of the voxel grid form regions; regions below min_region_area_m2 are dropped
 //      (counted) as noise.
@@ -42,11 +46,22 @@
 
 namespace cfrp::mapping {
 
-// Per face unit fibre axes (index = triangle id). Throws std::runtime_error whose message starts
-// with "nominal fibre field '<path>':" (missing file, not a PLY, no fx/fy/fz, face count ≠ mesh,
-// zero/non-finite direction, truncated). ASCII and binary (little/big endian) PLY.
-std::vector<Eigen::Vector3f> load_nominal_field(const std::filesystem::path& path,
-                                                const geometry::TriangleMesh& mesh);
+// Per face (index = triangle id) the unit fibre axis and, for fabrics, the unit axis of the other
+// yarn family (zero: none). `other` is empty when no face has one (UD).
+struct NominalField {
+  std::vector<Eigen::Vector3f> axis;
+  std::vector<Eigen::Vector3f> other;
+  std::size_t num_faces() const { return axis.size(); }
+  // The face's axis nearer to d (in-plane when n ≠ 0): `other` when it exists and is nearer.
+  const Eigen::Vector3f& nearest(std::size_t face, const Eigen::Vector3f& d,
+                                 const Eigen::Vector3f& n) const;
+};
+
+// Throws std::runtime_error whose message starts with "nominal fibre field '<path>':" (missing
+// file, not a PLY, no fx/fy/fz, only some of wx/wy/wz, face count ≠ mesh, zero/non-finite
+// direction, truncated). ASCII and binary (little/big endian) PLY.
+NominalField load_nominal_field(const std::filesystem::path& path,
+                                const geometry::TriangleMesh& mesh);
 
 enum class DeviationMode { kInPlane, k3D };
 
@@ -77,8 +92,7 @@ double axial_deviation_rad(const Eigen::Vector3f& d, const Eigen::Vector3f& f,
                            const Eigen::Vector3f& n);
 
 DeviationReport compute_deviation(const geometry::TriangleMesh& mesh, const FusionMap& map,
-                                  const std::vector<Eigen::Vector3f>& nominal,
-                                  const DeviationConfig& config = {});
+                                  const NominalField& nominal, const DeviationConfig& config = {});
 
 // Signed axial angle (rad, (−π/2, π/2]) that turns f onto d about n (right hand), both
 // projected onto the plane ⊥ n; NaN for a degenerate projection or n = 0.
@@ -87,6 +101,10 @@ double signed_axial_deviation_rad(const Eigen::Vector3f& d, const Eigen::Vector3
 
 struct RegionalDeviationConfig {
   double tolerance_deg = 3.0;
+  // Angular period of the deviation: 180 (one fibre family, axial) or 90 (an orthogonal fabric:
+  // θ against the nearer family ∈ (−45°, 45°]). compute_regional_deviation sets it from the
+  // nominal (90 when it has a second family); regional_deviation uses it as given.
+  double period_deg = 180;
   // 3 mm: the estimator's error is correlated over its smoothing window (3 × 3 px ≈ 1 mm at
   // 400 × 200 px and the stand-off), so a 3 mm disc (≈ 110 voxels at 0.5 mm) averages tens of independent errors
   // (σ ≈ 0.6° per voxel → ≈ 0.1°) while a patch's boundary moves by ≈ r²/8 · ∇²δ / |∇δ|
@@ -104,7 +122,7 @@ struct RegionalDeviationConfig {
 struct DeviationSample {
   Eigen::Vector3i key;             // voxel coordinates (connectivity)
   Eigen::Vector3f point, normal;   // part frame; unit normal
-  float signed_rad = NAN;          // θ, (−π/2, π/2]; NaN: skipped
+  float signed_rad = NAN;          // θ, (−π/2, π/2] (wrapped to the config's period); NaN: skipped
   float area_m2 = 0;               // the surface area this voxel stands for
   std::int32_t triangle_id = -1;   // informational (the nominal's face)
 };
@@ -134,15 +152,15 @@ struct RegionalDeviationReport {
 RegionalDeviationReport regional_deviation(std::span<const DeviationSample> samples,
                                            const RegionalDeviationConfig& config = {});
 
-// The map's voxels against the per-face nominal (in-plane angle, whatever the mode). face_fraction:
-// covered fraction per face (compute_coverage().face_fraction); empty: computed here.
+// The map's voxels against the per-face nominal (in-plane angle, whatever the mode; a fabric's
+// nearer axis). face_fraction: covered fraction per face (compute_coverage().face_fraction);
+// empty: computed here.
 std::vector<DeviationSample> deviation_samples(const geometry::TriangleMesh& mesh,
-                                               const FusionMap& map,
-                                               const std::vector<Eigen::Vector3f>& nominal,
+                                               const FusionMap& map, const NominalField& nominal,
                                                std::span<const float> face_fraction = {});
 RegionalDeviationReport compute_regional_deviation(const geometry::TriangleMesh& mesh,
                                                    const FusionMap& map,
-                                                   const std::vector<Eigen::Vector3f>& nominal,
+                                                   const NominalField& nominal,
                                                    const RegionalDeviationConfig& config = {},
                                                    std::span<const float> face_fraction = {});
 

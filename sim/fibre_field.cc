@@ -477,6 +477,11 @@ class ProceduralField final : public FibreField {
     const Vector3d ft = drape(Vector3d(dxy.x(), dxy.y(), 0.0), n);
     const SinCos tilt_sc = fast_sincos(tilt);
     out.direction = (tilt_sc.c * ft + tilt_sc.s * n).normalized();
+    if (woven) {
+      const Vector2d& o = family == 0 ? weft : warp;
+      const Vector2d oxy = (o.x() * dir_ + o.y() * perp(dir_)).normalized();
+      out.other_direction = drape(Vector3d(oxy.x(), oxy.y(), 0.0), n);
+    }
 
     // Gaps: centred on the tow boundaries of the visible family, total width gap_width.
     const double to_boundary = std::abs(across - tow_m_ * std::round(across / tow_m_));
@@ -556,8 +561,11 @@ class ProceduralField final : public FibreField {
 
 class PerFaceField final : public FibreField {
  public:
-  PerFaceField(std::vector<Eigen::Vector3f> directions, std::vector<float> coverage)
-      : directions_(std::move(directions)), coverage_(std::move(coverage)) {}
+  PerFaceField(std::vector<Eigen::Vector3f> directions, std::vector<float> coverage,
+               std::vector<Eigen::Vector3f> others)
+      : directions_(std::move(directions)),
+        coverage_(std::move(coverage)),
+        others_(std::move(others)) {}
   FibreSample sample(const Vector3d&, const Vector3d&, int face) const override {
     FibreSample s;
     if (face < 0 || static_cast<std::size_t>(face) >= directions_.size()) {
@@ -568,12 +576,14 @@ class PerFaceField final : public FibreField {
     s.direction = directions_[static_cast<std::size_t>(face)].cast<double>();
     s.coverage = coverage_[static_cast<std::size_t>(face)];
     s.footprint_coverage = s.coverage;
+    if (!others_.empty()) s.other_direction = others_[static_cast<std::size_t>(face)].cast<double>();
     return s;
   }
 
  private:
   std::vector<Eigen::Vector3f> directions_;  // unit
   std::vector<float> coverage_;
+  std::vector<Eigen::Vector3f> others_;      // empty, or per face: unit or zero (none)
 };
 
 struct PlyType {
@@ -892,7 +902,7 @@ std::unique_ptr<FibreField> load_fibre_field(const std::filesystem::path& path,
     reader.fail("no 'face' element (needs face properties fx fy fz, optional coverage)");
   }
   const PlyElement& face = *face_it;
-  int ix = -1, iy = -1, iz = -1, ic = -1, iv = -1;
+  int ix = -1, iy = -1, iz = -1, ic = -1, iv = -1, iwx = -1, iwy = -1, iwz = -1;
   for (std::size_t k = 0; k < face.properties.size(); ++k) {
     const PlyProperty& p = face.properties[k];
     const int idx = static_cast<int>(k);
@@ -904,6 +914,13 @@ std::unique_ptr<FibreField> load_fibre_field(const std::filesystem::path& path,
     if (p.name == "fy") iy = idx;
     if (p.name == "fz") iz = idx;
     if (p.name == "coverage") ic = idx;
+    if (p.name == "wx") iwx = idx;
+    if (p.name == "wy") iwy = idx;
+    if (p.name == "wz") iwz = idx;
+  }
+  const bool has_other = iwx >= 0 || iwy >= 0 || iwz >= 0;
+  if (has_other && (iwx < 0 || iwy < 0 || iwz < 0)) {
+    reader.fail("face element has only some of wx, wy, wz (the other yarn family's axis needs all three)");
   }
   if (ix < 0 || iy < 0 || iz < 0) {
     reader.fail("face element lacks property fx, fy or fz (needs fx fy fz, optional coverage)");
@@ -923,6 +940,7 @@ std::unique_ptr<FibreField> load_fibre_field(const std::filesystem::path& path,
   }
   std::vector<Eigen::Vector3f> dirs(face.count);
   std::vector<float> coverage(face.count, 1.0f);
+  std::vector<Eigen::Vector3f> others(has_other ? face.count : 0, Eigen::Vector3f::Zero());
   std::vector<double> values(face.properties.size(), 0.0);
   for (std::size_t f = 0; f < face.count; ++f) {
     for (std::size_t k = 0; k < face.properties.size(); ++k) {
@@ -956,12 +974,34 @@ std::unique_ptr<FibreField> load_fibre_field(const std::filesystem::path& path,
       }
       coverage[f] = static_cast<float>(c);
     }
+    if (has_other) {
+      const Eigen::Vector3d w(values[iwx], values[iwy], values[iwz]);
+      if (!w.allFinite()) {
+        reader.fail("face " + std::to_string(f) + ": other yarn axis " + format_vec(w) +
+                    " is not finite");
+      }
+      // Zero: this face has a single family.
+      if (w.norm() > 1e-6) others[f] = w.normalized().cast<float>();
+    }
   }
-  return std::make_unique<PerFaceField>(std::move(dirs), std::move(coverage));
+  return std::make_unique<PerFaceField>(std::move(dirs), std::move(coverage), std::move(others));
 }
 
 void write_fibre_field(const std::filesystem::path& path, const geometry::TriangleMesh& mesh,
                        const FibreField& field) {
+  std::vector<FibreSample> samples(mesh.num_faces());
+  bool has_other = false;
+  for (std::size_t f = 0; f < mesh.num_faces(); ++f) {
+    const int fi = static_cast<int>(f);
+    const Vector3d centroid =
+        (mesh.vertex(fi, 0).cast<double>() + mesh.vertex(fi, 1).cast<double>() +
+         mesh.vertex(fi, 2).cast<double>()) /
+        3.0;
+    Vector3d n = mesh.face_normals()[f].cast<double>();
+    if (n.squaredNorm() < 0.5) n = Vector3d::UnitZ();
+    samples[f] = field.sample(centroid, n, fi);
+    has_other = has_other || samples[f].other_direction.squaredNorm() > 0;
+  }
   std::ofstream out(path, std::ios::binary | std::ios::trunc);
   if (!out) {
     throw std::runtime_error("fibre field file '" + path.string() + "': cannot open for writing");
@@ -973,24 +1013,21 @@ void write_fibre_field(const std::filesystem::path& path, const geometry::Triang
       << "element face " << mesh.num_faces() << "\n"
       << "property list uchar int vertex_indices\n"
       << "property float fx\nproperty float fy\nproperty float fz\nproperty float coverage\n"
+      << (has_other ? "property float wx\nproperty float wy\nproperty float wz\n" : "")
       << "end_header\n";
   for (const Eigen::Vector3f& v : mesh.vertices()) {
     for (int k = 0; k < 3; ++k) put<float>(out, v[k]);
   }
   for (std::size_t f = 0; f < mesh.num_faces(); ++f) {
     const Eigen::Vector3i& idx = mesh.faces()[f];
-    const int fi = static_cast<int>(f);
-    const Vector3d centroid =
-        (mesh.vertex(fi, 0).cast<double>() + mesh.vertex(fi, 1).cast<double>() +
-         mesh.vertex(fi, 2).cast<double>()) /
-        3.0;
-    Vector3d n = mesh.face_normals()[f].cast<double>();
-    if (n.squaredNorm() < 0.5) n = Vector3d::UnitZ();
-    const FibreSample s = field.sample(centroid, n, fi);
+    const FibreSample& s = samples[f];
     put<std::uint8_t>(out, 3);
     for (int k = 0; k < 3; ++k) put<std::int32_t>(out, idx[k]);
     for (int k = 0; k < 3; ++k) put<float>(out, static_cast<float>(s.direction[k]));
     put<float>(out, static_cast<float>(s.coverage));
+    if (has_other) {
+      for (int k = 0; k < 3; ++k) put<float>(out, static_cast<float>(s.other_direction[k]));
+    }
   }
   out.flush();
   if (!out) throw std::runtime_error("fibre field file '" + path.string() + "': write failed");

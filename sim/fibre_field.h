@@ -33,6 +33,10 @@ struct FibreSample {
   double texture = 1.0;                                  // multiplicative, ≈ 1
   // Fraction of the pixel footprint on fibre (sample_area); equals `coverage` for a point sample.
   double footprint_coverage = 1.0;
+  // Fabrics: the unit axis of the yarn family NOT on top at this point (draped, without crimp
+  // tilt), e.g. the weft where the warp is visible. Zero for UD and for per-face fields without
+  // one. A nominal field needs it: at a given point a rotated weave may show either family.
+  Eigen::Vector3d other_direction = Eigen::Vector3d::Zero();
 };
 
 class FibreField {
@@ -85,7 +89,8 @@ std::unique_ptr<FibreField> make_fibre_field(const FibreFieldConfig& config);
 FibreFieldConfig fibre_field_preset(const std::string& name);
 
 // Per-face field file (docs/fibre-field.md): a PLY whose face element carries float properties
-// fx fy fz (direction, part frame) and optionally coverage. Face order and count must match the
+// fx fy fz (direction, part frame), optionally coverage and, for fabrics, wx wy wz (the other
+// yarn family's axis; written when any face has one). Face order and count must match the
 // mesh. Throws std::runtime_error naming the file and the problem.
 std::unique_ptr<FibreField> load_fibre_field(const std::filesystem::path& path,
                                              const geometry::TriangleMesh& mesh);

@@ -586,7 +586,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
           std::filesystem::temp_directory_path() /
           ("cfrp-eval-nominal-" + std::to_string(::getpid()) + ".ply");
       sim::write_fibre_field(ply, part.mesh, *nominal_field);
-      const std::vector<Eigen::Vector3f> nominal = mapping::load_nominal_field(ply, part.mesh);
+      const mapping::NominalField nominal = mapping::load_nominal_field(ply, part.mesh);
       std::filesystem::remove(ply);
       mapping::DeviationConfig dc;
       dc.tolerance_deg = 0.5 * std::abs(preset->patch.delta_deg);
@@ -596,17 +596,26 @@ void run_eval_fibre(const EvalFibreArgs& a) {
           [&](const Eigen::Vector3f& p, const Eigen::Vector3f& nrm, std::int32_t face) {
             const Eigen::Vector3f d =
                 field->sample(p.cast<double>(), nrm.cast<double>(), face).direction.cast<float>();
-            return mapping::axial_deviation_rad(d, nominal[static_cast<std::size_t>(face)], nrm) >
-                   tol;
+            return mapping::axial_deviation_rad(
+                       d, nominal.nearest(static_cast<std::size_t>(face), d, nrm), nrm) > tol;
           });
+      // The nominal field's axis at a point nearest to d: a fabric's other yarn family when that
+      // is nearer (a rotated weave shows the other family where the tows moved).
+      const auto nominal_axis_at = [&](const Eigen::Vector3d& pd, const Eigen::Vector3d& nd,
+                                       std::int32_t face, const Eigen::Vector3f& d) {
+        const sim::FibreSample ns = nominal_field->sample(pd, nd, face);
+        const Eigen::Vector3f f = ns.direction.cast<float>(), o = ns.other_direction.cast<float>();
+        const Eigen::Vector3f nf = nd.cast<float>();
+        if (o.squaredNorm() == 0) return f;
+        return mapping::axial_deviation_rad(d, o, nf) < mapping::axial_deviation_rad(d, f, nf) ? o : f;
+      };
       // The patch alone: where the true field deviates from the same field without the patch
       // (point by point; the waviness, common to both, cancels) — the patch's seen area.
       const auto patch_only = [&](const Eigen::Vector3f& p, const Eigen::Vector3f& nrm,
                                   std::int32_t face) {
         const Eigen::Vector3d pd = p.cast<double>(), nd = nrm.cast<double>();
-        return mapping::axial_deviation_rad(
-                   field->sample(pd, nd, face).direction.cast<float>(),
-                   nominal_field->sample(pd, nd, face).direction.cast<float>(), nrm) > tol;
+        const Eigen::Vector3f d = field->sample(pd, nd, face).direction.cast<float>();
+        return mapping::axial_deviation_rad(d, nominal_axis_at(pd, nd, face, d), nrm) > tol;
       };
       const double patch_truth_m2 = seen->seen_area_m2_where(patch_only);
       // Regional rule (mapping/deviation.h) on the map, and the same rule's regions of the truth
@@ -614,8 +623,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       const std::vector<mapping::DeviationSample> samples =
           mapping::deviation_samples(part.mesh, *map, nominal, cov.face_fraction);
       // pointwise_samples: the measured axis against the nominal FIELD at the voxel's point
-      // instead of the per-face file (a per-face nominal cannot hold a weave's tows: against it
-      // half a twill fails; this is what a dense nominal would give).
+      // instead of the per-face file (what a dense nominal would give: waviness resolved).
       std::vector<mapping::DeviationSample> truth_samples = samples, patch_samples = samples,
                                             pointwise_samples = samples;
       std::vector<Eigen::Vector3f> measured(samples.size(), Eigen::Vector3f::Zero());
@@ -628,17 +636,16 @@ void run_eval_fibre(const EvalFibreArgs& a) {
         if (!std::isfinite(sm.signed_rad)) continue;
         const Eigen::Vector3d pd = sm.point.cast<double>(), nd = sm.normal.cast<double>();
         const Eigen::Vector3f d = field->sample(pd, nd, sm.triangle_id).direction.cast<float>();
-        const Eigen::Vector3f f0 =
-            nominal_field->sample(pd, nd, sm.triangle_id).direction.cast<float>();
         truth_samples[i].signed_rad = static_cast<float>(mapping::signed_axial_deviation_rad(
-            d, nominal[static_cast<std::size_t>(sm.triangle_id)], sm.normal));
-        patch_samples[i].signed_rad =
-            static_cast<float>(mapping::signed_axial_deviation_rad(d, f0, sm.normal));
-        pointwise_samples[i].signed_rad =
-            static_cast<float>(mapping::signed_axial_deviation_rad(measured[i], f0, sm.normal));
+            d, nominal.nearest(static_cast<std::size_t>(sm.triangle_id), d, sm.normal), sm.normal));
+        patch_samples[i].signed_rad = static_cast<float>(mapping::signed_axial_deviation_rad(
+            d, nominal_axis_at(pd, nd, sm.triangle_id, d), sm.normal));
+        pointwise_samples[i].signed_rad = static_cast<float>(mapping::signed_axial_deviation_rad(
+            measured[i], nominal_axis_at(pd, nd, sm.triangle_id, measured[i]), sm.normal));
       }
       mapping::RegionalDeviationConfig rdc;
       rdc.tolerance_deg = dc.tolerance_deg;
+      rdc.period_deg = nominal.other.empty() ? 180 : 90;  // as compute_regional_deviation does
       rdc.smoothing_radius_m = a.deviation_radius_mm * 1e-3;
       rdc.min_region_area_m2 = a.deviation_min_area_mm2 * 1e-6;
       if (const auto problems = rdc.validate(); !problems.empty()) {

@@ -132,7 +132,8 @@ TEST(Deviation, InjectedPatchFoundWithItsArea) {
   sim::write_fibre_field(path, mesh, *nominal_field);
   const auto nominal = load_nominal_field(path, mesh);
   std::filesystem::remove(path);
-  ASSERT_EQ(nominal.size(), mesh.num_faces());
+  ASSERT_EQ(nominal.num_faces(), mesh.num_faces());
+  EXPECT_TRUE(nominal.other.empty());  // UD: one family
 
   const auto dir = [&](const Eigen::Vector3f& p, const Eigen::Vector3f& n, int f) {
     return truth->sample(p.cast<double>(), n.cast<double>(), f).direction.cast<float>().eval();
@@ -236,7 +237,7 @@ TEST(Deviation, RegionalRuleFindsPatchesAndRejectsNoise) {
   for (auto& m : ms) m.inclination_rad = 0;  // the sensor looks along the plate's normal
   FusionMap map;
   map.insert(ms, 2);
-  const std::vector<Eigen::Vector3f> nominal(mesh.num_faces(), u);
+  const NominalField nominal{std::vector<Eigen::Vector3f>(mesh.num_faces(), u), {}};
 
   // Truth: analytic per patch, π (0.5412 R)² for δ > 2.5° (b > ½); the cluster is not a region.
   const double k = 1 - std::sqrt(0.5);
@@ -292,6 +293,82 @@ TEST(Deviation, RegionalRuleFindsPatchesAndRejectsNoise) {
   const auto all = compute_regional_deviation(mesh, map, nominal, rc);
   EXPECT_NEAR(static_cast<double>(all.samples_failed), static_cast<double>(per_voxel.voxels_failed), 3);
   EXPECT_NEAR(all.failed_area_m2, per_voxel.failed_area_faces_m2, 0.02 * per_voxel.failed_area_faces_m2);
+}
+
+TEST(Deviation, TwillPatchAgainstBothYarnFamilies) {
+  // A ±45° twill turned by 5° in a disc: the turned tows move, so at many points the true
+  // visible family differs from the nominal's (+45° over −45°: 90° apart point by point). Against
+  // the nearer of the nominal's two families the patch is a 5° rotation again, and the regional
+  // rule finds it with its area; against the visible family alone it cannot.
+  const auto mesh = flat_grid(0.08, 64);  // 2.5 mm cells, 3 mm tows
+  sim::FibreFieldConfig nominal_cfg = sim::fibre_field_preset("twill");
+  nominal_cfg.waviness_std_deg = 0;
+  auto truth_cfg = nominal_cfg;
+  truth_cfg.patch = {.center_x_mm = -15, .center_y_mm = 10, .radius_mm = 30, .delta_deg = 5};
+  const auto truth = sim::make_fibre_field(truth_cfg);
+  const auto nominal_field = sim::make_fibre_field(nominal_cfg);
+  const auto path = std::filesystem::temp_directory_path() / "cfrp_deviation_test_twill.ply";
+  sim::write_fibre_field(path, mesh, *nominal_field);
+  const auto nominal = load_nominal_field(path, mesh);
+  std::filesystem::remove(path);
+  ASSERT_EQ(nominal.other.size(), mesh.num_faces());
+  for (std::size_t f = 0; f < mesh.num_faces(); f += 97) {
+    EXPECT_NEAR(std::abs(nominal.axis[f].dot(nominal.other[f])), 0.0, 0.08) << "face " << f;
+  }
+  const auto dir = [&](const Eigen::Vector3f& p, const Eigen::Vector3f& n, int f) {
+    return truth->sample(p.cast<double>(), n.cast<double>(), f).direction.cast<float>().eval();
+  };
+  auto ms = sample_surface(mesh, 0.0005, 4, [](std::size_t) { return true; }, dir, 7);
+  for (auto& m : ms) m.inclination_rad = 0;
+  FusionMap map;
+  map.insert(ms, 2);
+
+  // Truth from a dense grid: the true visible axis against the nearer nominal family at the
+  // point (the simulator's field, not the per-face file).
+  const double deg = std::numbers::pi / 180;
+  double truth_area = 0;
+  const double h = 0.0002;
+  const Eigen::Vector3f z = Eigen::Vector3f::UnitZ();
+  for (double x = -0.08 + h / 2; x < 0.08; x += h)
+    for (double y = -0.08 + h / 2; y < 0.08; y += h) {
+      const Eigen::Vector3d p(x, y, 0), n = Eigen::Vector3d::UnitZ();
+      const Eigen::Vector3f d = truth->sample(p, n, -1).direction.cast<float>();
+      const sim::FibreSample ns = nominal_field->sample(p, n, -1);
+      const double a = std::min(axial_deviation_rad(d, ns.direction.cast<float>(), z),
+                                axial_deviation_rad(d, ns.other_direction.cast<float>(), z));
+      if (a > 2.5 * deg) truth_area += h * h;
+    }
+  const double disc = std::numbers::pi * 0.030 * 0.030;
+  ASSERT_GT(truth_area, 0.2 * disc);
+  ASSERT_LT(truth_area, disc);
+
+  RegionalDeviationConfig rc;
+  rc.tolerance_deg = 2.5;
+  const auto rep = compute_regional_deviation(mesh, map, nominal, rc);
+  NominalField visible_only = nominal;
+  visible_only.other.clear();
+  const auto old_rule = compute_regional_deviation(mesh, map, visible_only, rc);
+  std::printf("twill patch: truth %.1f mm² (disc %.1f); both families: %zu regions %.1f mm²; "
+              "visible family only: %zu regions %.1f mm²\n",
+              truth_area * 1e6, disc * 1e6, rep.regions.size(), rep.failed_area_m2 * 1e6,
+              old_rule.regions.size(), old_rule.failed_area_m2 * 1e6);
+  ASSERT_EQ(rep.regions.size(), 1u);
+  EXPECT_NEAR(rep.regions[0].area_m2, truth_area, 0.1 * truth_area);
+  EXPECT_LT((rep.regions[0].centroid - Eigen::Vector3f(-0.015f, 0.010f, 0)).norm(), 0.002);
+  EXPECT_GT(rep.regions[0].mean_signed_deg, 2.5f);  // both families turned about +z
+  // Against the visible family alone, every voxel whose tow differs from its face's centroid's
+  // fails (90°), patch or not.
+  EXPECT_GT(old_rule.failed_area_m2, 1.4 * truth_area);
+  DeviationConfig dc;
+  dc.tolerance_deg = 2.5;
+  const auto both = compute_deviation(mesh, map, nominal, dc);
+  const auto visible = compute_deviation(mesh, map, visible_only, dc);
+  std::printf("per voxel: both families %lu failing (max %.1f°), visible only %lu (max %.1f°)\n",
+              static_cast<unsigned long>(both.voxels_failed), both.max_deg,
+              static_cast<unsigned long>(visible.voxels_failed), visible.max_deg);
+  EXPECT_LT(both.max_deg, 5.5);
+  EXPECT_GT(visible.max_deg, 80);
+  EXPECT_GT(visible.voxels_failed, 2 * both.voxels_failed);
 }
 
 TEST(Deviation, SignedAngleAndRegionalConfig) {
@@ -366,8 +443,37 @@ TEST(Deviation, LoaderNamesTheProblem) {
     for (int i = 0; i < 8; ++i) out << "0 " << (i + 1) << " 0\n";
   }
   const auto f = load_nominal_field(bad, mesh);
-  ASSERT_EQ(f.size(), 8u);
-  EXPECT_NEAR(f[3].y(), 1.f, 1e-6f);
+  ASSERT_EQ(f.num_faces(), 8u);
+  EXPECT_NEAR(f.axis[3].y(), 1.f, 1e-6f);
+  EXPECT_TRUE(f.other.empty());
+  // A fabric's second family: wx wy wz (all three), zero = none on that face.
+  {
+    std::ofstream out(bad);
+    out << "ply\nformat ascii 1.0\nelement face 8\nproperty float fx\nproperty float fy\n"
+           "property float fz\nproperty float wx\nproperty float wy\nproperty float wz\n"
+           "end_header\n";
+    for (int i = 0; i < 8; ++i) out << "1 0 0 " << (i == 5 ? "0 0 0\n" : "0 2 0\n");
+  }
+  const auto w = load_nominal_field(bad, mesh);
+  ASSERT_EQ(w.other.size(), 8u);
+  EXPECT_NEAR(w.other[2].y(), 1.f, 1e-6f);
+  EXPECT_EQ(w.other[5], Eigen::Vector3f::Zero());
+  const Eigen::Vector3f near_y(0.1f, 1, 0), z = Eigen::Vector3f::UnitZ();
+  EXPECT_EQ(&w.nearest(2, near_y, z), &w.other[2]);
+  EXPECT_EQ(&w.nearest(2, Eigen::Vector3f(1, 0.1f, 0), z), &w.axis[2]);
+  EXPECT_EQ(&w.nearest(5, near_y, z), &w.axis[5]);  // no second family on face 5
+  {
+    std::ofstream out(bad);
+    out << "ply\nformat ascii 1.0\nelement face 8\nproperty float fx\nproperty float fy\n"
+           "property float fz\nproperty float wx\nproperty float wy\nend_header\n";
+    for (int i = 0; i < 8; ++i) out << "1 0 0 0 1\n";
+  }
+  try {
+    load_nominal_field(bad, mesh);
+    FAIL() << "expected a throw";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("only some of the wx/wy/wz"), std::string::npos) << e.what();
+  }
   std::filesystem::remove(bad);
   EXPECT_THROW(load_nominal_field(dir / "cfrp_no_such_file.ply", mesh), std::runtime_error);
 }

@@ -564,6 +564,15 @@ TEST_F(FibreFieldFileTest, BinaryRoundTripOnAPart) {
     const FibreSample back = loaded->sample(centroid, n, fi);
     ASSERT_GT(std::abs(truth.direction.dot(back.direction)), 1 - 1e-6) << "face " << f;
     ASSERT_EQ(truth.coverage, back.coverage) << "face " << f;
+    // A fabric's other yarn family round-trips too: unit, tangent, and not the visible one.
+    ASSERT_GT(std::abs(truth.other_direction.dot(back.other_direction)), 1 - 1e-6) << "face " << f;
+    ASSERT_NEAR(back.other_direction.norm(), 1.0, 1e-6);
+    ASSERT_NEAR(back.other_direction.dot(n), 0.0, 1e-5);
+    // Projected onto a slope the two families close up (the draping is a projection):
+    // |cos| = sin²α / (1 + cos²α), 0.33 at 45°.
+    if (n.z() > 0.7) {
+      ASSERT_LT(std::abs(back.other_direction.dot(back.direction)), 0.4) << "face " << f;
+    }
     gaps += back.coverage == 0;
   }
   EXPECT_GT(gaps, 0);
@@ -580,6 +589,7 @@ TEST_F(FibreFieldFileTest, AsciiWithoutCoverageLoadsAndNormalises) {
   EXPECT_NEAR((s0.direction - Vector3d::UnitX()).norm(), 0.0, 1e-7);
   EXPECT_NEAR((s1.direction - Vector3d(0, 1, 1).normalized()).norm(), 0.0, 1e-7);
   EXPECT_EQ(s0.coverage, 1.0);
+  EXPECT_EQ(s0.other_direction, Vector3d::Zero());  // no wx wy wz: a single family
 }
 
 TEST_F(FibreFieldFileTest, ErrorsNameTheFileAndTheProblem) {
@@ -601,6 +611,10 @@ TEST_F(FibreFieldFileTest, ErrorsNameTheFileAndTheProblem) {
 
   write_text(file("cov.ply"), ascii(kDirCov, "3 0 1 2 1 0 0 1\n3 0 2 3 1 0 0 1.5\n"));
   expect_error(file("cov.ply"), mesh, "coverage");
+
+  write_text(file("somew.ply"), ascii(std::string(kDirCov) + "property float wx\n",
+                                      "3 0 1 2 1 0 0 1 0\n3 0 2 3 1 0 0 1 0\n"));
+  expect_error(file("somew.ply"), mesh, "only some of wx, wy, wz");
 
   write_text(file("nofx.ply"),
              ascii("property float fy\nproperty float fz\n", "3 0 1 2 0 0\n3 0 2 3 0 0\n"));
