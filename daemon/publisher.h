@@ -41,6 +41,7 @@ struct StatusReport {
   double coverage = 0;
   double latency_p50_ms = 0, latency_p99_ms = 0;
   std::int64_t stamp_ns = 0;  // CLOCK_REALTIME
+  std::uint64_t last_command_id = 0;  // newest command handled (acknowledgement; 0: none)
 };
 
 // One fused surface element as subscribers see it.
@@ -82,6 +83,8 @@ struct Command {
   CommandKind kind = CommandKind::kStartScan;
   std::string scan_id, part;
   std::uint32_t viewpoint = 0;
+  // Non-zero: the daemon acknowledges it in StatusReport::last_command_id and does not carry out
+  // a repeat of a recent id, so a sender may resend until acknowledged (send_acknowledged).
   std::uint64_t command_id = 0;
 };
 
@@ -199,6 +202,19 @@ class DdsCommandSender {
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
+
+class DdsMapSubscriber;
+
+// A fresh non-zero command id (random, so that two senders do not collide).
+std::uint64_t new_command_id();
+
+// Sends `c` (a new_command_id() when its id is 0) and resends it every resend_s until a status
+// message acknowledges its id, or until timeout_s. A command written before the daemon's reader
+// has discovered the writer is lost without an error (discovery runs on each side separately);
+// the daemon ignores repeats of an id it has handled. Returns the acknowledging status, or
+// nullopt on timeout. Polls `status` meanwhile (its last_status() stays usable by the caller).
+std::optional<StatusReport> send_acknowledged(DdsCommandSender& sender, DdsMapSubscriber& status,
+                                              Command c, double timeout_s, double resend_s = 0.5);
 
 // Reads the daemon's status and map topics (`cfrp-inspect view`, tests). Map updates are applied
 // to the latest snapshot, so `map()` is the live map as far as this reader knows it. Sequence

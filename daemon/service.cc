@@ -7,8 +7,10 @@
 #include <sys/signalfd.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <deque>
 #include <fstream>
 #include <map>
 #include <nlohmann/json.hpp>
@@ -86,6 +88,13 @@ struct Service::Impl {
   std::optional<DaemonConfig> pending;  // validated, waiting for a safe point
   std::string config_status = "applied";
   std::string last_message = "starting";
+  // Command acknowledgement (docs/dds.md "Commands"): the newest handled id, the recent ids (a
+  // repeat of one is not carried out again) and how many repeats were ignored.
+  static constexpr std::size_t kRecentCommands = 256;
+  std::uint64_t last_command_id = 0;
+  std::deque<std::uint64_t> recent_command_ids;
+  std::uint64_t command_repeats = 0;
+  double last_fps = 0, last_sets_per_s = 0;  // of the last periodic status
   bool stop_requested = false;
   int scans_finished = 0;
   // Thermography mode ([thermo]; daemon/thermo_station.h). Declared last: stopped first.
@@ -375,6 +384,27 @@ struct Service::Impl {
     ++scans_finished;
   }
 
+  // Carries out a command unless it repeats a recent id; true when it has an id to acknowledge.
+  bool receive(const Command& c) {
+    if (c.command_id == 0) {
+      handle(c);
+      return false;
+    }
+    last_command_id = c.command_id;
+    if (std::find(recent_command_ids.begin(), recent_command_ids.end(), c.command_id) !=
+        recent_command_ids.end()) {
+      ++command_repeats;
+      log->info("command {} repeated (resent before the acknowledgement arrived): not carried "
+                "out again",
+                c.command_id);
+      return true;
+    }
+    recent_command_ids.push_back(c.command_id);
+    if (recent_command_ids.size() > kRecentCommands) recent_command_ids.pop_front();
+    handle(c);
+    return true;
+  }
+
   void handle(const Command& c) {
     if (thermo && thermo->active() &&
         (c.kind == CommandKind::kResumeScan || c.kind == CommandKind::kCloseScan)) {
@@ -490,6 +520,8 @@ struct Service::Impl {
   }
 
   void publish_status(double fps, double sets_per_s) {
+    last_fps = fps;
+    last_sets_per_s = sets_per_s;
     const PipelineCounters c = pipeline->counters();
     StatusReport r;
     r.cell = config.cell;
@@ -506,6 +538,8 @@ struct Service::Impl {
     r.latency_p50_ms = c.latency_p50_ms;
     r.latency_p99_ms = c.latency_p99_ms;
     r.stamp_ns = realtime_ns();
+    r.last_command_id = last_command_id;
+    if (command_repeats > 0) r.dropped.push_back({"command_repeat", command_repeats});
     if (thermo) {  // thermography: its scan, last event and rejected sequences by reason
       const ThermoStationStatus ts = thermo->status();
       for (const auto& [reason, n] : ts.rejected) r.dropped.push_back({"thermo_" + reason, n});
@@ -567,7 +601,10 @@ struct Service::Impl {
           stop_requested = true;
         }
       }
-      while (auto c = commands->poll()) handle(*c);
+      bool acknowledge = false;
+      while (auto c = commands->poll()) acknowledge = receive(*c) || acknowledge;
+      // At once, not at the next period: the sender is waiting for it (and resending).
+      if (acknowledge) publish_status(last_fps, last_sets_per_s);
       if (scan && options.auto_stop_idle_s > 0) {
         const auto paired = pipeline->counters().frames_paired;
         // Before the scan's first paired frame (camera still connecting, clocks not yet

@@ -910,10 +910,17 @@ void run_thermo_command(daemon::CommandKind kind, const ThermoCommandArgs& a) {
   c.kind = kind;
   c.part = a.part;
   c.viewpoint = a.viewpoint;
-  if (!sender.send(c)) throw std::runtime_error("the command was not sent (DDS refused it)");
-  std::string answer;
+  c.command_id = daemon::new_command_id();
+  // Resent until the daemon acknowledges the id (a repeat is not carried out twice).
+  const double left_s = std::chrono::duration<double>(until - Clock::now()).count();
+  const std::optional<daemon::StatusReport> ack =
+      daemon::send_acknowledged(sender, status, c, std::max(0.0, left_s));
+  if (!ack) {
+    throw std::runtime_error("the daemon did not acknowledge the command within --timeout-s");
+  }
+  std::string answer = ack->message != before ? ack->message : "";
   int received = 0;
-  while (Clock::now() < until) {
+  while (answer.empty() && Clock::now() < until) {
     status.wait_and_poll(100'000'000);
     defects.take([&](const cfrp_dds_Defect& d) {
       ++received;

@@ -307,26 +307,39 @@ TEST(Faults, KillDashNineAndResume) {
   Command resume;
   resume.kind = CommandKind::kResumeScan;
   resume.scan_id = "scan-1";
+  resume.command_id = new_command_id();
   // The writer seeing the daemon's reader does not mean the daemon's reader has discovered the
   // writer yet (discovery is per side), and a volatile sample written before that is not
-  // delivered: resend until it is acted on (a second RESUME_SCAN of a running scan is ignored).
-  const std::string resumed = "resumed scan-1 (" + std::to_string(stored.size()) + " voxels";
-  bool resumed_seen = false;
-  for (int attempt = 0; attempt < 10 && !resumed_seen; ++attempt) {
-    ASSERT_TRUE(commands.send(resume));
-    resumed_seen = again.wait_for_log(resumed, 2s);
-  }
-  ASSERT_TRUE(resumed_seen) << again.log();
-  // A fresh subscriber sees only the new daemon. The camera is available again once the dead
-  // daemon's GVCP control privilege has expired (heartbeat timeout, as with a real camera).
+  // delivered: send_acknowledged resends until the daemon's status acknowledges the id.
+  // A fresh subscriber sees only the new daemon.
   DdsMapSubscriber sub2(domain);
+  const auto ack = send_acknowledged(commands, sub2, resume, 20);
+  ASSERT_TRUE(ack) << again.log();
+  EXPECT_EQ(ack->last_command_id, resume.command_id);
+  const std::string resumed = "resumed scan-1 (" + std::to_string(stored.size()) + " voxels";
+  ASSERT_TRUE(again.wait_for_log(resumed, 5s)) << again.log();
+  // A repeat of the acknowledged id (a sender that missed the acknowledgement) is acknowledged
+  // again, counted, and not carried out a second time.
+  ASSERT_TRUE(commands.send(resume));
+  ASSERT_TRUE(again.wait_for_log("repeated (resent before the acknowledgement arrived)", 10s))
+      << again.log();
+  EXPECT_TRUE(poll_until(sub2, [&] {
+    const std::optional<StatusReport> s = sub2.last_status();
+    if (!s.has_value()) return false;
+    const std::vector<DropCounter> dropped = s.value().dropped;
+    return std::any_of(dropped.begin(), dropped.end(), [](const DropCounter& d) {
+      return d.reason == "command_repeat" && d.count == 1;
+    });
+  }, 10000ms)) << "the repeat is not counted";
+  // The camera is available again once the dead daemon's GVCP control privilege has expired
+  // (heartbeat timeout, as with a real camera).
   EXPECT_TRUE(poll_until(sub2, [&] {
     return sub2.last_status() && sub2.last_status()->scan_id == "scan-1" &&
            sub2.last_status()->sets > 30;
   }, 40000ms)) << "the resumed scan fuses nothing\n" << again.log();
   Command stop;
   stop.kind = CommandKind::kStopScan;
-  ASSERT_TRUE(commands.send(stop));
+  ASSERT_TRUE(send_acknowledged(commands, sub2, stop, 20)) << again.log();
   ASSERT_TRUE(again.wait_for_log("scan-1 done", 30s)) << again.log();
   again.signal(SIGTERM);
   EXPECT_EQ(again.wait(30s), 0);
