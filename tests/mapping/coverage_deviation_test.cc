@@ -397,6 +397,13 @@ TEST(Deviation, SignedAngleAndRegionalConfig) {
   EXPECT_EQ(bad.validate().size(), 3u);
   EXPECT_THROW(regional_deviation({}, bad), std::invalid_argument);
   EXPECT_TRUE(RegionalDeviationConfig{}.validate().empty());
+  RegionalDeviationConfig fabric;
+  fabric.period_deg = 90;
+  fabric.tolerance_deg = 50;  // beyond half the period
+  EXPECT_EQ(fabric.validate().size(), 1u);
+  fabric.period_deg = 120;    // neither one family nor an orthogonal fabric
+  fabric.tolerance_deg = 3;
+  EXPECT_EQ(fabric.validate().size(), 1u);
   // Empty input: no regions.
   const auto none = regional_deviation({});
   EXPECT_TRUE(none.regions.empty());
