@@ -528,7 +528,7 @@ struct Pipeline::Impl {
         for (int y = 0; y < mapping::kBrickDim; ++y)
           for (int x = 0; x < mapping::kBrickDim; ++x) {
             const Eigen::Vector3i k = b * mapping::kBrickDim + Eigen::Vector3i(x, y, z);
-            if (map.find(k, v)) live_buffer.push_back(to_live(v));
+            if (map.find(k, v) && v.fibre) live_buffer.push_back(to_live(v));
           }
     }
     changed_bricks.clear();
@@ -542,7 +542,10 @@ struct Pipeline::Impl {
 
   void publish_snapshot() {
     live_buffer.clear();
-    map.for_each_voxel([&](const mapping::FusedVoxel& v) { live_buffer.push_back(to_live(v)); });
+    // The live map carries fibre voxels ("no fibre" ones count in the status' coverage only).
+    map.for_each_voxel([&](const mapping::FusedVoxel& v) {
+      if (v.fibre) live_buffer.push_back(to_live(v));
+    });
     if (publisher.publish_map_snapshot(setup.scan_id, update_seq,
                                        static_cast<float>(map.config().voxel_size_m),
                                        live_buffer)) {

@@ -236,7 +236,7 @@ DeviationReport compute_deviation(const geometry::TriangleMesh& mesh, const Fusi
   std::vector<float> valid;
   map.for_each_voxel([&](const FusedVoxel& v) {
     ++rep.voxels;
-    if (v.triangle_id < 0 || static_cast<std::size_t>(v.triangle_id) >= nf) {
+    if (!v.fibre || v.triangle_id < 0 || static_cast<std::size_t>(v.triangle_id) >= nf) {
       ++rep.voxels_skipped;
       rep.voxel_deg.push_back(NAN);
       return;
@@ -580,7 +580,7 @@ std::vector<DeviationSample> deviation_samples(const geometry::TriangleMesh& mes
     s.point = v.point;
     s.normal = v.normal;
     s.triangle_id = v.triangle_id;
-    if (v.triangle_id >= 0 && static_cast<std::size_t>(v.triangle_id) < nf) {
+    if (v.fibre && v.triangle_id >= 0 && static_cast<std::size_t>(v.triangle_id) < nf) {
       const auto f = static_cast<std::size_t>(v.triangle_id);
       s.signed_rad = static_cast<float>(signed_axial_deviation_rad(
           v.direction, nominal.nearest(f, v.direction, v.normal), v.normal));
@@ -588,9 +588,12 @@ std::vector<DeviationSample> deviation_samples(const geometry::TriangleMesh& mes
     }
     out.push_back(s);
   });
+  // The fibre voxels of a face share its covered area (that of its "no fibre" voxels too: the
+  // fibre around a gap stands for the gap).
   for (auto& s : out) {
     if (s.triangle_id < 0 || static_cast<std::size_t>(s.triangle_id) >= nf) continue;
     const auto f = static_cast<std::size_t>(s.triangle_id);
+    if (per_face[f] == 0) continue;
     s.area_m2 = static_cast<float>(mesh.face_areas()[f] * face_fraction[f] / per_face[f]);
   }
   return out;

@@ -16,7 +16,10 @@ std::vector<ExportPoint> points_from_map(const FusionMap& map, std::span<const f
   constexpr float kDeg = 180.f / std::numbers::pi_v<float>;
   std::vector<ExportPoint> out;
   out.reserve(map.num_voxels());
+  std::size_t index = 0;  // of the voxel, in for_each_voxel() order
   map.for_each_voxel([&](const FusedVoxel& v) {
+    const std::size_t i = index++;
+    if (!v.fibre) return;  // "no fibre": nothing to export but its coverage (pictures)
     ExportPoint p;
     p.point = v.point;
     p.normal = v.normal;
@@ -24,7 +27,7 @@ std::vector<ExportPoint> points_from_map(const FusionMap& map, std::span<const f
     p.azimuth_deg = v.azimuth_rad * kDeg;
     p.inclination_deg = v.inclination_rad * kDeg;
     p.confidence = v.confidence;
-    if (!deviation_deg.empty()) p.deviation_deg = deviation_deg[out.size()];
+    if (!deviation_deg.empty()) p.deviation_deg = deviation_deg[i];
     p.triangle_id = v.triangle_id;
     out.push_back(p);
   });

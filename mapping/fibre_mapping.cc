@@ -375,10 +375,12 @@ template <int L>
       }
       if (!(f.modulation >= min_mod)) {
         ++out.rejected_low_modulation;
+        out.no_fibre[p] = 1;
         continue;
       }
       if (!(f.residual <= max_res)) {
         ++out.rejected_residual;
+        out.no_fibre[p] = 1;
         continue;
       }
       a.ok[p] = 1;
@@ -414,6 +416,7 @@ void FibreMeasurements::begin(int w, int h, std::uint64_t registered_pixels) {
   width = w;
   height = h;
   valid.assign(np, 0);
+  no_fibre.assign(np, 0);
   angle_rad.assign(np, 0.0f);
   direction.assign(np, Eigen::Vector3f::Zero());
   modulation.assign(np, 0.0f);

@@ -69,6 +69,11 @@ struct SurfaceFilterConfig {
 struct FibreMeasurements {
   int width = 0, height = 0;
   std::vector<std::uint8_t> valid;        // passed estimation and filters
+  // Seen but no single fibre axis: passed the view filters (inclination_rad and distance_m are
+  // set) and the raw-sample checks, and the fit found no fibre (low modulation: resin, a gap;
+  // high residual: tows crossing in the footprint). The fusion map keeps these as "no fibre"
+  // voxels, which count as inspected surface in the coverage (docs/fusion-map.md).
+  std::vector<std::uint8_t> no_fibre;
   std::vector<float> angle_rad;           // ψ in the tangent basis (tangent_basis()), [0, π)
   std::vector<Eigen::Vector3f> direction; // unit, part frame (axial), with the fitted tilt:
                                           //   cos θ (cos ψ t₁ + sin ψ t₂) + sin θ n

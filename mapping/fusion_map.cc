@@ -58,6 +58,12 @@ inline std::uint16_t quantize_u16(double x) {
 inline std::uint16_t quantize_inclination(float incl) {
   return quantize_u16(static_cast<double>(incl) * kInclScale);
 }
+// The stored inclination key: "no fibre" records rank after every fibre record.
+inline std::uint16_t inclination_key(const Measurement& m) {
+  return m.fibre ? std::min<std::uint16_t>(quantize_inclination(m.inclination_rad),
+                                           kNoFibreInclinationQ - 1)
+                 : kNoFibreInclinationQ;
+}
 inline std::uint16_t quantize_distance(float d) {
   return quantize_u16(static_cast<double>(d) * kDistScale);
 }
@@ -334,6 +340,11 @@ inline void encode(const Measurement& m, const double f[3], std::uint16_t incl_q
   r.confidence_q =
       static_cast<std::uint16_t>(round_to_int(std::clamp(m.confidence, 0.f, 1.f) * 65535.f));
   r.reserved = 0;
+  if (incl_q == kNoFibreInclinationQ) {  // no fibre: no axis, azimuth or confidence stored
+    r.direction_oct[0] = r.direction_oct[1] = 0;
+    r.azimuth_q = 0;
+    r.confidence_q = 0;
+  }
 }
 
 // Position of the point in its voxel (the same double arithmetic as the key).
@@ -512,8 +523,7 @@ void insert_single(Shard* shards, std::span<const Measurement> ms, const InsertC
       prev = key;
       h = mix(key);
     }
-    run.add(&m, key, h, vi, quantize_inclination(m.inclination_rad),
-            quantize_distance(m.distance_m));
+    run.add(&m, key, h, vi, inclination_key(m), quantize_distance(m.distance_m));
   }
   run.flush();
 }
@@ -623,7 +633,7 @@ void insert_worker(Shard* shards, std::span<const Measurement> ms, const InsertC
           h = mix(key);
           owner = shard_of(h) % threads;
         }
-        const std::uint16_t incl_q = quantize_inclination(m.inclination_rad);
+        const std::uint16_t incl_q = inclination_key(m);
         const std::uint16_t dist_q = quantize_distance(m.distance_m);
         if (owner == t) {
           run.add(&m, key, h, vi, incl_q, dist_q);
@@ -705,8 +715,22 @@ void FusionMap::insert_set(const RegisteredSet& set, const FibreMeasurements& fi
     counters_.rejected_invalid += fibres.accepted;  // inconsistent input: dropped and counted
     return;
   }
+  const bool with_no_fibre = fibres.no_fibre.size() >= n;
   for (std::size_t p = 0; p < n; ++p) {
-    if (!fibres.valid[p]) continue;
+    if (!fibres.valid[p]) {
+      if (!with_no_fibre || !fibres.no_fibre[p]) continue;
+      Measurement& m = buf.emplace_back();  // seen, no fibre axis: direction etc. stay zero
+      m.fibre = false;
+      m.time_ns = time_ns;
+      m.point = set.point[p];
+      m.normal = set.normal[p];
+      m.direction = Eigen::Vector3f::Zero();
+      m.inclination_rad = fibres.inclination_rad[p];
+      m.distance_m = fibres.distance_m[p];
+      m.triangle_id = set.triangle_id[p];
+      m.frame_id = static_cast<std::uint32_t>(set.reference_frame_id);
+      continue;
+    }
     Measurement& m = buf.emplace_back();
     m.time_ns = time_ns;
     m.point = set.point[p];
@@ -768,8 +792,9 @@ FusedVoxel FusionMap::decode(std::int64_t key, const PackedVoxel& v) const {
   const double s = config_.voxel_size_m;
   for (int a = 0; a < 3; ++a)
     o.point[a] = static_cast<float>((o.key[a] + (v.point_q[a] + 0.5) / 65536.0) * s);
+  o.fibre = v.inclination_q != kNoFibreInclinationQ;
   o.normal = oct_decode(v.normal_oct);
-  o.direction = oct_decode(v.direction_oct);
+  o.direction = o.fibre ? oct_decode(v.direction_oct) : Eigen::Vector3f::Zero();
   o.azimuth_rad = static_cast<float>(v.azimuth_q * (std::numbers::pi / 65536.0));
   o.confidence = static_cast<float>(v.confidence_q / 65535.0);
   o.inclination_rad = static_cast<float>(v.inclination_q / kInclScale);
@@ -856,6 +881,7 @@ std::vector<FaceStatistics> FusionMap::face_statistics(std::size_t num_faces) co
   std::vector<FaceStatistics> out(num_faces);
   std::vector<Eigen::Matrix3d> dd(num_faces, Eigen::Matrix3d::Zero());
   for_each_voxel([&](const FusedVoxel& v) {
+    if (!v.fibre) return;
     if (v.triangle_id < 0 || static_cast<std::size_t>(v.triangle_id) >= num_faces) return;
     auto& f = out[static_cast<std::size_t>(v.triangle_id)];
     ++f.voxels;
@@ -889,6 +915,7 @@ std::vector<LodCell> FusionMap::summarize(int level) const {
       BrickSummary s;
       for (std::size_t i = 0; i < b->records.size(); ++i) {
         const FusedVoxel v = decode(b->key, b->full(i));
+        if (!v.fibre) continue;  // a fibre summary: "no fibre" voxels have no axis
         s.sum_p += v.point.cast<double>();
         const Eigen::Vector3d d = v.direction.cast<double>();
         s.sum_dd += d * d.transpose();
@@ -914,6 +941,10 @@ std::vector<LodCell> FusionMap::summarize(int level) const {
     BrickSummary s;
     std::size_t j = i;
     for (; j < cells.size() && cells[j].key == cells[i].key; ++j) s.add(cells[j].s);
+    if (s.voxels == 0) {  // only "no fibre" voxels: no fibre summary
+      i = j;
+      continue;
+    }
     LodCell c;
     c.key = cells[i].key;
     c.mean_point = (s.sum_p / s.voxels).cast<float>();

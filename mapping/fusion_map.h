@@ -12,6 +12,12 @@
 //   4. then the record's remaining bytes compared lexicographically (an arbitrary but fixed key).
 // Comparisons run on the quantised values that are stored (PackedVoxel), never on floats.
 // `count` is the number of accepted measurements of the voxel (sum, saturating at 2³²−1).
+// "No fibre" measurements (Measurement::fibre = false: seen, but the fit found no fibre axis —
+// resin, gaps, tows crossing in the footprint) pass the same filters and are stored with
+// inclination_q = 65535 (kNoFibreInclinationQ; a fibre measurement's is clamped to 65534), so
+// any fibre measurement of the voxel outranks them by rule 1. Such a voxel counts as inspected
+// surface (coverage) and carries no direction (FusedVoxel::fibre = false); fibre statistics,
+// deviation, exports and the live map skip it.
 //
 // Filters (counted, never thrown): non-finite input, view inclination > max_inclination_deg,
 // distance outside [min_distance_m, max_distance_m], points outside the key range (±2²⁰ bricks).
@@ -77,7 +83,11 @@ struct Measurement {
   float distance_m = 0;             // along the ray from the camera
   std::int32_t triangle_id = -1;    // mesh face (−1: unknown)
   std::uint32_t frame_id = 0;       // reference frame of the set (low 32 bits)
+  bool fibre = true;                // false: seen, no fibre axis (direction etc. ignored)
 };
+
+// The inclination_q of a "no fibre" record (see the top of this header).
+inline constexpr std::uint16_t kNoFibreInclinationQ = 65535;
 
 // The stored record (48 bytes in memory plus an 8-byte hot copy of count, inclination_q and
 // distance_q that insertions read; 44 bytes in the brick encoding, `voxel` included).
@@ -102,6 +112,7 @@ static_assert(sizeof(PackedVoxel) == 48);
 
 // A decoded voxel.
 struct FusedVoxel {
+  bool fibre = true;                 // false: "no fibre" (no direction, azimuth, confidence)
   Eigen::Vector3i key;               // voxel coordinates (i, j, k)
   Eigen::Vector3f point, normal, direction;
   float azimuth_rad = 0, confidence = 0, inclination_rad = 0, distance_m = 0;

@@ -44,7 +44,7 @@ void run_eval_map(const EvalMapArgs& a) {
   const auto field = load_field(a.field, stored.part.mesh);
   const double cos_flat = std::cos(a.flat_deg * std::numbers::pi / 180);
   std::vector<double> all, flat, curved;
-  std::uint64_t skipped = 0, on_gaps = 0;
+  std::uint64_t skipped = 0, on_gaps = 0, no_fibre = 0;
   std::ofstream csv;
   if (!a.voxels_csv.empty()) {
     csv.open(a.voxels_csv);
@@ -53,6 +53,10 @@ void run_eval_map(const EvalMapArgs& a) {
            "frame_id,triangle_id\n";
   }
   stored.map.for_each_voxel([&](const mapping::FusedVoxel& v) {
+    if (!v.fibre) {  // the map's own "no fibre" voxels: nothing to score
+      ++no_fibre;
+      return;
+    }
     const int faces = static_cast<int>(stored.part.mesh.num_faces());
     if (v.triangle_id < 0 || v.triangle_id >= faces || !v.direction.allFinite()) {
       ++skipped;
@@ -93,6 +97,7 @@ void run_eval_map(const EvalMapArgs& a) {
                             {"voxels_in_map", stored.map.num_voxels()},
                             {"voxels_skipped", skipped},
                             {"voxels_on_gaps", on_gaps},
+                            {"voxels_no_fibre", no_fibre},
                             {"azimuth_error_deg",
                              {{"all", stats(all)}, {"flat", stats(flat)}, {"curved", stats(curved)}}}};
   const auto line = [&](const char* name, const nlohmann::json& s) {

@@ -171,7 +171,12 @@ void run_report(const ReportArgs& a) {
   // report.json
   constexpr double kDeg = 180.0 / std::numbers::pi;
   std::vector<double> incl, conf, dist, counts;
+  std::uint64_t no_fibre = 0;
   map.for_each_voxel([&](const mapping::FusedVoxel& v) {
+    if (!v.fibre) {  // inspected, no fibre axis (resin, gaps): coverage only
+      ++no_fibre;
+      return;
+    }
     incl.push_back(v.inclination_rad * kDeg);
     conf.push_back(v.confidence);
     dist.push_back(v.distance_m * 1e3);
@@ -206,6 +211,7 @@ void run_report(const ReportArgs& a) {
       {"map",
        {{"voxel_size_mm", map.config().voxel_size_m * 1e3},
         {"voxels", map.num_voxels()},
+        {"voxels_no_fibre", no_fibre},
         {"bricks", map.num_bricks()}}},
       {"coverage",
        {{"fraction", coverage.fraction},

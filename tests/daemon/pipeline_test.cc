@@ -218,10 +218,15 @@ TEST(Pipeline, FusesEveryCompleteSetWithTheRightPoses) {
   });
   EXPECT_EQ(stored, map.num_bricks());
 
-  // Subscribers saw updates and a final snapshot of the whole map.
+  // Subscribers saw updates and a final snapshot of the whole map: its fibre voxels (the
+  // "no fibre" ones, seen but without an axis, stay in the store and the coverage).
   EXPECT_FALSE(publisher.updates().empty());
   ASSERT_TRUE(publisher.last_snapshot().has_value());
-  EXPECT_EQ(publisher.last_snapshot()->voxels.size(), map.num_voxels());
+  std::size_t fibre_voxels = 0, no_fibre_voxels = 0;
+  map.for_each_voxel([&](const mapping::FusedVoxel& v) { ++(v.fibre ? fibre_voxels : no_fibre_voxels); });
+  EXPECT_EQ(publisher.last_snapshot()->voxels.size(), fibre_voxels);
+  EXPECT_GT(no_fibre_voxels, 0u) << "the simulated field has gaps between tows";
+  EXPECT_LT(no_fibre_voxels, fibre_voxels / 5);
   std::filesystem::remove(db);
 }
 

@@ -92,6 +92,24 @@ TEST(Coverage, HalfPlateAndOneUncoveredRegion) {
   EXPECT_NEAR(rep.regions[0].uncovered_area_m2, 0.5 * mesh.total_area(), 0.01 * mesh.total_area());
   EXPECT_GT(rep.regions[0].box_min.x(), -0.001f);
   EXPECT_NEAR(rep.regions[0].box_max.x(), 0.05f, 1e-6f);
+
+  // Stripes of "no fibre" measurements (resin gaps: seen, no axis) on the other half: inspected
+  // surface, so covered; but they have no direction, so deviation skips them.
+  auto gaps = sample_surface(
+      mesh, 0.0005, 12, [](std::size_t) { return true; },
+      [](const Eigen::Vector3f&, const Eigen::Vector3f&, int) { return Eigen::Vector3f::Zero().eval(); }, 2);
+  std::erase_if(gaps, [](const Measurement& m) { return m.point.x() <= 0; });
+  for (auto& m : gaps) m.fibre = false;
+  map.insert(gaps);
+  const auto both = compute_coverage(mesh, map);
+  EXPECT_NEAR(both.fraction, 1.0, 0.005);
+  EXPECT_TRUE(both.regions.empty());
+  const NominalField nominal{std::vector<Eigen::Vector3f>(mesh.num_faces(), Eigen::Vector3f::UnitX()), {}};
+  const auto dev = compute_deviation(mesh, map, nominal);
+  EXPECT_GT(dev.voxels_skipped, 0u);
+  EXPECT_EQ(dev.voxels - dev.voxels_skipped, static_cast<std::uint64_t>(std::count_if(
+      dev.voxel_deg.begin(), dev.voxel_deg.end(), [](float d) { return std::isfinite(d); })));
+  EXPECT_LT(dev.max_deg, 1e-3);
 }
 
 TEST(Coverage, SimulatedTopDownScanMatchesVisibleArea) {

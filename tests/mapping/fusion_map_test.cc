@@ -57,6 +57,46 @@ TEST(FusionMap, BestViewSmallestInclinationWins) {
   EXPECT_NEAR(v.distance_m, 0.13f, 1e-5f);
 }
 
+TEST(FusionMap, AnyFibreMeasurementOutranksNoFibre) {
+  // "No fibre" (seen, no axis found) at a better view than the fibre measurement: the fibre one
+  // is kept, in either order, and the count includes both.
+  Measurement none = make(0.1f, 0.1f, 0.5f, 0.15f, 9);
+  none.fibre = false;
+  const auto v = winner(none, make(0.1f, 0.1f, 9.5f, 0.13f, 1));
+  EXPECT_TRUE(v.fibre);
+  EXPECT_NEAR(v.inclination_rad, 9.5f * kDeg, 1e-4f);
+  EXPECT_GT(v.direction.x(), 0.9999f);
+  // Alone it makes a voxel without an axis, azimuth or confidence, whatever it was given.
+  FusionMap map;
+  map.insert(std::span<const Measurement>(&none, 1));
+  const FusedVoxel n = only_voxel(map);
+  EXPECT_FALSE(n.fibre);
+  EXPECT_EQ(n.direction, Eigen::Vector3f::Zero());
+  EXPECT_EQ(n.confidence, 0.f);
+  EXPECT_EQ(n.azimuth_rad, 0.f);
+  EXPECT_EQ(n.count, 1u);
+  // Two of them: the usual order among themselves (here: closer to the stand-off).
+  Measurement none2 = make(0.1f, 0.1f, 2.0f, 0.151f, 1);
+  none2.fibre = false;
+  const auto w = winner(none, none2);
+  EXPECT_FALSE(w.fibre);
+  EXPECT_NEAR(w.distance_m, 0.15f, 1e-5f);
+  // The filters apply with the true inclination: a "no fibre" view beyond the limit is rejected.
+  Measurement steep = none;
+  steep.inclination_rad = 20 * kDeg;
+  FusionMap m3;
+  m3.insert(std::span<const Measurement>(&steep, 1));
+  EXPECT_EQ(m3.num_voxels(), 0u);
+  EXPECT_EQ(m3.counters().rejected_inclination, 1u);
+  // Through a brick encoding and back: still "no fibre".
+  FusionMap m4;
+  for (const auto& b : map.encode_all_bricks()) m4.load_brick(b.key, b.bytes);
+  EXPECT_FALSE(only_voxel(m4).fibre);
+  // Fibre statistics and summaries skip it.
+  EXPECT_EQ(map.face_statistics(8)[7].voxels, 0u);
+  EXPECT_TRUE(map.summarize(1).empty());
+}
+
 TEST(FusionMap, TieOnInclinationClosestToStandoffWins) {
   // |0.151 − 0.15| = 1 mm beats |0.148 − 0.15| = 2 mm, although the other is newer.
   const auto v = winner(make(0.1f, 0.1f, 3.0f, 0.151f, 1), make(0.1f, 0.1f, 3.0f, 0.148f, 9));
@@ -372,6 +412,7 @@ TEST(FusionMap, InsertSetTakesValidPixels) {
   set.normal.assign(3, Eigen::Vector3f::UnitZ());
   set.triangle_id = {5, 6, 7};
   fm.valid = {1, 0, 1};
+  fm.no_fibre = {0, 1, 0};  // pixel 1: seen, the fit found no fibre
   fm.direction.assign(3, Eigen::Vector3f::UnitY());
   fm.angle_rad = {1.0f, 1.1f, 1.2f};
   fm.modulation = {0.4f, 0.5f, 0.6f};
@@ -381,20 +422,30 @@ TEST(FusionMap, InsertSetTakesValidPixels) {
   map.insert_set(set, fm, 1000);
   std::vector<FusedVoxel> all;
   map.for_each_voxel([&](const FusedVoxel& v) { all.push_back(v); });
-  ASSERT_EQ(all.size(), 2u);
+  ASSERT_EQ(all.size(), 3u);
   EXPECT_EQ(all[0].triangle_id, 5);
-  EXPECT_EQ(all[1].triangle_id, 7);
-  EXPECT_EQ(all[1].frame_id, 42u);
-  EXPECT_EQ(all[1].time_ns, 1000);
-  EXPECT_NEAR(all[1].confidence, 0.6f, 1e-4f);
-  EXPECT_NEAR(all[1].azimuth_rad, 1.2f, 1e-4f);
-  EXPECT_GT(all[1].direction.y(), 0.9999f);
+  EXPECT_TRUE(all[0].fibre);
+  EXPECT_EQ(all[1].triangle_id, 6);
+  EXPECT_FALSE(all[1].fibre);
+  EXPECT_NEAR(all[1].distance_m, 0.15f, 1e-5f);
+  EXPECT_EQ(all[2].triangle_id, 7);
+  EXPECT_EQ(all[2].frame_id, 42u);
+  EXPECT_EQ(all[2].time_ns, 1000);
+  EXPECT_NEAR(all[2].confidence, 0.6f, 1e-4f);
+  EXPECT_NEAR(all[2].azimuth_rad, 1.2f, 1e-4f);
+  EXPECT_GT(all[2].direction.y(), 0.9999f);
+  // Without the no_fibre array (an estimator that does not set it): valid pixels only.
+  FibreMeasurements plain = fm;
+  plain.no_fibre.clear();
+  FusionMap map2;
+  map2.insert_set(set, plain, 1000);
+  EXPECT_EQ(map2.num_voxels(), 2u);
   // Inconsistent sizes: dropped and counted, no throw.
   fm.distance_m.pop_back();
   fm.accepted = 2;
   map.insert_set(set, fm, 2000);
   EXPECT_EQ(map.counters().rejected_invalid, 2u);
-  EXPECT_EQ(map.num_voxels(), 2u);
+  EXPECT_EQ(map.num_voxels(), 3u);
 }
 
 TEST(FusionMap, ConfigValidation) {

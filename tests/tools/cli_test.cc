@@ -196,9 +196,11 @@ TEST(CliTest, EvalMapScoresAStoredMapAgainstTheFieldAtEachVoxel) {
     EXPECT_EQ(r.exit_code, 0) << r.output;
     std::ifstream f(out);
     const nlohmann::json j = nlohmann::json::parse(f);
-    // Every voxel is scored, or counted as on a gap (no fibre there) or invalid.
+    // Every voxel is scored, or counted as on a gap (no fibre there), as a "no fibre" voxel of
+    // the map, or invalid.
     EXPECT_EQ(j["azimuth_error_deg"]["all"]["voxels"].get<std::uint64_t>() +
-                  j["voxels_on_gaps"].get<std::uint64_t>() + j["voxels_skipped"].get<std::uint64_t>(),
+                  j["voxels_on_gaps"].get<std::uint64_t>() + j["voxels_no_fibre"].get<std::uint64_t>() +
+                  j["voxels_skipped"].get<std::uint64_t>(),
               j["voxels_in_map"].get<std::uint64_t>());
     EXPECT_GT(j["voxels_on_gaps"].get<std::uint64_t>(), 0u) << "the UD fields have gaps";
     return j["azimuth_error_deg"]["all"];
