@@ -187,12 +187,15 @@ NominalField load_nominal_field(const std::filesystem::path& path,
   }
 }
 
+const Eigen::Vector3f& nearer_axis(const Eigen::Vector3f& d, const Eigen::Vector3f& a,
+                                   const Eigen::Vector3f& b, const Eigen::Vector3f& n) {
+  if (b.squaredNorm() == 0) return a;
+  return axial_deviation_rad(d, b, n) < axial_deviation_rad(d, a, n) ? b : a;  // NaN: a
+}
+
 const Eigen::Vector3f& NominalField::nearest(std::size_t face, const Eigen::Vector3f& d,
                                              const Eigen::Vector3f& n) const {
-  const Eigen::Vector3f& a = axis[face];
-  if (other.empty() || other[face].squaredNorm() == 0) return a;
-  const double da = axial_deviation_rad(d, a, n), db = axial_deviation_rad(d, other[face], n);
-  return db < da ? other[face] : a;  // NaN (degenerate): the first axis
+  return other.empty() ? axis[face] : nearer_axis(d, axis[face], other[face], n);
 }
 
 double axial_deviation_rad(const Eigen::Vector3f& d, const Eigen::Vector3f& f,

@@ -87,6 +87,11 @@ struct DeviationReport {
   std::uint32_t faces_failed = 0;
 };
 
+// Of a fabric's two axes a and b, the one nearer to d (in-plane when n ≠ 0); a when b is zero
+// or the angles are undefined.
+const Eigen::Vector3f& nearer_axis(const Eigen::Vector3f& d, const Eigen::Vector3f& a,
+                                   const Eigen::Vector3f& b, const Eigen::Vector3f& n);
+
 // Axial angle between two directions (rad, [0, π/2]); in-plane when n is non-zero.
 double axial_deviation_rad(const Eigen::Vector3f& d, const Eigen::Vector3f& f,
                            const Eigen::Vector3f& n);

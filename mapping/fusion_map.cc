@@ -717,31 +717,24 @@ void FusionMap::insert_set(const RegisteredSet& set, const FibreMeasurements& fi
   }
   const bool with_no_fibre = fibres.no_fibre.size() >= n;
   for (std::size_t p = 0; p < n; ++p) {
-    if (!fibres.valid[p]) {
-      if (!with_no_fibre || !fibres.no_fibre[p]) continue;
-      Measurement& m = buf.emplace_back();  // seen, no fibre axis: direction etc. stay zero
-      m.fibre = false;
-      m.time_ns = time_ns;
-      m.point = set.point[p];
-      m.normal = set.normal[p];
-      m.direction = Eigen::Vector3f::Zero();
-      m.inclination_rad = fibres.inclination_rad[p];
-      m.distance_m = fibres.distance_m[p];
-      m.triangle_id = set.triangle_id[p];
-      m.frame_id = static_cast<std::uint32_t>(set.reference_frame_id);
-      continue;
-    }
+    const bool fibre = fibres.valid[p] != 0;
+    if (!fibre && !(with_no_fibre && fibres.no_fibre[p])) continue;
     Measurement& m = buf.emplace_back();
+    m.fibre = fibre;
     m.time_ns = time_ns;
     m.point = set.point[p];
     m.normal = set.normal[p];
-    m.direction = fibres.direction[p];
-    m.azimuth_rad = fibres.angle_rad[p];
-    m.confidence = fibres.modulation[p];
     m.inclination_rad = fibres.inclination_rad[p];
     m.distance_m = fibres.distance_m[p];
     m.triangle_id = set.triangle_id[p];
     m.frame_id = static_cast<std::uint32_t>(set.reference_frame_id);
+    if (fibre) {  // "no fibre": direction, azimuth and confidence stay zero
+      m.direction = fibres.direction[p];
+      m.azimuth_rad = fibres.angle_rad[p];
+      m.confidence = fibres.modulation[p];
+    } else {
+      m.direction = Eigen::Vector3f::Zero();
+    }
   }
   insert(buf, threads);
 }

@@ -605,9 +605,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
                                        std::int32_t face, const Eigen::Vector3f& d) {
         const sim::FibreSample ns = nominal_field->sample(pd, nd, face);
         const Eigen::Vector3f f = ns.direction.cast<float>(), o = ns.other_direction.cast<float>();
-        const Eigen::Vector3f nf = nd.cast<float>();
-        if (o.squaredNorm() == 0) return f;
-        return mapping::axial_deviation_rad(d, o, nf) < mapping::axial_deviation_rad(d, f, nf) ? o : f;
+        return Eigen::Vector3f(mapping::nearer_axis(d, f, o, nd.cast<float>()));
       };
       // The patch alone: where the true field deviates from the same field without the patch
       // (point by point; the waviness, common to both, cancels) — the patch's seen area.
