@@ -545,6 +545,7 @@ void insert_single(Shard* shards, std::span<const Measurement> ms, const InsertC
 // CPU per round and the other waited at every barrier (2 threads: 1.39× by wall, 1.61× by CPU
 // time). With chunks of ~4 k dealt
 // round-robin, what each worker receives is as much earlier as later than what it kept.
+constexpr std::size_t kHandoffPrefetchAhead = 32;  // handed-over entries
 constexpr std::size_t kRound = 65536;  // measurements per worker and round
 constexpr std::size_t kChunk = 4096;   // ≈ 1/6 of a 400 × 200 frame's pixels
 
@@ -591,6 +592,9 @@ void insert_worker(Shard* shards, std::span<const Measurement> ms, const InsertC
       std::int64_t prev = -1;
       std::uint64_t h = 0;
       for (std::size_t i = 0; i < n; ++i) {
+        // The measurement was read by the other worker: fetch it from that core's cache (or
+        // another CCX) well before its update needs it.
+        if (i + kHandoffPrefetchAhead < n) __builtin_prefetch(e[i + kHandoffPrefetchAhead].m, 0);
         if (e[i].key != prev) {
           prev = e[i].key;
           h = mix(prev);
