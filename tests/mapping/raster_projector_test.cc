@@ -119,46 +119,56 @@ TEST(RasterProjector, WatertightSurfaceFillingTheViewLeavesNoHole) {
   }
 }
 
-// SSE2 (4 lanes), AVX2 (8) and AVX-512 (16) kernels give the same bits for every output.
+// SSE2 (4 lanes), AVX2 (8) and AVX-512 (16) kernels give the same bits for every output: small
+// triangles (the per-sample int32 path), and a coarse grid whose triangles span hundreds of
+// pixels (the span path); odd width and height (SIMD tails).
 TEST(RasterProjector, Sse2Avx2Avx512AreBitIdentical) {
   if (!internal::cpu_has_avx2_fma()) GTEST_SKIP() << "CPU has no AVX2/FMA";
-  const auto mesh = make_grid(0.3, 80, 0.3);
-  const auto cam = make_camera(203, 101, 240.0);  // odd width: SIMD tails
-  RasterProjectorConfig c;
-  c.backend = RasterBackend::kSse2;
-  RasterProjector sse(mesh, c);
-  std::vector<std::unique_ptr<RasterProjector>> wide;
-  c.backend = RasterBackend::kAvx2;
-  wide.push_back(std::make_unique<RasterProjector>(mesh, c));
-  if (internal::cpu_has_avx512()) {
-    c.backend = RasterBackend::kAvx512;
-    wide.push_back(std::make_unique<RasterProjector>(mesh, c));
-  } else {
+  if (!internal::cpu_has_avx512()) {
     std::printf("note: no AVX-512 on this CPU, comparing SSE2 and AVX2 only\n");
   }
-  ProjectionBuffers a, b;
-  std::mt19937 rng(3);
-  std::uniform_real_distribution<double> u(-1, 1);
-  for (int k = 0; k < 100; ++k) {
-    const Eigen::Vector3d target(0.2 * u(rng), 0.2 * u(rng), 0);
-    const Eigen::Vector3d dir = Eigen::Vector3d(0.8 * u(rng), 0.8 * u(rng), 1).normalized();
-    const Pose3 T = look_at(target + (0.05 + 0.2 * (u(rng) + 1)) * dir, target,
-                            Eigen::Vector3d(u(rng), u(rng), 0.01));
-    ASSERT_EQ(sse.project(cam, T, ProjectionMode::kSurfaceWithNormals, a), ProjectionStatus::kOk);
-    for (auto& w : wide) {
-      ASSERT_EQ(w->project(cam, T, ProjectionMode::kSurfaceWithNormals, b), ProjectionStatus::kOk);
-      for (std::size_t i = 0; i < a.num_pixels(); ++i) {
-        ASSERT_EQ(a.triangle_id[i], b.triangle_id[i]) << w->kernel_isa() << " pose " << k << " px " << i;
-        ASSERT_EQ(std::memcmp(&a.depth_m[i], &b.depth_m[i], 4), 0) << w->kernel_isa() << " px " << i;
-        using Plane = std::vector<float> ProjectionBuffers::*;
-        for (const Plane v : {Plane{&ProjectionBuffers::point_x}, &ProjectionBuffers::point_y,
-                              &ProjectionBuffers::point_z, &ProjectionBuffers::bary1,
-                              &ProjectionBuffers::bary2, &ProjectionBuffers::normal_x,
-                              &ProjectionBuffers::normal_y, &ProjectionBuffers::normal_z}) {
-          ASSERT_EQ(std::memcmp(&(a.*v)[i], &(b.*v)[i], 4), 0) << w->kernel_isa() << " px " << i;
+  const auto cam = make_camera(203, 101, 240.0);
+  for (const int cells : {80, 6}) {
+    const auto mesh = make_grid(0.3, cells, 0.3 / cells);
+    RasterProjectorConfig c;
+    c.backend = RasterBackend::kSse2;
+    RasterProjector sse(mesh, c);
+    std::vector<std::unique_ptr<RasterProjector>> wide;
+    c.backend = RasterBackend::kAvx2;
+    wide.push_back(std::make_unique<RasterProjector>(mesh, c));
+    if (internal::cpu_has_avx512()) {
+      c.backend = RasterBackend::kAvx512;
+      wide.push_back(std::make_unique<RasterProjector>(mesh, c));
+    }
+    ProjectionBuffers a, b;
+    std::mt19937 rng(3);
+    std::uniform_real_distribution<double> u(-1, 1);
+    std::size_t hits = 0;
+    for (int k = 0; k < 100; ++k) {
+      const Eigen::Vector3d target(0.2 * u(rng), 0.2 * u(rng), 0);
+      const Eigen::Vector3d dir = Eigen::Vector3d(0.8 * u(rng), 0.8 * u(rng), 1).normalized();
+      const Pose3 T = look_at(target + (0.05 + 0.2 * (u(rng) + 1)) * dir, target,
+                              Eigen::Vector3d(u(rng), u(rng), 0.01));
+      ASSERT_EQ(sse.project(cam, T, ProjectionMode::kSurfaceWithNormals, a), ProjectionStatus::kOk);
+      hits += count_hits(a);
+      for (auto& w : wide) {
+        ASSERT_EQ(w->project(cam, T, ProjectionMode::kSurfaceWithNormals, b),
+                  ProjectionStatus::kOk);
+        for (std::size_t i = 0; i < a.num_pixels(); ++i) {
+          ASSERT_EQ(a.triangle_id[i], b.triangle_id[i])
+              << w->kernel_isa() << " cells " << cells << " pose " << k << " px " << i;
+          ASSERT_EQ(std::memcmp(&a.depth_m[i], &b.depth_m[i], 4), 0) << w->kernel_isa() << " px " << i;
+          using Plane = std::vector<float> ProjectionBuffers::*;
+          for (const Plane v : {Plane{&ProjectionBuffers::point_x}, &ProjectionBuffers::point_y,
+                                &ProjectionBuffers::point_z, &ProjectionBuffers::bary1,
+                                &ProjectionBuffers::bary2, &ProjectionBuffers::normal_x,
+                                &ProjectionBuffers::normal_y, &ProjectionBuffers::normal_z}) {
+            ASSERT_EQ(std::memcmp(&(a.*v)[i], &(b.*v)[i], 4), 0) << w->kernel_isa() << " px " << i;
+          }
         }
       }
     }
+    EXPECT_GT(hits, 100u * a.num_pixels() / 4) << "cells " << cells;  // the views see the grid
   }
 }
 
