@@ -174,6 +174,7 @@ void read_registration(const Table& t, mapping::RegistrationConfig& c) {
   t.get("projector", c.projector);
   t.get("border_px", c.border_px, Range::between(0, 64));
   t.get("pose_smoothing_degree", c.pose_smoothing_degree, Range::between(-1, 4));
+  t.get("pose_smoothing_window", c.pose_smoothing_window, Range::between(0, 64));
   t.get_length("pose_noise_mm", c.pose_noise_m, Range::between(0.0001, 10));
   t.get_angle("pose_noise_deg", c.pose_noise_rad, Range::between(0.00001, 5));
 }

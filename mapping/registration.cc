@@ -43,6 +43,9 @@ std::vector<std::string> RegistrationConfig::validate() const {
   if (pose_smoothing_degree < -1 || pose_smoothing_degree > 3 || pose_smoothing_degree + 1 >= set_size) {
     e.push_back("pose_smoothing_degree must be in [-1, 3] and below set_size - 1");
   }
+  if (pose_smoothing_window < 0 || pose_smoothing_window > 64) {
+    e.push_back("pose_smoothing_window must be in [0, 64] frames");
+  }
   return e;
 }
 
@@ -52,6 +55,10 @@ Registration::Registration(const geometry::TriangleMesh& mesh,
   geometry::throw_if_invalid(config.validate(), "registration config");
   projector_ = make_surface_projector(config.projector, mesh);
   for (int i = 0; i < config.set_size; ++i) slots_.push_back(std::make_unique<Slot>());
+  const auto window =
+      static_cast<std::size_t>(std::max(config.pose_smoothing_window, config.set_size));
+  pose_ring_.resize(window);
+  pose_window_.resize(window);
 }
 
 Registration::~Registration() = default;
@@ -64,6 +71,7 @@ SetStatus Registration::reject(SetStatus status, std::uint64_t& reason) {
   // The sets that would have contained this frame: it and the N − 1 after it close none.
   counters_.sets_lost += static_cast<std::uint64_t>(config_.set_size);
   filled_ = 0;
+  pose_filled_ = 0;
   return status;
 }
 
@@ -109,6 +117,9 @@ SetStatus Registration::add_frame(const PosedImage& f) {
   }
   next_ = (next_ + 1) % slots_.size();
   filled_ = std::min(filled_ + 1, slots_.size());
+  pose_ring_[pose_next_] = f.T_part_camera;
+  pose_next_ = (pose_next_ + 1) % pose_ring_.size();
+  pose_filled_ = std::min(pose_filled_ + 1, pose_ring_.size());
   return SetStatus::kOk;
 }
 
@@ -134,8 +145,8 @@ bool smooth_poses(std::vector<geometry::Pose3>& poses, int ref, int degree, doub
                   double noise_rad) {
   const int n = static_cast<int>(poses.size());
   if (degree < 0) return false;
-  // Fixed maximum sizes: no heap allocation per set.
-  using Mat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 32, 6>;
+  // Fixed maximum sizes (64 frames: the longest window): no heap allocation per set.
+  using Mat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 64, 6>;
   Mat A(n, degree + 1), Y(n, 6);
   const Eigen::Matrix3d R_ref = poses[static_cast<std::size_t>(ref)].linear();
   for (int i = 0; i < n; ++i) {
@@ -168,7 +179,7 @@ bool smooth_poses(std::vector<geometry::Pose3>& poses, int ref, int degree, doub
 
 }  // namespace
 
-void Registration::begin_set(RegisteredSet& out, const Slot** set, SampleLocations* where) const {
+void Registration::begin_set(RegisteredSet& out, const Slot** set, SampleLocations* where) {
   const int n = config_.set_size;
   // Slots in time order: oldest at next_.
   for (int i = 0; i < n; ++i) set[i] = slots_[(next_ + static_cast<std::size_t>(i)) % slots_.size()].get();
@@ -192,8 +203,28 @@ void Registration::begin_set(RegisteredSet& out, const Slot** set, SampleLocatio
     out.led[i] = set[i]->led;
     out.frame_id[i] = set[i]->frame_id;
   }
-  out.poses_smoothed = smooth_poses(out.T_part_camera, n / 2, config_.pose_smoothing_degree,
-                                    config_.pose_noise_m, config_.pose_noise_rad);
+  // The window (oldest first; it ends with the set, whose poses are its last n), then the set.
+  out.poses_smoothed = false;
+  const std::size_t wn = pose_filled_;
+  if (config_.pose_smoothing_degree >= 0 && wn > static_cast<std::size_t>(n)) {
+    pose_window_.resize(wn);  // ≤ the capacity reserved at construction: no allocation
+    for (std::size_t k = 0; k < wn; ++k) {
+      pose_window_[k] = pose_ring_[(pose_next_ + pose_ring_.size() - wn + k) % pose_ring_.size()];
+    }
+    const int ref_in_window = static_cast<int>(wn) - n + n / 2;
+    if (smooth_poses(pose_window_, ref_in_window, config_.pose_smoothing_degree,
+                     config_.pose_noise_m, config_.pose_noise_rad)) {
+      for (int i = 0; i < n; ++i) {
+        out.T_part_camera[static_cast<std::size_t>(i)] = pose_window_[wn - static_cast<std::size_t>(n) +
+                                                                      static_cast<std::size_t>(i)];
+      }
+      out.poses_smoothed = true;
+    }
+  }
+  if (!out.poses_smoothed) {
+    out.poses_smoothed = smooth_poses(out.T_part_camera, n / 2, config_.pose_smoothing_degree,
+                                      config_.pose_noise_m, config_.pose_noise_rad);
+  }
   // The reference was projected with its reported pose: move its surface points with it to the
   // smoothed pose (the correction is ~0.05 mm; the points stay on the surface to that order).
   const geometry::Pose3 dT = out.T_part_camera[static_cast<std::size_t>(n / 2)] * ref.T_camera_part;

@@ -44,6 +44,16 @@ struct RegistrationConfig {
   // (RegisteredSet::poses_smoothed = false).
   double pose_noise_m = 0.05e-3;
   double pose_noise_rad = 0.01 * 3.14159265358979323846 / 180.0;
+  // The polynomial is fitted over the poses of up to this many consecutive frames ending with
+  // the set (the set's N and the ones before it; the window restarts after a refused frame):
+  // what the registration needs is the set's poses *relative to each other*, and their error
+  // after the fit falls with the window's length (for white noise and degree 2, RMS in units of
+  // the noise: 0.64 over the 8 frames of the set, 0.35 over 12, 0.19 over 24). If the window's
+  // residuals fail the test above (the motion is not that polynomial over the longer span), the
+  // set's own N poses are fitted instead, then the reported ones are kept. ≤ set_size: the set
+  // only. Longer is not always better: that test lets a bias of about the noise through, and
+  // over 20–24 frames at 0.1 m/s on curved parts it does (docs/registration.md).
+  int pose_smoothing_window = 12;  // frames, 0…64
   std::vector<std::string> validate() const;
 };
 
@@ -135,7 +145,7 @@ class Registration {
   struct Slot;
   SetStatus reject(SetStatus status, std::uint64_t& reason);
   // Fills the per-set fields of `out` shared by both methods; returns the set in time order.
-  void begin_set(RegisteredSet& out, const Slot** set, SampleLocations* where) const;
+  void begin_set(RegisteredSet& out, const Slot** set, SampleLocations* where);
   const geometry::TriangleMesh& mesh_;
   geometry::PinholeCamera camera_;
   geometry::PinholeCamera pinhole_;
@@ -143,6 +153,10 @@ class Registration {
   std::unique_ptr<SurfaceProjector> projector_;
   std::vector<std::unique_ptr<Slot>> slots_;  // ring of N
   std::size_t next_ = 0, filled_ = 0;
+  // Reported poses of the last pose_smoothing_window accepted frames (ring), and scratch for
+  // their fit.
+  std::vector<geometry::Pose3> pose_ring_, pose_window_;
+  std::size_t pose_next_ = 0, pose_filled_ = 0;
   RegistrationCounters counters_;
   // Forward-projection scratch (structure of arrays over the reference pixels that hit the
   // mesh), reused between sets.

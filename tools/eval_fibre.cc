@@ -61,6 +61,7 @@ struct EvalFibreArgs {
   std::string camera;  // sensor.toml-style file: [camera] and [leds]
   std::string config;  // sim.toml
   double speed_mps = 0.1, pose_noise_mm = 0.05, pose_noise_deg = 0.01;
+  int pose_window = mapping::RegistrationConfig{}.pose_smoothing_window;
   std::optional<double> lobe_sigma_rad;
   std::string estimator = "motion", registration = "6dof", model = "cone";
   std::string solver = "grid-gauss-newton";  // cone model solver (fibre_estimator.h)
@@ -171,6 +172,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
 
   mapping::RegistrationConfig rc;
   rc.set_size = sensor.nominal.ring.count;
+  rc.pose_smoothing_window = a.pose_window;
+  if (!rc.validate().empty()) throw UsageError("--pose-window must be in [0, 64]");
   mapping::Registration reg(part.mesh, camera, rc);
   mapping::FibreEstimationConfig ec;
   ec.kind = a.estimator == "static" ? mapping::FibreEstimatorKind::kStatic
@@ -278,14 +281,18 @@ void run_eval_fibre(const EvalFibreArgs& a) {
     throw UsageError("--set-stride and --score-step must be >= 1");
   }
   // Bursts of consecutive frames spread over the path; a full scan is one burst of every frame.
+  // A burst's first set closes after `warmup` frames: the set and the pose window before it, as
+  // in a continuous scan (the images of the frames before the set are rendered too: the
+  // registration takes frames, not poses).
   const int bursts = a.full_scan ? 1 : std::min(a.sets, 8);
   const int per_burst = a.full_scan ? 0 : (a.sets + bursts - 1) / bursts;
+  const int warmup = a.full_scan ? n : std::max(n, rc.pose_smoothing_window);
   const int scan_frames =
       static_cast<int>(std::floor((path_s - sensor.nominal.exposure_s) * fps));
   const int burst_frames =
       a.full_scan ? (a.max_frames > 0 ? std::min(a.max_frames, scan_frames) : scan_frames)
-                  : n + per_burst - 1;
-  const double burst_span = a.full_scan ? path_s : (n + per_burst) / fps;
+                  : warmup + per_burst - 1;
+  const double burst_span = a.full_scan ? path_s : (warmup + per_burst) / fps;
   if (path_s < burst_span || burst_frames < n) {
     throw UsageError("the path is shorter than one burst of frames");
   }
@@ -365,7 +372,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       mapping::PosedImage pi{image, T_part_base * reported * cfg.cell.T_flange_camera, led, frame_id};
       const auto c0 = std::chrono::steady_clock::now();
       if (reg.add_frame(pi) != mapping::SetStatus::kOk) throw std::runtime_error("frame rejected");
-      if (j < n - 1 || (a.full_scan && (j - (n - 1)) % a.set_stride != 0)) {
+      if (j < warmup - 1 || (a.full_scan && (j - (n - 1)) % a.set_stride != 0)) {
         compute_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - c0).count();
         continue;
       }
@@ -506,7 +513,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       {"estimator", a.estimator}, {"model", a.model}, {"solver", a.solver}, {"calibration", a.calibration},
       {"lobe_sigma_rad_calibrated", ec.cone.lobe_sigma_rad}, {"registration", a.registration},
       {"lobe_sigma_rad", cfg.sensor.lobe_sigma_rad}, {"pose_noise_mm", a.pose_noise_mm},
-      {"pose_noise_deg", a.pose_noise_deg}, {"seed", a.seed}, {"width", camera.width()},
+      {"pose_noise_deg", a.pose_noise_deg}, {"pose_window", rc.pose_smoothing_window}, {"seed", a.seed}, {"width", camera.width()},
       {"height", camera.height()}, {"leds", n}, {"smoothing_radius_px", a.smoothing_radius},
       {"smoothing", a.smoothing}, {"smoothing_gate_deg", a.smoothing_gate_deg},
       {"sets", sets_done},
@@ -830,6 +837,10 @@ void add_eval_commands(CLI::App& app) {
   fibre->add_option("--speed-mps", a->speed_mps, "sensor speed")->capture_default_str();
   fibre->add_option("--pose-noise-mm", a->pose_noise_mm, "reported pose noise")->capture_default_str();
   fibre->add_option("--pose-noise-deg", a->pose_noise_deg, "reported pose noise")->capture_default_str();
+  fibre->add_option("--pose-window", a->pose_window,
+                    "frames the pose smoothing fits over (RegistrationConfig::pose_smoothing_window; "
+                    "<= the set size: the set only)")
+      ->capture_default_str();
   fibre->add_option("--lobe-sigma-rad", a->lobe_sigma_rad, "specular lobe width (default 0.2)");
   fibre->add_option("--solver", a->solver, "cone model solver: grid-gauss-newton | gauss-newton | grid")
       ->capture_default_str();

@@ -18,33 +18,45 @@ namespace {
 // where the true surface point projects, for a sensor gliding over a plate at constant speed and
 // reported poses with white noise (the robot's, MODELS.md F: 0.05 mm, 0.01° — scaled up here).
 // `configured_noise` scales the pose noise the registration is told about (1: the injected one).
+// `frames` frames are fed (the set is the last 8) with a pose window of `window`; with `jump`
+// the frames before the set were taken 10 mm to the side (the window then spans a path that is
+// no polynomial of degree 2).
 struct RegistrationError {
   double mean_px = 0;
   bool smoothed = false;
 };
-RegistrationError registration_error(int pose_smoothing_degree, double configured_noise = 1.0) {
+RegistrationError registration_error(int pose_smoothing_degree, double configured_noise = 1.0,
+                                     int frames = 8, int window = 8, bool jump = false) {
   const auto mesh = testing::make_grid(0.1, 8);
   const auto camera = testing::make_camera(160, 120, 200.0);
   RegistrationConfig rc;
   rc.set_size = 8;
   rc.pose_smoothing_degree = pose_smoothing_degree;
+  rc.pose_smoothing_window = window;
   rc.pose_noise_m = 0.0005 * configured_noise;
   rc.pose_noise_rad = 0.001 * configured_noise;
+  // Each frame's depth buffer is rendered at its reported pose and sampled at the smoothed one:
+  // with this test's 10× noise the two differ by up to ~2 mm in depth (the plate occludes
+  // nothing, so the occlusion test only needs to let that through).
+  rc.occlusion_tolerance_m = 0.005;
   Registration reg(mesh, camera, rc);
   std::mt19937_64 rng(5);
   std::normal_distribution<double> g(0.0, 1.0);
   const cv::Mat image(120, 160, CV_32FC1, cv::Scalar(100.0f));
   std::vector<geometry::Pose3> truth;
-  for (int i = 0; i < 8; ++i) {
-    const Eigen::Vector3d eye(-0.004 + 0.001 * i, 0.0005 * i, 0.15);
+  for (int i = 0; i < frames; ++i) {
+    const int k = i - (frames - 8);  // the set's frames are k = 0…7
+    Eigen::Vector3d eye(-0.004 + 0.001 * k, 0.0005 * k, 0.15);
+    if (jump && k < 0) eye.x() += 0.01;
     const geometry::Pose3 T = testing::look_at(eye, eye - Eigen::Vector3d(0, 0, 0.15));
     truth.push_back(T);
     geometry::Pose3 reported = T;
     reported.translation() += 0.0005 * Eigen::Vector3d(g(rng), g(rng), g(rng));
     const Eigen::Vector3d w = 0.001 * Eigen::Vector3d(g(rng), g(rng), g(rng));
     reported.linear() = Eigen::AngleAxisd(w.norm(), w.normalized()).toRotationMatrix() * T.linear();
-    EXPECT_EQ(reg.add_frame({image, reported, i, static_cast<std::uint64_t>(i)}), SetStatus::kOk);
+    EXPECT_EQ(reg.add_frame({image, reported, i % 8, static_cast<std::uint64_t>(i)}), SetStatus::kOk);
   }
+  truth.erase(truth.begin(), truth.end() - 8);
   RegisteredSet set;
   SampleLocations where;
   EXPECT_EQ(reg.register_latest(set, &where), SetStatus::kOk);
@@ -80,6 +92,32 @@ TEST(RegistrationTest, SmoothingTheReportedPosesOfASetCutsTheRegistrationError) 
   EXPECT_TRUE(smoothed.smoothed);
   EXPECT_GT(raw.mean_px, 0.5);  // 0.5 mm at 0.75 mm/px, 0.06° at 200 px focal length
   EXPECT_LT(smoothed.mean_px, 0.75 * raw.mean_px) << "raw " << raw.mean_px << " smoothed " << smoothed.mean_px;
+}
+
+// The poses of the frames before the set determine the set's relative poses better: 16 frames
+// of the same straight glide, the polynomial over the last 12 against the set's 8 alone. With
+// noise the fit cannot explain (the registration told the robot is 10× quieter) the window is
+// refused like the set, and the reported poses are kept.
+TEST(RegistrationTest, APoseWindowLongerThanTheSetCutsTheRegistrationErrorFurther) {
+  const RegistrationError set_only = registration_error(2, 1.0, 16, 8);
+  const RegistrationError window = registration_error(2, 1.0, 16, 12);
+  EXPECT_TRUE(set_only.smoothed);
+  EXPECT_TRUE(window.smoothed);
+  EXPECT_LT(window.mean_px, 0.85 * set_only.mean_px)
+      << "set only " << set_only.mean_px << " window " << window.mean_px;
+  const RegistrationError raw = registration_error(-1, 1.0, 16, 12);
+  const RegistrationError refused = registration_error(2, 0.1, 16, 12);
+  EXPECT_FALSE(refused.smoothed);
+  EXPECT_DOUBLE_EQ(refused.mean_px, raw.mean_px);
+}
+
+// A window whose earlier frames do not continue the set's path is not a polynomial of degree 2:
+// its fit is refused and the set's own poses are fitted, exactly as with no window.
+TEST(RegistrationTest, AWindowTheMotionDoesNotFitFallsBackToTheSet) {
+  const RegistrationError set_only = registration_error(2, 1.0, 12, 8, /*jump=*/true);
+  const RegistrationError window = registration_error(2, 1.0, 12, 12, /*jump=*/true);
+  EXPECT_TRUE(window.smoothed);
+  EXPECT_DOUBLE_EQ(window.mean_px, set_only.mean_px);
 }
 
 TEST(RegistrationTest, ASetWhoseResidualsThePoseNoiseDoesNotExplainIsNotSmoothed) {
