@@ -173,7 +173,11 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   mapping::RegistrationConfig rc;
   rc.set_size = sensor.nominal.ring.count;
   rc.pose_smoothing_window = a.pose_window;
-  if (!rc.validate().empty()) throw UsageError("--pose-window must be in [0, 64]");
+  if (const auto problems = rc.validate(); !problems.empty()) {
+    std::string msg = "registration (--pose-window, the sensor's LED count):";
+    for (const auto& p : problems) msg += " " + p + ";";
+    throw UsageError(msg);
+  }
   mapping::Registration reg(part.mesh, camera, rc);
   mapping::FibreEstimationConfig ec;
   ec.kind = a.estimator == "static" ? mapping::FibreEstimatorKind::kStatic
