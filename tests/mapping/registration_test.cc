@@ -114,6 +114,9 @@ TEST(RegistrationTest, APoseWindowLongerThanTheSetCutsTheRegistrationErrorFurthe
 // A window whose earlier frames do not continue the set's path is not a polynomial of degree 2:
 // its fit is refused and the set's own poses are fitted, exactly as with no window.
 TEST(RegistrationTest, AWindowTheMotionDoesNotFitFallsBackToTheSet) {
+  // Without the jump these 12 frames are fitted as one window (a different result)...
+  EXPECT_NE(registration_error(2, 1.0, 12, 12).mean_px, registration_error(2, 1.0, 12, 8).mean_px);
+  // ...with it, the window is refused.
   const RegistrationError set_only = registration_error(2, 1.0, 12, 8, /*jump=*/true);
   const RegistrationError window = registration_error(2, 1.0, 12, 12, /*jump=*/true);
   EXPECT_TRUE(window.smoothed);
