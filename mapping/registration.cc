@@ -58,7 +58,9 @@ Registration::Registration(const geometry::TriangleMesh& mesh,
   const auto window =
       static_cast<std::size_t>(std::max(config.pose_smoothing_window, config.set_size));
   pose_ring_.resize(window);
+  pose_ring_id_.resize(window);
   pose_window_.resize(window);
+  pose_window_k_.resize(window);
 }
 
 Registration::~Registration() = default;
@@ -118,6 +120,7 @@ SetStatus Registration::add_frame(const PosedImage& f) {
   next_ = (next_ + 1) % slots_.size();
   filled_ = std::min(filled_ + 1, slots_.size());
   pose_ring_[pose_next_] = f.T_part_camera;
+  pose_ring_id_[pose_next_] = f.frame_id;
   pose_next_ = (pose_next_ + 1) % pose_ring_.size();
   pose_filled_ = std::min(pose_filled_ + 1, pose_ring_.size());
   return SetStatus::kOk;
@@ -136,13 +139,14 @@ inline float bilinear(const cv::Mat& img, float u, float v) {
 
 // Least-squares polynomial of `degree` in the frame index through the poses of a set
 // (registration.h): translations directly, rotations as rotation vectors relative to the
-// reference pose (small within a set).
+// reference pose (small within a set). `k`, if given, holds each pose's frame offset from the
+// reference (default: i − ref).
 // Returns false (poses unchanged) when the fit's residuals are larger than the configured pose
 // noise explains (mean square per coordinate > 2 σ² for the translations or the rotations, with
 // the residual's degrees of freedom): then the motion within the set is not a polynomial of that
 // degree (fast motion over curved parts: a 28 mm set at 0.5 m/s) and smoothing would bias it.
 bool smooth_poses(std::vector<geometry::Pose3>& poses, int ref, int degree, double noise_m,
-                  double noise_rad) {
+                  double noise_rad, const double* k_of = nullptr) {
   const int n = static_cast<int>(poses.size());
   if (degree < 0) return false;
   // Fixed maximum sizes (64 frames: the longest window): no heap allocation per set.
@@ -150,7 +154,7 @@ bool smooth_poses(std::vector<geometry::Pose3>& poses, int ref, int degree, doub
   Mat A(n, degree + 1), Y(n, 6);
   const Eigen::Matrix3d R_ref = poses[static_cast<std::size_t>(ref)].linear();
   for (int i = 0; i < n; ++i) {
-    const double k = i - ref;
+    const double k = k_of ? k_of[i] : i - ref;
     for (int d = 0; d <= degree; ++d) A(i, d) = std::pow(k, d);
     const geometry::Pose3& T = poses[static_cast<std::size_t>(i)];
     const Eigen::AngleAxisd aa(R_ref.transpose() * T.linear());
@@ -203,17 +207,31 @@ void Registration::begin_set(RegisteredSet& out, const Slot** set, SampleLocatio
     out.led[i] = set[i]->led;
     out.frame_id[i] = set[i]->frame_id;
   }
-  // The window (oldest first; it ends with the set, whose poses are its last n), then the set.
+  // The window (oldest first; it ends with the set, whose poses are its last n): from the newest
+  // frame back while the ids decrease and stay within the window's span; then the set alone.
   out.poses_smoothed = false;
-  const std::size_t wn = pose_filled_;
+  const std::size_t size = pose_ring_.size();
+  const auto ring_at = [&](std::size_t back) { return (pose_next_ + size - 1 - back) % size; };
+  const std::uint64_t newest_id = pose_ring_id_[ring_at(0)];
+  std::size_t wn = 0;
+  while (wn < pose_filled_) {
+    const std::uint64_t id = pose_ring_id_[ring_at(wn)];
+    if (newest_id - id >= size) break;  // beyond the window's span (or wrapped)
+    if (wn > 0 && id >= pose_ring_id_[ring_at(wn - 1)]) break;  // not increasing: a restart
+    ++wn;
+  }
   if (config_.pose_smoothing_degree >= 0 && wn > static_cast<std::size_t>(n)) {
     pose_window_.resize(wn);  // ≤ the capacity reserved at construction: no allocation
+    pose_window_k_.resize(wn);
+    const std::uint64_t ref_id = pose_ring_id_[ring_at(static_cast<std::size_t>(n - 1 - n / 2))];
     for (std::size_t k = 0; k < wn; ++k) {
-      pose_window_[k] = pose_ring_[(pose_next_ + pose_ring_.size() - wn + k) % pose_ring_.size()];
+      const std::size_t j = ring_at(wn - 1 - k);
+      pose_window_[k] = pose_ring_[j];
+      pose_window_k_[k] = static_cast<double>(static_cast<std::int64_t>(pose_ring_id_[j] - ref_id));
     }
     const int ref_in_window = static_cast<int>(wn) - n + n / 2;
     if (smooth_poses(pose_window_, ref_in_window, config_.pose_smoothing_degree,
-                     config_.pose_noise_m, config_.pose_noise_rad)) {
+                     config_.pose_noise_m, config_.pose_noise_rad, pose_window_k_.data())) {
       for (int i = 0; i < n; ++i) {
         out.T_part_camera[static_cast<std::size_t>(i)] = pose_window_[wn - static_cast<std::size_t>(n) +
                                                                       static_cast<std::size_t>(i)];

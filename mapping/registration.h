@@ -44,8 +44,10 @@ struct RegistrationConfig {
   // (RegisteredSet::poses_smoothed = false).
   double pose_noise_m = 0.05e-3;
   double pose_noise_rad = 0.01 * 3.14159265358979323846 / 180.0;
-  // The polynomial is fitted over the poses of up to this many consecutive frames ending with
-  // the set (the set's N and the ones before it; the window restarts after a refused frame):
+  // The polynomial is fitted over the poses of the frames ending with the set whose frame ids
+  // lie within this many of the newest (the set's N and the ones before it; frame ids are the
+  // time axis, so frames the caller dropped leave a gap, not an error; the window restarts after
+  // a refused frame or where the ids do not increase):
   // what the registration needs is the set's poses *relative to each other*, and their error
   // after the fit falls with the window's length (for white noise and degree 2, RMS in units of
   // the noise: 0.64 over the 8 frames of the set, 0.35 over 12, 0.19 over 24). If the window's
@@ -153,9 +155,11 @@ class Registration {
   std::unique_ptr<SurfaceProjector> projector_;
   std::vector<std::unique_ptr<Slot>> slots_;  // ring of N
   std::size_t next_ = 0, filled_ = 0;
-  // Reported poses of the last pose_smoothing_window accepted frames (ring), and scratch for
-  // their fit.
+  // Reported poses and frame ids of the last pose_smoothing_window accepted frames (ring), and
+  // scratch for their fit (poses oldest first, their frame offsets from the reference).
   std::vector<geometry::Pose3> pose_ring_, pose_window_;
+  std::vector<std::uint64_t> pose_ring_id_;
+  std::vector<double> pose_window_k_;
   std::size_t pose_next_ = 0, pose_filled_ = 0;
   RegistrationCounters counters_;
   // Forward-projection scratch (structure of arrays over the reference pixels that hit the

@@ -20,13 +20,15 @@ namespace {
 // `configured_noise` scales the pose noise the registration is told about (1: the injected one).
 // `frames` frames are fed (the set is the last 8) with a pose window of `window`; with `jump`
 // the frames before the set were taken 10 mm to the side (the window then spans a path that is
-// no polynomial of degree 2).
+// no polynomial of degree 2); frames skip … skip + skipped − 1 are taken but never reach the
+// registration (dropped upstream: their ids are missing).
 struct RegistrationError {
   double mean_px = 0;
   bool smoothed = false;
 };
 RegistrationError registration_error(int pose_smoothing_degree, double configured_noise = 1.0,
-                                     int frames = 8, int window = 8, bool jump = false) {
+                                     int frames = 8, int window = 8, bool jump = false,
+                                     int skip = -1, int skipped = 0) {
   const auto mesh = testing::make_grid(0.1, 8);
   const auto camera = testing::make_camera(160, 120, 200.0);
   RegistrationConfig rc;
@@ -54,6 +56,7 @@ RegistrationError registration_error(int pose_smoothing_degree, double configure
     reported.translation() += 0.0005 * Eigen::Vector3d(g(rng), g(rng), g(rng));
     const Eigen::Vector3d w = 0.001 * Eigen::Vector3d(g(rng), g(rng), g(rng));
     reported.linear() = Eigen::AngleAxisd(w.norm(), w.normalized()).toRotationMatrix() * T.linear();
+    if (i >= skip && i < skip + skipped) continue;
     EXPECT_EQ(reg.add_frame({image, reported, i % 8, static_cast<std::uint64_t>(i)}), SetStatus::kOk);
   }
   truth.erase(truth.begin(), truth.end() - 8);
@@ -109,6 +112,19 @@ TEST(RegistrationTest, APoseWindowLongerThanTheSetCutsTheRegistrationErrorFurthe
   const RegistrationError refused = registration_error(2, 0.1, 16, 12);
   EXPECT_FALSE(refused.smoothed);
   EXPECT_DOUBLE_EQ(refused.mean_px, raw.mean_px);
+}
+
+// Frames dropped before the set leave a gap in the frame ids, which are the window's time axis:
+// the window still fits (much better than the set alone), where counting frames would put the
+// poses before the gap three frames (3 mm) off.
+TEST(RegistrationTest, FramesDroppedInTheWindowLeaveAGapNotAnError) {
+  const RegistrationError set_only = registration_error(2, 1.0, 24, 8, false, 8, 3);
+  const RegistrationError window = registration_error(2, 1.0, 24, 20, false, 8, 3);
+  EXPECT_TRUE(window.smoothed);
+  // (Counted in frames, the window passes the noise test here but is biased: 0.59× the set's
+  // error; on frame ids 0.13×.)
+  EXPECT_LT(window.mean_px, 0.4 * set_only.mean_px)
+      << "set only " << set_only.mean_px << " window " << window.mean_px;
 }
 
 // A window whose earlier frames do not continue the set's path is not a polynomial of degree 2:
