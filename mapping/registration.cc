@@ -183,6 +183,42 @@ bool smooth_poses(std::vector<geometry::Pose3>& poses, int ref, int degree, doub
 
 }  // namespace
 
+// The set's poses (time order) replaced by the polynomial over the pose window, else over the
+// set alone (RegistrationConfig::pose_smoothing_window); false: kept as reported.
+bool Registration::smooth_set_poses(std::vector<geometry::Pose3>& poses) {
+  const int n = config_.set_size;
+  // The window, oldest first, ending with the set (its last n poses): from the newest frame
+  // back while the ids decrease and stay within the window's span.
+  const std::size_t size = pose_ring_.size();
+  const auto ring_at = [&](std::size_t back) { return (pose_next_ + size - 1 - back) % size; };
+  const std::uint64_t newest_id = pose_ring_id_[ring_at(0)];
+  std::size_t wn = 0;
+  while (wn < pose_filled_) {
+    const std::uint64_t id = pose_ring_id_[ring_at(wn)];
+    if (newest_id - id >= size) break;  // beyond the window's span (or wrapped)
+    if (wn > 0 && id >= pose_ring_id_[ring_at(wn - 1)]) break;  // not increasing: a restart
+    ++wn;
+  }
+  if (config_.pose_smoothing_degree >= 0 && wn > static_cast<std::size_t>(n)) {
+    pose_window_.resize(wn);  // ≤ the capacity reserved at construction: no allocation
+    pose_window_k_.resize(wn);
+    const std::uint64_t ref_id = pose_ring_id_[ring_at(static_cast<std::size_t>(n - 1 - n / 2))];
+    for (std::size_t k = 0; k < wn; ++k) {
+      const std::size_t j = ring_at(wn - 1 - k);
+      pose_window_[k] = pose_ring_[j];
+      pose_window_k_[k] = static_cast<double>(static_cast<std::int64_t>(pose_ring_id_[j] - ref_id));
+    }
+    const int ref_in_window = static_cast<int>(wn) - n + n / 2;
+    if (smooth_poses(pose_window_, ref_in_window, config_.pose_smoothing_degree,
+                     config_.pose_noise_m, config_.pose_noise_rad, pose_window_k_.data())) {
+      std::copy(pose_window_.end() - n, pose_window_.end(), poses.begin());
+      return true;
+    }
+  }
+  return smooth_poses(poses, n / 2, config_.pose_smoothing_degree, config_.pose_noise_m,
+                      config_.pose_noise_rad);
+}
+
 void Registration::begin_set(RegisteredSet& out, const Slot** set, SampleLocations* where) {
   const int n = config_.set_size;
   // Slots in time order: oldest at next_.
@@ -207,42 +243,7 @@ void Registration::begin_set(RegisteredSet& out, const Slot** set, SampleLocatio
     out.led[i] = set[i]->led;
     out.frame_id[i] = set[i]->frame_id;
   }
-  // The window (oldest first; it ends with the set, whose poses are its last n): from the newest
-  // frame back while the ids decrease and stay within the window's span; then the set alone.
-  out.poses_smoothed = false;
-  const std::size_t size = pose_ring_.size();
-  const auto ring_at = [&](std::size_t back) { return (pose_next_ + size - 1 - back) % size; };
-  const std::uint64_t newest_id = pose_ring_id_[ring_at(0)];
-  std::size_t wn = 0;
-  while (wn < pose_filled_) {
-    const std::uint64_t id = pose_ring_id_[ring_at(wn)];
-    if (newest_id - id >= size) break;  // beyond the window's span (or wrapped)
-    if (wn > 0 && id >= pose_ring_id_[ring_at(wn - 1)]) break;  // not increasing: a restart
-    ++wn;
-  }
-  if (config_.pose_smoothing_degree >= 0 && wn > static_cast<std::size_t>(n)) {
-    pose_window_.resize(wn);  // ≤ the capacity reserved at construction: no allocation
-    pose_window_k_.resize(wn);
-    const std::uint64_t ref_id = pose_ring_id_[ring_at(static_cast<std::size_t>(n - 1 - n / 2))];
-    for (std::size_t k = 0; k < wn; ++k) {
-      const std::size_t j = ring_at(wn - 1 - k);
-      pose_window_[k] = pose_ring_[j];
-      pose_window_k_[k] = static_cast<double>(static_cast<std::int64_t>(pose_ring_id_[j] - ref_id));
-    }
-    const int ref_in_window = static_cast<int>(wn) - n + n / 2;
-    if (smooth_poses(pose_window_, ref_in_window, config_.pose_smoothing_degree,
-                     config_.pose_noise_m, config_.pose_noise_rad, pose_window_k_.data())) {
-      for (int i = 0; i < n; ++i) {
-        out.T_part_camera[static_cast<std::size_t>(i)] = pose_window_[wn - static_cast<std::size_t>(n) +
-                                                                      static_cast<std::size_t>(i)];
-      }
-      out.poses_smoothed = true;
-    }
-  }
-  if (!out.poses_smoothed) {
-    out.poses_smoothed = smooth_poses(out.T_part_camera, n / 2, config_.pose_smoothing_degree,
-                                      config_.pose_noise_m, config_.pose_noise_rad);
-  }
+  out.poses_smoothed = smooth_set_poses(out.T_part_camera);
   // The reference was projected with its reported pose: move its surface points with it to the
   // smoothed pose (the correction is ~0.05 mm; the points stay on the surface to that order).
   const geometry::Pose3 dT = out.T_part_camera[static_cast<std::size_t>(n / 2)] * ref.T_camera_part;

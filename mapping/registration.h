@@ -148,6 +148,7 @@ class Registration {
   SetStatus reject(SetStatus status, std::uint64_t& reason);
   // Fills the per-set fields of `out` shared by both methods; returns the set in time order.
   void begin_set(RegisteredSet& out, const Slot** set, SampleLocations* where);
+  bool smooth_set_poses(std::vector<geometry::Pose3>& poses);
   const geometry::TriangleMesh& mesh_;
   geometry::PinholeCamera camera_;
   geometry::PinholeCamera pinhole_;
