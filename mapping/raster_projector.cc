@@ -6,6 +6,8 @@
 #include <cmath>
 #include <stdexcept>
 
+#include <xmmintrin.h>
+
 #include "mapping/internal/raster_common.h"
 #include "geometry/validation.h"
 
@@ -343,15 +345,35 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
   }
 
   std::size_t nbatch = 0;
-  // An AABB (centre c, half extents e) is outside when max over the box of n · p < k.
-  auto box_outside = [&planes](const float* c, const float* e) {
-    for (int p = 0; p < 5; ++p) {
-      const double reach = planes[p][0] * c[0] + planes[p][1] * c[1] + planes[p][2] * c[2] +
-                           std::abs(planes[p][0]) * e[0] + std::abs(planes[p][1]) * e[1] +
-                           std::abs(planes[p][2]) * e[2];
-      if (reach < planes[p][3]) return true;
+  // An AABB (centre c, half extents e) is outside when max over the box of n · p < k. Tested in
+  // float, the four side planes in one SSE vector: the planes carry a pixel of margin, far more
+  // than float rounding (kCullSlack absorbs it), so no box with a sample in view is culled.
+  constexpr float kCullSlack = 1e-5f;  // m
+  alignas(16) float pn[3][4], pa[3][4], pk[4];
+  for (int p = 0; p < 4; ++p) {
+    for (int i = 0; i < 3; ++i) {
+      pn[i][p] = static_cast<float>(planes[p][i]);
+      pa[i][p] = std::abs(pn[i][p]);
     }
-    return false;
+    pk[p] = static_cast<float>(planes[p][3]) - kCullSlack;
+  }
+  const __m128 nx = _mm_load_ps(pn[0]), ny = _mm_load_ps(pn[1]), nz = _mm_load_ps(pn[2]);
+  const __m128 ax = _mm_load_ps(pa[0]), ay = _mm_load_ps(pa[1]), az = _mm_load_ps(pa[2]);
+  const __m128 kk = _mm_load_ps(pk);
+  const float near_n[3] = {static_cast<float>(planes[4][0]), static_cast<float>(planes[4][1]),
+                           static_cast<float>(planes[4][2])};
+  const float near_k = static_cast<float>(planes[4][3]) - kCullSlack;
+  auto box_outside = [&](const float* c, const float* e) {
+    const __m128 cx = _mm_set1_ps(c[0]), cy = _mm_set1_ps(c[1]), cz = _mm_set1_ps(c[2]);
+    const __m128 ex = _mm_set1_ps(e[0]), ey = _mm_set1_ps(e[1]), ez = _mm_set1_ps(e[2]);
+    const __m128 reach = _mm_add_ps(
+        _mm_add_ps(_mm_add_ps(_mm_mul_ps(nx, cx), _mm_mul_ps(ny, cy)), _mm_mul_ps(nz, cz)),
+        _mm_add_ps(_mm_add_ps(_mm_mul_ps(ax, ex), _mm_mul_ps(ay, ey)), _mm_mul_ps(az, ez)));
+    if (_mm_movemask_ps(_mm_cmplt_ps(reach, kk)) != 0) return true;
+    const float near_reach = near_n[0] * c[0] + near_n[1] * c[1] + near_n[2] * c[2] +
+                             std::abs(near_n[0]) * e[0] + std::abs(near_n[1]) * e[1] +
+                             std::abs(near_n[2]) * e[2];
+    return near_reach < near_k;
   };
   for (const ClusterGroup& grp : m.groups) {
   if (box_outside(grp.box_c, grp.box_e)) continue;

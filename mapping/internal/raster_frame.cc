@@ -165,8 +165,9 @@ inline void CameraFrame::snap_inline(CamVertex& v) const {
     v.flags = kBehindNear;
     return;
   }
-  const double u = fx * v.p[0] / v.p[2] + cx;
-  const double w = fy * v.p[1] / v.p[2] + cy;
+  const double iz = 1.0 / v.p[2];  // one division per vertex
+  const double u = fx * v.p[0] * iz + cx;
+  const double w = fy * v.p[1] * iz + cy;
   if (!(std::abs(u) <= kGuardBandPx && std::abs(w) <= kGuardBandPx)) {
     v.flags = kOutsideGuard;
     return;

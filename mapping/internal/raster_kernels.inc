@@ -109,13 +109,16 @@ struct RowWriter {
     l2 = target.l2 + row;
   }
 
-  // Lanes gx.. (column numbers `lane`), where `inside` and closer: write.
-  void group(int gx, typename S::I lane, typename S::M inside) const {
-    const typename S::F uf = S::itof(lane);
+  // Float column numbers of the group at column gx and their offsets from uc (both exact:
+  // integers far below 2^24, so stepping them by the lane count is exact too).
+  typename S::F columns(int gx) const { return S::itof(S::iadd(S::iset(gx), S::iota())); }
+  typename S::F offsets(typename S::F uf) const { return S::fsub(uf, vuc); }
+
+  // Lanes gx.. (column numbers uf, offsets du = uf - uc), where `inside` and closer: write.
+  void group(int gx, typename S::F uf, typename S::F du, typename S::M inside) const {
     const typename S::F wn = S::fadd(S::fmul(va, uf), vc);
     const typename S::F cur = S::floadu(w + gx);
     const typename S::M m = S::m_and(inside, S::m_fgt(wn, cur));
-    const typename S::F du = S::fsub(uf, vuc);
     S::fstore_masked(w + gx, wn, m);
     S::istore_masked(id + gx, vid, m);
     S::fstore_masked(l1 + gx, S::fadd(S::fmul(va1, du), vr1), m);
@@ -129,9 +132,15 @@ inline void fill_span(const RowWriter<S>& rw, int x0, int x1) {
   constexpr int L = S::kLanes;
   const typename S::I vx0 = S::iset(x0), vx1 = S::iset(x1);
   const typename S::I iota = S::iota();
-  for (int gx = x0 & ~(L - 1); gx <= x1; gx += L) {
+  const typename S::F fstep = S::fset(static_cast<float>(L));
+  const int gx0 = x0 & ~(L - 1);
+  typename S::F uf = rw.columns(gx0);
+  typename S::F du = rw.offsets(uf);
+  for (int gx = gx0; gx <= x1; gx += L) {
     const typename S::I lane = S::iadd(S::iset(gx), iota);
-    rw.group(gx, lane, S::m_in(lane, vx0, vx1));
+    rw.group(gx, uf, du, S::m_in(lane, vx0, vx1));
+    uf = S::fadd(uf, fstep);
+    du = S::fadd(du, fstep);
   }
 }
 
@@ -143,9 +152,14 @@ inline void fill_fixed(const RowWriter<S>& rw, int c0, int groups, int lo, int h
   const typename S::I vlo = S::iset(lo), vhi = S::iset(hi);
   typename S::I lane = S::iadd(S::iset(c0), S::iota());
   const typename S::I step = S::iset(L);
+  const typename S::F fstep = S::fset(static_cast<float>(L));
+  typename S::F uf = rw.columns(c0);
+  typename S::F du = rw.offsets(uf);
   for (int g = 0; g < groups; ++g) {
-    rw.group(c0 + g * L, lane, S::m_in(lane, vlo, vhi));
+    rw.group(c0 + g * L, uf, du, S::m_in(lane, vlo, vhi));
     lane = S::iadd(lane, step);
+    uf = S::fadd(uf, fstep);
+    du = S::fadd(du, fstep);
   }
 }
 
@@ -190,7 +204,6 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
       const int c0 = c0u & ~(S::kLanes - 1);
       const int groups = (c1 - c0) / S::kLanes + 1;
       typename S::I e_row[3], e_dy[3], e_dx[3];
-      const typename S::I iota = S::iota();
       for (int i = 0; i < 3; ++i) {
         const std::int64_t bias = (dys[i] < 0 || (dys[i] == 0 && dxs[i] > 0)) ? 0 : -1;
         // E_i(x, y) + bias at (c0, tb), and its steps per column and per row.
@@ -202,18 +215,21 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
         e_dx[i] = S::iset(a * S::kLanes);
       }
       const typename S::I minus1 = S::iset(-1);
-      const typename S::I step = S::iset(S::kLanes);
-      const typename S::I lane0 = S::iadd(S::iset(c0), iota);
+      const typename S::F fstep = S::fset(static_cast<float>(S::kLanes));
       RowWriter<S> rw(t, target);
+      const typename S::F uf0 = rw.columns(c0);
+      const typename S::F du0 = rw.offsets(uf0);
       for (std::int32_t y = tb; y < te; ++y) {
         rw.set_row(y);
-        typename S::I e0 = e_row[0], e1 = e_row[1], e2 = e_row[2], lane = lane0;
+        typename S::I e0 = e_row[0], e1 = e_row[1], e2 = e_row[2];
+        typename S::F uf = uf0, du = du0;
         for (int g = 0; g < groups; ++g) {
-          rw.group(c0 + g * S::kLanes, lane, S::m_igt(S::ior(S::ior(e0, e1), e2), minus1));
+          rw.group(c0 + g * S::kLanes, uf, du, S::m_igt(S::ior(S::ior(e0, e1), e2), minus1));
           e0 = S::iadd(e0, e_dx[0]);
           e1 = S::iadd(e1, e_dx[1]);
           e2 = S::iadd(e2, e_dx[2]);
-          lane = S::iadd(lane, step);
+          uf = S::fadd(uf, fstep);
+          du = S::fadd(du, fstep);
         }
         e_row[0] = S::iadd(e_row[0], e_dy[0]);
         e_row[1] = S::iadd(e_row[1], e_dy[1]);
