@@ -48,6 +48,8 @@ struct ClusterGroup {
   std::uint32_t begin, end;  // clusters
 };
 constexpr std::size_t kClustersPerGroup = 16;
+// Entries past the last cluster vertex that the SIMD transforms may read.
+constexpr std::size_t kTransformPad = 8;
 
 // Interleaves the low 10 bits of x, y, z.
 std::uint32_t morton3(std::uint32_t x, std::uint32_t y, std::uint32_t z) {
@@ -96,6 +98,8 @@ struct RasterProjector::Impl {
   std::vector<std::array<std::uint16_t, 3>> tri_local;
   std::vector<double> tri_plane;  // 4 per triangle
   std::vector<float> cluster_vertices;  // 3 per cluster vertex
+  // The same coordinates as three planes (padded by a SIMD group) for the SIMD transforms.
+  std::vector<float> cluster_x, cluster_y, cluster_z;
   std::vector<SubBox> sub_boxes;
   std::size_t max_cluster_vertices = 0;
   double preprocessing_ms = 0;
@@ -103,7 +107,11 @@ struct RasterProjector::Impl {
   // Per-frame scratch (allocated once).
   internal::CameraFrame frame;
   internal::ZBuffer zbuffer;
-  std::vector<CamVertex> vcache;
+  // Camera-frame vertices of the cluster being drawn (planes of max_cluster_vertices + pad).
+  std::vector<double> vc_x, vc_y, vc_z;
+  std::vector<std::int64_t> vc_X, vc_Y;
+  std::vector<std::uint32_t> vc_flags, vc_outcode;
+  internal::CamVertexPlanes vcache;
   std::vector<std::uint8_t> vneed;    // per cluster vertex: used by a front-facing face
   std::vector<std::uint16_t> vlist;   // those vertices
   std::vector<double> tri_dcam;       // per face of the cluster: plane offset d_cam
@@ -270,7 +278,26 @@ RasterProjector::RasterProjector(const geometry::TriangleMesh& mesh,
       break;
   }
   impl_->build_clusters(mesh);
-  impl_->vcache.resize(impl_->max_cluster_vertices);
+  {
+    const std::size_t nv = impl_->cluster_vertices.size() / 3;
+    for (auto* plane : {&impl_->cluster_x, &impl_->cluster_y, &impl_->cluster_z}) {
+      plane->assign(nv + kTransformPad, 0.0f);
+    }
+    for (std::size_t v = 0; v < nv; ++v) {
+      impl_->cluster_x[v] = impl_->cluster_vertices[3 * v];
+      impl_->cluster_y[v] = impl_->cluster_vertices[3 * v + 1];
+      impl_->cluster_z[v] = impl_->cluster_vertices[3 * v + 2];
+    }
+  }
+  {
+    Impl& m = *impl_;
+    const std::size_t n = m.max_cluster_vertices + kTransformPad;
+    m.vc_x.resize(n), m.vc_y.resize(n), m.vc_z.resize(n);
+    m.vc_X.resize(n), m.vc_Y.resize(n);
+    m.vc_flags.resize(n), m.vc_outcode.resize(n);
+    m.vcache = {m.vc_x.data(), m.vc_y.data(), m.vc_z.data(), m.vc_X.data(),
+                m.vc_Y.data(), m.vc_flags.data(), m.vc_outcode.data()};
+  }
   impl_->vneed.resize(impl_->max_cluster_vertices);
   impl_->vlist.resize(impl_->max_cluster_vertices);
   impl_->tri_dcam.resize(static_cast<std::size_t>(config.cluster_size));
@@ -397,10 +424,12 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
     ++m.stats.clusters_drawn;
     const std::uint32_t nv = cl.vert_end - cl.vert_begin;
     const float* cv = m.cluster_vertices.data() + 3 * static_cast<std::size_t>(cl.vert_begin);
-    // Back-face test first (it needs no transformed vertex); only the vertices of
-    // front-facing faces are transformed.
+    // Back-face test first (it needs no transformed vertex). The SIMD paths then transform all
+    // the cluster's vertices (cheaper in groups than picking); the SSE2 path transforms only
+    // the vertices of front-facing faces.
+    const bool pick = m.isa == internal::Isa::kSse2;
     std::uint8_t* const need = m.vneed.data();
-    std::fill_n(need, nv, std::uint8_t{0});
+    if (pick) std::fill_n(need, nv, std::uint8_t{0});
     double* const dcam = m.tri_dcam.data();
     std::uint16_t* const flist = m.tri_list.data();
     // Branch-free: the front-facing faces (d_cam < 0) are listed, so the loops below do not
@@ -414,36 +443,52 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
         const double d_cam = f.plane_offset(&m.tri_plane[4 * static_cast<std::size_t>(t)]);
         dcam[t - cl.tri_begin] = d_cam;
         const std::uint8_t front = d_cam < 0 ? 1 : 0;
-        const auto& loc = m.tri_local[t];
-        need[loc[0]] |= front;
-        need[loc[1]] |= front;
-        need[loc[2]] |= front;
         flist[nfront] = static_cast<std::uint16_t>(t - cl.tri_begin);
         nfront += front;
       }
+      if (pick) {
+        for (std::uint32_t t = s0; t < s1; ++t) {
+          const std::uint8_t front = dcam[t - cl.tri_begin] < 0 ? 1 : 0;
+          const auto& loc = m.tri_local[t];
+          need[loc[0]] |= front;
+          need[loc[1]] |= front;
+          need[loc[2]] |= front;
+        }
+      }
     }
-    std::uint32_t nneed = 0;
-    for (std::uint32_t v = 0; v < nv; ++v) {
-      m.vlist[nneed] = static_cast<std::uint16_t>(v);
-      nneed += need[v];
+    if (nfront == 0) continue;
+    if (pick) {
+      std::uint32_t nneed = 0;
+      for (std::uint32_t v = 0; v < nv; ++v) {
+        m.vlist[nneed] = static_cast<std::uint16_t>(v);
+        nneed += need[v];
+      }
+      for (std::uint32_t k = 0; k < nneed; ++k) {
+        CamVertex v;
+        f.transform(cv + 3 * static_cast<std::size_t>(m.vlist[k]), v);
+        m.vcache.set(m.vlist[k], v);
+      }
+    } else {
+      internal::transform_vertices(m.isa, m.cluster_x.data() + cl.vert_begin,
+                                   m.cluster_y.data() + cl.vert_begin,
+                                   m.cluster_z.data() + cl.vert_begin, nv, f, m.vcache);
     }
-    f.transform_list(cv, m.vlist.data(), nneed, m.vcache.data());
     // Faces with all three vertices beyond the same side of the sample grid have no sample;
     // the others are listed (again branch-free) and set up.
-    const CamVertex* const vc = m.vcache.data();
+    const internal::CamVertexPlanes& vc = m.vcache;
     std::uint32_t nvis = 0;
     for (std::uint32_t k = 0; k < nfront; ++k) {
       const std::uint16_t i = flist[k];
       const auto& loc = m.tri_local[cl.tri_begin + i];
       flist[nvis] = i;
-      nvis += (vc[loc[0]].outcode & vc[loc[1]].outcode & vc[loc[2]].outcode) == 0 ? 1 : 0;
+      nvis += (vc.outcode[loc[0]] & vc.outcode[loc[1]] & vc.outcode[loc[2]]) == 0 ? 1 : 0;
     }
     for (std::uint32_t k = 0; k < nvis; ++k) {
       const std::uint32_t t = cl.tri_begin + flist[k];
       const auto& loc = m.tri_local[t];
       const double* plane = &m.tri_plane[4 * static_cast<std::size_t>(t)];
       ++m.stats.triangles_setup;
-      const int n = internal::setup_face(f, vc[loc[0]], vc[loc[1]], vc[loc[2]], plane,
+      const int n = internal::setup_face(f, vc.get(loc[0]), vc.get(loc[1]), vc.get(loc[2]), plane,
                                          dcam[flist[k]], m.tri_face[t], m.batch.data() + nbatch);
       nbatch += static_cast<std::size_t>(n);
       m.stats.triangles_rasterized += static_cast<std::size_t>(n);

@@ -135,6 +135,26 @@ int setup_face(const CameraFrame& f, const CamVertex& a, const CamVertex& b, con
   return n;
 }
 
+void transform_vertices(Isa isa, const float* x, const float* y, const float* z, std::size_t n,
+                        const CameraFrame& frame, const CamVertexPlanes& out) {
+  switch (isa) {
+    case Isa::kAvx512:
+      avx512::transform_vertices(x, y, z, n, frame.vt, out);
+      return;
+    case Isa::kAvx2:
+      avx2::transform_vertices(x, y, z, n, frame.vt, out);
+      return;
+    case Isa::kSse2:
+      break;
+  }
+  for (std::size_t i = 0; i < n; ++i) {
+    const float p[3] = {x[i], y[i], z[i]};
+    CamVertex v;
+    frame.transform(p, v);
+    out.set(i, v);
+  }
+}
+
 void rasterize_batch(Isa isa, const RasterTriangle* tris, std::size_t n, const RasterTarget& t) {
   switch (isa) {
     case Isa::kAvx512:

@@ -73,6 +73,11 @@ ProjectionStatus begin_frame(const geometry::PinholeCamera& camera,
 int setup_face(const CameraFrame& f, const CamVertex& a, const CamVertex& b, const CamVertex& c,
                const double* plane, double d_cam, std::int32_t face, RasterTriangle* out);
 
+// CameraFrame::transform of n points given as coordinate planes (readable up to n rounded up to
+// 8 entries) with the SIMD kernels of `isa` (the same results; SSE2 runs the scalar transform).
+void transform_vertices(Isa isa, const float* x, const float* y, const float* z, std::size_t n,
+                        const CameraFrame& frame, const CamVertexPlanes& out);
+
 // Scan conversion of a batch with the kernels of `isa`.
 void rasterize_batch(Isa isa, const RasterTriangle* tris, std::size_t n, const RasterTarget& t);
 

@@ -146,6 +146,14 @@ void CameraFrame::init(const geometry::CameraIntrinsics& k, const geometry::Pose
   inv_fy = 1.0 / fy;
   width = k.width, height = k.height;
   near = near_m;
+  for (int i = 0; i < 3; ++i) {
+    for (int j = 0; j < 3; ++j) vt.R[i][j] = R[i][j];
+    vt.t[i] = t[i];
+  }
+  vt.fx = fx, vt.fy = fy, vt.cx = cx, vt.cy = cy;
+  vt.near = near;
+  vt.xmax = std::int64_t{width - 1} * kSubpixelScale;
+  vt.ymax = std::int64_t{height - 1} * kSubpixelScale;
   const Eigen::Vector3d d0 = Rm * Eigen::Vector3d(-cx / fx, -cy / fy, 1.0);
   const Eigen::Vector3d du = Rm.col(0) / fx;
   const Eigen::Vector3d dv = Rm.col(1) / fy;

@@ -14,16 +14,6 @@
 
 namespace cfrp::mapping::internal {
 
-// A mesh vertex in the camera frame, projected and snapped.
-struct CamVertex {
-  double p[3];           // camera frame (m)
-  std::int64_t X, Y;     // fixed-point pixel position (valid when flags == 0)
-  std::uint32_t flags;   // kBehindNear | kOutsideGuard
-  std::uint32_t outcode; // beyond the sample grid: 1 left, 2 right, 4 above, 8 below (0 if flagged)
-};
-constexpr std::uint32_t kBehindNear = 1;
-constexpr std::uint32_t kOutsideGuard = 2;
-
 struct CameraFrame {
   double R[3][3];  // R_part_camera (columns = camera axes in the part frame)
   double t[3];     // camera centre in the part frame
@@ -32,6 +22,7 @@ struct CameraFrame {
   int width, height;
   double near;
   ResolveFrame resolve;
+  VertexTransform vt;  // the same constants for the SIMD vertex transforms
 
   void init(const geometry::CameraIntrinsics& k, const geometry::Pose3& T_part_camera,
             double near_m);

@@ -23,6 +23,47 @@ constexpr std::int64_t kSubpixelScale = std::int64_t{1} << kSubpixelBits;
 constexpr double kGuardBandPx = 1 << 20;  // |u|, |v| beyond this are clipped away
 constexpr int kMaxClipTriangles = 8;      // fan triangles from one clipped triangle
 
+// A mesh vertex in the camera frame, projected and snapped.
+struct CamVertex {
+  double p[3];           // camera frame (m)
+  std::int64_t X, Y;     // fixed-point pixel position (valid when flags == 0)
+  std::uint32_t flags;   // kBehindNear | kOutsideGuard
+  std::uint32_t outcode; // beyond the sample grid: 1 left, 2 right, 4 above, 8 below (0 if flagged)
+};
+constexpr std::uint32_t kBehindNear = 1;
+constexpr std::uint32_t kOutsideGuard = 2;
+
+// CamVertex fields as planes (entry i of each is vertex i), as the SIMD transforms write them.
+struct CamVertexPlanes {
+  double* x = nullptr;
+  double* y = nullptr;
+  double* z = nullptr;
+  std::int64_t* X = nullptr;
+  std::int64_t* Y = nullptr;
+  std::uint32_t* flags = nullptr;
+  std::uint32_t* outcode = nullptr;
+
+  CamVertex get(std::size_t i) const {
+    return CamVertex{{x[i], y[i], z[i]}, X[i], Y[i], flags[i], outcode[i]};
+  }
+  void set(std::size_t i, const CamVertex& v) const {
+    x[i] = v.p[0], y[i] = v.p[1], z[i] = v.p[2];
+    X[i] = v.X, Y[i] = v.Y;
+    flags[i] = v.flags, outcode[i] = v.outcode;
+  }
+};
+
+// Per-frame constants of the vertex transform and snap (CameraFrame::transform, whose arithmetic
+// the SIMD transforms repeat operation for operation): p_cam = R^T (p - t), X = round(256 u) with
+// u = fx x / z + cx evaluated as (fx x) (1 / z) + cx, likewise Y.
+struct VertexTransform {
+  double R[3][3];
+  double t[3];
+  double fx, fy, cx, cy;
+  double near;
+  std::int64_t xmax, ymax;  // fixed-point position of the last sample column / row
+};
+
 // Per-frame barycentric constants of one rasterized face. Perspective-correct
 // barycentrics are b_k = Z · L_k(u, v), with L_k linear in the pixel coordinates:
 //   L_k(u, v) = a_k (u - uc) + (b_k (v - vc) + g_k),   k = 1, 2,
@@ -107,6 +148,18 @@ void resolve(const RasterTarget& target, const ResolveFrame& frame, const Resolv
 namespace scalar {
 void rasterize(const RasterTriangle* tris, std::size_t n, const RasterTarget& target);
 }  // namespace scalar
+
+// Vertex transforms (the same results as CameraFrame::transform, bit for bit): points
+// (x[i], y[i], z[i]), i < n, to entry i of `out`. Whole SIMD groups are read and written: the
+// inputs and `out` must hold n rounded up to 8 entries.
+namespace avx2 {
+void transform_vertices(const float* x, const float* y, const float* z, std::size_t n,
+                        const VertexTransform& vt, const CamVertexPlanes& out);
+}  // namespace avx2
+namespace avx512 {
+void transform_vertices(const float* x, const float* y, const float* z, std::size_t n,
+                        const VertexTransform& vt, const CamVertexPlanes& out);
+}  // namespace avx512
 
 enum class Isa { kSse2, kAvx2, kAvx512 };
 bool cpu_has_avx2_fma();
