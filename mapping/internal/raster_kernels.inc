@@ -13,7 +13,8 @@
 //   M: the lane mask type of the raster pass (F, or a mask register); m_igt(a, b) (a > b),
 //   m_fgt(a, b), m_in(v, lo, hi) (lo ≤ v ≤ hi), m_and(m, n);
 //   fstore_masked(p, v, M) / istore_masked(p, v, M): store the lanes of v where the mask is set
-//   (the other lanes of p keep their values; aligned groups, so no partial overlaps)
+//   (the other lanes of p keep their values; the groups of one row never overlap, so a
+//   load-blend-store emulation is exact too)
 
 // The including file provides <cstdint>, <cstring>, <limits> and raster_setup.h.
 
@@ -144,7 +145,8 @@ inline void fill_span(const RowWriter<S>& rw, int x0, int x1) {
   }
 }
 
-// Small triangles: every row tests the same `groups` groups starting at column c0 (aligned),
+// Small triangles: every row tests the same `groups` groups starting at column c0 (the
+// triangle's first column, unaligned: fewer groups than from an aligned start),
 // masked to [lo, hi]; a constant trip count per triangle keeps the branches predictable.
 template <class S>
 inline void fill_fixed(const RowWriter<S>& rw, int c0, int groups, int lo, int hi) {
@@ -201,7 +203,9 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
     const std::int64_t ext_x = max3(t.x[0], t.x[1], t.x[2]) - min3(t.x[0], t.x[1], t.x[2]);
     const std::int64_t ext_y = max3(t.y[0], t.y[1], t.y[2]) - min3(t.y[0], t.y[1], t.y[2]);
     if (ext_x <= kSmallExtentPx * kSubpixelScale && ext_y <= kSmallExtentPx * kSubpixelScale) {
-      const int c0 = c0u & ~(S::kLanes - 1);
+      // Groups from the first column, unaligned: a triangle up to kLanes wide takes one group
+      // per row (from an aligned start, nearly half of them take two).
+      const int c0 = c0u;
       const int groups = (c1 - c0) / S::kLanes + 1;
       typename S::I e_row[3], e_dy[3], e_dx[3];
       for (int i = 0; i < 3; ++i) {
@@ -251,7 +255,7 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
     if (nl == 1) neutral_edge(lower[1]);
     if (nu == 1) neutral_edge(upper[1]);
     RowWriter<S> rw(t, target);
-    const int c0 = c0u & ~(S::kLanes - 1);
+    const int c0 = c0u;
     const int groups = (c1 - c0) / S::kLanes + 1;
     if (groups <= kFixedGroups) {
       for (std::int32_t y = row_begin; y < row_end; ++y) {
