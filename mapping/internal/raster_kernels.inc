@@ -87,10 +87,20 @@ struct RowWriter {
   float* l1;
   float* l2;
 
-  const RasterTriangle& t;
-  const RasterTarget& target;
+  // Copies of the triangle's row constants and of the target's planes: the SIMD stores may
+  // alias anything, so fields read through references would be reloaded on every row.
+  float w_b, w_c, vcen, b1, g1, b2, g2;
+  float* w0;
+  std::int32_t* id0;
+  float* l10;
+  float* l20;
+  std::size_t stride;
+  std::int32_t row0;
 
-  RowWriter(const RasterTriangle& tri, const RasterTarget& tgt) : t(tri), target(tgt) {
+  RowWriter(const RasterTriangle& t, const RasterTarget& target)
+      : w_b(t.w_b), w_c(t.w_c), vcen(t.bary.vc), b1(t.bary.b1), g1(t.bary.g1), b2(t.bary.b2),
+        g2(t.bary.g2), w0(target.w), id0(target.id), l10(target.l1), l20(target.l2),
+        stride(static_cast<std::size_t>(target.stride)), row0(target.row0) {
     va = S::fset(t.w_a);
     vuc = S::fset(t.bary.uc);
     va1 = S::fset(t.bary.a1);
@@ -99,15 +109,15 @@ struct RowWriter {
   }
   void set_row(std::int32_t y) {
     const float yf = static_cast<float>(y);
-    const float dv = yf - t.bary.vc;
-    vc = S::fset(t.w_b * yf + t.w_c);
-    vr1 = S::fset(t.bary.b1 * dv + t.bary.g1);
-    vr2 = S::fset(t.bary.b2 * dv + t.bary.g2);
-    const std::size_t row = static_cast<std::size_t>(y - target.row0) * target.stride;
-    w = target.w + row;
-    id = target.id + row;
-    l1 = target.l1 + row;
-    l2 = target.l2 + row;
+    const float dv = yf - vcen;
+    vc = S::fset(w_b * yf + w_c);
+    vr1 = S::fset(b1 * dv + g1);
+    vr2 = S::fset(b2 * dv + g2);
+    const std::size_t row = static_cast<std::size_t>(y - row0) * stride;
+    w = w0 + row;
+    id = id0 + row;
+    l1 = l10 + row;
+    l2 = l20 + row;
   }
 
   // Float column numbers of the group at column gx and their offsets from uc (both exact:
