@@ -12,6 +12,7 @@
 #include <random>
 
 #include "mapping/embree_projector.h"
+#include "mapping/internal/raster_common.h"
 #include "mapping/internal/raster_setup.h"
 #include "mapping/surface_projector.h"
 #include "tests/mapping/test_meshes.h"
@@ -170,6 +171,70 @@ TEST(RasterProjector, Sse2Avx2Avx512AreBitIdentical) {
     }
     EXPECT_GT(hits, 100u * a.num_pixels() / 4) << "cells " << cells;  // the views see the grid
   }
+}
+
+// The SIMD vertex transforms (AVX2, AVX-512) give every field of CameraFrame::transform bit for
+// bit, including the flagged cases (behind or on the near plane, beyond the guard band, NaN and
+// infinite coordinates) and a count that is not a whole number of SIMD groups.
+TEST(RasterProjector, SimdVertexTransformMatchesTheScalarSnap) {
+  std::vector<internal::Isa> isas;
+  if (internal::cpu_has_avx2_fma()) isas.push_back(internal::Isa::kAvx2);
+  if (internal::cpu_has_avx512()) isas.push_back(internal::Isa::kAvx512);
+  if (isas.empty()) GTEST_SKIP() << "CPU has neither AVX2/FMA nor AVX-512";
+  geometry::CameraIntrinsics k;
+  k.width = 203, k.height = 101, k.fx = 240.0, k.fy = 250.0, k.cx = 101.3, k.cy = 49.8;
+  const Pose3 T = look_at(Eigen::Vector3d(0.01, -0.02, 0.2), Eigen::Vector3d(0.0, 0.01, 0.0),
+                          Eigen::Vector3d(0.3, 1.0, 0.0));
+  internal::CameraFrame f;
+  f.init(k, T, 0.01);
+  std::vector<Eigen::Vector3f> pts;
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> u(-0.3f, 0.3f);
+  for (int i = 0; i < 40; ++i) pts.emplace_back(u(rng), u(rng), 0.5f * u(rng));
+  // Behind the camera, on and just past the near plane, far beyond the guard band.
+  const Eigen::Vector3d c = T.translation(), z = T.linear().col(2), x = T.linear().col(0);
+  const std::vector<Eigen::Vector3d> special = {c - 0.1 * z, c + 0.01 * z, c + 0.0100001 * z,
+                                                c + 0.005 * z, c + 1e-4 * z + 0.2 * x,
+                                                c + 0.02 * z + 50.0 * x};
+  for (const Eigen::Vector3d& p : special) pts.push_back(p.cast<float>());
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  const float inf = std::numeric_limits<float>::infinity();
+  pts.emplace_back(nan, 0.0f, 0.0f);
+  pts.emplace_back(0.0f, 0.0f, inf);
+  pts.emplace_back(-inf, 0.0f, 0.0f);
+  const std::size_t n = pts.size();  // 49: not a whole number of groups
+  const std::size_t padded = (n + 7) / 8 * 8;
+  std::vector<float> xs(padded), ys(padded), zs(padded);
+  for (std::size_t i = 0; i < n; ++i) xs[i] = pts[i].x(), ys[i] = pts[i].y(), zs[i] = pts[i].z();
+  std::size_t flagged = 0, outside = 0;
+  for (const internal::Isa isa : isas) {
+    std::vector<double> px(padded), py(padded), pz(padded);
+    std::vector<std::int64_t> X(padded), Y(padded);
+    std::vector<std::uint32_t> flags(padded), outcode(padded);
+    const internal::CamVertexPlanes planes{px.data(), py.data(), pz.data(), X.data(),
+                                           Y.data(), flags.data(), outcode.data()};
+    internal::transform_vertices(isa, xs.data(), ys.data(), zs.data(), n, f, planes);
+    for (std::size_t i = 0; i < n; ++i) {
+      internal::CamVertex want;
+      const float p[3] = {xs[i], ys[i], zs[i]};
+      f.transform(p, want);
+      const internal::CamVertex got = planes.get(i);
+      for (int a = 0; a < 3; ++a) {
+        EXPECT_TRUE(std::memcmp(&got.p[a], &want.p[a], sizeof(double)) == 0 ||
+                    (std::isnan(got.p[a]) && std::isnan(want.p[a])))
+            << "point " << i << " axis " << a << ": " << got.p[a] << " vs " << want.p[a];
+      }
+      EXPECT_EQ(got.X, want.X) << "point " << i;
+      EXPECT_EQ(got.Y, want.Y) << "point " << i;
+      EXPECT_EQ(got.flags, want.flags) << "point " << i;
+      EXPECT_EQ(got.outcode, want.outcode) << "point " << i;
+      flagged += want.flags != 0;
+      outside += want.flags == 0 && want.outcode != 0;
+    }
+  }
+  // The cases above reach every branch of the snap.
+  EXPECT_GE(flagged, 6u * isas.size());
+  EXPECT_GE(outside, 1u * isas.size());
 }
 
 // The z-buffer is not cleared per frame (the resolve pass leaves it empty for the next one):
