@@ -97,8 +97,8 @@ struct RasterProjector::Impl {
   std::vector<std::int32_t> tri_face;
   std::vector<std::array<std::uint16_t, 3>> tri_local;
   std::vector<double> tri_plane;  // 4 per triangle
-  std::vector<float> cluster_vertices;  // 3 per cluster vertex
-  // The same coordinates as three planes (padded by a SIMD group) for the SIMD transforms.
+  // Cluster vertices (part frame) as coordinate planes, padded by a SIMD group for the SIMD
+  // transforms.
   std::vector<float> cluster_x, cluster_y, cluster_z;
   std::vector<SubBox> sub_boxes;
   std::size_t max_cluster_vertices = 0;
@@ -162,7 +162,7 @@ void RasterProjector::Impl::build_clusters(const geometry::TriangleMesh& mesh) {
     while (j < keys.size() && j - i < cs && (keys[j].first >> 32) == bucket) ++j;
     Cluster cl{};
     cl.tri_begin = static_cast<std::uint32_t>(tri_face.size());
-    cl.vert_begin = static_cast<std::uint32_t>(cluster_vertices.size() / 3);
+    cl.vert_begin = static_cast<std::uint32_t>(cluster_x.size());
     Eigen::Vector3d bmin = Eigen::Vector3d::Constant(1e300), bmax = -bmin;
     Eigen::Vector3d nsum = Eigen::Vector3d::Zero();
     touched.clear();
@@ -174,7 +174,9 @@ void RasterProjector::Impl::build_clusters(const geometry::TriangleMesh& mesh) {
         if (remap[v] < 0) {
           remap[v] = static_cast<std::int32_t>(touched.size());
           touched.push_back(v);
-          for (int a = 0; a < 3; ++a) cluster_vertices.push_back(tables.vertices[3 * v + a]);
+          cluster_x.push_back(tables.vertices[3 * v]);
+          cluster_y.push_back(tables.vertices[3 * v + 1]);
+          cluster_z.push_back(tables.vertices[3 * v + 2]);
           const Eigen::Vector3d p = mesh.vertices()[v].cast<double>();
           bmin = bmin.cwiseMin(p);
           bmax = bmax.cwiseMax(p);
@@ -208,7 +210,7 @@ void RasterProjector::Impl::build_clusters(const geometry::TriangleMesh& mesh) {
       }
       sub_boxes.push_back(sb);
     }
-    cl.vert_end = static_cast<std::uint32_t>(cluster_vertices.size() / 3);
+    cl.vert_end = static_cast<std::uint32_t>(cluster_x.size());
     max_cluster_vertices = std::max<std::size_t>(max_cluster_vertices, touched.size());
     const Eigen::Vector3d c = 0.5 * (bmin + bmax), e = 0.5 * (bmax - bmin);
     for (int a = 0; a < 3; ++a) {
@@ -279,18 +281,10 @@ RasterProjector::RasterProjector(const geometry::TriangleMesh& mesh,
   }
   impl_->build_clusters(mesh);
   {
-    const std::size_t nv = impl_->cluster_vertices.size() / 3;
-    for (auto* plane : {&impl_->cluster_x, &impl_->cluster_y, &impl_->cluster_z}) {
-      plane->assign(nv + kTransformPad, 0.0f);
-    }
-    for (std::size_t v = 0; v < nv; ++v) {
-      impl_->cluster_x[v] = impl_->cluster_vertices[3 * v];
-      impl_->cluster_y[v] = impl_->cluster_vertices[3 * v + 1];
-      impl_->cluster_z[v] = impl_->cluster_vertices[3 * v + 2];
-    }
-  }
-  {
     Impl& m = *impl_;
+    for (auto* plane : {&m.cluster_x, &m.cluster_y, &m.cluster_z}) {
+      plane->resize(plane->size() + kTransformPad, 0.0f);
+    }
     const std::size_t n = m.max_cluster_vertices + kTransformPad;
     m.vc_x.resize(n), m.vc_y.resize(n), m.vc_z.resize(n);
     m.vc_X.resize(n), m.vc_Y.resize(n);
@@ -423,7 +417,6 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
     }
     ++m.stats.clusters_drawn;
     const std::uint32_t nv = cl.vert_end - cl.vert_begin;
-    const float* cv = m.cluster_vertices.data() + 3 * static_cast<std::size_t>(cl.vert_begin);
     // Back-face test first (it needs no transformed vertex). The SIMD paths then transform all
     // the cluster's vertices (cheaper in groups than picking); the SSE2 path transforms only
     // the vertices of front-facing faces.
@@ -464,8 +457,10 @@ ProjectionStatus RasterProjector::project(const geometry::PinholeCamera& camera,
         nneed += need[v];
       }
       for (std::uint32_t k = 0; k < nneed; ++k) {
+        const std::size_t j = cl.vert_begin + m.vlist[k];
+        const float p[3] = {m.cluster_x[j], m.cluster_y[j], m.cluster_z[j]};
         CamVertex v;
-        f.transform(cv + 3 * static_cast<std::size_t>(m.vlist[k]), v);
+        f.transform(p, v);
         m.vcache.set(m.vlist[k], v);
       }
     } else {

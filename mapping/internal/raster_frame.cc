@@ -165,7 +165,7 @@ void CameraFrame::init(const geometry::CameraIntrinsics& k, const geometry::Pose
   }
 }
 
-inline void CameraFrame::snap_inline(CamVertex& v) const {
+void CameraFrame::snap(CamVertex& v) const {
   v.flags = 0;
   v.outcode = 0;
   v.X = v.Y = 0;
@@ -189,32 +189,6 @@ inline void CameraFrame::snap_inline(CamVertex& v) const {
               (v.Y > ymax ? 8u : 0u);
 }
 
-void CameraFrame::transform_batch(const float* p_part, std::size_t n, CamVertex* out) const {
-  for (std::size_t i = 0; i < n; ++i) {
-    const float* p = p_part + 3 * i;
-    CamVertex& v = out[i];
-    const double d0 = p[0] - t[0], d1 = p[1] - t[1], d2 = p[2] - t[2];
-    v.p[0] = R[0][0] * d0 + R[1][0] * d1 + R[2][0] * d2;
-    v.p[1] = R[0][1] * d0 + R[1][1] * d1 + R[2][1] * d2;
-    v.p[2] = R[0][2] * d0 + R[1][2] * d1 + R[2][2] * d2;
-    snap_inline(v);
-  }
-}
-
-void CameraFrame::transform_list(const float* p_part, const std::uint16_t* idx, std::size_t n,
-                                 CamVertex* out) const {
-  for (std::size_t i = 0; i < n; ++i) {
-    const float* p = p_part + 3 * static_cast<std::size_t>(idx[i]);
-    CamVertex& v = out[idx[i]];
-    const double d0 = p[0] - t[0], d1 = p[1] - t[1], d2 = p[2] - t[2];
-    v.p[0] = R[0][0] * d0 + R[1][0] * d1 + R[2][0] * d2;
-    v.p[1] = R[0][1] * d0 + R[1][1] * d1 + R[2][1] * d2;
-    v.p[2] = R[0][2] * d0 + R[1][2] * d1 + R[2][2] * d2;
-    snap_inline(v);
-  }
-}
-
-void CameraFrame::snap(CamVertex& v) const { snap_inline(v); }
 
 
 int setup_triangle(const CameraFrame& f, const CamVertex& a, const CamVertex& b,

@@ -36,16 +36,6 @@ struct CameraFrame {
     snap(out);
   }
   void snap(CamVertex& v) const;
-  // transform() of n points (3 floats each); the same results, with the snap inlined.
-  void transform_batch(const float* p_part, std::size_t n, CamVertex* out) const;
-  // The same for the points idx[0..n) of p_part, written to out[idx[i]].
-  void transform_list(const float* p_part, const std::uint16_t* idx, std::size_t n,
-                      CamVertex* out) const;
-
- private:
-  void snap_inline(CamVertex& v) const;
-
- public:
 
   // d_cam of a part-frame plane n · p = d: the plane is n_cam · p_cam = d_cam; the face is
   // front-facing (camera on its outer side) iff d_cam < 0.
