@@ -29,12 +29,12 @@ void rasterize_rect(const RasterTriangle* tris, std::size_t n, const RasterTarge
       bias[e] = (dy[e] < 0 || (dy[e] == 0 && dx[e] > 0)) ? 0 : -1;
     }
     for (int y = t.row_begin; y < t.row_end; ++y) {
-      const float crow = t.w_b * static_cast<float>(y) + t.w_c;
       float* wrow = target.w + static_cast<std::size_t>(y) * target.stride;
       std::int32_t* idrow = target.id + static_cast<std::size_t>(y) * target.stride;
       float* l1row = target.l1 + static_cast<std::size_t>(y) * target.stride;
       float* l2row = target.l2 + static_cast<std::size_t>(y) * target.stride;
       const float dv = static_cast<float>(y) - t.bary.vc;
+      const float crow = t.w_b * dv + t.w_c;
       const float r1 = t.bary.b1 * dv + t.bary.g1, r2 = t.bary.b2 * dv + t.bary.g2;
       const std::int64_t py = std::int64_t{y} * kSubpixelScale;
       for (int x = c0; x <= c1; ++x) {
@@ -44,9 +44,9 @@ void rasterize_rect(const RasterTriangle* tris, std::size_t n, const RasterTarge
           inside = dx[e] * (py - t.y[e]) - dy[e] * (px - t.x[e]) + bias[e] >= 0;
         }
         if (!inside) continue;
-        const float w = t.w_a * static_cast<float>(x) + crow;
+        const float du = static_cast<float>(x) - t.bary.uc;
+        const float w = t.w_a * du + crow;
         if (w > wrow[x]) {
-          const float du = static_cast<float>(x) - t.bary.uc;
           wrow[x] = w;
           idrow[x] = t.id;
           l1row[x] = t.bary.a1 * du + r1;

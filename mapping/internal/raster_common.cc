@@ -50,10 +50,8 @@ void set_resolve(ResolveTriangle& rt, const CameraFrame& f, const CamVertex& a, 
   // Reference pixel: the snapped first vertex of the (clipped) triangle, rounded and clamped
   // into the image, so the pixels resolved are near it and the float evaluation of L is well
   // conditioned.
-  const double uc = static_cast<double>(
-      std::clamp<std::int64_t>((ref.x[0] + kSubpixelScale / 2) >> kSubpixelBits, 0, f.width - 1));
-  const double vc = static_cast<double>(
-      std::clamp<std::int64_t>((ref.y[0] + kSubpixelScale / 2) >> kSubpixelBits, 0, f.height - 1));
+  double uc, vc;
+  reference_pixel(f, ref, uc, vc);
   // L(u, v) = c · ((u-cx)/fx, (v-cy)/fy, 1) = (c.x/fx)(u-uc) + (c.y/fy)(v-vc) + L(uc, vc).
   const double ru = (uc - f.cx) * f.inv_fx, rv = (vc - f.cy) * f.inv_fy;
   auto at_ref = [&](const Eigen::Vector3d& k) { return k.x() * ru + k.y() * rv + k.z(); };

@@ -191,22 +191,33 @@ void CameraFrame::snap(CamVertex& v) const {
 
 
 
+void reference_pixel(const CameraFrame& f, const RasterTriangle& t, double& uc, double& vc) {
+  uc = static_cast<double>(
+      std::clamp<std::int64_t>((t.x[0] + kSubpixelScale / 2) >> kSubpixelBits, 0, f.width - 1));
+  vc = static_cast<double>(
+      std::clamp<std::int64_t>((t.y[0] + kSubpixelScale / 2) >> kSubpixelBits, 0, f.height - 1));
+}
+
 int setup_triangle(const CameraFrame& f, const CamVertex& a, const CamVertex& b,
                    const CamVertex& c, const double* plane, double d_cam, std::int32_t id,
                    RasterTriangle* out) {
   const int emitted = setup_geometry(f, a, b, c, id, out);
   if (emitted == 0) return 0;
   // Inverse depth plane: n_cam · (Z r) = d_cam with r = ((u-cx)/fx, (v-cy)/fy, 1), so
-  // 1/Z = (n_cam · r) / d_cam = w_a u + w_b v + w_c.
+  // 1/Z = (n_cam · r) / d_cam, written around the reference pixel (uc, vc) as
+  // w_a (u - uc) + w_b (v - vc) + w_c: the float terms stay small where the face is seen at a
+  // grazing angle (large w_a, w_b), so 1/Z keeps its precision there.
   double n_cam[3];
   for (int j = 0; j < 3; ++j) {
     n_cam[j] = f.R[0][j] * plane[0] + f.R[1][j] * plane[1] + f.R[2][j] * plane[2];
   }
   const double inv = 1.0 / d_cam;
   const double nu = n_cam[0] * f.inv_fx, nv = n_cam[1] * f.inv_fy;
+  double uc, vc;
+  reference_pixel(f, out[0], uc, vc);
   const float wa = static_cast<float>(nu * inv);
   const float wb = static_cast<float>(nv * inv);
-  const float wc = static_cast<float>((n_cam[2] - nu * f.cx - nv * f.cy) * inv);
+  const float wc = static_cast<float>((n_cam[2] + nu * (uc - f.cx) + nv * (vc - f.cy)) * inv);
   for (int i = 0; i < emitted; ++i) {
     out[i].w_a = wa;
     out[i].w_b = wb;

@@ -44,6 +44,10 @@ struct CameraFrame {
   }
 };
 
+// The reference pixel of a face's screen triangle `t` (its first vertex, rounded and clamped
+// into the image): the inverse-depth plane and the barycentric constants are written around it.
+void reference_pixel(const CameraFrame& f, const RasterTriangle& t, double& uc, double& vc);
+
 // Sets up a front-facing triangle (d_cam < 0) with camera-space vertices a, b, c (mesh order)
 // and part-frame plane `plane` = (n, d); writes 0..kMaxClipTriangles triangles to `out` and
 // returns how many.

@@ -77,7 +77,7 @@ inline void step_edge(EdgeWalk& e) {
 }
 
 // Per-row constants of one triangle and the masked depth test + write of one SIMD group:
-//   w = w_a u + (w_b v + w_c),  L_k = a_k (u - uc) + (b_k (v - vc) + g_k).
+//   w = w_a (u - uc) + (w_b (v - vc) + w_c),  L_k = a_k (u - uc) + (b_k (v - vc) + g_k).
 template <class S>
 struct RowWriter {
   typename S::F va, vc, vuc, va1, vr1, va2, vr2;
@@ -110,7 +110,7 @@ struct RowWriter {
   void set_row(std::int32_t y) {
     const float yf = static_cast<float>(y);
     const float dv = yf - vcen;
-    vc = S::fset(w_b * yf + w_c);
+    vc = S::fset(w_b * dv + w_c);
     vr1 = S::fset(b1 * dv + g1);
     vr2 = S::fset(b2 * dv + g2);
     const std::size_t row = static_cast<std::size_t>(y - row0) * stride;
@@ -120,14 +120,15 @@ struct RowWriter {
     l2 = l20 + row;
   }
 
-  // Float column numbers of the group at column gx and their offsets from uc (both exact:
-  // integers far below 2^24, so stepping them by the lane count is exact too).
-  typename S::F columns(int gx) const { return S::itof(S::iadd(S::iset(gx), S::iota())); }
-  typename S::F offsets(typename S::F uf) const { return S::fsub(uf, vuc); }
+  // Offsets u - uc of the columns of the group at column gx (exact: integers far below 2^24, so
+  // stepping them by the lane count is exact too).
+  typename S::F offsets(int gx) const {
+    return S::fsub(S::itof(S::iadd(S::iset(gx), S::iota())), vuc);
+  }
 
-  // Lanes gx.. (column numbers uf, offsets du = uf - uc), where `inside` and closer: write.
-  void group(int gx, typename S::F uf, typename S::F du, typename S::M inside) const {
-    const typename S::F wn = S::fadd(S::fmul(va, uf), vc);
+  // Lanes gx.. (column offsets du = u - uc), where `inside` and closer: write.
+  void group(int gx, typename S::F du, typename S::M inside) const {
+    const typename S::F wn = S::fadd(S::fmul(va, du), vc);
     const typename S::F cur = S::floadu(w + gx);
     const typename S::M m = S::m_and(inside, S::m_fgt(wn, cur));
     S::fstore_masked(w + gx, wn, m);
@@ -145,12 +146,10 @@ inline void fill_span(const RowWriter<S>& rw, int x0, int x1) {
   const typename S::I iota = S::iota();
   const typename S::F fstep = S::fset(static_cast<float>(L));
   const int gx0 = x0 & ~(L - 1);
-  typename S::F uf = rw.columns(gx0);
-  typename S::F du = rw.offsets(uf);
+  typename S::F du = rw.offsets(gx0);
   for (int gx = gx0; gx <= x1; gx += L) {
     const typename S::I lane = S::iadd(S::iset(gx), iota);
-    rw.group(gx, uf, du, S::m_in(lane, vx0, vx1));
-    uf = S::fadd(uf, fstep);
+    rw.group(gx, du, S::m_in(lane, vx0, vx1));
     du = S::fadd(du, fstep);
   }
 }
@@ -165,12 +164,10 @@ inline void fill_fixed(const RowWriter<S>& rw, int c0, int groups, int lo, int h
   typename S::I lane = S::iadd(S::iset(c0), S::iota());
   const typename S::I step = S::iset(L);
   const typename S::F fstep = S::fset(static_cast<float>(L));
-  typename S::F uf = rw.columns(c0);
-  typename S::F du = rw.offsets(uf);
+  typename S::F du = rw.offsets(c0);
   for (int g = 0; g < groups; ++g) {
-    rw.group(c0 + g * L, uf, du, S::m_in(lane, vlo, vhi));
+    rw.group(c0 + g * L, du, S::m_in(lane, vlo, vhi));
     lane = S::iadd(lane, step);
-    uf = S::fadd(uf, fstep);
     du = S::fadd(du, fstep);
   }
 }
@@ -231,18 +228,16 @@ void rasterize_impl(const RasterTriangle* tris, std::size_t n, const RasterTarge
       const typename S::I minus1 = S::iset(-1);
       const typename S::F fstep = S::fset(static_cast<float>(S::kLanes));
       RowWriter<S> rw(t, target);
-      const typename S::F uf0 = rw.columns(c0);
-      const typename S::F du0 = rw.offsets(uf0);
+      const typename S::F du0 = rw.offsets(c0);
       for (std::int32_t y = tb; y < te; ++y) {
         rw.set_row(y);
         typename S::I e0 = e_row[0], e1 = e_row[1], e2 = e_row[2];
-        typename S::F uf = uf0, du = du0;
+        typename S::F du = du0;
         for (int g = 0; g < groups; ++g) {
-          rw.group(c0 + g * S::kLanes, uf, du, S::m_igt(S::ior(S::ior(e0, e1), e2), minus1));
+          rw.group(c0 + g * S::kLanes, du, S::m_igt(S::ior(S::ior(e0, e1), e2), minus1));
           e0 = S::iadd(e0, e_dx[0]);
           e1 = S::iadd(e1, e_dx[1]);
           e2 = S::iadd(e2, e_dx[2]);
-          uf = S::fadd(uf, fstep);
           du = S::fadd(du, fstep);
         }
         e_row[0] = S::iadd(e_row[0], e_dy[0]);

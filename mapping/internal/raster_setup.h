@@ -79,7 +79,9 @@ struct ResolveTriangle {
 // One triangle ready for scan conversion.
 struct RasterTriangle {
   std::int64_t x[3], y[3];  // fixed-point pixel coordinates, positive signed area
-  float w_a, w_b, w_c;      // inverse depth 1/Z = w_a u + w_b v + w_c (u, v in pixels)
+  // Inverse depth 1/Z = w_a (u - uc) + (w_b (v - vc) + w_c), u, v in pixels, around the
+  // reference pixel (uc, vc) = (bary.uc, bary.vc).
+  float w_a, w_b, w_c;
   std::int32_t id;          // face index (written to the z-buffer)
   std::int32_t row_begin, row_end;  // pixel rows [begin, end), clipped to the image
   ResolveTriangle bary;     // L1, L2 are written to the z-buffer with 1/Z

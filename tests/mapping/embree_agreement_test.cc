@@ -5,9 +5,10 @@
 //   same triangle id on ≥ 99.9 % of the pixels that either backend hits,
 //   |p_raster - p_embree| ≤ 1e-6 m and |Z_raster - Z_embree| ≤ 1e-6 m where the ids agree and
 //   the ray meets the surface at ≤ kMaxIncidenceDeg from its normal. Beyond that (grazing rays,
-//   on flanks seen obliquely) the ray/plane intersection is ill-conditioned in float for both
-//   implementations (error ∝ 1 / cos incidence); there only the fraction of pixels above
-//   1e-6 m is bounded.
+//   on flanks seen obliquely) the ray/plane intersection is ill-conditioned in float (error
+//   ∝ 1 / cos incidence) and Embree's points drift by up to ~3e-5 m; there the raster is checked
+//   against the exact point instead (the pixel's ray on the face's plane, in double): within
+//   1e-6 m at every incidence up to 89.94°, and beyond 1e-6 m on ≤ 1e-6 of the pixels.
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -83,18 +84,25 @@ std::vector<Pose3> random_views(const geometry::TriangleMesh& mesh, int n, unsig
 }
 
 constexpr double kMaxIncidenceDeg = 84.0;
+constexpr double kMinCosExact = 1e-3;  // 89.94° incidence: the ray nearly in the face's plane
 
 struct Agreement {
   std::size_t pixels = 0, hit_pixels = 0, id_agree_hit = 0, compared = 0, grazing = 0;
   std::size_t grazing_over_tol = 0;
   double max_point_err = 0, max_depth_err = 0, max_bary_err = 0, max_point_err_grazing = 0;
   double max_bary_vs_embree = 0;
+  // Against the exact point (the pixel's ray on the face's plane, in double): the raster's
+  // largest error where the ray is more than 0.06° off the plane, and its pixels over 1e-6 m at
+  // any incidence; Embree's at grazing incidence.
+  double max_raster_exact_err = 0, max_grazing_embree_err = 0;
+  std::size_t raster_exact_over_tol = 0, grazing_embree_over_tol = 0;
 };
 
 void compare(const ProjectionBuffers& r, const ProjectionBuffers& e,
              const geometry::TriangleMesh& mesh, Agreement& a) {
   const double min_cos = std::cos(geometry::deg_to_rad(kMaxIncidenceDeg));
   const Eigen::Matrix3d R = r.T_part_camera.linear();
+  const Eigen::Vector3d o = r.T_part_camera.translation();
   const auto& k = r.intrinsics;
   for (std::size_t i = 0; i < r.num_pixels(); ++i) {
     ++a.pixels;
@@ -110,10 +118,21 @@ void compare(const ProjectionBuffers& r, const ProjectionBuffers& e,
     const Eigen::Vector3d ray =
         (R * Eigen::Vector3d((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0)).normalized();
     const double cos_inc = std::abs(ray.dot(mesh.face_normals()[r.triangle_id[i]].cast<double>()));
+    // Each backend against the exact point: the pixel's ray on the face's plane, in double.
+    const int f = r.triangle_id[i];
+    const Eigen::Vector3d n = mesh.face_normals()[f].cast<double>();
+    const Eigen::Vector3d exact =
+        o + (n.dot(mesh.vertex(f, 0).cast<double>() - o) / n.dot(ray)) * ray;
+    const double er = (r.point(i).cast<double>() - exact).norm();
+    const double ee = (e.point(i).cast<double>() - exact).norm();
+    if (cos_inc >= kMinCosExact) a.max_raster_exact_err = std::max(a.max_raster_exact_err, er);
+    a.raster_exact_over_tol += er > 1e-6;
     if (cos_inc < min_cos) {
       ++a.grazing;
       a.grazing_over_tol += dp > 1e-6;
       a.max_point_err_grazing = std::max(a.max_point_err_grazing, dp);
+      a.max_grazing_embree_err = std::max(a.max_grazing_embree_err, ee);
+      a.grazing_embree_over_tol += ee > 1e-6;
       continue;
     }
     ++a.compared;
@@ -121,7 +140,6 @@ void compare(const ProjectionBuffers& r, const ProjectionBuffers& e,
     a.max_depth_err = std::max(a.max_depth_err, dz);
     // Barycentrics: the raster's must reproduce its point, p(b) = v0 + b1 e1 + b2 e2, and agree
     // with Embree's u, v by the surface offset their difference implies, |Δb1 e1 + Δb2 e2|.
-    const int f = r.triangle_id[i];
     const Eigen::Vector3d v0 = mesh.vertex(f, 0).cast<double>();
     const Eigen::Vector3d e1 = mesh.vertex(f, 1).cast<double>() - v0;
     const Eigen::Vector3d e2 = mesh.vertex(f, 2).cast<double>() - v0;
@@ -179,16 +197,23 @@ TEST(EmbreeAgreement, FiveHundredPosesOverAllParts) {
     const double agree = static_cast<double>(a.id_agree_hit) / std::max<std::size_t>(1, a.hit_pixels);
     std::printf("%-15s poses %zu  hit pixels %zu  id agreement %.5f %%  max |dp| %.2e m  "
                 "max |dZ| %.2e m  |p(b) - p| %.2e m  |db e| vs embree %.2e m  grazing pixels %zu (max |dp| %.2e m, %zu over "
-                "1e-6 m)\n",
+                "1e-6 m; embree vs the exact point max %.2e m, %zu over)  raster vs the exact point "
+                "max %.2e m, %zu over 1e-6 m\n",
                 part.name.c_str(), poses.size(), a.hit_pixels, 100 * agree, a.max_point_err,
                 a.max_depth_err, a.max_bary_err, a.max_bary_vs_embree, a.grazing, a.max_point_err_grazing,
-                a.grazing_over_tol);
+                a.grazing_over_tol, a.max_grazing_embree_err, a.grazing_embree_over_tol,
+                a.max_raster_exact_err, a.raster_exact_over_tol);
     EXPECT_GE(agree, 0.999) << part.name;
     EXPECT_LE(a.max_point_err, 1e-6) << part.name;
     EXPECT_LE(a.max_depth_err, 1e-6) << part.name;
     EXPECT_LE(a.max_bary_err, 1e-6) << part.name;
     EXPECT_LE(a.max_bary_vs_embree, 1e-6) << part.name;
     EXPECT_LE(static_cast<double>(a.grazing_over_tol), 1e-4 * a.id_agree_hit) << part.name;
+    // The raster's own point is exact to 1e-6 m at every incidence but the last 0.06° (where
+    // the excess over Embree above is Embree's float error), and beyond 1e-6 m on ≤ 1e-6 of
+    // the pixels.
+    EXPECT_LE(a.max_raster_exact_err, 1e-6) << part.name;
+    EXPECT_LE(static_cast<double>(a.raster_exact_over_tol), 1e-6 * a.id_agree_hit) << part.name;
     EXPECT_GT(a.hit_pixels, a.pixels / 4) << part.name << ": views should mostly see the part";
     all.pixels += a.pixels;
     all.hit_pixels += a.hit_pixels;
