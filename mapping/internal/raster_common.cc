@@ -87,9 +87,11 @@ void ZBuffer::prepare(int width, int height, int band_rows) {
   target_.row0 = 0;
   target_.rows = rows;
   // w = 0 marks an empty sample (ids and L1, L2 need no clearing). The resolve pass zeroes
-  // every w it reads: whole SIMD groups, columns [0, width rounded up to its lane count), which
-  // covers every sample its raster pass can write (lane-aligned groups starting at a column
-  // < width). So only a new layout needs clearing here.
+  // every w it reads: whole SIMD groups, columns [0, width rounded up to its lane count). The
+  // raster pass writes those columns and, for a small triangle across the right image edge,
+  // padding columns up to width + 14 (its groups start at the triangle's first column); the
+  // padding is never resolved, so what it keeps only meets the padding of the same layout. So
+  // only a new layout (where padding may become image columns) needs clearing here.
   if (width != cleared_width_ || stride != cleared_stride_ || rows != cleared_height_) {
     std::memset(w_.data(), 0, n * sizeof(float));
     cleared_width_ = width;
