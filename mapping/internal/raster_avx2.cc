@@ -70,6 +70,45 @@ struct Avx2 {
   CFRP_AVX2 static int movemask(F m) { return _mm256_movemask_ps(m); }
 };
 
+// 4 doubles per step, for the vertex transform (masks as all-ones lanes).
+struct Avx2Double {
+  static constexpr int kLanes = 4;
+  using V = __m256d;
+  using Q = __m256i;
+  using M = __m256i;
+  CFRP_AVX2 static V dset(double a) { return _mm256_set1_pd(a); }
+  CFRP_AVX2 static V dload_f(const float* p) { return _mm256_cvtps_pd(_mm_loadu_ps(p)); }
+  CFRP_AVX2 static V dadd(V a, V b) { return _mm256_add_pd(a, b); }
+  CFRP_AVX2 static V dsub(V a, V b) { return _mm256_sub_pd(a, b); }
+  CFRP_AVX2 static V dmul(V a, V b) { return _mm256_mul_pd(a, b); }
+  CFRP_AVX2 static V ddiv(V a, V b) { return _mm256_div_pd(a, b); }
+  CFRP_AVX2 static M dge(V a, V b) { return _mm256_castpd_si256(_mm256_cmp_pd(a, b, _CMP_GE_OQ)); }
+  CFRP_AVX2 static M dabs_le(V a, V b) {
+    const V abs = _mm256_and_pd(a, _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffff)));
+    return _mm256_castpd_si256(_mm256_cmp_pd(abs, b, _CMP_LE_OQ));
+  }
+  CFRP_AVX2 static M mand(M a, M b) { return _mm256_and_si256(a, b); }
+  // Adding 1.5 · 2^52 leaves the rounded integer in the low mantissa bits.
+  CFRP_AVX2 static Q round_i64(V a) {
+    const V magic = _mm256_set1_pd(6755399441055744.0);
+    return _mm256_sub_epi64(_mm256_castpd_si256(_mm256_add_pd(a, magic)),
+                            _mm256_castpd_si256(magic));
+  }
+  CFRP_AVX2 static Q qset(std::int64_t a) { return _mm256_set1_epi64x(a); }
+  CFRP_AVX2 static Q qselect(M m, Q a, Q b) { return _mm256_blendv_epi8(a, b, m); }
+  CFRP_AVX2 static M qlt(Q a, Q b) { return _mm256_cmpgt_epi64(b, a); }
+  CFRP_AVX2 static M qgt(Q a, Q b) { return _mm256_cmpgt_epi64(a, b); }
+  CFRP_AVX2 static Q qor(Q a, Q b) { return _mm256_or_si256(a, b); }
+  CFRP_AVX2 static void dstore(double* p, V v) { _mm256_storeu_pd(p, v); }
+  CFRP_AVX2 static void qstore(std::int64_t* p, Q v) {
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(p), v);
+  }
+  CFRP_AVX2 static void store_low32(std::uint32_t* p, Q v) {
+    const __m256i packed = _mm256_permutevar8x32_epi32(v, _mm256_setr_epi32(0, 2, 4, 6, 0, 0, 0, 0));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(p), _mm256_castsi256_si128(packed));
+  }
+};
+
 #include "mapping/internal/raster_kernels.inc"
 
 }  // namespace
@@ -83,75 +122,9 @@ CFRP_AVX2 void resolve(const RasterTarget& target, const ResolveFrame& frame,
   resolve_impl<Avx2>(target, frame, input, out);
 }
 
-// Round to nearest (even) of |a| < 2^51 as int64, like cvtsd2si in the default rounding mode:
-// adding 1.5 * 2^52 leaves the rounded integer in the low mantissa bits.
-CFRP_AVX2 static __m256i round_to_i64(__m256d a) {
-  const __m256d magic = _mm256_set1_pd(6755399441055744.0);
-  return _mm256_sub_epi64(_mm256_castpd_si256(_mm256_add_pd(a, magic)),
-                          _mm256_castpd_si256(magic));
-}
-
-// The low 32 bits of each 64-bit lane (values below 2^31), packed.
-CFRP_AVX2 static __m128i low_halves(__m256i a) {
-  const __m256i packed = _mm256_permutevar8x32_epi32(a, _mm256_setr_epi32(0, 2, 4, 6, 0, 0, 0, 0));
-  return _mm256_castsi256_si128(packed);
-}
-
 CFRP_AVX2 void transform_vertices(const float* x, const float* y, const float* z, std::size_t n,
                                   const VertexTransform& vt, const CamVertexPlanes& out) {
-  __m256d r[3][3];
-  for (int i = 0; i < 3; ++i) {
-    for (int j = 0; j < 3; ++j) r[i][j] = _mm256_set1_pd(vt.R[i][j]);
-  }
-  const __m256d t0 = _mm256_set1_pd(vt.t[0]), t1 = _mm256_set1_pd(vt.t[1]),
-                t2 = _mm256_set1_pd(vt.t[2]);
-  const __m256d fx = _mm256_set1_pd(vt.fx), fy = _mm256_set1_pd(vt.fy);
-  const __m256d cx = _mm256_set1_pd(vt.cx), cy = _mm256_set1_pd(vt.cy);
-  const __m256d near = _mm256_set1_pd(vt.near), one = _mm256_set1_pd(1.0);
-  const __m256d guard = _mm256_set1_pd(kGuardBandPx);
-  const __m256d scale = _mm256_set1_pd(static_cast<double>(kSubpixelScale));
-  const __m256d abs_mask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffff));
-  const __m256i xmax = _mm256_set1_epi64x(vt.xmax), ymax = _mm256_set1_epi64x(vt.ymax);
-  const __m256i zero = _mm256_setzero_si256();
-  for (std::size_t i = 0; i < n; i += 4) {
-    const __m256d d0 = _mm256_sub_pd(_mm256_cvtps_pd(_mm_loadu_ps(x + i)), t0);
-    const __m256d d1 = _mm256_sub_pd(_mm256_cvtps_pd(_mm_loadu_ps(y + i)), t1);
-    const __m256d d2 = _mm256_sub_pd(_mm256_cvtps_pd(_mm_loadu_ps(z + i)), t2);
-    __m256d p[3];
-    for (int k = 0; k < 3; ++k) {
-      p[k] = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(r[0][k], d0), _mm256_mul_pd(r[1][k], d1)),
-                           _mm256_mul_pd(r[2][k], d2));
-    }
-    const __m256i in_front = _mm256_castpd_si256(_mm256_cmp_pd(p[2], near, _CMP_GE_OQ));
-    const __m256d iz = _mm256_div_pd(one, p[2]);
-    const __m256d u = _mm256_add_pd(_mm256_mul_pd(_mm256_mul_pd(fx, p[0]), iz), cx);
-    const __m256d w = _mm256_add_pd(_mm256_mul_pd(_mm256_mul_pd(fy, p[1]), iz), cy);
-    const __m256i in_guard = _mm256_castpd_si256(
-        _mm256_and_pd(_mm256_cmp_pd(_mm256_and_pd(u, abs_mask), guard, _CMP_LE_OQ),
-                      _mm256_cmp_pd(_mm256_and_pd(w, abs_mask), guard, _CMP_LE_OQ)));
-    const __m256i ok = _mm256_and_si256(in_front, in_guard);
-    const __m256i X = _mm256_and_si256(ok, round_to_i64(_mm256_mul_pd(u, scale)));
-    const __m256i Y = _mm256_and_si256(ok, round_to_i64(_mm256_mul_pd(w, scale)));
-    __m256i code = _mm256_and_si256(_mm256_cmpgt_epi64(zero, X), _mm256_set1_epi64x(1));
-    code = _mm256_or_si256(code, _mm256_and_si256(_mm256_cmpgt_epi64(X, xmax),
-                                                  _mm256_set1_epi64x(2)));
-    code = _mm256_or_si256(code, _mm256_and_si256(_mm256_cmpgt_epi64(zero, Y),
-                                                  _mm256_set1_epi64x(4)));
-    code = _mm256_or_si256(code, _mm256_and_si256(_mm256_cmpgt_epi64(Y, ymax),
-                                                  _mm256_set1_epi64x(8)));
-    code = _mm256_and_si256(ok, code);
-    // in front: 0 in the guard band, else kOutsideGuard; behind the near plane: kBehindNear.
-    const __m256i flags = _mm256_or_si256(
-        _mm256_and_si256(in_front, _mm256_andnot_si256(in_guard, _mm256_set1_epi64x(kOutsideGuard))),
-        _mm256_andnot_si256(in_front, _mm256_set1_epi64x(kBehindNear)));
-    _mm256_storeu_pd(out.x + i, p[0]);
-    _mm256_storeu_pd(out.y + i, p[1]);
-    _mm256_storeu_pd(out.z + i, p[2]);
-    _mm256_storeu_si256(reinterpret_cast<__m256i*>(out.X + i), X);
-    _mm256_storeu_si256(reinterpret_cast<__m256i*>(out.Y + i), Y);
-    _mm_storeu_si128(reinterpret_cast<__m128i*>(out.flags + i), low_halves(flags));
-    _mm_storeu_si128(reinterpret_cast<__m128i*>(out.outcode + i), low_halves(code));
-  }
+  transform_vertices_impl<Avx2Double>(x, y, z, n, vt, out);
 }
 
 }  // namespace cfrp::mapping::internal::avx2

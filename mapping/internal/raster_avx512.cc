@@ -76,6 +76,34 @@ struct Avx512 {
   CFRP_AVX512 static int movemask(F m) { return static_cast<int>(k(m)); }
 };
 
+// 8 doubles per step, for the vertex transform.
+struct Avx512Double {
+  static constexpr int kLanes = 8;
+  using V = __m512d;
+  using Q = __m512i;
+  using M = __mmask8;
+  CFRP_AVX512 static V dset(double a) { return _mm512_set1_pd(a); }
+  CFRP_AVX512 static V dload_f(const float* p) { return _mm512_cvtps_pd(_mm256_loadu_ps(p)); }
+  CFRP_AVX512 static V dadd(V a, V b) { return _mm512_add_pd(a, b); }
+  CFRP_AVX512 static V dsub(V a, V b) { return _mm512_sub_pd(a, b); }
+  CFRP_AVX512 static V dmul(V a, V b) { return _mm512_mul_pd(a, b); }
+  CFRP_AVX512 static V ddiv(V a, V b) { return _mm512_div_pd(a, b); }
+  CFRP_AVX512 static M dge(V a, V b) { return _mm512_cmp_pd_mask(a, b, _CMP_GE_OQ); }
+  CFRP_AVX512 static M dabs_le(V a, V b) { return _mm512_cmp_pd_mask(_mm512_abs_pd(a), b, _CMP_LE_OQ); }
+  CFRP_AVX512 static M mand(M a, M b) { return static_cast<M>(a & b); }
+  CFRP_AVX512 static Q round_i64(V a) { return _mm512_cvtpd_epi64(a); }
+  CFRP_AVX512 static Q qset(std::int64_t a) { return _mm512_set1_epi64(a); }
+  CFRP_AVX512 static Q qselect(M m, Q a, Q b) { return _mm512_mask_blend_epi64(m, a, b); }
+  CFRP_AVX512 static M qlt(Q a, Q b) { return _mm512_cmplt_epi64_mask(a, b); }
+  CFRP_AVX512 static M qgt(Q a, Q b) { return _mm512_cmpgt_epi64_mask(a, b); }
+  CFRP_AVX512 static Q qor(Q a, Q b) { return _mm512_or_si512(a, b); }
+  CFRP_AVX512 static void dstore(double* p, V v) { _mm512_storeu_pd(p, v); }
+  CFRP_AVX512 static void qstore(std::int64_t* p, Q v) { _mm512_storeu_si512(p, v); }
+  CFRP_AVX512 static void store_low32(std::uint32_t* p, Q v) {
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(p), _mm512_cvtepi64_epi32(v));
+  }
+};
+
 #include "mapping/internal/raster_kernels.inc"
 
 }  // namespace
@@ -92,58 +120,7 @@ CFRP_AVX512 void resolve(const RasterTarget& target, const ResolveFrame& frame,
 
 CFRP_AVX512 void transform_vertices(const float* x, const float* y, const float* z, std::size_t n,
                                     const VertexTransform& vt, const CamVertexPlanes& out) {
-  __m512d r[3][3];
-  for (int i = 0; i < 3; ++i) {
-    for (int j = 0; j < 3; ++j) r[i][j] = _mm512_set1_pd(vt.R[i][j]);
-  }
-  const __m512d t0 = _mm512_set1_pd(vt.t[0]), t1 = _mm512_set1_pd(vt.t[1]),
-                t2 = _mm512_set1_pd(vt.t[2]);
-  const __m512d fx = _mm512_set1_pd(vt.fx), fy = _mm512_set1_pd(vt.fy);
-  const __m512d cx = _mm512_set1_pd(vt.cx), cy = _mm512_set1_pd(vt.cy);
-  const __m512d near = _mm512_set1_pd(vt.near), one = _mm512_set1_pd(1.0);
-  const __m512d guard = _mm512_set1_pd(kGuardBandPx);
-  const __m512d scale = _mm512_set1_pd(static_cast<double>(kSubpixelScale));
-  const __m512i xmax = _mm512_set1_epi64(vt.xmax), ymax = _mm512_set1_epi64(vt.ymax);
-  const __m512i zero = _mm512_setzero_si512();
-  for (std::size_t i = 0; i < n; i += 8) {
-    const __m512d d0 = _mm512_sub_pd(_mm512_cvtps_pd(_mm256_loadu_ps(x + i)), t0);
-    const __m512d d1 = _mm512_sub_pd(_mm512_cvtps_pd(_mm256_loadu_ps(y + i)), t1);
-    const __m512d d2 = _mm512_sub_pd(_mm512_cvtps_pd(_mm256_loadu_ps(z + i)), t2);
-    __m512d p[3];
-    for (int k = 0; k < 3; ++k) {
-      p[k] = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(r[0][k], d0), _mm512_mul_pd(r[1][k], d1)),
-                           _mm512_mul_pd(r[2][k], d2));
-    }
-    const __mmask8 in_front = _mm512_cmp_pd_mask(p[2], near, _CMP_GE_OQ);
-    const __m512d iz = _mm512_div_pd(one, p[2]);
-    const __m512d u = _mm512_add_pd(_mm512_mul_pd(_mm512_mul_pd(fx, p[0]), iz), cx);
-    const __m512d w = _mm512_add_pd(_mm512_mul_pd(_mm512_mul_pd(fy, p[1]), iz), cy);
-    const __mmask8 in_guard =
-        _mm512_cmp_pd_mask(_mm512_abs_pd(u), guard, _CMP_LE_OQ) &
-        _mm512_cmp_pd_mask(_mm512_abs_pd(w), guard, _CMP_LE_OQ);
-    const __mmask8 ok = in_front & in_guard;
-    const __m512i X = _mm512_maskz_cvtpd_epi64(ok, _mm512_mul_pd(u, scale));
-    const __m512i Y = _mm512_maskz_cvtpd_epi64(ok, _mm512_mul_pd(w, scale));
-    const __m512i one64 = _mm512_set1_epi64(1);
-    __m512i code = _mm512_maskz_mov_epi64(_mm512_cmplt_epi64_mask(X, zero), one64);
-    code = _mm512_mask_or_epi64(code, _mm512_cmpgt_epi64_mask(X, xmax), code,
-                                _mm512_set1_epi64(2));
-    code = _mm512_mask_or_epi64(code, _mm512_cmplt_epi64_mask(Y, zero), code,
-                                _mm512_set1_epi64(4));
-    code = _mm512_mask_or_epi64(code, _mm512_cmpgt_epi64_mask(Y, ymax), code,
-                                _mm512_set1_epi64(8));
-    code = _mm512_maskz_mov_epi64(ok, code);
-    const __m512i flags = _mm512_mask_blend_epi64(
-        in_front, _mm512_set1_epi64(kBehindNear),
-        _mm512_maskz_mov_epi64(static_cast<__mmask8>(~in_guard), _mm512_set1_epi64(kOutsideGuard)));
-    _mm512_storeu_pd(out.x + i, p[0]);
-    _mm512_storeu_pd(out.y + i, p[1]);
-    _mm512_storeu_pd(out.z + i, p[2]);
-    _mm512_storeu_si512(out.X + i, X);
-    _mm512_storeu_si512(out.Y + i, Y);
-    _mm256_storeu_si256(reinterpret_cast<__m256i*>(out.flags + i), _mm512_cvtepi64_epi32(flags));
-    _mm256_storeu_si256(reinterpret_cast<__m256i*>(out.outcode + i), _mm512_cvtepi64_epi32(code));
-  }
+  transform_vertices_impl<Avx512Double>(x, y, z, n, vt, out);
 }
 
 }  // namespace cfrp::mapping::internal::avx512

@@ -450,4 +450,63 @@ void resolve_impl(const RasterTarget& target, const ResolveFrame& fr, const Reso
   }
 }
 
+// CameraFrame::transform (raster_frame.h) of n points given as coordinate planes, kLanes of D at
+// a time, into the planes of `out` (whole groups: inputs and outputs hold n rounded up to the
+// lane count). The scalar snap's double operations in the same order, so the same results bit
+// for bit (tested). D provides: kLanes; V (double vector), Q (int64 vector), M (lane mask);
+//   dset(double) dload_f(const float*) (kLanes floats, widened) dadd dsub dmul ddiv
+//   dge(a, b) (a ≥ b, false for NaN) dabs_le(a, b) (|a| ≤ b, false for NaN) mand(m, n)
+//   round_i64(V) (nearest, ties to even: cvtsd2si in the default mode; valid for |a| < 2^51)
+//   qset(int64) qselect(m, a, b) = m ? b : a  qlt qgt (int64 compares → M) qor
+//   dstore(double*, V) qstore(int64*, Q) store_low32(uint32*, Q) (values below 2^31)
+template <class D>
+void transform_vertices_impl(const float* x, const float* y, const float* z, std::size_t n,
+                             const VertexTransform& vt, const CamVertexPlanes& out) {
+  using V = typename D::V;
+  using Q = typename D::Q;
+  using M = typename D::M;
+  V r[3][3];
+  for (int i = 0; i < 3; ++i) {
+    for (int j = 0; j < 3; ++j) r[i][j] = D::dset(vt.R[i][j]);
+  }
+  const V t0 = D::dset(vt.t[0]), t1 = D::dset(vt.t[1]), t2 = D::dset(vt.t[2]);
+  const V fx = D::dset(vt.fx), fy = D::dset(vt.fy), cx = D::dset(vt.cx), cy = D::dset(vt.cy);
+  const V near = D::dset(vt.near), one = D::dset(1.0), guard = D::dset(kGuardBandPx);
+  const V scale = D::dset(static_cast<double>(kSubpixelScale));
+  const Q xmax = D::qset(vt.xmax), ymax = D::qset(vt.ymax), zero = D::qset(0);
+  for (std::size_t i = 0; i < n; i += D::kLanes) {
+    const V d0 = D::dsub(D::dload_f(x + i), t0);
+    const V d1 = D::dsub(D::dload_f(y + i), t1);
+    const V d2 = D::dsub(D::dload_f(z + i), t2);
+    V p[3];
+    for (int k = 0; k < 3; ++k) {
+      p[k] = D::dadd(D::dadd(D::dmul(r[0][k], d0), D::dmul(r[1][k], d1)), D::dmul(r[2][k], d2));
+    }
+    const M in_front = D::dge(p[2], near);
+    const V iz = D::ddiv(one, p[2]);
+    const V u = D::dadd(D::dmul(D::dmul(fx, p[0]), iz), cx);
+    const V w = D::dadd(D::dmul(D::dmul(fy, p[1]), iz), cy);
+    const M in_guard = D::mand(D::dabs_le(u, guard), D::dabs_le(w, guard));
+    const M ok = D::mand(in_front, in_guard);
+    // Flagged lanes: X = Y = 0 and no outcode, as the scalar snap leaves them.
+    const Q X = D::qselect(ok, zero, D::round_i64(D::dmul(u, scale)));
+    const Q Y = D::qselect(ok, zero, D::round_i64(D::dmul(w, scale)));
+    Q code = D::qselect(D::qlt(X, zero), zero, D::qset(1));
+    code = D::qor(code, D::qselect(D::qgt(X, xmax), zero, D::qset(2)));
+    code = D::qor(code, D::qselect(D::qlt(Y, zero), zero, D::qset(4)));
+    code = D::qor(code, D::qselect(D::qgt(Y, ymax), zero, D::qset(8)));
+    code = D::qselect(ok, zero, code);
+    // In front: 0 in the guard band, else kOutsideGuard; behind the near plane: kBehindNear.
+    const Q flags = D::qselect(in_front, D::qset(kBehindNear),
+                               D::qselect(in_guard, D::qset(kOutsideGuard), zero));
+    D::dstore(out.x + i, p[0]);
+    D::dstore(out.y + i, p[1]);
+    D::dstore(out.z + i, p[2]);
+    D::qstore(out.X + i, X);
+    D::qstore(out.Y + i, Y);
+    D::store_low32(out.flags + i, flags);
+    D::store_low32(out.outcode + i, code);
+  }
+}
+
 }  // namespace
