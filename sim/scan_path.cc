@@ -103,6 +103,33 @@ Pose3 camera_pose(const Waypoint& w, const Eigen::Vector3d& strip_dir) {
   return T;
 }
 
+// Each pose replaced by the mean of the poses within ±h samples, h = half_window shrunk near
+// the ends so the window stays symmetric (the path keeps its start and end points); translations
+// averaged, rotations as the normalised mean of sign-aligned quaternions (poses close together).
+std::vector<Pose3> moving_average(const std::vector<Pose3>& poses, int half_window) {
+  const int n = static_cast<int>(poses.size());
+  std::vector<Eigen::Quaterniond> q(poses.size());
+  for (int k = 0; k < n; ++k) q[static_cast<std::size_t>(k)] = Eigen::Quaterniond(poses[static_cast<std::size_t>(k)].linear());
+  std::vector<Pose3> out(poses.size(), Pose3::Identity());
+  for (int k = 0; k < n; ++k) {
+    const int h = std::min({half_window, k, n - 1 - k});
+    const int j0 = k - h, j1 = k + h;
+    Eigen::Vector3d t = Eigen::Vector3d::Zero();
+    Eigen::Vector4d qs = Eigen::Vector4d::Zero();
+    const Eigen::Quaterniond& qk = q[static_cast<std::size_t>(k)];
+    for (int j = j0; j <= j1; ++j) {
+      t += poses[static_cast<std::size_t>(j)].translation();
+      const Eigen::Quaterniond& qj = q[static_cast<std::size_t>(j)];
+      qs += qj.dot(qk) < 0 ? Eigen::Vector4d(-qj.coeffs()) : Eigen::Vector4d(qj.coeffs());
+    }
+    Eigen::Quaterniond qm;
+    qm.coeffs() = qs.normalized();
+    out[static_cast<std::size_t>(k)].linear() = qm.toRotationMatrix();
+    out[static_cast<std::size_t>(k)].translation() = t / static_cast<double>(j1 - j0 + 1);
+  }
+  return out;
+}
+
 // Resamples a polyline of poses at constant speed.
 std::vector<Pose3> resample(const std::vector<Pose3>& poses, double speed, double dt) {
   std::vector<double> s(poses.size(), 0.0);
@@ -133,6 +160,7 @@ Trajectory plan_path(const geometry::TriangleMesh& mesh, const geometry::CameraI
   if (!(c.overlap >= 0 && c.overlap < 0.95)) errors.push_back("overlap must be in [0, 0.95)");
   if (!(c.sample_dt_s > 0 && c.sample_dt_s <= 0.1)) errors.push_back("sample dt must be in (0, 0.1] s");
   if (c.side != 1 && c.side != -1) errors.push_back("side must be +1 or -1");
+  if (!(c.blend_m >= 0 && c.blend_m <= 0.05)) errors.push_back("blend must be in [0, 0.05] m");
   if (mesh.num_faces() == 0) errors.push_back("mesh has no faces");
   geometry::throw_if_invalid(errors, "scan path configuration");
   const geometry::PinholeCamera cam(camera);
@@ -221,6 +249,10 @@ Trajectory plan_path(const geometry::TriangleMesh& mesh, const geometry::CameraI
   }
   if (poses.size() < 2) throw std::invalid_argument("scan path: the part is not visible from the scan side");
   traj.T_part_camera = resample(poses, c.speed_mps, c.sample_dt_s);
+  if (c.blend_m > 0) {
+    const int half = static_cast<int>(std::lround(c.blend_m / (c.speed_mps * c.sample_dt_s)));
+    if (half > 0) traj.T_part_camera = moving_average(traj.T_part_camera, half);
+  }
 
   if (c.kind == PathKind::kSixDof) {
     // Smooth extra motion in all six degrees of freedom on top of the coverage path.

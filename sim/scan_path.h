@@ -42,6 +42,12 @@ struct ScanPathConfig {
   double rotation_rate_deg_s = 45.0;     // kRotate: about the optical axis
   double rotate_seconds = 8.0;           // kRotate: duration
   double sample_dt_s = 0.001;            // trajectory sample spacing
+  // The robot controller's blending (a zone / blend radius): the camera pose at each sample is
+  // the average of the poses within ±blend_m of path length, so the velocity changes smoothly
+  // instead of at every 2 mm waypoint of the planned polyline, and strip turns are rounded. It
+  // shortens the corners by up to about blend_m / 3. 0: the polyline at constant speed (the
+  // default), [0, 0.05] m.
+  double blend_m = 0;
   double max_seconds = 0;                // 0: the whole path; else truncate
   // Which side of the part's thinnest axis to scan: +1 or -1 (the side the outward normals of
   // the large faces point to; +1 = +Z for the procedural parts).

@@ -66,6 +66,7 @@ SimConfig read(const config::Document& doc, SimConfig c) {
   path.get("speed_mps", c.path.speed_mps, Range::between(0.001, 5));
   path.get("overlap", c.path.overlap, Range::between(0, 0.9));
   path.get_length("margin_mm", c.path.margin_m);
+  path.get_length("blend_mm", c.path.blend_m, Range::between(0, 50));
   path.get("rotation_rate_deg_per_s", c.path.rotation_rate_deg_s);
   path.get("rotate_s", c.path.rotate_seconds, Range::above(0));
   path.get("side", c.path.side, Range::between(-1, 1));

@@ -2,8 +2,12 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <vector>
 
+#include "sim/parts.h"
 #include "sim/ray_caster.h"
 
 namespace cfrp::sim {
@@ -109,6 +113,59 @@ TEST(ScanPathTest, InterpolatesBetweenSamples) {
   EXPECT_NEAR(t.at(std::chrono::milliseconds(5)).translation().x(), 0.5, 1e-12);
   EXPECT_NEAR(t.at(std::chrono::milliseconds(50)).translation().x(), 1.0, 1e-12);
   EXPECT_NEAR(t.at(-std::chrono::milliseconds(5)).translation().x(), 0.0, 1e-12);
+}
+
+// Blending (ScanPathConfig::blend_m) smooths the velocity changes at the planned waypoints: on
+// Three Hills the path over 12 frames at 125 fps is much closer to a quadratic in time (what the
+// registration's pose polynomial assumes), it keeps its timing (the same samples) and stays
+// within the corner cut of the polyline.
+TEST(ScanPathTest, BlendingSmoothsTheMotionAndStaysNearThePolyline) {
+  const auto mesh = make_three_hills();
+  ScanPathConfig c;
+  const Trajectory raw = plan_path(mesh, default_camera(), c);
+  c.blend_m = 0.005;
+  const Trajectory blended = plan_path(mesh, default_camera(), c);
+  ASSERT_EQ(blended.T_part_camera.size(), raw.T_part_camera.size());
+  // How far the path is from a quadratic over 12 frames at 125 fps (96 ms), the span over which
+  // the registration fits its pose polynomial: the RMS residual of a least-squares quadratic in
+  // time, per window (every 50 ms), as a distribution over the path (the strip turns, where any
+  // path bends by a strip spacing, are a few % of the windows).
+  auto quadratic_residuals = [](const Trajectory& t) {
+    std::vector<double> rms;
+    const int frames = 12, step = 8;  // samples of 1 ms
+    Eigen::MatrixXd A(frames, 3);
+    for (int i = 0; i < frames; ++i) A.row(i) << 1.0, i, double(i) * i;
+    const Eigen::MatrixXd P = A * (A.transpose() * A).ldlt().solve(A.transpose());
+    for (std::size_t k0 = 0; k0 + frames * step < t.T_part_camera.size(); k0 += 50) {
+      Eigen::MatrixXd Y(frames, 3);
+      for (int i = 0; i < frames; ++i) {
+        Y.row(i) = t.T_part_camera[k0 + static_cast<std::size_t>(i * step)].translation().transpose();
+      }
+      rms.push_back(std::sqrt((Y - P * Y).squaredNorm() / frames));
+    }
+    std::sort(rms.begin(), rms.end());
+    return rms;
+  };
+  const auto r_raw = quadratic_residuals(raw), r_blended = quadratic_residuals(blended);
+  auto at = [](const std::vector<double>& v, double q) { return v[static_cast<std::size_t>(q * (v.size() - 1))]; };
+  for (const double q : {0.5, 0.9, 0.99}) {
+    std::printf("quadratic residual over 96 ms, %2.0f %%: polyline %.4f mm, blended %.4f mm\n",
+                100 * q, at(r_raw, q) * 1e3, at(r_blended, q) * 1e3);
+    EXPECT_LT(at(r_blended, q), at(r_raw, q) / 2.5) << "quantile " << q;
+  }
+  double max_dev = 0, max_angle = 0;
+  for (std::size_t k = 0; k < raw.T_part_camera.size(); ++k) {
+    max_dev = std::max(max_dev, (blended.T_part_camera[k].translation() -
+                                 raw.T_part_camera[k].translation()).norm());
+    max_angle = std::max(max_angle, geometry::rotation_angle_between(blended.T_part_camera[k],
+                                                                    raw.T_part_camera[k]));
+  }
+  std::printf("blended vs polyline: largest offset %.3f mm, rotation %.3f deg\n", max_dev * 1e3,
+              max_angle * 180 / M_PI);
+  EXPECT_LT(max_dev, c.blend_m / 2);
+  EXPECT_GT(max_dev, 0.0);
+  c.blend_m = 0.06;
+  EXPECT_THROW(plan_path(mesh, default_camera(), c), std::invalid_argument);
 }
 
 TEST(ScanPathTest, InvalidConfigIsRejected) {

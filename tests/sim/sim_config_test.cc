@@ -35,8 +35,10 @@ TEST(SimConfigTest, DocumentedExampleParsesToTheDefaults) {
 TEST(SimConfigTest, ConvertsUnitsAtTheBoundary) {
   const SimConfig c = parse_sim_config(
       "[camera]\nexposure_ms = 0.5\nstandoff_mm = 200\n[leds]\nradius_mm = 50\ncount = 12\n"
+      "[path]\nblend_mm = 4\n"
       "[cell]\npose_noise_mm = 0.2\ncontroller_offset_ms = 12.5\n",
       "units.toml");
+  EXPECT_DOUBLE_EQ(c.path.blend_m, 0.004);
   EXPECT_DOUBLE_EQ(c.sensor.exposure_s, 0.0005);
   EXPECT_DOUBLE_EQ(c.sensor.standoff_m, 0.2);
   EXPECT_DOUBLE_EQ(c.sensor.ring.radius_m, 0.05);
@@ -48,17 +50,18 @@ TEST(SimConfigTest, ConvertsUnitsAtTheBoundary) {
 TEST(SimConfigTest, ReportsEveryProblemAtOnceWithLinesAndSuggestions) {
   try {
     parse_sim_config(
-        "[camera]\nfx_pxx = 900\nbit_depth = 40\n[path]\nkind = \"spiral\"\n"
+        "[camera]\nfx_pxx = 900\nbit_depth = 40\n[path]\nkind = \"spiral\"\nblend_mm = 80\n"
         "[cell.T_base_part]\nq_wxyz = [0.5, 0.5, 0.0, 0.0]\n",
         "bad.toml");
     FAIL() << "expected ConfigError";
   } catch (const config::ConfigError& e) {
     const std::string msg = e.what();
-    EXPECT_GE(e.errors().size(), 4u) << msg;
+    EXPECT_GE(e.errors().size(), 5u) << msg;
     EXPECT_NE(msg.find("bad.toml:2"), std::string::npos) << msg;
     EXPECT_NE(msg.find("fx_px"), std::string::npos) << msg;        // did you mean
     EXPECT_NE(msg.find("bit_depth"), std::string::npos) << msg;
     EXPECT_NE(msg.find("spiral"), std::string::npos) << msg;
+    EXPECT_NE(msg.find("blend_mm"), std::string::npos) << msg;
     EXPECT_NE(msg.find("unit quaternion"), std::string::npos) << msg;
   }
 }
