@@ -105,27 +105,28 @@ Pose3 camera_pose(const Waypoint& w, const Eigen::Vector3d& strip_dir) {
 
 // Each pose replaced by the mean of the poses within ±h samples, h = half_window shrunk near
 // the ends so the window stays symmetric (the path keeps its start and end points); translations
-// averaged, rotations as the normalised mean of sign-aligned quaternions (poses close together).
+// averaged, rotations as the normalised mean of quaternions made sign-continuous along the path
+// (poses in a window are close together). Prefix sums: O(n) for any window.
 std::vector<Pose3> moving_average(const std::vector<Pose3>& poses, int half_window) {
-  const int n = static_cast<int>(poses.size());
-  std::vector<Eigen::Quaterniond> q(poses.size());
-  for (int k = 0; k < n; ++k) q[static_cast<std::size_t>(k)] = Eigen::Quaterniond(poses[static_cast<std::size_t>(k)].linear());
-  std::vector<Pose3> out(poses.size(), Pose3::Identity());
-  for (int k = 0; k < n; ++k) {
-    const int h = std::min({half_window, k, n - 1 - k});
-    const int j0 = k - h, j1 = k + h;
-    Eigen::Vector3d t = Eigen::Vector3d::Zero();
-    Eigen::Vector4d qs = Eigen::Vector4d::Zero();
-    const Eigen::Quaterniond& qk = q[static_cast<std::size_t>(k)];
-    for (int j = j0; j <= j1; ++j) {
-      t += poses[static_cast<std::size_t>(j)].translation();
-      const Eigen::Quaterniond& qj = q[static_cast<std::size_t>(j)];
-      qs += qj.dot(qk) < 0 ? Eigen::Vector4d(-qj.coeffs()) : Eigen::Vector4d(qj.coeffs());
-    }
+  const std::size_t n = poses.size();
+  std::vector<Eigen::Vector3d> st(n + 1, Eigen::Vector3d::Zero());
+  std::vector<Eigen::Vector4d> sq(n + 1, Eigen::Vector4d::Zero());
+  Eigen::Quaterniond prev = Eigen::Quaterniond::Identity();
+  for (std::size_t k = 0; k < n; ++k) {
+    Eigen::Quaterniond q(poses[k].linear());
+    if (k > 0 && q.dot(prev) < 0) q.coeffs() = -q.coeffs();
+    prev = q;
+    st[k + 1] = st[k] + poses[k].translation();
+    sq[k + 1] = sq[k] + q.coeffs();
+  }
+  std::vector<Pose3> out(n, Pose3::Identity());
+  for (std::size_t k = 0; k < n; ++k) {
+    const std::size_t h = std::min({static_cast<std::size_t>(half_window), k, n - 1 - k});
+    const std::size_t j0 = k - h, j1 = k + h + 1;  // [j0, j1)
     Eigen::Quaterniond qm;
-    qm.coeffs() = qs.normalized();
-    out[static_cast<std::size_t>(k)].linear() = qm.toRotationMatrix();
-    out[static_cast<std::size_t>(k)].translation() = t / static_cast<double>(j1 - j0 + 1);
+    qm.coeffs() = (sq[j1] - sq[j0]).normalized();
+    out[k].linear() = qm.toRotationMatrix();
+    out[k].translation() = (st[j1] - st[j0]) / static_cast<double>(j1 - j0);
   }
   return out;
 }
