@@ -63,6 +63,7 @@ struct EvalFibreArgs {
   double speed_mps = 0.1, pose_noise_mm = 0.05, pose_noise_deg = 0.01;
   double path_blend_mm = 0;
   int pose_window = mapping::RegistrationConfig{}.pose_smoothing_window;
+  int pose_degree = mapping::RegistrationConfig{}.pose_smoothing_degree;
   std::optional<double> lobe_sigma_rad;
   std::string estimator = "motion", registration = "6dof", model = "cone";
   std::string solver = "grid-gauss-newton";  // cone model solver (fibre_estimator.h)
@@ -175,8 +176,9 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   mapping::RegistrationConfig rc;
   rc.set_size = sensor.nominal.ring.count;
   rc.pose_smoothing_window = a.pose_window;
+  rc.pose_smoothing_degree = a.pose_degree;
   if (const auto problems = rc.validate(); !problems.empty()) {
-    std::string msg = "registration (--pose-window, the sensor's LED count):";
+    std::string msg = "registration (--pose-window, --pose-degree, the sensor's LED count):";
     for (const auto& p : problems) msg += " " + p + ";";
     throw UsageError(msg);
   }
@@ -519,7 +521,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       {"estimator", a.estimator}, {"model", a.model}, {"solver", a.solver}, {"calibration", a.calibration},
       {"lobe_sigma_rad_calibrated", ec.cone.lobe_sigma_rad}, {"registration", a.registration},
       {"lobe_sigma_rad", cfg.sensor.lobe_sigma_rad}, {"pose_noise_mm", a.pose_noise_mm},
-      {"pose_noise_deg", a.pose_noise_deg}, {"pose_window", rc.pose_smoothing_window}, {"seed", a.seed}, {"width", camera.width()},
+      {"pose_noise_deg", a.pose_noise_deg}, {"pose_window", rc.pose_smoothing_window}, {"pose_degree", rc.pose_smoothing_degree}, {"seed", a.seed}, {"width", camera.width()},
       {"height", camera.height()}, {"leds", n}, {"smoothing_radius_px", a.smoothing_radius},
       {"smoothing", a.smoothing}, {"smoothing_gate_deg", a.smoothing_gate_deg},
       {"sets", sets_done},
@@ -851,6 +853,10 @@ void add_eval_commands(CLI::App& app) {
   fibre->add_option("--pose-window", a->pose_window,
                     "frames the pose smoothing fits over (RegistrationConfig::pose_smoothing_window; "
                     "<= the set size: the set only)")
+      ->capture_default_str();
+  fibre->add_option("--pose-degree", a->pose_degree,
+                    "degree of the pose polynomial (RegistrationConfig::pose_smoothing_degree; "
+                    "-1: the reported poses as they are)")
       ->capture_default_str();
   fibre->add_option("--lobe-sigma-rad", a->lobe_sigma_rad, "specular lobe width (default 0.2)");
   fibre->add_option("--solver", a->solver, "cone model solver: grid-gauss-newton | gauss-newton | grid")
