@@ -61,7 +61,7 @@ struct EvalFibreArgs {
   std::string camera;  // sensor.toml-style file: [camera] and [leds]
   std::string config;  // sim.toml
   double speed_mps = 0.1, pose_noise_mm = 0.05, pose_noise_deg = 0.01;
-  double path_blend_mm = 0;
+  std::optional<double> path_blend_mm;  // unset: the config's [path] blend_mm (default 0)
   int pose_window = mapping::RegistrationConfig{}.pose_smoothing_window;
   int pose_degree = mapping::RegistrationConfig{}.pose_smoothing_degree;
   std::optional<double> lobe_sigma_rad;
@@ -128,7 +128,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
     throw UsageError(std::string("--path: ") + e.what());
   }
   cfg.path.speed_mps = a.speed_mps;
-  cfg.path.blend_m = a.path_blend_mm * 1e-3;
+  if (a.path_blend_mm) cfg.path.blend_m = *a.path_blend_mm * 1e-3;
   cfg.path.rotation_rate_deg_s = a.rotation_deg_s;
   cfg.path.standoff_m = cfg.sensor.standoff_m;
   if (a.lobe_sigma_rad) cfg.sensor.lobe_sigma_rad = *a.lobe_sigma_rad;
@@ -517,7 +517,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   }
   std::fprintf(stderr, "\n");
   nlohmann::json j{
-      {"part", part.label}, {"field", a.field}, {"path", a.path}, {"speed_mps", a.speed_mps}, {"path_blend_mm", a.path_blend_mm},
+      {"part", part.label}, {"field", a.field}, {"path", a.path}, {"speed_mps", a.speed_mps}, {"path_blend_mm", cfg.path.blend_m * 1e3},
       {"estimator", a.estimator}, {"model", a.model}, {"solver", a.solver}, {"calibration", a.calibration},
       {"lobe_sigma_rad_calibrated", ec.cone.lobe_sigma_rad}, {"registration", a.registration},
       {"lobe_sigma_rad", cfg.sensor.lobe_sigma_rad}, {"pose_noise_mm", a.pose_noise_mm},
@@ -845,9 +845,8 @@ void add_eval_commands(CLI::App& app) {
   fibre->add_option("--speed-mps", a->speed_mps, "sensor speed")->capture_default_str();
   fibre->add_option("--path-blend-mm", a->path_blend_mm,
                     "robot controller blending: poses averaged over ±this much path (0: the "
-                    "planned polyline)")
-      ->check(CLI::Range(0.0, 50.0))
-      ->capture_default_str();
+                    "planned polyline; default: the config's [path] blend_mm, else 0)")
+      ->check(CLI::Range(0.0, 50.0));
   fibre->add_option("--pose-noise-mm", a->pose_noise_mm, "reported pose noise")->capture_default_str();
   fibre->add_option("--pose-noise-deg", a->pose_noise_deg, "reported pose noise")->capture_default_str();
   fibre->add_option("--pose-window", a->pose_window,

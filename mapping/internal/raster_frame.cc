@@ -183,10 +183,8 @@ void CameraFrame::snap(CamVertex& v) const {
   // Round to nearest (cvtsd2si in the default rounding mode; llrint without the libm call).
   v.X = _mm_cvtsd_si64(_mm_set_sd(u * static_cast<double>(kSubpixelScale)));
   v.Y = _mm_cvtsd_si64(_mm_set_sd(w * static_cast<double>(kSubpixelScale)));
-  const std::int64_t xmax = std::int64_t{width - 1} * kSubpixelScale;
-  const std::int64_t ymax = std::int64_t{height - 1} * kSubpixelScale;
-  v.outcode = (v.X < 0 ? 1u : 0u) | (v.X > xmax ? 2u : 0u) | (v.Y < 0 ? 4u : 0u) |
-              (v.Y > ymax ? 8u : 0u);
+  v.outcode = (v.X < 0 ? 1u : 0u) | (v.X > vt.xmax ? 2u : 0u) | (v.Y < 0 ? 4u : 0u) |
+              (v.Y > vt.ymax ? 8u : 0u);
 }
 
 
