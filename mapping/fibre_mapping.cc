@@ -1,5 +1,7 @@
 #include "mapping/fibre_mapping.h"
 
+#include <Eigen/Cholesky>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -158,6 +160,7 @@ std::vector<std::string> FibreEstimationConfig::validate() const {
   if (!(min_modulation >= 0)) e.push_back("min_modulation must be >= 0");
   if (!(max_residual > 0)) e.push_back("max_residual must be > 0");
   if (smoothing_radius_px < 0 || smoothing_radius_px > 8) e.push_back("smoothing_radius_px must be in [0, 8]");
+  for (const auto& m : refinement.validate()) e.push_back(m);
   return e;
 }
 
@@ -540,6 +543,35 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
   // e^{2jψ} weighted by modulation, then the 3D direction cos θ (cos ψ t₁ + sin ψ t₂) + sin θ n.
   // θ of a neighbour whose ψ̂ sits across the 0/π wrap from the mean (axial distance > 90°,
   // i.e. (cos ψ_q, sin ψ_q)·(cos ψ̄, sin ψ̄) < 0) counts with its sign flipped.
+  // Weights: the modulation, and with residual_weighting also 1 / (1 + (res / r₀)²), r₀ the
+  // median residual of the set's accepted pixels (what the camera noise leaves): a pixel whose
+  // samples the model explains worse than the noise (mixed tows near an edge, a crimp
+  // reversal) counts less.
+  auto& wt = out.scratch_weight;
+  wt.resize(np);
+  float r0 = 0;
+  if (cfg.residual_weighting) {
+    auto& res = out.scratch_residual;
+    res.clear();
+    res.reserve(np);
+    for (std::size_t p = 0; p < np; ++p) {
+      if (ok[p]) res.push_back(out.residual[p]);
+    }
+    if (!res.empty()) {
+      std::nth_element(res.begin(), res.begin() + static_cast<long>(res.size() / 2), res.end());
+      r0 = std::max(1e-5f, res[res.size() / 2]);
+    }
+  }
+  for (std::size_t p = 0; p < np; ++p) {
+    if (!ok[p]) continue;
+    float f = 1;
+    if (r0 > 0) {
+      const float x = out.residual[p] / r0;
+      f = 1.0f / (1.0f + x * x);
+      c2[p] *= f, s2[p] *= f;
+    }
+    wt[p] = out.modulation[p] * f;
+  }
   const int r = cfg.smoothing_radius_px;
   for (int v = 0; v < h; ++v) {
     for (int u = 0; u < w; ++u) {
@@ -570,8 +602,8 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
             const std::size_t q = row + uu;
             if (!ok[q]) continue;
             const float sign = cp[q] * ca + sp[q] * sa < 0 ? -1.0f : 1.0f;
-            st += out.modulation[q] * sign * out.tilt_rad[q];
-            sw += out.modulation[q];
+            st += wt[q] * sign * out.tilt_rad[q];
+            sw += wt[q];
           }
         }
         th = sw > 0 ? st / sw : 0.0f;
@@ -601,6 +633,218 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
   out.timing.estimation_s = std::chrono::duration<double>(t_mid - t_start).count();
   out.timing.mapping_s = std::chrono::duration<double>(t_end - t_mid).count();
   return EstimateStatus::kOk;
+}
+
+namespace {
+
+// g_i(ψ, θ) of the cone model (fibre_estimator.h) for tangent-frame h, l.
+double cone_g(const Eigen::Vector3f& h, const Eigen::Vector3f& l, double psi, double tilt,
+              double inv_2s2, double kappa) {
+  const double ct = std::cos(tilt), st = std::sin(tilt);
+  const double fx = ct * std::cos(psi), fy = ct * std::sin(psi), fz = st;
+  const double hf = h.x() * fx + h.y() * fy + h.z() * fz;
+  const double lf = l.x() * fx + l.y() * fy + l.z() * fz;
+  return std::exp(-hf * hf * inv_2s2) + kappa * std::sqrt(std::max(0.0, 1.0 - lf * lf));
+}
+
+}  // namespace
+
+std::vector<std::string> ShiftRefinementConfig::validate() const {
+  std::vector<std::string> e;
+  if (iterations < 0 || iterations > 20) e.push_back("refinement iterations must be in [0, 20]");
+  if (stride_px < 1 || stride_px > 64) e.push_back("refinement stride_px must be in [1, 64]");
+  if (!(max_residual > 0 && max_residual <= 1)) e.push_back("refinement max_residual must be in (0, 1]");
+  if (!(prior_sigma_px > 0 && prior_sigma_px <= 100)) e.push_back("refinement prior_sigma_px must be in (0, 100]");
+  if (!(max_shift_px > 0 && max_shift_px <= 50)) e.push_back("refinement max_shift_px must be in (0, 50]");
+  if (min_pixels < 1) e.push_back("refinement min_pixels must be >= 1");
+  if (!(smoothing_sigma_px > 0 && smoothing_sigma_px <= 8)) e.push_back("refinement smoothing_sigma_px must be in (0, 8]");
+  if (!(min_step_px >= 0 && min_step_px < 1)) e.push_back("refinement min_step_px must be in [0, 1)");
+  return e;
+}
+
+// Per pixel of the subset, computed once per set (the fitted angles stay fixed; P depends only
+// on the span of the model's derivatives, not on A or the iteration).
+struct RegistrationRefiner::PixelTerms {
+  std::int32_t k;                  // index into the subset
+  float kf[kMaxImages];            // y_i = (I_i − black) · kf_i
+  float g[kMaxImages];             // g_i(ψ̂, θ̂)
+  float P[kMaxImages * kMaxImages];  // I − J (JᵀJ)⁻¹ Jᵀ, J = [∂g/∂ψ, ∂g/∂θ, g, 1]
+};
+
+RegistrationRefiner::RegistrationRefiner() = default;
+RegistrationRefiner::~RegistrationRefiner() = default;
+
+ShiftRefinementStats RegistrationRefiner::refine(Registration& reg, RegisteredSet& set,
+                                                 const FibreEstimationConfig& cfg,
+                                                 const SurfaceFilterConfig& filter, FibreMeasurements& meas,
+                                                 SampleLocations* where) {
+  const ShiftRefinementConfig& rc = cfg.refinement;
+  ShiftRefinementStats st;
+  const int n = set.n;
+  const auto un = static_cast<std::size_t>(n);
+  if (rc.iterations <= 0 || cfg.model != FibreModel::kCone || !set_is_consistent(set, cfg) ||
+      set.sample_shift_px.size() != un) {
+    return st;
+  }
+  // The subset: every stride-th accepted pixel.
+  pixels_.clear();
+  const int stride = rc.stride_px;
+  for (int v = stride / 2; v < set.height; v += stride) {
+    for (int u = stride / 2; u < set.width; u += stride) {
+      const std::size_t p = static_cast<std::size_t>(v) * static_cast<std::size_t>(set.width) + static_cast<std::size_t>(u);
+      if (meas.valid[p] && meas.residual[p] <= rc.max_residual) pixels_.push_back(static_cast<std::int32_t>(p));
+    }
+  }
+  if (static_cast<int>(pixels_.size()) < rc.min_pixels) return st;
+
+  const SetGeometry geo(set, cfg);
+  const double inv_2s2 = 0.5 / (cfg.cone.lobe_sigma_rad * cfg.cone.lobe_sigma_rad);
+  const double kappa = cfg.cone.diffuse_ratio;
+  terms_.resize(pixels_.size());
+  std::size_t nt = 0;
+  Eigen::Vector3f hv[kMaxImages], lv[kMaxImages];
+  for (std::size_t k = 0; k < pixels_.size(); ++k) {
+    const auto p = static_cast<std::size_t>(pixels_[k]);
+    PixelTerms& t = terms_[nt];
+    const Eigen::Vector3d X = set.point[p].cast<double>();
+    const Eigen::Vector3d nrm = set.normal[p].cast<double>().normalized();
+    Eigen::Vector3d t1, t2;
+    tangent_basis(nrm, t1, t2);
+    geo.tangent_directions(X, t1, t2, nrm, hv, lv);
+    const double psi = meas.angle_rad[p], tilt = meas.tilt_rad[p];
+    constexpr double kStep = 1e-4;
+    Eigen::Matrix<double, Eigen::Dynamic, 4, 0, kMaxImages, 4> J(n, 4);
+    for (int i = 0; i < n; ++i) {
+      Eigen::Vector3d l;
+      const double F = geo.falloff(i, X, cfg.emission_exponent, l);
+      t.kf[i] = static_cast<float>(geo.inv_gain[i] / (F * vignetting(cfg, geo.radius2(i, X))));
+      const double g0 = cone_g(hv[i], lv[i], psi, tilt, inv_2s2, kappa);
+      t.g[i] = static_cast<float>(g0);
+      J(i, 0) = (cone_g(hv[i], lv[i], psi + kStep, tilt, inv_2s2, kappa) -
+                 cone_g(hv[i], lv[i], psi - kStep, tilt, inv_2s2, kappa)) / (2 * kStep);
+      J(i, 1) = (cone_g(hv[i], lv[i], psi, tilt + kStep, inv_2s2, kappa) -
+                 cone_g(hv[i], lv[i], psi, tilt - kStep, inv_2s2, kappa)) / (2 * kStep);
+      J(i, 2) = g0, J(i, 3) = 1;
+    }
+    const Eigen::Matrix4d JtJ = J.transpose() * J;
+    const Eigen::LDLT<Eigen::Matrix4d> ldlt(JtJ);
+    if (ldlt.info() != Eigen::Success || !(ldlt.vectorD().minCoeff() > 1e-12 * JtJ.trace())) continue;
+    const Eigen::Matrix<double, 4, Eigen::Dynamic, 0, 4, kMaxImages> JtInv = ldlt.solve(J.transpose());
+    for (int i = 0; i < n; ++i) {
+      for (int j = 0; j < n; ++j) {
+        t.P[i * n + j] = static_cast<float>((i == j ? 1.0 : 0.0) - J.row(i).dot(JtInv.col(j)));
+      }
+    }
+    t.k = static_cast<std::int32_t>(k);
+    ++nt;
+  }
+  if (static_cast<int>(nt) < rc.min_pixels) return st;
+
+  // Gauss–Newton on the shifts: the reference's fixed (the gauge), the prior centred on the
+  // shifts the set came with (the poses' registration).
+  const int ref = n / 2;
+  start_.assign(set.sample_shift_px.begin(), set.sample_shift_px.end());
+  const double prior = 1.0 / (rc.prior_sigma_px * rc.prior_sigma_px);
+  constexpr int kMax = 2 * kMaxImages;
+  using Mat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMax, kMax>;
+  using Vec = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMax, 1>;
+  for (int it = 0; it < rc.iterations; ++it) {
+    reg.sample_subset(set, pixels_, static_cast<float>(rc.smoothing_sigma_px), values_, grad_);
+    Mat H = Mat::Zero(2 * n, 2 * n);
+    Vec g = Vec::Zero(2 * n);
+    double sum_r2 = 0;
+    int used = 0;
+    for (std::size_t q = 0; q < nt; ++q) {
+      const PixelTerms& t = terms_[q];
+      const std::size_t base = static_cast<std::size_t>(t.k) * un;
+      double y[kMaxImages], r[kMaxImages], Pr[kMaxImages], bu[kMaxImages], bv[kMaxImages];
+      bool good = true;
+      double sg = 0, sgg = 0, sy = 0, sgy = 0;
+      for (int i = 0; i < n; ++i) {
+        good = good && grad_[base + static_cast<std::size_t>(i)] != Eigen::Vector2f::Zero();
+        y[i] = (values_[base + static_cast<std::size_t>(i)] - cfg.black_level_dn) * t.kf[i];
+        sg += t.g[i], sgg += t.g[i] * t.g[i], sy += y[i], sgy += t.g[i] * y[i];
+      }
+      const double mean = sy / n, det = n * sgg - sg * sg;
+      if (!good || !(mean > 0) || !(det > 0)) continue;
+      // (A, C) at the fitted angles; the residual, normalised by the mean sample.
+      const double A = (n * sgy - sg * sy) / det, C = (sy - A * sg) / n;
+      const double inv_mean = 1.0 / mean;
+      double rr = 0;
+      for (int i = 0; i < n; ++i) {
+        r[i] = (y[i] - A * t.g[i] - C) * inv_mean;
+        rr += r[i] * r[i];
+        const Eigen::Vector2f& gr = grad_[base + static_cast<std::size_t>(i)];
+        bu[i] = t.kf[i] * gr.x() * inv_mean, bv[i] = t.kf[i] * gr.y() * inv_mean;
+      }
+      if (!(A > 0) || rr > rc.max_residual * rc.max_residual * n) continue;
+      for (int i = 0; i < n; ++i) {
+        double s = 0;
+        for (int j = 0; j < n; ++j) s += t.P[i * n + j] * r[j];
+        Pr[i] = s;
+      }
+      for (int i = 0; i < n; ++i) {
+        g[2 * i] += bu[i] * Pr[i], g[2 * i + 1] += bv[i] * Pr[i];
+        for (int j = i; j < n; ++j) {
+          const double pij = t.P[i * n + j];
+          H(2 * i, 2 * j) += pij * bu[i] * bu[j];
+          H(2 * i, 2 * j + 1) += pij * bu[i] * bv[j];
+          H(2 * i + 1, 2 * j) += pij * bv[i] * bu[j];
+          H(2 * i + 1, 2 * j + 1) += pij * bv[i] * bv[j];
+        }
+      }
+      sum_r2 += rr;
+      ++used;
+    }
+    st.pixels = used;
+    st.rms_residual = used > 0 ? std::sqrt(sum_r2 / (used * n)) : 0.0;
+    if (used < rc.min_pixels) break;
+    // The data term in units of the residual variance per sample (the pixel's 4 parameters
+    // taken out of its degrees of freedom), so the prior weighs against the evidence.
+    H.triangularView<Eigen::StrictlyLower>() = H.transpose().triangularView<Eigen::StrictlyLower>();
+    const double inv_var = 1.0 / std::max(1e-12, sum_r2 / (static_cast<double>(used) * std::max(1, n - 4)));
+    H *= inv_var;
+    g *= inv_var;
+    for (int i = 0; i < n; ++i) {
+      const Eigen::Vector2f off = set.sample_shift_px[static_cast<std::size_t>(i)] - start_[static_cast<std::size_t>(i)];
+      H(2 * i, 2 * i) += prior, H(2 * i + 1, 2 * i + 1) += prior;
+      g[2 * i] += prior * off.x(), g[2 * i + 1] += prior * off.y();
+    }
+    for (int c = 0; c < 2; ++c) {
+      H.row(2 * ref + c).setZero();
+      H.col(2 * ref + c).setZero();
+      H(2 * ref + c, 2 * ref + c) = 1;
+      g[2 * ref + c] = 0;
+    }
+    const Vec d = -H.ldlt().solve(g);
+    if (!d.allFinite()) break;
+    double max_step = 0;
+    for (int i = 0; i < n; ++i) {
+      Eigen::Vector2f& s = set.sample_shift_px[static_cast<std::size_t>(i)];
+      const Eigen::Vector2f step = d.segment<2>(2 * i).cast<float>();
+      max_step = std::max(max_step, static_cast<double>(step.norm()));
+      s += step;
+      const Eigen::Vector2f off = s - start_[static_cast<std::size_t>(i)];
+      const float len = off.norm();
+      if (len > rc.max_shift_px) s = start_[static_cast<std::size_t>(i)] + off * static_cast<float>(rc.max_shift_px / len);
+    }
+    st.max_step_px = max_step;
+    st.applied = true;
+    ++st.iterations;
+    if (max_step < rc.min_step_px) break;
+  }
+  if (!st.applied) {
+    std::copy(start_.begin(), start_.end(), set.sample_shift_px.begin());
+    return st;
+  }
+  shifts_.assign(set.sample_shift_px.begin(), set.sample_shift_px.end());
+  std::copy(start_.begin(), start_.end(), set.sample_shift_px.begin());
+  if (reg.resample_latest(set, shifts_, where) != SetStatus::kOk) {
+    st.applied = false;
+    return st;
+  }
+  estimate_fibres(set, cfg, filter, meas);
+  return st;
 }
 
 void calibrate_flat_field(const RegisteredSet& set, double black_level_dn,

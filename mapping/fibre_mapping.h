@@ -41,6 +41,38 @@ enum class FibreEstimatorKind { kMotion, kStatic };
 // kHalfVector: fit_half_vector_model; kHarmonic: fit_harmonics on the half-vector azimuths only.
 enum class FibreModel { kCone, kHalfVector, kHarmonic };
 
+// Registration refinement from the reflectance model (docs/registration.md, "Shift
+// refinement"). The poses place the samples of a set to a fraction of a pixel, and on crimped
+// or textured tows a fraction of a pixel moves the fibre angle by tenths of a degree. After a
+// first estimate, the samples of each image are moved by one shift (distorted pixels, the same
+// over the image) that best explains what the per-pixel cone models leave: per pixel of a
+// subset, the residual r = y − m(ψ̂, θ̂, A, C) and the sample gradients B (∂y_i/∂shift_i) give,
+// with the pixel's four parameters eliminated (Schur complement),
+//   (Σ Bᵀ P B / s² + Λ) δ = −Σ Bᵀ P r / s² − Λ (shift − shift₀),   P = I − J (JᵀJ)⁻¹ Jᵀ,
+// s² the residual variance per sample, Λ the prior (prior_sigma_px per axis around the poses'
+// registration shift₀); Gauss–Newton steps on samples of the images smoothed by a Gaussian of
+// smoothing_sigma_px (a smooth function of the position: the pixel-scale striations would make
+// the linearisation hold only over a tenth of a pixel). The reference image's shift stays (it
+// is the gauge). Pixels whose fit residual exceeds max_residual (tow edges, gaps) are left out.
+struct ShiftRefinementConfig {
+  int iterations = 8;               // Gauss–Newton steps; 0: off
+  int stride_px = 3;                // the subset: every stride-th row and column
+  double max_residual = 0.03;       // rms / mean of a pixel's fit above this: not used
+  double prior_sigma_px = 1.0;      // 1σ of the poses' registration error, per axis
+  double max_shift_px = 3.0;        // |shift − shift₀| bound
+  int min_pixels = 200;             // fewer usable pixels: no refinement
+  double smoothing_sigma_px = 1.0;  // Gaussian the refinement samples the images with
+  double min_step_px = 0.005;       // a smaller step ends the iterations
+  std::vector<std::string> validate() const;
+};
+struct ShiftRefinementStats {
+  int pixels = 0;           // pixels in the last step's normal equations
+  int iterations = 0;       // steps taken
+  double rms_residual = 0;  // their rms residual / mean sample in the last step
+  double max_step_px = 0;   // largest shift change of the last step
+  bool applied = false;     // the set was resampled and estimated again
+};
+
 struct FibreEstimationConfig {
   FibreEstimatorKind kind = FibreEstimatorKind::kMotion;
   FibreModel model = FibreModel::kCone;
@@ -57,6 +89,10 @@ struct FibreEstimationConfig {
   double min_mean_dn = 10;                            // a₀ below: too dark
   double saturation_dn = 4095;                        // any sample ≥ this: rejected
   int smoothing_radius_px = 1;                        // 0: per pixel
+  // The average weighs each pixel by modulation / (1 + (residual / r₀)²), r₀ the set's median
+  // residual (docs/registration.md, "Shift refinement"); false: by the modulation alone.
+  bool residual_weighting = true;
+  ShiftRefinementConfig refinement;                   // RegistrationRefiner (cone model only)
   std::vector<std::string> validate() const;
 };
 
@@ -101,7 +137,7 @@ struct FibreMeasurements {
   // Scratch reused between calls: no heap allocation once sized for an image.
   std::vector<std::uint8_t> scratch_ok;
   std::vector<std::int32_t> scratch_candidates;
-  std::vector<float> scratch_c2, scratch_s2, scratch_cpsi, scratch_spsi;
+  std::vector<float> scratch_c2, scratch_s2, scratch_cpsi, scratch_spsi, scratch_weight, scratch_residual;
 
   // Starts a new set of w × h pixels: every per-pixel array zeroed (capacity kept), the per-set
   // counters cleared, `registered` set; rejected_sets and the scratch buffers are kept.
@@ -119,6 +155,28 @@ enum class EstimateStatus {
 // once `out` has been sized by a first call at the same image size.
 EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& estimation,
                                const SurfaceFilterConfig& filter, FibreMeasurements& out);
+
+// The refinement of one set: after estimate_fibres(set, cfg, filter, meas) on the set of
+// reg.register_latest(), estimates the shifts on every stride-th accepted pixel (steps on
+// Registration::sample_subset()), then resamples the set with them
+// (Registration::resample_latest(), set.sample_shift_px) and estimates again into `meas`.
+// Does nothing when cfg.refinement.iterations = 0, the model is not the cone model or too few
+// pixels qualify. Never throws for a bad set. No heap allocation once sized.
+class RegistrationRefiner {
+ public:
+  RegistrationRefiner();
+  ~RegistrationRefiner();
+  ShiftRefinementStats refine(Registration& reg, RegisteredSet& set, const FibreEstimationConfig& cfg,
+                              const SurfaceFilterConfig& filter, FibreMeasurements& meas,
+                              SampleLocations* where = nullptr);
+
+ private:
+  struct PixelTerms;
+  std::vector<std::int32_t> pixels_;
+  std::vector<PixelTerms> terms_;
+  std::vector<float> values_;
+  std::vector<Eigen::Vector2f> grad_, shifts_, start_;
+};
 
 // Sensor calibrations, run on static sets (all N images at one pose) registered like any other.
 // Flat field: a diffuse, isotropic target (resin-like, Lambertian) filling the view, plus the

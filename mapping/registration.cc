@@ -27,6 +27,7 @@ const char* to_string(SetStatus s) {
     case SetStatus::kBadImage: return "bad image";
     case SetStatus::kBadPose: return "bad pose";
     case SetStatus::kProjectorError: return "projector error";
+    case SetStatus::kNotLatestSet: return "not the latest registered set";
   }
   return "?";
 }
@@ -219,10 +220,14 @@ bool Registration::smooth_set_poses(std::vector<geometry::Pose3>& poses) {
                       config_.pose_noise_rad);
 }
 
+void Registration::window(const Slot** set) const {
+  const int n = config_.set_size;
+  for (int i = 0; i < n; ++i) set[i] = slots_[(next_ + static_cast<std::size_t>(i)) % slots_.size()].get();
+}
+
 void Registration::begin_set(RegisteredSet& out, const Slot** set, SampleLocations* where) {
   const int n = config_.set_size;
-  // Slots in time order: oldest at next_.
-  for (int i = 0; i < n; ++i) set[i] = slots_[(next_ + static_cast<std::size_t>(i)) % slots_.size()].get();
+  window(set);  // time order: oldest at next_
   const Slot& ref = *set[n / 2];
   const int w = pinhole_.width(), h = pinhole_.height();
   const std::size_t np = static_cast<std::size_t>(w) * h;
@@ -276,6 +281,7 @@ struct ForwardView {
   const float* image;
   int stride;          // floats per image row
   const float* depth;  // camera Z per pinhole pixel (+inf: no surface)
+  float du = 0, dv = 0;  // shift added to the distorted sample position (resample_latest)
 };
 
 // v inside [lo, hi], and lo for NaN (so the float-to-int conversions below are always defined).
@@ -289,10 +295,14 @@ struct ForwardView {
 // the sampling window; value[j] is the sample (meaningless where the test failed), (u[j], v[j])
 // the distorted sample position, NaN where the test failed. Branch-free over the points, so the
 // compiler vectorises it (gathers) for the widest ISA of the machine.
-__attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"))) void forward_project(
+// kGradient: also writes the derivatives of the bilinear sample with respect to the sample
+// position, (gu[j], gv[j]) = ∂value/∂(u, v) (0 where the test failed).
+template <bool kGradient>
+[[gnu::always_inline]] inline void forward_project_impl(
     const ForwardCamera& c, const ForwardView& view, int count, const float* __restrict X,
     const float* __restrict Y, const float* __restrict Z, std::int32_t* __restrict ok,
-    float* __restrict value, float* __restrict su, float* __restrict sv) {
+    float* __restrict value, float* __restrict su, float* __restrict sv, float* __restrict gu,
+    float* __restrict gv) {
   const float r0 = view.R[0], r1 = view.R[1], r2 = view.R[2], r3 = view.R[3], r4 = view.R[4];
   const float r5 = view.R[5], r6 = view.R[6], r7 = view.R[7], r8 = view.R[8];
   const float t0 = view.t[0], t1 = view.t[1], t2 = view.t[2];
@@ -322,31 +332,46 @@ __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"))) vo
     const float radial = 1 + rr * (k1 + rr * (k2 + rr * k3));
     const float xd = x * radial + 2 * p1 * x * y + p2 * (rr + 2 * x * x);
     const float yd = y * radial + p1 * (rr + 2 * y * y) + 2 * p2 * x * y;
-    const float u = fx * xd + cx, v = fy * yd + cy;
+    const float u = fx * xd + cx + view.du, v = fy * yd + cy + view.dv;
     const bool sampled = (u >= c.umin) & (u <= c.umax) & (v >= c.vmin) & (v <= c.vmax);
     const float uc = clamp_low_nan(u, 0.0f, su_max), vc = clamp_low_nan(v, 0.0f, sv_max);
     const int u0 = static_cast<int>(uc), v0 = static_cast<int>(vc);  // truncation = floor (≥ 0)
     const float a = uc - static_cast<float>(u0), b = vc - static_cast<float>(v0);
     const int q = v0 * stride + u0;
-    value[j] = (1 - b) * ((1 - a) * img[q] + a * img[q + 1]) +
-               b * ((1 - a) * img[q + stride] + a * img[q + stride + 1]);
+    const float i00 = img[q], i01 = img[q + 1], i10 = img[q + stride], i11 = img[q + stride + 1];
+    value[j] = (1 - b) * ((1 - a) * i00 + a * i01) + b * ((1 - a) * i10 + a * i11);
     const bool pass = front & inside & visible & sampled;
     ok[j] = pass ? ok[j] : 0;
     su[j] = pass ? u : nan;
     sv[j] = pass ? v : nan;
+    if constexpr (kGradient) {
+      gu[j] = pass ? (1 - b) * (i01 - i00) + b * (i11 - i10) : 0.0f;
+      gv[j] = pass ? (1 - a) * (i10 - i00) + a * (i11 - i01) : 0.0f;
+    }
   }
+}
+
+__attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"))) void forward_project(
+    const ForwardCamera& c, const ForwardView& view, int count, const float* __restrict X,
+    const float* __restrict Y, const float* __restrict Z, std::int32_t* __restrict ok,
+    float* __restrict value, float* __restrict su, float* __restrict sv) {
+  forward_project_impl<false>(c, view, count, X, Y, Z, ok, value, su, sv, nullptr, nullptr);
+}
+
+// The same for a few points (the refinement's subset), with the gradients; not vectorised.
+void forward_project_gradient(const ForwardCamera& c, const ForwardView& view, int count,
+                              const float* X, const float* Y, const float* Z, std::int32_t* ok,
+                              float* value, float* su, float* sv, float* gu, float* gv) {
+  forward_project_impl<true>(c, view, count, X, Y, Z, ok, value, su, sv, gu, gv);
 }
 
 }  // namespace
 
-SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* where) {
-  const int n = config_.set_size;
-  if (filled_ < slots_.size()) return SetStatus::kNotEnoughFrames;
-  const Slot* set[32];
-  begin_set(out, set, where);
-  const int w = pinhole_.width(), h = pinhole_.height();
-  const std::size_t np = static_cast<std::size_t>(w) * h;
-  const auto& k = camera_.intrinsics();
+namespace {
+
+ForwardCamera make_forward_camera(const geometry::PinholeCamera& camera, const RegistrationConfig& config,
+                                  int w, int h) {
+  const auto& k = camera.intrinsics();
   const auto& d = k.distortion;
   ForwardCamera c;
   c.fx = static_cast<float>(k.fx), c.fy = static_cast<float>(k.fy);
@@ -354,11 +379,40 @@ SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* whe
   c.k1 = static_cast<float>(d.k1), c.k2 = static_cast<float>(d.k2), c.k3 = static_cast<float>(d.k3);
   c.p1 = static_cast<float>(d.p1), c.p2 = static_cast<float>(d.p2);
   c.wlim = static_cast<float>(w) - 0.5f, c.hlim = static_cast<float>(h) - 0.5f;
-  c.umin = static_cast<float>(config_.border_px), c.vmin = c.umin;
-  c.umax = static_cast<float>(w - 1 - config_.border_px);
-  c.vmax = static_cast<float>(h - 1 - config_.border_px);
-  c.tol = static_cast<float>(config_.occlusion_tolerance_m);
+  c.umin = static_cast<float>(config.border_px), c.vmin = c.umin;
+  c.umax = static_cast<float>(w - 1 - config.border_px);
+  c.vmax = static_cast<float>(h - 1 - config.border_px);
+  c.tol = static_cast<float>(config.occlusion_tolerance_m);
   c.width = w, c.height = h;
+  return c;
+}
+
+ForwardView make_forward_view(const geometry::Pose3& T_part_camera, const cv::Mat& image,
+                              const std::vector<float>& depth, const Eigen::Vector2f& shift) {
+  const geometry::Pose3 T_camera_part = T_part_camera.inverse();
+  ForwardView view;
+  for (int r = 0; r < 3; ++r) {
+    for (int col = 0; col < 3; ++col) view.R[3 * r + col] = static_cast<float>(T_camera_part.linear()(r, col));
+    view.t[r] = static_cast<float>(T_camera_part.translation()[r]);
+  }
+  view.image = image.ptr<float>(0);
+  view.stride = static_cast<int>(image.step1());
+  view.depth = depth.data();
+  view.du = shift.x(), view.dv = shift.y();
+  return view;
+}
+
+}  // namespace
+
+
+SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* where) {
+  const int n = config_.set_size;
+  if (filled_ < slots_.size()) return SetStatus::kNotEnoughFrames;
+  const Slot* set[32];
+  begin_set(out, set, where);
+  out.sample_shift_px.assign(static_cast<std::size_t>(n), Eigen::Vector2f::Zero());
+  const int w = pinhole_.width(), h = pinhole_.height();
+  const std::size_t np = static_cast<std::size_t>(w) * h;
   // The reference pixels that hit the mesh, as structure of arrays (no allocation once sized).
   fp_pixel_.resize(np), fp_ok_.resize(np), fp_x_.resize(np), fp_y_.resize(np), fp_z_.resize(np);
   fp_value_.resize(np * static_cast<std::size_t>(n)), fp_u_.resize(np), fp_v_.resize(np);
@@ -367,21 +421,45 @@ SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* whe
     if (out.triangle_id[p] < 0) continue;
     fp_pixel_[m] = static_cast<std::int32_t>(p);
     fp_x_[m] = out.point[p].x(), fp_y_[m] = out.point[p].y(), fp_z_[m] = out.point[p].z();
-    fp_ok_[m] = 1;
     ++m;
   }
+  fp_count_ = m;
+  fp_reference_frame_id_ = out.reference_frame_id;
+  forward_pass(out, set, where);
+  ++counters_.sets;
+  return SetStatus::kOk;
+}
+
+SetStatus Registration::resample_latest(RegisteredSet& out, std::span<const Eigen::Vector2f> shift_px,
+                                        SampleLocations* where) {
+  const int n = config_.set_size;
+  if (filled_ < slots_.size()) return SetStatus::kNotEnoughFrames;
+  const Slot* set[32];
+  window(set);
+  if (out.n != n || out.reference_frame_id != set[n / 2]->frame_id ||
+      fp_reference_frame_id_ != out.reference_frame_id || out.width != pinhole_.width() ||
+      out.height != pinhole_.height() || shift_px.size() != static_cast<std::size_t>(n)) {
+    return SetStatus::kNotLatestSet;
+  }
+  for (const Eigen::Vector2f& s : shift_px) {
+    if (!std::isfinite(s.x()) || !std::isfinite(s.y())) return SetStatus::kBadPose;
+  }
+  std::copy(shift_px.begin(), shift_px.end(), out.sample_shift_px.begin());
+  if (where) where->uv.assign(out.valid.size() * static_cast<std::size_t>(n), Eigen::Vector2f(NAN, NAN));
+  forward_pass(out, set, where);
+  return SetStatus::kOk;
+}
+
+void Registration::forward_pass(RegisteredSet& out, const Slot* const* set, SampleLocations* where) {
+  const int n = config_.set_size;
+  const int w = pinhole_.width(), h = pinhole_.height();
+  const ForwardCamera c = make_forward_camera(camera_, config_, w, h);
+  const int m = fp_count_;
+  std::fill(fp_ok_.begin(), fp_ok_.begin() + m, 1);
   const auto un = static_cast<std::size_t>(n);
   for (int i = 0; i < n; ++i) {
-    const geometry::Pose3 T_camera_part = out.T_part_camera[static_cast<std::size_t>(i)].inverse();
-    ForwardView view;
-    for (int r = 0; r < 3; ++r) {
-      for (int col = 0; col < 3; ++col) view.R[3 * r + col] = static_cast<float>(T_camera_part.linear()(r, col));
-      view.t[r] = static_cast<float>(T_camera_part.translation()[r]);
-    }
-    const cv::Mat& img = set[i]->image;
-    view.image = img.ptr<float>(0);
-    view.stride = static_cast<int>(img.step1());
-    view.depth = set[i]->buffers.depth_m.data();
+    const ForwardView view = make_forward_view(out.T_part_camera[static_cast<std::size_t>(i)], set[i]->image,
+                                               set[i]->buffers.depth_m, out.sample_shift_px[static_cast<std::size_t>(i)]);
     // Samples of image i over the hit pixels, image-major; transposed into the pixel-major
     // virtual image once all N are done (one pass over it instead of N strided ones).
     float* value_i = fp_value_.data() + static_cast<std::size_t>(i) * static_cast<std::size_t>(m);
@@ -394,6 +472,7 @@ SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* whe
       }
     }
   }
+  std::fill(out.valid.begin(), out.valid.end(), std::uint8_t{0});
   std::size_t num_valid = 0;
   const auto um = static_cast<std::size_t>(m);
   for (int j = 0; j < m; ++j) {
@@ -406,8 +485,79 @@ SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* whe
     ++num_valid;
   }
   out.num_valid = num_valid;
-  ++counters_.sets;
-  return SetStatus::kOk;
+}
+
+namespace {
+
+// Gaussian-weighted sample (weights normalised over the ±3σ window, clamped to the image) and
+// its derivatives with respect to (u, v): a smooth function of the position.
+void gaussian_sample(const cv::Mat& img, float u, float v, float sigma, float& value, float& gu, float& gv) {
+  const int rad = std::max(1, static_cast<int>(std::ceil(3 * sigma)));
+  const int u0 = static_cast<int>(std::floor(u)), v0 = static_cast<int>(std::floor(v));
+  const float inv2 = 0.5f / (sigma * sigma);
+  float wu[32], dwu[32], wv[32], dwv[32];
+  const int taps = 2 * rad + 2;
+  for (int t = 0; t < taps; ++t) {
+    const float du = static_cast<float>(u0 - rad + t) - u, dv = static_cast<float>(v0 - rad + t) - v;
+    wu[t] = std::exp(-du * du * inv2), dwu[t] = 2 * du * inv2 * wu[t];  // ∂w/∂u = −∂w/∂du
+    wv[t] = std::exp(-dv * dv * inv2), dwv[t] = 2 * dv * inv2 * wv[t];
+  }
+  float su = 0, sdu = 0, sv = 0, sdv = 0;
+  for (int t = 0; t < taps; ++t) su += wu[t], sdu += dwu[t], sv += wv[t], sdv += dwv[t];
+  float s = 0, s_u = 0, s_v = 0;
+  for (int tv = 0; tv < taps; ++tv) {
+    const int row = std::clamp(v0 - rad + tv, 0, img.rows - 1);
+    const float* r = img.ptr<float>(row);
+    float a = 0, ad = 0;
+    for (int tu = 0; tu < taps; ++tu) {
+      const float x = r[std::clamp(u0 - rad + tu, 0, img.cols - 1)];
+      a += wu[tu] * x, ad += dwu[tu] * x;
+    }
+    s += wv[tv] * a, s_u += wv[tv] * ad, s_v += dwv[tv] * a;
+  }
+  // Normalised: S / (Wu Wv), derivatives by the quotient rule.
+  const float W = su * sv;
+  value = s / W;
+  gu = (s_u - value * sdu * sv) / W;
+  gv = (s_v - value * su * sdv) / W;
+}
+
+}  // namespace
+
+void Registration::sample_subset(const RegisteredSet& set_in, std::span<const std::int32_t> pixels,
+                                 float sigma_px, std::vector<float>& value, std::vector<Eigen::Vector2f>& gradient) {
+  const int n = config_.set_size;
+  const auto un = static_cast<std::size_t>(n);
+  value.assign(pixels.size() * un, 0.0f);
+  gradient.assign(pixels.size() * un, Eigen::Vector2f::Zero());
+  if (filled_ < slots_.size() || set_in.n != n || pixels.empty()) return;
+  const Slot* set[32];
+  window(set);
+  const int w = pinhole_.width(), h = pinhole_.height();
+  const ForwardCamera c = make_forward_camera(camera_, config_, w, h);
+  const std::size_t k = pixels.size();
+  gr_x_.resize(k), gr_y_.resize(k), gr_z_.resize(k), gr_ok_.resize(k);
+  gr_value_.resize(k), gr_u_.resize(k), gr_v_.resize(k), gr_gu_.resize(k), gr_gv_.resize(k);
+  for (std::size_t j = 0; j < k; ++j) {
+    const Eigen::Vector3f& X = set_in.point[static_cast<std::size_t>(pixels[j])];
+    gr_x_[j] = X.x(), gr_y_[j] = X.y(), gr_z_[j] = X.z();
+  }
+  const float sigma = std::clamp(sigma_px, 0.0f, 8.0f);
+  for (int i = 0; i < n; ++i) {
+    const ForwardView view = make_forward_view(set_in.T_part_camera[static_cast<std::size_t>(i)], set[i]->image,
+                                               set[i]->buffers.depth_m, set_in.sample_shift_px[static_cast<std::size_t>(i)]);
+    std::fill(gr_ok_.begin(), gr_ok_.end(), 1);
+    forward_project_gradient(c, view, static_cast<int>(k), gr_x_.data(), gr_y_.data(), gr_z_.data(),
+                             gr_ok_.data(), gr_value_.data(), gr_u_.data(), gr_v_.data(), gr_gu_.data(),
+                             gr_gv_.data());
+    for (std::size_t j = 0; j < k; ++j) {
+      if (!gr_ok_[j]) continue;
+      float val = gr_value_[j], gu = gr_gu_[j], gv = gr_gv_[j];
+      if (sigma > 0) gaussian_sample(set[i]->image, gr_u_[j], gr_v_[j], sigma, val, gu, gv);
+      value[j * un + static_cast<std::size_t>(i)] = val;
+      gradient[j * un + static_cast<std::size_t>(i)] = {gu, gv};
+    }
+  }
 }
 
 SetStatus Registration::register_latest_planar(RegisteredSet& out, SampleLocations* where) {
@@ -415,6 +565,8 @@ SetStatus Registration::register_latest_planar(RegisteredSet& out, SampleLocatio
   if (filled_ < slots_.size()) return SetStatus::kNotEnoughFrames;
   const Slot* set[32];
   begin_set(out, set, where);
+  out.sample_shift_px.assign(static_cast<std::size_t>(n), Eigen::Vector2f::Zero());
+  fp_reference_frame_id_ = ~std::uint64_t{0};  // not resampled: resample_latest() refuses it
   const Slot& ref = *set[n / 2];
   const int w = pinhole_.width(), h = pinhole_.height();
   const std::size_t np = static_cast<std::size_t>(w) * h;

@@ -18,6 +18,7 @@
 #include <deque>
 #include <memory>
 #include <opencv2/core.hpp>
+#include <span>
 #include <string>
 #include <vector>
 
@@ -74,6 +75,7 @@ enum class SetStatus {
   kBadImage,         // wrong size or type, or NaN intensities
   kBadPose,          // non-finite or non-rigid pose
   kProjectorError,
+  kNotLatestSet,     // resample_latest(): the set is not this window's last register_latest()
 };
 const char* to_string(SetStatus s);
 
@@ -93,6 +95,9 @@ struct RegisteredSet {
   std::vector<std::uint64_t> frame_id;
   std::size_t num_valid = 0;
   bool poses_smoothed = false;  // RegistrationConfig::pose_smoothing_degree applied to this set
+  // Per image: the shift added to its sample positions (distorted pixels) by
+  // Registration::resample_latest(); zero after register_latest().
+  std::vector<Eigen::Vector2f> sample_shift_px;
 
   float value(std::size_t p, int i) const { return values[p * static_cast<std::size_t>(n) + i]; }
 };
@@ -135,6 +140,21 @@ class Registration {
   // Registers the last N frames into `out` (buffers reused). `where`, if given, receives the
   // sample locations.
   SetStatus register_latest(RegisteredSet& out, SampleLocations* where = nullptr);
+  // Samples the set of the last register_latest() again with image i's sample positions moved
+  // by shift_px[i] (distorted pixels; out.sample_shift_px is set to them): the refinement of
+  // fibre_mapping.h. Throws std::invalid_argument if `out` is not the set of the last
+  // register_latest() of the current window or a shift is not finite.
+  SetStatus resample_latest(RegisteredSet& out, std::span<const Eigen::Vector2f> shift_px,
+                            SampleLocations* where = nullptr);
+  // Samples and their gradients ∂I_i/∂(u, v) (DN per pixel) of every image of the current window
+  // at the set's sample positions (with set.sample_shift_px) of `pixels` (reference grid
+  // indices): value / gradient[k n + i] for pixels[k], zero where the sample is not valid.
+  // sigma_px = 0: the bilinear sample and the derivative of its cell; > 0: the image smoothed by
+  // a Gaussian of that σ (a smooth function of the position, for the refinement's
+  // linearisation). `set` is the last register_latest() / resample_latest() result. No heap
+  // allocation once sized.
+  void sample_subset(const RegisteredSet& set, std::span<const std::int32_t> pixels, float sigma_px,
+                     std::vector<float>& value, std::vector<Eigen::Vector2f>& gradient);
   // The published planar-translation baseline: image i is sampled at the reference pixel
   // shifted by the camera translation relative to the reference, seen on a plane at the median
   // reference depth (no rotation, no parallax, no occlusion test). Same outputs as above.
@@ -148,6 +168,10 @@ class Registration {
   SetStatus reject(SetStatus status, std::uint64_t& reason);
   // Fills the per-set fields of `out` shared by both methods; returns the set in time order.
   void begin_set(RegisteredSet& out, const Slot** set, SampleLocations* where);
+  void window(const Slot** set) const;  // the last N slots in time order
+  // Forward projection of the gathered reference points (fp_*) into every image of the set with
+  // out.sample_shift_px: values, validity, sample locations.
+  void forward_pass(RegisteredSet& out, const Slot* const* set, SampleLocations* where);
   bool smooth_set_poses(std::vector<geometry::Pose3>& poses);
   const geometry::TriangleMesh& mesh_;
   geometry::PinholeCamera camera_;
@@ -167,6 +191,11 @@ class Registration {
   // mesh), reused between sets.
   std::vector<std::int32_t> fp_pixel_, fp_ok_;
   std::vector<float> fp_x_, fp_y_, fp_z_, fp_value_, fp_u_, fp_v_;
+  int fp_count_ = 0;
+  std::uint64_t fp_reference_frame_id_ = ~std::uint64_t{0};
+  // sample_gradients() scratch.
+  std::vector<std::int32_t> gr_ok_;
+  std::vector<float> gr_x_, gr_y_, gr_z_, gr_value_, gr_u_, gr_v_, gr_gu_, gr_gv_;
 };
 
 }  // namespace cfrp::mapping

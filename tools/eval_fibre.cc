@@ -77,6 +77,9 @@ struct EvalFibreArgs {
   double smoothing_gate_deg = 20;
   int sets = 16, smoothing_radius = 1;
   double max_residual = mapping::FibreEstimationConfig{}.max_residual;
+  int refine_iterations = mapping::ShiftRefinementConfig{}.iterations;   // 0: off
+  double refine_sigma_px = mapping::ShiftRefinementConfig{}.smoothing_sigma_px;
+  bool residual_weighting = mapping::FibreEstimationConfig{}.residual_weighting;
   std::uint64_t seed = 1;
   std::string json;
   std::optional<double> texture_contrast;  // diagnostics: override the field preset's
@@ -203,6 +206,12 @@ void run_eval_fibre(const EvalFibreArgs& a) {
     throw UsageError(std::string("--smoothing-radius / --smoothing-gate-deg: ") + e.what());
   }
   ec.max_residual = a.max_residual;
+  ec.refinement.iterations = a.refine_iterations;
+  ec.refinement.smoothing_sigma_px = a.refine_sigma_px;
+  ec.residual_weighting = a.residual_weighting;
+  if (const auto errors = ec.refinement.validate(); !errors.empty()) {
+    throw UsageError("--refine-iterations / --refine-sigma-px: " + errors.front());
+  }
   if (a.model == "cone") {
     ec.model = mapping::FibreModel::kCone;
   } else if (a.model == "half-vector") {
@@ -347,6 +356,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   mapping::RegisteredSet set;
   mapping::SampleLocations where;
   mapping::FibreMeasurements meas;
+  mapping::RegistrationRefiner refiner;
+  int sets_refined = 0, refine_steps = 0;
   cv::Mat image;
   std::ofstream dump;
   std::uint64_t scored = 0;
@@ -391,6 +402,11 @@ void run_eval_fibre(const EvalFibreArgs& a) {
         mapping::estimate_fibres_structure_tensor(set, pinhole, stc, fc, meas);
       } else {
         mapping::estimate_fibres(set, ec, fc, meas);
+        if (a.registration == "6dof") {
+          const auto rs = refiner.refine(reg, set, ec, fc, meas, &where);
+          refine_steps += rs.iterations;
+          if (rs.applied) ++sets_refined;
+        }
         smoother->apply(set, meas);
         mapping::apply_angle_lut(lut, set, meas);
       }
@@ -526,6 +542,9 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       {"smoothing", a.smoothing}, {"smoothing_gate_deg", a.smoothing_gate_deg},
       {"sets", sets_done},
       {"sets_pose_smoothed", sets_smoothed},
+      {"refinement", {{"iterations", a.refine_iterations}, {"sigma_px", a.refine_sigma_px},
+                      {"sets_refined", sets_refined}, {"steps", refine_steps}}},
+      {"residual_weighting", a.residual_weighting},
       {"valid_pixel_fraction", valid_fraction_sum / std::max(1, sets_done)},
       {"accepted_pixel_fraction", accepted_fraction_sum / std::max(1, sets_done)},
       {"registration_px", reg_px.json()},
@@ -889,6 +908,14 @@ void add_eval_commands(CLI::App& app) {
                     "diagnostics: override the field preset's striation contrast");
   fibre->add_option("--max-residual", a->max_residual, "cone fit: reject above this rms / mean")
       ->capture_default_str();
+  fibre->add_option("--refine-iterations", a->refine_iterations,
+                    "registration refinement from the cone model: Gauss-Newton steps (0: off; docs/registration.md)")
+      ->capture_default_str();
+  fibre->add_option("--refine-sigma-px", a->refine_sigma_px,
+                    "registration refinement: Gaussian the images are sampled with")
+      ->capture_default_str();
+  fibre->add_flag("!--no-residual-weighting", a->residual_weighting,
+                  "average angles by modulation only (not also by the fit residual)");
   fibre->add_option("--gap-width-mm", a->gap_width_mm, "diagnostics: override the preset's gap width");
   fibre->add_option("--crimp-deg", a->crimp_deg, "diagnostics: override the preset's weave crimp amplitude");
   fibre->add_option("--waviness-deg", a->waviness_deg,
