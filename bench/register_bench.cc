@@ -58,7 +58,7 @@ struct StageTimes {
   double projection = 0, forward = 0, estimation = 0, mapping = 0;  // seconds, summed
   // Thread CPU time of the same stages (estimation and mapping together): what the stages cost
   // on a loaded machine, where wall time includes waiting for the CPU.
-  double projection_cpu = 0, forward_cpu = 0, estimate_cpu = 0;
+  double projection_cpu = 0, forward_cpu = 0, estimate_cpu = 0, refine_cpu = 0;
   // The cheapest single set (frame for projection) by CPU time: on a shared machine the figure
   // least inflated by other processes (cache and core sharing).
   double min_projection_cpu = 1e9, min_forward_cpu = 1e9, min_estimate_cpu = 1e9;
@@ -72,6 +72,7 @@ struct Pipeline {
   mapping::Registration reg;
   mapping::RegisteredSet set;
   mapping::FibreMeasurements meas;
+  mapping::RegistrationRefiner refiner;
   StageTimes t;
   bool failed = false;
 
@@ -100,15 +101,19 @@ struct Pipeline {
       const double tf = seconds_since(t0);
       const double u2 = thread_cpu_seconds();
       mapping::estimate_fibres(set, ec, fc, meas);
+      const double e_s = meas.timing.estimation_s, m_s = meas.timing.mapping_s;
       const double u3 = thread_cpu_seconds();
+      refiner.refine(reg, set, ec, fc, meas);  // resamples and estimates again (if enabled)
+      const double u4 = thread_cpu_seconds();
       if (!timed) continue;
       t.forward_cpu += u2 - u1;
       t.estimate_cpu += u3 - u2;
+      t.refine_cpu += u4 - u3;
       t.min_forward_cpu = std::min(t.min_forward_cpu, u2 - u1);
       t.min_estimate_cpu = std::min(t.min_estimate_cpu, u3 - u2);
       t.forward += tf;
-      t.estimation += meas.timing.estimation_s;
-      t.mapping += meas.timing.mapping_s;
+      t.estimation += e_s;
+      t.mapping += m_s;
       t.accepted += meas.accepted;
       t.registered += meas.registered;
       t.grid_fallbacks += meas.grid_fallbacks;
@@ -131,7 +136,11 @@ int run_register(int argc, char** argv) {
   int sets = 16;
   double min_seconds = 1.0;
   int passes = 1;
+  int refine_iterations = mapping::ShiftRefinementConfig{}.iterations;
   app.add_option("--json", json_path, "write results as JSON to FILE");
+  app.add_option("--refine-iterations", refine_iterations,
+                 "registration refinement steps (mapping::ShiftRefinementConfig; 0: off)")
+      ->check(CLI::Range(0, 20))->capture_default_str();
   app.add_option("--parts", parts_arg, "comma-separated procedural parts")->capture_default_str();
   app.add_option("--sets", sets, "sets per round (frames rendered: sets + N - 1)")
       ->check(CLI::PositiveNumber)->capture_default_str();
@@ -237,6 +246,7 @@ int run_register(int argc, char** argv) {
       ec.cone.lobe_sigma_rad = tr.lobe_sigma_rad;
       ec.cone.diffuse_ratio = tr.kd_over_ks;
       ec.cone.solver = solver;
+      ec.refinement.iterations = refine_iterations;
       const double k = tr.vignetting_exponent / 2;
       ec.vignetting_r2 = -k;
       ec.vignetting_r4 = k * (k + 1) / 2;
@@ -283,6 +293,7 @@ int run_register(int argc, char** argv) {
             s.projection_cpu += p->t.projection_cpu;
             s.forward_cpu += p->t.forward_cpu;
             s.estimate_cpu += p->t.estimate_cpu;
+            s.refine_cpu += p->t.refine_cpu;
             s.min_projection_cpu = std::min(s.min_projection_cpu, p->t.min_projection_cpu);
             s.min_forward_cpu = std::min(s.min_forward_cpu, p->t.min_forward_cpu);
             s.min_estimate_cpu = std::min(s.min_estimate_cpu, p->t.min_estimate_cpu);
@@ -316,11 +327,11 @@ int run_register(int argc, char** argv) {
         const double fallback = static_cast<double>(sum.grid_fallbacks) /
                                 std::max(1.0, static_cast<double>(sum.registered));
         std::printf("%-15s %4dx%-4d %7d %5d %9.1f %9.1f %8.3f %8.3f %8.3f %8.3f %8.1f%% %8.2f%%"
-                    "   cpu ms: proj %.3f fwd %.3f est+map %.3f (cheapest: %.3f %.3f %.3f)\n",
+                    "   cpu ms: proj %.3f fwd %.3f est+map %.3f refine %.3f (cheapest: %.3f %.3f %.3f)\n",
                     name.c_str(), w, h, threads, sum.sets, sets_s, cpu_sets_s,
                     sum.projection * per, sum.forward * per, sum.estimation * per,
                     sum.mapping * per, 100 * accepted, 100 * fallback, sum.projection_cpu * per,
-                    sum.forward_cpu * per, sum.estimate_cpu * per, 1e3 * min_proj, 1e3 * min_fwd,
+                    sum.forward_cpu * per, sum.estimate_cpu * per, sum.refine_cpu * per, 1e3 * min_proj, 1e3 * min_fwd,
                     1e3 * min_est);
         std::fflush(stdout);
         results.push_back({{"part", name}, {"width", w}, {"height", h}, {"threads", threads},
@@ -332,11 +343,12 @@ int run_register(int argc, char** argv) {
                                            {"mapping", sum.mapping * per}}},
                            {"cpu_ms_per_set", {{"projection", sum.projection_cpu * per},
                                                {"forward_projection", sum.forward_cpu * per},
-                                               {"estimation_and_mapping", sum.estimate_cpu * per}}},
+                                               {"estimation_and_mapping", sum.estimate_cpu * per},
+                                               {"refinement", sum.refine_cpu * per}}},
                            {"cheapest_cpu_ms", {{"projection_per_frame", 1e3 * min_proj},
                                                 {"forward_projection", 1e3 * min_fwd},
                                                 {"estimation_and_mapping", 1e3 * min_est}}},
-                           {"passes", passes},
+                           {"passes", passes}, {"refine_iterations", refine_iterations},
                            {"accepted_pixel_fraction", accepted},
                            {"grid_fallback_fraction", fallback},
                            {"registered_pixel_fraction",

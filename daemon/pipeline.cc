@@ -57,6 +57,7 @@ struct SetResult {
 struct Worker {
   int index = 0;
   std::unique_ptr<mapping::Registration> registration;
+  std::unique_ptr<mapping::RegistrationRefiner> refiner;  // docs/registration.md "Shift refinement"
   std::unique_ptr<ReaderWriterQueue<PosedFrameMsg>> in;
   std::unique_ptr<ReaderWriterQueue<SetResult*>> out, free;
   std::vector<std::unique_ptr<SetResult>> results;
@@ -182,7 +183,7 @@ struct Pipeline::Impl {
   std::vector<double> latency_ms;
   std::size_t latency_next = 0;
 
-  Counter frames_in, poses_in, frames_paired, frames_idle, sets_registered, sets_fused,
+  Counter frames_in, poses_in, frames_paired, frames_idle, sets_registered, sets_refined, sets_fused,
       measurements_fused, frame_queue_full, pose_queue_full, frame_bad_size, frame_ring_full,
       worker_queue_full, window_gap, stale_frame, set_rejected, result_pool_empty, checkpoints,
       checkpoint_failures, bricks_checkpointed, live_updates, snapshots, publish_failures,
@@ -478,6 +479,9 @@ struct Pipeline::Impl {
       }
       sets_registered.add();
       mapping::estimate_fibres(r->set, setup.estimation, setup.filter, r->fibres);
+      if (w.refiner->refine(*w.registration, r->set, setup.estimation, setup.filter, r->fibres).applied) {
+        sets_refined.add();
+      }
       if (!setup.lut.empty()) mapping::apply_angle_lut(setup.lut, r->set, r->fibres);
       r->exposure_host_ns = msg.exposure_host_ns;
       w.out->try_enqueue(r);  // capacity = pool size: never full
@@ -739,6 +743,7 @@ void Pipeline::begin_scan(ScanSetup setup, mapping::FusionMap initial) {
     w->index = i;
     w->registration = std::make_unique<mapping::Registration>(*setup.mesh, geometry::PinholeCamera(setup.camera),
                                                               setup.registration);
+    w->refiner = std::make_unique<mapping::RegistrationRefiner>();
     w->in = std::make_unique<ReaderWriterQueue<PosedFrameMsg>>(
         static_cast<std::size_t>(m.config.worker_queue));
     const auto n = static_cast<std::size_t>(m.config.results_per_worker);
@@ -815,6 +820,7 @@ PipelineCounters Pipeline::counters() const {
   c.frames_paired = m.frames_paired.get();
   c.frames_idle = m.frames_idle.get();
   c.sets_registered = m.sets_registered.get();
+  c.sets_refined = m.sets_refined.get();
   c.sets_fused = m.sets_fused.get();
   c.measurements_fused = m.measurements_fused.get();
   c.frame_queue_full = m.frame_queue_full.get();

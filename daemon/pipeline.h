@@ -109,6 +109,8 @@ struct PipelineCounters {
   std::uint64_t frames_in = 0, poses_in = 0;
   std::uint64_t frames_paired = 0, frames_idle = 0;
   std::uint64_t sets_registered = 0, sets_fused = 0, measurements_fused = 0;
+  // Sets whose registration the cone-model refinement moved (and estimated again).
+  std::uint64_t sets_refined = 0;
   // dropped, by reason
   std::uint64_t frame_queue_full = 0, pose_queue_full = 0, frame_bad_size = 0;
   std::uint64_t sync_pose_gap = 0, sync_too_old = 0, sync_timeout = 0, sync_clock_not_ready = 0,

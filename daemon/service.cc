@@ -343,6 +343,7 @@ struct Service::Impl {
     summary["frames_in"] = c.frames_in;
     summary["frames_paired"] = c.frames_paired;
     summary["sets_registered"] = c.sets_registered;
+    summary["sets_refined"] = c.sets_refined;
     summary["sets_fused"] = c.sets_fused;
     summary["measurements_fused"] = c.measurements_fused;
     summary["latency_ms"] = {{"p50", c.latency_p50_ms}, {"p99", c.latency_p99_ms}};

@@ -686,9 +686,16 @@ ShiftRefinementStats RegistrationRefiner::refine(Registration& reg, RegisteredSe
       set.sample_shift_px.size() != un) {
     return st;
   }
-  // The subset: every stride-th accepted pixel.
-  pixels_.clear();
+  // The subset: every stride-th accepted pixel (buffers sized for the whole grid once).
   const int stride = rc.stride_px;
+  const std::size_t max_pixels = static_cast<std::size_t>((set.width + stride - 1) / stride) *
+                                 static_cast<std::size_t>((set.height + stride - 1) / stride);
+  pixels_.reserve(max_pixels);
+  terms_.reserve(max_pixels);
+  values_.reserve(max_pixels * un);
+  grad_.reserve(max_pixels * un);
+  reg.reserve_subset(max_pixels);
+  pixels_.clear();
   for (int v = stride / 2; v < set.height; v += stride) {
     for (int u = stride / 2; u < set.width; u += stride) {
       const std::size_t p = static_cast<std::size_t>(v) * static_cast<std::size_t>(set.width) + static_cast<std::size_t>(u);
@@ -839,11 +846,21 @@ ShiftRefinementStats RegistrationRefiner::refine(Registration& reg, RegisteredSe
   }
   shifts_.assign(set.sample_shift_px.begin(), set.sample_shift_px.end());
   std::copy(start_.begin(), start_.end(), set.sample_shift_px.begin());
+  const auto mean_residual = [&meas] {
+    double sum = 0;
+    std::size_t count = 0;
+    for (std::size_t p = 0; p < meas.valid.size(); ++p) {
+      if (meas.valid[p]) sum += meas.residual[p], ++count;
+    }
+    return count > 0 ? sum / static_cast<double>(count) : 0.0;
+  };
+  st.mean_residual_before = mean_residual();
   if (reg.resample_latest(set, shifts_, where) != SetStatus::kOk) {
     st.applied = false;
     return st;
   }
   estimate_fibres(set, cfg, filter, meas);
+  st.mean_residual_after = mean_residual();
   return st;
 }
 

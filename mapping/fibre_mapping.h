@@ -71,6 +71,8 @@ struct ShiftRefinementStats {
   double rms_residual = 0;  // their rms residual / mean sample in the last step
   double max_step_px = 0;   // largest shift change of the last step
   bool applied = false;     // the set was resampled and estimated again
+  // Mean fit residual (rms / mean) of the accepted pixels before and after (when applied).
+  double mean_residual_before = 0, mean_residual_after = 0;
 };
 
 struct FibreEstimationConfig {

@@ -524,6 +524,11 @@ void gaussian_sample(const cv::Mat& img, float u, float v, float sigma, float& v
 
 }  // namespace
 
+void Registration::reserve_subset(std::size_t max_pixels) {
+  for (auto* v : {&gr_x_, &gr_y_, &gr_z_, &gr_value_, &gr_u_, &gr_v_, &gr_gu_, &gr_gv_}) v->reserve(max_pixels);
+  gr_ok_.reserve(max_pixels);
+}
+
 void Registration::sample_subset(const RegisteredSet& set_in, std::span<const std::int32_t> pixels,
                                  float sigma_px, std::vector<float>& value, std::vector<Eigen::Vector2f>& gradient) {
   const int n = config_.set_size;

@@ -155,6 +155,8 @@ class Registration {
   // allocation once sized.
   void sample_subset(const RegisteredSet& set, std::span<const std::int32_t> pixels, float sigma_px,
                      std::vector<float>& value, std::vector<Eigen::Vector2f>& gradient);
+  // Sizes sample_subset()'s scratch for subsets of up to max_pixels (no allocation after).
+  void reserve_subset(std::size_t max_pixels);
   // The published planar-translation baseline: image i is sampled at the reference pixel
   // shifted by the camera translation relative to the reference, seen on a plane at the median
   // reference depth (no rotation, no parallax, no occlusion test). Same outputs as above.

@@ -79,6 +79,7 @@ struct EvalFibreArgs {
   double max_residual = mapping::FibreEstimationConfig{}.max_residual;
   int refine_iterations = mapping::ShiftRefinementConfig{}.iterations;   // 0: off
   double refine_sigma_px = mapping::ShiftRefinementConfig{}.smoothing_sigma_px;
+  double refine_prior_px = mapping::ShiftRefinementConfig{}.prior_sigma_px;
   bool residual_weighting = mapping::FibreEstimationConfig{}.residual_weighting;
   std::uint64_t seed = 1;
   std::string json;
@@ -208,6 +209,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   ec.max_residual = a.max_residual;
   ec.refinement.iterations = a.refine_iterations;
   ec.refinement.smoothing_sigma_px = a.refine_sigma_px;
+  ec.refinement.prior_sigma_px = a.refine_prior_px;
   ec.residual_weighting = a.residual_weighting;
   if (const auto errors = ec.refinement.validate(); !errors.empty()) {
     throw UsageError("--refine-iterations / --refine-sigma-px: " + errors.front());
@@ -358,6 +360,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   mapping::FibreMeasurements meas;
   mapping::RegistrationRefiner refiner;
   int sets_refined = 0, refine_steps = 0;
+  Stats residual_before, residual_after;  // mean fit residual of a set before / after refinement
   cv::Mat image;
   std::ofstream dump;
   std::uint64_t scored = 0;
@@ -406,6 +409,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
           const auto rs = refiner.refine(reg, set, ec, fc, meas, &where);
           refine_steps += rs.iterations;
           if (rs.applied) ++sets_refined;
+          residual_before.add(rs.mean_residual_before);
+          if (rs.applied) residual_after.add(rs.mean_residual_after);
         }
         smoother->apply(set, meas);
         mapping::apply_angle_lut(lut, set, meas);
@@ -542,8 +547,10 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       {"smoothing", a.smoothing}, {"smoothing_gate_deg", a.smoothing_gate_deg},
       {"sets", sets_done},
       {"sets_pose_smoothed", sets_smoothed},
-      {"refinement", {{"iterations", a.refine_iterations}, {"sigma_px", a.refine_sigma_px},
-                      {"sets_refined", sets_refined}, {"steps", refine_steps}}},
+      {"refinement", {{"iterations", a.refine_iterations}, {"sigma_px", a.refine_sigma_px}, {"prior_px", a.refine_prior_px},
+                      {"sets_refined", sets_refined}, {"steps", refine_steps},
+                      {"mean_fit_residual_before", residual_before.json()},
+                      {"mean_fit_residual_after", residual_after.json()}}},
       {"residual_weighting", a.residual_weighting},
       {"valid_pixel_fraction", valid_fraction_sum / std::max(1, sets_done)},
       {"accepted_pixel_fraction", accepted_fraction_sum / std::max(1, sets_done)},
@@ -913,6 +920,9 @@ void add_eval_commands(CLI::App& app) {
       ->capture_default_str();
   fibre->add_option("--refine-sigma-px", a->refine_sigma_px,
                     "registration refinement: Gaussian the images are sampled with")
+      ->capture_default_str();
+  fibre->add_option("--refine-prior-px", a->refine_prior_px,
+                    "registration refinement: 1 sigma of the poses' registration error (px)")
       ->capture_default_str();
   fibre->add_flag("!--no-residual-weighting", a->residual_weighting,
                   "average angles by modulation only (not also by the fit residual)");

@@ -93,7 +93,7 @@ TEST(SteadyState, NoHeapAllocationPerFrame) {
 
 // The real-time fibre path: sliding-window registration (projection of each new frame, forward
 // projection into the set) and estimate_fibres() with the default (Gauss–Newton) cone solver and
-// the grid solver, over many sets; also refused frames and sets.
+// the grid solver, and the registration refinement, over many sets; also refused frames and sets.
 TEST(SteadyState, NoHeapAllocationPerSetInRegistrationAndEstimation) {
   constexpr double kPi = 3.14159265358979323846;
   const auto mesh = testing::make_grid(0.3, 60, 0.3);
@@ -120,12 +120,20 @@ TEST(SteadyState, NoHeapAllocationPerSetInRegistrationAndEstimation) {
   }
   SurfaceFilterConfig fc;
   fc.max_inclination_deg = 30;
+  // The synthetic images are no cone model: accept every fitted pixel, so that the refinement
+  // has pixels to work on.
+  ec.min_modulation = 0;
+  ec.max_residual = 1.0;
+  ec.refinement.max_residual = 1.0;
+  ec.refinement.min_pixels = 50;
   for (const ConeSolver solver :
        {ConeSolver::kGaussNewton, ConeSolver::kGridGaussNewton, ConeSolver::kGridSearch}) {
     ec.cone.solver = solver;
     Registration reg(mesh, cam, RegistrationConfig{});
     RegisteredSet set;
     FibreMeasurements meas;
+    RegistrationRefiner refiner;
+    int refined = 0;
     auto pose = [](int k) {
       const Eigen::Vector3d eye(-0.05 + 0.0008 * k, 0.01, 0.15);
       return testing::look_at(eye, eye - Eigen::Vector3d(0, 0, 0.15));
@@ -135,7 +143,10 @@ TEST(SteadyState, NoHeapAllocationPerSetInRegistrationAndEstimation) {
     for (; k < 2 * kN; ++k) {
       ASSERT_EQ(reg.add_frame({images[k % kN], pose(k), k % kN, static_cast<std::uint64_t>(k)}),
                 SetStatus::kOk);
-      if (reg.register_latest(set) == SetStatus::kOk) estimate_fibres(set, ec, fc, meas);
+      if (reg.register_latest(set) == SetStatus::kOk) {
+        estimate_fibres(set, ec, fc, meas);
+        refiner.refine(reg, set, ec, fc, meas);
+      }
     }
     const long before = g_allocations.load();
     std::uint64_t fitted = 0;
@@ -151,6 +162,8 @@ TEST(SteadyState, NoHeapAllocationPerSetInRegistrationAndEstimation) {
                 SetStatus::kOk);
       if (reg.register_latest(set) != SetStatus::kOk) continue;
       ASSERT_EQ(estimate_fibres(set, ec, fc, meas), EstimateStatus::kOk);
+      // The registration refinement (resamples and estimates again).
+      refined += refiner.refine(reg, set, ec, fc, meas).applied ? 1 : 0;
       // Pixels that reached the per-pixel fit (the synthetic images need not look like fibres).
       fitted += meas.accepted + meas.rejected_low_modulation + meas.rejected_residual +
                 meas.rejected_ill_conditioned;
@@ -158,6 +171,7 @@ TEST(SteadyState, NoHeapAllocationPerSetInRegistrationAndEstimation) {
     }
     EXPECT_EQ(g_allocations.load() - before, 0) << "solver " << static_cast<int>(solver);
     EXPECT_GT(sets, 0);
+    EXPECT_GT(refined, 0) << "solver " << static_cast<int>(solver);
     EXPECT_GT(fitted, 1000u) << "solver " << static_cast<int>(solver);
   }
 }
