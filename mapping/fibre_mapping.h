@@ -56,13 +56,13 @@ enum class FibreModel { kCone, kHalfVector, kHarmonic };
 // is the gauge). Pixels whose fit residual exceeds max_residual (tow edges, gaps) are left out.
 struct ShiftRefinementConfig {
   int iterations = 8;               // Gauss–Newton steps; 0: off
-  int stride_px = 3;                // the subset: every stride-th row and column
+  int stride_px = 4;                // the subset: every stride-th row and column
   double max_residual = 0.03;       // rms / mean of a pixel's fit above this: not used
   double prior_sigma_px = 1.0;      // 1σ of the poses' registration error, per axis
   double max_shift_px = 3.0;        // |shift − shift₀| bound
   int min_pixels = 200;             // fewer usable pixels: no refinement
   double smoothing_sigma_px = 1.0;  // Gaussian the refinement samples the images with
-  double min_step_px = 0.005;       // a smaller step ends the iterations
+  double min_step_px = 0.01;        // a smaller step ends the iterations
   std::vector<std::string> validate() const;
 };
 struct ShiftRefinementStats {

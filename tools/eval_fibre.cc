@@ -80,6 +80,8 @@ struct EvalFibreArgs {
   int refine_iterations = mapping::ShiftRefinementConfig{}.iterations;   // 0: off
   double refine_sigma_px = mapping::ShiftRefinementConfig{}.smoothing_sigma_px;
   double refine_prior_px = mapping::ShiftRefinementConfig{}.prior_sigma_px;
+  int refine_stride_px = mapping::ShiftRefinementConfig{}.stride_px;
+  double refine_min_step_px = mapping::ShiftRefinementConfig{}.min_step_px;
   bool residual_weighting = mapping::FibreEstimationConfig{}.residual_weighting;
   std::uint64_t seed = 1;
   std::string json;
@@ -210,6 +212,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   ec.refinement.iterations = a.refine_iterations;
   ec.refinement.smoothing_sigma_px = a.refine_sigma_px;
   ec.refinement.prior_sigma_px = a.refine_prior_px;
+  ec.refinement.stride_px = a.refine_stride_px;
+  ec.refinement.min_step_px = a.refine_min_step_px;
   ec.residual_weighting = a.residual_weighting;
   if (const auto errors = ec.refinement.validate(); !errors.empty()) {
     throw UsageError("--refine-iterations / --refine-sigma-px: " + errors.front());
@@ -547,7 +551,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       {"smoothing", a.smoothing}, {"smoothing_gate_deg", a.smoothing_gate_deg},
       {"sets", sets_done},
       {"sets_pose_smoothed", sets_smoothed},
-      {"refinement", {{"iterations", a.refine_iterations}, {"sigma_px", a.refine_sigma_px}, {"prior_px", a.refine_prior_px},
+      {"refinement", {{"iterations", a.refine_iterations}, {"sigma_px", a.refine_sigma_px}, {"prior_px", a.refine_prior_px}, {"stride_px", a.refine_stride_px}, {"min_step_px", a.refine_min_step_px},
                       {"sets_refined", sets_refined}, {"steps", refine_steps},
                       {"mean_fit_residual_before", residual_before.json()},
                       {"mean_fit_residual_after", residual_after.json()}}},
@@ -920,6 +924,12 @@ void add_eval_commands(CLI::App& app) {
       ->capture_default_str();
   fibre->add_option("--refine-sigma-px", a->refine_sigma_px,
                     "registration refinement: Gaussian the images are sampled with")
+      ->capture_default_str();
+  fibre->add_option("--refine-stride-px", a->refine_stride_px,
+                    "registration refinement: every k-th row and column of accepted pixels")
+      ->capture_default_str();
+  fibre->add_option("--refine-min-step-px", a->refine_min_step_px,
+                    "registration refinement: a smaller step ends the iterations")
       ->capture_default_str();
   fibre->add_option("--refine-prior-px", a->refine_prior_px,
                     "registration refinement: 1 sigma of the poses' registration error (px)")
