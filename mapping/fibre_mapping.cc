@@ -306,9 +306,12 @@ struct FitPass {
   std::size_t nc;
   BatchSolver solver;
   bool fast;          // cone model, batched solver
+  // Warm start (fast solver only): per pixel the previous fit's (cos ψ, sin ψ) and tilt.
+  const float *start_c = nullptr, *start_s = nullptr, *start_t = nullptr;
+  int warm_iterations = 3;
   FibreMeasurements* out;
   std::uint8_t* ok;
-  float *cp, *sp, *c2, *s2;
+  float *cp, *sp, *c2, *s2, *tilt;
 };
 
 template <int L>
@@ -342,7 +345,13 @@ template <int L>
     };
     fill_batch(set, cfg, *a.kc, pix, count, batch, mean_y);
     if (a.fast) {
-      if (solver.grid_start) {
+      if (a.start_c) {
+        for (int j = 0; j < L; ++j) {
+          const std::size_t q = static_cast<std::size_t>(pix[j < count ? j : 0]);
+          batch.cpsi[j] = a.start_c[q], batch.spsi[j] = a.start_s[q], batch.tilt[j] = a.start_t[q];
+        }
+        internal::fit_cone_batch_from(batch, solver.sigma, solver.kappa, solver.tmax, a.warm_iterations);
+      } else if (solver.grid_start) {
         internal::fit_cone_batch_grid(batch, solver.sigma, solver.kappa, solver.tmax,
                                       solver.psi_nodes, solver.iterations);
       } else {
@@ -350,7 +359,7 @@ template <int L>
       }
       for (int j = 0; j < count; ++j) {
         LaneFit& f = fits[j];
-        if (!batch.ok[j] && mean_y[j] > 0 && !solver.grid_start) {
+        if (!batch.ok[j] && mean_y[j] > 0 && !solver.grid_start && !a.start_c) {
           // No positive amplitude: the grid search decides (rare: resin, gaps, noise).
           ConeModel grid = cfg.cone;
           grid.solver = ConeSolver::kGridSearch;
@@ -391,6 +400,7 @@ template <int L>
       out.modulation[p] = m;
       out.residual[p] = f.residual;
       out.tilt_rad[p] = f.tilt;
+      a.tilt[p] = f.tilt;
       a.cp[p] = f.c;
       a.sp[p] = f.s;
       a.c2[p] = m * (f.c * f.c - f.s * f.s);
@@ -435,8 +445,20 @@ void FibreMeasurements::begin(int w, int h, std::uint64_t registered_pixels) {
 }
 
 EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
-                               const SurfaceFilterConfig& filter, FibreMeasurements& out) {
+                               const SurfaceFilterConfig& filter, FibreMeasurements& out,
+                               FitStart start) {
   geometry::throw_if_invalid(cfg.validate(), "fibre estimation config");
+  // A warm start reads the previous call's per-pixel fits (moved aside before they are reset).
+  const bool warm = start == FitStart::kPrevious && cfg.model == FibreModel::kCone &&
+                    cfg.cone.solver != ConeSolver::kGridSearch &&
+                    out.scratch_ok.size() == static_cast<std::size_t>(std::max(0, set.width)) *
+                                                 static_cast<std::size_t>(std::max(0, set.height));
+  if (warm) {
+    out.scratch_prev_ok.swap(out.scratch_ok);
+    out.scratch_prev_c.swap(out.scratch_cpsi);
+    out.scratch_prev_s.swap(out.scratch_spsi);
+    out.scratch_prev_tilt.swap(out.scratch_tilt);
+  }
   const auto t_start = std::chrono::steady_clock::now();
   const bool consistent = set_is_consistent(set, cfg);
   const int n = consistent ? set.n : 0, w = set.width > 0 ? set.width : 0, h = set.height > 0 ? set.height : 0;
@@ -515,10 +537,22 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
   auto& s2 = out.scratch_s2;
   auto& cp = out.scratch_cpsi;
   auto& sp = out.scratch_spsi;
+  auto& tl = out.scratch_tilt;
   c2.resize(np);
   s2.resize(np);
   cp.resize(np);
   sp.resize(np);
+  tl.resize(np);
+  // Warm start: the pixels fitted last time first (from their previous fit), the others after
+  // them (from the grid).
+  std::size_t nw = 0;
+  if (warm) {
+    const std::uint8_t* prev_ok = out.scratch_prev_ok.data();
+    nw = static_cast<std::size_t>(
+        std::partition(cand.begin(), cand.begin() + static_cast<long>(nc),
+                       [prev_ok](std::int32_t p) { return prev_ok[p] != 0; }) -
+        cand.begin());
+  }
   FitPass pass;
   pass.set = &set;
   pass.cfg = &cfg;
@@ -535,7 +569,18 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
   pass.out = &out;
   pass.ok = ok.data();
   pass.cp = cp.data(), pass.sp = sp.data(), pass.c2 = c2.data(), pass.s2 = s2.data();
+  pass.tilt = tl.data();
   static const FitPassFn fit_pass_best = fit_pass_for_cpu();
+  if (nw > 0) {
+    FitPass wp = pass;
+    wp.nc = nw;
+    wp.start_c = out.scratch_prev_c.data(), wp.start_s = out.scratch_prev_s.data();
+    wp.start_t = out.scratch_prev_tilt.data();
+    wp.warm_iterations = std::clamp(cfg.cone.warm_start_iterations, 1, 10);
+    fit_pass_best(wp);
+    pass.cand = cand.data() + nw;
+    pass.nc = nc - nw;
+  }
   fit_pass_best(pass);
   const auto t_mid = std::chrono::steady_clock::now();
 
@@ -637,14 +682,19 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
 
 namespace {
 
-// g_i(ψ, θ) of the cone model (fibre_estimator.h) for tangent-frame h, l.
-double cone_g(const Eigen::Vector3f& h, const Eigen::Vector3f& l, double psi, double tilt,
-              double inv_2s2, double kappa) {
-  const double ct = std::cos(tilt), st = std::sin(tilt);
-  const double fx = ct * std::cos(psi), fy = ct * std::sin(psi), fz = st;
-  const double hf = h.x() * fx + h.y() * fy + h.z() * fz;
-  const double lf = l.x() * fx + l.y() * fy + l.z() * fz;
-  return std::exp(-hf * hf * inv_2s2) + kappa * std::sqrt(std::max(0.0, 1.0 - lf * lf));
+// g_i(ψ, θ) of the cone model (fibre_estimator.h) for tangent-frame h, l, and its derivatives
+// with respect to ψ and θ; f, f_ψ, f_θ: the fibre axis and its derivatives.
+void cone_g(const Eigen::Vector3f& h, const Eigen::Vector3f& l, const Eigen::Vector3d& f,
+            const Eigen::Vector3d& f_psi, const Eigen::Vector3d& f_tilt, double inv_2s2, double kappa,
+            double& g, double& g_psi, double& g_tilt) {
+  const Eigen::Vector3d hd = h.cast<double>(), ld = l.cast<double>();
+  const double hf = hd.dot(f), lf = ld.dot(f);
+  const double e = std::exp(-hf * hf * inv_2s2);
+  const double q = std::sqrt(std::max(1e-12, 1.0 - lf * lf));
+  g = e + kappa * q;
+  const double de = -2 * inv_2s2 * hf * e, dq = -kappa * lf / q;
+  g_psi = de * hd.dot(f_psi) + dq * ld.dot(f_psi);
+  g_tilt = de * hd.dot(f_tilt) + dq * ld.dot(f_tilt);
 }
 
 }  // namespace
@@ -695,9 +745,19 @@ ShiftRefinementStats RegistrationRefiner::refine(Registration& reg, RegisteredSe
   values_.reserve(max_pixels * un);
   grad_.reserve(max_pixels * un);
   reg.reserve_subset(max_pixels);
+  // One pixel per stride × stride cell at a hashed position in the cell: a regular grid would
+  // alias with a weave's lattice (3 mm tows are 10 px at 400×200: every 5th pixel would fall on
+  // the same two places across each tow).
   pixels_.clear();
-  for (int v = stride / 2; v < set.height; v += stride) {
-    for (int u = stride / 2; u < set.width; u += stride) {
+  for (int v0 = 0; v0 < set.height; v0 += stride) {
+    for (int u0 = 0; u0 < set.width; u0 += stride) {
+      std::uint32_t hsh = static_cast<std::uint32_t>(u0) * 73856093u ^ static_cast<std::uint32_t>(v0) * 19349663u;
+      hsh ^= hsh >> 13;
+      hsh *= 0x5bd1e995u;
+      hsh ^= hsh >> 15;
+      const int u = u0 + static_cast<int>(hsh % static_cast<std::uint32_t>(stride));
+      const int v = v0 + static_cast<int>((hsh / static_cast<std::uint32_t>(stride)) % static_cast<std::uint32_t>(stride));
+      if (u >= set.width || v >= set.height) continue;
       const std::size_t p = static_cast<std::size_t>(v) * static_cast<std::size_t>(set.width) + static_cast<std::size_t>(u);
       if (meas.valid[p] && meas.residual[p] <= rc.max_residual) pixels_.push_back(static_cast<std::int32_t>(p));
     }
@@ -719,19 +779,17 @@ ShiftRefinementStats RegistrationRefiner::refine(Registration& reg, RegisteredSe
     tangent_basis(nrm, t1, t2);
     geo.tangent_directions(X, t1, t2, nrm, hv, lv);
     const double psi = meas.angle_rad[p], tilt = meas.tilt_rad[p];
-    constexpr double kStep = 1e-4;
+    const double cp = std::cos(psi), sp = std::sin(psi), ct = std::cos(tilt), stl = std::sin(tilt);
+    const Eigen::Vector3d f(ct * cp, ct * sp, stl), f_psi(-ct * sp, ct * cp, 0), f_tilt(-stl * cp, -stl * sp, ct);
     Eigen::Matrix<double, Eigen::Dynamic, 4, 0, kMaxImages, 4> J(n, 4);
     for (int i = 0; i < n; ++i) {
       Eigen::Vector3d l;
       const double F = geo.falloff(i, X, cfg.emission_exponent, l);
       t.kf[i] = static_cast<float>(geo.inv_gain[i] / (F * vignetting(cfg, geo.radius2(i, X))));
-      const double g0 = cone_g(hv[i], lv[i], psi, tilt, inv_2s2, kappa);
+      double g0, g_psi, g_tilt;
+      cone_g(hv[i], lv[i], f, f_psi, f_tilt, inv_2s2, kappa, g0, g_psi, g_tilt);
       t.g[i] = static_cast<float>(g0);
-      J(i, 0) = (cone_g(hv[i], lv[i], psi + kStep, tilt, inv_2s2, kappa) -
-                 cone_g(hv[i], lv[i], psi - kStep, tilt, inv_2s2, kappa)) / (2 * kStep);
-      J(i, 1) = (cone_g(hv[i], lv[i], psi, tilt + kStep, inv_2s2, kappa) -
-                 cone_g(hv[i], lv[i], psi, tilt - kStep, inv_2s2, kappa)) / (2 * kStep);
-      J(i, 2) = g0, J(i, 3) = 1;
+      J(i, 0) = g_psi, J(i, 1) = g_tilt, J(i, 2) = g0, J(i, 3) = 1;
     }
     const Eigen::Matrix4d JtJ = J.transpose() * J;
     const Eigen::LDLT<Eigen::Matrix4d> ldlt(JtJ);
@@ -859,7 +917,7 @@ ShiftRefinementStats RegistrationRefiner::refine(Registration& reg, RegisteredSe
     st.applied = false;
     return st;
   }
-  estimate_fibres(set, cfg, filter, meas);
+  estimate_fibres(set, cfg, filter, meas, FitStart::kPrevious);
   st.mean_residual_after = mean_residual();
   return st;
 }

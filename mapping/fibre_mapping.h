@@ -55,8 +55,8 @@ enum class FibreModel { kCone, kHalfVector, kHarmonic };
 // the linearisation hold only over a tenth of a pixel). The reference image's shift stays (it
 // is the gauge). Pixels whose fit residual exceeds max_residual (tow edges, gaps) are left out.
 struct ShiftRefinementConfig {
-  int iterations = 8;               // Gauss–Newton steps; 0: off
-  int stride_px = 4;                // the subset: every stride-th row and column
+  int iterations = 4;               // Gauss–Newton steps; 0: off
+  int stride_px = 5;                // the subset: every stride-th row and column
   double max_residual = 0.03;       // rms / mean of a pixel's fit above this: not used
   double prior_sigma_px = 1.0;      // 1σ of the poses' registration error, per axis
   double max_shift_px = 3.0;        // |shift − shift₀| bound
@@ -140,6 +140,9 @@ struct FibreMeasurements {
   std::vector<std::uint8_t> scratch_ok;
   std::vector<std::int32_t> scratch_candidates;
   std::vector<float> scratch_c2, scratch_s2, scratch_cpsi, scratch_spsi, scratch_weight, scratch_residual;
+  std::vector<float> scratch_tilt;  // per-pixel fits before the averaging (for a warm start)
+  std::vector<std::uint8_t> scratch_prev_ok;
+  std::vector<float> scratch_prev_c, scratch_prev_s, scratch_prev_tilt;
 
   // Starts a new set of w × h pixels: every per-pixel array zeroed (capacity kept), the per-set
   // counters cleared, `registered` set; rejected_sets and the scratch buffers are kept.
@@ -152,11 +155,17 @@ enum class EstimateStatus {
             // non-finite pose): nothing estimated, all pixels invalid, counted in rejected_sets
 };
 
+// kPrevious: `out` holds the estimate of the same set before its samples moved by a fraction of
+// a pixel (RegistrationRefiner): the cone model's Gauss–Newton starts at each pixel's previous
+// fit (cone.warm_start_iterations steps, no grid); pixels not fitted then start from the grid.
+enum class FitStart { kCold, kPrevious };
+
 // Throws std::invalid_argument for an invalid config (checked once per call; cheap). A bad set
 // (real-time input) never throws: it is refused and counted (EstimateStatus). No heap allocation
 // once `out` has been sized by a first call at the same image size.
 EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& estimation,
-                               const SurfaceFilterConfig& filter, FibreMeasurements& out);
+                               const SurfaceFilterConfig& filter, FibreMeasurements& out,
+                               FitStart start = FitStart::kCold);
 
 // The refinement of one set: after estimate_fibres(set, cfg, filter, meas) on the set of
 // reg.register_latest(), estimates the shifts on every stride-th accepted pixel (steps on

@@ -497,11 +497,20 @@ void gaussian_sample(const cv::Mat& img, float u, float v, float sigma, float& v
   const float inv2 = 0.5f / (sigma * sigma);
   float wu[32], dwu[32], wv[32], dwv[32];
   const int taps = 2 * rad + 2;
-  for (int t = 0; t < taps; ++t) {
-    const float du = static_cast<float>(u0 - rad + t) - u, dv = static_cast<float>(v0 - rad + t) - v;
-    wu[t] = std::exp(-du * du * inv2), dwu[t] = 2 * du * inv2 * wu[t];  // ∂w/∂u = −∂w/∂du
-    wv[t] = std::exp(-dv * dv * inv2), dwv[t] = 2 * dv * inv2 * wv[t];
-  }
+  // w(d) = exp(−d² / 2σ²) over d = d₀ + t by the recurrence w(t + 1) = w(t) · r(t),
+  // r(t + 1) = r(t) · q, r(t) = exp(−(2 d₀ + 2t + 1) / 2σ²), q = exp(−1 / σ²).
+  const float q = std::exp(-2 * inv2);
+  const auto weights = [&](float d0, float* w, float* dw) {
+    float wt = std::exp(-d0 * d0 * inv2), r = std::exp(-(2 * d0 + 1) * inv2);
+    for (int t = 0; t < taps; ++t) {
+      w[t] = wt;
+      dw[t] = 2 * (d0 + static_cast<float>(t)) * inv2 * wt;  // ∂w/∂u = −∂w/∂d
+      wt *= r;
+      r *= q;
+    }
+  };
+  weights(static_cast<float>(u0 - rad) - u, wu, dwu);
+  weights(static_cast<float>(v0 - rad) - v, wv, dwv);
   float su = 0, sdu = 0, sv = 0, sdv = 0;
   for (int t = 0; t < taps; ++t) su += wu[t], sdu += dwu[t], sv += wv[t], sdv += dwv[t];
   float s = 0, s_u = 0, s_v = 0;
