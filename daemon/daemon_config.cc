@@ -201,6 +201,7 @@ void read_estimation(const Table& t, mapping::FibreEstimationConfig& c) {
   t.get("residual_weighting", c.residual_weighting);
   t.get("refine_iterations", c.refinement.iterations, Range::between(0, 20));
   t.get("refine_stride_px", c.refinement.stride_px, Range::between(1, 64));
+  t.get("refine_target_pixels", c.refinement.target_pixels, Range::between(100, 10000000));
   t.get("refine_sigma_px", c.refinement.smoothing_sigma_px, Range::between(0.1, 8));
   t.get("refine_prior_px", c.refinement.prior_sigma_px, Range::between(0.01, 100));
   t.get("refine_max_shift_px", c.refinement.max_shift_px, Range::between(0.01, 50));

@@ -703,6 +703,7 @@ std::vector<std::string> ShiftRefinementConfig::validate() const {
   std::vector<std::string> e;
   if (iterations < 0 || iterations > 20) e.push_back("refinement iterations must be in [0, 20]");
   if (stride_px < 1 || stride_px > 64) e.push_back("refinement stride_px must be in [1, 64]");
+  if (target_pixels < 100) e.push_back("refinement target_pixels must be >= 100");
   if (!(max_residual > 0 && max_residual <= 1)) e.push_back("refinement max_residual must be in (0, 1]");
   if (!(prior_sigma_px > 0 && prior_sigma_px <= 100)) e.push_back("refinement prior_sigma_px must be in (0, 100]");
   if (!(max_shift_px > 0 && max_shift_px <= 50)) e.push_back("refinement max_shift_px must be in (0, 50]");
@@ -737,7 +738,9 @@ ShiftRefinementStats RegistrationRefiner::refine(Registration& reg, RegisteredSe
     return st;
   }
   // The subset: every stride-th accepted pixel (buffers sized for the whole grid once).
-  const int stride = rc.stride_px;
+  // Stride: at least stride_px, and coarse enough for about target_pixels of the accepted ones.
+  const int stride = std::max(rc.stride_px, static_cast<int>(std::ceil(std::sqrt(
+                                                static_cast<double>(meas.accepted) / rc.target_pixels))));
   const std::size_t max_pixels = static_cast<std::size_t>((set.width + stride - 1) / stride) *
                                  static_cast<std::size_t>((set.height + stride - 1) / stride);
   pixels_.reserve(max_pixels);

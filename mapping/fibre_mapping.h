@@ -56,7 +56,8 @@ enum class FibreModel { kCone, kHalfVector, kHarmonic };
 // is the gauge). Pixels whose fit residual exceeds max_residual (tow edges, gaps) are left out.
 struct ShiftRefinementConfig {
   int iterations = 4;               // Gauss–Newton steps; 0: off
-  int stride_px = 5;                // the subset: every stride-th row and column
+  int stride_px = 3;                // the subset: one pixel per stride × stride cell at least,
+  int target_pixels = 2000;         //   and coarser where more than this many would be used
   double max_residual = 0.03;       // rms / mean of a pixel's fit above this: not used
   double prior_sigma_px = 1.0;      // 1σ of the poses' registration error, per axis
   double max_shift_px = 3.0;        // |shift − shift₀| bound
@@ -168,7 +169,7 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
                                FitStart start = FitStart::kCold);
 
 // The refinement of one set: after estimate_fibres(set, cfg, filter, meas) on the set of
-// reg.register_latest(), estimates the shifts on every stride-th accepted pixel (steps on
+// reg.register_latest(), estimates the shifts on a subset of the accepted pixels (steps on
 // Registration::sample_subset()), then resamples the set with them
 // (Registration::resample_latest(), set.sample_shift_px) and estimates again into `meas`.
 // Does nothing when cfg.refinement.iterations = 0, the model is not the cone model or too few
