@@ -544,9 +544,13 @@ void Registration::sample_subset(const RegisteredSet& set_in, std::span<const st
   const auto un = static_cast<std::size_t>(n);
   value.assign(pixels.size() * un, 0.0f);
   gradient.assign(pixels.size() * un, Eigen::Vector2f::Zero());
-  if (filled_ < slots_.size() || set_in.n != n || pixels.empty()) return;
+  if (filled_ < slots_.size() || set_in.n != n || pixels.empty() ||
+      set_in.sample_shift_px.size() != un) {
+    return;
+  }
   const Slot* set[32];
   window(set);
+  if (set_in.reference_frame_id != set[n / 2]->frame_id) return;  // not this window's set
   const int w = pinhole_.width(), h = pinhole_.height();
   const ForwardCamera c = make_forward_camera(camera_, config_, w, h);
   const std::size_t k = pixels.size();

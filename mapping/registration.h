@@ -142,8 +142,9 @@ class Registration {
   SetStatus register_latest(RegisteredSet& out, SampleLocations* where = nullptr);
   // Samples the set of the last register_latest() again with image i's sample positions moved
   // by shift_px[i] (distorted pixels; out.sample_shift_px is set to them): the refinement of
-  // fibre_mapping.h. Throws std::invalid_argument if `out` is not the set of the last
-  // register_latest() of the current window or a shift is not finite.
+  // fibre_mapping.h. kNotLatestSet (nothing changed) if `out` is not the set of the last
+  // register_latest() of the current window (a planar set, or the window has moved on),
+  // kBadPose if a shift is not finite. Never throws; no heap allocation.
   SetStatus resample_latest(RegisteredSet& out, std::span<const Eigen::Vector2f> shift_px,
                             SampleLocations* where = nullptr);
   // Samples and their gradients ∂I_i/∂(u, v) (DN per pixel) of every image of the current window
@@ -151,8 +152,8 @@ class Registration {
   // indices): value / gradient[k n + i] for pixels[k], zero where the sample is not valid.
   // sigma_px = 0: the bilinear sample and the derivative of its cell; > 0: the image smoothed by
   // a Gaussian of that σ (a smooth function of the position, for the refinement's
-  // linearisation). `set` is the last register_latest() / resample_latest() result. No heap
-  // allocation once sized.
+  // linearisation). `set` is the last register_latest() / resample_latest() result of the
+  // current window (otherwise every sample is left invalid). No heap allocation once sized.
   void sample_subset(const RegisteredSet& set, std::span<const std::int32_t> pixels, float sigma_px,
                      std::vector<float>& value, std::vector<Eigen::Vector2f>& gradient);
   // Sizes sample_subset()'s scratch for subsets of up to max_pixels (no allocation after).
@@ -195,7 +196,7 @@ class Registration {
   std::vector<float> fp_x_, fp_y_, fp_z_, fp_value_, fp_u_, fp_v_;
   int fp_count_ = 0;
   std::uint64_t fp_reference_frame_id_ = ~std::uint64_t{0};
-  // sample_gradients() scratch.
+  // sample_subset() scratch.
   std::vector<std::int32_t> gr_ok_;
   std::vector<float> gr_x_, gr_y_, gr_z_, gr_value_, gr_u_, gr_v_, gr_gu_, gr_gv_;
 };
