@@ -100,15 +100,14 @@ struct Pipeline {
       if (reg.register_latest(set) != mapping::SetStatus::kOk) failed = true;
       const double tf = seconds_since(t0);
       const double u2 = thread_cpu_seconds();
-      mapping::estimate_fibres(set, ec, fc, meas);
+      // With the refinement (if enabled): subset fits, shifts, resampling, then the estimation.
+      refiner.estimate(reg, set, ec, fc, meas);
       const double e_s = meas.timing.estimation_s, m_s = meas.timing.mapping_s;
       const double u3 = thread_cpu_seconds();
-      refiner.refine(reg, set, ec, fc, meas);  // resamples and estimates again (if enabled)
-      const double u4 = thread_cpu_seconds();
       if (!timed) continue;
       t.forward_cpu += u2 - u1;
       t.estimate_cpu += u3 - u2;
-      t.refine_cpu += u4 - u3;
+      t.refine_cpu += std::max(0.0, (u3 - u2) - (e_s + m_s));  // what the final estimation does not take
       t.min_forward_cpu = std::min(t.min_forward_cpu, u2 - u1);
       t.min_estimate_cpu = std::min(t.min_estimate_cpu, u3 - u2);
       t.forward += tf;
@@ -327,7 +326,7 @@ int run_register(int argc, char** argv) {
         const double fallback = static_cast<double>(sum.grid_fallbacks) /
                                 std::max(1.0, static_cast<double>(sum.registered));
         std::printf("%-15s %4dx%-4d %7d %5d %9.1f %9.1f %8.3f %8.3f %8.3f %8.3f %8.1f%% %8.2f%%"
-                    "   cpu ms: proj %.3f fwd %.3f est+map %.3f refine %.3f (cheapest: %.3f %.3f %.3f)\n",
+                    "   cpu ms: proj %.3f fwd %.3f est+map+refine %.3f (refine %.3f) (cheapest: %.3f %.3f %.3f)\n",
                     name.c_str(), w, h, threads, sum.sets, sets_s, cpu_sets_s,
                     sum.projection * per, sum.forward * per, sum.estimation * per,
                     sum.mapping * per, 100 * accepted, 100 * fallback, sum.projection_cpu * per,
@@ -344,7 +343,7 @@ int run_register(int argc, char** argv) {
                            {"cpu_ms_per_set", {{"projection", sum.projection_cpu * per},
                                                {"forward_projection", sum.forward_cpu * per},
                                                {"estimation_and_mapping", sum.estimate_cpu * per},
-                                               {"refinement", sum.refine_cpu * per}}},
+                                               {"of_which_refinement", sum.refine_cpu * per}}},
                            {"cheapest_cpu_ms", {{"projection_per_frame", 1e3 * min_proj},
                                                 {"forward_projection", 1e3 * min_fwd},
                                                 {"estimation_and_mapping", 1e3 * min_est}}},

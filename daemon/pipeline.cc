@@ -478,10 +478,10 @@ struct Pipeline::Impl {
         continue;
       }
       sets_registered.add();
-      mapping::estimate_fibres(r->set, setup.estimation, setup.filter, r->fibres);
-      if (w.refiner->refine(*w.registration, r->set, setup.estimation, setup.filter, r->fibres).applied) {
-        sets_refined.add();
-      }
+      mapping::ShiftRefinementStats refinement;
+      w.refiner->estimate(*w.registration, r->set, setup.estimation, setup.filter, r->fibres, nullptr,
+                          &refinement);
+      if (refinement.applied) sets_refined.add();
       if (!setup.lut.empty()) mapping::apply_angle_lut(setup.lut, r->set, r->fibres);
       r->exposure_host_ns = msg.exposure_host_ns;
       w.out->try_enqueue(r);  // capacity = pool size: never full

@@ -125,7 +125,6 @@ struct ConeModel {
   // view, 0.17° on crimped tows): the defaults stay 8 and 12 until a start needs fewer.
   int gauss_newton_iterations = 8;  // kGaussNewton, kGridGaussNewton: 1…10
   int grid_psi_nodes = 12;          // kGridGaussNewton: 6…48
-  int warm_start_iterations = 3;    // estimate_fibres(…, FitStart::kPrevious): 1…10
 };
 // "gauss-newton", "grid-gauss-newton", "grid" (command lines and config files).
 const char* to_string(ConeSolver s);

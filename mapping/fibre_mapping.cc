@@ -306,12 +306,9 @@ struct FitPass {
   std::size_t nc;
   BatchSolver solver;
   bool fast;          // cone model, batched solver
-  // Warm start (fast solver only): per pixel the previous fit's (cos ψ, sin ψ) and tilt.
-  const float *start_c = nullptr, *start_s = nullptr, *start_t = nullptr;
-  int warm_iterations = 3;
   FibreMeasurements* out;
   std::uint8_t* ok;
-  float *cp, *sp, *c2, *s2, *tilt;
+  float *cp, *sp, *c2, *s2;
 };
 
 template <int L>
@@ -345,13 +342,7 @@ template <int L>
     };
     fill_batch(set, cfg, *a.kc, pix, count, batch, mean_y);
     if (a.fast) {
-      if (a.start_c) {
-        for (int j = 0; j < L; ++j) {
-          const std::size_t q = static_cast<std::size_t>(pix[j < count ? j : 0]);
-          batch.cpsi[j] = a.start_c[q], batch.spsi[j] = a.start_s[q], batch.tilt[j] = a.start_t[q];
-        }
-        internal::fit_cone_batch_from(batch, solver.sigma, solver.kappa, solver.tmax, a.warm_iterations);
-      } else if (solver.grid_start) {
+      if (solver.grid_start) {
         internal::fit_cone_batch_grid(batch, solver.sigma, solver.kappa, solver.tmax,
                                       solver.psi_nodes, solver.iterations);
       } else {
@@ -359,7 +350,7 @@ template <int L>
       }
       for (int j = 0; j < count; ++j) {
         LaneFit& f = fits[j];
-        if (!batch.ok[j] && mean_y[j] > 0 && !solver.grid_start && !a.start_c) {
+        if (!batch.ok[j] && mean_y[j] > 0 && !solver.grid_start) {
           // No positive amplitude: the grid search decides (rare: resin, gaps, noise).
           ConeModel grid = cfg.cone;
           grid.solver = ConeSolver::kGridSearch;
@@ -400,7 +391,6 @@ template <int L>
       out.modulation[p] = m;
       out.residual[p] = f.residual;
       out.tilt_rad[p] = f.tilt;
-      a.tilt[p] = f.tilt;
       a.cp[p] = f.c;
       a.sp[p] = f.s;
       a.c2[p] = m * (f.c * f.c - f.s * f.s);
@@ -444,21 +434,13 @@ void FibreMeasurements::begin(int w, int h, std::uint64_t registered_pixels) {
   grid_fallbacks = 0;
 }
 
-EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
-                               const SurfaceFilterConfig& filter, FibreMeasurements& out,
-                               FitStart start) {
+namespace {
+
+// estimate_fibres() over the pixels of `mask` (all where null), averaging over `radius` px.
+EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConfig& cfg,
+                             const SurfaceFilterConfig& filter, FibreMeasurements& out,
+                             const std::uint8_t* mask, int radius) {
   geometry::throw_if_invalid(cfg.validate(), "fibre estimation config");
-  // A warm start reads the previous call's per-pixel fits (moved aside before they are reset).
-  const bool warm = start == FitStart::kPrevious && cfg.model == FibreModel::kCone &&
-                    cfg.cone.solver != ConeSolver::kGridSearch &&
-                    out.scratch_ok.size() == static_cast<std::size_t>(std::max(0, set.width)) *
-                                                 static_cast<std::size_t>(std::max(0, set.height));
-  if (warm) {
-    out.scratch_prev_ok.swap(out.scratch_ok);
-    out.scratch_prev_c.swap(out.scratch_cpsi);
-    out.scratch_prev_s.swap(out.scratch_spsi);
-    out.scratch_prev_tilt.swap(out.scratch_tilt);
-  }
   const auto t_start = std::chrono::steady_clock::now();
   const bool consistent = set_is_consistent(set, cfg);
   const int n = consistent ? set.n : 0, w = set.width > 0 ? set.width : 0, h = set.height > 0 ? set.height : 0;
@@ -499,7 +481,7 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
   cand.resize(np + 16);
   std::size_t nc = 0;
   for (std::size_t p = 0; p < np; ++p) {
-    if (!set.valid[p] || set.normal[p].squaredNorm() < 1e-12f) continue;
+    if (!set.valid[p] || set.normal[p].squaredNorm() < 1e-12f || (mask && !mask[p])) continue;
     const float* v = &set.values[p * static_cast<std::size_t>(n)];
     bool saturated = false, finite = true;
     float sum = 0;
@@ -537,22 +519,10 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
   auto& s2 = out.scratch_s2;
   auto& cp = out.scratch_cpsi;
   auto& sp = out.scratch_spsi;
-  auto& tl = out.scratch_tilt;
   c2.resize(np);
   s2.resize(np);
   cp.resize(np);
   sp.resize(np);
-  tl.resize(np);
-  // Warm start: the pixels fitted last time first (from their previous fit), the others after
-  // them (from the grid).
-  std::size_t nw = 0;
-  if (warm) {
-    const std::uint8_t* prev_ok = out.scratch_prev_ok.data();
-    nw = static_cast<std::size_t>(
-        std::partition(cand.begin(), cand.begin() + static_cast<long>(nc),
-                       [prev_ok](std::int32_t p) { return prev_ok[p] != 0; }) -
-        cand.begin());
-  }
   FitPass pass;
   pass.set = &set;
   pass.cfg = &cfg;
@@ -569,18 +539,7 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
   pass.out = &out;
   pass.ok = ok.data();
   pass.cp = cp.data(), pass.sp = sp.data(), pass.c2 = c2.data(), pass.s2 = s2.data();
-  pass.tilt = tl.data();
   static const FitPassFn fit_pass_best = fit_pass_for_cpu();
-  if (nw > 0) {
-    FitPass wp = pass;
-    wp.nc = nw;
-    wp.start_c = out.scratch_prev_c.data(), wp.start_s = out.scratch_prev_s.data();
-    wp.start_t = out.scratch_prev_tilt.data();
-    wp.warm_iterations = std::clamp(cfg.cone.warm_start_iterations, 1, 10);
-    fit_pass_best(wp);
-    pass.cand = cand.data() + nw;
-    pass.nc = nc - nw;
-  }
   fit_pass_best(pass);
   const auto t_mid = std::chrono::steady_clock::now();
 
@@ -617,7 +576,7 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
     }
     wt[p] = out.modulation[p] * f;
   }
-  const int r = cfg.smoothing_radius_px;
+  const int r = radius;
   for (int v = 0; v < h; ++v) {
     for (int u = 0; u < w; ++u) {
       const std::size_t p = static_cast<std::size_t>(v) * w + u;
@@ -680,6 +639,13 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
   return EstimateStatus::kOk;
 }
 
+}  // namespace
+
+EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
+                               const SurfaceFilterConfig& filter, FibreMeasurements& out) {
+  return estimate_impl(set, cfg, filter, out, nullptr, cfg.smoothing_radius_px);
+}
+
 namespace {
 
 // g_i(ψ, θ) of the cone model (fibre_estimator.h) for tangent-frame h, l, and its derivatives
@@ -725,22 +691,33 @@ struct RegistrationRefiner::PixelTerms {
 RegistrationRefiner::RegistrationRefiner() = default;
 RegistrationRefiner::~RegistrationRefiner() = default;
 
-ShiftRefinementStats RegistrationRefiner::refine(Registration& reg, RegisteredSet& set,
-                                                 const FibreEstimationConfig& cfg,
-                                                 const SurfaceFilterConfig& filter, FibreMeasurements& meas,
-                                                 SampleLocations* where) {
-  const ShiftRefinementConfig& rc = cfg.refinement;
+EstimateStatus RegistrationRefiner::estimate(Registration& reg, RegisteredSet& set,
+                                             const FibreEstimationConfig& cfg,
+                                             const SurfaceFilterConfig& filter, FibreMeasurements& meas,
+                                             SampleLocations* where, ShiftRefinementStats* stats) {
   ShiftRefinementStats st;
+  refine(reg, set, cfg, filter, meas, where, st);
+  if (stats) *stats = st;
+  return estimate_fibres(set, cfg, filter, meas);
+}
+
+void RegistrationRefiner::refine(Registration& reg, RegisteredSet& set, const FibreEstimationConfig& cfg,
+                                 const SurfaceFilterConfig& filter, FibreMeasurements& meas,
+                                 SampleLocations* where, ShiftRefinementStats& st) {
+  const ShiftRefinementConfig& rc = cfg.refinement;
   const int n = set.n;
   const auto un = static_cast<std::size_t>(n);
   if (rc.iterations <= 0 || cfg.model != FibreModel::kCone || !set_is_consistent(set, cfg) ||
       set.sample_shift_px.size() != un) {
-    return st;
+    return;
   }
-  // The subset: every stride-th accepted pixel (buffers sized for the whole grid once).
-  // Stride: at least stride_px, and coarse enough for about target_pixels of the accepted ones.
+  // The subset: one valid pixel per stride × stride cell, at a hashed position in the cell (a
+  // regular grid would alias with a weave's lattice: 3 mm tows are 10 px at 400×200, and every
+  // 5th pixel would fall on the same two places across each tow). Stride: at least stride_px,
+  // and coarse enough for about target_pixels. Buffers sized for the whole grid once.
+  const std::size_t np = static_cast<std::size_t>(set.width) * static_cast<std::size_t>(set.height);
   const int stride = std::max(rc.stride_px, static_cast<int>(std::ceil(std::sqrt(
-                                                static_cast<double>(meas.accepted) / rc.target_pixels))));
+                                                static_cast<double>(set.num_valid) / rc.target_pixels))));
   const std::size_t max_pixels = static_cast<std::size_t>((set.width + stride - 1) / stride) *
                                  static_cast<std::size_t>((set.height + stride - 1) / stride);
   pixels_.reserve(max_pixels);
@@ -748,10 +725,7 @@ ShiftRefinementStats RegistrationRefiner::refine(Registration& reg, RegisteredSe
   values_.reserve(max_pixels * un);
   grad_.reserve(max_pixels * un);
   reg.reserve_subset(max_pixels);
-  // One pixel per stride × stride cell at a hashed position in the cell: a regular grid would
-  // alias with a weave's lattice (3 mm tows are 10 px at 400×200: every 5th pixel would fall on
-  // the same two places across each tow).
-  pixels_.clear();
+  mask_.assign(np, 0);
   for (int v0 = 0; v0 < set.height; v0 += stride) {
     for (int u0 = 0; u0 < set.width; u0 += stride) {
       std::uint32_t hsh = static_cast<std::uint32_t>(u0) * 73856093u ^ static_cast<std::uint32_t>(v0) * 19349663u;
@@ -761,11 +735,16 @@ ShiftRefinementStats RegistrationRefiner::refine(Registration& reg, RegisteredSe
       const int u = u0 + static_cast<int>(hsh % static_cast<std::uint32_t>(stride));
       const int v = v0 + static_cast<int>((hsh / static_cast<std::uint32_t>(stride)) % static_cast<std::uint32_t>(stride));
       if (u >= set.width || v >= set.height) continue;
-      const std::size_t p = static_cast<std::size_t>(v) * static_cast<std::size_t>(set.width) + static_cast<std::size_t>(u);
-      if (meas.valid[p] && meas.residual[p] <= rc.max_residual) pixels_.push_back(static_cast<std::int32_t>(p));
+      mask_[static_cast<std::size_t>(v) * static_cast<std::size_t>(set.width) + static_cast<std::size_t>(u)] = 1;
     }
   }
-  if (static_cast<int>(pixels_.size()) < rc.min_pixels) return st;
+  // Their own fits (per pixel: no averaging over the sparse subset); the well-fitted ones are used.
+  estimate_impl(set, cfg, filter, meas, mask_.data(), 0);
+  pixels_.clear();
+  for (std::size_t p = 0; p < np; ++p) {
+    if (mask_[p] && meas.valid[p] && meas.residual[p] <= rc.max_residual) pixels_.push_back(static_cast<std::int32_t>(p));
+  }
+  if (static_cast<int>(pixels_.size()) < rc.min_pixels) return;
 
   const SetGeometry geo(set, cfg);
   const double inv_2s2 = 0.5 / (cfg.cone.lobe_sigma_rad * cfg.cone.lobe_sigma_rad);
@@ -806,7 +785,7 @@ ShiftRefinementStats RegistrationRefiner::refine(Registration& reg, RegisteredSe
     t.k = static_cast<std::int32_t>(k);
     ++nt;
   }
-  if (static_cast<int>(nt) < rc.min_pixels) return st;
+  if (static_cast<int>(nt) < rc.min_pixels) return;
 
   // Gauss–Newton on the shifts: the reference's fixed (the gauge), the prior centred on the
   // shifts the set came with (the poses' registration).
@@ -866,6 +845,7 @@ ShiftRefinementStats RegistrationRefiner::refine(Registration& reg, RegisteredSe
     }
     st.pixels = used;
     st.rms_residual = used > 0 ? std::sqrt(sum_r2 / (used * n)) : 0.0;
+    if (it == 0) st.rms_residual_start = st.rms_residual;
     if (used < rc.min_pixels) break;
     // The data term in units of the residual variance per sample (the pixel's 4 parameters
     // taken out of its degrees of freedom), so the prior weighs against the evidence.
@@ -903,26 +883,11 @@ ShiftRefinementStats RegistrationRefiner::refine(Registration& reg, RegisteredSe
   }
   if (!st.applied) {
     std::copy(start_.begin(), start_.end(), set.sample_shift_px.begin());
-    return st;
+    return;
   }
   shifts_.assign(set.sample_shift_px.begin(), set.sample_shift_px.end());
   std::copy(start_.begin(), start_.end(), set.sample_shift_px.begin());
-  const auto mean_residual = [&meas] {
-    double sum = 0;
-    std::size_t count = 0;
-    for (std::size_t p = 0; p < meas.valid.size(); ++p) {
-      if (meas.valid[p]) sum += meas.residual[p], ++count;
-    }
-    return count > 0 ? sum / static_cast<double>(count) : 0.0;
-  };
-  st.mean_residual_before = mean_residual();
-  if (reg.resample_latest(set, shifts_, where) != SetStatus::kOk) {
-    st.applied = false;
-    return st;
-  }
-  estimate_fibres(set, cfg, filter, meas, FitStart::kPrevious);
-  st.mean_residual_after = mean_residual();
-  return st;
+  if (reg.resample_latest(set, shifts_, where) != SetStatus::kOk) st.applied = false;
 }
 
 void calibrate_flat_field(const RegisteredSet& set, double black_level_dn,

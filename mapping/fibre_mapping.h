@@ -57,7 +57,7 @@ enum class FibreModel { kCone, kHalfVector, kHarmonic };
 struct ShiftRefinementConfig {
   int iterations = 4;               // Gauss–Newton steps; 0: off
   int stride_px = 3;                // the subset: one pixel per stride × stride cell at least,
-  int target_pixels = 2000;         //   and coarser where more than this many would be used
+  int target_pixels = 4000;         //   and coarser where the set has more valid pixels than this
   double max_residual = 0.03;       // rms / mean of a pixel's fit above this: not used
   double prior_sigma_px = 1.0;      // 1σ of the poses' registration error, per axis
   double max_shift_px = 3.0;        // |shift − shift₀| bound
@@ -67,13 +67,12 @@ struct ShiftRefinementConfig {
   std::vector<std::string> validate() const;
 };
 struct ShiftRefinementStats {
-  int pixels = 0;           // pixels in the last step's normal equations
-  int iterations = 0;       // steps taken
-  double rms_residual = 0;  // their rms residual / mean sample in the last step
-  double max_step_px = 0;   // largest shift change of the last step
-  bool applied = false;     // the set was resampled and estimated again
-  // Mean fit residual (rms / mean) of the accepted pixels before and after (when applied).
-  double mean_residual_before = 0, mean_residual_after = 0;
+  int pixels = 0;                 // subset pixels in the last step's normal equations
+  int iterations = 0;             // steps taken
+  double rms_residual_start = 0;  // their rms residual / mean sample at the first step
+  double rms_residual = 0;        //   and at the last
+  double max_step_px = 0;         // largest shift change of the last step
+  bool applied = false;           // the set was resampled with the shifts
 };
 
 struct FibreEstimationConfig {
@@ -141,9 +140,6 @@ struct FibreMeasurements {
   std::vector<std::uint8_t> scratch_ok;
   std::vector<std::int32_t> scratch_candidates;
   std::vector<float> scratch_c2, scratch_s2, scratch_cpsi, scratch_spsi, scratch_weight, scratch_residual;
-  std::vector<float> scratch_tilt;  // per-pixel fits before the averaging (for a warm start)
-  std::vector<std::uint8_t> scratch_prev_ok;
-  std::vector<float> scratch_prev_c, scratch_prev_s, scratch_prev_tilt;
 
   // Starts a new set of w × h pixels: every per-pixel array zeroed (capacity kept), the per-set
   // counters cleared, `registered` set; rejected_sets and the scratch buffers are kept.
@@ -156,34 +152,34 @@ enum class EstimateStatus {
             // non-finite pose): nothing estimated, all pixels invalid, counted in rejected_sets
 };
 
-// kPrevious: `out` holds the estimate of the same set before its samples moved by a fraction of
-// a pixel (RegistrationRefiner): the cone model's Gauss–Newton starts at each pixel's previous
-// fit (cone.warm_start_iterations steps, no grid); pixels not fitted then start from the grid.
-enum class FitStart { kCold, kPrevious };
-
 // Throws std::invalid_argument for an invalid config (checked once per call; cheap). A bad set
 // (real-time input) never throws: it is refused and counted (EstimateStatus). No heap allocation
 // once `out` has been sized by a first call at the same image size.
 EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& estimation,
-                               const SurfaceFilterConfig& filter, FibreMeasurements& out,
-                               FitStart start = FitStart::kCold);
+                               const SurfaceFilterConfig& filter, FibreMeasurements& out);
 
-// The refinement of one set: after estimate_fibres(set, cfg, filter, meas) on the set of
-// reg.register_latest(), estimates the shifts on a subset of the accepted pixels (steps on
-// Registration::sample_subset()), then resamples the set with them
-// (Registration::resample_latest(), set.sample_shift_px) and estimates again into `meas`.
-// Does nothing when cfg.refinement.iterations = 0, the model is not the cone model or too few
-// pixels qualify. Never throws for a bad set. No heap allocation once sized.
+// The estimation of one set with its registration refined (replaces estimate_fibres() in the
+// pipeline; `set` is the last reg.register_latest()): with cfg.refinement.iterations > 0 and the
+// cone model, fits a subset of the pixels (one per cell at a hashed place, about
+// refinement.target_pixels of them), estimates the per-image shifts from their fits (steps on
+// Registration::sample_subset()), resamples the set with them (Registration::resample_latest(),
+// set.sample_shift_px), then estimate_fibres() on the whole set; otherwise estimate_fibres()
+// alone. The shifts start from (and the prior is centred on) set.sample_shift_px. Never throws
+// for a bad set; no heap allocation once sized.
 class RegistrationRefiner {
  public:
   RegistrationRefiner();
   ~RegistrationRefiner();
-  ShiftRefinementStats refine(Registration& reg, RegisteredSet& set, const FibreEstimationConfig& cfg,
-                              const SurfaceFilterConfig& filter, FibreMeasurements& meas,
-                              SampleLocations* where = nullptr);
+  EstimateStatus estimate(Registration& reg, RegisteredSet& set, const FibreEstimationConfig& cfg,
+                          const SurfaceFilterConfig& filter, FibreMeasurements& meas,
+                          SampleLocations* where = nullptr, ShiftRefinementStats* stats = nullptr);
 
  private:
   struct PixelTerms;
+  void refine(Registration& reg, RegisteredSet& set, const FibreEstimationConfig& cfg,
+              const SurfaceFilterConfig& filter, FibreMeasurements& meas, SampleLocations* where,
+              ShiftRefinementStats& stats);
+  std::vector<std::uint8_t> mask_;
   std::vector<std::int32_t> pixels_;
   std::vector<PixelTerms> terms_;
   std::vector<float> values_;

@@ -364,7 +364,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   mapping::FibreMeasurements meas;
   mapping::RegistrationRefiner refiner;
   int sets_refined = 0, refine_steps = 0;
-  Stats residual_before, residual_after;  // mean fit residual of a set before / after refinement
+  Stats residual_start, residual_end;  // refinement subset's rms residual at the first / last step
   cv::Mat image;
   std::ofstream dump;
   std::uint64_t scored = 0;
@@ -408,13 +408,17 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       if (a.estimator == "structure-tensor") {
         mapping::estimate_fibres_structure_tensor(set, pinhole, stc, fc, meas);
       } else {
-        mapping::estimate_fibres(set, ec, fc, meas);
         if (a.registration == "6dof") {
-          const auto rs = refiner.refine(reg, set, ec, fc, meas, &where);
+          mapping::ShiftRefinementStats rs;
+          refiner.estimate(reg, set, ec, fc, meas, &where, &rs);
           refine_steps += rs.iterations;
-          if (rs.applied) ++sets_refined;
-          residual_before.add(rs.mean_residual_before);
-          if (rs.applied) residual_after.add(rs.mean_residual_after);
+          if (rs.applied) {
+            ++sets_refined;
+            residual_start.add(rs.rms_residual_start);
+            residual_end.add(rs.rms_residual);
+          }
+        } else {
+          mapping::estimate_fibres(set, ec, fc, meas);
         }
         smoother->apply(set, meas);
         mapping::apply_angle_lut(lut, set, meas);
@@ -553,8 +557,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       {"sets_pose_smoothed", sets_smoothed},
       {"refinement", {{"iterations", a.refine_iterations}, {"sigma_px", a.refine_sigma_px}, {"prior_px", a.refine_prior_px}, {"stride_px", a.refine_stride_px}, {"min_step_px", a.refine_min_step_px},
                       {"sets_refined", sets_refined}, {"steps", refine_steps},
-                      {"mean_fit_residual_before", residual_before.json()},
-                      {"mean_fit_residual_after", residual_after.json()}}},
+                      {"subset_rms_residual_first_step", residual_start.json()},
+                      {"subset_rms_residual_last_step", residual_end.json()}}},
       {"residual_weighting", a.residual_weighting},
       {"valid_pixel_fraction", valid_fraction_sum / std::max(1, sets_done)},
       {"accepted_pixel_fraction", accepted_fraction_sum / std::max(1, sets_done)},

@@ -374,21 +374,6 @@ template <int L>
   gauss_newton_refine(in, b, c, s, th, A, C, k2, kappa, tmax, iterations);
 }
 
-// Gauss–Newton from a given start (b.cpsi, b.spsi, b.tilt on entry: the fit of the same pixel
-// before its samples moved by a fraction of a pixel), (A, C) solved linearly there.
-template <int L>
-[[gnu::always_inline]] inline void fit_cone_batch_from(ConeBatch<L>& b, float sigma, float kappa,
-                                                       float tmax, int iterations) {
-  using V = VF<L>;
-  const float k2 = 1.0f / (2.0f * sigma * sigma);
-  const ConeInputs<L> in(b);
-  const V c = vload<V>(b.cpsi), s = vload<V>(b.spsi), th = vload<V>(b.tilt);
-  V A, C, rss0, gmn, gmx;
-  in.template linear<true, false>(c, s, th, k2, kappa, A, C, rss0, gmn, gmx);
-  A = vmax(vsplat<V>(0.1f), A);
-  gauss_newton_refine(in, b, c, s, th, A, C, k2, kappa, tmax, iterations);
-}
-
 // The fit (fibre_estimator.h, kGridGaussNewton): nodes of a ψ × θ grid are scored by their
 // linear (A, C) fit — psi_nodes in-plane nodes over [0, π), then the tilts ±tmax/2 at the best of
 // them and its two neighbours — and the lowest residual with A > 0 starts Gauss–Newton. The ψ

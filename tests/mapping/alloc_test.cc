@@ -143,10 +143,7 @@ TEST(SteadyState, NoHeapAllocationPerSetInRegistrationAndEstimation) {
     for (; k < 2 * kN; ++k) {
       ASSERT_EQ(reg.add_frame({images[k % kN], pose(k), k % kN, static_cast<std::uint64_t>(k)}),
                 SetStatus::kOk);
-      if (reg.register_latest(set) == SetStatus::kOk) {
-        estimate_fibres(set, ec, fc, meas);
-        refiner.refine(reg, set, ec, fc, meas);
-      }
+      if (reg.register_latest(set) == SetStatus::kOk) refiner.estimate(reg, set, ec, fc, meas);
     }
     const long before = g_allocations.load();
     std::uint64_t fitted = 0;
@@ -161,9 +158,10 @@ TEST(SteadyState, NoHeapAllocationPerSetInRegistrationAndEstimation) {
       ASSERT_EQ(reg.add_frame({images[k % kN], pose(k), k % kN, static_cast<std::uint64_t>(k)}),
                 SetStatus::kOk);
       if (reg.register_latest(set) != SetStatus::kOk) continue;
-      ASSERT_EQ(estimate_fibres(set, ec, fc, meas), EstimateStatus::kOk);
-      // The registration refinement (resamples and estimates again).
-      refined += refiner.refine(reg, set, ec, fc, meas).applied ? 1 : 0;
+      // With the registration refinement (subset fits, shifts, resampling, then the estimation).
+      ShiftRefinementStats rs;
+      ASSERT_EQ(refiner.estimate(reg, set, ec, fc, meas, nullptr, &rs), EstimateStatus::kOk);
+      refined += rs.applied ? 1 : 0;
       // Pixels that reached the per-pixel fit (the synthetic images need not look like fibres).
       fitted += meas.accepted + meas.rejected_low_modulation + meas.rejected_residual +
                 meas.rejected_ill_conditioned;

@@ -235,7 +235,8 @@ TEST(RefinementTest, RecoversShiftsPutIntoAnExactRegistration) {
 
   ec.refinement = ShiftRefinementConfig{};
   RegistrationRefiner refiner;
-  const ShiftRefinementStats st = refiner.refine(reg, set, ec, w.fc, meas);
+  ShiftRefinementStats st;
+  ASSERT_EQ(refiner.estimate(reg, set, ec, w.fc, meas, nullptr, &st), EstimateStatus::kOk);
   ASSERT_TRUE(st.applied);
   EXPECT_GE(st.iterations, 2);
   EXPECT_GT(st.pixels, 500);
@@ -257,9 +258,9 @@ TEST(RefinementTest, LeavesAnExactRegistrationNearlyWhereItIs) {
   RegisteredSet set;
   FibreMeasurements meas;
   ASSERT_EQ(reg.register_latest(set), SetStatus::kOk);
-  ASSERT_EQ(estimate_fibres(set, w.ec, w.fc, meas), EstimateStatus::kOk);
   RegistrationRefiner refiner;
-  const ShiftRefinementStats st = refiner.refine(reg, set, w.ec, w.fc, meas);
+  ShiftRefinementStats st;
+  ASSERT_EQ(refiner.estimate(reg, set, w.ec, w.fc, meas, nullptr, &st), EstimateStatus::kOk);
   ASSERT_TRUE(st.applied);
   for (const auto& s : set.sample_shift_px) EXPECT_LT(s.norm(), 0.15f) << s.transpose();
 }
@@ -269,20 +270,27 @@ TEST(RefinementTest, DoesNothingWhenOffForOtherModelsOrWithTooFewPixels) {
   Registration reg(w.mesh, geometry::PinholeCamera(w.sensor.nominal.camera), exact_pose_config());
   feed(reg);
   RegisteredSet set;
-  FibreMeasurements meas;
+  FibreMeasurements meas, plain;
   ASSERT_EQ(reg.register_latest(set), SetStatus::kOk);
-  ASSERT_EQ(estimate_fibres(set, w.ec, w.fc, meas), EstimateStatus::kOk);
   const std::vector<float> values = set.values;
   RegistrationRefiner refiner;
+  ShiftRefinementStats st;
   FibreEstimationConfig ec = w.ec;
   ec.refinement.iterations = 0;
-  EXPECT_FALSE(refiner.refine(reg, set, ec, w.fc, meas).applied);
+  ASSERT_EQ(refiner.estimate(reg, set, ec, w.fc, meas, nullptr, &st), EstimateStatus::kOk);
+  EXPECT_FALSE(st.applied);
+  // Off, it is estimate_fibres() itself.
+  ASSERT_EQ(estimate_fibres(set, ec, w.fc, plain), EstimateStatus::kOk);
+  EXPECT_EQ(meas.angle_rad, plain.angle_rad);
+  EXPECT_EQ(meas.valid, plain.valid);
   ec = w.ec;
   ec.model = FibreModel::kHarmonic;
-  EXPECT_FALSE(refiner.refine(reg, set, ec, w.fc, meas).applied);
+  ASSERT_EQ(refiner.estimate(reg, set, ec, w.fc, meas, nullptr, &st), EstimateStatus::kOk);
+  EXPECT_FALSE(st.applied);
   ec = w.ec;
   ec.refinement.min_pixels = 10'000'000;
-  EXPECT_FALSE(refiner.refine(reg, set, ec, w.fc, meas).applied);
+  ASSERT_EQ(refiner.estimate(reg, set, ec, w.fc, meas, nullptr, &st), EstimateStatus::kOk);
+  EXPECT_FALSE(st.applied);
   EXPECT_EQ(set.values, values);
   for (const auto& s : set.sample_shift_px) EXPECT_EQ(s, Eigen::Vector2f(0, 0));
   ec = w.ec;
