@@ -5,6 +5,8 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
+#include <cstdlib>
 #include <stdexcept>
 
 #include "geometry/validation.h"
@@ -716,8 +718,20 @@ void RegistrationRefiner::refine(Registration& reg, RegisteredSet& set, const Fi
   // 5th pixel would fall on the same two places across each tow). Stride: at least stride_px,
   // and coarse enough for about target_pixels. Buffers sized for the whole grid once.
   const std::size_t np = static_cast<std::size_t>(set.width) * static_cast<std::size_t>(set.height);
+  // The pixels the view filter will keep (on a curved part often a small part of the valid ones).
+  const Eigen::Vector3f ref_axis = set.T_part_camera[static_cast<std::size_t>(n / 2)].linear().col(2).cast<float>();
+  const float cos_max_incl =
+      static_cast<float>(std::cos(filter.max_inclination_deg * 3.14159265358979323846 / 180.0));
+  std::size_t eligible = 0;
+  for (std::size_t p = 0; p < np; ++p) {
+    if (!set.valid[p]) continue;
+    const Eigen::Vector3f& nrm = set.normal[p];
+    const float len2 = nrm.squaredNorm();
+    const float c = -ref_axis.dot(nrm);
+    eligible += len2 > 1e-12f && c >= 0 && c * c >= cos_max_incl * cos_max_incl * len2;
+  }
   const int stride = std::max(rc.stride_px, static_cast<int>(std::ceil(std::sqrt(
-                                                static_cast<double>(set.num_valid) / rc.target_pixels))));
+                                                static_cast<double>(eligible) / rc.target_pixels))));
   const std::size_t max_pixels = static_cast<std::size_t>((set.width + stride - 1) / stride) *
                                  static_cast<std::size_t>((set.height + stride - 1) / stride);
   pixels_.reserve(max_pixels);

@@ -57,7 +57,8 @@ enum class FibreModel { kCone, kHalfVector, kHarmonic };
 struct ShiftRefinementConfig {
   int iterations = 4;               // Gauss–Newton steps; 0: off
   int stride_px = 3;                // the subset: one pixel per stride × stride cell at least,
-  int target_pixels = 4000;         //   and coarser where the set has more valid pixels than this
+  int target_pixels = 2500;         //   and coarser where more valid pixels than this pass the
+                                    //   view-inclination filter
   double max_residual = 0.03;       // rms / mean of a pixel's fit above this: not used
   double prior_sigma_px = 1.0;      // 1σ of the poses' registration error, per axis
   double max_shift_px = 3.0;        // |shift − shift₀| bound
@@ -161,7 +162,7 @@ EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationCo
 // The estimation of one set with its registration refined (replaces estimate_fibres() in the
 // pipeline; `set` is the last reg.register_latest()): with cfg.refinement.iterations > 0 and the
 // cone model, fits a subset of the pixels (one per cell at a hashed place, about
-// refinement.target_pixels of them), estimates the per-image shifts from their fits (steps on
+// refinement.target_pixels of those the inclination filter keeps), estimates the per-image shifts from their fits (steps on
 // Registration::sample_subset()), resamples the set with them (Registration::resample_latest(),
 // set.sample_shift_px), then estimate_fibres() on the whole set; otherwise estimate_fibres()
 // alone. The shifts start from (and the prior is centred on) set.sample_shift_px. Never throws
