@@ -681,15 +681,6 @@ std::vector<std::string> ShiftRefinementConfig::validate() const {
   return e;
 }
 
-// Per pixel of the subset, computed once per set (the fitted angles stay fixed; P depends only
-// on the span of the model's derivatives, not on A or the iteration).
-struct RegistrationRefiner::PixelTerms {
-  std::int32_t k;                  // index into the subset
-  float kf[kMaxImages];            // y_i = (I_i − black) · kf_i
-  float g[kMaxImages];             // g_i(ψ̂, θ̂)
-  float P[kMaxImages * kMaxImages];  // I − J (JᵀJ)⁻¹ Jᵀ, J = [∂g/∂ψ, ∂g/∂θ, g, 1]
-};
-
 RegistrationRefiner::RegistrationRefiner() = default;
 RegistrationRefiner::~RegistrationRefiner() = default;
 
@@ -734,11 +725,17 @@ void RegistrationRefiner::refine(Registration& reg, RegisteredSet& set, const Fi
                                                 static_cast<double>(eligible) / rc.target_pixels))));
   const std::size_t max_pixels = static_cast<std::size_t>((set.width + stride - 1) / stride) *
                                  static_cast<std::size_t>((set.height + stride - 1) / stride);
+  // At most `cap` pixels enter the steps (the buffers are sized for that once; a large image
+  // whose view filter keeps few pixels has many cells and few usable ones).
+  const std::size_t cap = 4 * static_cast<std::size_t>(rc.target_pixels);
   pixels_.reserve(max_pixels);
-  terms_.reserve(max_pixels);
-  values_.reserve(max_pixels * un);
-  grad_.reserve(max_pixels * un);
-  reg.reserve_subset(max_pixels);
+  term_k_.reserve(cap);
+  term_kf_.reserve(cap * un);
+  term_g_.reserve(cap * un);
+  term_P_.reserve(cap * un * un);
+  values_.reserve(cap * un);
+  grad_.reserve(cap * un);
+  reg.reserve_subset(cap);
   mask_.assign(np, 0);
   for (int v0 = 0; v0 < set.height; v0 += stride) {
     for (int u0 = 0; u0 < set.width; u0 += stride) {
@@ -759,16 +756,29 @@ void RegistrationRefiner::refine(Registration& reg, RegisteredSet& set, const Fi
     if (mask_[p] && meas.valid[p] && meas.residual[p] <= rc.max_residual) pixels_.push_back(static_cast<std::int32_t>(p));
   }
   if (static_cast<int>(pixels_.size()) < rc.min_pixels) return;
+  if (pixels_.size() > cap) {  // evenly thinned
+    const std::size_t m = pixels_.size();
+    for (std::size_t k = 0; k < cap; ++k) pixels_[k] = pixels_[k * m / cap];
+    pixels_.resize(cap);
+  }
 
   const SetGeometry geo(set, cfg);
   const double inv_2s2 = 0.5 / (cfg.cone.lobe_sigma_rad * cfg.cone.lobe_sigma_rad);
   const double kappa = cfg.cone.diffuse_ratio;
-  terms_.resize(pixels_.size());
+  term_k_.resize(pixels_.size());
+  term_kf_.resize(pixels_.size() * un);
+  term_g_.resize(pixels_.size() * un);
+  term_P_.resize(pixels_.size() * un * un);
   std::size_t nt = 0;
   Eigen::Vector3f hv[kMaxImages], lv[kMaxImages];
   for (std::size_t k = 0; k < pixels_.size(); ++k) {
     const auto p = static_cast<std::size_t>(pixels_[k]);
-    PixelTerms& t = terms_[nt];
+    // Per pixel, once per set (the fitted angles stay fixed; P depends only on the span of the
+    // model's derivatives, not on A or the step): y_i = (I_i − black) · kf_i, g_i(ψ̂, θ̂), and
+    // P = I − J (JᵀJ)⁻¹ Jᵀ, J = [∂g/∂ψ, ∂g/∂θ, g, 1].
+    float* kf = term_kf_.data() + nt * un;
+    float* g_fit = term_g_.data() + nt * un;
+    float* P = term_P_.data() + nt * un * un;
     const Eigen::Vector3d X = set.point[p].cast<double>();
     const Eigen::Vector3d nrm = set.normal[p].cast<double>().normalized();
     Eigen::Vector3d t1, t2;
@@ -781,10 +791,10 @@ void RegistrationRefiner::refine(Registration& reg, RegisteredSet& set, const Fi
     for (int i = 0; i < n; ++i) {
       Eigen::Vector3d l;
       const double F = geo.falloff(i, X, cfg.emission_exponent, l);
-      t.kf[i] = static_cast<float>(geo.inv_gain[i] / (F * vignetting(cfg, geo.radius2(i, X))));
+      kf[i] = static_cast<float>(geo.inv_gain[i] / (F * vignetting(cfg, geo.radius2(i, X))));
       double g0, g_psi, g_tilt;
       cone_g(hv[i], lv[i], f, f_psi, f_tilt, inv_2s2, kappa, g0, g_psi, g_tilt);
-      t.g[i] = static_cast<float>(g0);
+      g_fit[i] = static_cast<float>(g0);
       J(i, 0) = g_psi, J(i, 1) = g_tilt, J(i, 2) = g0, J(i, 3) = 1;
     }
     const Eigen::Matrix4d JtJ = J.transpose() * J;
@@ -793,10 +803,10 @@ void RegistrationRefiner::refine(Registration& reg, RegisteredSet& set, const Fi
     const Eigen::Matrix<double, 4, Eigen::Dynamic, 0, 4, kMaxImages> JtInv = ldlt.solve(J.transpose());
     for (int i = 0; i < n; ++i) {
       for (int j = 0; j < n; ++j) {
-        t.P[i * n + j] = static_cast<float>((i == j ? 1.0 : 0.0) - J.row(i).dot(JtInv.col(j)));
+        P[i * n + j] = static_cast<float>((i == j ? 1.0 : 0.0) - J.row(i).dot(JtInv.col(j)));
       }
     }
-    t.k = static_cast<std::int32_t>(k);
+    term_k_[nt] = static_cast<std::int32_t>(k);
     ++nt;
   }
   if (static_cast<int>(nt) < rc.min_pixels) return;
@@ -816,15 +826,17 @@ void RegistrationRefiner::refine(Registration& reg, RegisteredSet& set, const Fi
     double sum_r2 = 0;
     int used = 0;
     for (std::size_t q = 0; q < nt; ++q) {
-      const PixelTerms& t = terms_[q];
-      const std::size_t base = static_cast<std::size_t>(t.k) * un;
+      const float* kf = term_kf_.data() + q * un;
+      const float* g_fit = term_g_.data() + q * un;
+      const float* P = term_P_.data() + q * un * un;
+      const std::size_t base = static_cast<std::size_t>(term_k_[q]) * un;
       double y[kMaxImages], r[kMaxImages], Pr[kMaxImages], bu[kMaxImages], bv[kMaxImages];
       bool good = true;
       double sg = 0, sgg = 0, sy = 0, sgy = 0;
       for (int i = 0; i < n; ++i) {
         good = good && grad_[base + static_cast<std::size_t>(i)] != Eigen::Vector2f::Zero();
-        y[i] = (values_[base + static_cast<std::size_t>(i)] - cfg.black_level_dn) * t.kf[i];
-        sg += t.g[i], sgg += t.g[i] * t.g[i], sy += y[i], sgy += t.g[i] * y[i];
+        y[i] = (values_[base + static_cast<std::size_t>(i)] - cfg.black_level_dn) * kf[i];
+        sg += g_fit[i], sgg += g_fit[i] * g_fit[i], sy += y[i], sgy += g_fit[i] * y[i];
       }
       const double mean = sy / n, det = n * sgg - sg * sg;
       if (!good || !(mean > 0) || !(det > 0)) continue;
@@ -833,21 +845,21 @@ void RegistrationRefiner::refine(Registration& reg, RegisteredSet& set, const Fi
       const double inv_mean = 1.0 / mean;
       double rr = 0;
       for (int i = 0; i < n; ++i) {
-        r[i] = (y[i] - A * t.g[i] - C) * inv_mean;
+        r[i] = (y[i] - A * g_fit[i] - C) * inv_mean;
         rr += r[i] * r[i];
         const Eigen::Vector2f& gr = grad_[base + static_cast<std::size_t>(i)];
-        bu[i] = t.kf[i] * gr.x() * inv_mean, bv[i] = t.kf[i] * gr.y() * inv_mean;
+        bu[i] = kf[i] * gr.x() * inv_mean, bv[i] = kf[i] * gr.y() * inv_mean;
       }
       if (!(A > 0) || rr > rc.max_residual * rc.max_residual * n) continue;
       for (int i = 0; i < n; ++i) {
         double s = 0;
-        for (int j = 0; j < n; ++j) s += t.P[i * n + j] * r[j];
+        for (int j = 0; j < n; ++j) s += P[i * n + j] * r[j];
         Pr[i] = s;
       }
       for (int i = 0; i < n; ++i) {
         g[2 * i] += bu[i] * Pr[i], g[2 * i + 1] += bv[i] * Pr[i];
         for (int j = i; j < n; ++j) {
-          const double pij = t.P[i * n + j];
+          const double pij = P[i * n + j];
           H(2 * i, 2 * j) += pij * bu[i] * bu[j];
           H(2 * i, 2 * j + 1) += pij * bu[i] * bv[j];
           H(2 * i + 1, 2 * j) += pij * bv[i] * bu[j];

@@ -176,13 +176,14 @@ class RegistrationRefiner {
                           SampleLocations* where = nullptr, ShiftRefinementStats* stats = nullptr);
 
  private:
-  struct PixelTerms;
   void refine(Registration& reg, RegisteredSet& set, const FibreEstimationConfig& cfg,
               const SurfaceFilterConfig& filter, FibreMeasurements& meas, SampleLocations* where,
               ShiftRefinementStats& stats);
   std::vector<std::uint8_t> mask_;
   std::vector<std::int32_t> pixels_;
-  std::vector<PixelTerms> terms_;
+  // Per subset pixel: its index in pixels_, kf (N), g (N), P (N × N).
+  std::vector<std::int32_t> term_k_;
+  std::vector<float> term_kf_, term_g_, term_P_;
   std::vector<float> values_;
   std::vector<Eigen::Vector2f> grad_, shifts_, start_;
 };
