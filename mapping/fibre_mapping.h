@@ -58,7 +58,7 @@ struct ShiftRefinementConfig {
   int iterations = 4;               // Gauss–Newton steps; 0: off
   int stride_px = 3;                // the subset: one pixel per stride × stride cell at least,
   int target_pixels = 2500;         //   and coarser where more valid pixels than this pass the
-                                    //   view-inclination filter
+                                    //   view-inclination filter; at most 4× this many are used
   double max_residual = 0.03;       // rms / mean of a pixel's fit above this: not used
   double prior_sigma_px = 1.0;      // 1σ of the poses' registration error, per axis
   double max_shift_px = 3.0;        // |shift − shift₀| bound
