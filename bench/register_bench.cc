@@ -31,6 +31,7 @@
 #include <vector>
 
 #include "bench/benches.h"
+#include "calib/sensor_calibration.h"
 #include "mapping/fibre_mapping.h"
 #include "mapping/registration.h"
 #include "sim/fibre_field.h"
@@ -239,16 +240,9 @@ int run_register(int argc, char** argv) {
       ec.emission_exponent = sensor.nominal.ring.emission_exponent;
       ec.standoff_m = sensor.nominal.standoff_m;
       // Speed only: the truth in place of the calibrations (as eval fibre --calibration oracle).
-      const sim::SensorTruth& tr = sensor.truth;
-      ec.led_gains = tr.led_gains;
-      ec.black_level_dn = tr.ambient_fraction * ec.saturation_dn;
-      ec.cone.lobe_sigma_rad = tr.lobe_sigma_rad;
-      ec.cone.diffuse_ratio = tr.kd_over_ks;
+      calib::apply_sensor_truth(sensor, ec);
       ec.cone.solver = solver;
       ec.refinement.iterations = refine_iterations;
-      const double k = tr.vignetting_exponent / 2;
-      ec.vignetting_r2 = -k;
-      ec.vignetting_r4 = k * (k + 1) / 2;
       mapping::SurfaceFilterConfig fc;
       fc.min_distance_m = sensor.nominal.standoff_m - 0.03;
       fc.max_distance_m = sensor.nominal.standoff_m + 0.03;

@@ -103,6 +103,18 @@ std::string model_name(mapping::FibreModel model) {
   return "?";
 }
 
+void apply_sensor_truth(const sim::Sensor& sensor, mapping::FibreEstimationConfig& config) {
+  const sim::SensorTruth& t = sensor.truth;
+  config.led_gains = t.led_gains;
+  config.black_level_dn = t.ambient_fraction * config.saturation_dn;
+  config.cone.lobe_sigma_rad = t.lobe_sigma_rad;
+  config.cone.diffuse_ratio = t.kd_over_ks;
+  // cos^k of the ray angle = (1 + ρ²)^(−k/2) to second order in ρ².
+  const double k = t.vignetting_exponent / 2;
+  config.vignetting_r2 = -k;
+  config.vignetting_r4 = k * (k + 1) / 2;
+}
+
 void apply_calibration(const SensorCalibration& cal, mapping::FibreEstimationConfig& cfg) {
   if (cal.leds != static_cast<int>(cfg.led_positions_camera.size())) {
     throw std::invalid_argument("the calibration is for a sensor with " + std::to_string(cal.leds) +

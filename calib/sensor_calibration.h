@@ -67,6 +67,12 @@ SensorCalibration calibrate_in_simulator(const sim::Sensor& sensor,
 // config's sensor model.
 void apply_calibration(const SensorCalibration& calibration, mapping::FibreEstimationConfig& config);
 
+// The simulator's hidden truth in place of the calibrations (black level, gains, vignetting, σ,
+// κ; no angle LUT). config.saturation_dn must be set first: the black level is a fraction of it.
+// For diagnostics (`eval fibre --calibration oracle`), speed benchmarks and tests only, never for
+// a measurement (MODELS.md, the wall between the world and the measurement).
+void apply_sensor_truth(const sim::Sensor& sensor, mapping::FibreEstimationConfig& config);
+
 // Name of an estimator model in the file ("cone", "half-vector", "harmonic").
 std::string model_name(mapping::FibreModel model);
 

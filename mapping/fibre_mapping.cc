@@ -86,6 +86,18 @@ void tangent_basis_f(const Eigen::Vector3f& n, Eigen::Vector3f& t1, Eigen::Vecto
   t2 = n.cross(t1);
 }
 
+// The view-inclination filter (SurfaceFilterConfig::max_inclination_deg): the cosine between
+// the reference camera's optical axis and a surface normal, against the bound's cosine.
+struct InclinationFilter {
+  Eigen::Vector3f axis;
+  float cos_max;
+  InclinationFilter(const RegisteredSet& set, const SurfaceFilterConfig& filter)
+      : axis(set.T_part_camera[static_cast<std::size_t>(set.n / 2)].linear().col(2).cast<float>()),
+        cos_max(static_cast<float>(std::cos(filter.max_inclination_deg * 3.14159265358979323846 / 180.0))) {}
+  float cosine(const Eigen::Vector3f& normal) const { return -axis.dot(normal.normalized()); }
+  bool keeps(float cosine) const { return cosine >= cos_max; }  // false for NaN
+};
+
 double vignetting(const FibreEstimationConfig& cfg, double r2) {
   return std::max(0.05, 1.0 + r2 * (cfg.vignetting_r2 + r2 * cfg.vignetting_r4));
 }
@@ -469,9 +481,7 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
   }
   const int ref = n / 2;
   const Eigen::Vector3f ref_centre = set.T_part_camera[ref].translation().cast<float>();
-  const Eigen::Vector3f ref_axis = set.T_part_camera[ref].linear().col(2).cast<float>();
-  const float cos_max_incl =
-      static_cast<float>(std::cos(filter.max_inclination_deg * 3.14159265358979323846 / 180.0));
+  const InclinationFilter inclination(set, filter);
   const float sat = static_cast<float>(cfg.saturation_dn);
   const float min_sum = static_cast<float>(cfg.min_mean_dn) * static_cast<float>(n);
   const float dmin = static_cast<float>(filter.min_distance_m), dmax = static_cast<float>(filter.max_distance_m);
@@ -500,9 +510,8 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
       ++out.rejected_dark;
       continue;
     }
-    const Eigen::Vector3f nrm = set.normal[p].normalized();
-    const float cos_incl = -ref_axis.dot(nrm);
-    if (!(cos_incl >= cos_max_incl)) {
+    const float cos_incl = inclination.cosine(set.normal[p]);
+    if (!inclination.keeps(cos_incl)) {
       ++out.rejected_inclination;
       continue;
     }
@@ -710,16 +719,11 @@ void RegistrationRefiner::refine(Registration& reg, RegisteredSet& set, const Fi
   // and coarse enough for about target_pixels. Buffers sized for the whole grid once.
   const std::size_t np = static_cast<std::size_t>(set.width) * static_cast<std::size_t>(set.height);
   // The pixels the view filter will keep (on a curved part often a small part of the valid ones).
-  const Eigen::Vector3f ref_axis = set.T_part_camera[static_cast<std::size_t>(n / 2)].linear().col(2).cast<float>();
-  const float cos_max_incl =
-      static_cast<float>(std::cos(filter.max_inclination_deg * 3.14159265358979323846 / 180.0));
+  const InclinationFilter inclination(set, filter);
   std::size_t eligible = 0;
   for (std::size_t p = 0; p < np; ++p) {
-    if (!set.valid[p]) continue;
-    const Eigen::Vector3f& nrm = set.normal[p];
-    const float len2 = nrm.squaredNorm();
-    const float c = -ref_axis.dot(nrm);
-    eligible += len2 > 1e-12f && c >= 0 && c * c >= cos_max_incl * cos_max_incl * len2;
+    eligible += set.valid[p] && set.normal[p].squaredNorm() >= 1e-12f &&
+                inclination.keeps(inclination.cosine(set.normal[p]));
   }
   const int stride = std::max(rc.stride_px, static_cast<int>(std::ceil(std::sqrt(
                                                 static_cast<double>(eligible) / rc.target_pixels))));

@@ -244,15 +244,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
     cal = calib::calibrate_in_simulator(sensor, camera, ec, fc);
   } else if (a.calibration == "oracle") {
     // Diagnostics only: the hidden truth in place of the calibrations (no angle LUT).
-    const sim::SensorTruth& t = sensor.truth;
-    ec.led_gains = t.led_gains;
-    ec.black_level_dn = t.ambient_fraction * t.full_well_e * ec.saturation_dn / t.full_well_e;
-    ec.cone.lobe_sigma_rad = t.lobe_sigma_rad;
-    ec.cone.diffuse_ratio = t.kd_over_ks;
-    // cos^k of the ray angle = (1 + ρ²)^(−k/2) to second order in ρ².
-    const double k = t.vignetting_exponent / 2;
-    ec.vignetting_r2 = -k;
-    ec.vignetting_r4 = k * (k + 1) / 2;
+    calib::apply_sensor_truth(sensor, ec);
   } else if (a.calibration != "none") {
     if (!std::filesystem::is_regular_file(a.calibration)) {
       throw UsageError("--calibration must be sim, oracle, none or a calibration file (got '" +

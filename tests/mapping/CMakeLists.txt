@@ -8,4 +8,4 @@ cfrp_test(mapping_registration_test SOURCES registration_test.cc DEPS cfrp_mappi
 cfrp_test(mapping_exporters_test SOURCES exporters_test.cc DEPS cfrp_mapping)
 cfrp_test(mapping_fusion_map_test SOURCES fusion_map_test.cc DEPS cfrp_mapping)
 cfrp_test(mapping_coverage_deviation_test SOURCES coverage_deviation_test.cc DEPS cfrp_mapping cfrp_sim)
-cfrp_test(mapping_refinement_test SOURCES refinement_test.cc DEPS cfrp_mapping cfrp_sim)
+cfrp_test(mapping_refinement_test SOURCES refinement_test.cc DEPS cfrp_mapping cfrp_sim cfrp_calib)

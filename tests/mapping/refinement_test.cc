@@ -8,6 +8,7 @@
 #include <random>
 #include <vector>
 
+#include "calib/sensor_calibration.h"
 #include "mapping/fibre_mapping.h"
 #include "mapping/registration.h"
 #include "sim/fibre_field.h"
@@ -54,14 +55,7 @@ struct World {
     ec.saturation_dn = std::pow(2.0, sensor.nominal.bit_depth) - 1;
     ec.emission_exponent = sensor.nominal.ring.emission_exponent;
     ec.standoff_m = sensor.nominal.standoff_m;
-    const sim::SensorTruth& tr = sensor.truth;
-    ec.led_gains = tr.led_gains;
-    ec.black_level_dn = tr.ambient_fraction * ec.saturation_dn;
-    ec.cone.lobe_sigma_rad = tr.lobe_sigma_rad;
-    ec.cone.diffuse_ratio = tr.kd_over_ks;
-    const double k = tr.vignetting_exponent / 2;
-    ec.vignetting_r2 = -k;
-    ec.vignetting_r4 = k * (k + 1) / 2;
+    calib::apply_sensor_truth(sensor, ec);
     fc.min_distance_m = sensor.nominal.standoff_m - 0.03;
     fc.max_distance_m = sensor.nominal.standoff_m + 0.03;
   }
@@ -85,6 +79,17 @@ void feed(Registration& reg, bool second = false) {
   const std::size_t count = static_cast<std::size_t>(w.sensor.nominal.ring.count) + (second ? 1 : 0);
   for (std::size_t j = 0; j < count; ++j) ASSERT_EQ(reg.add_frame(w.frames[j]), SetStatus::kOk);
 }
+
+// A registration with exact poses that has registered the first set into `set`.
+struct Registered {
+  Registration reg{world().mesh, geometry::PinholeCamera(world().sensor.nominal.camera), exact_pose_config()};
+  RegisteredSet set;
+  FibreMeasurements meas;
+  Registered() {
+    feed(reg);
+    EXPECT_EQ(reg.register_latest(set), SetStatus::kOk);
+  }
+};
 
 // Per image i ≠ reference, shifts of up to `amplitude` px in each axis (fixed seed).
 std::vector<Eigen::Vector2f> injected_shifts(int n, float amplitude, unsigned seed) {
@@ -142,10 +147,9 @@ TEST(ResampleTest, ZeroShiftsReproduceTheRegistrationAndAShiftMovesEverySample) 
 }
 
 TEST(ResampleTest, RefusesASetThatIsNotTheLatestAndNonFiniteShifts) {
-  Registration reg(world().mesh, geometry::PinholeCamera(world().sensor.nominal.camera), exact_pose_config());
-  feed(reg);
-  RegisteredSet set, planar;
-  ASSERT_EQ(reg.register_latest(set), SetStatus::kOk);
+  Registered r;
+  auto& [reg, set, meas] = r;
+  RegisteredSet planar;
   std::vector<Eigen::Vector2f> shift(static_cast<std::size_t>(set.n), Eigen::Vector2f::Zero());
   shift[1].x() = NAN;
   EXPECT_EQ(reg.resample_latest(set, shift), SetStatus::kBadPose);
@@ -159,10 +163,8 @@ TEST(ResampleTest, RefusesASetThatIsNotTheLatestAndNonFiniteShifts) {
 }
 
 TEST(ResampleTest, SmoothedSubsetSamplesAndGradientsAgreeWithFiniteDifferences) {
-  Registration reg(world().mesh, geometry::PinholeCamera(world().sensor.nominal.camera), exact_pose_config());
-  feed(reg);
-  RegisteredSet set;
-  ASSERT_EQ(reg.register_latest(set), SetStatus::kOk);
+  Registered r;
+  auto& [reg, set, meas] = r;
   std::vector<std::int32_t> pixels;
   for (std::size_t p = 0; p < set.valid.size(); p += 997) {
     if (set.valid[p]) pixels.push_back(static_cast<std::int32_t>(p));
@@ -207,11 +209,8 @@ TEST(ResampleTest, SmoothedSubsetSamplesAndGradientsAgreeWithFiniteDifferences) 
 // zero (the truth) and the cone fits' residuals back near those of the exact registration.
 TEST(RefinementTest, RecoversShiftsPutIntoAnExactRegistration) {
   const World& w = world();
-  Registration reg(w.mesh, geometry::PinholeCamera(w.sensor.nominal.camera), exact_pose_config());
-  feed(reg);
-  RegisteredSet set;
-  FibreMeasurements meas;
-  ASSERT_EQ(reg.register_latest(set), SetStatus::kOk);
+  Registered r;
+  auto& [reg, set, meas] = r;
   FibreEstimationConfig ec = w.ec;
   ec.refinement.iterations = 0;
   ASSERT_EQ(estimate_fibres(set, ec, w.fc, meas), EstimateStatus::kOk);
@@ -253,11 +252,8 @@ TEST(RefinementTest, RecoversShiftsPutIntoAnExactRegistration) {
 
 TEST(RefinementTest, LeavesAnExactRegistrationNearlyWhereItIs) {
   const World& w = world();
-  Registration reg(w.mesh, geometry::PinholeCamera(w.sensor.nominal.camera), exact_pose_config());
-  feed(reg);
-  RegisteredSet set;
-  FibreMeasurements meas;
-  ASSERT_EQ(reg.register_latest(set), SetStatus::kOk);
+  Registered r;
+  auto& [reg, set, meas] = r;
   RegistrationRefiner refiner;
   ShiftRefinementStats st;
   ASSERT_EQ(refiner.estimate(reg, set, w.ec, w.fc, meas, nullptr, &st), EstimateStatus::kOk);
@@ -267,11 +263,9 @@ TEST(RefinementTest, LeavesAnExactRegistrationNearlyWhereItIs) {
 
 TEST(RefinementTest, DoesNothingWhenOffForOtherModelsOrWithTooFewPixels) {
   const World& w = world();
-  Registration reg(w.mesh, geometry::PinholeCamera(w.sensor.nominal.camera), exact_pose_config());
-  feed(reg);
-  RegisteredSet set;
-  FibreMeasurements meas, plain;
-  ASSERT_EQ(reg.register_latest(set), SetStatus::kOk);
+  Registered r;
+  auto& [reg, set, meas] = r;
+  FibreMeasurements plain;
   const std::vector<float> values = set.values;
   RegistrationRefiner refiner;
   ShiftRefinementStats st;
