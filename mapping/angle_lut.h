@@ -58,34 +58,4 @@ double sensor_angle_offset(const RegisteredSet& set, std::size_t pixel);
 // (tangent_basis() of the set's normal, θ the fitted tilt). No-op for an empty table.
 void apply_angle_lut(const AngleLut& lut, const RegisteredSet& set, FibreMeasurements& m);
 
-// Neighbourhood averaging of accepted angles that does not cross tow boundaries. The
-// estimator's own smoothing (FibreEstimationConfig::smoothing_radius_px) averages e^{2jψ} over
-// every accepted neighbour; next to the boundary between a 0° and a 90° tow (weave, twill) the
-// two populations cancel in e^{2jψ} and what is left of the average amplifies the per-pixel
-// error of the majority (6 pixels at ε and 3 at 90° + δ average to 2ε − δ). Here a neighbour q
-// of pixel p enters only if |ψ_q − ψ_p| (axial) ≤ gate_rad, weighted by its modulation; the
-// tilt θ is averaged with the same weights (sign flipped across the 0/π wrap). Run it on the
-// output of estimate_fibres() with smoothing_radius_px = 0; it updates angle, tilt and 3D
-// direction of the accepted pixels. Measured on the weave fields it changes nothing that
-// matters (three_hills weave, flat: 0.365° vs 0.368° mean with the box average; a pixel whose
-// own angle is an outlier keeps it, because its neighbours fall outside the gate), so the
-// estimator's box average stays the default; this is a diagnostic (eval fibre --smoothing gated).
-struct GatedSmoothingConfig {
-  int radius_px = 1;              // (2r+1)² window; 0: no-op
-  double gate_rad = 0.349065850;  // 20°: ≫ per-pixel noise (≈ 0.5°), ≪ the 90° between tows
-  std::vector<std::string> validate() const;
-};
-
-class GatedAngleSmoother {
- public:
-  // Throws std::invalid_argument for an invalid config.
-  explicit GatedAngleSmoother(const GatedSmoothingConfig& config);
-  // No heap allocation once called at the same image size.
-  void apply(const RegisteredSet& set, FibreMeasurements& m);
-
- private:
-  GatedSmoothingConfig config_;
-  std::vector<float> psi_, tilt_;
-};
-
 }  // namespace cfrp::mapping

@@ -174,6 +174,7 @@ std::vector<std::string> FibreEstimationConfig::validate() const {
   if (!(min_modulation >= 0)) e.push_back("min_modulation must be >= 0");
   if (!(max_residual > 0)) e.push_back("max_residual must be > 0");
   if (smoothing_radius_px < 0 || smoothing_radius_px > 8) e.push_back("smoothing_radius_px must be in [0, 8]");
+  if (!(smoothing_gate_deg > 0 && smoothing_gate_deg <= 180)) e.push_back("smoothing_gate_deg must be in (0, 180]");
   for (const auto& m : refinement.validate()) e.push_back(m);
   return e;
 }
@@ -588,10 +589,18 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
     wt[p] = out.modulation[p] * f;
   }
   const int r = radius;
+  // The gate: neighbour q joins p's average when cos 2(ψ_q − ψ_p) ≥ cos 2·gate, i.e. its axial
+  // vector (cos 2ψ_q, sin 2ψ_q) = (c² − s², 2cs) is within 2·gate of p's.
+  const bool gated = cfg.smoothing_gate_deg < 90;
+  const float cos_gate2 = static_cast<float>(std::cos(2.0 * cfg.smoothing_gate_deg * M_PI / 180.0));
   for (int v = 0; v < h; ++v) {
     for (int u = 0; u < w; ++u) {
       const std::size_t p = static_cast<std::size_t>(v) * w + u;
       if (!ok[p]) continue;
+      const float pc2 = cp[p] * cp[p] - sp[p] * sp[p], ps2 = 2 * cp[p] * sp[p];
+      const auto joins = [&](std::size_t q) {
+        return ok[q] && (!gated || (cp[q] * cp[q] - sp[q] * sp[q]) * pc2 + 2 * cp[q] * sp[q] * ps2 >= cos_gate2);
+      };
       float ca = cp[p], sa = sp[p], th = out.tilt_rad[p];
       if (r > 0) {
         float sc = 0, ss = 0;
@@ -601,7 +610,7 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
           const std::size_t row = static_cast<std::size_t>(vv) * w;
           for (int uu = u0; uu <= u1; ++uu) {
             const std::size_t q = row + uu;
-            if (ok[q]) sc += c2[q], ss += s2[q];
+            if (joins(q)) sc += c2[q], ss += s2[q];
           }
         }
         // Half angle of (sc, ss) with ψ̄ ∈ [0, π).
@@ -615,7 +624,7 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
           const std::size_t row = static_cast<std::size_t>(vv) * w;
           for (int uu = u0; uu <= u1; ++uu) {
             const std::size_t q = row + uu;
-            if (!ok[q]) continue;
+            if (!joins(q)) continue;
             const float sign = cp[q] * ca + sp[q] * sa < 0 ? -1.0f : 1.0f;
             st += wt[q] * sign * out.tilt_rad[q];
             sw += wt[q];

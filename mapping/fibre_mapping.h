@@ -92,6 +92,13 @@ struct FibreEstimationConfig {
   double min_mean_dn = 10;                            // a₀ below: too dark
   double saturation_dn = 4095;                        // any sample ≥ this: rejected
   int smoothing_radius_px = 1;                        // 0: per pixel
+  // Neighbours whose fitted axis is more than this from the pixel's own are left out of its
+  // average; 90 or more: every neighbour. Next to the boundary between a 0° and a 90° tow
+  // (weave, twill) the two families cancel in e^{2jψ}, and what is left of an ungated average
+  // amplifies the majority's error (6 pixels at ε and 3 at 90° + δ average to 2ε − δ). 30°: far
+  // above the per-pixel noise (≈ 1° at σ = 0.3 rad) and the in-plane waviness, far below the
+  // 60–90° between a fabric's families.
+  double smoothing_gate_deg = 30;
   // The average weighs each pixel by modulation / (1 + (residual / r₀)²), r₀ the set's median
   // residual (docs/registration.md, "Shift refinement"); false: by the modulation alone.
   bool residual_weighting = true;

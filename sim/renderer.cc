@@ -45,6 +45,75 @@ int small_integer(double e) {
 
 }  // namespace
 
+// The per-frame constants of the pixel model (renderer.h) and the model itself: render_rows
+// draws every pixel from electrons(), expected_electrons() gives it to diagnostics.
+struct Renderer::FrameShading {
+  FrameShading(const Sensor& sensor, const geometry::Pose3& T_part_camera, int led) {
+    const SensorTruth& st = sensor.truth;
+    const SensorNominal& sn = sensor.nominal;
+    // A perfectly specular fibre pixel at the stand-off, on axis: A = 1, exp(.) = 1, l·f = 0.
+    scale_e = st.peak_fraction * st.full_well_e / (1.0 + st.kd_over_ks);
+    ambient_e = st.ambient_fraction * st.full_well_e;
+    inv_two_sigma2 = 1.0 / (2.0 * st.lobe_sigma_rad * st.lobe_sigma_rad);
+    kd_over_ks = st.kd_over_ks;
+    resin_albedo = st.resin_albedo;
+    // Geometric fall-off relative to the nominal geometry (on-axis point at the stand-off, LED
+    // on the nominal ring): F = (r0/r)² · (cos_e / cos_e0)^e, so F = 1 there.
+    const double d0 = sn.standoff_m;
+    const double r0 = std::hypot(d0 - sn.ring.ring_z_m, sn.ring.radius_m);
+    const double cos_e0 = (d0 - sn.ring.ring_z_m) / r0;
+    emission_e = sn.ring.emission_exponent;
+    emission_int = small_integer(emission_e);
+    falloff_scale = r0 * r0 / power(cos_e0, emission_e, emission_int);
+    led_part = T_part_camera * st.led_positions_camera[static_cast<std::size_t>(led)];
+    axis_part = T_part_camera.linear().col(2);
+    gain = st.led_gains[static_cast<std::size_t>(led)];
+  }
+
+  // Electrons of a lit surface point X (shading normal n, unit view direction towards the
+  // camera, fibre sample fs over the pixel's footprint, vignetting factor of its pixel).
+  double electrons(const Eigen::Vector3d& X, const Eigen::Vector3d& n, const Eigen::Vector3d& view,
+                   const FibreSample& fs, double vignetting) const {
+    const Eigen::Vector3d to_led = led_part - X;
+    const double r = to_led.norm();
+    const Eigen::Vector3d l = to_led / r;
+    const Eigen::Vector3d hv = (l + view).normalized();
+    const double hf = hv.dot(fs.direction), lf = l.dot(fs.direction);
+    // The LED radiates along the optical axis; -l points from the LED to X.
+    const double emission = power(std::max(0.0, -axis_part.dot(l)), emission_e, emission_int);
+    const double falloff = falloff_scale / (r * r) * emission * vignetting;
+    const double fibre_term = std::exp(-hf * hf * inv_two_sigma2) +
+                              kd_over_ks * std::sqrt(std::max(0.0, 1.0 - lf * lf));
+    const double cov = fs.footprint_coverage;  // fraction of the footprint on fibre
+    const double radiance =
+        cov * fs.texture * fibre_term + (1.0 - cov) * resin_albedo * n.dot(l);
+    return ambient_e + scale_e * gain * falloff * radiance;
+  }
+
+  double scale_e = 0, ambient_e = 0, inv_two_sigma2 = 0, kd_over_ks = 0, resin_albedo = 0;
+  double emission_e = 0, falloff_scale = 0, gain = 1;
+  int emission_int = 0;
+  Eigen::Vector3d led_part, axis_part;
+};
+
+double Renderer::expected_electrons(const geometry::Pose3& T_part_camera, int led,
+                                    const Eigen::Vector3d& X, const Eigen::Vector3d& n,
+                                    const FibreSample& fs) const {
+  const int n_leds = static_cast<int>(sensor_.truth.led_positions_camera.size());
+  if (led < 0 || led >= n_leds) {
+    throw std::invalid_argument("Renderer::expected_electrons: LED index out of range");
+  }
+  const FrameShading shading(sensor_, T_part_camera, led);
+  const Eigen::Vector3d to_camera = T_part_camera.translation() - X;
+  const Eigen::Vector3d view = to_camera.normalized();
+  const Eigen::Vector3d l = (shading.led_part - X).normalized();
+  if (n.dot(l) <= 0) return shading.ambient_e;
+  // Vignetting: cos^k of the ray off the optical axis (the same for the distorted pixel).
+  const double cos_vig = std::max(0.0, -shading.axis_part.dot(view));
+  const double k = sensor_.truth.vignetting_exponent;
+  return shading.electrons(X, n, view, fs, power(cos_vig, k, small_integer(k)));
+}
+
 Renderer::Renderer(const RayCaster& caster, const FibreField& field, const Sensor& sensor)
     : caster_(caster), field_(field), sensor_(sensor) {
   const geometry::PinholeCamera cam(sensor.nominal.camera);
@@ -141,28 +210,12 @@ void Renderer::render_rows(const geometry::Pose3& T_part_camera, int led, std::u
   const int w = sn.camera.width;
   const double full_scale_dn = std::pow(2.0, sn.bit_depth) - 1.0;
   const double dn_per_e = full_scale_dn / st.full_well_e;
-  // A perfectly specular fibre pixel at the stand-off, on axis: A = 1, exp(.) = 1, l·f = 0.
-  const double scale_e = st.peak_fraction * st.full_well_e / (1.0 + st.kd_over_ks);
-  const double ambient_e = st.ambient_fraction * st.full_well_e;
-  const double inv_two_sigma2 = 1.0 / (2.0 * st.lobe_sigma_rad * st.lobe_sigma_rad);
   const double read_var_e2 = st.read_noise_e * st.read_noise_e;
-  // Geometric fall-off relative to the nominal geometry (on-axis point at the stand-off, LED on
-  // the nominal ring): F = (r0/r)² · (cos_e / cos_e0)^e, so F = 1 there.
-  const double d0 = sn.standoff_m;
-  const double r0 = std::hypot(d0 - sn.ring.ring_z_m, sn.ring.radius_m);
-  const double cos_e0 = (d0 - sn.ring.ring_z_m) / r0;
-  const double emission_e = sn.ring.emission_exponent;
-  const int emission_int = small_integer(emission_e);
-  const double emission0 = power(cos_e0, emission_e, emission_int);
-  const double falloff_scale = r0 * r0 / emission0;
+  const FrameShading shading(sensor_, T_part_camera, led);
 
   const Eigen::Matrix3d R = T_part_camera.linear();
-  const Eigen::Vector3d cam_origin = T_part_camera.translation();
-  const Eigen::Vector3f origin_f = cam_origin.cast<float>();
-  const Eigen::Vector3d led_part =
-      T_part_camera * st.led_positions_camera[static_cast<std::size_t>(led)];
-  const Eigen::Vector3d axis_part = R.col(2);
-  const double gain = st.led_gains[static_cast<std::size_t>(led)];
+  const Eigen::Vector3f origin_f = T_part_camera.translation().cast<float>();
+  const Eigen::Vector3d& led_part = shading.led_part;
 
   const auto& mesh = caster_.mesh();
   const auto& faces = mesh.faces();
@@ -258,23 +311,8 @@ void Renderer::render_rows(const geometry::Pose3& T_part_camera, int led, std::u
         const int u = u0 + k;
         const std::size_t idx = static_cast<std::size_t>(v) * w + u;
         const Shade& p = px[k];
-        double electrons = ambient_e;
-        if (p.lit) {
-          const Eigen::Vector3d view = -p.dir;
-          const Eigen::Vector3d hv = (p.l + view).normalized();
-          const Eigen::Vector3d& fib = p.fs.direction;
-          const double hf = hv.dot(fib), lf = p.l.dot(fib);
-          // The LED radiates along the optical axis; -l points from the LED to X.
-          const double emission =
-              power(std::max(0.0, -axis_part.dot(p.l)), emission_e, emission_int);
-          const double falloff = falloff_scale / (p.r * p.r) * emission * vignetting_[idx];
-          const double fibre_term = std::exp(-hf * hf * inv_two_sigma2) +
-                                    st.kd_over_ks * std::sqrt(std::max(0.0, 1.0 - lf * lf));
-          const double cov = p.fs.footprint_coverage;  // fraction of the footprint on fibre
-          const double radiance =
-              cov * p.fs.texture * fibre_term + (1.0 - cov) * st.resin_albedo * p.n_dot_l;
-          electrons += scale_e * gain * falloff * radiance;
-        }
+        double electrons =
+            p.lit ? shading.electrons(p.X, p.n, -p.dir, p.fs, vignetting_[idx]) : shading.ambient_e;
         if (truth) {  // a back face is seen from inside the solid: no surface
           if (p.front) {
             truth->face[idx] = hits[k].face;

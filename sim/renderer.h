@@ -62,7 +62,16 @@ class Renderer {
   void render(const geometry::Pose3& T_part_camera, int led, std::uint64_t frame_index,
               const RenderOptions& options, cv::Mat& image, FrameTruth* truth) const;
 
+  // The noise-free signal in electrons (before quantisation) of the surface point X (shading
+  // normal n, fibre sample fs: direction, texture, footprint coverage) in the frame lit by `led`
+  // at the true pose T_part_camera: the model render() draws its pixels from, without the shadow
+  // test. For diagnostics that need the expected image (eval fibre's Cramér–Rao bound).
+  double expected_electrons(const geometry::Pose3& T_part_camera, int led,
+                            const Eigen::Vector3d& X, const Eigen::Vector3d& n,
+                            const FibreSample& fs) const;
+
  private:
+  struct FrameShading;
   void render_rows(const geometry::Pose3& T_part_camera, int led, std::uint64_t frame_index,
                    const RenderOptions& options, int row_begin, int row_end, cv::Mat& image,
                    FrameTruth* truth) const;

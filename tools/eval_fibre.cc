@@ -3,6 +3,7 @@
 // Evaluation code: the only place besides the simulator that reads the truth.
 #include <unistd.h>
 
+#include <Eigen/Dense>
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -56,6 +57,45 @@ struct Stats {
   }
 };
 
+// Cramér–Rao bound of the fibre angle at one surface point (reads the truth): the variance of ψ
+// (rad²) that an unbiased estimator of (ψ, θ, A, C) reaches from the set's N samples of the
+// point, with the renderer's own pixel model (Renderer::expected_electrons) and noise (shot +
+// read + quantisation). ψ turns the fibre about the normal, θ tilts it towards the normal, A
+// scales the fibre term (texture), C is an additive offset: the cone fit's unknowns. Misregis-
+// tration, model bias and the spread of the footprint are not in it. NaN where the information
+// is singular (e.g. every sample dark).
+double fibre_angle_crb_rad2(const sim::Renderer& renderer, const sim::Sensor& sensor,
+                            const std::vector<Pose3>& poses, const std::vector<int>& leds,
+                            const Eigen::Vector3d& X, const Eigen::Vector3d& n,
+                            const sim::FibreSample& fs) {
+  const double e_per_dn = sensor.truth.full_well_e / (std::pow(2.0, sensor.nominal.bit_depth) - 1.0);
+  const double quant_var_e2 = e_per_dn * e_per_dn / 12.0;
+  const double read_var_e2 = sensor.truth.read_noise_e * sensor.truth.read_noise_e;
+  Eigen::Vector3d t = n.cross(fs.direction);
+  if (t.norm() < 1e-9) return NAN;
+  t.normalize();
+  constexpr double h = 1e-4;
+  const auto with = [&](double dpsi, double dtheta, double dscale) {
+    sim::FibreSample q = fs;
+    q.direction = (fs.direction + dpsi * t + dtheta * n).normalized();
+    q.texture = fs.texture * (1.0 + dscale);
+    return q;
+  };
+  const sim::FibreSample samples[6] = {with(h, 0, 0), with(-h, 0, 0), with(0, h, 0),
+                                       with(0, -h, 0), with(0, 0, h),  with(0, 0, -h)};
+  Eigen::Matrix4d F = Eigen::Matrix4d::Zero();
+  for (std::size_t i = 0; i < poses.size(); ++i) {
+    const double mu = renderer.expected_electrons(poses[i], leds[i], X, n, fs);
+    double d[6];
+    for (int k = 0; k < 6; ++k) d[k] = renderer.expected_electrons(poses[i], leds[i], X, n, samples[k]);
+    const Eigen::Vector4d J((d[0] - d[1]) / (2 * h), (d[2] - d[3]) / (2 * h), (d[4] - d[5]) / (2 * h), 1.0);
+    F += J * J.transpose() / (read_var_e2 + std::max(0.0, mu) + quant_var_e2);
+  }
+  const Eigen::FullPivLU<Eigen::Matrix4d> lu(F);
+  if (lu.rank() < 4) return NAN;
+  return lu.inverse()(0, 0);
+}
+
 struct EvalFibreArgs {
   std::string part = "three_hills", units = "mm", field = "ud30", path = "coverage";
   std::string camera;  // sensor.toml-style file: [camera] and [leds]
@@ -73,8 +113,7 @@ struct EvalFibreArgs {
   bool angle_lut = true;            // apply the calibration's angle LUT, if it has one
   double rotation_deg_s = sim::ScanPathConfig{}.rotation_rate_deg_s;  // --path rotate
   double st_sigma_px = mapping::StructureTensorConfig{}.window_sigma_px;
-  std::string smoothing = "box";  // box: the estimator's; gated: GatedAngleSmoother (angle_lut.h)
-  double smoothing_gate_deg = 20;
+  double smoothing_gate_deg = mapping::FibreEstimationConfig{}.smoothing_gate_deg;
   int sets = 16, smoothing_radius = 1;
   double max_residual = mapping::FibreEstimationConfig{}.max_residual;
   int refine_iterations = mapping::ShiftRefinementConfig{}.iterations;   // 0: off
@@ -194,20 +233,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
                                     : mapping::FibreEstimatorKind::kMotion;
   ec.led_positions_camera = sensor.nominal.led_positions_camera;  // nominal: the datasheet
   ec.saturation_dn = std::pow(2.0, sensor.nominal.bit_depth) - 1;
-  if (a.smoothing != "gated" && a.smoothing != "box") {
-    throw UsageError("--smoothing must be gated or box (got '" + a.smoothing + "')");
-  }
-  // gated: the estimator fits per pixel, the tow-aware smoother averages afterwards.
-  ec.smoothing_radius_px = a.smoothing == "box" ? a.smoothing_radius : 0;
-  mapping::GatedSmoothingConfig gsc;
-  gsc.radius_px = a.smoothing == "gated" ? a.smoothing_radius : 0;
-  gsc.gate_rad = geometry::deg_to_rad(a.smoothing_gate_deg);
-  std::optional<mapping::GatedAngleSmoother> smoother;
-  try {
-    smoother.emplace(gsc);
-  } catch (const std::invalid_argument& e) {
-    throw UsageError(std::string("--smoothing-radius / --smoothing-gate-deg: ") + e.what());
-  }
+  ec.smoothing_radius_px = a.smoothing_radius;
+  ec.smoothing_gate_deg = a.smoothing_gate_deg;
   ec.max_residual = a.max_residual;
   ec.refinement.iterations = a.refine_iterations;
   ec.refinement.smoothing_sigma_px = a.refine_sigma_px;
@@ -217,6 +244,10 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   ec.residual_weighting = a.residual_weighting;
   if (const auto errors = ec.refinement.validate(); !errors.empty()) {
     throw UsageError("--refine-iterations / --refine-sigma-px: " + errors.front());
+  }
+  if (a.smoothing_radius < 0 || a.smoothing_radius > 8 ||
+      !(a.smoothing_gate_deg > 0 && a.smoothing_gate_deg <= 180)) {
+    throw UsageError("--smoothing-radius must be in [0, 8] and --smoothing-gate-deg in (0, 180]");
   }
   if (a.model == "cone") {
     ec.model = mapping::FibreModel::kCone;
@@ -347,6 +378,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   std::mt19937_64 rng(a.seed * 31 + 7);
 
   Stats reg_px, az_flat, az_curved, az_all, o3d;
+  Stats crb_flat, crb_curved;  // Cramér–Rao bound of the mean azimuth error, every 7th pixel
   double valid_fraction_sum = 0, accepted_fraction_sum = 0, compute_s = 0;
   int sets_done = 0, sets_smoothed = 0;
   std::uint64_t rej_mod = 0, rej_incl = 0, rej_dist = 0, rej_sat = 0, registered = 0;
@@ -370,6 +402,9 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   }
   // The true poses (and, in a full scan, the rendered truth) of the last n frames, by j mod n.
   std::vector<Pose3> true_pose(static_cast<std::size_t>(n));
+  std::vector<Pose3> crb_poses;
+  std::vector<int> crb_leds;
+  const double crb_window_px = std::pow(2.0 * std::max(0, ec.smoothing_radius_px) + 1.0, 2);
   const auto ring = [n](int k) { return static_cast<std::size_t>(k % n); };
   std::uint64_t frame_id = 0;
   int frames_rendered = 0;
@@ -412,7 +447,6 @@ void run_eval_fibre(const EvalFibreArgs& a) {
         } else {
           mapping::estimate_fibres(set, ec, fc, meas);
         }
-        smoother->apply(set, meas);
         mapping::apply_angle_lut(lut, set, meas);
       }
       if (map) {
@@ -525,6 +559,23 @@ void run_eval_fibre(const EvalFibreArgs& a) {
           for (int i = 0; i < n; ++i) dump << ',' << set.led[i];
           dump << '\n';
         }
+        if (p % 7 == 0 && a.estimator != "structure-tensor") {
+          std::vector<Pose3>& poses = crb_poses;
+          std::vector<int>& leds = crb_leds;
+          poses.resize(static_cast<std::size_t>(n));
+          leds.resize(static_cast<std::size_t>(n));
+          for (int i = 0; i < n; ++i) {
+            poses[static_cast<std::size_t>(i)] = true_pose[ring(first + i)];
+            leds[static_cast<std::size_t>(i)] = set.led[static_cast<std::size_t>(i)];
+          }
+          const double var = fibre_angle_crb_rad2(renderer, sensor, poses, leds, Xt, nt, fs);
+          // Mean |error| of a Gaussian, the smoothing window's pixels taken as independent
+          // looks at the same fibre.
+          if (std::isfinite(var)) {
+            (flat ? crb_flat : crb_curved).add(geometry::rad_to_deg(
+                std::sqrt(2.0 / M_PI * var / crb_window_px)));
+          }
+        }
         (flat ? az_flat : az_curved).add(az_err);
         az_all.add(az_err);
         o3d.add(geometry::rad_to_deg(std::acos(std::min(1.0, std::abs(fe.dot(fs.direction))))));
@@ -544,7 +595,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       {"lobe_sigma_rad", cfg.sensor.lobe_sigma_rad}, {"pose_noise_mm", a.pose_noise_mm},
       {"pose_noise_deg", a.pose_noise_deg}, {"pose_window", rc.pose_smoothing_window}, {"pose_degree", rc.pose_smoothing_degree}, {"seed", a.seed}, {"width", camera.width()},
       {"height", camera.height()}, {"leds", n}, {"smoothing_radius_px", a.smoothing_radius},
-      {"smoothing", a.smoothing}, {"smoothing_gate_deg", a.smoothing_gate_deg},
+      {"smoothing_gate_deg", ec.smoothing_gate_deg},
       {"sets", sets_done},
       {"sets_pose_smoothed", sets_smoothed},
       {"refinement", {{"iterations", a.refine_iterations}, {"sigma_px", a.refine_sigma_px}, {"prior_px", a.refine_prior_px}, {"stride_px", a.refine_stride_px}, {"min_step_px", a.refine_min_step_px},
@@ -557,6 +608,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       {"registration_px", reg_px.json()},
       {"azimuth_error_deg", {{"flat", az_flat.json()}, {"curved", az_curved.json()}, {"all", az_all.json()}}},
       {"orientation3d_error_deg", o3d.json()},
+      {"cramer_rao_azimuth_deg", {{"flat", crb_flat.json()}, {"curved", crb_curved.json()},
+                                  {"window_px", crb_window_px}}},
       {"rejected", {{"registered", registered}, {"low_modulation", rej_mod}, {"inclination", rej_incl},
                     {"distance", rej_dist}, {"saturated", rej_sat}, {"residual", rej_res},
                     {"dark", rej_dark}, {"ill_conditioned", rej_ill}}},
@@ -583,6 +636,9 @@ void run_eval_fibre(const EvalFibreArgs& a) {
     std::printf("  azimuth error %-6s mean %.3f deg  p95 %.3f deg  (n %zu)\n", k, num(s["mean"]),
                 num(s["p95"]), s["n"].get<std::size_t>());
   }
+  std::printf("  Cramer-Rao bound (camera noise, %.0f px window)  flat %.3f deg  curved %.3f deg\n",
+              crb_window_px, num(j["cramer_rao_azimuth_deg"]["flat"]["mean"]),
+              num(j["cramer_rao_azimuth_deg"]["curved"]["mean"]));
   std::printf("  3D orientation error mean %.3f deg  p95 %.3f deg\n",
               num(j["orientation3d_error_deg"]["mean"]), num(j["orientation3d_error_deg"]["p95"]));
   std::printf("  registration + estimation: %.1f sets/s (single thread)\n", j["sets_per_second"].get<double>());
@@ -905,10 +961,9 @@ void add_eval_commands(CLI::App& app) {
       ->capture_default_str();
   fibre->add_option("--smoothing-radius", a->smoothing_radius, "harmonic averaging radius (px)")
       ->capture_default_str();
-  fibre->add_option("--smoothing", a->smoothing,
-                    "box (the estimator's own) | gated (tow-aware, after the fit; diagnostics)")->capture_default_str();
   fibre->add_option("--smoothing-gate-deg", a->smoothing_gate_deg,
-                    "gated smoothing: neighbours within this axial angle of the pixel")->capture_default_str();
+                    "the average leaves out neighbours whose axis is more than this from the pixel's "
+                    "(FibreEstimationConfig::smoothing_gate_deg; 90: every neighbour)")->capture_default_str();
   fibre->add_option("--seed", a->seed, "random seed")->capture_default_str();
   fibre->add_option("--json", a->json, "write the results as JSON");
   fibre->add_option("--texture-contrast", a->texture_contrast,

@@ -1,10 +1,12 @@
 // Registration refinement from the cone model (mapping/fibre_mapping.h, RegistrationRefiner)
 // and the resampling it relies on (Registration::resample_latest, sample_subset), on sets the
 // simulator renders: a 0/90 weave on Three Hills at 400×200 px, exact poses (so the true shift
-// of every image is zero and any shift put in is the registration error).
+// of every image is zero and any shift put in is the registration error). Also the gate of the
+// estimator's neighbourhood average, which the weave's tow boundaries need.
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 #include <random>
 #include <vector>
 
@@ -289,6 +291,68 @@ TEST(RefinementTest, DoesNothingWhenOffForOtherModelsOrWithTooFewPixels) {
   for (const auto& s : set.sample_shift_px) EXPECT_EQ(s, Eigen::Vector2f(0, 0));
   ec = w.ec;
   ec.refinement.stride_px = 0;
+  EXPECT_FALSE(ec.validate().empty());
+}
+
+// FibreEstimationConfig::smoothing_gate_deg: where a 3×3 neighbourhood holds both tow families
+// (the warp beside the weft), the gated average leaves the other family out and is closer to
+// the truth; where every neighbour is within the gate it is the ungated average, bit for bit.
+TEST(SmoothingGateTest, LeavesTheOtherTowFamilyOutAndChangesNothingElse) {
+  const World& w = world();
+  Registered r;
+  FibreEstimationConfig ec = w.ec;
+  ec.refinement.iterations = 0;
+  FibreMeasurements single, open, gated;
+  ec.smoothing_radius_px = 0;
+  ASSERT_EQ(estimate_fibres(r.set, ec, w.fc, single), EstimateStatus::kOk);
+  ec.smoothing_radius_px = 1;
+  ec.smoothing_gate_deg = 90;
+  ASSERT_EQ(estimate_fibres(r.set, ec, w.fc, open), EstimateStatus::kOk);
+  ec.smoothing_gate_deg = 30;
+  ASSERT_EQ(estimate_fibres(r.set, ec, w.fc, gated), EstimateStatus::kOk);
+  ASSERT_EQ(open.valid, gated.valid);
+  const int width = r.set.width, height = r.set.height;
+  const auto axial_deg = [](double a, double b) {
+    const double d = std::abs(std::remainder(a - b, M_PI));
+    return d * 180.0 / M_PI;
+  };
+  const auto error_deg = [&](const FibreMeasurements& m, std::size_t p) {
+    const sim::FibreSample t = w.field->sample(r.set.point[p].cast<double>(),
+                                               r.set.normal[p].cast<double>(), r.set.triangle_id[p]);
+    const double d = std::abs(xy_azimuth_deg(m.direction[p].cast<double>()) - xy_azimuth_deg(t.direction));
+    return std::min(d, 180.0 - d);
+  };
+  int clean = 0, clean_differs = 0, mixed = 0;
+  double err_open = 0, err_gated = 0;
+  for (int v = 1; v + 1 < height; ++v) {
+    for (int u = 1; u + 1 < width; ++u) {
+      const std::size_t p = static_cast<std::size_t>(v) * width + u;
+      if (!single.valid[p]) continue;
+      double widest = 0;
+      for (int dv = -1; dv <= 1; ++dv) {
+        for (int du = -1; du <= 1; ++du) {
+          const std::size_t q = static_cast<std::size_t>(v + dv) * width + (u + du);
+          if (single.valid[q]) widest = std::max(widest, axial_deg(single.angle_rad[q], single.angle_rad[p]));
+        }
+      }
+      if (widest < 25) {
+        ++clean;
+        clean_differs += open.angle_rad[p] != gated.angle_rad[p] || open.tilt_rad[p] != gated.tilt_rad[p];
+      } else if (widest > 60) {
+        ++mixed;
+        err_open += error_deg(open, p);
+        err_gated += error_deg(gated, p);
+      }
+    }
+  }
+  ASSERT_GT(clean, 10000);
+  EXPECT_EQ(clean_differs, 0);
+  ASSERT_GT(mixed, 200);
+  err_open /= mixed, err_gated /= mixed;
+  std::printf("%d clean pixels, %d mixed: mean azimuth error %.3f deg ungated, %.3f gated\n", clean,
+              mixed, err_open, err_gated);
+  EXPECT_LT(err_gated, 0.7 * err_open) << "mixed pixels " << mixed;
+  ec.smoothing_gate_deg = 0;
   EXPECT_FALSE(ec.validate().empty());
 }
 
