@@ -12,7 +12,7 @@ set(pose_sources ${pose_protocol_sources} pose_source.cc pose_sequence.cc pose_u
 
 # Camera (Aravis), illumination (libmodbus, CAN on a file descriptor), robot motion client.
 set(io_sources camera.cc aravis_camera.cc thread_priority.cc illumination.cc illumination_modbus.cc
-  illumination_can.cc robot_motion.cc)
+  illumination_can.cc robot_motion.cc modbus_server.cc)
 
 cfrp_module(cfrp_drivers
   SOURCES ${pose_sources} ${io_sources}

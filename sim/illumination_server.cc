@@ -1,9 +1,7 @@
 #include "sim/illumination_server.h"
 
-#include <arpa/inet.h>
 #include <linux/can.h>
 #include <modbus/modbus.h>
-#include <netinet/in.h>
 #include <poll.h>
 #include <sys/socket.h>
 #include <unistd.h>
@@ -73,146 +71,93 @@ std::uint32_t IlluminationModel::last_flash_us() const {
 
 ModbusIlluminationServer::ModbusIlluminationServer(IlluminationModel& model, int port,
                                                    const char* address)
-    : model_(model), port_(port), address_(address) {}
+    : model_(model),
+      registers_(reg::kCount, 0),
+      server_(address, port, [this](modbus_t* ctx, const std::uint8_t* q, int n) { handle(ctx, q, n); }) {}
 
 ModbusIlluminationServer::~ModbusIlluminationServer() { stop(); }
 
 void ModbusIlluminationServer::start() {
-  if (running_.load()) return;
-  // Listen ourselves (port 0 allowed), then hand accepted sockets to libmodbus.
-  const int fd = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
-  if (fd < 0) throw std::runtime_error(std::string("modbus server: socket: ") + strerror(errno));
-  const int one = 1;
-  ::setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
-  sockaddr_in a{};
-  a.sin_family = AF_INET;
-  a.sin_port = htons(static_cast<std::uint16_t>(port_));
-  ::inet_pton(AF_INET, address_, &a.sin_addr);
-  if (::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0 || ::listen(fd, 8) != 0) {
-    const std::string m = strerror(errno);
-    ::close(fd);
-    throw std::runtime_error("modbus server: cannot listen on " + std::string(address_) + ":" +
-                             std::to_string(port_) + ": " + m);
-  }
-  socklen_t len = sizeof a;
-  ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len);
-  port_ = ntohs(a.sin_port);
-  running_.store(true);
-  thread_ = std::thread([this, fd] { run(fd); });
+  if (server_.running()) return;  // the map is the server thread's while it runs
+  // A fresh map with the controller's current programme, readable as its RW registers.
+  registers_.assign(reg::kCount, 0);
+  const auto seq = model_.sequence();
+  const auto order = seq.resolved_order();
+  std::uint16_t* r = registers_.data();
+  r[reg::kLedCount] = static_cast<std::uint16_t>(seq.led_count);
+  r[reg::kStrobeUs] = static_cast<std::uint16_t>(std::lround(seq.strobe_s * 1e6));
+  r[reg::kStrobeDelayUs] = static_cast<std::uint16_t>(std::lround(seq.strobe_delay_s * 1e6));
+  for (std::size_t i = 0; i < order.size() && i < 16; ++i)
+    r[reg::kOrder + i] = static_cast<std::uint16_t>(order[i]);
+  publish_status();
+  server_.start();
 }
 
-void ModbusIlluminationServer::stop() {
-  if (!running_.exchange(false)) return;
-  if (thread_.joinable()) thread_.join();
+void ModbusIlluminationServer::stop() { server_.stop(); }
+
+void ModbusIlluminationServer::publish_status() {
+  const auto s = model_.status();
+  std::uint16_t* r = registers_.data();
+  r[reg::kStatus] = static_cast<std::uint16_t>((s.armed ? 1 : 0) | (s.flash_busy ? 2 : 0) |
+                                               (s.fault ? 4 : 0));
+  r[reg::kNextLed] = static_cast<std::uint16_t>(s.next_led);
+  r[reg::kFramesHigh] = static_cast<std::uint16_t>(s.frames >> 16);
+  r[reg::kFramesLow] = static_cast<std::uint16_t>(s.frames & 0xFFFF);
+  r[reg::kFlashesHigh] = static_cast<std::uint16_t>(s.flashes >> 16);
+  r[reg::kFlashesLow] = static_cast<std::uint16_t>(s.flashes & 0xFFFF);
+  r[reg::kIdentity] = reg::kIdentityValue;
+  r[reg::kVersion] = 1;
 }
 
-void ModbusIlluminationServer::run(int listen_fd) {
-  modbus_t* ctx = modbus_new_tcp(address_, port_);
-  modbus_mapping_t* map = modbus_mapping_new(0, 0, reg::kCount, 0);
-  map->tab_registers[reg::kIdentity] = reg::kIdentityValue;
-  map->tab_registers[reg::kVersion] = 1;
-  {  // the controller's current programme, readable as its RW registers
-    const auto seq = model_.sequence();
-    const auto order = seq.resolved_order();
-    map->tab_registers[reg::kLedCount] = static_cast<std::uint16_t>(seq.led_count);
-    map->tab_registers[reg::kStrobeUs] = static_cast<std::uint16_t>(std::lround(seq.strobe_s * 1e6));
-    map->tab_registers[reg::kStrobeDelayUs] =
-        static_cast<std::uint16_t>(std::lround(seq.strobe_delay_s * 1e6));
-    for (std::size_t i = 0; i < order.size() && i < 16; ++i)
-      map->tab_registers[reg::kOrder + i] = static_cast<std::uint16_t>(order[i]);
+void ModbusIlluminationServer::execute() {
+  std::uint16_t* r = registers_.data();
+  const std::uint16_t cmd = r[reg::kCommand];
+  r[reg::kCommand] = 0;
+  if (cmd == reg::kCmdArm) {
+    drivers::LedSequence seq;
+    seq.led_count = r[reg::kLedCount];
+    seq.strobe_s = r[reg::kStrobeUs] * 1e-6;
+    seq.strobe_delay_s = r[reg::kStrobeDelayUs] * 1e-6;
+    if (seq.led_count >= 1 && seq.led_count <= 16)
+      seq.order.assign(r + reg::kOrder, r + reg::kOrder + seq.led_count);
+    if (seq.validate().empty()) {
+      model_.arm(seq);
+    } else {
+      model_.set_fault(true);
+    }
+  } else if (cmd == reg::kCmdDisarm) {
+    model_.set_armed(false);
+  } else if (cmd == reg::kCmdFlash) {
+    model_.flash((static_cast<std::uint32_t>(r[reg::kFlashUsHigh]) << 16) | r[reg::kFlashUsLow]);
   }
-  const int header = modbus_get_header_length(ctx);
-  std::vector<int> clients;
-  std::uint8_t query[MODBUS_TCP_MAX_ADU_LENGTH];
+}
 
-  auto publish_status = [&] {
-    const auto s = model_.status();
-    std::uint16_t* r = map->tab_registers;
-    r[reg::kStatus] = static_cast<std::uint16_t>((s.armed ? 1 : 0) | (s.flash_busy ? 2 : 0) |
-                                                 (s.fault ? 4 : 0));
-    r[reg::kNextLed] = static_cast<std::uint16_t>(s.next_led);
-    r[reg::kFramesHigh] = static_cast<std::uint16_t>(s.frames >> 16);
-    r[reg::kFramesLow] = static_cast<std::uint16_t>(s.frames & 0xFFFF);
-    r[reg::kFlashesHigh] = static_cast<std::uint16_t>(s.flashes >> 16);
-    r[reg::kFlashesLow] = static_cast<std::uint16_t>(s.flashes & 0xFFFF);
-    r[reg::kIdentity] = reg::kIdentityValue;
-    r[reg::kVersion] = 1;
-  };
-  auto execute = [&] {
-    std::uint16_t* r = map->tab_registers;
-    const std::uint16_t cmd = r[reg::kCommand];
-    r[reg::kCommand] = 0;
-    if (cmd == reg::kCmdArm) {
-      drivers::LedSequence seq;
-      seq.led_count = r[reg::kLedCount];
-      seq.strobe_s = r[reg::kStrobeUs] * 1e-6;
-      seq.strobe_delay_s = r[reg::kStrobeDelayUs] * 1e-6;
-      if (seq.led_count >= 1 && seq.led_count <= 16)
-        seq.order.assign(r + reg::kOrder, r + reg::kOrder + seq.led_count);
-      if (seq.validate().empty()) {
-        model_.arm(seq);
-      } else {
-        model_.set_fault(true);
-      }
-    } else if (cmd == reg::kCmdDisarm) {
-      model_.set_armed(false);
-    } else if (cmd == reg::kCmdFlash) {
-      model_.flash((static_cast<std::uint32_t>(r[reg::kFlashUsHigh]) << 16) | r[reg::kFlashUsLow]);
+void ModbusIlluminationServer::handle(modbus_t* ctx, const std::uint8_t* query, int rc) {
+  publish_status();
+  // A write takes effect before its reply leaves, so a client that got the reply sees the
+  // controller in the new state: decode it into the map, execute, then let libmodbus reply (it
+  // stores the same values again; the command and read-only registers are then restored).
+  const std::uint8_t* q = query + modbus_get_header_length(ctx);
+  const int addr = (q[1] << 8) | q[2];
+  std::uint16_t* r = registers_.data();
+  if (q[0] == MODBUS_FC_WRITE_SINGLE_REGISTER && addr < reg::kCount) {
+    r[addr] = static_cast<std::uint16_t>((q[3] << 8) | q[4]);
+    execute();
+  } else if (q[0] == MODBUS_FC_WRITE_MULTIPLE_REGISTERS) {
+    const int n = (q[3] << 8) | q[4];
+    const int header = modbus_get_header_length(ctx);
+    if (n >= 1 && addr + n <= reg::kCount && rc >= header + 6 + 2 * n) {
+      for (int j = 0; j < n; ++j) r[addr + j] = static_cast<std::uint16_t>((q[6 + 2 * j] << 8) | q[7 + 2 * j]);
+      execute();
     }
-  };
-
-  while (running_.load()) {
-    std::vector<pollfd> fds;
-    fds.push_back({listen_fd, POLLIN, 0});
-    for (int c : clients) fds.push_back({c, POLLIN, 0});
-    if (::poll(fds.data(), fds.size(), 50) <= 0) continue;
-    if (fds[0].revents & POLLIN) {
-      const int c = ::accept4(listen_fd, nullptr, nullptr, SOCK_CLOEXEC);
-      if (c >= 0) clients.push_back(c);
-    }
-    for (std::size_t i = 1; i < fds.size(); ++i) {
-      if (!(fds[i].revents & (POLLIN | POLLHUP | POLLERR))) continue;
-      const int c = fds[i].fd;
-      modbus_set_socket(ctx, c);
-      const int rc = modbus_receive(ctx, query);
-      if (rc > 0) {
-        requests_.fetch_add(1);
-        publish_status();
-        // A write takes effect before its reply leaves, so a client that got the reply sees the
-        // controller in the new state: decode it into the map, execute, then let libmodbus
-        // reply (it stores the same values again; the command and read-only registers are then
-        // restored).
-        const std::uint8_t* q = query + header;
-        const int addr = (q[1] << 8) | q[2];
-        if (q[0] == MODBUS_FC_WRITE_SINGLE_REGISTER && addr < reg::kCount) {
-          map->tab_registers[addr] = static_cast<std::uint16_t>((q[3] << 8) | q[4]);
-          execute();
-        } else if (q[0] == MODBUS_FC_WRITE_MULTIPLE_REGISTERS) {
-          const int n = (q[3] << 8) | q[4];
-          if (n >= 1 && addr + n <= reg::kCount && rc >= header + 6 + 2 * n) {
-            for (int j = 0; j < n; ++j)
-              map->tab_registers[addr + j] =
-                  static_cast<std::uint16_t>((q[6 + 2 * j] << 8) | q[7 + 2 * j]);
-            execute();
-          }
-        }
-        publish_status();
-        modbus_reply(ctx, query, rc, map);
-        map->tab_registers[reg::kCommand] = 0;
-        publish_status();
-      } else if (rc == -1) {
-        ::close(c);
-        for (auto& x : clients)
-          if (x == c) x = -1;
-      }
-    }
-    std::erase(clients, -1);
   }
-  for (int c : clients) ::close(c);
-  ::close(listen_fd);
-  modbus_set_socket(ctx, -1);
-  modbus_mapping_free(map);
-  modbus_free(ctx);
+  publish_status();
+  modbus_mapping_t map{};
+  map.nb_registers = reg::kCount;
+  map.tab_registers = r;
+  modbus_reply(ctx, query, rc, &map);
+  r[reg::kCommand] = 0;
+  publish_status();
 }
 
 // --- CAN ---------------------------------------------------------------------------------------

@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "drivers/illumination.h"
+#include "drivers/modbus_server.h"
 
 namespace cfrp::sim {
 
@@ -47,17 +48,16 @@ class ModbusIlluminationServer {
 
   void start();  // throws std::runtime_error if it cannot listen
   void stop();   // closes the listening socket and every client connection
-  int port() const { return port_; }
-  std::uint64_t requests() const { return requests_.load(); }
+  int port() const { return server_.port(); }
+  std::uint64_t requests() const { return server_.requests(); }
 
  private:
-  void run(int listen_fd);
+  void handle(modbus_t* ctx, const std::uint8_t* query, int length);
+  void publish_status();
+  void execute();
   IlluminationModel& model_;
-  int port_;
-  const char* address_;
-  std::thread thread_;
-  std::atomic<bool> running_{false};
-  std::atomic<std::uint64_t> requests_{0};
+  std::vector<std::uint16_t> registers_;  // the map (server thread only while it runs)
+  drivers::ModbusTcpServer server_;
 };
 
 class CanIlluminationDevice {

@@ -1,0 +1,92 @@
+#include "drivers/modbus_server.h"
+
+#include <arpa/inet.h>
+#include <modbus/modbus.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstring>
+#include <stdexcept>
+#include <vector>
+
+namespace cfrp::drivers {
+
+ModbusTcpServer::ModbusTcpServer(std::string address, int port, Handler handler)
+    : address_(std::move(address)), port_(port), handler_(std::move(handler)) {}
+
+ModbusTcpServer::~ModbusTcpServer() { stop(); }
+
+void ModbusTcpServer::start() {
+  if (running_.load()) return;
+  // Listen ourselves (port 0 allowed), then hand accepted sockets to libmodbus.
+  const int fd = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
+  if (fd < 0) throw std::runtime_error(std::string("modbus server: socket: ") + strerror(errno));
+  const int one = 1;
+  ::setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_port = htons(static_cast<std::uint16_t>(port_));
+  if (::inet_pton(AF_INET, address_.c_str(), &a.sin_addr) != 1) {
+    ::close(fd);
+    throw std::runtime_error("modbus server: '" + address_ + "' is not an IPv4 address");
+  }
+  if (::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0 || ::listen(fd, 8) != 0) {
+    const std::string m = strerror(errno);
+    ::close(fd);
+    throw std::runtime_error("modbus server: cannot listen on " + address_ + ":" +
+                             std::to_string(port_) + ": " + m);
+  }
+  socklen_t len = sizeof a;
+  ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len);
+  port_ = ntohs(a.sin_port);
+  running_.store(true);
+  thread_ = std::thread([this, fd] { run(fd); });
+}
+
+void ModbusTcpServer::stop() {
+  if (!running_.exchange(false)) return;
+  if (thread_.joinable()) thread_.join();
+}
+
+void ModbusTcpServer::run(int listen_fd) {
+  modbus_t* ctx = modbus_new_tcp(address_.c_str(), port_);
+  std::vector<int> clients;
+  std::uint8_t query[MODBUS_TCP_MAX_ADU_LENGTH];
+  while (running_.load()) {
+    std::vector<pollfd> fds;
+    fds.push_back({listen_fd, POLLIN, 0});
+    for (int c : clients) fds.push_back({c, POLLIN, 0});
+    if (::poll(fds.data(), fds.size(), 50) <= 0) continue;
+    if (fds[0].revents & POLLIN) {
+      const int c = ::accept4(listen_fd, nullptr, nullptr, SOCK_CLOEXEC);
+      if (c >= 0) {
+        clients.push_back(c);
+        connections_.fetch_add(1);
+      }
+    }
+    for (std::size_t i = 1; i < fds.size(); ++i) {
+      if (!(fds[i].revents & (POLLIN | POLLHUP | POLLERR))) continue;
+      const int c = fds[i].fd;
+      modbus_set_socket(ctx, c);
+      const int rc = modbus_receive(ctx, query);
+      if (rc > 0) {
+        requests_.fetch_add(1);
+        handler_(ctx, query, rc);
+      } else if (rc == -1) {  // hung up, or a request libmodbus cannot frame
+        ::close(c);
+        for (auto& x : clients)
+          if (x == c) x = -1;
+      }
+    }
+    std::erase(clients, -1);
+  }
+  for (int c : clients) ::close(c);
+  ::close(listen_fd);
+  modbus_set_socket(ctx, -1);
+  modbus_free(ctx);
+}
+
+}  // namespace cfrp::drivers

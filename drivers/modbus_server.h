@@ -1,0 +1,52 @@
+// A Modbus TCP server over libmodbus: listens on address:port, accepts any number of clients and
+// hands every complete request to a handler on the server's own thread, which answers it
+// (modbus_reply or modbus_reply_exception on the context it is given). A client that sends
+// garbage or hangs up is closed; the others are not disturbed. Used by the daemon's PLC
+// handshake (daemon/plc_handshake.h) and the simulated cell's illumination controller.
+//
+// Threading: start() and stop() from one control thread; the handler runs on the server thread
+// only.
+#pragma once
+
+#include <atomic>
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <thread>
+
+typedef struct _modbus modbus_t;  // <modbus/modbus.h>
+
+namespace cfrp::drivers {
+
+class ModbusTcpServer {
+ public:
+  // query: the whole request (MBAP header included, modbus_get_header_length() bytes of it),
+  // length: its size in bytes.
+  using Handler = std::function<void(modbus_t* ctx, const std::uint8_t* query, int length)>;
+
+  // port 0: the kernel picks one at the first start() (read it with port()); later restarts
+  // listen on the same port again.
+  ModbusTcpServer(std::string address, int port, Handler handler);
+  ~ModbusTcpServer();
+  ModbusTcpServer(const ModbusTcpServer&) = delete;
+  ModbusTcpServer& operator=(const ModbusTcpServer&) = delete;
+
+  void start();  // throws std::runtime_error if it cannot listen
+  void stop();   // closes the listening socket and every client connection
+  bool running() const { return running_.load(); }
+  int port() const { return port_; }
+  const std::string& address() const { return address_; }
+  std::uint64_t requests() const { return requests_.load(); }
+  std::uint64_t connections() const { return connections_.load(); }
+
+ private:
+  void run(int listen_fd);
+  std::string address_;
+  int port_;
+  Handler handler_;
+  std::thread thread_;
+  std::atomic<bool> running_{false};
+  std::atomic<std::uint64_t> requests_{0}, connections_{0};
+};
+
+}  // namespace cfrp::drivers
