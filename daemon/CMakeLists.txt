@@ -23,3 +23,6 @@ target_sources(cfrp_daemon PRIVATE thermo_scan.cc)
 # Thermography mode of the service ([thermo], START_SCAN / THERMO_IN_POSITION / STOP_SCAN).
 target_sources(cfrp_daemon PRIVATE thermo_station.cc)
 target_link_libraries(cfrp_daemon PUBLIC cfrp_thermo)
+# PLC handshake over Modbus TCP ([plc]; the daemon serves the register map).
+target_sources(cfrp_daemon PRIVATE plc_handshake.cc)
+target_link_libraries(cfrp_daemon PRIVATE PkgConfig::MODBUS)

@@ -1,5 +1,7 @@
 #include "daemon/daemon_config.h"
 
+#include <arpa/inet.h>
+
 #include <fstream>
 #include <sstream>
 
@@ -248,6 +250,14 @@ void read_dds(const Table& t, DdsConfig& c) {
   for (const auto& p : c.validate()) t.report("", p);
 }
 
+void read_plc(const Table& t, PlcConfig& c) {
+  t.get("enabled", c.enabled);
+  t.get("address", c.address);
+  t.get("port", c.port, Range::between(0, 65535));
+  in_addr a{};
+  t.check(inet_pton(AF_INET, c.address.c_str(), &a) == 1, "address", "must be an IPv4 address");
+}
+
 DaemonConfig read(const config::Document& doc) {
   DaemonConfig c;
   const Table root = doc.root();
@@ -264,6 +274,7 @@ DaemonConfig read(const config::Document& doc) {
   read_fusion(doc.table("fusion"), c);
   read_pipeline(doc.table("pipeline"), c.pipeline);
   read_dds(doc.table("dds"), c.dds);
+  read_plc(doc.table("plc"), c.plc);
   if (root.has("thermo")) {  // thermography mode (daemon/thermo_station.h)
     ThermoModeConfig thermo;
     read_camera(doc.table("thermo").table("camera"), thermo.camera);

@@ -16,6 +16,7 @@
 
 #include "daemon/dds_bus.h"
 #include "daemon/pipeline.h"
+#include "daemon/plc_handshake.h"
 #include "daemon/synchronizer.h"
 #include "daemon/thermo_station.h"
 #include "drivers/camera.h"
@@ -88,6 +89,7 @@ struct DaemonConfig {
   mapping::FusionMapConfig fusion;          // [fusion]
   PipelineConfig pipeline;                  // [pipeline]
   DdsConfig dds;                            // [dds]
+  PlcConfig plc;                            // [plc] (Modbus TCP handshake; daemon/plc_handshake.h)
   std::optional<ThermoModeConfig> thermo;   // [thermo] (thermography mode; daemon/thermo_station.h)
 
   std::string text;  // the file as read (stored with every scan)

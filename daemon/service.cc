@@ -97,6 +97,12 @@ struct Service::Impl {
   double last_fps = 0, last_sets_per_s = 0;  // of the last periodic status
   bool stop_requested = false;
   int scans_finished = 0;
+  // PLC handshake ([plc]; daemon/plc_handshake.h): the server, why it is not listening, and
+  // the views_completed count a PLC THERMO_IN_POSITION waits beyond.
+  std::unique_ptr<PlcHandshake> plc;
+  std::string plc_error;
+  std::optional<std::uint64_t> plc_view_wait;
+  Clock::time_point plc_last_beat;
   // Thermography mode ([thermo]; daemon/thermo_station.h). Declared last: stopped first.
   std::unique_ptr<ThermoStation> thermo;
   std::uint64_t thermo_events = 0;
@@ -154,6 +160,10 @@ struct Service::Impl {
 
   // The thermography station: its own IR camera and flash controller connection.
   void open_thermo() {
+    if (plc && plc_view_wait) {  // the station that had the view goes away
+      plc->finish(PlcResult::kRejected, PlcReason::kRefused);
+      plc_view_wait.reset();
+    }
     thermo.reset();
     if (!config.thermo) return;
     auto ir = std::make_unique<drivers::AravisCamera>(
@@ -171,6 +181,96 @@ struct Service::Impl {
             logger->info("{}", m);
           }
         });
+  }
+
+  // The PLC handshake's Modbus server. A port it cannot listen on is logged and shown in the
+  // status; the daemon runs on without it.
+  void open_plc() {
+    plc.reset();
+    plc_view_wait.reset();
+    plc_error.clear();
+    if (!config.plc.enabled) return;
+    try {
+      plc = std::make_unique<PlcHandshake>(config.plc);
+      log->info("PLC handshake: Modbus TCP on {}:{}", config.plc.address, plc->port());
+    } catch (const std::exception& e) {
+      plc_error = e.what();
+      log->error("PLC handshake not listening: {}", plc_error);
+    }
+  }
+
+  // A request the PLC wrote: carried out like the DDS command it stands for.
+  void handle_plc(const PlcRequest& r) {
+    Command c;
+    c.cell = config.cell;
+    const auto reject = [&](PlcReason why, const std::string& what) {
+      plc->finish(PlcResult::kRejected, why);
+      log->warn("PLC request {}: {}", r.request, what);
+    };
+    switch (static_cast<PlcCommand>(r.command)) {
+      case PlcCommand::kStartScan:
+        if (r.argument < 1 || r.argument > config.parts.size()) {
+          return reject(PlcReason::kUnknownPart, "START_SCAN of part number " +
+                                                     std::to_string(r.argument) + ": the config has " +
+                                                     std::to_string(config.parts.size()) + " part(s)");
+        }
+        c.kind = CommandKind::kStartScan;
+        c.part = config.parts[r.argument - 1].name;
+        break;
+      case PlcCommand::kStopScan: c.kind = CommandKind::kStopScan; break;
+      case PlcCommand::kThermoInPosition:
+        if (!thermo) return reject(PlcReason::kNoThermography, "THERMO_IN_POSITION: no [thermo]");
+        c.kind = CommandKind::kThermoInPosition;
+        c.viewpoint = r.argument;
+        break;
+      default:
+        return reject(PlcReason::kUnknownCommand, "unknown command " + std::to_string(r.command));
+    }
+    const std::uint64_t completed = thermo ? thermo->status().views_completed : 0;
+    static constexpr const char* kNames[] = {"START_SCAN", "STOP_SCAN", "RESUME_SCAN", "CLOSE_SCAN",
+                                             "THERMO_IN_POSITION"};
+    const std::string name = kNames[static_cast<int>(c.kind)];
+    log->info("PLC request {}: {} {}", r.request, name, r.argument);
+    if (!handle(c)) return reject(PlcReason::kRefused, name + " refused: " + last_message);
+    if (c.kind == CommandKind::kThermoInPosition) {
+      plc_view_wait = completed;  // done when the station has finished the view
+    } else {
+      plc->finish(PlcResult::kDone);
+    }
+  }
+
+  // The registers the PLC reads: state, faults, the last view's defects, and the outcome of a
+  // THERMO_IN_POSITION once the station has finished it.
+  void update_plc() {
+    if (!plc) return;
+    while (auto r = plc->take_request()) handle_plc(*r);
+    const ThermoStationStatus ts = thermo ? thermo->status() : ThermoStationStatus{};
+    if (plc_view_wait && ts.views_completed > *plc_view_wait) {
+      plc->finish(ts.last_view_accepted ? PlcResult::kDone : PlcResult::kRejected,
+                  ts.last_view_accepted ? PlcReason::kNone : PlcReason::kViewRejected);
+      plc_view_wait.reset();
+    }
+    PlcStatus st;
+    if (scan) {
+      st.state = PlcState::kScanning;
+      st.scan_id = static_cast<std::uint32_t>(scan->id);
+    } else if (ts.active) {
+      st.state = plc_view_wait || ts.sequences > ts.views_completed ? PlcState::kThermoBusy
+                                                                     : PlcState::kThermoScan;
+      if (ts.scan_id.rfind("scan-", 0) == 0)
+        st.scan_id = static_cast<std::uint32_t>(std::strtoul(ts.scan_id.c_str() + 5, nullptr, 10));
+    }
+    st.faults = static_cast<std::uint16_t>((pipeline && !pipeline->camera_open() ? 1 : 0) |
+                                           (thermo && !ts.camera_error.empty() ? 2 : 0) |
+                                           (config_status != "applied" ? 4 : 0));
+    st.defects = static_cast<std::uint16_t>(std::min<std::uint32_t>(ts.last_view_defects, 65535));
+    st.area_mm2 = ts.last_view_area_mm2;
+    st.views_accepted = static_cast<std::uint16_t>(ts.accepted);
+    plc->set_status(st);
+    if (Clock::now() - plc_last_beat >= std::chrono::seconds(1)) {
+      plc->beat();
+      plc_last_beat = Clock::now();
+    }
   }
 
   // START_SCAN while thermography is configured: thermography parts go to the station, and
@@ -269,7 +369,8 @@ struct Service::Impl {
 
   void start_scan(const std::string& part_name) {
     if (scan) {
-      log->warn("start scan {}: scan {} is still running", part_name, scan->id);
+      last_message = "start scan " + part_name + ": scan " + scan->name + " is still running";
+      log->warn("{}", last_message);
       return;
     }
     const PartConfig* part = config.find_part(part_name);
@@ -406,45 +507,60 @@ struct Service::Impl {
     return true;
   }
 
-  void handle(const Command& c) {
+  // Carries out a command; true when it did what was asked (a scan started, a viewpoint
+  // queued, ...), false when it was refused (the reason is in the log and last_message).
+  bool handle(const Command& c) {
     if (thermo && thermo->active() &&
         (c.kind == CommandKind::kResumeScan || c.kind == CommandKind::kCloseScan)) {
-      log->warn("resume/close scan {}: refused while a thermography scan is open", c.scan_id);
-      return;
+      last_message = "resume/close scan " + c.scan_id + ": refused while a thermography scan is open";
+      log->warn("{}", last_message);
+      return false;
     }
+    const auto open = [&] { return scan.has_value() || (thermo && thermo->active()); };
     switch (c.kind) {
-      case CommandKind::kStartScan:
+      case CommandKind::kStartScan: {
+        const bool was_open = open();
         if (!start_thermo_scan(c.part)) start_scan(c.part);
-        break;
+        return !was_open && open();
+      }
       case CommandKind::kStopScan:
         if (thermo && thermo->active()) {
           thermo->stop();
         } else {
           finish_scan(store::ScanState::kDone);
         }
-        break;
-      case CommandKind::kResumeScan: resume_scan(std::atoll(c.scan_id.c_str() + (c.scan_id.rfind("scan-", 0) == 0 ? 5 : 0))); break;
+        return true;
+      case CommandKind::kResumeScan:
+        resume_scan(std::atoll(c.scan_id.c_str() + (c.scan_id.rfind("scan-", 0) == 0 ? 5 : 0)));
+        return scan.has_value();
       case CommandKind::kCloseScan:
         try {
           const std::int64_t id =
               std::atoll(c.scan_id.c_str() + (c.scan_id.rfind("scan-", 0) == 0 ? 5 : 0));
           store->close_scan(id, store::ScanState::kDone, "");
           log->info("closed scan {}", id);
+          return true;
         } catch (const std::exception& e) {
-          log->error("close scan {}: {}", c.scan_id, e.what());
+          last_message = "close scan " + c.scan_id + ": " + e.what();
+          log->error("{}", last_message);
+          return false;
         }
-        break;
       case CommandKind::kThermoInPosition:
         if (!thermo) {
-          log->warn("thermography viewpoint {}: no thermography mode configured ([thermo])",
-                    c.viewpoint);
-        } else if (!thermo->in_position(c.viewpoint)) {
-          log->warn("thermography viewpoint {}: no thermography scan open (START_SCAN a "
-                    "thermography part first)",
-                    c.viewpoint);
+          last_message = "thermography viewpoint " + std::to_string(c.viewpoint) +
+                         ": no thermography mode configured ([thermo])";
+          log->warn("{}", last_message);
+          return false;
         }
-        break;
+        if (!thermo->in_position(c.viewpoint)) {
+          last_message = "thermography viewpoint " + std::to_string(c.viewpoint) +
+                         ": no thermography scan open (START_SCAN a thermography part first)";
+          log->warn("{}", last_message);
+          return false;
+        }
+        return true;
     }
+    return false;
   }
 
   // --- reload ------------------------------------------------------------------------------------
@@ -500,6 +616,7 @@ struct Service::Impl {
         open_devices();
       }
       open_thermo();
+      if (has("plc")) open_plc();
       config_status = "applied";
     } catch (const std::exception& e) {
       config_status = std::string("applying the new config failed: ") + e.what();
@@ -516,6 +633,7 @@ struct Service::Impl {
       if (ts.active) s += "; thermography " + ts.scan_id;
       if (!ts.camera_error.empty()) s += "; IR camera not connected: " + ts.camera_error;
     }
+    if (!plc_error.empty()) s += "; PLC handshake not listening: " + plc_error;
     if (config_status != "applied") s += "; " + config_status;
     return s;
   }
@@ -582,6 +700,7 @@ struct Service::Impl {
     open_dds();
     open_devices();
     open_thermo();
+    open_plc();
     const int control_hb = heartbeats.add("control");
     if (!options.scan_on_start.empty()) start_scan(options.scan_on_start);
     notifier.ready(status_line());
@@ -604,6 +723,7 @@ struct Service::Impl {
       }
       bool acknowledge = false;
       while (auto c = commands->poll()) acknowledge = receive(*c) || acknowledge;
+      update_plc();
       // At once, not at the next period: the sender is waiting for it (and resending).
       if (acknowledge) publish_status(last_fps, last_sets_per_s);
       if (scan && options.auto_stop_idle_s > 0) {

@@ -291,7 +291,26 @@ struct ThermoStation::Impl {
     }
   }
 
+  // The end of a viewpoint's processing, whatever its outcome (the PLC handshake waits for it).
+  void view_completed(bool accepted, std::size_t defects, double mm2) {
+    std::lock_guard lock(mu);
+    ++st.views_completed;
+    st.last_view_accepted = accepted;
+    st.last_view_defects = static_cast<std::uint32_t>(defects);
+    st.last_view_area_mm2 = mm2;
+  }
+
   void do_view(std::uint32_t vp) {
+    bool accepted = false;
+    std::size_t defects = 0;
+    double area_mm2 = 0;
+    struct Completion {
+      Impl* self;
+      bool& accepted;
+      std::size_t& defects;
+      double& mm2;
+      ~Completion() { self->view_completed(accepted, defects, mm2); }
+    } completion{this, accepted, defects, area_mm2};
     if (!runner) {
       say(true, "thermography viewpoint " + std::to_string(vp) + ": no scan open");
       return;
@@ -331,6 +350,7 @@ struct ThermoStation::Impl {
       std::lock_guard lock(mu);
       ++st.accepted;
     }
+    accepted = true;
     if (reference) {
       ++reference_views;
       say(false, who + ": reference recorded (" + std::to_string(r.frames_recorded) + " frames)");
@@ -343,6 +363,8 @@ struct ThermoStation::Impl {
       mm2 += r.regions[i].area_m2 * 1e6;
       listed.push_back({vp, static_cast<int>(i), r.kinds[i], r.regions[i]});
     }
+    defects = r.regions.size();
+    area_mm2 = mm2;
     say(false, who + ": accepted, " + std::to_string(r.regions.size()) + " defect(s), " +
                    format_mm2(mm2) + " mm² (" + std::to_string(r.frames_recorded) + " frames)");
   }

@@ -80,6 +80,11 @@ struct ThermoStationStatus {
   // "(sequence k)"); accepted: of them, accepted.
   std::uint64_t sequences = 0, accepted = 0, defects = 0, publish_failures = 0;
   std::map<std::string, std::uint64_t> rejected;  // since the station started, by reason
+  // Viewpoints whose processing has ended (accepted or not), and the outcome of the last one.
+  std::uint64_t views_completed = 0;
+  bool last_view_accepted = false;
+  std::uint32_t last_view_defects = 0;
+  double last_view_area_mm2 = 0;
   std::string message;                            // the last event (with the reason of a rejection)
   std::uint64_t events = 0;                       // +1 per message
   bool camera_connected = false;                  // the IR camera is open and streaming

@@ -42,3 +42,7 @@ cfrp_test(daemon_thermo_service_test SOURCES thermo_scan_service_test.cc
 target_compile_definitions(daemon_thermo_service_test PRIVATE
   CFRP_INSPECTD="$<TARGET_FILE:cfrp-inspectd>")
 add_dependencies(daemon_thermo_service_test cfrp-inspectd)
+# The PLC handshake's Modbus TCP server against a real libmodbus client on loopback.
+cfrp_test(daemon_plc_handshake_test SOURCES plc_handshake_test.cc DEPS cfrp_daemon
+  LABELS integration)
+target_link_libraries(daemon_plc_handshake_test PRIVATE PkgConfig::MODBUS)
