@@ -63,7 +63,8 @@ enum class PlcReason : std::uint16_t {
 struct PlcConfig {
   bool enabled = false;
   std::string address = "0.0.0.0";  // IPv4 address to listen on
-  int port = 502;                   // 0: the kernel picks one (tests)
+  // Not Modbus's 502: the shipped unit runs without CAP_NET_BIND_SERVICE (docs/config.md).
+  int port = 1502;                  // 0: the kernel picks one (tests)
 };
 
 struct PlcRequest {

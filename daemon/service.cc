@@ -199,13 +199,19 @@ struct Service::Impl {
     }
   }
 
-  // A request the PLC wrote: carried out like the DDS command it stands for.
-  void handle_plc(const PlcRequest& r) {
+  // A request the PLC wrote: carried out like the DDS command it stands for. Returns its
+  // outcome, or nothing while it is still being carried out (a THERMO_IN_POSITION).
+  struct PlcOutcome {
+    bool ready = false;  // false: still being carried out
+    PlcResult result = PlcResult::kBusy;
+    PlcReason reason = PlcReason::kNone;
+  };
+  PlcOutcome handle_plc(const PlcRequest& r) {
     Command c;
     c.cell = config.cell;
-    const auto reject = [&](PlcReason why, const std::string& what) {
-      plc->finish(PlcResult::kRejected, why);
+    const auto reject = [&](PlcReason why, const std::string& what) -> PlcOutcome {
       log->warn("PLC request {}: {}", r.request, what);
+      return PlcOutcome{true, PlcResult::kRejected, why};
     };
     switch (static_cast<PlcCommand>(r.command)) {
       case PlcCommand::kStartScan:
@@ -226,35 +232,36 @@ struct Service::Impl {
       default:
         return reject(PlcReason::kUnknownCommand, "unknown command " + std::to_string(r.command));
     }
-    const std::uint64_t completed = thermo ? thermo->status().views_completed : 0;
     static constexpr const char* kNames[] = {"START_SCAN", "STOP_SCAN", "RESUME_SCAN", "CLOSE_SCAN",
                                              "THERMO_IN_POSITION"};
     const std::string name = kNames[static_cast<int>(c.kind)];
+    const std::uint64_t completed = thermo ? thermo->status().views_completed : 0;
     log->info("PLC request {}: {} {}", r.request, name, r.argument);
     if (!handle(c)) return reject(PlcReason::kRefused, name + " refused: " + last_message);
     if (c.kind == CommandKind::kThermoInPosition) {
       plc_view_wait = completed;  // done when the station has finished the view
-    } else {
-      plc->finish(PlcResult::kDone);
+      return {};
     }
+    return PlcOutcome{true, PlcResult::kDone, PlcReason::kNone};
   }
 
-  // The registers the PLC reads: state, faults, the last view's defects, and the outcome of a
-  // THERMO_IN_POSITION once the station has finished it.
+  // The registers the PLC reads: state, faults, the last view's defects, and the outcome of its
+  // requests — written after the state, so a PLC that reads "done" reads the new state too.
   void update_plc() {
     if (!plc) return;
-    while (auto r = plc->take_request()) handle_plc(*r);
+    PlcOutcome outcome;
+    while (auto r = plc->take_request()) outcome = handle_plc(*r);  // the newest counts
     const ThermoStationStatus ts = thermo ? thermo->status() : ThermoStationStatus{};
     if (plc_view_wait && ts.views_completed > *plc_view_wait) {
-      plc->finish(ts.last_view_accepted ? PlcResult::kDone : PlcResult::kRejected,
-                  ts.last_view_accepted ? PlcReason::kNone : PlcReason::kViewRejected);
+      outcome = {true, ts.last_view_accepted ? PlcResult::kDone : PlcResult::kRejected,
+                 ts.last_view_accepted ? PlcReason::kNone : PlcReason::kViewRejected};
       plc_view_wait.reset();
     }
     PlcStatus st;
     if (scan) {
       st.state = PlcState::kScanning;
       st.scan_id = static_cast<std::uint32_t>(scan->id);
-    } else if (ts.active) {
+    } else if (thermo && thermo->active()) {  // from START_SCAN on (ts.active: once it has begun)
       st.state = plc_view_wait || ts.sequences > ts.views_completed ? PlcState::kThermoBusy
                                                                      : PlcState::kThermoScan;
       if (ts.scan_id.rfind("scan-", 0) == 0)
@@ -267,6 +274,7 @@ struct Service::Impl {
     st.area_mm2 = ts.last_view_area_mm2;
     st.views_accepted = static_cast<std::uint16_t>(ts.accepted);
     plc->set_status(st);
+    if (outcome.ready) plc->finish(outcome.result, outcome.reason);
     if (Clock::now() - plc_last_beat >= std::chrono::seconds(1)) {
       plc->beat();
       plc_last_beat = Clock::now();

@@ -42,6 +42,7 @@ cfrp_test(daemon_thermo_service_test SOURCES thermo_scan_service_test.cc
 target_compile_definitions(daemon_thermo_service_test PRIVATE
   CFRP_INSPECTD="$<TARGET_FILE:cfrp-inspectd>")
 add_dependencies(daemon_thermo_service_test cfrp-inspectd)
+target_link_libraries(daemon_thermo_service_test PRIVATE PkgConfig::MODBUS)
 # The PLC handshake's Modbus TCP server against a real libmodbus client on loopback.
 cfrp_test(daemon_plc_handshake_test SOURCES plc_handshake_test.cc DEPS cfrp_daemon
   LABELS integration)

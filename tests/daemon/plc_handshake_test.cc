@@ -13,6 +13,10 @@
 #include <cerrno>
 #include <cstdint>
 #include <stdexcept>
+#include <string>
+
+#include "config/config_error.h"
+#include "daemon/daemon_config.h"
 
 namespace cfrp::daemon {
 namespace {
@@ -166,6 +170,25 @@ TEST(PlcHandshake, APortInUseIsAClearError) {
     EXPECT_NE(std::string(e.what()).find("cannot listen on 127.0.0.1:" + std::to_string(c.port)),
               std::string::npos)
         << e.what();
+  }
+}
+
+TEST(PlcConfig, ReadsTheSectionAndReportsBadValuesWithTheirKeys) {
+  const DaemonConfig c =
+      parse_daemon_config("[plc]\nenabled = true\naddress = \"10.1.2.3\"\nport = 1502\n");
+  EXPECT_TRUE(c.plc.enabled);
+  EXPECT_EQ(c.plc.address, "10.1.2.3");
+  EXPECT_EQ(c.plc.port, 1502);
+  EXPECT_FALSE(parse_daemon_config("").plc.enabled);
+  try {
+    parse_daemon_config("[plc]\nenabled = true\naddress = \"plc.local\"\nport = 70000\n",
+                        "bad.toml");
+    FAIL() << "accepted";
+  } catch (const config::ConfigError& e) {
+    const std::string m = e.what();
+    EXPECT_NE(m.find("address"), std::string::npos) << m;
+    EXPECT_NE(m.find("IPv4"), std::string::npos) << m;
+    EXPECT_NE(m.find("port"), std::string::npos) << m;
   }
 }
 

@@ -9,6 +9,7 @@
 // reason on the status topic and in the log, the daemon going on and the next sequence accepted.
 #include <fcntl.h>
 #include <gtest/gtest.h>
+#include <modbus/modbus.h>
 #include <signal.h>
 #include <spawn.h>
 #include <sqlite3.h>
@@ -32,6 +33,7 @@
 #include "config/config_error.h"
 #include "daemon/daemon_config.h"
 #include "daemon/dds_bus.h"
+#include "daemon/plc_handshake.h"
 #include "daemon/publisher.h"
 #include "daemon/thermo_station.h"
 #include "sim/gv_camera_server.h"
@@ -402,6 +404,7 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
     << light_server.port() << "\n"
     << "[dds]\ndomain_id = " << domain << "\ninterface_address = \"127.0.0.1\"\n"
     << "multicast = false\npeers = [\"127.0.0.1\"]\ndiscovery_tag = \"" << tag << "\"\n"
+    << "[plc]\nenabled = true\naddress = \"127.0.0.1\"\nport = 0\n"  // port in the log
     << "[[part]]\nname = \"blade-ref\"\nmesh = \"blade.ply\"\nthermography = \"side-blade\"\n"
     << "thermo_reference = true\n"
     << "[[part]]\nname = \"blade-8\"\nmesh = \"blade.ply\"\nthermography = \"side-blade\"\n"
@@ -660,6 +663,80 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
   send(daemon::CommandKind::kStopScan, "");
   ASSERT_TRUE(wait_for(message_has(" done: "), 30s)) << daemon.log();
   EXPECT_EQ(stored_scans(db, "blade-8").size(), 2u);
+
+  // 6. The same through the PLC handshake (Modbus TCP, docs/protocols.md "PLC handshake"):
+  // part number 2 is blade-8; a THERMO_IN_POSITION stays busy until its sequence is processed.
+  {
+    namespace reg = daemon::plc_reg;
+    const std::string log_now = daemon.log();
+    const std::string key = "PLC handshake: Modbus TCP on 127.0.0.1:";
+    ASSERT_NE(log_now.find(key), std::string::npos) << log_now;
+    const int port = std::atoi(log_now.c_str() + log_now.find(key) + key.size());
+    modbus_t* plc = modbus_new_tcp("127.0.0.1", port);
+    modbus_set_response_timeout(plc, 1, 0);
+    ASSERT_EQ(modbus_connect(plc), 0) << modbus_strerror(errno);
+    auto read = [&](int address) {
+      std::uint16_t v = 0xFFFF;
+      EXPECT_EQ(modbus_read_registers(plc, address, 1, &v), 1) << modbus_strerror(errno);
+      return v;
+    };
+    std::uint16_t request = 100;
+    // Issues a command and waits for its result: {result, reason}.
+    auto issue = [&](daemon::PlcCommand command, std::uint16_t argument) {
+      const std::uint16_t v[3] = {static_cast<std::uint16_t>(command), argument, ++request};
+      EXPECT_EQ(modbus_write_registers(plc, reg::kCommand, 3, v), 3) << modbus_strerror(errno);
+      const auto until = Clock::now() + 60s;
+      while (Clock::now() < until) {
+        std::uint16_t r[3] = {};
+        if (modbus_read_registers(plc, reg::kAck, 3, r) == 3 && r[0] == request &&
+            r[1] != static_cast<std::uint16_t>(daemon::PlcResult::kBusy)) {
+          return std::pair{static_cast<daemon::PlcResult>(r[1]), static_cast<daemon::PlcReason>(r[2])};
+        }
+        std::this_thread::sleep_for(20ms);
+      }
+      ADD_FAILURE() << "request " << request << " not finished\n" << daemon.log();
+      return std::pair{daemon::PlcResult::kBusy, daemon::PlcReason::kNone};
+    };
+    using daemon::PlcCommand, daemon::PlcResult, daemon::PlcReason, daemon::PlcState;
+    EXPECT_EQ(read(reg::kIdentity), reg::kIdentityValue);
+    EXPECT_EQ(read(reg::kState), static_cast<std::uint16_t>(PlcState::kIdle));
+    EXPECT_EQ(issue(PlcCommand::kThermoInPosition, 0), std::pair(PlcResult::kRejected, PlcReason::kRefused));
+    EXPECT_EQ(issue(PlcCommand::kStartScan, 9), std::pair(PlcResult::kRejected, PlcReason::kUnknownPart));
+    EXPECT_EQ(issue(static_cast<PlcCommand>(77), 0),
+              std::pair(PlcResult::kRejected, PlcReason::kUnknownCommand));
+    EXPECT_EQ(issue(PlcCommand::kStartScan, 2), std::pair(PlcResult::kDone, PlcReason::kNone));
+    EXPECT_EQ(read(reg::kState), static_cast<std::uint16_t>(PlcState::kThermoScan));
+    const std::uint16_t accepted_before = read(reg::kViewsAccepted);
+    std::pair<PlcResult, PlcReason> viewed{};
+    for (int attempt = 0; attempt < 3; ++attempt) {  // a frame lost under load: repeated
+      viewed = issue(PlcCommand::kThermoInPosition, 0);
+      if (viewed.first == PlcResult::kDone) break;
+      std::printf("PLC view rejected (reason %d): repeated\n", static_cast<int>(viewed.second));
+    }
+    EXPECT_EQ(viewed, std::pair(PlcResult::kDone, PlcReason::kNone)) << daemon.log();
+    EXPECT_EQ(read(reg::kViewsAccepted), accepted_before + 1);
+    const std::uint16_t n_defects = read(reg::kDefects);
+    const double area_mm2 =
+        0.1 * ((static_cast<std::uint32_t>(read(reg::kAreaHigh)) << 16) | read(reg::kAreaLow));
+    std::printf("PLC: %u defect(s), %.1f mm² at viewpoint 0\n", n_defects, area_mm2);
+    EXPECT_GT(n_defects, 0u);
+    EXPECT_GT(area_mm2, 0.3 * 40 * 9);
+    EXPECT_LT(area_mm2, 2.0 * 40 * 15);
+    EXPECT_GT((static_cast<std::uint32_t>(read(reg::kScanHigh)) << 16) | read(reg::kScanLow), 0u);
+    // A PLC program cannot fake the daemon's answer.
+    EXPECT_EQ(modbus_write_register(plc, reg::kResult, 1), -1);
+    EXPECT_EQ(issue(PlcCommand::kStopScan, 0), std::pair(PlcResult::kDone, PlcReason::kNone));
+    ASSERT_TRUE(wait_for(message_has(" done: "), 30s)) << daemon.log();
+    for (int i = 0; i < 100 && read(reg::kState) != static_cast<std::uint16_t>(PlcState::kIdle); ++i)
+      std::this_thread::sleep_for(20ms);
+    EXPECT_EQ(read(reg::kState), static_cast<std::uint16_t>(PlcState::kIdle));
+    const std::uint16_t beat = read(reg::kHeartbeat);
+    std::this_thread::sleep_for(1500ms);
+    EXPECT_NE(read(reg::kHeartbeat), beat);  // the control loop is alive
+    modbus_close(plc);
+    modbus_free(plc);
+    EXPECT_EQ(stored_scans(db, "blade-8").size(), 3u);
+  }
 
   // The daemon kept running through all of it and stops cleanly.
   const std::string log = daemon.log();
