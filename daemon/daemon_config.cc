@@ -142,6 +142,13 @@ void read_illumination(const Table& t, DaemonConfig& c) {
   t.get("port", c.modbus.port, Range::between(1, 65535));
   t.get("unit_id", c.modbus.unit_id, Range::between(0, 247));
   t.get("response_timeout_s", c.modbus.response_timeout_s, Range::between(0.001, 10));
+  c.can.response_timeout_s = c.modbus.response_timeout_s;
+  t.get("can_interface", c.can_interface);
+  t.check(!c.can_interface.empty() && c.can_interface.size() < 16, "can_interface",
+          "must be a network interface name (1–15 characters, e.g. \"can0\")");
+  int base = static_cast<int>(c.can.base_id);
+  t.get("can_base_id", base, Range::between(0, 0x7FF - 0x81));
+  c.can.base_id = static_cast<std::uint32_t>(base);
   t.get("led_count", c.leds.led_count, Range::between(1, 16));
   t.get("order", c.leds.order, Range::between(0, 15));
   double strobe_us = c.leds.strobe_s * 1e6, delay_us = c.leds.strobe_delay_s * 1e6;
@@ -279,8 +286,9 @@ DaemonConfig read(const config::Document& doc) {
     ThermoModeConfig thermo;
     read_camera(doc.table("thermo").table("camera"), thermo.camera);
     read_thermo_config(doc.table("thermo"), thermo);
-    root.check(c.illumination == IlluminationTransport::kModbus, "thermo",
-               "thermography fires the flash through [illumination] transport = \"modbus\"");
+    root.check(c.illumination != IlluminationTransport::kNone, "thermo",
+               "thermography fires the flash through [illumination] (transport = \"modbus\" or "
+               "\"can\")");
     c.thermo = std::move(thermo);
   }
   for (const auto& p : c.parts) {

@@ -21,6 +21,7 @@
 #include "daemon/thermo_station.h"
 #include "drivers/camera.h"
 #include "drivers/illumination.h"
+#include "drivers/illumination_can.h"
 #include "drivers/illumination_modbus.h"
 #include "drivers/pose_udp.h"
 #include "geometry/camera.h"
@@ -81,6 +82,8 @@ struct DaemonConfig {
   drivers::UdpPoseSourceConfig pose;        // [pose]
   IlluminationTransport illumination = IlluminationTransport::kNone;  // [illumination]
   drivers::ModbusConfig modbus;
+  std::string can_interface = "can0";       // transport = "can": the SocketCAN interface
+  drivers::CanConfig can;
   drivers::LedSequence leds;
   SynchronizerConfig sync;                  // [sync]
   mapping::RegistrationConfig registration; // [registration]

@@ -14,12 +14,14 @@
 #include <fstream>
 #include <map>
 #include <nlohmann/json.hpp>
+#include <system_error>
 #include <poll.h>
 
 #include "calib/sensor_calibration.h"
 #include "config/config_error.h"
 #include "daemon/service_notify.h"
 #include "drivers/aravis_camera.h"
+#include "drivers/illumination_can.h"
 #include "drivers/illumination_modbus.h"
 #include "drivers/pose_udp.h"
 #include "mapping/coverage.h"
@@ -145,17 +147,38 @@ struct Service::Impl {
     poses = std::make_unique<drivers::UdpPoseSource>(config.pose);
     log->info("pose stream: {} on {}:{} from {}", drivers::to_string(config.pose.protocol),
               config.pose.bind_address, poses->local_port(), config.pose.robot_address);
-    if (config.illumination == IlluminationTransport::kModbus) {
-      illumination = std::make_unique<drivers::ModbusIllumination>(config.modbus);
-      if (!illumination->set_sequence(config.leds))
-        log->warn("illumination controller at {}:{} not reachable yet (retrying)",
-                  config.modbus.host, config.modbus.port);
+    if (config.illumination != IlluminationTransport::kNone) {
+      illumination = open_illumination("illumination");
+      if (!illumination->set_sequence(config.leds) &&
+          !dynamic_cast<const drivers::UnavailableIllumination*>(illumination.get()))
+        log->warn("illumination controller ({}) not reachable yet (retrying)", illumination_name());
     }
     PipelineConfig pc = config.pipeline;
     pc.pair_log = options.pair_log;
     pipeline = std::make_unique<Pipeline>(pc, config.sync, *camera, *poses, *publisher,
                                           store.get(), heartbeats);
     pipeline->start();
+  }
+
+  std::string illumination_name() const {
+    return config.illumination == IlluminationTransport::kCan
+               ? "CAN " + config.can_interface
+               : "Modbus " + config.modbus.host + ":" + std::to_string(config.modbus.port);
+  }
+
+  // A connection to the [illumination] controller (the pipeline's LED sequencer and the
+  // thermography station's flash each have their own). A CAN interface that cannot be opened
+  // gives a controller whose every call fails, so the daemon runs on and says why.
+  std::unique_ptr<drivers::IlluminationController> open_illumination(const char* user) {
+    if (config.illumination == IlluminationTransport::kCan) {
+      try {
+        return drivers::open_can_illumination(config.can_interface, config.can);
+      } catch (const std::system_error& e) {
+        log->error("{}: {}: every LED and flash command will fail", user, e.what());
+        return std::make_unique<drivers::UnavailableIllumination>(e.what());
+      }
+    }
+    return std::make_unique<drivers::ModbusIllumination>(config.modbus);
   }
 
   // The thermography station: its own IR camera and flash controller connection.
@@ -168,7 +191,7 @@ struct Service::Impl {
     if (!config.thermo) return;
     auto ir = std::make_unique<drivers::AravisCamera>(
         config.thermo->camera, [this](const std::string& e) { log->warn("IR camera: {}", e); });
-    auto flash = std::make_unique<drivers::ModbusIllumination>(config.modbus);
+    auto flash = open_illumination("thermography flash");
     auto logger = log;
     ThermoModeConfig tc = *config.thermo;
     tc.report_dir = config.report_dir;  // <report_dir>/<scan id>/defects.json, defects_top.png
@@ -641,6 +664,8 @@ struct Service::Impl {
       if (ts.active) s += "; thermography " + ts.scan_id;
       if (!ts.camera_error.empty()) s += "; IR camera not connected: " + ts.camera_error;
     }
+    if (const auto* u = dynamic_cast<const drivers::UnavailableIllumination*>(illumination.get()))
+      s += "; illumination not available: " + u->reason();
     if (!plc_error.empty()) s += "; PLC handshake not listening: " + plc_error;
     if (config_status != "applied") s += "; " + config_status;
     return s;

@@ -57,6 +57,32 @@ class IlluminationController {
   virtual IlluminationStats stats() const = 0;
 };
 
+// A configured controller that could not be opened (e.g. no such CAN interface): every call
+// fails and is counted, stats().connected stays false, and reason() says why, so the daemon runs
+// on and reports it.
+class UnavailableIllumination final : public IlluminationController {
+ public:
+  explicit UnavailableIllumination(std::string reason) : reason_(std::move(reason)) {}
+  bool set_sequence(const LedSequence&) override { return fail(); }
+  bool set_armed(bool) override { return fail(); }
+  bool flash(double) override { return fail(); }
+  std::optional<IlluminationStatus> status() override {
+    fail();
+    return std::nullopt;
+  }
+  IlluminationStats stats() const override { return stats_; }
+  const std::string& reason() const { return reason_; }
+
+ private:
+  bool fail() {
+    ++stats_.requests;
+    ++stats_.errors;
+    return false;
+  }
+  std::string reason_;
+  IlluminationStats stats_;
+};
+
 // In-memory controller for unit tests; frame() simulates one exposure-active pulse.
 class FakeIllumination final : public IlluminationController {
  public:

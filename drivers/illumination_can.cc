@@ -164,4 +164,34 @@ int open_can_socket(const std::string& interface) {
   return fd;
 }
 
+namespace {
+
+class OwnedCanIllumination final : public IlluminationController {
+ public:
+  OwnedCanIllumination(int fd, const CanConfig& config) : fd_(fd), can_(fd, config) {}
+  ~OwnedCanIllumination() override { ::close(fd_); }
+  OwnedCanIllumination(const OwnedCanIllumination&) = delete;
+  OwnedCanIllumination& operator=(const OwnedCanIllumination&) = delete;
+  bool set_sequence(const LedSequence& sequence) override { return can_.set_sequence(sequence); }
+  bool set_armed(bool armed) override { return can_.set_armed(armed); }
+  bool flash(double duration_s) override { return can_.flash(duration_s); }
+  std::optional<IlluminationStatus> status() override { return can_.status(); }
+  IlluminationStats stats() const override { return can_.stats(); }
+
+ private:
+  int fd_;
+  CanIllumination can_;
+};
+
+}  // namespace
+
+std::unique_ptr<IlluminationController> adopt_can_illumination(int fd, const CanConfig& config) {
+  return std::make_unique<OwnedCanIllumination>(fd, config);
+}
+
+std::unique_ptr<IlluminationController> open_can_illumination(const std::string& interface,
+                                                              const CanConfig& config) {
+  return adopt_can_illumination(open_can_socket(interface), config);
+}
+
 }  // namespace cfrp::drivers

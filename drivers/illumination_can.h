@@ -8,6 +8,7 @@
 #pragma once
 
 #include <cstdint>
+#include <memory>
 #include <string>
 
 #include "drivers/illumination.h"
@@ -58,5 +59,12 @@ class CanIllumination final : public IlluminationController {
 // std::system_error carrying errno (EAFNOSUPPORT: the kernel has no CAN support; ENODEV: no such
 // interface).
 int open_can_socket(const std::string& interface);
+
+// A CanIllumination that owns its descriptor and closes it when destroyed: adopt_… takes an open
+// one (a socketpair in tests), open_… opens a CAN_RAW socket on `interface` (throws like
+// open_can_socket).
+std::unique_ptr<IlluminationController> adopt_can_illumination(int fd, const CanConfig& config = {});
+std::unique_ptr<IlluminationController> open_can_illumination(const std::string& interface,
+                                                              const CanConfig& config = {});
 
 }  // namespace cfrp::drivers

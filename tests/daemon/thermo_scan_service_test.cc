@@ -111,6 +111,15 @@ q_wxyz = [1.0, 0.0, 0.0, 0.0]
   ASSERT_EQ(c.thermo->viewpoints.count(3), 1u);
   EXPECT_NEAR(c.thermo->viewpoints.at(3).translation().z(), 0.3, 1e-12);
   EXPECT_FALSE(daemon::parse_daemon_config("").thermo.has_value());
+  // The flash over CAN instead of Modbus.
+  std::string can = good;
+  can.replace(can.find("transport = \"modbus\""), 20,
+              "transport = \"can\"\ncan_interface = \"can1\"\ncan_base_id = 512");
+  const daemon::DaemonConfig cc = daemon::parse_daemon_config(can);
+  EXPECT_EQ(cc.illumination, daemon::IlluminationTransport::kCan);
+  EXPECT_EQ(cc.can_interface, "can1");
+  EXPECT_EQ(cc.can.base_id, 512u);
+  EXPECT_TRUE(cc.thermo.has_value());
 
   const std::string bad = R"(
 [[part]]

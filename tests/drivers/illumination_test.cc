@@ -1,6 +1,7 @@
 // Illumination controller: LED sequencing and flash over Modbus TCP against the simulated cell's
 // libmodbus server (including the server going away and coming back), and the CAN protocol over
 // a SOCK_SEQPACKET socketpair; the real PF_CAN open is tried and skipped where the kernel lacks it.
+#include <fcntl.h>
 #include <gtest/gtest.h>
 #include <linux/can.h>
 #include <sys/socket.h>
@@ -203,6 +204,34 @@ TEST(CanIllumination, SilentControllerTimesOut) {
   EXPECT_EQ(client.stats().timeouts, 2u);
   EXPECT_EQ(client.stats().errors, 2u);
   EXPECT_FALSE(client.stats().connected);
+}
+
+TEST(CanIllumination, AnAdoptedDescriptorIsUsedAndClosedWithTheController) {
+  CanPair pair;
+  ASSERT_GE(pair.host, 0);
+  sim::IlluminationModel model;
+  sim::CanIlluminationDevice device(model, pair.device);
+  const int fd = pair.host;
+  pair.host = -1;  // the controller owns it now
+  {
+    auto client = drivers::adopt_can_illumination(fd);
+    ASSERT_TRUE(client->flash(0.003));
+    EXPECT_EQ(model.last_flash_us(), 3000u);
+    EXPECT_TRUE(client->stats().connected);
+    EXPECT_NE(::fcntl(fd, F_GETFD), -1);
+  }
+  EXPECT_EQ(::fcntl(fd, F_GETFD), -1);  // closed
+  EXPECT_EQ(errno, EBADF);
+}
+
+TEST(UnavailableIllumination, EveryCallFailsIsCountedAndSaysWhy) {
+  drivers::UnavailableIllumination u("CAN interface can7: No such device");
+  EXPECT_FALSE(u.set_sequence(drivers::LedSequence{}));
+  EXPECT_FALSE(u.flash(0.003));
+  EXPECT_FALSE(u.status().has_value());
+  EXPECT_EQ(u.stats().errors, 3u);
+  EXPECT_FALSE(u.stats().connected);
+  EXPECT_EQ(u.reason(), "CAN interface can7: No such device");
 }
 
 TEST(CanIllumination, RealSocketCanOpen) {
