@@ -1,8 +1,10 @@
 // cfrp-inspectd as systemd runs it: a real sd_notify socket (READY, STATUS, WATCHDOG, RELOADING,
 // STOPPING), SIGHUP with a broken file (rejected, old config kept, STATUS says why), SIGTERM;
 // --check-config on valid and invalid files. The camera does not exist: the daemon must start
-// anyway and say so.
+// anyway and say so; so must a CAN interface that cannot be opened and a PLC port in use.
+#include <arpa/inet.h>
 #include <gtest/gtest.h>
+#include <netinet/in.h>
 #include <signal.h>
 #include <spawn.h>
 #include <sys/socket.h>
@@ -138,6 +140,44 @@ TEST(Inspectd, SpeaksSdNotifyAndSurvivesABadReload) {
   kill(pid, SIGTERM);
   EXPECT_FALSE(sock.wait_for("STOPPING=1").empty());
   EXPECT_EQ(wait_exit(pid), 0);
+  fs::remove_all(dir);
+}
+
+TEST(Inspectd, AMissingCanInterfaceAndABusyPlcPortAreReportedAndItRunsOn) {
+  const fs::path dir = temp_dir();
+  const fs::path cfg = dir / "cfrp-inspect.toml";
+  // Somebody else holds the PLC port.
+  const int holder = socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  inet_pton(AF_INET, "127.0.0.1", &a.sin_addr);
+  ASSERT_EQ(bind(holder, reinterpret_cast<sockaddr*>(&a), sizeof a), 0);
+  ASSERT_EQ(listen(holder, 1), 0);
+  socklen_t len = sizeof a;
+  getsockname(holder, reinterpret_cast<sockaddr*>(&a), &len);
+  const int port = ntohs(a.sin_port);
+  write(cfg, valid_config(dir) +
+                 "[illumination]\ntransport = \"can\"\ncan_interface = \"cfrpnone0\"\n"
+                 "[plc]\nenabled = true\naddress = \"127.0.0.1\"\nport = " +
+                 std::to_string(port) + "\n");
+  NotifySocket sock(dir / "notify.sock");
+  const pid_t pid = spawn({CFRP_INSPECTD, "--config", cfg.string()},
+                          {"NOTIFY_SOCKET=" + (dir / "notify.sock").string(),
+                           "WATCHDOG_USEC=1000000", "PATH=/usr/bin:/bin"});
+  const std::string ready = sock.wait_for("READY=1");
+  ASSERT_FALSE(ready.empty()) << "no READY=1";
+  // Either the kernel has no CAN (EAFNOSUPPORT) or no such interface (ENODEV): said either way.
+  EXPECT_NE(ready.find("illumination not available: "), std::string::npos) << ready;
+  EXPECT_NE(ready.find("cfrpnone0"), std::string::npos) << ready;
+  EXPECT_NE(ready.find("PLC handshake not listening: modbus server: cannot listen on 127.0.0.1:" +
+                       std::to_string(port)),
+            std::string::npos)
+      << ready;
+  EXPECT_FALSE(sock.wait_for("WATCHDOG=1", 5s).empty()) << "the control loop stopped";
+  kill(pid, SIGTERM);
+  EXPECT_FALSE(sock.wait_for("STOPPING=1").empty());
+  EXPECT_EQ(wait_exit(pid), 0);
+  close(holder);
   fs::remove_all(dir);
 }
 
