@@ -27,29 +27,41 @@ PlcHandshake::PlcHandshake(const PlcConfig& config) : registers_(plc_reg::kCount
 PlcHandshake::~PlcHandshake() { server_->stop(); }
 
 void PlcHandshake::handle(modbus_t* ctx, const std::uint8_t* query, int length) {
-  const int header = modbus_get_header_length(ctx);
-  const std::uint8_t* q = query + header;
+  const std::uint8_t* q = query + modbus_get_header_length(ctx);
   const int function = q[0];
   const int address = (q[1] << 8) | q[2];
   int count = 0;
   if (function == MODBUS_FC_WRITE_SINGLE_REGISTER) count = 1;
   if (function == MODBUS_FC_WRITE_MULTIPLE_REGISTERS) count = (q[3] << 8) | q[4];
-  std::lock_guard lock(mu_);
-  if (count > 0 && address < plc_reg::kCount) {
-    const int last = std::min(address + count, plc_reg::kCount) - 1;
-    if (!writable(address) || !writable(last)) {
+  const bool in_map = address < plc_reg::kCount;
+  const int last = std::min(address + count, plc_reg::kCount) - 1;
+  // The reply is sent from a copy, outside the lock: a client that stops reading blocks this
+  // thread at most (the server's send timeout), never the control loop.
+  std::uint16_t local[plc_reg::kCount];
+  {
+    std::lock_guard lock(mu_);
+    if (count > 0 && in_map && (!writable(address) || !writable(last))) {
       ++refused_;
       registers_[plc_reg::kRefusedWrites] = static_cast<std::uint16_t>(refused_);
-      modbus_reply_exception(ctx, query, MODBUS_EXCEPTION_ILLEGAL_DATA_ADDRESS);
-      return;
+      count = -1;
     }
+    std::copy(registers_.begin(), registers_.end(), local);
+  }
+  if (count < 0) {
+    modbus_reply_exception(ctx, query, MODBUS_EXCEPTION_ILLEGAL_DATA_ADDRESS);
+    return;
   }
   // Reads, and writes to 10–12; libmodbus answers out-of-range addresses and malformed
-  // requests with the exceptions Modbus defines.
+  // requests with the exceptions Modbus defines. A write lands in the copy and is taken over
+  // before the next request is served.
   modbus_mapping_t map{};
   map.nb_registers = plc_reg::kCount;
-  map.tab_registers = registers_.data();
-  modbus_reply(ctx, query, length, &map);
+  map.tab_registers = local;
+  const int sent = modbus_reply(ctx, query, length, &map);
+  if (count > 0 && in_map && last < plc_reg::kCount && sent >= 0) {
+    std::lock_guard lock(mu_);
+    for (int i = address; i <= last; ++i) registers_[static_cast<std::size_t>(i)] = local[i];
+  }
 }
 
 std::optional<PlcRequest> PlcHandshake::take_request() {

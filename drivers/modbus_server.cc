@@ -63,6 +63,10 @@ void ModbusTcpServer::run(int listen_fd) {
     if (fds[0].revents & POLLIN) {
       const int c = ::accept4(listen_fd, nullptr, nullptr, SOCK_CLOEXEC);
       if (c >= 0) {
+        // A client that stops reading its replies costs at most this per reply, then its
+        // connection (the send fails and libmodbus reports an error).
+        const timeval send_timeout{1, 0};
+        ::setsockopt(c, SOL_SOCKET, SO_SNDTIMEO, &send_timeout, sizeof send_timeout);
         clients.push_back(c);
         connections_.fetch_add(1);
       }
