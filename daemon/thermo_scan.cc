@@ -389,9 +389,11 @@ ThermoViewResult ThermoScanRunner::in_position(std::uint32_t viewpoint,
         a8, mask, ref8, ref_mask, geo.foreground, m.config.comparison);
     r.regions = thermo::measure_regions(c.labels, c.num_regions, geo);
     r.processing_ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
-    // Kind: the phase difference alone does not tell missing from thin glue or porosity, and
-    // its sign depends on the frequency and the depth (docs/thermography.md): "unknown".
-    r.kinds.assign(r.regions.size(), "unknown");
+    // Kind: from the glue masks under the region (thermo::classify_regions).
+    const std::vector<thermo::DefectKind> kinds = thermo::classify_regions(c, mask, ref_mask);
+    r.kinds.clear();
+    for (std::size_t i = 0; i < r.regions.size(); ++i)
+      r.kinds.emplace_back(thermo::to_string(kinds[static_cast<std::size_t>(r.regions[i].label)]));
   } catch (const std::exception& e) {
     r.regions.clear();
     r.kinds.clear();

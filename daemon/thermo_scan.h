@@ -103,7 +103,7 @@ struct ThermoViewResult {
   std::string reason;  // human-readable, "" when accepted
   int frames_recorded = 0;
   std::vector<thermo::DefectRegion> regions;
-  std::vector<std::string> kinds;  // per region; "unknown" (not classified yet)
+  std::vector<std::string> kinds;  // per region: thermo::to_string(DefectKind)
   cv::Mat phase;                   // the view's phase image (accepted sequences)
   double processing_ms = 0;        // segmentation + comparison + areas
   bool accepted() const { return reject == ThermoReject::kNone; }

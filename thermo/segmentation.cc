@@ -1,6 +1,7 @@
 #include "thermo/segmentation.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <numbers>
 #include <opencv2/imgproc.hpp>
@@ -357,6 +358,47 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
   }
   c.num_regions = k;
   return c;
+}
+
+const char* to_string(DefectKind kind) {
+  switch (kind) {
+    case DefectKind::kMissing: return "missing_glue";
+    case DefectKind::kExcess: return "excess_glue";
+    case DefectKind::kWeak: return "thin_or_porous";
+    case DefectKind::kUnknown: break;
+  }
+  return "unknown";
+}
+
+std::vector<DefectKind> classify_regions(const Comparison& c, const cv::Mat& mask_a,
+                                         const cv::Mat& mask_r) {
+  if (mask_a.size() != c.labels.size() || mask_r.size() != c.labels.size() ||
+      mask_a.type() != CV_8UC1 || mask_r.type() != CV_8UC1) {
+    throw std::invalid_argument("classify_regions: masks must be CV_8UC1 of the labels' size");
+  }
+  // Per region: pixels with glue in R only, in A only, in both.
+  std::vector<std::array<int, 3>> counts(static_cast<std::size_t>(c.num_regions) + 1, {0, 0, 0});
+  for (int v = 0; v < c.labels.rows; ++v) {
+    const int* l = c.labels.ptr<int>(v);
+    const std::uint8_t* a = mask_a.ptr<std::uint8_t>(v);
+    const std::uint8_t* r = mask_r.ptr<std::uint8_t>(v);
+    for (int u = 0; u < c.labels.cols; ++u) {
+      if (l[u] <= 0 || l[u] > c.num_regions) continue;
+      auto& n = counts[static_cast<std::size_t>(l[u])];
+      if (r[u] && !a[u]) ++n[0];
+      if (a[u] && !r[u]) ++n[1];
+      if (a[u] && r[u]) ++n[2];
+    }
+  }
+  std::vector<DefectKind> kinds(counts.size(), DefectKind::kUnknown);
+  for (std::size_t k = 1; k < counts.size(); ++k) {
+    const auto& n = counts[k];
+    const int best = std::max({n[0], n[1], n[2]});
+    if (best == 0) continue;
+    kinds[k] = best == n[0] ? DefectKind::kMissing : best == n[1] ? DefectKind::kExcess
+                                                                    : DefectKind::kWeak;
+  }
+  return kinds;
 }
 
 }  // namespace cfrp::thermo

@@ -120,6 +120,19 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
                                   const cv::Mat& reference_blurred = {},
                                   const cv::Mat& threshold_map = {});
 
+// What a defect region is, from the two glue masks under it (the majority of its pixels):
+//   kMissing: glue in the reference, none in the image (missing glue);
+//   kExcess:  glue in the image, none in the reference (glue beyond the reference's bead);
+//   kWeak:    glue in both (the bead is still seen, its signal changed: thin glue, porosity);
+//   kUnknown: in neither mask (a region of the union mask's rim).
+// The sign of A − R is not used: it flips with the frequency and the skin depth.
+enum class DefectKind { kMissing, kExcess, kWeak, kUnknown };
+const char* to_string(DefectKind kind);  // "missing_glue", "excess_glue", "thin_or_porous", "unknown"
+
+// One kind per region 1 … c.num_regions (index 0 unused: kUnknown).
+std::vector<DefectKind> classify_regions(const Comparison& c, const cv::Mat& mask_a,
+                                         const cv::Mat& mask_r);
+
 // The soft blur of the comparison (for precomputing the reference's).
 cv::Mat soft_blur(const cv::Mat& o8, const ComparisonConfig& config = {});
 

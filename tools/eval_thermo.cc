@@ -130,6 +130,8 @@ struct Scores {
   std::map<std::string, DefectTotals> by_type, by_depth, by_view;
   int false_regions = 0;  // reported regions that overlap no true defect
   double false_region_mm2 = 0;
+  // Detected defects: true type → the kind of the region that overlaps most of it.
+  std::map<std::string, std::map<std::string, int>> kinds;
   nlohmann::json json() const {
     auto group = [](const std::map<std::string, DefectTotals>& g) {
       nlohmann::json j = nlohmann::json::object();
@@ -159,7 +161,23 @@ struct Scores {
               {"false_region_mm2", false_region_mm2}}},
             {"fn_outside_union_over_m", fn_outside_m.json()},
             {"area_measurement_error_pct", area_measurement.json()},
-            {"per_defect_type", t}};
+            {"per_defect_type", t},
+            {"kind_confusion", kind_json()}};
+  }
+  // {"by_true_type": {type: {kind: n}}, "correct": n, "classified": n}: missing → missing_glue,
+  // excess → excess_glue, thin and porosity → thin_or_porous count as correct.
+  nlohmann::json kind_json() const {
+    int correct = 0, total = 0;
+    for (const auto& [type, row] : kinds) {
+      const std::string want = type == "missing" ? "missing_glue"
+                               : type == "excess" ? "excess_glue"
+                                                  : "thin_or_porous";
+      for (const auto& [kind, n] : row) {
+        total += n;
+        correct += kind == want ? n : 0;
+      }
+    }
+    return {{"by_true_type", kinds}, {"correct", correct}, {"classified", total}};
   }
 };
 
@@ -442,7 +460,8 @@ void run_eval_thermo(const EvalThermoArgs& a) {
         }
       }
       auto score = [&](const thermo::Comparison& cm, Scores& sc, double det_area_mm2,
-                       const std::vector<thermo::DefectRegion>& regs) {
+                       const std::vector<thermo::DefectRegion>& regs,
+                       const std::vector<thermo::DefectKind>& region_kinds) {
         cv::Mat fp, fn, not_gt, not_d;
         cv::bitwise_not(gt, not_gt);
         cv::bitwise_not(cm.defect_mask, not_d);
@@ -474,7 +493,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
           tt.outside_m_px += nlo;
           ++tt.seen;
           // The regions that overlap it, the true mm², the skin depth and the difference.
-          std::vector<char> hit(regs.size() + 1, 0);
+          std::vector<int> hit(regs.size() + 1, 0);  // overlap in pixels, per region
           double depth_sum = 0, diff_sum = 0;
           int diff_peak = 0;
           for (int r = 0; r < lab.rows; ++r) {
@@ -484,7 +503,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
             const std::uint8_t* df = cm.difference.ptr<std::uint8_t>(r);
             for (int u = 0; u < lab.cols; ++u) {
               if (!l[u]) continue;
-              hit[rl[u]] = 1;
+              ++hit[rl[u]];
               depth_sum += dp[u];
               diff_sum += df[u];
               diff_peak = std::max<int>(diff_peak, df[u]);
@@ -497,6 +516,11 @@ void run_eval_thermo(const EvalThermoArgs& a) {
             detected = true;
             region_matched[i] = 1;
             reported += regs[i - 1].area_m2 * 1e6;
+          }
+          if (detected && region_kinds.size() == regs.size() + 1) {
+            std::size_t most = 1;
+            for (std::size_t i = 2; i < hit.size(); ++i) most = hit[i] > hit[most] ? i : most;
+            ++sc.kinds[type][thermo::to_string(region_kinds[most])];
           }
           const double true_mm2 = thermo::masked_area_m2(lab, truth.footprint_m2) * 1e6;
           const double depth_mm = depth_sum / g * 1e3;
@@ -577,8 +601,9 @@ void run_eval_thermo(const EvalThermoArgs& a) {
              {"faces", r.faces.size()}});
       }
       const double det_o_mm2 = thermo::masked_area_m2(co.defect_mask, geo.footprint_m2) * 1e6;
-      const nlohmann::json ju = score(c, s_usm, det_mm2, regions);
-      const nlohmann::json jo = score(co, s_otsu, det_o_mm2, regions_o);
+      const nlohmann::json ju = score(c, s_usm, det_mm2, regions, thermo::classify_regions(c, mask, ref_usm));
+      const nlohmann::json jo =
+          score(co, s_otsu, det_o_mm2, regions_o, thermo::classify_regions(co, mask_o, ref_otsu));
       // --variants: the same sequences with the fixed / chosen bin × threshold / half-max sizing.
       for (std::size_t vi = 0; vi < variants.size(); ++vi) {
         Variant& va = variants[vi];
@@ -599,7 +624,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
           const auto rv = thermo::measure_regions(cvv.labels, cvv.num_regions, geo);
           double dm = 0;
           for (const auto& r : rv) dm += r.area_m2 * 1e6;
-          score(cvv, mth == 0 ? va.usm : va.otsu, dm, rv);
+          score(cvv, mth == 0 ? va.usm : va.otsu, dm, rv, {});
         }
       }
       std::fprintf(stderr,

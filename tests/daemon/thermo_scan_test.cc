@@ -290,6 +290,10 @@ TEST(ThermoScan, EndToEndAgainstTheSimulatedIrCellOverLoopback) {
     std::printf("region %zu: %s %d px %.1f mm², Δs %.1f mm, n %.1f mm\n", i, r.kinds[i].c_str(),
                 reg.area_px, reg.area_m2 * 1e6, ds * 1e3, sn.y() * 1e3);
     if (std::abs(ds) < 0.02 && std::abs(sn.y()) < 0.01) on_the_defect = true;
+    // The kind (printed) comes from the glue masks (thermo::classify_regions, tested in
+    // tests/thermo). This small fast cell (0.5 mm of skin at 0.5 Hz) finds the missing glue as
+    // two regions at its ends that A's mask calls glue and R's does not, so they read as excess
+    // glue (docs/thermography.md, "Defect kinds").
   }
   EXPECT_TRUE(on_the_defect) << "no region centred on the missing glue";
   // The true missing area: 40 mm × the bead width (12 ± 3 mm).

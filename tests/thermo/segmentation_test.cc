@@ -108,6 +108,35 @@ TEST(Comparison, FindsTheGapOfTheBandAndNothingElse) {
   EXPECT_EQ(cv::countNonZero(same.defect_mask), 0);
 }
 
+// The kind of a region from the glue masks under it: the band's gap is missing glue, a dark
+// blob beside the band is excess glue, a stretch of the band with half its contrast (still
+// segmented as glue) is thin glue or porosity.
+TEST(Comparison, RegionsAreClassifiedByTheGlueMasksUnderThem) {
+  const BandImage ref = band_image();
+  const cv::Mat mr = segment_glue(ref.o8, ref.fg);
+  auto only_kind = [&](const cv::Mat& a8) {
+    const cv::Mat ma = segment_glue(a8, ref.fg);
+    const Comparison c = compare_with_reference(a8, ma, ref.o8, mr, ref.fg);
+    EXPECT_EQ(c.num_regions, 1);
+    const std::vector<DefectKind> k = classify_regions(c, ma, mr);
+    EXPECT_EQ(k.size(), static_cast<std::size_t>(c.num_regions) + 1);
+    return c.num_regions == 1 ? k[1] : DefectKind::kUnknown;
+  };
+  EXPECT_EQ(only_kind(band_image(300, 360).o8), DefectKind::kMissing);
+  cv::Mat excess = ref.o8.clone();
+  cv::circle(excess, {450, 150}, 25, cv::Scalar(150), cv::FILLED);  // far from the band
+  EXPECT_EQ(only_kind(excess), DefectKind::kExcess);
+  cv::Mat weak = ref.o8.clone();
+  cv::Mat stretch = weak(cv::Range(230, 282), cv::Range(300, 380));
+  cv::Mat band_here = ref.truth(cv::Range(230, 282), cv::Range(300, 380));
+  cv::add(stretch, cv::Scalar(30), stretch, band_here);  // the band half as dark there
+  EXPECT_EQ(only_kind(weak), DefectKind::kWeak);
+  EXPECT_STREQ(to_string(DefectKind::kMissing), "missing_glue");
+  EXPECT_STREQ(to_string(DefectKind::kWeak), "thin_or_porous");
+  const Comparison none = compare_with_reference(ref.o8, mr, ref.o8, mr, ref.fg);
+  EXPECT_THROW(classify_regions(none, cv::Mat(), mr), std::invalid_argument);
+}
+
 // A defect of 80 × 40 px blurred like the lateral diffusion (σ 8 px) at a weak and a strong
 // contrast: the published threshold rule sizes them very differently, the half-maximum rule
 // gives the true size for both.
