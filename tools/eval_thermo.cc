@@ -423,6 +423,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
           thermo::compare_with_reference(o8, mask, ref8, ref_usm, geo.foreground, cmp, ref_blur,
                                          thr_usm);
       const auto regions = thermo::measure_regions(c.labels, c.num_regions, geo);
+      const auto kinds = thermo::classify_regions(c, mask, ref_usm);
       ms_image.push_back(ms_since(t0));
       const cv::Mat mask_o = thermo::segment_glue(o8, geo.foreground, otsu);
       const thermo::Comparison co =
@@ -601,7 +602,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
              {"faces", r.faces.size()}});
       }
       const double det_o_mm2 = thermo::masked_area_m2(co.defect_mask, geo.footprint_m2) * 1e6;
-      const nlohmann::json ju = score(c, s_usm, det_mm2, regions, thermo::classify_regions(c, mask, ref_usm));
+      const nlohmann::json ju = score(c, s_usm, det_mm2, regions, kinds);
       const nlohmann::json jo =
           score(co, s_otsu, det_o_mm2, regions_o, thermo::classify_regions(co, mask_o, ref_otsu));
       // --variants: the same sequences with the fixed / chosen bin × threshold / half-max sizing.
