@@ -150,6 +150,7 @@ struct Pipeline::Impl {
   Synchronizer synchronizer;  // owned by the sync thread while running
   mutable std::mutex sync_stats_mutex, pose_stats_mutex;
   drivers::PoseSourceStats pose_stats_copy;
+  std::optional<drivers::PoseSample> last_pose;  // under pose_stats_mutex
   SynchronizerStats sync_stats_copy;
   ReaderWriterQueue<drivers::Frame> frames;
   ReaderWriterQueue<drivers::PoseSample> pose_queue;
@@ -242,6 +243,7 @@ struct Pipeline::Impl {
       }
       std::lock_guard lock(pose_stats_mutex);
       pose_stats_copy = poses.stats();
+      if (!batch.empty()) last_pose = batch.back();
     }
     heartbeats.retire(hb);
   }
@@ -866,6 +868,10 @@ drivers::CameraStats Pipeline::camera_stats() const { return impl_->camera.stats
 drivers::PoseSourceStats Pipeline::pose_stats() const {
   std::lock_guard lock(impl_->pose_stats_mutex);
   return impl_->pose_stats_copy;
+}
+std::optional<drivers::PoseSample> Pipeline::latest_pose() const {
+  std::lock_guard lock(impl_->pose_stats_mutex);
+  return impl_->last_pose;
 }
 std::size_t Pipeline::voxels() const { return impl_->voxel_count.load(); }
 double Pipeline::coverage() const { return impl_->coverage_fraction.load(); }

@@ -151,6 +151,8 @@ class Pipeline {
   SynchronizerStats sync_stats() const;
   drivers::CameraStats camera_stats() const;
   drivers::PoseSourceStats pose_stats() const;
+  // The newest pose sample received (none yet: nullopt); its host_receive_time says how old.
+  std::optional<drivers::PoseSample> latest_pose() const;
   // Occupied voxels of the running scan.
   std::size_t voxels() const;
   // Covered fraction of the running scan's mesh (mapping::compute_coverage sampled every 4

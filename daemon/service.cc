@@ -108,6 +108,7 @@ struct Service::Impl {
   // Thermography mode ([thermo]; daemon/thermo_station.h). Declared last: stopped first.
   std::unique_ptr<ThermoStation> thermo;
   std::uint64_t thermo_events = 0;
+  std::string thermo_part;  // the part of the thermography scan started last
 
   Impl(DaemonConfig c, ServiceOptions o) : config(std::move(c)), options(std::move(o)) {
     log = make_logger(config.log_level);
@@ -179,6 +180,30 @@ struct Service::Impl {
       }
     }
     return std::make_unique<drivers::ModbusIllumination>(config.modbus);
+  }
+
+  // With [thermo.T_flange_camera]: the IR camera pose of a viewpoint from the robot's newest
+  // pose, T_part_camera = T_base_part⁻¹ · T_base_flange · T_flange_camera (the thermography
+  // part's T_base_part). False, with the reason in last_message, when there is no recent pose.
+  bool robot_ir_pose(std::uint32_t viewpoint, std::optional<geometry::Pose3>& T_part_camera) {
+    const std::string who = "thermography viewpoint " + std::to_string(viewpoint) + ": ";
+    const PartConfig* part = config.find_part(thermo_part);
+    const auto sample = pipeline ? pipeline->latest_pose() : std::nullopt;
+    const double age_s =
+        sample ? geometry::to_seconds(geometry::HostClock::now() - sample->host_receive_time) : 0;
+    if (!part) {
+      last_message = who + "no thermography part open for the robot pose";
+    } else if (!sample) {
+      last_message = who + "no robot pose received yet (the IR camera pose comes from the robot)";
+    } else if (age_s > config.thermo->max_pose_age_s) {
+      last_message = who + "the newest robot pose is " + std::to_string(age_s) + " s old (max " +
+                     std::to_string(config.thermo->max_pose_age_s) + " s)";
+    } else {
+      T_part_camera = part->T_base_part.inverse() * sample->T_base_flange * *config.thermo->T_flange_camera;
+      return true;
+    }
+    log->warn("{}", last_message);
+    return false;
   }
 
   // The thermography station: its own IR camera and flash controller connection.
@@ -330,6 +355,8 @@ struct Service::Impl {
                          mesh_of(*part), info, &why)) {
         last_message = "start scan " + part_name + ": " + why;
         log->warn("{}", last_message);
+      } else {
+        thermo_part = part->name;
       }
     } catch (const std::exception& e) {
       last_message = "start scan " + part_name + " failed: " + e.what();
@@ -583,7 +610,9 @@ struct Service::Impl {
           log->warn("{}", last_message);
           return false;
         }
-        if (!thermo->in_position(c.viewpoint)) {
+        std::optional<geometry::Pose3> T_part_camera;
+        if (config.thermo->T_flange_camera && !robot_ir_pose(c.viewpoint, T_part_camera)) return false;
+        if (!thermo->in_position(c.viewpoint, T_part_camera)) {
           last_message = "thermography viewpoint " + std::to_string(c.viewpoint) +
                          ": no thermography scan open (START_SCAN a thermography part first)";
           log->warn("{}", last_message);

@@ -99,6 +99,12 @@ void read_thermo_config(const config::Table& t, ThermoModeConfig& c) {
   q.get("diff_threshold", s.comparison.diff_threshold, Range::between(0, 255));
   q.get("min_region_px", s.comparison.min_region_px, Range::at_least(1));
 
+  if (t.has("T_flange_camera")) {
+    geometry::Pose3 T = geometry::Pose3::Identity();
+    config::read_pose(t.table("T_flange_camera"), T);
+    c.T_flange_camera = T;
+  }
+  t.get("max_pose_age_s", c.max_pose_age_s, Range::between(0.001, 60));
   for (const config::Table& v : t.tables("viewpoint")) {
     v.require("index");
     v.require("T_part_camera");
@@ -121,6 +127,7 @@ struct StationCommand {
   std::shared_ptr<const geometry::TriangleMesh> mesh;
   store::ScanInfo info;
   std::uint32_t viewpoint = 0;
+  std::optional<geometry::Pose3> T_part_camera;  // kInPosition: from the robot
 };
 
 StationCommand stop_command() {
@@ -244,7 +251,7 @@ struct ThermoStation::Impl {
         do_start(c);
         break;
       case StationCommand::kInPosition:
-        do_view(c.viewpoint);
+        do_view(c.viewpoint, c.T_part_camera);
         break;
       case StationCommand::kStop:
         do_stop();
@@ -300,7 +307,7 @@ struct ThermoStation::Impl {
     st.last_view_area_mm2 = mm2;
   }
 
-  void do_view(std::uint32_t vp) {
+  void do_view(std::uint32_t vp, const std::optional<geometry::Pose3>& from_robot) {
     bool accepted = false;
     std::size_t defects = 0;
     double area_mm2 = 0;
@@ -327,20 +334,23 @@ struct ThermoStation::Impl {
       say(true, who + " rejected (camera_unavailable): IR camera not open: " + camera_error);
       return;
     }
-    const auto pose = config.viewpoints.find(vp);
+    // The IR camera pose: the robot's (given), else the configured viewpoint's.
+    std::optional<geometry::Pose3> pose = from_robot;
+    if (!pose) {
+      const auto it = config.viewpoints.find(vp);
+      if (it != config.viewpoints.end()) pose = it->second;
+    }
     ThermoViewResult r;
     if (reference) {
-      if (pose == config.viewpoints.end()) {
+      if (!pose) {
         ++rejected_before["no_pose"];
         say(true, who + " rejected (no_pose): no [[thermo.viewpoint]] with index " +
                       std::to_string(vp) + " (a reference view is stored with its pose)");
         return;
       }
-      r = runner->record_reference(vp, pose->second);
+      r = runner->record_reference(vp, *pose);
     } else {
-      r = runner->in_position(vp, pose == config.viewpoints.end()
-                                      ? std::nullopt
-                                      : std::optional<geometry::Pose3>(pose->second));
+      r = runner->in_position(vp, pose);
     }
     if (!r.accepted()) {
       say(true, who + " rejected (" + to_string(r.reject) + "): " + r.reason);
@@ -488,13 +498,15 @@ bool ThermoStation::start(const std::string& part_name, const std::string& part_
   return true;
 }
 
-bool ThermoStation::in_position(std::uint32_t viewpoint) {
+bool ThermoStation::in_position(std::uint32_t viewpoint,
+                                std::optional<geometry::Pose3> T_part_camera) {
   Impl& m = *impl_;
   std::lock_guard lock(m.mu);
   if (!m.open) return false;
   StationCommand c;
   c.kind = StationCommand::kInPosition;
   c.viewpoint = viewpoint;
+  c.T_part_camera = T_part_camera;
   m.push(std::move(c));
   return true;
 }

@@ -62,6 +62,12 @@ struct ThermoModeConfig {
   geometry::CameraIntrinsics intrinsics;  // [thermo.intrinsics] fx_px … (size: the camera's)
   ThermoScanConfig scan;                  // sequence, PPT, [thermo.phase|segmentation|comparison]
   std::map<std::uint32_t, geometry::Pose3> viewpoints;  // [[thermo.viewpoint]] T_part_camera
+  // [thermo.T_flange_camera], the IR camera's hand-eye: when set, the daemon takes each
+  // viewpoint's IR camera pose from the robot's pose stream at "in position",
+  // T_part_camera = T_base_part⁻¹ · T_base_flange · T_flange_camera, instead of the configured
+  // viewpoints; a robot pose older than max_pose_age_s refuses the command.
+  std::optional<geometry::Pose3> T_flange_camera;
+  double max_pose_age_s = 0.5;
   // Where a defect scan's report goes (<report_dir>/<scan id>/defects.json, defects_top.png;
   // thermo/defect_report.h): [service] report_dir. Empty: none.
   std::filesystem::path report_dir;
@@ -110,8 +116,10 @@ class ThermoStation {
   bool start(const std::string& part_name, const std::string& part_type, bool reference,
              std::shared_ptr<const geometry::TriangleMesh> mesh, const store::ScanInfo& info,
              std::string* why = nullptr);
-  // Queues one viewpoint; false when no scan is open.
-  bool in_position(std::uint32_t viewpoint);
+  // Queues one viewpoint; false when no scan is open. `T_part_camera`: the IR camera pose of
+  // this view (from the robot); none: the configured viewpoint's (or the reference's).
+  bool in_position(std::uint32_t viewpoint,
+                   std::optional<geometry::Pose3> T_part_camera = std::nullopt);
   // Queues the end of the scan; false when none is open.
   bool stop();
   ThermoStationStatus status() const;

@@ -39,6 +39,8 @@
 #include "sim/gv_camera_server.h"
 #include "sim/illumination_server.h"
 #include "sim/ir_cell.h"
+#include "sim/pose_streamer.h"
+#include "sim/recording.h"
 #include "tests/daemon/scripted_ir_devices.h"
 
 extern char** environ;
@@ -742,9 +744,81 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
     const std::uint16_t beat = read(reg::kHeartbeat);
     std::this_thread::sleep_for(1500ms);
     EXPECT_NE(read(reg::kHeartbeat), beat);  // the control loop is alive
+
+    // 7. The IR camera pose from the robot's pose stream: a reload adds the IR camera's
+    // hand-eye ([thermo.T_flange_camera]); without a robot pose the view is refused; a robot
+    // standing 20 mm further along the camera's x gives the same images, so the defects are
+    // placed 20 mm further on the part.
+    const geometry::Pose3 T_flange_ir =
+        geometry::Pose3(Eigen::Translation3d(0.03, -0.01, 0.05) *
+                        Eigen::AngleAxisd(0.2, Eigen::Vector3d::UnitZ()));
+    {
+      std::ifstream in(dir / "cfrp-inspect.toml");
+      std::stringstream text;
+      text << in.rdbuf() << "[thermo.T_flange_camera]\n" << pose_toml(T_flange_ir);
+      in.close();
+      std::ofstream(dir / "cfrp-inspect.toml") << text.str();
+    }
+    auto reloads = [&] {
+      const std::string l = daemon.log();
+      std::size_t count = 0;
+      for (std::size_t at = l.find("reload: "); at != std::string::npos; at = l.find("reload: ", at + 1))
+        ++count;
+      return count;
+    };
+    const std::size_t before_reload = reloads();
+    daemon.hangup();
+    for (int i = 0; i < 200 && reloads() == before_reload; ++i) std::this_thread::sleep_for(50ms);
+    ASSERT_GT(reloads(), before_reload) << daemon.log();
+    ASSERT_TRUE(wait_streaming()) << daemon.log();
+    EXPECT_EQ(issue(PlcCommand::kStartScan, 2), std::pair(PlcResult::kDone, PlcReason::kNone));
+    EXPECT_EQ(issue(PlcCommand::kThermoInPosition, 0), std::pair(PlcResult::kRejected, PlcReason::kRefused));
+    EXPECT_NE(daemon.log().find("no robot pose received yet"), std::string::npos);
+    const std::string pose_key = "pose stream: binary on 127.0.0.1:";
+    const std::string log_p = daemon.log();
+    ASSERT_NE(log_p.find(pose_key), std::string::npos) << log_p;
+    const int pose_port = std::atoi(log_p.c_str() + log_p.find(pose_key) + pose_key.size());
+    const geometry::Pose3 T_shifted = cell.view_pose(0) * geometry::Pose3(Eigen::Translation3d(0.02, 0, 0));
+    sim::Trajectory still;
+    still.T_part_camera = {T_shifted, T_shifted};
+    sim::CellConfig robot;
+    robot.T_base_part = geometry::Pose3::Identity();  // the config's [[part]] has none
+    robot.T_flange_camera = T_flange_ir;
+    robot.pose_noise_m = robot.pose_noise_deg = 0;
+    sim::PoseStreamerConfig pcfg;
+    pcfg.target_port = pose_port;
+    pcfg.loop_path = true;
+    sim::PoseStreamer streamer(still, robot, pcfg);
+    streamer.start();
+    std::this_thread::sleep_for(300ms);
+    take_defects();
+    const std::size_t before_view = got.size();
+    std::pair<PlcResult, PlcReason> moved{};
+    for (int attempt = 0; attempt < 3; ++attempt) {
+      moved = issue(PlcCommand::kThermoInPosition, 0);
+      if (moved.first == PlcResult::kDone) break;
+    }
+    EXPECT_EQ(moved, std::pair(PlcResult::kDone, PlcReason::kNone)) << daemon.log();
+    for (int i = 0; i < 30 && got.size() <= before_view; ++i) {
+      defects.wait(100'000'000);
+      take_defects();
+    }
+    std::this_thread::sleep_for(300ms);
+    take_defects();
+    ASSERT_GT(got.size(), before_view);
+    Eigen::Vector3d first_c = Eigen::Vector3d::Zero(), moved_c = Eigen::Vector3d::Zero();
+    for (std::size_t i = 0; i < first_defects; ++i) first_c += got[i].c / static_cast<double>(first_defects);
+    for (std::size_t i = before_view; i < got.size(); ++i)
+      moved_c += got[i].c / static_cast<double>(got.size() - before_view);
+    const double shift_mm = (moved_c - first_c).norm() * 1e3;
+    std::printf("IR camera pose from the robot: defects moved %.1f mm (camera moved 20 mm)\n", shift_mm);
+    EXPECT_NEAR(shift_mm, 20.0, 5.0);
+    EXPECT_EQ(issue(PlcCommand::kStopScan, 0), std::pair(PlcResult::kDone, PlcReason::kNone));
+    ASSERT_TRUE(wait_for(message_has(" done: "), 30s)) << daemon.log();
+    streamer.stop();
     modbus_close(plc);
     modbus_free(plc);
-    EXPECT_EQ(stored_scans(db, "blade-8").size(), 3u);
+    EXPECT_EQ(stored_scans(db, "blade-8").size(), 4u);
   }
 
   // The daemon kept running through all of it and stops cleanly.
