@@ -122,6 +122,13 @@ q_wxyz = [1.0, 0.0, 0.0, 0.0]
   EXPECT_EQ(cc.can_interface, "can1");
   EXPECT_EQ(cc.can.base_id, 512u);
   EXPECT_TRUE(cc.thermo.has_value());
+  EXPECT_FALSE(c.thermo->T_flange_camera.has_value());
+  // The IR camera pose from the robot: its hand-eye and the pose age limit.
+  const daemon::DaemonConfig ch = daemon::parse_daemon_config(
+      good + "[thermo.T_flange_camera]\nxyz_mm = [10.0, 0.0, 50.0]\nq_wxyz = [1.0, 0.0, 0.0, 0.0]\n");
+  ASSERT_TRUE(ch.thermo->T_flange_camera.has_value());
+  EXPECT_NEAR(ch.thermo->T_flange_camera->translation().z(), 0.05, 1e-12);
+  EXPECT_DOUBLE_EQ(ch.thermo->max_pose_age_s, 0.5);
 
   const std::string bad = R"(
 [[part]]
