@@ -19,29 +19,34 @@ ModbusTcpServer::ModbusTcpServer(std::string address, int port, Handler handler)
 
 ModbusTcpServer::~ModbusTcpServer() { stop(); }
 
-void ModbusTcpServer::start() {
-  if (running_.load()) return;
-  // Listen ourselves (port 0 allowed), then hand accepted sockets to libmodbus.
+int listen_tcp(const std::string& address, int& port, int backlog, const std::string& what) {
   const int fd = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
-  if (fd < 0) throw std::runtime_error(std::string("modbus server: socket: ") + strerror(errno));
+  if (fd < 0) throw std::runtime_error(what + ": socket: " + strerror(errno));
   const int one = 1;
   ::setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
   sockaddr_in a{};
   a.sin_family = AF_INET;
-  a.sin_port = htons(static_cast<std::uint16_t>(port_));
-  if (::inet_pton(AF_INET, address_.c_str(), &a.sin_addr) != 1) {
+  a.sin_port = htons(static_cast<std::uint16_t>(port));
+  if (::inet_pton(AF_INET, address.c_str(), &a.sin_addr) != 1) {
     ::close(fd);
-    throw std::runtime_error("modbus server: '" + address_ + "' is not an IPv4 address");
+    throw std::runtime_error(what + ": '" + address + "' is not an IPv4 address");
   }
-  if (::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0 || ::listen(fd, 8) != 0) {
+  if (::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0 || ::listen(fd, backlog) != 0) {
     const std::string m = strerror(errno);
     ::close(fd);
-    throw std::runtime_error("modbus server: cannot listen on " + address_ + ":" +
-                             std::to_string(port_) + ": " + m);
+    throw std::runtime_error(what + ": cannot listen on " + address + ":" + std::to_string(port) +
+                             ": " + m);
   }
   socklen_t len = sizeof a;
   ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len);
-  port_ = ntohs(a.sin_port);
+  port = ntohs(a.sin_port);
+  return fd;
+}
+
+void ModbusTcpServer::start() {
+  if (running_.load()) return;
+  // Listen ourselves (port 0 allowed), then hand accepted sockets to libmodbus.
+  const int fd = listen_tcp(address_, port_, 8, "modbus server");
   running_.store(true);
   thread_ = std::thread([this, fd] { run(fd); });
 }

@@ -18,6 +18,11 @@ typedef struct _modbus modbus_t;  // <modbus/modbus.h>
 
 namespace cfrp::drivers {
 
+// Opens a listening TCP socket (SO_REUSEADDR, close-on-exec) on address:port; port 0 lets the
+// kernel pick one, and `port` is set to the port bound. Throws std::runtime_error
+// "<what>: cannot listen on <address>:<port>: <reason>".
+int listen_tcp(const std::string& address, int& port, int backlog, const std::string& what);
+
 class ModbusTcpServer {
  public:
   // query: the whole request (MBAP header included, modbus_get_header_length() bytes of it),

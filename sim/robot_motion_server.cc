@@ -14,6 +14,7 @@
 #include <stdexcept>
 #include <string>
 
+#include "drivers/modbus_server.h"
 #include "drivers/robot_motion.h"
 #include "sim/recording.h"
 
@@ -35,23 +36,7 @@ geometry::Pose3 RobotMotionServer::pose() const {
 
 void RobotMotionServer::start() {
   if (running_.load()) return;
-  const int fd = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
-  if (fd < 0) throw std::runtime_error(std::string("robot server: socket: ") + strerror(errno));
-  const int one = 1;
-  ::setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
-  sockaddr_in a{};
-  a.sin_family = AF_INET;
-  a.sin_port = htons(static_cast<std::uint16_t>(port_));
-  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  if (::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0 || ::listen(fd, 4) != 0) {
-    const std::string m = strerror(errno);
-    ::close(fd);
-    throw std::runtime_error("robot server: cannot listen on 127.0.0.1:" + std::to_string(port_) +
-                             ": " + m);
-  }
-  socklen_t len = sizeof a;
-  ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len);
-  port_ = ntohs(a.sin_port);
+  const int fd = drivers::listen_tcp("127.0.0.1", port_, 4, "robot server");
   running_.store(true);
   thread_ = std::thread([this, fd] { run(fd); });
 }

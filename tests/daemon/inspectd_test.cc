@@ -89,6 +89,13 @@ pid_t spawn(const std::vector<std::string>& args, const std::vector<std::string>
   return pid;
 }
 
+// cfrp-inspectd as systemd starts it: the notify socket and a 1 s watchdog.
+pid_t spawn_inspectd(const fs::path& config, const fs::path& notify_socket) {
+  return spawn({CFRP_INSPECTD, "--config", config.string()},
+               {"NOTIFY_SOCKET=" + notify_socket.string(), "WATCHDOG_USEC=1000000",
+                "PATH=/usr/bin:/bin"});
+}
+
 int wait_exit(pid_t pid) {
   int status = 0;
   waitpid(pid, &status, 0);
@@ -111,9 +118,7 @@ TEST(Inspectd, SpeaksSdNotifyAndSurvivesABadReload) {
   const fs::path cfg = dir / "cfrp-inspect.toml";
   write(cfg, valid_config(dir));
   NotifySocket sock(dir / "notify.sock");
-  const pid_t pid = spawn({CFRP_INSPECTD, "--config", cfg.string()},
-                          {"NOTIFY_SOCKET=" + (dir / "notify.sock").string(),
-                           "WATCHDOG_USEC=1000000", "PATH=/usr/bin:/bin"});
+  const pid_t pid = spawn_inspectd(cfg, dir / "notify.sock");
 
   const std::string ready = sock.wait_for("READY=1");
   ASSERT_FALSE(ready.empty()) << "no READY=1";
@@ -161,9 +166,7 @@ TEST(Inspectd, AMissingCanInterfaceAndABusyPlcPortAreReportedAndItRunsOn) {
                  "[plc]\nenabled = true\naddress = \"127.0.0.1\"\nport = " +
                  std::to_string(port) + "\n");
   NotifySocket sock(dir / "notify.sock");
-  const pid_t pid = spawn({CFRP_INSPECTD, "--config", cfg.string()},
-                          {"NOTIFY_SOCKET=" + (dir / "notify.sock").string(),
-                           "WATCHDOG_USEC=1000000", "PATH=/usr/bin:/bin"});
+  const pid_t pid = spawn_inspectd(cfg, dir / "notify.sock");
   const std::string ready = sock.wait_for("READY=1");
   ASSERT_FALSE(ready.empty()) << "no READY=1";
   // Either the kernel has no CAN (EAFNOSUPPORT) or no such interface (ENODEV): said either way.
