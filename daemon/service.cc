@@ -199,7 +199,8 @@ struct Service::Impl {
       last_message = who + "the newest robot pose is " + std::to_string(age_s) + " s old (max " +
                      std::to_string(config.thermo->max_pose_age_s) + " s)";
     } else {
-      T_part_camera = part->T_base_part.inverse() * sample->T_base_flange * *config.thermo->T_flange_camera;
+      T_part_camera =
+          part->T_base_part.inverse() * sample->T_base_flange * *config.thermo->T_flange_camera;
       return true;
     }
     log->warn("{}", last_message);
@@ -611,7 +612,9 @@ struct Service::Impl {
           return false;
         }
         std::optional<geometry::Pose3> T_part_camera;
-        if (config.thermo->T_flange_camera && !robot_ir_pose(c.viewpoint, T_part_camera)) return false;
+        if (config.thermo->T_flange_camera && !robot_ir_pose(c.viewpoint, T_part_camera)) {
+          return false;
+        }
         if (!thermo->in_position(c.viewpoint, T_part_camera)) {
           last_message = "thermography viewpoint " + std::to_string(c.viewpoint) +
                          ": no thermography scan open (START_SCAN a thermography part first)";
