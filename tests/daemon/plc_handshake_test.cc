@@ -11,7 +11,9 @@
 #include <unistd.h>
 
 #include <cerrno>
+#include <algorithm>
 #include <cstdint>
+#include <random>
 #include <stdexcept>
 #include <string>
 
@@ -157,6 +159,55 @@ TEST(PlcHandshake, AClientSendingGarbageIsDroppedAndTheOthersAreServed) {
   ASSERT_TRUE(client.issue(PlcCommand::kStopScan, 0, 4));
   EXPECT_TRUE(plc.take_request());
   ::close(fd);
+}
+
+// Random reads and writes over the whole address range (fixed seed): the server answers each
+// one, refuses exactly the writes that touch a read-only register, and the daemon's registers
+// keep their values.
+TEST(PlcHandshake, RandomRequestsNeverChangeTheReadOnlyRegisters) {
+  PlcHandshake plc(loopback());
+  Client client(plc.port());
+  PlcStatus s;
+  s.state = PlcState::kScanning;
+  s.scan_id = 123456;
+  plc.set_status(s);
+  std::mt19937 rng(11);
+  std::uniform_int_distribution<int> address(0, reg::kCount + 5), count(1, 8), value(0, 65535);
+  std::uint64_t expected_refused = 0;
+  for (int i = 0; i < 300; ++i) {
+    const int a = address(rng), n = count(rng);
+    std::uint16_t buf[8];
+    for (auto& b : buf) b = static_cast<std::uint16_t>(value(rng));
+    switch (i % 3) {
+      case 0: {
+        const int rc = modbus_read_registers(client.ctx, a, n, buf);
+        EXPECT_EQ(rc, a + n <= reg::kCount ? n : -1) << a << "+" << n;
+        break;
+      }
+      case 1: {
+        const bool in_map = a < reg::kCount;
+        const bool ok = a >= reg::kCommand && a <= reg::kRequest;
+        expected_refused += in_map && !ok;
+        EXPECT_EQ(modbus_write_register(client.ctx, a, buf[0]), ok ? 1 : -1) << a;
+        break;
+      }
+      default: {
+        const bool in_map = a < reg::kCount;
+        const int last = std::min(a + n, reg::kCount) - 1;
+        const bool ok = a >= reg::kCommand && last <= reg::kRequest && a + n <= reg::kCount;
+        expected_refused += in_map && !(a >= reg::kCommand && last <= reg::kRequest);
+        EXPECT_EQ(modbus_write_registers(client.ctx, a, n, buf), ok ? n : -1) << a << "+" << n;
+      }
+    }
+  }
+  EXPECT_EQ(plc.refused_writes(), expected_refused);
+  EXPECT_GT(expected_refused, 50u);
+  EXPECT_EQ(client.read(reg::kIdentity), reg::kIdentityValue);
+  EXPECT_EQ(client.read(reg::kVersion), 1);
+  EXPECT_EQ(client.read(reg::kState), static_cast<std::uint16_t>(PlcState::kScanning));
+  EXPECT_EQ((static_cast<std::uint32_t>(client.read(reg::kScanHigh)) << 16) | client.read(reg::kScanLow),
+            123456u);
+  EXPECT_EQ(client.read(reg::kAck), 0);  // nothing was taken
 }
 
 TEST(PlcHandshake, APortInUseIsAClearError) {
