@@ -92,8 +92,8 @@ std::vector<std::filesystem::path> write_defect_report(
   for (const ReportedDefect& d : defects) {
     const auto uv = camera.project(T_camera_part * d.region.centroid_part);
     if (!uv) continue;
-    char label[64];
-    std::snprintf(label, sizeof label, "v%u#%d %.0f mm2", d.viewpoint, d.index,
+    char label[96];
+    std::snprintf(label, sizeof label, "v%u#%d %s %.0f mm2", d.viewpoint, d.index, d.kind.c_str(),
                   d.region.area_m2 * 1e6);
     const cv::Point p(static_cast<int>(uv->x()), static_cast<int>(uv->y()));
     cv::circle(img, p, 4, cv::Scalar(0, 0, 160), 1, cv::LINE_AA);

@@ -1,6 +1,6 @@
 // A thermography scan's defect report (docs/thermography.md "Through the daemon"): the defect
 // list as JSON and a picture of the part seen from above with the faces of every defect drawn
-// in red and labelled with its viewpoint, index and area.
+// in red and labelled with its viewpoint, index, kind and area.
 //
 //   defects.json   {"scan_id", "part", "defects": [{"viewpoint", "index", "kind", "area_mm2",
 //                   "area_px", "centroid_part_m": [x, y, z], "faces": [...]}, ...],
