@@ -951,10 +951,10 @@ void run_thermo_command(daemon::CommandKind kind, const ThermoCommandArgs& a) {
     defects.take([&](const cfrp_dds_Defect& d) {
       ++received;
       std::printf(
-          "defect %s viewpoint %u #%u: %.1f mm² (%u px), centroid (%.1f, %.1f, %.1f) mm, "
+          "defect %s viewpoint %u #%u: %s, %.1f mm² (%u px), centroid (%.1f, %.1f, %.1f) mm, "
           "%u faces\n",
-          d.scan_id, d.viewpoint, d.defect_index, d.area_mm2, d.area_px, d.cx * 1e3, d.cy * 1e3,
-          d.cz * 1e3, d.faces._length);
+          d.scan_id, d.viewpoint, d.defect_index, d.kind, d.area_mm2, d.area_px, d.cx * 1e3,
+          d.cy * 1e3, d.cz * 1e3, d.faces._length);
     });
     const auto s = status.last_status();
     if (s && s->message != before) {
