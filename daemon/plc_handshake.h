@@ -46,6 +46,10 @@ constexpr int kViewsAccepted = 28; // RO thermography views accepted since the d
 constexpr int kRefusedWrites = 29; // RO writes refused (read-only registers), wraps
 constexpr int kCount = 30;
 constexpr std::uint16_t kIdentityValue = 0xC1F2;
+// A 32-bit value from its two registers (high word first).
+constexpr std::uint32_t join(std::uint16_t high, std::uint16_t low) {
+  return (static_cast<std::uint32_t>(high) << 16) | low;
+}
 }  // namespace plc_reg
 
 enum class PlcCommand : std::uint16_t { kStartScan = 1, kStopScan = 2, kThermoInPosition = 3 };

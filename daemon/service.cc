@@ -57,6 +57,12 @@ std::shared_ptr<spdlog::logger> make_logger(const std::string& level) {
   return logger;
 }
 
+// The store id of a scan named "scan-<id>" or "<id>"; 0 for any other name (a reference
+// library "thermo-reference:<type>").
+std::int64_t scan_number(const std::string& name) {
+  return std::atoll(name.c_str() + (name.rfind("scan-", 0) == 0 ? 5 : 0));
+}
+
 }  // namespace
 
 struct Service::Impl {
@@ -313,8 +319,7 @@ struct Service::Impl {
     } else if (thermo && thermo->active()) {  // from START_SCAN on (ts.active: once it has begun)
       st.state = plc_view_wait || ts.sequences > ts.views_completed ? PlcState::kThermoBusy
                                                                      : PlcState::kThermoScan;
-      if (ts.scan_id.rfind("scan-", 0) == 0)
-        st.scan_id = static_cast<std::uint32_t>(std::strtoul(ts.scan_id.c_str() + 5, nullptr, 10));
+      st.scan_id = static_cast<std::uint32_t>(scan_number(ts.scan_id));
     }
     st.faults = static_cast<std::uint16_t>((pipeline && !pipeline->camera_open() ? 1 : 0) |
                                            (thermo && !ts.camera_error.empty() ? 2 : 0) |
@@ -590,12 +595,11 @@ struct Service::Impl {
         }
         return true;
       case CommandKind::kResumeScan:
-        resume_scan(std::atoll(c.scan_id.c_str() + (c.scan_id.rfind("scan-", 0) == 0 ? 5 : 0)));
+        resume_scan(scan_number(c.scan_id));
         return scan.has_value();
       case CommandKind::kCloseScan:
         try {
-          const std::int64_t id =
-              std::atoll(c.scan_id.c_str() + (c.scan_id.rfind("scan-", 0) == 0 ? 5 : 0));
+          const std::int64_t id = scan_number(c.scan_id);
           store->close_scan(id, store::ScanState::kDone, "");
           log->info("closed scan {}", id);
           return true;

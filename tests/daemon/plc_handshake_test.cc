@@ -107,8 +107,10 @@ TEST(PlcHandshake, StatusRegistersAndHeartbeat) {
   EXPECT_EQ(v[reg::kState], static_cast<std::uint16_t>(PlcState::kThermoBusy));
   EXPECT_EQ(v[reg::kFaults], 2);
   EXPECT_EQ(v[reg::kDefects], 3);
-  EXPECT_EQ((static_cast<std::uint32_t>(v[reg::kAreaHigh]) << 16) | v[reg::kAreaLow], 123457u);
-  EXPECT_EQ((static_cast<std::uint32_t>(v[reg::kScanHigh]) << 16) | v[reg::kScanLow], 70000u);
+  EXPECT_EQ(reg::join(v[reg::kAreaHigh], v[reg::kAreaLow]), 123457u);
+  EXPECT_EQ(v[reg::kAreaHigh], 1);  // high word first: 123457 = 0x0001'E241
+  EXPECT_EQ(v[reg::kAreaLow], 0xE241);
+  EXPECT_EQ(reg::join(v[reg::kScanHigh], v[reg::kScanLow]), 70000u);
   EXPECT_EQ(v[reg::kViewsAccepted], 5);
   const std::uint16_t beat = v[reg::kHeartbeat];
   plc.beat();
@@ -205,7 +207,7 @@ TEST(PlcHandshake, RandomRequestsNeverChangeTheReadOnlyRegisters) {
   EXPECT_EQ(client.read(reg::kIdentity), reg::kIdentityValue);
   EXPECT_EQ(client.read(reg::kVersion), 1);
   EXPECT_EQ(client.read(reg::kState), static_cast<std::uint16_t>(PlcState::kScanning));
-  EXPECT_EQ((static_cast<std::uint32_t>(client.read(reg::kScanHigh)) << 16) | client.read(reg::kScanLow),
+  EXPECT_EQ(reg::join(client.read(reg::kScanHigh), client.read(reg::kScanLow)),
             123456u);
   EXPECT_EQ(client.read(reg::kAck), 0);  // nothing was taken
 }

@@ -735,12 +735,12 @@ TEST(ThermoDaemon, ScanThroughCfrpInspectdDefectsReachDdsAndTheStoreBadSequences
     EXPECT_EQ(read(reg::kViewsAccepted), accepted_before + 1);
     const std::uint16_t n_defects = read(reg::kDefects);
     const double area_mm2 =
-        0.1 * ((static_cast<std::uint32_t>(read(reg::kAreaHigh)) << 16) | read(reg::kAreaLow));
+        0.1 * reg::join(read(reg::kAreaHigh), read(reg::kAreaLow));
     std::printf("PLC: %u defect(s), %.1f mm² at viewpoint 0\n", n_defects, area_mm2);
     EXPECT_GT(n_defects, 0u);
     EXPECT_GT(area_mm2, 0.3 * 40 * 9);
     EXPECT_LT(area_mm2, 2.0 * 40 * 15);
-    EXPECT_GT((static_cast<std::uint32_t>(read(reg::kScanHigh)) << 16) | read(reg::kScanLow), 0u);
+    EXPECT_GT(reg::join(read(reg::kScanHigh), read(reg::kScanLow)), 0u);
     // A PLC program cannot fake the daemon's answer.
     EXPECT_EQ(modbus_write_register(plc, reg::kResult, 1), -1);
     EXPECT_EQ(issue(PlcCommand::kStopScan, 0), std::pair(PlcResult::kDone, PlcReason::kNone));
