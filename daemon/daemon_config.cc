@@ -208,6 +208,8 @@ void read_estimation(const Table& t, mapping::FibreEstimationConfig& c) {
   t.get("min_mean_dn", c.min_mean_dn, Range::at_least(0));
   t.get("smoothing_radius_px", c.smoothing_radius_px, Range::between(0, 8));
   t.get("smoothing_gate_deg", c.smoothing_gate_deg, Range::between(1, 180));
+  t.get("smoothing_max_radius_px", c.smoothing_max_radius_px, Range::between(0, 8));
+  t.get("smoothing_target_sigma_deg", c.smoothing_target_sigma_deg, Range::between(0.01, 10));
   t.get("residual_weighting", c.residual_weighting);
   t.get("refine_iterations", c.refinement.iterations, Range::between(0, 20));
   t.get("refine_stride_px", c.refinement.stride_px, Range::between(1, 64));

@@ -174,6 +174,10 @@ std::vector<std::string> FibreEstimationConfig::validate() const {
   if (!(min_modulation >= 0)) e.push_back("min_modulation must be >= 0");
   if (!(max_residual > 0)) e.push_back("max_residual must be > 0");
   if (smoothing_radius_px < 0 || smoothing_radius_px > 8) e.push_back("smoothing_radius_px must be in [0, 8]");
+  if (smoothing_max_radius_px < 0 || smoothing_max_radius_px > 8) e.push_back("smoothing_max_radius_px must be in [0, 8]");
+  if (!(smoothing_target_sigma_deg > 0 && smoothing_target_sigma_deg <= 10)) {
+    e.push_back("smoothing_target_sigma_deg must be in (0, 10]");
+  }
   if (!(smoothing_gate_deg > 0 && smoothing_gate_deg <= 180)) e.push_back("smoothing_gate_deg must be in (0, 180]");
   for (const auto& m : refinement.validate()) e.push_back(m);
   return e;
@@ -324,6 +328,7 @@ struct FitPass {
   FibreMeasurements* out;
   std::uint8_t* ok;
   float *cp, *sp, *c2, *s2;
+  float* var;         // (JᵀJ)⁻¹_ψψ of the fit (batched solvers), 0 where unknown
 };
 
 template <int L>
@@ -342,7 +347,7 @@ template <int L>
     const int count = static_cast<int>(std::min<std::size_t>(L, a.nc - b0));
     const std::int32_t* pix = a.cand + b0;
     struct LaneFit {
-      float c = 1, s = 0, tilt = 0, modulation = 0, residual = 0;
+      float c = 1, s = 0, tilt = 0, modulation = 0, residual = 0, var = 0;
       bool ok = false;
     } fits[L];
     auto from_angle = [](const AngleFit& f, LaneFit& r) {
@@ -380,6 +385,7 @@ template <int L>
         f.tilt = batch.tilt[j];
         f.modulation = batch.amp[j] * (batch.gmax[j] - batch.gmin[j]);
         f.residual = std::sqrt(batch.rss[j] * inv_n);
+        f.var = std::min(batch.var_psi[j], 1e6f);
       }
     } else {
       for (int j = 0; j < count; ++j) from_angle(fit_lane(cfg.model, cfg.cone, batch, j, mean_y[j]), fits[j]);
@@ -408,6 +414,7 @@ template <int L>
       out.tilt_rad[p] = f.tilt;
       a.cp[p] = f.c;
       a.sp[p] = f.s;
+      a.var[p] = f.var;
       a.c2[p] = m * (f.c * f.c - f.s * f.s);
       a.s2[p] = m * 2.0f * f.c * f.s;
     }
@@ -442,6 +449,8 @@ void FibreMeasurements::begin(int w, int h, std::uint64_t registered_pixels) {
   tilt_rad.assign(np, 0.0f);
   inclination_rad.assign(np, 0.0f);
   distance_m.assign(np, 0.0f);
+  sigma_rad.assign(np, 0.0f);
+  window_radius_px.assign(np, 0);
   registered = registered_pixels;
   accepted = rejected_dark = rejected_saturated = rejected_low_modulation = 0;
   rejected_residual = rejected_ill_conditioned = rejected_inclination = rejected_distance = 0;
@@ -454,7 +463,7 @@ namespace {
 // estimate_fibres() over the pixels of `mask` (all where null), averaging over `radius` px.
 EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConfig& cfg,
                              const SurfaceFilterConfig& filter, FibreMeasurements& out,
-                             const std::uint8_t* mask, int radius) {
+                             const std::uint8_t* mask, int radius, int max_radius) {
   geometry::throw_if_invalid(cfg.validate(), "fibre estimation config");
   const auto t_start = std::chrono::steady_clock::now();
   const bool consistent = set_is_consistent(set, cfg);
@@ -531,10 +540,12 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
   auto& s2 = out.scratch_s2;
   auto& cp = out.scratch_cpsi;
   auto& sp = out.scratch_spsi;
+  auto& var = out.scratch_var;
   c2.resize(np);
   s2.resize(np);
   cp.resize(np);
   sp.resize(np);
+  var.resize(np);
   FitPass pass;
   pass.set = &set;
   pass.cfg = &cfg;
@@ -551,6 +562,7 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
   pass.out = &out;
   pass.ok = ok.data();
   pass.cp = cp.data(), pass.sp = sp.data(), pass.c2 = c2.data(), pass.s2 = s2.data();
+  pass.var = var.data();
   static const FitPassFn fit_pass_best = fit_pass_for_cpu();
   fit_pass_best(pass);
   const auto t_mid = std::chrono::steady_clock::now();
@@ -565,8 +577,10 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
   // reversal) counts less.
   auto& wt = out.scratch_weight;
   wt.resize(np);
+  // The set's median residual r₀: the scale of the residual weights, and the sample noise of
+  // the predicted σ (below).
   float r0 = 0;
-  if (cfg.residual_weighting) {
+  if (cfg.residual_weighting || pass.fast) {
     auto& res = out.scratch_residual;
     res.clear();
     res.reserve(np);
@@ -578,17 +592,32 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
       r0 = std::max(1e-5f, res[res.size() / 2]);
     }
   }
+  const bool weigh = cfg.residual_weighting && r0 > 0;
   for (std::size_t p = 0; p < np; ++p) {
     if (!ok[p]) continue;
     float f = 1;
-    if (r0 > 0) {
+    if (weigh) {
       const float x = out.residual[p] / r0;
       f = 1.0f / (1.0f + x * x);
       c2[p] *= f, s2[p] *= f;
     }
     wt[p] = out.modulation[p] * f;
   }
-  const int r = radius;
+  // Variance of the normalised samples' noise: a pixel's rss is σ² χ² with dof = n − the fit's
+  // unknowns (ψ, A, C and θ when tilted), and r₀ = √(rss / n) of the median pixel, so σ² =
+  // n r₀² / (median of χ²_dof) (Wilson–Hilferty). The averaged angle's variance is then
+  // σ² Σ w² v / (Σ w)², v = (JᵀJ)⁻¹_ψψ of each pixel, w its weight (the axial average is linear
+  // in the small deviations of its members). It counts the camera noise, not the model's bias.
+  const int dof = n - (pass.solver.tmax > 0 ? 4 : 3);
+  float noise_var = 0;
+  if (pass.fast && dof >= 1 && r0 > 0) {
+    const double k = dof, chi2_median = k * std::pow(1.0 - 2.0 / (9.0 * k), 3);
+    noise_var = static_cast<float>(n * static_cast<double>(r0) * r0 / chi2_median);
+  }
+  const int r_max = std::max(radius, max_radius);
+  const bool adaptive = r_max > radius && noise_var > 0;
+  const float target = static_cast<float>(cfg.smoothing_target_sigma_deg * M_PI / 180.0);
+  const float target_var = target * target;
   // The gate: neighbour q joins p's average when cos 2(ψ_q − ψ_p) ≥ cos 2·gate, i.e. its axial
   // vector (cos 2ψ_q, sin 2ψ_q) = (c² − s², 2cs) is within 2·gate of p's.
   const bool gated = cfg.smoothing_gate_deg < 90;
@@ -601,25 +630,42 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
       const auto joins = [&](std::size_t q) {
         return ok[q] && (!gated || (cp[q] * cp[q] - sp[q] * sp[q]) * pc2 + 2 * cp[q] * sp[q] * ps2 >= cos_gate2);
       };
-      float ca = cp[p], sa = sp[p], th = out.tilt_rad[p];
-      if (r > 0) {
-        float sc = 0, ss = 0;
-        const int v0 = std::max(0, v - r), v1 = std::min(h - 1, v + r);
-        const int u0 = std::max(0, u - r), u1 = std::min(w - 1, u + r);
+      // Σ of the axial vectors, the weights and w² v over the members whose Chebyshev distance
+      // from p is in (inner, outer].
+      float sc = 0, ss = 0, sw = 0, swwv = 0;
+      const auto add_ring = [&](int inner, int outer) {
+        const int v0 = std::max(0, v - outer), v1 = std::min(h - 1, v + outer);
+        const int u0 = std::max(0, u - outer), u1 = std::min(w - 1, u + outer);
         for (int vv = v0; vv <= v1; ++vv) {
           const std::size_t row = static_cast<std::size_t>(vv) * w;
+          const bool inner_row = std::abs(vv - v) <= inner;
           for (int uu = u0; uu <= u1; ++uu) {
+            if (inner_row && std::abs(uu - u) <= inner) continue;
             const std::size_t q = row + uu;
-            if (joins(q)) sc += c2[q], ss += s2[q];
+            if (!joins(q)) continue;
+            sc += c2[q], ss += s2[q], sw += wt[q], swwv += wt[q] * wt[q] * var[q];
           }
         }
+      };
+      add_ring(-1, radius);
+      int r = radius;
+      while (adaptive && r < r_max && swwv * noise_var > target_var * sw * sw) {
+        add_ring(r, r + 1);
+        ++r;
+      }
+      out.window_radius_px[p] = static_cast<std::uint8_t>(r);
+      out.sigma_rad[p] = noise_var > 0 && sw > 0 ? std::sqrt(noise_var * swwv) / sw : 0.0f;
+      float ca = cp[p], sa = sp[p], th = out.tilt_rad[p];
+      if (r > 0) {
+        const int v0 = std::max(0, v - r), v1 = std::min(h - 1, v + r);
+        const int u0 = std::max(0, u - r), u1 = std::min(w - 1, u + r);
         // Half angle of (sc, ss) with ψ̄ ∈ [0, π).
         const float norm = std::sqrt(sc * sc + ss * ss);
         const float C2 = norm > 0 ? sc / norm : 1.0f;
         ca = std::sqrt(std::max(0.0f, 0.5f * (1 + C2)));
         sa = std::sqrt(std::max(0.0f, 0.5f * (1 - C2)));
         if (ss < 0) ca = -ca;
-        float st = 0, sw = 0;
+        float st = 0, stw = 0;
         for (int vv = v0; vv <= v1; ++vv) {
           const std::size_t row = static_cast<std::size_t>(vv) * w;
           for (int uu = u0; uu <= u1; ++uu) {
@@ -627,10 +673,10 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
             if (!joins(q)) continue;
             const float sign = cp[q] * ca + sp[q] * sa < 0 ? -1.0f : 1.0f;
             st += wt[q] * sign * out.tilt_rad[q];
-            sw += wt[q];
+            stw += wt[q];
           }
         }
-        th = sw > 0 ? st / sw : 0.0f;
+        th = stw > 0 ? st / stw : 0.0f;
       }
       // Stored after the whole pass: neighbours still read the unsmoothed values.
       out.direction[p] = Eigen::Vector3f(ca, sa, th);  // (cos ψ̄, sin ψ̄), θ̄ parked until then
@@ -663,7 +709,8 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
 
 EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
                                const SurfaceFilterConfig& filter, FibreMeasurements& out) {
-  return estimate_impl(set, cfg, filter, out, nullptr, cfg.smoothing_radius_px);
+  return estimate_impl(set, cfg, filter, out, nullptr, cfg.smoothing_radius_px,
+                       cfg.smoothing_max_radius_px);
 }
 
 namespace {
@@ -763,7 +810,7 @@ void RegistrationRefiner::refine(Registration& reg, RegisteredSet& set, const Fi
     }
   }
   // Their own fits (per pixel: no averaging over the sparse subset); the well-fitted ones are used.
-  estimate_impl(set, cfg, filter, meas, mask_.data(), 0);
+  estimate_impl(set, cfg, filter, meas, mask_.data(), 0, 0);
   pixels_.clear();
   for (std::size_t p = 0; p < np; ++p) {
     if (mask_[p] && meas.valid[p] && meas.residual[p] <= rc.max_residual) pixels_.push_back(static_cast<std::int32_t>(p));

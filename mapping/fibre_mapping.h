@@ -92,6 +92,16 @@ struct FibreEstimationConfig {
   double min_mean_dn = 10;                            // a₀ below: too dark
   double saturation_dn = 4095;                        // any sample ≥ this: rejected
   int smoothing_radius_px = 1;                        // 0: per pixel
+  // A wider neighbourhood where the camera noise needs it (cone model, Gauss–Newton solvers):
+  // each pixel's average grows from smoothing_radius_px, one ring at a time up to
+  // smoothing_max_radius_px, until the predicted 1σ of its averaged angle (sigma_rad below) is
+  // at most smoothing_target_sigma_deg. The prediction is the fit's (JᵀJ)⁻¹ per pixel times the
+  // sample noise the set's own residuals give (the median residual over the χ² of the fit's
+  // degrees of freedom), propagated through the weighted average. A wide specular lobe (weak
+  // modulation) or a dark part widens the window; a sharp lobe keeps the base one. max ≤
+  // smoothing_radius_px: a fixed window. The radius each pixel used is window_radius_px.
+  int smoothing_max_radius_px = 2;
+  double smoothing_target_sigma_deg = 0.25;
   // Neighbours whose fitted axis is more than this from the pixel's own are left out of its
   // average; 90 or more: every neighbour. Next to the boundary between a 0° and a 90° tow
   // (weave, twill) the two families cancel in e^{2jψ}, and what is left of an ungated average
@@ -129,6 +139,10 @@ struct FibreMeasurements {
                                           //   like ψ (0 for the linear models)
   std::vector<float> inclination_rad;
   std::vector<float> distance_m;
+  // Predicted 1σ of angle_rad from the camera noise (cone model, Gauss–Newton solvers; 0
+  // otherwise), and the neighbourhood radius the average used (smoothing_max_radius_px).
+  std::vector<float> sigma_rad;
+  std::vector<std::uint8_t> window_radius_px;
   // What removed the pixels that the registration had found valid.
   std::uint64_t registered = 0, accepted = 0;
   std::uint64_t rejected_dark = 0, rejected_saturated = 0, rejected_low_modulation = 0;
@@ -147,7 +161,8 @@ struct FibreMeasurements {
   // Scratch reused between calls: no heap allocation once sized for an image.
   std::vector<std::uint8_t> scratch_ok;
   std::vector<std::int32_t> scratch_candidates;
-  std::vector<float> scratch_c2, scratch_s2, scratch_cpsi, scratch_spsi, scratch_weight, scratch_residual;
+  std::vector<float> scratch_c2, scratch_s2, scratch_cpsi, scratch_spsi, scratch_weight, scratch_residual,
+      scratch_var;
 
   // Starts a new set of w × h pixels: every per-pixel array zeroed (capacity kept), the per-set
   // counters cleared, `registered` set; rejected_sets and the scratch buffers are kept.

@@ -115,6 +115,8 @@ struct EvalFibreArgs {
   double st_sigma_px = mapping::StructureTensorConfig{}.window_sigma_px;
   double smoothing_gate_deg = mapping::FibreEstimationConfig{}.smoothing_gate_deg;
   int sets = 16, smoothing_radius = 1;
+  std::optional<int> smoothing_max_radius;  // default: FibreEstimationConfig's, at least the radius
+  double smoothing_target_sigma_deg = mapping::FibreEstimationConfig{}.smoothing_target_sigma_deg;
   double max_residual = mapping::FibreEstimationConfig{}.max_residual;
   int refine_iterations = mapping::ShiftRefinementConfig{}.iterations;   // 0: off
   double refine_sigma_px = mapping::ShiftRefinementConfig{}.smoothing_sigma_px;
@@ -235,6 +237,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   ec.saturation_dn = std::pow(2.0, sensor.nominal.bit_depth) - 1;
   ec.smoothing_radius_px = a.smoothing_radius;
   ec.smoothing_gate_deg = a.smoothing_gate_deg;
+  if (a.smoothing_max_radius) ec.smoothing_max_radius_px = *a.smoothing_max_radius;
+  ec.smoothing_target_sigma_deg = a.smoothing_target_sigma_deg;
   ec.max_residual = a.max_residual;
   ec.refinement.iterations = a.refine_iterations;
   ec.refinement.smoothing_sigma_px = a.refine_sigma_px;
@@ -248,6 +252,11 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   if (a.smoothing_radius < 0 || a.smoothing_radius > 8 ||
       !(a.smoothing_gate_deg > 0 && a.smoothing_gate_deg <= 180)) {
     throw UsageError("--smoothing-radius must be in [0, 8] and --smoothing-gate-deg in (0, 180]");
+  }
+  if (ec.smoothing_max_radius_px < 0 || ec.smoothing_max_radius_px > 8 ||
+      !(ec.smoothing_target_sigma_deg > 0 && ec.smoothing_target_sigma_deg <= 10)) {
+    throw UsageError("--smoothing-max-radius must be in [0, 8] and "
+                     "--smoothing-target-sigma-deg in (0, 10]");
   }
   if (a.model == "cone") {
     ec.model = mapping::FibreModel::kCone;
@@ -404,7 +413,9 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   std::vector<Pose3> true_pose(static_cast<std::size_t>(n));
   std::vector<Pose3> crb_poses;
   std::vector<int> crb_leds;
-  const double crb_window_px = std::pow(2.0 * std::max(0, ec.smoothing_radius_px) + 1.0, 2);
+  // The window each scored pixel's average used, (2r + 1)² px, and the estimator's own
+  // prediction of its noise (FibreMeasurements::sigma_rad, as a mean |error|: σ √(2/π)).
+  Stats window_px, predicted_flat, predicted_curved;
   const auto ring = [n](int k) { return static_cast<std::size_t>(k % n); };
   std::uint64_t frame_id = 0;
   int frames_rendered = 0;
@@ -571,10 +582,16 @@ void run_eval_fibre(const EvalFibreArgs& a) {
           const double var = fibre_angle_crb_rad2(renderer, sensor, poses, leds, Xt, nt, fs);
           // Mean |error| of a Gaussian, the smoothing window's pixels taken as independent
           // looks at the same fibre.
+          const double window = std::pow(2.0 * meas.window_radius_px[p] + 1.0, 2);
           if (std::isfinite(var)) {
             (flat ? crb_flat : crb_curved).add(geometry::rad_to_deg(
-                std::sqrt(2.0 / M_PI * var / crb_window_px)));
+                std::sqrt(2.0 / M_PI * var / window)));
           }
+        }
+        window_px.add(std::pow(2.0 * meas.window_radius_px[p] + 1.0, 2));
+        if (meas.sigma_rad[p] > 0) {
+          (flat ? predicted_flat : predicted_curved)
+              .add(geometry::rad_to_deg(std::sqrt(2.0 / M_PI) * meas.sigma_rad[p]));
         }
         (flat ? az_flat : az_curved).add(az_err);
         az_all.add(az_err);
@@ -596,6 +613,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       {"pose_noise_deg", a.pose_noise_deg}, {"pose_window", rc.pose_smoothing_window}, {"pose_degree", rc.pose_smoothing_degree}, {"seed", a.seed}, {"width", camera.width()},
       {"height", camera.height()}, {"leds", n}, {"smoothing_radius_px", a.smoothing_radius},
       {"smoothing_gate_deg", ec.smoothing_gate_deg},
+      {"smoothing_max_radius_px", ec.smoothing_max_radius_px},
+      {"smoothing_target_sigma_deg", ec.smoothing_target_sigma_deg},
       {"sets", sets_done},
       {"sets_pose_smoothed", sets_smoothed},
       {"refinement", {{"iterations", a.refine_iterations}, {"sigma_px", a.refine_sigma_px}, {"prior_px", a.refine_prior_px}, {"stride_px", a.refine_stride_px}, {"min_step_px", a.refine_min_step_px},
@@ -609,7 +628,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       {"azimuth_error_deg", {{"flat", az_flat.json()}, {"curved", az_curved.json()}, {"all", az_all.json()}}},
       {"orientation3d_error_deg", o3d.json()},
       {"cramer_rao_azimuth_deg", {{"flat", crb_flat.json()}, {"curved", crb_curved.json()},
-                                  {"window_px", crb_window_px}}},
+                                  {"window_px", window_px.json()}}},
+      {"predicted_noise_error_deg", {{"flat", predicted_flat.json()}, {"curved", predicted_curved.json()}}},
       {"rejected", {{"registered", registered}, {"low_modulation", rej_mod}, {"inclination", rej_incl},
                     {"distance", rej_dist}, {"saturated", rej_sat}, {"residual", rej_res},
                     {"dark", rej_dark}, {"ill_conditioned", rej_ill}}},
@@ -636,9 +656,13 @@ void run_eval_fibre(const EvalFibreArgs& a) {
     std::printf("  azimuth error %-6s mean %.3f deg  p95 %.3f deg  (n %zu)\n", k, num(s["mean"]),
                 num(s["p95"]), s["n"].get<std::size_t>());
   }
-  std::printf("  Cramer-Rao bound (camera noise, %.0f px window)  flat %.3f deg  curved %.3f deg\n",
-              crb_window_px, num(j["cramer_rao_azimuth_deg"]["flat"]["mean"]),
+  std::printf("  Cramer-Rao bound (camera noise, mean window %.1f px)  flat %.3f deg  curved %.3f deg\n",
+              num(j["cramer_rao_azimuth_deg"]["window_px"]["mean"]),
+              num(j["cramer_rao_azimuth_deg"]["flat"]["mean"]),
               num(j["cramer_rao_azimuth_deg"]["curved"]["mean"]));
+  std::printf("  estimator's predicted noise error  flat %.3f deg  curved %.3f deg\n",
+              num(j["predicted_noise_error_deg"]["flat"]["mean"]),
+              num(j["predicted_noise_error_deg"]["curved"]["mean"]));
   std::printf("  3D orientation error mean %.3f deg  p95 %.3f deg\n",
               num(j["orientation3d_error_deg"]["mean"]), num(j["orientation3d_error_deg"]["p95"]));
   std::printf("  registration + estimation: %.1f sets/s (single thread)\n", j["sets_per_second"].get<double>());
@@ -964,6 +988,13 @@ void add_eval_commands(CLI::App& app) {
   fibre->add_option("--smoothing-gate-deg", a->smoothing_gate_deg,
                     "the average leaves out neighbours whose axis is more than this from the pixel's "
                     "(FibreEstimationConfig::smoothing_gate_deg; 90: every neighbour)")->capture_default_str();
+  fibre->add_option("--smoothing-max-radius", a->smoothing_max_radius,
+                    "the average grows up to this radius (px) where the predicted noise is above "
+                    "--smoothing-target-sigma-deg (FibreEstimationConfig::smoothing_max_radius_px; "
+                    "default 2; at most --smoothing-radius: a fixed window)");
+  fibre->add_option("--smoothing-target-sigma-deg", a->smoothing_target_sigma_deg,
+                    "predicted 1-sigma noise of the averaged angle the window grows to reach")
+      ->capture_default_str();
   fibre->add_option("--seed", a->seed, "random seed")->capture_default_str();
   fibre->add_option("--json", a->json, "write the results as JSON");
   fibre->add_option("--texture-contrast", a->texture_contrast,

@@ -128,7 +128,9 @@ template <class V>
 // One batch. Inputs per image i and lane k: y (samples normalised by their mean), h and l (unit
 // half vector and light direction in the tangent frame). Outputs per lane: the fibre axis as
 // (cos ψ, sin ψ) with ψ ∈ [0, π), tilt θ, amplitude A and offset C (of the normalised samples),
-// rss, min/max of g, ok (positive amplitude at the final angles).
+// rss, min/max of g, ok (positive amplitude at the final angles), and var_psi: the ψψ entry of
+// (JᵀJ)⁻¹ at the best point (Gauss–Newton solvers), so that σ² · var_psi is the variance of ψ̂
+// for samples (normalised) with noise of variance σ².
 template <int L>
 struct ConeBatch {
   int n = 0;
@@ -136,6 +138,7 @@ struct ConeBatch {
   alignas(64) float hx[kConeMaxImages][L], hy[kConeMaxImages][L], hz[kConeMaxImages][L];
   alignas(64) float lx[kConeMaxImages][L], ly[kConeMaxImages][L], lz[kConeMaxImages][L];
   alignas(64) float cpsi[L], spsi[L], tilt[L], amp[L], off[L], rss[L], gmin[L], gmax[L];
+  alignas(64) float var_psi[L];
   bool ok[L];
 };
 
@@ -224,7 +227,7 @@ template <int L>
   const int n = in.n;
   // Best point so far (by the Gauss–Newton residual at its own A, C) and the last step from it:
   // a step that raises the residual is halved from the best point instead (backtracking).
-  V bc = c, bs = s, bth = th, bA = A, bC = C, brss = vsplat<V>(3e38f);
+  V bc = c, bs = s, bth = th, bA = A, bC = C, brss = vsplat<V>(3e38f), bvar = vsplat<V>(3e38f);
   V sp = V{}, st = V{}, sa = V{}, sc = V{};
   for (int it = 0; it <= iterations; ++it) {
     const V ct = vcos_small(th), stt = vsin_small(th);
@@ -300,6 +303,10 @@ template <int L>
     const V d2 = (z2 - l32 * d3) * i22;
     const V d1 = tilt ? (z1 - l21 * d2 - l31 * d3) * i11 : V{};
     const V d0 = (z0 - l10 * d1 - l20 * d2 - l30 * d3) * i00;
+    // (JᵀJ)⁻¹₀₀ = |L⁻¹ e₀|² (e₀ = the ψ axis), at the point just evaluated: kept with the best.
+    const V w0 = i00, w1 = -l10 * w0 * i11, w2 = (-l20 * w0 - l21 * w1) * i22;
+    const V w3 = (-l30 * w0 - l31 * w1 - l32 * w2) * i33;
+    bvar = improved ? w0 * w0 + (tilt ? w1 * w1 : V{}) + w2 * w2 + w3 * w3 : bvar;
     // Improved: the Gauss–Newton step from here (= the best point); else half the last step
     // from the best point.
     sp = improved ? vmin(vmax(d0, vsplat<V>(-0.3f)), vsplat<V>(0.3f)) : 0.5f * sp;
@@ -330,6 +337,7 @@ template <int L>
   vstore(b.rss, rss1);
   vstore(b.gmin, gmn);
   vstore(b.gmax, gmx);
+  vstore(b.var_psi, bvar);
   alignas(64) float a[L];
   vstore(a, A);
   for (int k = 0; k < L; ++k) b.ok[k] = a[k] > 0;

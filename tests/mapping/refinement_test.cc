@@ -304,8 +304,9 @@ TEST(SmoothingGateTest, LeavesTheOtherTowFamilyOutAndChangesNothingElse) {
   ec.refinement.iterations = 0;
   FibreMeasurements single, open, gated;
   ec.smoothing_radius_px = 0;
+  ec.smoothing_max_radius_px = 0;  // fixed windows: the gate alone
   ASSERT_EQ(estimate_fibres(r.set, ec, w.fc, single), EstimateStatus::kOk);
-  ec.smoothing_radius_px = 1;
+  ec.smoothing_radius_px = ec.smoothing_max_radius_px = 1;
   ec.smoothing_gate_deg = 90;
   ASSERT_EQ(estimate_fibres(r.set, ec, w.fc, open), EstimateStatus::kOk);
   ec.smoothing_gate_deg = 30;
