@@ -229,7 +229,8 @@ struct SetConstants {
 // their mean (fibre_mapping.h).
 template <int L>
 [[gnu::always_inline]] inline void fill_batch(const RegisteredSet& set, const FibreEstimationConfig& cfg, const SetConstants& k,
-                const std::int32_t* pix, int count, internal::ConeBatch<L>& b, float* mean_y) {
+                const std::int32_t* pix, int count, internal::ConeBatch<L>& b, float* mean_y,
+                float* mean_dn) {
   const int n = set.n;
   b.n = n;
   float X[3][L], N[3][L], T1[3][L], T2[3][L];
@@ -256,13 +257,14 @@ template <int L>
   const float v1 = static_cast<float>(cfg.vignetting_r2), v2 = static_cast<float>(cfg.vignetting_r4);
   const bool unit_exponent = cfg.emission_exponent == 1.0;
   const float expo = static_cast<float>(cfg.emission_exponent);
-  float sum[L];
-  for (int j = 0; j < L; ++j) sum[j] = 0;
+  float sum[L], sum_dn[L];
+  for (int j = 0; j < L; ++j) sum[j] = sum_dn[j] = 0;
   float I[L];
   for (int i = 0; i < n; ++i) {
     for (int j = 0; j < L; ++j) {
       const std::size_t p = static_cast<std::size_t>(pix[j < count ? j : 0]);
       I[j] = set.values[p * static_cast<std::size_t>(n) + static_cast<std::size_t>(i)];
+      sum_dn[j] += I[j] - black;
     }
     float ce[L];
     for (int j = 0; j < L; ++j) {
@@ -301,6 +303,7 @@ template <int L>
   const float inv_n = 1.0f / static_cast<float>(n);
   for (int j = 0; j < L; ++j) {
     mean_y[j] = sum[j] * inv_n;
+    mean_dn[j] = sum_dn[j] * inv_n;
     const float s = mean_y[j] > 0 ? 1.0f / mean_y[j] : 0.0f;
     for (int i = 0; i < n; ++i) b.y[i][j] *= s;
   }
@@ -329,6 +332,7 @@ struct FitPass {
   std::uint8_t* ok;
   float *cp, *sp, *c2, *s2;
   float* var;         // (JᵀJ)⁻¹_ψψ of the fit (batched solvers), 0 where unknown
+  float* dn;          // mean of the pixel's samples above black (DN)
 };
 
 template <int L>
@@ -342,12 +346,12 @@ template <int L>
   const float min_mod = static_cast<float>(cfg.min_modulation);
   const float inv_n = 1.0f / static_cast<float>(n);
   internal::ConeBatch<L> batch;
-  alignas(64) float mean_y[L];
+  alignas(64) float mean_y[L], mean_dn[L];
   for (std::size_t b0 = 0; b0 < a.nc; b0 += L) {
     const int count = static_cast<int>(std::min<std::size_t>(L, a.nc - b0));
     const std::int32_t* pix = a.cand + b0;
     struct LaneFit {
-      float c = 1, s = 0, tilt = 0, modulation = 0, residual = 0, var = 0;
+      float c = 1, s = 0, tilt = 0, modulation = 0, residual = 0, var = 0, dn = 0;
       bool ok = false;
     } fits[L];
     auto from_angle = [](const AngleFit& f, LaneFit& r) {
@@ -360,7 +364,7 @@ template <int L>
       r.modulation = static_cast<float>(f.modulation);
       r.residual = static_cast<float>(f.residual);
     };
-    fill_batch(set, cfg, *a.kc, pix, count, batch, mean_y);
+    fill_batch(set, cfg, *a.kc, pix, count, batch, mean_y, mean_dn);
     if (a.fast) {
       if (solver.grid_start) {
         internal::fit_cone_batch_grid(batch, solver.sigma, solver.kappa, solver.tmax,
@@ -386,6 +390,7 @@ template <int L>
         f.modulation = batch.amp[j] * (batch.gmax[j] - batch.gmin[j]);
         f.residual = std::sqrt(batch.rss[j] * inv_n);
         f.var = std::min(batch.var_psi[j], 1e6f);
+        f.dn = mean_dn[j];
       }
     } else {
       for (int j = 0; j < count; ++j) from_angle(fit_lane(cfg.model, cfg.cone, batch, j, mean_y[j]), fits[j]);
@@ -415,6 +420,7 @@ template <int L>
       a.cp[p] = f.c;
       a.sp[p] = f.s;
       a.var[p] = f.var;
+      a.dn[p] = f.dn;
       a.c2[p] = m * (f.c * f.c - f.s * f.s);
       a.s2[p] = m * 2.0f * f.c * f.s;
     }
@@ -541,11 +547,13 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
   auto& cp = out.scratch_cpsi;
   auto& sp = out.scratch_spsi;
   auto& var = out.scratch_var;
+  auto& dn = out.scratch_dn;
   c2.resize(np);
   s2.resize(np);
   cp.resize(np);
   sp.resize(np);
   var.resize(np);
+  dn.resize(np);
   FitPass pass;
   pass.set = &set;
   pass.cfg = &cfg;
@@ -563,6 +571,7 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
   pass.ok = ok.data();
   pass.cp = cp.data(), pass.sp = sp.data(), pass.c2 = c2.data(), pass.s2 = s2.data();
   pass.var = var.data();
+  pass.dn = dn.data();
   static const FitPassFn fit_pass_best = fit_pass_for_cpu();
   fit_pass_best(pass);
   const auto t_mid = std::chrono::steady_clock::now();
@@ -577,8 +586,8 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
   // reversal) counts less.
   auto& wt = out.scratch_weight;
   wt.resize(np);
-  // The set's median residual r₀: the scale of the residual weights, and the sample noise of
-  // the predicted σ (below).
+  // The set's median residual r₀: the scale of the residual weights (and whether the set has
+  // the residuals that the predicted σ below scales from).
   float r0 = 0;
   if (cfg.residual_weighting || pass.fast) {
     auto& res = out.scratch_residual;
@@ -603,19 +612,31 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
     }
     wt[p] = out.modulation[p] * f;
   }
-  // Variance of the normalised samples' noise: a pixel's rss is σ² χ² with dof = n − the fit's
-  // unknowns (ψ, A, C and θ when tilted), and r₀ = √(rss / n) of the median pixel, so σ² =
-  // n r₀² / (median of χ²_dof) (Wilson–Hilferty). The averaged angle's variance is then
-  // σ² Σ w² v / (Σ w)², v = (JᵀJ)⁻¹_ψψ of each pixel, w its weight (the axial average is linear
-  // in the small deviations of its members). It counts the camera noise, not the model's bias.
+  // Variance of each pixel's normalised samples' noise. The camera's is shot noise: var(I) ∝ I
+  // in DN, so var(I / Ī) = c / Ī for a pixel of mean Ī (DN above black). A pixel's rss is its
+  // σ² χ² with dof = n − the fit's unknowns (ψ, A, C and θ when tilted), so c = median(rss · Ī)
+  // / (median of χ²_dof) (Wilson–Hilferty) over the set's accepted pixels. The averaged angle's
+  // variance is then Σ w² σ² v / (Σ w)², v = (JᵀJ)⁻¹_ψψ of each pixel, w its weight (the axial
+  // average is linear in the small deviations of its members); var below holds σ² v. It counts
+  // the camera noise, not the model's bias.
   const int dof = n - (pass.solver.tmax > 0 ? 4 : 3);
-  float noise_var = 0;
+  bool have_noise = false;
   if (pass.fast && dof >= 1 && r0 > 0) {
+    auto& prod = out.scratch_residual;
+    prod.clear();
+    for (std::size_t p = 0; p < np; ++p) {
+      if (ok[p]) prod.push_back(static_cast<float>(n) * out.residual[p] * out.residual[p] * std::max(1.0f, dn[p]));
+    }
+    std::nth_element(prod.begin(), prod.begin() + static_cast<long>(prod.size() / 2), prod.end());
     const double k = dof, chi2_median = k * std::pow(1.0 - 2.0 / (9.0 * k), 3);
-    noise_var = static_cast<float>(n * static_cast<double>(r0) * r0 / chi2_median);
+    const float c = static_cast<float>(prod[prod.size() / 2] / chi2_median);
+    for (std::size_t p = 0; p < np; ++p) {
+      if (ok[p]) var[p] *= c / std::max(1.0f, dn[p]);
+    }
+    have_noise = c > 0;
   }
   const int r_max = std::max(radius, max_radius);
-  const bool adaptive = r_max > radius && noise_var > 0;
+  const bool adaptive = r_max > radius && have_noise;
   const float target = static_cast<float>(cfg.smoothing_target_sigma_deg * M_PI / 180.0);
   const float target_var = target * target;
   // The gate: neighbour q joins p's average when cos 2(ψ_q − ψ_p) ≥ cos 2·gate, i.e. its axial
@@ -649,12 +670,12 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
       };
       add_ring(-1, radius);
       int r = radius;
-      while (adaptive && r < r_max && swwv * noise_var > target_var * sw * sw) {
+      while (adaptive && r < r_max && swwv > target_var * sw * sw) {
         add_ring(r, r + 1);
         ++r;
       }
       out.window_radius_px[p] = static_cast<std::uint8_t>(r);
-      out.sigma_rad[p] = noise_var > 0 && sw > 0 ? std::sqrt(noise_var * swwv) / sw : 0.0f;
+      out.sigma_rad[p] = have_noise && sw > 0 ? std::sqrt(swwv) / sw : 0.0f;
       float ca = cp[p], sa = sp[p], th = out.tilt_rad[p];
       if (r > 0) {
         const int v0 = std::max(0, v - r), v1 = std::min(h - 1, v + r);

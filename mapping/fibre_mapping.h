@@ -162,7 +162,7 @@ struct FibreMeasurements {
   std::vector<std::uint8_t> scratch_ok;
   std::vector<std::int32_t> scratch_candidates;
   std::vector<float> scratch_c2, scratch_s2, scratch_cpsi, scratch_spsi, scratch_weight, scratch_residual,
-      scratch_var;
+      scratch_var, scratch_dn;
 
   // Starts a new set of w × h pixels: every per-pixel array zeroed (capacity kept), the per-set
   // counters cleared, `registered` set; rejected_sets and the scratch buffers are kept.
