@@ -35,17 +35,8 @@ void PlcHandshake::handle(modbus_t* ctx, const std::uint8_t* query, int length) 
   if (function == MODBUS_FC_WRITE_MULTIPLE_REGISTERS) count = (q[3] << 8) | q[4];
   const bool in_map = address < plc_reg::kCount;
   const int last = std::min(address + count, plc_reg::kCount) - 1;
-  // A well-formed write inside the map (what libmodbus itself would accept): its values, from
-  // the query. FC6: address, value. FC16: address, count (1…123), byte count = 2 · count, values.
-  const int header = modbus_get_header_length(ctx);
-  bool well_formed = false;
-  if (function == MODBUS_FC_WRITE_SINGLE_REGISTER) {
-    well_formed = length >= header + 5;
-  } else if (function == MODBUS_FC_WRITE_MULTIPLE_REGISTERS) {
-    well_formed = count >= 1 && count <= MODBUS_MAX_WRITE_REGISTERS && length >= header + 6 &&
-                  q[5] == 2 * count && length >= header + 6 + 2 * count;
-  }
-  const bool lands = count > 0 && in_map && address + count <= plc_reg::kCount && well_formed;
+  drivers::RegisterWrite write;
+  const bool lands = count > 0 && drivers::decode_register_write(ctx, query, length, plc_reg::kCount, write);
   // The write is applied before the reply: a PLC that has its reply sees it in every later read
   // and the control loop's next take_request(). The reply is sent from a copy, outside the lock:
   // a client that stops reading blocks this thread at most (the server's send timeout), never
@@ -58,10 +49,8 @@ void PlcHandshake::handle(modbus_t* ctx, const std::uint8_t* query, int length) 
       registers_[plc_reg::kRefusedWrites] = static_cast<std::uint16_t>(refused_);
       count = -1;
     } else if (lands) {
-      const std::uint8_t* v = function == MODBUS_FC_WRITE_SINGLE_REGISTER ? q + 3 : q + 6;
-      for (int i = 0; i < count; ++i) {
-        registers_[static_cast<std::size_t>(address + i)] =
-            static_cast<std::uint16_t>((v[2 * i] << 8) | v[2 * i + 1]);
+      for (int i = 0; i < write.count; ++i) {
+        registers_[static_cast<std::size_t>(write.address + i)] = write.value(i);
       }
     }
     std::copy(registers_.begin(), registers_.end(), local);

@@ -14,6 +14,27 @@
 
 namespace cfrp::drivers {
 
+bool decode_register_write(modbus_t* ctx, const std::uint8_t* query, int length, int registers,
+                           RegisterWrite& out) {
+  const int header = modbus_get_header_length(ctx);
+  if (length < header + 5) return false;
+  const std::uint8_t* q = query + header;
+  const int address = (q[1] << 8) | q[2];
+  if (q[0] == MODBUS_FC_WRITE_SINGLE_REGISTER) {
+    out = {address, 1, q + 3};
+  } else if (q[0] == MODBUS_FC_WRITE_MULTIPLE_REGISTERS) {
+    const int count = (q[3] << 8) | q[4];
+    if (count < 1 || count > MODBUS_MAX_WRITE_REGISTERS || length < header + 6 + 2 * count ||
+        q[5] != 2 * count) {
+      return false;
+    }
+    out = {address, count, q + 6};
+  } else {
+    return false;
+  }
+  return out.address + out.count <= registers;
+}
+
 ModbusTcpServer::ModbusTcpServer(std::string address, int port, Handler handler)
     : address_(std::move(address)), port_(port), handler_(std::move(handler)) {}
 

@@ -23,6 +23,20 @@ namespace cfrp::drivers {
 // "<what>: cannot listen on <address>:<port>: <reason>".
 int listen_tcp(const std::string& address, int& port, int backlog, const std::string& what);
 
+// A register write as the query carries it, when it is one libmodbus would execute on a map of
+// `registers` holding registers: FC6 (one register) or FC16 (1…123 registers, byte count 2 ·
+// count, every value present), inside [0, registers). Handlers that must act on a write before
+// its reply leaves (so a client that has the reply sees the new state) decode it with this.
+struct RegisterWrite {
+  int address = 0, count = 0;
+  const std::uint8_t* values = nullptr;  // count big-endian 16-bit values, inside the query
+  std::uint16_t value(int i) const {
+    return static_cast<std::uint16_t>((values[2 * i] << 8) | values[2 * i + 1]);
+  }
+};
+bool decode_register_write(modbus_t* ctx, const std::uint8_t* query, int length, int registers,
+                           RegisterWrite& out);
+
 class ModbusTcpServer {
  public:
   // query: the whole request (MBAP header included, modbus_get_header_length() bytes of it),

@@ -137,19 +137,11 @@ void ModbusIlluminationServer::handle(modbus_t* ctx, const std::uint8_t* query, 
   // A write takes effect before its reply leaves, so a client that got the reply sees the
   // controller in the new state: decode it into the map, execute, then let libmodbus reply (it
   // stores the same values again; the command and read-only registers are then restored).
-  const std::uint8_t* q = query + modbus_get_header_length(ctx);
-  const int addr = (q[1] << 8) | q[2];
   std::uint16_t* r = registers_.data();
-  if (q[0] == MODBUS_FC_WRITE_SINGLE_REGISTER && addr < reg::kCount) {
-    r[addr] = static_cast<std::uint16_t>((q[3] << 8) | q[4]);
+  drivers::RegisterWrite write;
+  if (drivers::decode_register_write(ctx, query, rc, reg::kCount, write)) {
+    for (int j = 0; j < write.count; ++j) r[write.address + j] = write.value(j);
     execute();
-  } else if (q[0] == MODBUS_FC_WRITE_MULTIPLE_REGISTERS) {
-    const int n = (q[3] << 8) | q[4];
-    const int header = modbus_get_header_length(ctx);
-    if (n >= 1 && addr + n <= reg::kCount && rc >= header + 6 + 2 * n) {
-      for (int j = 0; j < n; ++j) r[addr + j] = static_cast<std::uint16_t>((q[6 + 2 * j] << 8) | q[7 + 2 * j]);
-      execute();
-    }
   }
   publish_status();
   modbus_mapping_t map{};
