@@ -293,7 +293,7 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
       throw std::invalid_argument("compare_with_reference: threshold map of another size/type");
     }
   }
-  if (config.sizing == DefectSizing::kHalfMaximum) {
+  if (config.sizing == DefectSizing::kHalfMaximum || config.sizing == DefectSizing::kHysteresis) {
     // Candidates: |A − R| ≥ fraction·T(x) inside M (every region's half-maximum contour lies
     // inside, since its peak exceeds the threshold). Per candidate component: its peak and
     // whether it exceeds T there; kept when it does, then only where |A − R| ≥ fraction·peak.
@@ -320,7 +320,8 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
     }
     std::vector<float> level(nc, 256.f);  // 256: dropped
     for (int i = 1; i < nc; ++i) {
-      if (over[i]) level[i] = static_cast<float>(config.sizing_fraction * peak[i]);
+      // Hysteresis: the whole candidate (its pixels are ≥ fraction·T(x) already).
+      if (over[i]) level[i] = config.sizing == DefectSizing::kHysteresis ? 0.f : static_cast<float>(config.sizing_fraction * peak[i]);
     }
     c.defect_mask.create(diff.size(), CV_8UC1);
     for (int r = 0; r < diff.rows; ++r) {

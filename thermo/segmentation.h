@@ -72,7 +72,11 @@ cv::Mat segment_glue(const cv::Mat& o8, const cv::Mat& foreground,
 //                 (−6 dB) sizing rule of NDT — a step blurred by any symmetric kernel (lateral
 //                 diffusion, the soft blur) crosses half its height at the step, so the
 //                 extent of a defect wider than the blur does not depend on its contrast
-enum class DefectSizing { kThreshold, kHalfMaximum };
+//   kHysteresis:  detection as above, then each region's extent is where |A − R| ≥
+//                 sizing_fraction × T(x) (connected to it, inside M): two thresholds (Canny);
+//                 a detected region keeps the flanks a single threshold cuts off, a region that
+//                 never exceeds T is not grown into one
+enum class DefectSizing { kThreshold, kHalfMaximum, kHysteresis };
 
 // The detection threshold T(x) on |A − R| (8-bit levels):
 //   kFixed:             diff_threshold everywhere (the published rule)
@@ -95,7 +99,8 @@ struct ComparisonConfig {
   double diff_threshold = 25.0;  // |A − R| > this (8-bit levels): detection
   int min_region_px = 30;        // connected defect regions smaller than this are dropped
   DefectSizing sizing = DefectSizing::kThreshold;
-  double sizing_fraction = 0.5;  // kHalfMaximum: fraction of the region's peak, (0, 1]
+  double sizing_fraction = 0.5;  // kHalfMaximum: fraction of the region's peak; kHysteresis:
+                                 // of the detection threshold; (0, 1]
   DetectionThreshold threshold = DetectionThreshold::kFixed;
   double contrast_fraction = 0.5;   // kReferenceContrast: T = this · C(x), (0, 1]
   double min_diff_threshold = 8.0;  // kReferenceContrast: T never below this (noise floor)

@@ -261,8 +261,10 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   thermo::ComparisonConfig cmp;
   if (a.sizing == "half-max") {
     cmp.sizing = thermo::DefectSizing::kHalfMaximum;
+  } else if (a.sizing == "hysteresis") {
+    cmp.sizing = thermo::DefectSizing::kHysteresis;
   } else if (a.sizing != "threshold") {
-    throw UsageError("--sizing must be threshold or half-max");
+    throw UsageError("--sizing must be threshold, half-max or hysteresis");
   }
   cmp.sizing_fraction = a.sizing_fraction;
   if (a.threshold == "reference-contrast") {
@@ -1061,9 +1063,11 @@ void add_thermo_commands(CLI::App& app) {
                   "comparisons with less true defect area are left out of the area error")
       ->capture_default_str();
   cmd->add_option("--sizing", a->sizing,
-                  "defect extent: threshold (published) or half-max (of each region's peak)")
+                  "defect extent: threshold (published), half-max (of each region's peak) or "
+                  "hysteresis (down to --sizing-fraction of the threshold)")
       ->capture_default_str();
-  cmd->add_option("--sizing-fraction", a->sizing_fraction, "half-max: fraction of the peak")
+  cmd->add_option("--sizing-fraction", a->sizing_fraction,
+                  "half-max: fraction of the peak; hysteresis: of the threshold")
       ->capture_default_str();
   cmd->add_flag("--choose-frequency", a->choose_frequency,
                 "choose each viewpoint's PPT bin and polarity from the reference part's sequence");

@@ -182,6 +182,39 @@ TEST(Comparison, HalfMaximumSizingDoesNotDependOnTheContrast) {
   EXPECT_EQ(bad.validate().size(), 1u);
 }
 
+// Hysteresis sizing: a detected region extends to fraction · T; a region that never reaches T is
+// not made one, however large its sub-threshold area.
+TEST(Comparison, HysteresisSizingKeepsTheFlanksOfADetectedRegionOnly) {
+  const cv::Rect strong(100, 200, 80, 40), faint(300, 200, 80, 40);
+  cv::Mat fg(480, 480, CV_8UC1, cv::Scalar(255));
+  cv::Mat r8(480, 480, CV_8UC1, cv::Scalar(200)), all(480, 480, CV_8UC1, cv::Scalar(255));
+  cv::Mat step(480, 480, CV_32FC1, cv::Scalar(0.f));
+  step(strong).setTo(40.0);
+  step(faint).setTo(22.0);  // its blurred peak stays under T = 25
+  cv::GaussianBlur(step, step, cv::Size(0, 0), 8.0);
+  cv::Mat a8;
+  step.convertTo(a8, CV_8UC1, -1.0, 200.0);
+  ComparisonConfig thr;
+  thr.soft_blur_px = 1;
+  ComparisonConfig hyst = thr;
+  hyst.sizing = DefectSizing::kHysteresis;
+  hyst.sizing_fraction = 0.5;
+  const Comparison t = compare_with_reference(a8, all, r8, all, fg, thr);
+  const Comparison h = compare_with_reference(a8, all, r8, all, fg, hyst);
+  ASSERT_EQ(t.num_regions, 1);
+  ASSERT_EQ(h.num_regions, 1);
+  EXPECT_EQ(cv::countNonZero(h.defect_mask(faint)), 0);
+  const int at = cv::countNonZero(t.defect_mask), ah = cv::countNonZero(h.defect_mask);
+  EXPECT_LT(at, 0.85 * strong.area());
+  EXPECT_GT(ah, at);
+  // Every pixel of it is ≥ 12.5 levels and connected to the detection; the pixels ≥ 13 are all in.
+  cv::Mat d = h.difference, over13;
+  cv::threshold(d, over13, 12.5, 255, cv::THRESH_BINARY);
+  cv::Mat left = over13(cv::Rect(0, 0, 240, 480));
+  EXPECT_EQ(cv::countNonZero(left), cv::countNonZero(h.defect_mask(cv::Rect(0, 0, 240, 480))));
+  EXPECT_EQ(cv::countNonZero(h.defect_mask(cv::Rect(240, 0, 240, 480))), 0);
+}
+
 // A bead under deep skin: its contrast is 20 levels, so its 60 px gap differs from the reference
 // by ≈ 20, under the published threshold 25. The reference-contrast threshold (half of the
 // reference's own 20) finds the gap and nothing else; where the bead is strong (100 levels) and
