@@ -10,7 +10,6 @@
 #include <cstdio>
 #include <vector>
 
-#include "calib/sensor_calibration.h"
 #include "mapping/fibre_mapping.h"
 #include "mapping/registration.h"
 #include "sim/fibre_field.h"
@@ -19,6 +18,7 @@
 #include "sim/renderer.h"
 #include "sim/scan_path.h"
 #include "sim/sensor.h"
+#include "tests/mapping/rendered_sensor.h"
 
 namespace cfrp::mapping {
 namespace {
@@ -32,12 +32,7 @@ struct World {
   SurfaceFilterConfig fc;
 
   World() {
-    sim::SensorConfig sc;
-    sc.camera.width = 400, sc.camera.height = 200;
-    sc.camera.fx = sc.camera.fy = 500;
-    sc.camera.cx = 199.5, sc.camera.cy = 99.5;
-    sc.lobe_sigma_rad = 0.3;
-    sensor = sim::make_sensor(sc);
+    sensor = sim::make_sensor(testing::small_sensor_config(0.3));
     sim::ScanPathConfig pc;
     pc.standoff_m = sensor.nominal.standoff_m;
     const sim::Trajectory path = sim::plan_path(mesh, sensor.nominal.camera, pc);
@@ -56,14 +51,8 @@ struct World {
       EXPECT_EQ(reg.add_frame({image, T, j, static_cast<std::uint64_t>(j)}), SetStatus::kOk);
     }
     EXPECT_EQ(reg.register_latest(set), SetStatus::kOk);
-    ec.led_positions_camera = sensor.nominal.led_positions_camera;
-    ec.saturation_dn = std::pow(2.0, sensor.nominal.bit_depth) - 1;
-    ec.emission_exponent = sensor.nominal.ring.emission_exponent;
-    ec.standoff_m = sensor.nominal.standoff_m;
-    calib::apply_sensor_truth(sensor, ec);
+    testing::configure_from_sensor_truth(sensor, ec, fc);
     ec.refinement.iterations = 0;
-    fc.min_distance_m = sensor.nominal.standoff_m - 0.03;
-    fc.max_distance_m = sensor.nominal.standoff_m + 0.03;
   }
 
   // Axial azimuth error (deg) of pixel p against the field.

@@ -10,7 +10,6 @@
 #include <random>
 #include <vector>
 
-#include "calib/sensor_calibration.h"
 #include "mapping/fibre_mapping.h"
 #include "mapping/registration.h"
 #include "sim/fibre_field.h"
@@ -19,6 +18,7 @@
 #include "sim/renderer.h"
 #include "sim/scan_path.h"
 #include "sim/sensor.h"
+#include "tests/mapping/rendered_sensor.h"
 
 namespace cfrp::mapping {
 namespace {
@@ -32,11 +32,7 @@ struct World {
   SurfaceFilterConfig fc;
 
   World() {
-    sim::SensorConfig sc;
-    sc.camera.width = 400, sc.camera.height = 200;
-    sc.camera.fx = sc.camera.fy = 500;
-    sc.camera.cx = 199.5, sc.camera.cy = 99.5;
-    sensor = sim::make_sensor(sc);
+    sensor = sim::make_sensor(testing::small_sensor_config());
     sim::ScanPathConfig pc;
     pc.standoff_m = sensor.nominal.standoff_m;
     const sim::Trajectory path = sim::plan_path(mesh, sensor.nominal.camera, pc);
@@ -51,15 +47,7 @@ struct World {
       renderer.render(T, j % n, static_cast<std::uint64_t>(j), sim::RenderOptions{true, 2, false}, image, nullptr);
       frames.push_back({image, T, j % n, static_cast<std::uint64_t>(j)});
     }
-    // The estimator with the simulator's sensor values in place of the calibrations (as the
-    // register bench: this test is about the registration, not the calibration).
-    ec.led_positions_camera = sensor.nominal.led_positions_camera;
-    ec.saturation_dn = std::pow(2.0, sensor.nominal.bit_depth) - 1;
-    ec.emission_exponent = sensor.nominal.ring.emission_exponent;
-    ec.standoff_m = sensor.nominal.standoff_m;
-    calib::apply_sensor_truth(sensor, ec);
-    fc.min_distance_m = sensor.nominal.standoff_m - 0.03;
-    fc.max_distance_m = sensor.nominal.standoff_m + 0.03;
+    testing::configure_from_sensor_truth(sensor, ec, fc);
   }
 };
 
