@@ -95,9 +95,10 @@ struct FibreEstimationConfig {
   // A wider neighbourhood where the camera noise needs it (cone model, Gauss–Newton solvers):
   // each pixel's average grows from smoothing_radius_px, one ring at a time up to
   // smoothing_max_radius_px, until the predicted 1σ of its averaged angle (sigma_rad below) is
-  // at most smoothing_target_sigma_deg. The prediction is the fit's (JᵀJ)⁻¹ per pixel times the
-  // sample noise the set's own residuals give (the median residual over the χ² of the fit's
-  // degrees of freedom), propagated through the weighted average. A wide specular lobe (weak
+  // at most smoothing_target_sigma_deg. The prediction is the fit's (JᵀJ)⁻¹ per pixel times its
+  // samples' noise variance (shot noise, c / Ī for a pixel of mean Ī DN, c from the set's own
+  // residuals against the χ² of the fit's degrees of freedom), propagated through the weighted
+  // average; it counts the camera noise, not the model's bias. A wide specular lobe (weak
   // modulation) or a dark part widens the window; a sharp lobe keeps the base one. max ≤
   // smoothing_radius_px: a fixed window. The radius each pixel used is window_radius_px.
   int smoothing_max_radius_px = 2;
