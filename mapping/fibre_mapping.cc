@@ -642,6 +642,11 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
   // The gate: neighbour q joins p's average when cos 2(ψ_q − ψ_p) ≥ cos 2·gate, i.e. its axial
   // vector (cos 2ψ_q, sin 2ψ_q) = (c² − s², 2cs) is within 2·gate of p's.
   const bool gated = cfg.smoothing_gate_deg < 90;
+  // The tilts are averaged with their signs against the mean axis (below). With a gate under
+  // 45° every member is within the gate of p and the mean too, so within 90° of the mean: its
+  // sign against the mean is its sign against p times p's, and the tilts sum in the same pass
+  // as the axial vectors; otherwise a second pass over the window once the mean is known.
+  const bool fused_tilt = gated && cfg.smoothing_gate_deg < 45;
   const float cos_gate2 = static_cast<float>(std::cos(2.0 * cfg.smoothing_gate_deg * M_PI / 180.0));
   for (int v = 0; v < h; ++v) {
     for (int u = 0; u < w; ++u) {
@@ -651,9 +656,10 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
       const auto joins = [&](std::size_t q) {
         return ok[q] && (!gated || (cp[q] * cp[q] - sp[q] * sp[q]) * pc2 + 2 * cp[q] * sp[q] * ps2 >= cos_gate2);
       };
-      // Σ of the axial vectors, the weights and w² v over the members whose Chebyshev distance
-      // from p is in (inner, outer].
-      float sc = 0, ss = 0, sw = 0, swwv = 0;
+      // Σ of the axial vectors, the weights, w² v and (when fused_tilt) the tilts signed
+      // against p's own axis, over the members whose Chebyshev distance from p is in
+      // (inner, outer].
+      float sc = 0, ss = 0, sw = 0, swwv = 0, stp = 0;
       const auto add_ring = [&](int inner, int outer) {
         const int v0 = std::max(0, v - outer), v1 = std::min(h - 1, v + outer);
         const int u0 = std::max(0, u - outer), u1 = std::min(w - 1, u + outer);
@@ -665,6 +671,10 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
             const std::size_t q = row + uu;
             if (!joins(q)) continue;
             sc += c2[q], ss += s2[q], sw += wt[q], swwv += wt[q] * wt[q] * var[q];
+            if (fused_tilt) {
+              const float sign = cp[q] * cp[p] + sp[q] * sp[p] < 0 ? -1.0f : 1.0f;
+              stp += wt[q] * sign * out.tilt_rad[q];
+            }
           }
         }
       };
@@ -686,6 +696,11 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
         ca = std::sqrt(std::max(0.0f, 0.5f * (1 + C2)));
         sa = std::sqrt(std::max(0.0f, 0.5f * (1 - C2)));
         if (ss < 0) ca = -ca;
+        if (fused_tilt) {
+          // The members' signs against the mean are their signs against p times p's.
+          const float sign_p = cp[p] * ca + sp[p] * sa < 0 ? -1.0f : 1.0f;
+          th = sw > 0 ? sign_p * stp / sw : 0.0f;
+        } else {
         float st = 0, stw = 0;
         for (int vv = v0; vv <= v1; ++vv) {
           const std::size_t row = static_cast<std::size_t>(vv) * w;
@@ -698,6 +713,7 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
           }
         }
         th = stw > 0 ? st / stw : 0.0f;
+        }
       }
       // Stored after the whole pass: neighbours still read the unsmoothed values.
       out.direction[p] = Eigen::Vector3f(ca, sa, th);  // (cos ψ̄, sin ψ̄), θ̄ parked until then
