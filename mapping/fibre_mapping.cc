@@ -688,8 +688,6 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
       out.sigma_rad[p] = have_noise && sw > 0 ? std::sqrt(swwv) / sw : 0.0f;
       float ca = cp[p], sa = sp[p], th = out.tilt_rad[p];
       if (r > 0) {
-        const int v0 = std::max(0, v - r), v1 = std::min(h - 1, v + r);
-        const int u0 = std::max(0, u - r), u1 = std::min(w - 1, u + r);
         // Half angle of (sc, ss) with ψ̄ ∈ [0, π).
         const float norm = std::sqrt(sc * sc + ss * ss);
         const float C2 = norm > 0 ? sc / norm : 1.0f;
@@ -701,18 +699,20 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
           const float sign_p = cp[p] * ca + sp[p] * sa < 0 ? -1.0f : 1.0f;
           th = sw > 0 ? sign_p * stp / sw : 0.0f;
         } else {
-        float st = 0, stw = 0;
-        for (int vv = v0; vv <= v1; ++vv) {
-          const std::size_t row = static_cast<std::size_t>(vv) * w;
-          for (int uu = u0; uu <= u1; ++uu) {
-            const std::size_t q = row + uu;
-            if (!joins(q)) continue;
-            const float sign = cp[q] * ca + sp[q] * sa < 0 ? -1.0f : 1.0f;
-            st += wt[q] * sign * out.tilt_rad[q];
-            stw += wt[q];
+          const int v0 = std::max(0, v - r), v1 = std::min(h - 1, v + r);
+          const int u0 = std::max(0, u - r), u1 = std::min(w - 1, u + r);
+          float st = 0, stw = 0;
+          for (int vv = v0; vv <= v1; ++vv) {
+            const std::size_t row = static_cast<std::size_t>(vv) * w;
+            for (int uu = u0; uu <= u1; ++uu) {
+              const std::size_t q = row + uu;
+              if (!joins(q)) continue;
+              const float sign = cp[q] * ca + sp[q] * sa < 0 ? -1.0f : 1.0f;
+              st += wt[q] * sign * out.tilt_rad[q];
+              stw += wt[q];
+            }
           }
-        }
-        th = stw > 0 ? st / stw : 0.0f;
+          th = stw > 0 ? st / stw : 0.0f;
         }
       }
       // Stored after the whole pass: neighbours still read the unsmoothed values.
