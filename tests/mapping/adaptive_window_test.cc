@@ -33,22 +33,13 @@ struct World {
 
   World() {
     sensor = sim::make_sensor(testing::small_sensor_config(0.3));
-    sim::ScanPathConfig pc;
-    pc.standoff_m = sensor.nominal.standoff_m;
-    const sim::Trajectory path = sim::plan_path(mesh, sensor.nominal.camera, pc);
-    const sim::RayCaster caster(mesh);
-    const sim::Renderer renderer(caster, *field, sensor);
     const int n = sensor.nominal.ring.count;
     RegistrationConfig rc;
     rc.set_size = n;
     rc.pose_smoothing_degree = -1;  // exact poses
     Registration reg(mesh, geometry::PinholeCamera(sensor.nominal.camera), rc);
-    const double t0 = 0.45 * geometry::to_seconds(path.duration());
-    for (int j = 0; j < n; ++j) {
-      const geometry::Pose3 T = path.at(geometry::from_seconds(t0 + j / sensor.nominal.fps_hz));
-      cv::Mat image;
-      renderer.render(T, j, static_cast<std::uint64_t>(j), sim::RenderOptions{true, 2, false}, image, nullptr);
-      EXPECT_EQ(reg.add_frame({image, T, j, static_cast<std::uint64_t>(j)}), SetStatus::kOk);
+    for (const PosedImage& f : testing::render_frames(mesh, *field, sensor, n)) {
+      EXPECT_EQ(reg.add_frame(f), SetStatus::kOk);
     }
     EXPECT_EQ(reg.register_latest(set), SetStatus::kOk);
     testing::configure_from_sensor_truth(sensor, ec, fc);

@@ -33,20 +33,8 @@ struct World {
 
   World() {
     sensor = sim::make_sensor(testing::small_sensor_config());
-    sim::ScanPathConfig pc;
-    pc.standoff_m = sensor.nominal.standoff_m;
-    const sim::Trajectory path = sim::plan_path(mesh, sensor.nominal.camera, pc);
-    const sim::RayCaster caster(mesh);
-    const sim::Renderer renderer(caster, *field, sensor);
-    const int n = sensor.nominal.ring.count;
-    // n + 1 consecutive frames at 125 fps from the middle of the path (over the part).
-    const double t0 = 0.45 * geometry::to_seconds(path.duration());
-    for (int j = 0; j < n + 1; ++j) {
-      const geometry::Pose3 T = path.at(geometry::from_seconds(t0 + j / sensor.nominal.fps_hz));
-      cv::Mat image;
-      renderer.render(T, j % n, static_cast<std::uint64_t>(j), sim::RenderOptions{true, 2, false}, image, nullptr);
-      frames.push_back({image, T, j % n, static_cast<std::uint64_t>(j)});
-    }
+    // n + 1 consecutive frames from the middle of the path (over the part).
+    frames = testing::render_frames(mesh, *field, sensor, sensor.nominal.ring.count + 1);
     testing::configure_from_sensor_truth(sensor, ec, fc);
   }
 };
