@@ -272,7 +272,10 @@ template <int L>
       }
     }
     const float nd = static_cast<float>(n);
-    const auto improved = (rs < brss) & (A > 0.0f);
+    // Masks are combined by selects, not by & or |: in a function compiled with
+    // __attribute__((target)) GCC 12 lowers & and | of AVX-512 comparison masks lane by lane
+    // (scalar compares and branches: 3× the time of the whole fit).
+    const auto improved = rs < (A > 0.0f ? brss : vsplat<V>(-3e38f));
     bc = improved ? c : bc;
     bs = improved ? s : bs;
     bth = improved ? th : bth;
@@ -328,7 +331,7 @@ template <int L>
   V rss1, gmn, gmx;
   in.template linear<true, true>(bc, bs, bth, k2, kappa, A, C, rss1, gmn, gmx);
   // ψ ∈ [0, π): (ψ + π, −θ) is the same axis.
-  const auto flip = (bs < 0.0f) | ((bs == 0.0f) & (bc < 0.0f));
+  const auto flip = (bs == 0.0f ? bc : bs) < 0.0f;
   vstore(b.cpsi, flip ? -bc : bc);
   vstore(b.spsi, flip ? -bs : bs);
   vstore(b.tilt, flip ? -bth : bth);
@@ -400,7 +403,7 @@ template <int L>
   auto score = [&](auto tilt, V cn, V sn, V tn) __attribute__((always_inline)) {
     V An, Cn, rn, gmn, gmx;
     in.template linear<decltype(tilt)::value, false>(cn, sn, tn, k2, kappa, An, Cn, rn, gmn, gmx);
-    const auto better = (An > 0.0f) & (rn < best);
+    const auto better = rn < (An > 0.0f ? best : vsplat<V>(-3e38f));  // (see improved)
     best = better ? rn : best;
     c = better ? cn : c;
     s = better ? sn : s;
