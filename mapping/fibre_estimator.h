@@ -123,7 +123,8 @@ struct ConeModel {
   // 2 steps and 8 ψ nodes hold the noisy `eval fibre` figures (docs/registration.md) at ≈ 2/3 of
   // the cost, but do not converge on the exact samples of the unit tests (0.024° at an oblique
   // view, 0.17° on crimped tows): the defaults stay 8 and 12 until a start needs fewer.
-  int gauss_newton_iterations = 8;  // kGaussNewton, kGridGaussNewton: 1…10
+  int gauss_newton_iterations = 8;  // kGaussNewton, kGridGaussNewton: 1…10, at most (a batch
+                                    // stops once no pixel of it steps by 10⁻⁶ rad or more)
   int grid_psi_nodes = 12;          // kGridGaussNewton: 6…48
 };
 // "gauss-newton", "grid-gauss-newton", "grid" (command lines and config files).
