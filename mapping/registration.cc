@@ -513,17 +513,28 @@ void gaussian_sample(const cv::Mat& img, float u, float v, float sigma, float& v
   weights(static_cast<float>(v0 - rad) - v, wv, dwv);
   float su = 0, sdu = 0, sv = 0, sdv = 0;
   for (int t = 0; t < taps; ++t) su += wu[t], sdu += dwu[t], sv += wv[t], sdv += dwv[t];
-  float s = 0, s_u = 0, s_v = 0;
+  // The rows weighted by wv and dwv first (column sums: contiguous, vectorised), then the
+  // columns by wu and dwu; rows and columns outside the image repeat its border.
+  float col[32], dcol[32];
+  for (int tu = 0; tu < taps; ++tu) col[tu] = dcol[tu] = 0;
+  const int first = u0 - rad;
+  const bool interior = first >= 0 && first + taps <= img.cols;
   for (int tv = 0; tv < taps; ++tv) {
     const int row = std::clamp(v0 - rad + tv, 0, img.rows - 1);
     const float* r = img.ptr<float>(row);
-    float a = 0, ad = 0;
-    for (int tu = 0; tu < taps; ++tu) {
-      const float x = r[std::clamp(u0 - rad + tu, 0, img.cols - 1)];
-      a += wu[tu] * x, ad += dwu[tu] * x;
+    const float a = wv[tv], ad = dwv[tv];
+    if (interior) {
+      const float* x = r + first;
+      for (int tu = 0; tu < taps; ++tu) col[tu] += a * x[tu], dcol[tu] += ad * x[tu];
+    } else {
+      for (int tu = 0; tu < taps; ++tu) {
+        const float x = r[std::clamp(first + tu, 0, img.cols - 1)];
+        col[tu] += a * x, dcol[tu] += ad * x;
+      }
     }
-    s += wv[tv] * a, s_u += wv[tv] * ad, s_v += dwv[tv] * a;
   }
+  float s = 0, s_u = 0, s_v = 0;
+  for (int tu = 0; tu < taps; ++tu) s += wu[tu] * col[tu], s_u += dwu[tu] * col[tu], s_v += wu[tu] * dcol[tu];
   // Normalised: S / (Wu Wv), derivatives by the quotient rule.
   const float W = su * sv;
   value = s / W;
