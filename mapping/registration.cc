@@ -8,6 +8,7 @@
 #include <stdexcept>
 
 #include "geometry/validation.h"
+#include "mapping/internal/fast_math.h"
 
 namespace cfrp::mapping {
 
@@ -296,8 +297,9 @@ struct ForwardView {
 // the distorted sample position, NaN where the test failed. Branch-free over the points, so the
 // compiler vectorises it (gathers) for the widest ISA of the machine.
 // kGradient: also writes the derivatives of the bilinear sample with respect to the sample
-// position, (gu[j], gv[j]) = ∂value/∂(u, v) (0 where the test failed).
-template <bool kGradient>
+// position, (gu[j], gv[j]) = ∂value/∂(u, v) (0 where the test failed). kSample = false: only
+// the tests and the positions (value, gu, gv untouched; the caller samples the image itself).
+template <bool kGradient, bool kSample = true>
 [[gnu::always_inline]] inline void forward_project_impl(
     const ForwardCamera& c, const ForwardView& view, int count, const float* __restrict X,
     const float* __restrict Y, const float* __restrict Z, std::int32_t* __restrict ok,
@@ -337,13 +339,14 @@ template <bool kGradient>
     const float uc = clamp_low_nan(u, 0.0f, su_max), vc = clamp_low_nan(v, 0.0f, sv_max);
     const int u0 = static_cast<int>(uc), v0 = static_cast<int>(vc);  // truncation = floor (≥ 0)
     const float a = uc - static_cast<float>(u0), b = vc - static_cast<float>(v0);
-    const int q = v0 * stride + u0;
-    const float i00 = img[q], i01 = img[q + 1], i10 = img[q + stride], i11 = img[q + stride + 1];
-    value[j] = (1 - b) * ((1 - a) * i00 + a * i01) + b * ((1 - a) * i10 + a * i11);
     const bool pass = front & inside & visible & sampled;
     ok[j] = pass ? ok[j] : 0;
     su[j] = pass ? u : nan;
     sv[j] = pass ? v : nan;
+    if constexpr (!kSample) continue;
+    const int q = v0 * stride + u0;
+    const float i00 = img[q], i01 = img[q + 1], i10 = img[q + stride], i11 = img[q + stride + 1];
+    value[j] = (1 - b) * ((1 - a) * i00 + a * i01) + b * ((1 - a) * i10 + a * i11);
     if constexpr (kGradient) {
       gu[j] = pass ? (1 - b) * (i01 - i00) + b * (i11 - i10) : 0.0f;
       gv[j] = pass ? (1 - a) * (i10 - i00) + a * (i11 - i01) : 0.0f;
@@ -363,6 +366,13 @@ void forward_project_gradient(const ForwardCamera& c, const ForwardView& view, i
                               const float* X, const float* Y, const float* Z, std::int32_t* ok,
                               float* value, float* su, float* sv, float* gu, float* gv) {
   forward_project_impl<true>(c, view, count, X, Y, Z, ok, value, su, sv, gu, gv);
+}
+
+// The tests and positions alone (the smoothed subset samples the image itself).
+void forward_project_positions(const ForwardCamera& c, const ForwardView& view, int count,
+                               const float* X, const float* Y, const float* Z, std::int32_t* ok,
+                               float* su, float* sv) {
+  forward_project_impl<false, false>(c, view, count, X, Y, Z, ok, nullptr, su, sv, nullptr, nullptr);
 }
 
 }  // namespace
@@ -497,16 +507,13 @@ void gaussian_sample(const cv::Mat& img, float u, float v, float sigma, float& v
   const float inv2 = 0.5f / (sigma * sigma);
   float wu[32], dwu[32], wv[32], dwv[32];
   const int taps = 2 * rad + 2;
-  // w(d) = exp(−d² / 2σ²) over d = d₀ + t by the recurrence w(t + 1) = w(t) · r(t),
-  // r(t + 1) = r(t) · q, r(t) = exp(−(2 d₀ + 2t + 1) / 2σ²), q = exp(−1 / σ²).
-  const float q = std::exp(-2 * inv2);
+  // w(d) = exp(−d² / 2σ²) at d = d₀ + t, each tap on its own (no recurrence: a loop over the
+  // taps that vectorises).
   const auto weights = [&](float d0, float* w, float* dw) {
-    float wt = std::exp(-d0 * d0 * inv2), r = std::exp(-(2 * d0 + 1) * inv2);
     for (int t = 0; t < taps; ++t) {
-      w[t] = wt;
-      dw[t] = 2 * (d0 + static_cast<float>(t)) * inv2 * wt;  // ∂w/∂u = −∂w/∂d
-      wt *= r;
-      r *= q;
+      const float d = d0 + static_cast<float>(t);
+      w[t] = internal::exp_nonpositive(-d * d * inv2);
+      dw[t] = 2 * d * inv2 * w[t];  // ∂w/∂u = −∂w/∂d
     }
   };
   weights(static_cast<float>(u0 - rad) - u, wu, dwu);
@@ -576,13 +583,22 @@ void Registration::sample_subset(const RegisteredSet& set_in, std::span<const st
     const ForwardView view = make_forward_view(set_in.T_part_camera[static_cast<std::size_t>(i)], set[i]->image,
                                                set[i]->buffers.depth_m, set_in.sample_shift_px[static_cast<std::size_t>(i)]);
     std::fill(gr_ok_.begin(), gr_ok_.end(), 1);
-    forward_project_gradient(c, view, static_cast<int>(k), gr_x_.data(), gr_y_.data(), gr_z_.data(),
-                             gr_ok_.data(), gr_value_.data(), gr_u_.data(), gr_v_.data(), gr_gu_.data(),
-                             gr_gv_.data());
+    if (sigma > 0) {
+      forward_project_positions(c, view, static_cast<int>(k), gr_x_.data(), gr_y_.data(), gr_z_.data(),
+                                gr_ok_.data(), gr_u_.data(), gr_v_.data());
+    } else {
+      forward_project_gradient(c, view, static_cast<int>(k), gr_x_.data(), gr_y_.data(), gr_z_.data(),
+                               gr_ok_.data(), gr_value_.data(), gr_u_.data(), gr_v_.data(), gr_gu_.data(),
+                               gr_gv_.data());
+    }
     for (std::size_t j = 0; j < k; ++j) {
       if (!gr_ok_[j]) continue;
-      float val = gr_value_[j], gu = gr_gu_[j], gv = gr_gv_[j];
-      if (sigma > 0) gaussian_sample(set[i]->image, gr_u_[j], gr_v_[j], sigma, val, gu, gv);
+      float val, gu, gv;
+      if (sigma > 0) {
+        gaussian_sample(set[i]->image, gr_u_[j], gr_v_[j], sigma, val, gu, gv);
+      } else {
+        val = gr_value_[j], gu = gr_gu_[j], gv = gr_gv_[j];
+      }
       value[j * un + static_cast<std::size_t>(i)] = val;
       gradient[j * un + static_cast<std::size_t>(i)] = {gu, gv};
     }
