@@ -120,12 +120,14 @@ struct ConeModel {
   double diffuse_ratio = 0.2;   // κ = k_d / k_s
   double max_tilt_rad = 0.14;   // |θ| bound (8°); 0: in-plane fibres only
   ConeSolver solver = ConeSolver::kGridGaussNewton;
-  // 8 ψ nodes (22.5°, under the cone's width in ψ) and 3 steps reach the exact samples' angles
-  // and tilts of the unit tests (tests/mapping/fibre_estimator_test.cc) since the Gauss–Newton
-  // steps converge quadratically (internal/cone_fit.h, λ); docs/registration.md, "Faster fits".
+  // 3 steps reach the exact samples' angles and tilts of the unit tests
+  // (tests/mapping/fibre_estimator_test.cc) since the Gauss–Newton steps converge quadratically
+  // (internal/cone_fit.h, λ). 8 ψ nodes pass them too, but with a narrow lobe seen from a wide
+  // LED zenith (σ 0.1 rad, γ 45°: the cone is ≈ 15° wide in ψ) they doubled the flat error of
+  // a UD field (0.197° against 0.107°); docs/registration.md, "Faster fits".
   int gauss_newton_iterations = 3;  // kGaussNewton, kGridGaussNewton: 1…10, at most (a batch
                                     // stops once no pixel of it steps by 10⁻⁶ rad or more)
-  int grid_psi_nodes = 8;          // kGridGaussNewton: 6…48
+  int grid_psi_nodes = 12;          // kGridGaussNewton: 6…48
 };
 // "gauss-newton", "grid-gauss-newton", "grid" (command lines and config files).
 const char* to_string(ConeSolver s);
