@@ -125,8 +125,7 @@ struct ConeModel {
   // (internal/cone_fit.h, λ). 8 ψ nodes pass them too, but with a narrow lobe seen from a wide
   // LED zenith (σ 0.1 rad, γ 45°: the cone is ≈ 15° wide in ψ) they doubled the flat error of
   // a UD field (0.197° against 0.107°); docs/registration.md, "Faster fits".
-  int gauss_newton_iterations = 3;  // kGaussNewton, kGridGaussNewton: 1…10, at most (a batch
-                                    // stops once no pixel of it steps by 10⁻⁶ rad or more)
+  int gauss_newton_iterations = 3;  // kGaussNewton, kGridGaussNewton: 1…10
   int grid_psi_nodes = 12;          // kGridGaussNewton: 6…48
 };
 // "gauss-newton", "grid-gauss-newton", "grid" (command lines and config files).

@@ -20,9 +20,6 @@
 namespace cfrp::mapping::internal {
 
 constexpr int kConeMaxImages = 32;
-// Gauss–Newton stops once no lane's step exceeds this (rad for ψ and θ; A and C are in units of
-// the mean sample): 10⁻⁶ rad is 6·10⁻⁵°, far below any figure the fits are scored by.
-constexpr float kStepTol = 1e-6f;
 
 // ---- Vectors of L floats (GCC vector extensions) ---------------------------------------------
 // Vector arguments of always-inlined helpers trip -Wpsabi ("AVX vector return without AVX enabled
@@ -300,17 +297,6 @@ template <int L>
     th = vmin(vmax(bth + st, vsplat<V>(-tmax)), vsplat<V>(tmax));
     A = bA + sa;
     C = bC + sc;
-    // Converged in every lane: the next steps would move no angle by more than kStepTol (and
-    // A, C, in units of the mean sample, by no more than that): the best point stands.
-    if (it > 0) {
-      const V step = vmax(vmax(sp < 0.0f ? -sp : sp, st < 0.0f ? -st : st),
-                          vmax(sa < 0.0f ? -sa : sa, sc < 0.0f ? -sc : sc));
-      alignas(64) float m[L];
-      vstore(m, step);
-      float worst = 0;
-      for (int k = 0; k < L; ++k) worst = std::max(worst, m[k]);
-      if (worst < kStepTol) break;
-    }
   }
   // The last evaluation above moved to the best point's successor: re-solve (A, C) linearly at
   // the best point's angles (which can only lower its residual) and report that.
