@@ -8,8 +8,6 @@
 // time). Private to mapping/.
 #pragma once
 
-#include <algorithm>
-#include <bit>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
