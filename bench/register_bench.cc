@@ -33,6 +33,7 @@
 #include "bench/benches.h"
 #include "calib/sensor_calibration.h"
 #include "mapping/fibre_mapping.h"
+#include "mapping/fusion_map.h"
 #include "mapping/registration.h"
 #include "sim/fibre_field.h"
 #include "sim/parts.h"
@@ -137,10 +138,15 @@ int run_register(int argc, char** argv) {
   double min_seconds = 1.0;
   int passes = 1;
   int refine_iterations = mapping::ShiftRefinementConfig{}.iterations;
+  int grid_step = 0;
   app.add_option("--json", json_path, "write results as JSON to FILE");
   app.add_option("--refine-iterations", refine_iterations,
                  "registration refinement steps (mapping::ShiftRefinementConfig; 0: off)")
       ->check(CLI::Range(0, 20))->capture_default_str();
+  app.add_option("--grid-step", grid_step,
+                 "virtual image on every k-th reference pixel (RegistrationConfig::grid_step_px); "
+                 "0: the coarsest the default fusion voxel allows (grid_step_for_voxel)")
+      ->check(CLI::Range(0, 4))->capture_default_str();
   app.add_option("--parts", parts_arg, "comma-separated procedural parts")->capture_default_str();
   app.add_option("--sets", sets, "sets per round (frames rendered: sets + N - 1)")
       ->check(CLI::PositiveNumber)->capture_default_str();
@@ -234,6 +240,10 @@ int run_register(int argc, char** argv) {
                    frames_total, seconds_since(r0));
       mapping::RegistrationConfig rc;
       rc.set_size = n;
+      rc.grid_step_px = grid_step > 0 ? grid_step
+                                      : mapping::grid_step_for_voxel(mapping::FusionMapConfig{}.voxel_size_m,
+                                                                     sensor.nominal.standoff_m, sc.camera.fx);
+      const int gw = w / rc.grid_step_px, gh = h / rc.grid_step_px;
       mapping::FibreEstimationConfig ec;
       ec.led_positions_camera = sensor.nominal.led_positions_camera;
       ec.saturation_dn = std::pow(2.0, sensor.nominal.bit_depth) - 1;
@@ -315,13 +325,13 @@ int run_register(int argc, char** argv) {
         const double per = 1e3 / std::max(1, sum.sets);
         const double sets_s = sum.sets / wall, cpu_sets_s = sum.sets / std::max(1e-9, max_cpu);
         const double accepted = static_cast<double>(sum.accepted) /
-                                (static_cast<double>(sum.sets) * w * h);
+                                (static_cast<double>(sum.sets) * gw * gh);
         // Gauss–Newton pixels handed to the grid search, per registered pixel.
         const double fallback = static_cast<double>(sum.grid_fallbacks) /
                                 std::max(1.0, static_cast<double>(sum.registered));
-        std::printf("%-15s %4dx%-4d %7d %5d %9.1f %9.1f %8.3f %8.3f %8.3f %8.3f %8.1f%% %8.2f%%"
+        std::printf("%-15s %4dx%-4d/%d %5d %5d %9.1f %9.1f %8.3f %8.3f %8.3f %8.3f %8.1f%% %8.2f%%"
                     "   cpu ms: proj %.3f fwd %.3f est+map+refine %.3f (refine %.3f) (cheapest: %.3f %.3f %.3f)\n",
-                    name.c_str(), w, h, threads, sum.sets, sets_s, cpu_sets_s,
+                    name.c_str(), w, h, rc.grid_step_px, threads, sum.sets, sets_s, cpu_sets_s,
                     sum.projection * per, sum.forward * per, sum.estimation * per,
                     sum.mapping * per, 100 * accepted, 100 * fallback, sum.projection_cpu * per,
                     sum.forward_cpu * per, sum.estimate_cpu * per, sum.refine_cpu * per, 1e3 * min_proj, 1e3 * min_fwd,
@@ -345,7 +355,8 @@ int run_register(int argc, char** argv) {
                            {"accepted_pixel_fraction", accepted},
                            {"grid_fallback_fraction", fallback},
                            {"registered_pixel_fraction",
-                            static_cast<double>(sum.registered) / (static_cast<double>(sum.sets) * w * h)}});
+                            static_cast<double>(sum.registered) / (static_cast<double>(sum.sets) * gw * gh)},
+                           {"grid_step_px", rc.grid_step_px}});
       }
     }
   }

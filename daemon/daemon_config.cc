@@ -188,6 +188,17 @@ void read_registration(const Table& t, mapping::RegistrationConfig& c) {
   t.get_angle("pose_noise_deg", c.pose_noise_rad, Range::between(0.00001, 5));
 }
 
+}  // namespace
+
+mapping::RegistrationConfig registration_for_scan(const DaemonConfig& c, double standoff_m, double fx_px) {
+  mapping::RegistrationConfig r = c.registration;
+  r.grid_step_px = c.grid_step_px > 0 ? c.grid_step_px
+                                      : mapping::grid_step_for_voxel(c.fusion.voxel_size_m, standoff_m, fx_px);
+  return r;
+}
+
+namespace {
+
 void read_estimation(const Table& t, mapping::FibreEstimationConfig& c) {
   t.get_enum("estimator", c.kind,
              {{"motion", mapping::FibreEstimatorKind::kMotion},
@@ -278,6 +289,7 @@ DaemonConfig read(const config::Document& doc) {
   read_illumination(doc.table("illumination"), c);
   read_sync(doc.table("sync"), c.sync);
   read_registration(doc.table("registration"), c.registration);
+  doc.table("registration").get("grid_step_px", c.grid_step_px, Range::between(0, 4));
   read_estimation(doc.table("estimation"), c.estimation);
   read_filters(doc.table("filters"), c.filter);
   read_fusion(doc.table("fusion"), c);

@@ -87,6 +87,10 @@ struct DaemonConfig {
   drivers::LedSequence leds;
   SynchronizerConfig sync;                  // [sync]
   mapping::RegistrationConfig registration; // [registration]
+  // [registration] grid_step_px: 1…4, or 0 (the default): the coarsest step the fusion voxel
+  // allows at the sensor's stand-off (mapping::grid_step_for_voxel), resolved with the sensor
+  // model when a scan starts (registration_for_scan()).
+  int grid_step_px = 0;
   mapping::FibreEstimationConfig estimation;// [estimation]
   mapping::SurfaceFilterConfig filter;      // [filters]
   mapping::FusionMapConfig fusion;          // [fusion]
@@ -107,5 +111,10 @@ DaemonConfig parse_daemon_config(std::string_view toml, std::string name = "<str
 
 // Top-level tables whose content differs between two config texts ("camera", "dds", …).
 std::vector<std::string> changed_sections(const DaemonConfig& a, const DaemonConfig& b);
+
+// The registration of a scan: c.registration with its grid step resolved (c.grid_step_px, or
+// for 0 the coarsest step c.fusion's voxel allows for a camera of focal length fx_px at the
+// sensor's stand-off).
+mapping::RegistrationConfig registration_for_scan(const DaemonConfig& c, double standoff_m, double fx_px);
 
 }  // namespace cfrp::daemon

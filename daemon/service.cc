@@ -415,7 +415,7 @@ struct Service::Impl {
     s.T_flange_camera = config.T_flange_camera;
     // [sensor] cell_calibration's [camera] when given, else the sensor file's.
     s.camera = config.camera_intrinsics ? *config.camera_intrinsics : nominal.camera;
-    s.registration = config.registration;
+    s.registration = registration_for_scan(config, nominal.standoff_m, s.camera.fx);
     s.estimation = config.estimation;
     s.estimation.led_positions_camera = nominal.led_positions_camera;
     s.estimation.emission_exponent = nominal.ring.emission_exponent;

@@ -746,8 +746,11 @@ EstimateStatus estimate_impl(const RegisteredSet& set, const FibreEstimationConf
 
 EstimateStatus estimate_fibres(const RegisteredSet& set, const FibreEstimationConfig& cfg,
                                const SurfaceFilterConfig& filter, FibreMeasurements& out) {
-  return estimate_impl(set, cfg, filter, out, nullptr, cfg.smoothing_radius_px,
-                       cfg.smoothing_max_radius_px);
+  // The radii are in reference pixels: on a coarser grid (RegisteredSet::step), rounded to
+  // whole set pixels (each set pixel already averages its step × step cell).
+  const int step = std::max(1, set.step);
+  return estimate_impl(set, cfg, filter, out, nullptr, (cfg.smoothing_radius_px + step / 2) / step,
+                       (cfg.smoothing_max_radius_px + step / 2) / step);
 }
 
 namespace {

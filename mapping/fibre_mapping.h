@@ -56,7 +56,8 @@ enum class FibreModel { kCone, kHalfVector, kHarmonic };
 // is the gauge). Pixels whose fit residual exceeds max_residual (tow edges, gaps) are left out.
 struct ShiftRefinementConfig {
   int iterations = 4;               // Gauss–Newton steps; 0: off
-  int stride_px = 3;                // the subset: one pixel per stride × stride cell at least,
+  int stride_px = 3;                // the subset: one pixel per stride × stride cell at least
+                                    //   (set pixels: RegisteredSet::step reference pixels each),
   int target_pixels = 2500;         //   and coarser where more valid pixels than this pass the
                                     //   view-inclination filter; at most 4× this many are used
   double max_residual = 0.03;       // rms / mean of a pixel's fit above this: not used
@@ -91,6 +92,8 @@ struct FibreEstimationConfig {
                                                       // samples (tow edges, gaps); cone only
   double min_mean_dn = 10;                            // a₀ below: too dark
   double saturation_dn = 4095;                        // any sample ≥ this: rejected
+  // Radii in reference pixels; on a grid of step k (RegistrationConfig::grid_step_px) they
+  // become (r + k / 2) / k set pixels (each set pixel already averages its k × k cell).
   int smoothing_radius_px = 1;                        // 0: per pixel
   // A wider neighbourhood where the camera noise needs it (cone model, Gauss–Newton solvers):
   // each pixel's average grows from smoothing_radius_px, one ring at a time up to

@@ -19,6 +19,7 @@ struct Registration::Slot {
   int led = 0;
   std::uint64_t frame_id = 0;
   ProjectionBuffers buffers;
+  std::vector<float> row;  // prefilter scratch (one row)
 };
 
 const char* to_string(SetStatus s) {
@@ -48,6 +49,7 @@ std::vector<std::string> RegistrationConfig::validate() const {
   if (pose_smoothing_window < 0 || pose_smoothing_window > 64) {
     e.push_back("pose_smoothing_window must be in [0, 64] frames");
   }
+  if (grid_step_px < 1 || grid_step_px > 4) e.push_back("grid_step_px must be in [1, 4]");
   return e;
 }
 
@@ -78,6 +80,48 @@ SetStatus Registration::reject(SetStatus status, std::uint64_t& reason) {
   pose_filled_ = 0;
   return status;
 }
+
+namespace {
+
+// In place, the centred k-pixel box of RegistrationConfig::grid_step_px (k ≥ 2; odd k: k taps;
+// even k: k + 1 taps, the end ones at half weight), separable, borders repeated. `scratch`
+// holds r = k / 2 padded rows and then r + 1 rows (no allocation once sized).
+void box_prefilter(cv::Mat& img, int k, std::vector<float>& scratch) {
+  const int w = img.cols, h = img.rows, r = k / 2;
+  const auto uw = static_cast<std::size_t>(w);
+  const float end = k % 2 == 1 ? 1.0f : 0.5f, inv = 1.0f / static_cast<float>(k);
+  scratch.resize(std::max(uw + 2 * static_cast<std::size_t>(r), uw * static_cast<std::size_t>(r + 1)));
+  // Along the rows, each through a padded copy.
+  for (int v = 0; v < h; ++v) {
+    float* x = img.ptr<float>(v);
+    float* t = scratch.data() + r;
+    std::copy(x, x + w, t);
+    for (int d = 1; d <= r; ++d) t[-d] = x[0], t[w - 1 + d] = x[w - 1];
+    for (int u = 0; u < w; ++u) {
+      float acc = end * (t[u - r] + t[u + r]);
+      for (int d = 1 - r; d < r; ++d) acc += t[u + d];
+      x[u] = acc * inv;
+    }
+  }
+  // Along the columns, top down: rows above v are overwritten by then, so copies of rows
+  // v − r … v (as they were) are kept in the scratch, oldest first.
+  const auto kept = [&](int q) { return scratch.data() + static_cast<std::size_t>(q) * uw; };
+  for (int q = 0; q < r; ++q) std::copy(img.ptr<float>(0), img.ptr<float>(0) + w, kept(q));
+  for (int v = 0; v < h; ++v) {
+    float* x = img.ptr<float>(v);
+    std::copy(x, x + w, kept(r));
+    const float* below_end = img.ptr<float>(std::min(v + r, h - 1));
+    for (int u = 0; u < w; ++u) {
+      float acc = end * (kept(0)[u] + below_end[u]);
+      for (int q = 1; q <= r; ++q) acc += kept(q)[u];                             // v − r + 1 … v
+      for (int d = 1; d < r; ++d) acc += img.ptr<float>(std::min(v + d, h - 1))[u];  // … v + r − 1
+      x[u] = acc * inv;
+    }
+    std::copy(kept(1), kept(1) + static_cast<std::size_t>(r) * uw, kept(0));
+  }
+}
+
+}  // namespace
 
 SetStatus Registration::add_frame(const PosedImage& f) {
   ++counters_.frames;
@@ -110,6 +154,7 @@ SetStatus Registration::add_frame(const PosedImage& f) {
     }
   }
   if (!finite) return reject(SetStatus::kBadImage, why.non_finite_intensity);
+  if (config_.grid_step_px > 1) box_prefilter(s.image, config_.grid_step_px, s.row);
   s.T_part_camera = f.T_part_camera;
   s.T_camera_part = f.T_part_camera.inverse();
   s.led = f.led;
@@ -230,10 +275,12 @@ void Registration::begin_set(RegisteredSet& out, const Slot** set, SampleLocatio
   const int n = config_.set_size;
   window(set);  // time order: oldest at next_
   const Slot& ref = *set[n / 2];
-  const int w = pinhole_.width(), h = pinhole_.height();
+  const int step = config_.grid_step_px;
+  const int w = pinhole_.width() / step, h = pinhole_.height() / step;
   const std::size_t np = static_cast<std::size_t>(w) * h;
   out.width = w;
   out.height = h;
+  out.step = step;
   out.n = n;
   out.reference_frame_id = ref.frame_id;
   out.values.resize(np * n);
@@ -257,10 +304,13 @@ void Registration::begin_set(RegisteredSet& out, const Slot** set, SampleLocatio
   const Eigen::Vector3f dt = dT.translation().cast<float>();
   const ProjectionBuffers& rb = ref.buffers;
   for (std::size_t p = 0; p < np; ++p) {
-    out.triangle_id[p] = rb.triangle_id[p];
-    if (rb.triangle_id[p] < 0) continue;
-    out.point[p] = dR * rb.point(p) + dt;
-    out.normal[p] = dR * rb.normal(p);
+    const Eigen::Vector2i q = out.reference_pixel(p);
+    const std::size_t pr = static_cast<std::size_t>(q.y()) * static_cast<std::size_t>(pinhole_.width()) +
+                           static_cast<std::size_t>(q.x());
+    out.triangle_id[p] = rb.triangle_id[pr];
+    if (rb.triangle_id[pr] < 0) continue;
+    out.point[p] = dR * rb.point(pr) + dt;
+    out.normal[p] = dR * rb.normal(pr);
   }
   if (where) where->uv.assign(np * n, Eigen::Vector2f(NAN, NAN));
 }
@@ -421,8 +471,7 @@ SetStatus Registration::register_latest(RegisteredSet& out, SampleLocations* whe
   const Slot* set[32];
   begin_set(out, set, where);
   out.sample_shift_px.assign(static_cast<std::size_t>(n), Eigen::Vector2f::Zero());
-  const int w = pinhole_.width(), h = pinhole_.height();
-  const std::size_t np = static_cast<std::size_t>(w) * h;
+  const std::size_t np = static_cast<std::size_t>(out.width) * static_cast<std::size_t>(out.height);
   // The reference pixels that hit the mesh, as structure of arrays (no allocation once sized).
   fp_pixel_.resize(np), fp_ok_.resize(np), fp_x_.resize(np), fp_y_.resize(np), fp_z_.resize(np);
   fp_value_.resize(np * static_cast<std::size_t>(n)), fp_u_.resize(np), fp_v_.resize(np);
@@ -447,8 +496,9 @@ SetStatus Registration::resample_latest(RegisteredSet& out, std::span<const Eige
   const Slot* set[32];
   window(set);
   if (out.n != n || out.reference_frame_id != set[n / 2]->frame_id ||
-      fp_reference_frame_id_ != out.reference_frame_id || out.width != pinhole_.width() ||
-      out.height != pinhole_.height() || shift_px.size() != static_cast<std::size_t>(n)) {
+      fp_reference_frame_id_ != out.reference_frame_id ||
+      out.width != pinhole_.width() / config_.grid_step_px ||
+      out.height != pinhole_.height() / config_.grid_step_px || shift_px.size() != static_cast<std::size_t>(n)) {
     return SetStatus::kNotLatestSet;
   }
   for (const Eigen::Vector2f& s : shift_px) {
@@ -619,7 +669,7 @@ SetStatus Registration::register_latest_planar(RegisteredSet& out, SampleLocatio
   std::vector<float> depths;
   depths.reserve(np / 16 + 1);
   for (std::size_t p = 0; p < np; p += 16) {
-    if (out.triangle_id[p] >= 0) depths.push_back(ref.buffers.depth_m[p]);
+    if (ref.buffers.triangle_id[p] >= 0) depths.push_back(ref.buffers.depth_m[p]);
   }
   if (depths.empty()) {
     out.num_valid = 0;
@@ -639,10 +689,11 @@ SetStatus Registration::register_latest_planar(RegisteredSet& out, SampleLocatio
   const float umax = static_cast<float>(w - 1 - config_.border_px);
   const float vmax = static_cast<float>(h - 1 - config_.border_px);
   std::size_t num_valid = 0;
-  for (int v = 0; v < h; ++v) {
-    for (int u = 0; u < w; ++u) {
-      const std::size_t p = static_cast<std::size_t>(v) * w + u;
+  for (std::size_t p = 0; p < out.valid.size(); ++p) {
+    {
       if (out.triangle_id[p] < 0) continue;
+      const Eigen::Vector2i q = out.reference_pixel(p);
+      const int u = q.x(), v = q.y();
       // Where the reference pixel lies in the distorted reference image.
       const Eigen::Vector2d uv_ref = camera_.to_pixel(camera_.distort(pinhole_.to_normalized({u, v})));
       bool ok = true;
@@ -665,6 +716,16 @@ SetStatus Registration::register_latest_planar(RegisteredSet& out, SampleLocatio
   out.num_valid = num_valid;
   ++counters_.sets;
   return SetStatus::kOk;
+}
+
+}  // namespace cfrp::mapping
+
+namespace cfrp::mapping {
+
+int grid_step_for_voxel(double voxel_m, double standoff_m, double fx_px) {
+  if (!(voxel_m > 0 && standoff_m > 0 && fx_px > 0)) return 1;
+  const double pixel_m = standoff_m / fx_px;
+  return std::clamp(static_cast<int>(std::floor(voxel_m / pixel_m + 1e-9)), 1, 4);
 }
 
 }  // namespace cfrp::mapping

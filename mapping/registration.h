@@ -57,6 +57,14 @@ struct RegistrationConfig {
   // only. Longer is not always better: that test lets a bias of about the noise through, and
   // over 20–24 frames at 0.1 m/s on curved parts it does (docs/registration.md).
   int pose_smoothing_window = 12;  // frames, 0…64
+  // The virtual image on every k-th pixel of the reference grid (k × k cells), with every image
+  // prefiltered on arrival by a k-pixel box (odd k; k + 1 taps with half-weight ends for even k,
+  // so it stays centred): each sample averages the cell it stands for. MODELS.md B: the output
+  // grid may be coarser than the pixels as long as it stays finer than the fusion voxel, and a
+  // cell's average divides the camera noise by ≈ k, as the neighbourhood average of per-pixel
+  // fits does, at 1/k² of the fits. grid_step_for_voxel() gives the coarsest step the voxel
+  // allows. 1: every pixel, no prefilter.
+  int grid_step_px = 1;  // 1…4
   std::vector<std::string> validate() const;
 };
 
@@ -83,6 +91,9 @@ const char* to_string(SetStatus s);
 // value(p, i) = values[p * n + i].
 struct RegisteredSet {
   int width = 0, height = 0, n = 0;
+  // Grid of the set on the reference's pinhole pixels: set pixel (x, y) is reference pixel
+  // (step·x + offset, step·y + offset), offset = (step − 1) / 2 (RegistrationConfig::grid_step_px).
+  int step = 1;
   std::uint64_t reference_frame_id = 0;
   std::vector<float> values;
   std::vector<std::uint8_t> valid;
@@ -100,7 +111,17 @@ struct RegisteredSet {
   std::vector<Eigen::Vector2f> sample_shift_px;
 
   float value(std::size_t p, int i) const { return values[p * static_cast<std::size_t>(n) + i]; }
+  // The reference pinhole pixel that set pixel p stands for.
+  Eigen::Vector2i reference_pixel(std::size_t p) const {
+    const int off = (step - 1) / 2;
+    const auto w = static_cast<std::size_t>(width);
+    return {step * static_cast<int>(p % w) + off, step * static_cast<int>(p / w) + off};
+  }
 };
+
+// The coarsest grid step (RegistrationConfig::grid_step_px, 1…4) whose cell, k pixels seen at
+// the stand-off through a camera of focal length fx_px, is no wider than voxel_m.
+int grid_step_for_voxel(double voxel_m, double standoff_m, double fx_px);
 
 // Where the registration sampled pixel p of the reference grid in image i (diagnostics and
 // evaluation): distorted pixel coordinates, NaN when not sampled.

@@ -259,7 +259,7 @@ void run_in_process(const EvalDaemonArgs& a, const fs::path& dir) {
   setup.store_scan_id = scan_id;
   setup.mesh = std::make_shared<const geometry::TriangleMesh>(part.mesh);
   setup.camera = sensor.nominal.camera;
-  setup.registration = config.registration;
+  setup.registration = daemon::registration_for_scan(config, sensor.nominal.standoff_m, sensor.nominal.camera.fx);
   setup.estimation = config.estimation;
   setup.estimation.led_positions_camera = sensor.nominal.led_positions_camera;
   setup.estimation.emission_exponent = sensor.nominal.ring.emission_exponent;

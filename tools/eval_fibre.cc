@@ -104,6 +104,7 @@ struct EvalFibreArgs {
   std::optional<double> path_blend_mm;  // unset: the config's [path] blend_mm (default 0)
   int pose_window = mapping::RegistrationConfig{}.pose_smoothing_window;
   int pose_degree = mapping::RegistrationConfig{}.pose_smoothing_degree;
+  int grid_step = 0;  // 0: the coarsest the default fusion voxel allows
   std::optional<double> lobe_sigma_rad;
   std::string estimator = "motion", registration = "6dof", model = "cone";
   std::string solver = "grid-gauss-newton";  // cone model solver (fibre_estimator.h)
@@ -224,6 +225,11 @@ void run_eval_fibre(const EvalFibreArgs& a) {
   rc.set_size = sensor.nominal.ring.count;
   rc.pose_smoothing_window = a.pose_window;
   rc.pose_smoothing_degree = a.pose_degree;
+  // The structure tensor needs the full pixel grid (image gradients).
+  rc.grid_step_px = a.grid_step > 0              ? a.grid_step
+                    : a.estimator == "structure-tensor" ? 1
+                    : mapping::grid_step_for_voxel(a.voxel_mm * 1e-3, sensor.nominal.standoff_m,
+                                                   sensor.nominal.camera.fx);
   if (const auto problems = rc.validate(); !problems.empty()) {
     std::string msg = "registration (--pose-window, --pose-degree, the sensor's LED count):";
     for (const auto& p : problems) msg += " " + p + ";";
@@ -526,8 +532,8 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       const std::size_t step = a.full_scan ? static_cast<std::size_t>(a.score_step) : 1;
       for (std::size_t p = 0; p < np; p += step) {
         if (!set.valid[p]) continue;
-        const int u = static_cast<int>(p % static_cast<std::size_t>(set.width));
-        const int v = static_cast<int>(p / static_cast<std::size_t>(set.width));
+        const Eigen::Vector2i uv_ref = set.reference_pixel(p);
+        const int u = uv_ref.x(), v = uv_ref.y();
         const Eigen::Vector3d ray = T_ref_true.linear() *
             Eigen::Vector3d((u - K.cx) / K.fx, (v - K.cy) / K.fy, 1.0).normalized();
         const sim::RayHit hit = caster.intersect(T_ref_true.translation().cast<float>(), ray.cast<float>());
@@ -582,13 +588,13 @@ void run_eval_fibre(const EvalFibreArgs& a) {
           const double var = fibre_angle_crb_rad2(renderer, sensor, poses, leds, Xt, nt, fs);
           // Mean |error| of a Gaussian, the smoothing window's pixels taken as independent
           // looks at the same fibre.
-          const double window = std::pow(2.0 * meas.window_radius_px[p] + 1.0, 2);
+          const double window = std::pow((2.0 * meas.window_radius_px[p] + 1.0) * set.step, 2);
           if (std::isfinite(var)) {
             (flat ? crb_flat : crb_curved).add(geometry::rad_to_deg(
                 std::sqrt(2.0 / M_PI * var / window)));
           }
         }
-        window_px.add(std::pow(2.0 * meas.window_radius_px[p] + 1.0, 2));
+        window_px.add(std::pow((2.0 * meas.window_radius_px[p] + 1.0) * set.step, 2));
         if (meas.sigma_rad[p] > 0) {
           (flat ? predicted_flat : predicted_curved)
               .add(geometry::rad_to_deg(std::sqrt(2.0 / M_PI) * meas.sigma_rad[p]));
@@ -611,7 +617,7 @@ void run_eval_fibre(const EvalFibreArgs& a) {
       {"lobe_sigma_rad_calibrated", ec.cone.lobe_sigma_rad}, {"registration", a.registration},
       {"lobe_sigma_rad", cfg.sensor.lobe_sigma_rad}, {"pose_noise_mm", a.pose_noise_mm},
       {"pose_noise_deg", a.pose_noise_deg}, {"pose_window", rc.pose_smoothing_window}, {"pose_degree", rc.pose_smoothing_degree}, {"seed", a.seed}, {"width", camera.width()},
-      {"height", camera.height()}, {"leds", n}, {"smoothing_radius_px", a.smoothing_radius},
+      {"height", camera.height()}, {"grid_step_px", rc.grid_step_px}, {"leds", n}, {"smoothing_radius_px", a.smoothing_radius},
       {"smoothing_gate_deg", ec.smoothing_gate_deg},
       {"smoothing_max_radius_px", ec.smoothing_max_radius_px},
       {"smoothing_target_sigma_deg", ec.smoothing_target_sigma_deg},
@@ -963,6 +969,10 @@ void add_eval_commands(CLI::App& app) {
                     "degree of the pose polynomial (RegistrationConfig::pose_smoothing_degree; "
                     "-1: the reported poses as they are)")
       ->capture_default_str();
+  fibre->add_option("--grid-step", a->grid_step,
+                    "virtual image on every k-th reference pixel (RegistrationConfig::grid_step_px); 0: the "
+                    "coarsest the default fusion voxel allows at the sensor's stand-off")
+      ->capture_default_str();
   fibre->add_option("--lobe-sigma-rad", a->lobe_sigma_rad, "specular lobe width (default 0.2)");
   fibre->add_option("--solver", a->solver, "cone model solver: grid-gauss-newton | gauss-newton | grid")
       ->capture_default_str();
@@ -1045,7 +1055,7 @@ void add_eval_commands(CLI::App& app) {
       ->capture_default_str();
   fibre->add_option("--score-step", a->score_step, "full scan: score every k-th valid pixel")
       ->capture_default_str();
-  fibre->add_option("--voxel-mm", a->voxel_mm, "full scan: fusion map voxel size")
+  fibre->add_option("--voxel-mm", a->voxel_mm, "fusion map voxel size (full scan), and the bound of the automatic --grid-step")
       ->capture_default_str();
   fibre->add_option("--seen-spacing-mm", a->seen_spacing_mm,
                     "full scan: sample spacing of the truth's seen surface")->capture_default_str();

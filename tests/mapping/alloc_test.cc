@@ -126,10 +126,17 @@ TEST(SteadyState, NoHeapAllocationPerSetInRegistrationAndEstimation) {
   ec.max_residual = 1.0;
   ec.refinement.max_residual = 1.0;
   ec.refinement.min_pixels = 50;
-  for (const ConeSolver solver :
-       {ConeSolver::kGaussNewton, ConeSolver::kGridGaussNewton, ConeSolver::kGridSearch}) {
+  // The default solver also on a grid of step 3 (RegistrationConfig::grid_step_px: the images
+  // prefiltered on arrival).
+  const std::pair<ConeSolver, int> runs[] = {{ConeSolver::kGaussNewton, 1},
+                                             {ConeSolver::kGridGaussNewton, 1},
+                                             {ConeSolver::kGridGaussNewton, 3},
+                                             {ConeSolver::kGridSearch, 1}};
+  for (const auto& [solver, step] : runs) {
     ec.cone.solver = solver;
-    Registration reg(mesh, cam, RegistrationConfig{});
+    RegistrationConfig rc;
+    rc.grid_step_px = step;
+    Registration reg(mesh, cam, rc);
     RegisteredSet set;
     FibreMeasurements meas;
     RegistrationRefiner refiner;
@@ -167,10 +174,10 @@ TEST(SteadyState, NoHeapAllocationPerSetInRegistrationAndEstimation) {
                 meas.rejected_ill_conditioned;
       ++sets;
     }
-    EXPECT_EQ(g_allocations.load() - before, 0) << "solver " << static_cast<int>(solver);
+    EXPECT_EQ(g_allocations.load() - before, 0) << "solver " << static_cast<int>(solver) << " step " << step;
     EXPECT_GT(sets, 0);
     EXPECT_GT(refined, 0) << "solver " << static_cast<int>(solver);
-    EXPECT_GT(fitted, 1000u) << "solver " << static_cast<int>(solver);
+    EXPECT_GT(fitted, 1000u) << "solver " << static_cast<int>(solver) << " step " << step;
   }
 }
 

@@ -4,6 +4,7 @@
 
 #include "mapping/fibre_mapping.h"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <random>
@@ -161,6 +162,89 @@ TEST(RegistrationTest, RejectsASmoothingDegreeTheSetCannotDetermine) {
 
 // Invalid inputs on the real-time path: each refused frame is counted with its reason, nothing
 // throws, and the next N good frames give a good set again.
+// A grid step k: set pixel p stands for reference pixel reference_pixel(p), with that pixel's
+// surface point, and every image is prefiltered by the centred k-pixel box before it is
+// sampled. The image is a ramp plus stripes whose period the box averages out exactly (period k
+// for odd k; period 2 for even k, whose k + 1 taps have half-weight ends), so each sample must
+// equal the ramp at its position plus the stripes' mean; on the full grid (k = 1) the stripes
+// are still there.
+TEST(RegistrationTest, AGridStepSamplesTheBoxAverageAtTheCellsReferencePixel) {
+  const auto mesh = testing::make_grid(0.1, 8);
+  const auto camera = testing::make_camera(160, 120, 200.0);
+  const auto pose = [](int k) {
+    const Eigen::Vector3d eye(-0.004 + 0.0008 * k, 0.0003 * k, 0.15);
+    return testing::look_at(eye, eye - Eigen::Vector3d(0, 0, 0.15));
+  };
+  RegisteredSet full;
+  for (const int step : {1, 2, 3, 4}) {
+    SCOPED_TRACE(step);
+    const int period = step % 2 == 1 ? std::max(step, 2) : 2;
+    cv::Mat image(120, 160, CV_32FC1);
+    for (int v = 0; v < 120; ++v) {
+      for (int u = 0; u < 160; ++u) {
+        image.at<float>(v, u) = 500.0f + 2.0f * u + 3.0f * v + (u % period == 0 ? 60.0f : 0.0f) +
+                                (v % period == 0 ? 30.0f : 0.0f);
+      }
+    }
+    const double stripes_mean = 90.0 / period;
+    RegistrationConfig rc;
+    rc.grid_step_px = step;
+    Registration reg(mesh, camera, rc);
+    for (int k = 0; k < 8; ++k) {
+      ASSERT_EQ(reg.add_frame({image, pose(k), k, static_cast<std::uint64_t>(k)}), SetStatus::kOk);
+    }
+    RegisteredSet set;
+    SampleLocations where;
+    ASSERT_EQ(reg.register_latest(set, &where), SetStatus::kOk);
+    ASSERT_EQ(set.step, step);
+    ASSERT_EQ(set.width, 160 / step);
+    ASSERT_EQ(set.height, 120 / step);
+    if (step == 1) full = set;
+    int checked = 0;
+    double max_deviation = 0;  // |sample − ramp − stripes' mean|
+    for (std::size_t p = 0; p < set.valid.size(); ++p) {
+      if (!set.valid[p]) continue;
+      const Eigen::Vector2i q = set.reference_pixel(p);
+      ASSERT_LT(q.x(), 160);
+      ASSERT_LT(q.y(), 120);
+      const std::size_t pf = static_cast<std::size_t>(q.y()) * 160 + static_cast<std::size_t>(q.x());
+      ASSERT_TRUE(full.valid[pf]);  // the same point on the full grid
+      EXPECT_LT((set.point[p] - full.point[pf]).norm(), 1e-6f);
+      for (int i = 0; i < 8; ++i) {
+        const Eigen::Vector2f uv = where.uv[p * 8 + static_cast<std::size_t>(i)];
+        // Away from the borders the box sees no repeated edge pixel.
+        if (uv.x() < 3 || uv.y() < 3 || uv.x() > 156 || uv.y() > 116) continue;
+        const double ramp = 500.0 + 2.0 * uv.x() + 3.0 * uv.y();
+        const double got = set.value(p, i);
+        max_deviation = std::max(max_deviation, std::abs(got - ramp - stripes_mean));
+        ++checked;
+      }
+    }
+    EXPECT_GT(checked, 1000 / (step * step));
+    if (step == 1) {
+      EXPECT_GT(max_deviation, 10.0);  // unfiltered: the stripes show
+    } else {
+      EXPECT_LT(max_deviation, 0.02);
+    }
+  }
+}
+
+TEST(RegistrationTest, TheGridStepForAVoxelIsTheCoarsestCellNoWiderThanIt) {
+  // 0.15 m stand-off, fx 1000: 0.15 mm pixels.
+  EXPECT_EQ(grid_step_for_voxel(0.5e-3, 0.15, 1000), 3);
+  EXPECT_EQ(grid_step_for_voxel(0.45e-3, 0.15, 1000), 3);
+  EXPECT_EQ(grid_step_for_voxel(0.44e-3, 0.15, 1000), 2);
+  EXPECT_EQ(grid_step_for_voxel(0.5e-3, 0.15, 500), 1);   // 0.3 mm pixels
+  EXPECT_EQ(grid_step_for_voxel(5e-3, 0.15, 1000), 4);    // at most 4
+  EXPECT_EQ(grid_step_for_voxel(0.1e-3, 0.15, 1000), 1);  // pixels wider than the voxel
+  EXPECT_EQ(grid_step_for_voxel(0, 0.15, 1000), 1);
+  RegistrationConfig rc;
+  rc.grid_step_px = 5;
+  EXPECT_FALSE(rc.validate().empty());
+  rc.grid_step_px = 0;
+  EXPECT_FALSE(rc.validate().empty());
+}
+
 class RejectionTest : public ::testing::Test {
  protected:
   static constexpr int kN = 8;
