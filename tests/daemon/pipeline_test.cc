@@ -12,6 +12,7 @@
 #include <filesystem>
 #include <thread>
 
+#include "daemon/daemon_config.h"
 #include "daemon/publisher.h"
 #include "sim/fibre_field.h"
 #include "sim/parts.h"
@@ -300,6 +301,20 @@ TEST(Pipeline, BehindItSkipsStaleFramesAndFusesTheNewestWindow) {
   EXPECT_EQ(c.set_rejected + c.worker_queue_full + c.frame_ring_full, 0u);
   ASSERT_GT(map.num_voxels(), 100u);
   EXPECT_LT(median_flat_azimuth_error_deg(map), 3.0);
+}
+
+// [registration] grid_step_px: 0 (the default) takes the coarsest step the fusion voxel allows
+// at the sensor's stand-off; a configured step is kept; out of range is a config error.
+TEST(PipelineConfig, TheGridStepIsTheVoxelsUnlessConfigured) {
+  const DaemonConfig defaults = parse_daemon_config("");
+  EXPECT_EQ(defaults.grid_step_px, 0);
+  EXPECT_EQ(registration_for_scan(defaults, 0.15, 1000).grid_step_px, 3);  // 0.15 mm px, 0.5 mm voxel
+  EXPECT_EQ(registration_for_scan(defaults, 0.15, 500).grid_step_px, 1);   // 0.3 mm px
+  const DaemonConfig coarse = parse_daemon_config("[fusion]\nvoxel_mm = 0.3\n");
+  EXPECT_EQ(registration_for_scan(coarse, 0.15, 1000).grid_step_px, 2);
+  const DaemonConfig fixed = parse_daemon_config("[registration]\ngrid_step_px = 1\n");
+  EXPECT_EQ(registration_for_scan(fixed, 0.15, 1000).grid_step_px, 1);
+  EXPECT_THROW(parse_daemon_config("[registration]\ngrid_step_px = 5\n"), std::exception);
 }
 
 }  // namespace
