@@ -910,6 +910,12 @@ void RegistrationRefiner::refine(Registration& reg, RegisteredSet& set, const Fi
     ++nt;
   }
   if (static_cast<int>(nt) < rc.min_pixels) return;
+  // Only the pixels with a term are sampled in the steps (term_k_ increases: compacted in place).
+  for (std::size_t q = 0; q < nt; ++q) {
+    pixels_[q] = pixels_[static_cast<std::size_t>(term_k_[q])];
+    term_k_[q] = static_cast<std::int32_t>(q);
+  }
+  pixels_.resize(nt);
 
   // Gauss–Newton on the shifts: the reference's fixed (the gauge), the prior centred on the
   // shifts the set came with (the poses' registration).

@@ -8,7 +8,6 @@
 #include <stdexcept>
 
 #include "geometry/validation.h"
-#include "mapping/internal/fast_math.h"
 
 namespace cfrp::mapping {
 
@@ -19,7 +18,10 @@ struct Registration::Slot {
   int led = 0;
   std::uint64_t frame_id = 0;
   ProjectionBuffers buffers;
-  std::vector<float> row;  // prefilter scratch (one row)
+  // The image smoothed by a Gaussian for the refinement's samples (sample_subset()), made the
+  // first time a set asks for it; smoothed_sigma < 0: not made for this frame yet.
+  cv::Mat smoothed;
+  float smoothed_sigma = -1;
 };
 
 const char* to_string(SetStatus s) {
@@ -83,42 +85,57 @@ SetStatus Registration::reject(SetStatus status, std::uint64_t& reason) {
 
 namespace {
 
-// In place, the centred k-pixel box of RegistrationConfig::grid_step_px (k ≥ 2; odd k: k taps;
-// even k: k + 1 taps, the end ones at half weight), separable, borders repeated. `scratch`
-// holds r = k / 2 padded rows and then r + 1 rows (no allocation once sized).
-void box_prefilter(cv::Mat& img, int k, std::vector<float>& scratch) {
-  const int w = img.cols, h = img.rows, r = k / 2;
-  const auto uw = static_cast<std::size_t>(w);
-  const float end = k % 2 == 1 ? 1.0f : 0.5f, inv = 1.0f / static_cast<float>(k);
-  scratch.resize(std::max(uw + 2 * static_cast<std::size_t>(r), uw * static_cast<std::size_t>(r + 1)));
-  // Along the rows, each through a padded copy.
+// out = K ⊗ K ∗ in for a symmetric kernel of 2r + 1 taps (k[d] the weight at ±d, d = 0…r),
+// separable, borders repeated; `out` may be `in`, `tmp` is scratch of the same size (no
+// allocation once sized).
+void symmetric_filter(const cv::Mat& in, cv::Mat& out, const float* k, int r, cv::Mat& tmp) {
+  const int w = in.cols, h = in.rows;
+  tmp.create(h, w, CV_32FC1);
   for (int v = 0; v < h; ++v) {
-    float* x = img.ptr<float>(v);
-    float* t = scratch.data() + r;
-    std::copy(x, x + w, t);
-    for (int d = 1; d <= r; ++d) t[-d] = x[0], t[w - 1 + d] = x[w - 1];
+    const float* x = in.ptr<float>(v);
+    float* t = tmp.ptr<float>(v);
     for (int u = 0; u < w; ++u) {
-      float acc = end * (t[u - r] + t[u + r]);
-      for (int d = 1 - r; d < r; ++d) acc += t[u + d];
-      x[u] = acc * inv;
+      float acc = k[0] * x[u];
+      if (u >= r && u + r < w) {
+        for (int d = 1; d <= r; ++d) acc += k[d] * (x[u - d] + x[u + d]);
+      } else {
+        for (int d = 1; d <= r; ++d) acc += k[d] * (x[std::max(u - d, 0)] + x[std::min(u + d, w - 1)]);
+      }
+      t[u] = acc;
     }
   }
-  // Along the columns, top down: rows above v are overwritten by then, so copies of rows
-  // v − r … v (as they were) are kept in the scratch, oldest first.
-  const auto kept = [&](int q) { return scratch.data() + static_cast<std::size_t>(q) * uw; };
-  for (int q = 0; q < r; ++q) std::copy(img.ptr<float>(0), img.ptr<float>(0) + w, kept(q));
+  out.create(h, w, CV_32FC1);
   for (int v = 0; v < h; ++v) {
-    float* x = img.ptr<float>(v);
-    std::copy(x, x + w, kept(r));
-    const float* below_end = img.ptr<float>(std::min(v + r, h - 1));
-    for (int u = 0; u < w; ++u) {
-      float acc = end * (kept(0)[u] + below_end[u]);
-      for (int q = 1; q <= r; ++q) acc += kept(q)[u];                             // v − r + 1 … v
-      for (int d = 1; d < r; ++d) acc += img.ptr<float>(std::min(v + d, h - 1))[u];  // … v + r − 1
-      x[u] = acc * inv;
+    float* o = out.ptr<float>(v);
+    const float* c = tmp.ptr<float>(v);
+    for (int u = 0; u < w; ++u) o[u] = k[0] * c[u];
+    for (int d = 1; d <= r; ++d) {
+      const float* a = tmp.ptr<float>(std::max(v - d, 0));
+      const float* b = tmp.ptr<float>(std::min(v + d, h - 1));
+      for (int u = 0; u < w; ++u) o[u] += k[d] * (a[u] + b[u]);
     }
-    std::copy(kept(1), kept(1) + static_cast<std::size_t>(r) * uw, kept(0));
   }
+}
+
+// The centred box of RegistrationConfig::grid_step_px = n ≥ 2 (odd n: n taps; even n: n + 1,
+// the end ones at half weight) as half a symmetric kernel: r = n / 2.
+int box_kernel(int n, float* k) {
+  const int r = n / 2;
+  for (int d = 0; d <= r; ++d) k[d] = 1.0f / static_cast<float>(n);
+  if (n % 2 == 0) k[r] *= 0.5f;
+  return r;
+}
+
+// A Gaussian of σ as half a symmetric kernel (±3σ, normalised); r ≤ 24.
+int gaussian_kernel(float sigma, float* k) {
+  const int r = std::clamp(static_cast<int>(std::ceil(3 * sigma)), 1, 24);
+  float sum = 0;
+  for (int d = 0; d <= r; ++d) {
+    k[d] = std::exp(-0.5f * static_cast<float>(d * d) / (sigma * sigma));
+    sum += d == 0 ? k[d] : 2 * k[d];
+  }
+  for (int d = 0; d <= r; ++d) k[d] /= sum;
+  return r;
 }
 
 }  // namespace
@@ -154,7 +171,12 @@ SetStatus Registration::add_frame(const PosedImage& f) {
     }
   }
   if (!finite) return reject(SetStatus::kBadImage, why.non_finite_intensity);
-  if (config_.grid_step_px > 1) box_prefilter(s.image, config_.grid_step_px, s.row);
+  if (config_.grid_step_px > 1) {
+    float k[4];
+    const int r = box_kernel(config_.grid_step_px, k);
+    symmetric_filter(s.image, s.image, k, r, filter_tmp_);
+  }
+  s.smoothed_sigma = -1;
   s.T_part_camera = f.T_part_camera;
   s.T_camera_part = f.T_part_camera.inverse();
   s.led = f.led;
@@ -346,15 +368,13 @@ struct ForwardView {
 // the sampling window; value[j] is the sample (meaningless where the test failed), (u[j], v[j])
 // the distorted sample position, NaN where the test failed. Branch-free over the points, so the
 // compiler vectorises it (gathers) for the widest ISA of the machine.
-// kGradient: also writes the derivatives of the bilinear sample with respect to the sample
-// position, (gu[j], gv[j]) = ∂value/∂(u, v) (0 where the test failed). kSample = false: only
-// the tests and the positions (value, gu, gv untouched; the caller samples the image itself).
-template <bool kGradient, bool kSample = true>
+// kSample = false: only the tests and the positions (value untouched; the caller samples the
+// image itself).
+template <bool kSample>
 [[gnu::always_inline]] inline void forward_project_impl(
     const ForwardCamera& c, const ForwardView& view, int count, const float* __restrict X,
     const float* __restrict Y, const float* __restrict Z, std::int32_t* __restrict ok,
-    float* __restrict value, float* __restrict su, float* __restrict sv, float* __restrict gu,
-    float* __restrict gv) {
+    float* __restrict value, float* __restrict su, float* __restrict sv) {
   const float r0 = view.R[0], r1 = view.R[1], r2 = view.R[2], r3 = view.R[3], r4 = view.R[4];
   const float r5 = view.R[5], r6 = view.R[6], r7 = view.R[7], r8 = view.R[8];
   const float t0 = view.t[0], t1 = view.t[1], t2 = view.t[2];
@@ -397,10 +417,6 @@ template <bool kGradient, bool kSample = true>
     const int q = v0 * stride + u0;
     const float i00 = img[q], i01 = img[q + 1], i10 = img[q + stride], i11 = img[q + stride + 1];
     value[j] = (1 - b) * ((1 - a) * i00 + a * i01) + b * ((1 - a) * i10 + a * i11);
-    if constexpr (kGradient) {
-      gu[j] = pass ? (1 - b) * (i01 - i00) + b * (i11 - i10) : 0.0f;
-      gv[j] = pass ? (1 - a) * (i10 - i00) + a * (i11 - i01) : 0.0f;
-    }
   }
 }
 
@@ -408,22 +424,56 @@ __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"))) vo
     const ForwardCamera& c, const ForwardView& view, int count, const float* __restrict X,
     const float* __restrict Y, const float* __restrict Z, std::int32_t* __restrict ok,
     float* __restrict value, float* __restrict su, float* __restrict sv) {
-  forward_project_impl<false>(c, view, count, X, Y, Z, ok, value, su, sv, nullptr, nullptr);
-}
-
-// The same for a few points (the refinement's subset), with the gradients; not vectorised.
-void forward_project_gradient(const ForwardCamera& c, const ForwardView& view, int count,
-                              const float* X, const float* Y, const float* Z, std::int32_t* ok,
-                              float* value, float* su, float* sv, float* gu, float* gv) {
-  forward_project_impl<true>(c, view, count, X, Y, Z, ok, value, su, sv, gu, gv);
+  forward_project_impl<true>(c, view, count, X, Y, Z, ok, value, su, sv);
 }
 
 // The tests and positions alone (the smoothed subset samples the image itself).
 void forward_project_positions(const ForwardCamera& c, const ForwardView& view, int count,
                                const float* X, const float* Y, const float* Z, std::int32_t* ok,
                                float* su, float* sv) {
-  forward_project_impl<false, false>(c, view, count, X, Y, Z, ok, nullptr, su, sv, nullptr, nullptr);
+  forward_project_impl<false>(c, view, count, X, Y, Z, ok, nullptr, su, sv);
 }
+
+// The bilinear sample of a CV_32FC1 image at (u, v) inside [0, w − 1] × [0, h − 1] and the
+// derivatives of its cell (the sample forward_project() takes).
+void bilinear_sample(const cv::Mat& img, float u, float v, float& value, float& gu, float& gv) {
+  const float uc = std::min(u, static_cast<float>(img.cols - 2)), vc = std::min(v, static_cast<float>(img.rows - 2));
+  const int u0 = static_cast<int>(uc), v0 = static_cast<int>(vc);
+  const float a = uc - static_cast<float>(u0), b = vc - static_cast<float>(v0);
+  const float* r0 = img.ptr<float>(v0);
+  const float* r1 = img.ptr<float>(v0 + 1);
+  const float i00 = r0[u0], i01 = r0[u0 + 1], i10 = r1[u0], i11 = r1[u0 + 1];
+  value = (1 - b) * ((1 - a) * i00 + a * i01) + b * ((1 - a) * i10 + a * i11);
+  gu = (1 - b) * (i01 - i00) + b * (i11 - i10);
+  gv = (1 - a) * (i10 - i00) + a * (i11 - i01);
+}
+
+// The cubic B-spline of a CV_32FC1 image (its pixels the control points: a smooth function of
+// the position, C², that adds a blur of 1/3 px² per axis) at (u, v), and its derivatives with
+// respect to (u, v); rows and columns outside the image repeat its border.
+void bspline_sample(const cv::Mat& img, float u, float v, float& value, float& gu, float& gv) {
+  const int u0 = static_cast<int>(std::floor(u)), v0 = static_cast<int>(std::floor(v));
+  const auto weights = [](float t, float* w, float* dw) {
+    const float s = 1 - t, t2 = t * t;
+    w[0] = s * s * s / 6, w[1] = (3 * t2 * t - 6 * t2 + 4) / 6;
+    w[2] = (-3 * t2 * t + 3 * t2 + 3 * t + 1) / 6, w[3] = t2 * t / 6;
+    dw[0] = -0.5f * s * s, dw[1] = 1.5f * t2 - 2 * t, dw[2] = -1.5f * t2 + t + 0.5f, dw[3] = 0.5f * t2;
+  };
+  float wu[4], dwu[4], wv[4], dwv[4];
+  weights(u - static_cast<float>(u0), wu, dwu);
+  weights(v - static_cast<float>(v0), wv, dwv);
+  int cols[4];
+  for (int t = 0; t < 4; ++t) cols[t] = std::clamp(u0 - 1 + t, 0, img.cols - 1);
+  float s = 0, su = 0, sv = 0;
+  for (int tv = 0; tv < 4; ++tv) {
+    const float* r = img.ptr<float>(std::clamp(v0 - 1 + tv, 0, img.rows - 1));
+    float row = 0, drow = 0;
+    for (int tu = 0; tu < 4; ++tu) row += wu[tu] * r[cols[tu]], drow += dwu[tu] * r[cols[tu]];
+    s += wv[tv] * row, su += wv[tv] * drow, sv += dwv[tv] * row;
+  }
+  value = s, gu = su, gv = sv;
+}
+
 
 }  // namespace
 
@@ -547,63 +597,13 @@ void Registration::forward_pass(RegisteredSet& out, const Slot* const* set, Samp
   out.num_valid = num_valid;
 }
 
-namespace {
-
-// Gaussian-weighted sample (weights normalised over the ±3σ window, clamped to the image) and
-// its derivatives with respect to (u, v): a smooth function of the position.
-void gaussian_sample(const cv::Mat& img, float u, float v, float sigma, float& value, float& gu, float& gv) {
-  const int rad = std::max(1, static_cast<int>(std::ceil(3 * sigma)));
-  const int u0 = static_cast<int>(std::floor(u)), v0 = static_cast<int>(std::floor(v));
-  const float inv2 = 0.5f / (sigma * sigma);
-  float wu[32], dwu[32], wv[32], dwv[32];
-  const int taps = 2 * rad + 2;
-  // w(d) = exp(−d² / 2σ²) at d = d₀ + t, each tap on its own (no recurrence: a loop over the
-  // taps that vectorises).
-  const auto weights = [&](float d0, float* w, float* dw) {
-    for (int t = 0; t < taps; ++t) {
-      const float d = d0 + static_cast<float>(t);
-      w[t] = internal::exp_nonpositive(-d * d * inv2);
-      dw[t] = 2 * d * inv2 * w[t];  // ∂w/∂u = −∂w/∂d
-    }
-  };
-  weights(static_cast<float>(u0 - rad) - u, wu, dwu);
-  weights(static_cast<float>(v0 - rad) - v, wv, dwv);
-  float su = 0, sdu = 0, sv = 0, sdv = 0;
-  for (int t = 0; t < taps; ++t) su += wu[t], sdu += dwu[t], sv += wv[t], sdv += dwv[t];
-  // The rows weighted by wv and dwv first (column sums: contiguous, vectorised), then the
-  // columns by wu and dwu; rows and columns outside the image repeat its border.
-  float col[32], dcol[32];
-  for (int tu = 0; tu < taps; ++tu) col[tu] = dcol[tu] = 0;
-  const int first = u0 - rad;
-  const bool interior = first >= 0 && first + taps <= img.cols;
-  for (int tv = 0; tv < taps; ++tv) {
-    const int row = std::clamp(v0 - rad + tv, 0, img.rows - 1);
-    const float* r = img.ptr<float>(row);
-    const float a = wv[tv], ad = dwv[tv];
-    if (interior) {
-      const float* x = r + first;
-      for (int tu = 0; tu < taps; ++tu) col[tu] += a * x[tu], dcol[tu] += ad * x[tu];
-    } else {
-      for (int tu = 0; tu < taps; ++tu) {
-        const float x = r[std::clamp(first + tu, 0, img.cols - 1)];
-        col[tu] += a * x, dcol[tu] += ad * x;
-      }
-    }
-  }
-  float s = 0, s_u = 0, s_v = 0;
-  for (int tu = 0; tu < taps; ++tu) s += wu[tu] * col[tu], s_u += dwu[tu] * col[tu], s_v += wu[tu] * dcol[tu];
-  // Normalised: S / (Wu Wv), derivatives by the quotient rule.
-  const float W = su * sv;
-  value = s / W;
-  gu = (s_u - value * sdu * sv) / W;
-  gv = (s_v - value * su * sdv) / W;
-}
-
-}  // namespace
-
 void Registration::reserve_subset(std::size_t max_pixels) {
-  for (auto* v : {&gr_x_, &gr_y_, &gr_z_, &gr_value_, &gr_u_, &gr_v_, &gr_gu_, &gr_gv_}) v->reserve(max_pixels);
-  gr_ok_.reserve(max_pixels);
+  const std::size_t samples = max_pixels * static_cast<std::size_t>(config_.set_size);
+  for (auto* v : {&gr_x_, &gr_y_, &gr_z_}) v->reserve(max_pixels);
+  for (auto* v : {&gr_u_, &gr_v_}) v->reserve(samples);
+  gr_ok_.reserve(samples);
+  sub_pixels_.reserve(max_pixels);
+  sub_poses_.reserve(static_cast<std::size_t>(config_.set_size));
 }
 
 void Registration::sample_subset(const RegisteredSet& set_in, std::span<const std::int32_t> pixels,
@@ -622,32 +622,73 @@ void Registration::sample_subset(const RegisteredSet& set_in, std::span<const st
   const int w = pinhole_.width(), h = pinhole_.height();
   const ForwardCamera c = make_forward_camera(camera_, config_, w, h);
   const std::size_t k = pixels.size();
-  gr_x_.resize(k), gr_y_.resize(k), gr_z_.resize(k), gr_ok_.resize(k);
-  gr_value_.resize(k), gr_u_.resize(k), gr_v_.resize(k), gr_gu_.resize(k), gr_gv_.resize(k);
-  for (std::size_t j = 0; j < k; ++j) {
-    const Eigen::Vector3f& X = set_in.point[static_cast<std::size_t>(pixels[j])];
-    gr_x_[j] = X.x(), gr_y_[j] = X.y(), gr_z_[j] = X.z();
-  }
-  const float sigma = std::clamp(sigma_px, 0.0f, 8.0f);
-  for (int i = 0; i < n; ++i) {
-    const ForwardView view = make_forward_view(set_in.T_part_camera[static_cast<std::size_t>(i)], set[i]->image,
-                                               set[i]->buffers.depth_m, set_in.sample_shift_px[static_cast<std::size_t>(i)]);
-    std::fill(gr_ok_.begin(), gr_ok_.end(), 1);
-    if (sigma > 0) {
-      forward_project_positions(c, view, static_cast<int>(k), gr_x_.data(), gr_y_.data(), gr_z_.data(),
-                                gr_ok_.data(), gr_u_.data(), gr_v_.data());
-    } else {
-      forward_project_gradient(c, view, static_cast<int>(k), gr_x_.data(), gr_y_.data(), gr_z_.data(),
-                               gr_ok_.data(), gr_value_.data(), gr_u_.data(), gr_v_.data(), gr_gu_.data(),
-                               gr_gv_.data());
-    }
+  // The projections do not move with the shifts (they are added to the distorted positions):
+  // the unshifted positions and the tests other than the sampling window are kept for the next
+  // call on the same pixels of the same set (the refinement's steps).
+  const bool cached = sub_reference_frame_id_ == set_in.reference_frame_id && sub_pixels_.size() == k &&
+                      std::equal(pixels.begin(), pixels.end(), sub_pixels_.begin()) &&
+                      std::equal(sub_poses_.begin(), sub_poses_.end(), set_in.T_part_camera.begin(),
+                                 set_in.T_part_camera.end(),
+                                 [](const geometry::Pose3& a, const geometry::Pose3& b) {
+                                   return a.matrix() == b.matrix();
+                                 });
+  if (!cached) {
+    sub_pixels_.assign(pixels.begin(), pixels.end());
+    sub_poses_.assign(set_in.T_part_camera.begin(), set_in.T_part_camera.end());
+    sub_reference_frame_id_ = set_in.reference_frame_id;
+    gr_x_.resize(k), gr_y_.resize(k), gr_z_.resize(k);
     for (std::size_t j = 0; j < k; ++j) {
-      if (!gr_ok_[j]) continue;
+      const Eigen::Vector3f& X = set_in.point[static_cast<std::size_t>(pixels[j])];
+      gr_x_[j] = X.x(), gr_y_[j] = X.y(), gr_z_[j] = X.z();
+    }
+    // Every test but the window: positions at zero shift, the window taken as the whole image.
+    ForwardCamera open = c;
+    open.umin = open.vmin = -1e30f, open.umax = open.vmax = 1e30f;
+    gr_ok_.assign(k * un, 1);
+    gr_u_.resize(k * un), gr_v_.resize(k * un);
+    for (int i = 0; i < n; ++i) {
+      const ForwardView view = make_forward_view(set_in.T_part_camera[static_cast<std::size_t>(i)], set[i]->image,
+                                                 set[i]->buffers.depth_m, Eigen::Vector2f::Zero());
+      const std::size_t o = static_cast<std::size_t>(i) * k;
+      forward_project_positions(open, view, static_cast<int>(k), gr_x_.data(), gr_y_.data(), gr_z_.data(),
+                                gr_ok_.data() + o, gr_u_.data() + o, gr_v_.data() + o);
+    }
+  }
+  // σ is the smoothing in all: the grid step's box has already blurred each image by its
+  // variance and the B-spline adds 1/3 px², so a Gaussian adds the rest (none if under
+  // 0.05 px²), made once per frame the first time a set samples it.
+  const float sigma = std::clamp(sigma_px, 0.0f, 8.0f);
+  float gauss = 0;
+  if (sigma > 0) {
+    float box[4] = {1, 0, 0, 0};
+    const int rb = config_.grid_step_px > 1 ? box_kernel(config_.grid_step_px, box) : 0;
+    float box_var = 0;
+    for (int d = 1; d <= rb; ++d) box_var += 2 * box[d] * static_cast<float>(d * d);
+    const float rest = sigma * sigma - box_var - 1.0f / 3.0f;
+    gauss = rest > 0.05f ? std::sqrt(rest) : 0.0f;
+  }
+  for (int i = 0; i < n; ++i) {
+    Slot& slot = *slots_[(next_ + static_cast<std::size_t>(i)) % slots_.size()];
+    const cv::Mat* image = &slot.image;
+    if (gauss > 0) {
+      if (slot.smoothed_sigma != gauss) {
+        float kernel[25];
+        const int r = gaussian_kernel(gauss, kernel);
+        symmetric_filter(slot.image, slot.smoothed, kernel, r, filter_tmp_);
+        slot.smoothed_sigma = gauss;
+      }
+      image = &slot.smoothed;
+    }
+    const Eigen::Vector2f shift = set_in.sample_shift_px[static_cast<std::size_t>(i)];
+    const std::size_t o = static_cast<std::size_t>(i) * k;
+    for (std::size_t j = 0; j < k; ++j) {
+      const float u = gr_u_[o + j] + shift.x(), v = gr_v_[o + j] + shift.y();
+      if (!gr_ok_[o + j] || !(u >= c.umin && u <= c.umax && v >= c.vmin && v <= c.vmax)) continue;
       float val, gu, gv;
       if (sigma > 0) {
-        gaussian_sample(set[i]->image, gr_u_[j], gr_v_[j], sigma, val, gu, gv);
+        bspline_sample(*image, u, v, val, gu, gv);
       } else {
-        val = gr_value_[j], gu = gr_gu_[j], gv = gr_gv_[j];
+        bilinear_sample(*image, u, v, val, gu, gv);
       }
       value[j * un + static_cast<std::size_t>(i)] = val;
       gradient[j * un + static_cast<std::size_t>(i)] = {gu, gv};

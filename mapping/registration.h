@@ -171,9 +171,10 @@ class Registration {
   // Samples and their gradients ∂I_i/∂(u, v) (DN per pixel) of every image of the current window
   // at the set's sample positions (with set.sample_shift_px) of `pixels` (reference grid
   // indices): value / gradient[k n + i] for pixels[k], zero where the sample is not valid.
-  // sigma_px = 0: the bilinear sample and the derivative of its cell; > 0: the image smoothed by
-  // a Gaussian of that σ (a smooth function of the position, for the refinement's
-  // linearisation). `set` is the last register_latest() / resample_latest() result of the
+  // sigma_px = 0: the bilinear sample and the derivative of its cell; > 0: the image smoothed
+  // to σ in all (a smooth function of the position, for the refinement's linearisation): the
+  // cubic B-spline of the image (1/3 px²) after the grid step's box, with a Gaussian for what
+  // σ² still lacks, made once per frame when a set first asks for it. `set` is the last register_latest() / resample_latest() result of the
   // current window (otherwise every sample is left invalid). No heap allocation once sized.
   void sample_subset(const RegisteredSet& set, std::span<const std::int32_t> pixels, float sigma_px,
                      std::vector<float>& value, std::vector<Eigen::Vector2f>& gradient);
@@ -217,9 +218,13 @@ class Registration {
   std::vector<float> fp_x_, fp_y_, fp_z_, fp_value_, fp_u_, fp_v_;
   int fp_count_ = 0;
   std::uint64_t fp_reference_frame_id_ = ~std::uint64_t{0};
-  // sample_subset() scratch.
-  std::vector<std::int32_t> gr_ok_;
-  std::vector<float> gr_x_, gr_y_, gr_z_, gr_value_, gr_u_, gr_v_, gr_gu_, gr_gv_;
+  // sample_subset(): the subset's points, and per image its unshifted sample positions and
+  // tests (image-major), kept for the next call on the same pixels of the same set.
+  std::vector<std::int32_t> gr_ok_, sub_pixels_;
+  std::vector<float> gr_x_, gr_y_, gr_z_, gr_u_, gr_v_;
+  std::vector<geometry::Pose3> sub_poses_;
+  std::uint64_t sub_reference_frame_id_ = ~std::uint64_t{0};
+  cv::Mat filter_tmp_;  // scratch of the image filters (the grid step's box, the subset's smoothing)
 };
 
 }  // namespace cfrp::mapping
