@@ -57,8 +57,18 @@ std::vector<std::string> RegistrationConfig::validate() const {
 
 Registration::Registration(const geometry::TriangleMesh& mesh,
                            const geometry::PinholeCamera& camera, const RegistrationConfig& config)
-    : mesh_(mesh), camera_(camera), pinhole_(camera.undistorted()), config_(config) {
+    : mesh_(mesh), camera_(camera), pinhole_(camera.undistorted()), grid_(pinhole_), config_(config) {
   geometry::throw_if_invalid(config.validate(), "registration config");
+  if (config.grid_step_px > 1) {
+    // Pixel (x, y) of this camera is the ray of reference pixel (kx + o, ky + o).
+    geometry::CameraIntrinsics g = pinhole_.intrinsics();
+    const int k = config.grid_step_px;
+    const double o = (k - 1) / 2;
+    g.width /= k, g.height /= k;
+    g.fx /= k, g.fy /= k;
+    g.cx = (g.cx - o) / k, g.cy = (g.cy - o) / k;
+    grid_ = geometry::PinholeCamera(g);
+  }
   projector_ = make_surface_projector(config.projector, mesh);
   for (int i = 0; i < config.set_size; ++i) slots_.push_back(std::make_unique<Slot>());
   const auto window =
@@ -181,7 +191,7 @@ SetStatus Registration::add_frame(const PosedImage& f) {
   s.T_camera_part = f.T_part_camera.inverse();
   s.led = f.led;
   s.frame_id = f.frame_id;
-  if (projector_->project(pinhole_, f.T_part_camera, ProjectionMode::kSurfaceWithNormals,
+  if (projector_->project(grid_, f.T_part_camera, ProjectionMode::kSurfaceWithNormals,
                           s.buffers) != ProjectionStatus::kOk) {
     std::uint64_t unused = 0;
     return reject(SetStatus::kProjectorError, unused);
@@ -325,14 +335,11 @@ void Registration::begin_set(RegisteredSet& out, const Slot** set, SampleLocatio
   const Eigen::Matrix3f dR = dT.linear().cast<float>();
   const Eigen::Vector3f dt = dT.translation().cast<float>();
   const ProjectionBuffers& rb = ref.buffers;
-  for (std::size_t p = 0; p < np; ++p) {
-    const Eigen::Vector2i q = out.reference_pixel(p);
-    const std::size_t pr = static_cast<std::size_t>(q.y()) * static_cast<std::size_t>(pinhole_.width()) +
-                           static_cast<std::size_t>(q.x());
-    out.triangle_id[p] = rb.triangle_id[pr];
-    if (rb.triangle_id[pr] < 0) continue;
-    out.point[p] = dR * rb.point(pr) + dt;
-    out.normal[p] = dR * rb.normal(pr);
+  for (std::size_t p = 0; p < np; ++p) {  // the frames are projected on the set's grid
+    out.triangle_id[p] = rb.triangle_id[p];
+    if (rb.triangle_id[p] < 0) continue;
+    out.point[p] = dR * rb.point(p) + dt;
+    out.normal[p] = dR * rb.normal(p);
   }
   if (where) where->uv.assign(np * n, Eigen::Vector2f(NAN, NAN));
 }
@@ -342,7 +349,9 @@ namespace {
 // Camera constants of the forward projection (float: the per-pixel work is all float).
 struct ForwardCamera {
   float fx, fy, cx, cy, k1, k2, k3, p1, p2;
-  float wlim, hlim;              // pinhole grid bounds of the depth lookup: (−½, w − ½)
+  float dfx, dfy, dcx, dcy;      // the depth buffers' pinhole camera (the set's grid)
+  float wlim, hlim;              // its bounds for the depth lookup: (−½, w − ½)
+  int depth_width, depth_height;
   float umin, umax, vmin, vmax;  // sampling window in the distorted image (border_px)
   float tol;                     // occlusion tolerance, m
   int width, height;
@@ -382,8 +391,9 @@ template <bool kSample>
   const float k1 = c.k1, k2 = c.k2, k3 = c.k3, p1 = c.p1, p2 = c.p2;
   const float* __restrict img = view.image;
   const float* __restrict dep = view.depth;
-  const int stride = view.stride, w = c.width;
-  const float qu_max = static_cast<float>(c.width - 1), qv_max = static_cast<float>(c.height - 1);
+  const int stride = view.stride, dw = c.depth_width;
+  const float dfx = c.dfx, dfy = c.dfy, dcx = c.dcx, dcy = c.dcy;
+  const float qu_max = static_cast<float>(c.depth_width - 1), qv_max = static_cast<float>(c.depth_height - 1);
   const float su_max = static_cast<float>(c.width - 2), sv_max = static_cast<float>(c.height - 2);
   const float nan = std::numeric_limits<float>::quiet_NaN();
   for (int j = 0; j < count; ++j) {
@@ -393,12 +403,13 @@ template <bool kSample>
     const bool front = zc > 0;
     const float iz = 1.0f / (front ? zc : 1.0f);
     const float x = xc * iz, y = yc * iz;
-    // Occlusion: depth buffer of the image at the undistorted pinhole pixel (nearest).
-    const float uf = fx * x + cx, vf = fy * y + cy;
+    // Occlusion: depth buffer of the image at the undistorted pinhole pixel of the set's grid
+    // (nearest).
+    const float uf = dfx * x + dcx, vf = dfy * y + dcy;
     const bool inside = (uf > -0.5f) & (vf > -0.5f) & (uf < c.wlim) & (vf < c.hlim);
     const int qu = static_cast<int>(clamp_low_nan(uf + 0.5f, 0.0f, qu_max));
     const int qv = static_cast<int>(clamp_low_nan(vf + 0.5f, 0.0f, qv_max));
-    const bool visible = !(zc > dep[qv * w + qu] + c.tol);
+    const bool visible = !(zc > dep[qv * dw + qu] + c.tol);
     // Sample the distorted image.
     const float rr = x * x + y * y;
     const float radial = 1 + rr * (k1 + rr * (k2 + rr * k3));
@@ -479,16 +490,22 @@ void bspline_sample(const cv::Mat& img, float u, float v, float& value, float& g
 
 namespace {
 
-ForwardCamera make_forward_camera(const geometry::PinholeCamera& camera, const RegistrationConfig& config,
-                                  int w, int h) {
+// `camera`: the full camera (w × h, distorted) the images are sampled in; `grid`: the pinhole
+// camera of the depth buffers (the set's grid).
+ForwardCamera make_forward_camera(const geometry::PinholeCamera& camera, const geometry::PinholeCamera& grid,
+                                  const RegistrationConfig& config, int w, int h) {
   const auto& k = camera.intrinsics();
+  const auto& g = grid.intrinsics();
   const auto& d = k.distortion;
   ForwardCamera c;
   c.fx = static_cast<float>(k.fx), c.fy = static_cast<float>(k.fy);
   c.cx = static_cast<float>(k.cx), c.cy = static_cast<float>(k.cy);
   c.k1 = static_cast<float>(d.k1), c.k2 = static_cast<float>(d.k2), c.k3 = static_cast<float>(d.k3);
   c.p1 = static_cast<float>(d.p1), c.p2 = static_cast<float>(d.p2);
-  c.wlim = static_cast<float>(w) - 0.5f, c.hlim = static_cast<float>(h) - 0.5f;
+  c.dfx = static_cast<float>(g.fx), c.dfy = static_cast<float>(g.fy);
+  c.dcx = static_cast<float>(g.cx), c.dcy = static_cast<float>(g.cy);
+  c.depth_width = g.width, c.depth_height = g.height;
+  c.wlim = static_cast<float>(g.width) - 0.5f, c.hlim = static_cast<float>(g.height) - 0.5f;
   c.umin = static_cast<float>(config.border_px), c.vmin = c.umin;
   c.umax = static_cast<float>(w - 1 - config.border_px);
   c.vmax = static_cast<float>(h - 1 - config.border_px);
@@ -563,7 +580,7 @@ SetStatus Registration::resample_latest(RegisteredSet& out, std::span<const Eige
 void Registration::forward_pass(RegisteredSet& out, const Slot* const* set, SampleLocations* where) {
   const int n = config_.set_size;
   const int w = pinhole_.width(), h = pinhole_.height();
-  const ForwardCamera c = make_forward_camera(camera_, config_, w, h);
+  const ForwardCamera c = make_forward_camera(camera_, grid_, config_, w, h);
   const int m = fp_count_;
   std::fill(fp_ok_.begin(), fp_ok_.begin() + m, 1);
   const auto un = static_cast<std::size_t>(n);
@@ -620,7 +637,7 @@ void Registration::sample_subset(const RegisteredSet& set_in, std::span<const st
   window(set);
   if (set_in.reference_frame_id != set[n / 2]->frame_id) return;  // not this window's set
   const int w = pinhole_.width(), h = pinhole_.height();
-  const ForwardCamera c = make_forward_camera(camera_, config_, w, h);
+  const ForwardCamera c = make_forward_camera(camera_, grid_, config_, w, h);
   const std::size_t k = pixels.size();
   // The projections do not move with the shifts (they are added to the distorted positions):
   // the unshifted positions and the tests other than the sampling window are kept for the next
@@ -705,7 +722,7 @@ SetStatus Registration::register_latest_planar(RegisteredSet& out, SampleLocatio
   fp_reference_frame_id_ = ~std::uint64_t{0};  // not resampled: resample_latest() refuses it
   const Slot& ref = *set[n / 2];
   const int w = pinhole_.width(), h = pinhole_.height();
-  const std::size_t np = static_cast<std::size_t>(w) * h;
+  const std::size_t np = ref.buffers.depth_m.size();  // the set's grid
   // Median depth of the reference view: the plane the baseline assumes.
   std::vector<float> depths;
   depths.reserve(np / 16 + 1);

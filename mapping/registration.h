@@ -8,8 +8,9 @@
 // and sampled bilinearly. The result is an N-channel virtual image V with a validity mask M
 // (valid = seen and sampled inside all N images) and, per pixel, the 3D point, normal and
 // triangle id of the reference (the reference's points and normals follow its smoothed pose, see
-// RegistrationConfig::pose_smoothing_degree). Each frame is projected once, when it arrives (its surface
-// buffers serve both as reference and as occluder).
+// RegistrationConfig::pose_smoothing_degree). Each frame is projected once, when it arrives, on
+// the set's grid (RegistrationConfig::grid_step_px; its surface buffers serve both as reference
+// and as occluder).
 //
 // Units: metres, pixels. Threading: thread-compatible; one Registration per stage thread.
 #pragma once
@@ -201,6 +202,8 @@ class Registration {
   const geometry::TriangleMesh& mesh_;
   geometry::PinholeCamera camera_;
   geometry::PinholeCamera pinhole_;
+  geometry::PinholeCamera grid_;  // the set's grid (pinhole_ scaled by 1 / grid_step_px): each
+                                  // frame is projected on it, and its depth buffer tests occlusion
   RegistrationConfig config_;
   std::unique_ptr<SurfaceProjector> projector_;
   std::vector<std::unique_ptr<Slot>> slots_;  // ring of N
