@@ -144,7 +144,8 @@ struct FibreMeasurements {
   std::vector<float> inclination_rad;
   std::vector<float> distance_m;
   // Predicted 1σ of angle_rad from the camera noise (cone model, Gauss–Newton solvers; 0
-  // otherwise), and the neighbourhood radius the average used (smoothing_max_radius_px).
+  // otherwise), and the neighbourhood radius the average used (smoothing_max_radius_px), in
+  // set pixels (RegisteredSet::step reference pixels each).
   std::vector<float> sigma_rad;
   std::vector<std::uint8_t> window_radius_px;
   // What removed the pixels that the registration had found valid.

@@ -18,8 +18,9 @@ struct Registration::Slot {
   int led = 0;
   std::uint64_t frame_id = 0;
   ProjectionBuffers buffers;
-  // The image smoothed by a Gaussian for the refinement's samples (sample_subset()), made the
-  // first time a set asks for it; smoothed_sigma < 0: not made for this frame yet.
+  // The image smoothed by a Gaussian of smoothed_sigma for the refinement's B-spline samples
+  // (sample_subset()), where the box and the B-spline leave some of σ to add; made the first
+  // time a set asks for it; smoothed_sigma < 0: not made for this frame yet.
   cv::Mat smoothed;
   float smoothed_sigma = -1;
 };
@@ -63,7 +64,7 @@ Registration::Registration(const geometry::TriangleMesh& mesh,
     // Pixel (x, y) of this camera is the ray of reference pixel (kx + o, ky + o).
     geometry::CameraIntrinsics g = pinhole_.intrinsics();
     const int k = config.grid_step_px;
-    const double o = (k - 1) / 2;
+    const double o = static_cast<double>((k - 1) / 2);  // RegisteredSet::reference_pixel()
     g.width /= k, g.height /= k;
     g.fx /= k, g.fy /= k;
     g.cx = (g.cx - o) / k, g.cy = (g.cy - o) / k;

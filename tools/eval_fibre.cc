@@ -971,7 +971,8 @@ void add_eval_commands(CLI::App& app) {
       ->capture_default_str();
   fibre->add_option("--grid-step", a->grid_step,
                     "virtual image on every k-th reference pixel (RegistrationConfig::grid_step_px); 0: the "
-                    "coarsest the default fusion voxel allows at the sensor's stand-off")
+                    "coarsest the --voxel-mm voxel allows at the sensor's stand-off")
+      ->check(CLI::Range(0, 4))
       ->capture_default_str();
   fibre->add_option("--lobe-sigma-rad", a->lobe_sigma_rad, "specular lobe width (default 0.2)");
   fibre->add_option("--solver", a->solver, "cone model solver: grid-gauss-newton | gauss-newton | grid")
