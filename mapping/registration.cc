@@ -98,7 +98,8 @@ namespace {
 
 // out = K ⊗ K ∗ in for a symmetric kernel of 2r + 1 taps (k[d] the weight at ±d, d = 0…r),
 // separable, borders repeated; `out` may be `in`, `tmp` is scratch of the same size (no
-// allocation once sized).
+// allocation once sized: OpenCV's separable filters set up their buffers on every call, and
+// this runs once per frame in the steady state).
 void symmetric_filter(const cv::Mat& in, cv::Mat& out, const float* k, int r, cv::Mat& tmp) {
   const int w = in.cols, h = in.rows;
   tmp.create(h, w, CV_32FC1);
@@ -207,15 +208,6 @@ SetStatus Registration::add_frame(const PosedImage& f) {
 }
 
 namespace {
-
-// Bilinear sample of a CV_32FC1 image at (u, v) ≥ 0 (pixel centres at integers).
-inline float bilinear(const cv::Mat& img, float u, float v) {
-  const int u0 = static_cast<int>(u), v0 = static_cast<int>(v);  // truncation = floor for ≥ 0
-  const float a = u - static_cast<float>(u0), b = v - static_cast<float>(v0);
-  const float* r0 = img.ptr<float>(v0);
-  const float* r1 = img.ptr<float>(v0 + 1);
-  return (1 - b) * ((1 - a) * r0[u0] + a * r0[u0 + 1]) + b * ((1 - a) * r1[u0] + a * r1[u0 + 1]);
-}
 
 // Least-squares polynomial of `degree` in the frame index through the poses of a set
 // (registration.h): translations directly, rotations as rotation vectors relative to the
@@ -763,7 +755,8 @@ SetStatus Registration::register_latest_planar(RegisteredSet& out, SampleLocatio
           ok = false;
           break;
         }
-        out.values[p * n + i] = bilinear(set[i]->image, su, sv);
+        float gu, gv;  // unused
+        bilinear_sample(set[i]->image, su, sv, out.values[p * n + i], gu, gv);
         if (where) where->uv[p * n + i] = Eigen::Vector2f(su, sv);
       }
       if (ok) {
