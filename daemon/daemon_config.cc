@@ -178,7 +178,9 @@ void read_sync(const Table& t, SynchronizerConfig& c) {
   for (const auto& p : c.validate()) t.report("", p);
 }
 
-void read_registration(const Table& t, mapping::RegistrationConfig& c) {
+void read_registration(const Table& t, DaemonConfig& d) {
+  mapping::RegistrationConfig& c = d.registration;
+  t.get("grid_step_px", d.grid_step_px, Range::between(0, 4));  // 0: from the voxel, per scan
   t.get_length("occlusion_tolerance_mm", c.occlusion_tolerance_m, Range::above(0));
   t.get("projector", c.projector);
   t.get("border_px", c.border_px, Range::between(0, 64));
@@ -288,8 +290,7 @@ DaemonConfig read(const config::Document& doc) {
   read_pose_source(doc.table("pose"), c.pose);
   read_illumination(doc.table("illumination"), c);
   read_sync(doc.table("sync"), c.sync);
-  read_registration(doc.table("registration"), c.registration);
-  doc.table("registration").get("grid_step_px", c.grid_step_px, Range::between(0, 4));
+  read_registration(doc.table("registration"), c);
   read_estimation(doc.table("estimation"), c.estimation);
   read_filters(doc.table("filters"), c.filter);
   read_fusion(doc.table("fusion"), c);

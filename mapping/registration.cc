@@ -478,7 +478,6 @@ void bspline_sample(const cv::Mat& img, float u, float v, float& value, float& g
   value = s, gu = su, gv = sv;
 }
 
-
 }  // namespace
 
 namespace {
