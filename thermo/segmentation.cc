@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstdint>
+#include <cstdlib>
 #include <numbers>
 #include <opencv2/imgproc.hpp>
 #include <stdexcept>
@@ -341,11 +343,45 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
   cv::Mat stats, centroids;
   const int n =
       cv::connectedComponentsWithStats(c.defect_mask, c.labels, stats, centroids, 8, CV_32S);
-  // Drop small regions and renumber 1..k.
+  // Sign test: per region, Σ (blur(A) − blur(R)), and Σ |A − R| over all its pixels and over
+  // those in R's glue mask (weighted by |A − R| so that the region's core decides where it lies,
+  // not the flanks a sizing rule adds around it).
+  std::vector<std::int64_t> signed_sum, abs_sum, abs_in_r;
+  if (config.sign_test) {
+    signed_sum.assign(static_cast<std::size_t>(n), 0);
+    abs_sum.assign(static_cast<std::size_t>(n), 0);
+    abs_in_r.assign(static_cast<std::size_t>(n), 0);
+    for (int r = 0; r < c.labels.rows; ++r) {
+      const int* l = c.labels.ptr<int>(r);
+      const std::uint8_t* pa = ab.ptr<std::uint8_t>(r);
+      const std::uint8_t* pr = rb.ptr<std::uint8_t>(r);
+      const std::uint8_t* mr = mask_r.ptr<std::uint8_t>(r);
+      for (int u = 0; u < c.labels.cols; ++u) {
+        if (!l[u]) continue;
+        const auto i = static_cast<std::size_t>(l[u]);
+        const int d = static_cast<int>(pa[u]) - static_cast<int>(pr[u]);
+        signed_sum[i] += d;
+        abs_sum[i] += std::abs(d);
+        if (mr[u]) abs_in_r[i] += std::abs(d);
+      }
+    }
+  }
+  // Drop small regions (and, with the sign test, the inconsistent ones) and renumber 1..k.
   std::vector<int> remap(n, 0);
   int k = 0;
   for (int i = 1; i < n; ++i) {
-    if (stats.at<int>(i, cv::CC_STAT_AREA) >= config.min_region_px) remap[i] = ++k;
+    const int area = stats.at<int>(i, cv::CC_STAT_AREA);
+    if (area < config.min_region_px) continue;
+    if (config.sign_test) {
+      const auto j = static_cast<std::size_t>(i);
+      const bool in_glue = 2 * abs_in_r[j] >= abs_sum[j];
+      const bool less_glue = signed_sum[j] > 0;  // brighter than R: less of the dark glue
+      if (less_glue != in_glue) {
+        ++c.sign_rejected;
+        continue;
+      }
+    }
+    remap[i] = ++k;
   }
   if (k != n - 1) {
     for (int r = 0; r < c.labels.rows; ++r) {

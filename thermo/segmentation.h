@@ -105,10 +105,21 @@ struct ComparisonConfig {
   double contrast_fraction = 0.5;   // kReferenceContrast: T = this · C(x), (0, 1]
   double min_diff_threshold = 8.0;  // kReferenceContrast: T never below this (noise floor)
   int contrast_window_px = 61;      // kReferenceContrast: Gaussian kernel size for C(x), odd
+  // The sign test (not in the published method; docs/thermography.md, "The sign test"): a
+  // region is kept only where the sign of blur(A) − blur(R) agrees with where it lies. The glue
+  // is dark in O by the glue mask's own definition, so a region brighter than R (A has less of
+  // the dark glue: missing, thin or porous glue) must lie mostly in R's glue mask, and a region
+  // darker than R (more glue: excess beyond the bead) mostly outside it ("mostly": at least
+  // half of the region's Σ |A − R|, so its core decides, not the flanks a sizing rule adds). The lateral diffusion gives every defect a ring of the opposite sign around it (the
+  // defect's extra or missing reflected heat reaches its neighbours late, which moves their
+  // phase the other way); the ring's lobes on the bead fail the test, real defects pass it.
+  // false: the published rule.
+  bool sign_test = true;
   std::vector<std::string> validate() const;
 };
 
 struct Comparison {
+  int sign_rejected = 0;  // regions (≥ min_region_px) dropped by ComparisonConfig::sign_test
   cv::Mat union_mask;   // CV_8UC1 M = mask(A) ∪ mask(R) (∩ foreground)
   cv::Mat difference;   // CV_8UC1 |blur(A) − blur(R)| (everywhere)
   cv::Mat defect_mask;  // CV_8UC1 255 = defect pixels inside M (rule: ComparisonConfig::sizing)

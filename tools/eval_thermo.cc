@@ -77,6 +77,7 @@ struct EvalThermoArgs {
   double contrast_fraction = thermo::ComparisonConfig{}.contrast_fraction;
   double min_diff_threshold = thermo::ComparisonConfig{}.min_diff_threshold;
   int contrast_window_px = thermo::ComparisonConfig{}.contrast_window_px;
+  bool sign_test = thermo::ComparisonConfig{}.sign_test;
 };
 
 struct MeanWorst {
@@ -275,6 +276,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   cmp.contrast_fraction = a.contrast_fraction;
   cmp.min_diff_threshold = a.min_diff_threshold;
   cmp.contrast_window_px = a.contrast_window_px;
+  cmp.sign_test = a.sign_test;
   if (!cmp.validate().empty()) throw UsageError("comparison: " + cmp.validate().front());
 
   std::fprintf(stderr, "eval thermo: building parts (1 reference + %d)...\n", a.parts);
@@ -300,6 +302,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   cv::setNumThreads(1);  // the per-image figure is for one core
   Scores s_usm, s_otsu;
   std::vector<double> ms_image, ppt_s, ms_geometry;
+  long sign_rejected = 0;  // regions the sign test dropped (unsharp-mask path)
   nlohmann::json per = nlohmann::json::array();
   std::map<std::pair<std::size_t, int>, std::array<double, 5>> sweep;
   nlohmann::json choices = nlohmann::json::array();
@@ -424,6 +427,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
       const thermo::Comparison c =
           thermo::compare_with_reference(o8, mask, ref8, ref_usm, geo.foreground, cmp, ref_blur,
                                          thr_usm);
+      sign_rejected += c.sign_rejected;
       const auto regions = thermo::measure_regions(c.labels, c.num_regions, geo);
       const auto kinds = thermo::classify_regions(c, mask, ref_usm);
       ms_image.push_back(ms_since(t0));
@@ -722,6 +726,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   nlohmann::json doc = s_usm.json();
   doc["comparisons"] = a.parts * a.views;
   doc["ms_per_image"] = mean(ms_image);
+  doc["sign_rejected_regions"] = sign_rejected;  // unsharp-mask path, --sign-test
   doc["ppt_seconds_per_sequence"] = mean(ppt_s);
   doc["otsu"] = s_otsu.json();
   doc["settings"] = {{"parts", a.parts},
@@ -742,6 +747,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                      {"contrast_fraction", a.contrast_fraction},
                      {"min_diff_threshold", a.min_diff_threshold},
                      {"contrast_window_px", a.contrast_window_px},
+                     {"sign_test", a.sign_test},
                      {"defects", defects_total},
                      {"width", cc.camera.width},
                      {"height", cc.camera.height},
@@ -1083,6 +1089,10 @@ void add_thermo_commands(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--contrast-window-px", a->contrast_window_px,
                   "reference-contrast: Gaussian window of the local contrast (odd)")
+      ->capture_default_str();
+  cmd->add_option("--sign-test", a->sign_test,
+                  "drop regions whose sign of A - R contradicts where they lie (thermo/"
+                  "segmentation.h, ComparisonConfig::sign_test)")
       ->capture_default_str();
   cmd->add_flag("--variants", a->variants,
                 "also score the fixed and the chosen bin, each with threshold and half-max "

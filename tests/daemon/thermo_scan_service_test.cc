@@ -92,6 +92,8 @@ fx_px = 400
 fy_px = 401
 [thermo.segmentation]
 median_aperture_px = 7
+[thermo.comparison]
+sign_test = false
 [[thermo.viewpoint]]
 index = 3
 [thermo.viewpoint.T_part_camera]
@@ -110,6 +112,7 @@ q_wxyz = [1.0, 0.0, 0.0, 0.0]
   EXPECT_DOUBLE_EQ(c.thermo->intrinsics.fy, 401);
   EXPECT_DOUBLE_EQ(c.thermo->intrinsics.cx, 159.5);
   EXPECT_EQ(c.thermo->scan.segmentation.median_aperture_px, 7);
+  EXPECT_FALSE(c.thermo->scan.comparison.sign_test);  // default true
   ASSERT_EQ(c.thermo->viewpoints.count(3), 1u);
   EXPECT_NEAR(c.thermo->viewpoints.at(3).translation().z(), 0.3, 1e-12);
   EXPECT_FALSE(daemon::parse_daemon_config("").thermo.has_value());

@@ -145,6 +145,7 @@ TEST(Comparison, HalfMaximumSizingDoesNotDependOnTheContrast) {
   cv::Mat fg(480, 480, CV_8UC1, cv::Scalar(255));
   cv::Mat r8(480, 480, CV_8UC1, cv::Scalar(200)), all(480, 480, CV_8UC1, cv::Scalar(255));
   ComparisonConfig half;
+  half.sign_test = false;  // sizing only: a dark region inside R's glue, which the sign test drops
   half.sizing = DefectSizing::kHalfMaximum;
   half.soft_blur_px = 1;
   ComparisonConfig thr = half;
@@ -195,6 +196,7 @@ TEST(Comparison, HysteresisSizingKeepsTheFlanksOfADetectedRegionOnly) {
   cv::Mat a8;
   step.convertTo(a8, CV_8UC1, -1.0, 200.0);
   ComparisonConfig thr;
+  thr.sign_test = false;  // sizing only: a dark region inside R's glue, which the sign test drops
   thr.soft_blur_px = 1;
   ComparisonConfig hyst = thr;
   hyst.sizing = DefectSizing::kHysteresis;
@@ -213,6 +215,48 @@ TEST(Comparison, HysteresisSizingKeepsTheFlanksOfADetectedRegionOnly) {
   cv::Mat left = over13(cv::Rect(0, 0, 240, 480));
   EXPECT_EQ(cv::countNonZero(left), cv::countNonZero(h.defect_mask(cv::Rect(0, 0, 240, 480))));
   EXPECT_EQ(cv::countNonZero(h.defect_mask(cv::Rect(240, 0, 240, 480))), 0);
+}
+
+// The sign test: glue is dark, so a region brighter than R (less glue) must lie in R's glue
+// and a darker one (more glue) outside it. A missing-glue gap and an excess bead beside it pass;
+// a dark lobe on the bead (the ring lateral diffusion puts around a defect) and a bright patch
+// off the bead are dropped and counted.
+TEST(Comparison, TheSignTestKeepsRegionsWhoseSignMatchesWhereTheyLie) {
+  const cv::Rect band(0, 200, 480, 60), gap(100, 200, 60, 60), lobe(250, 200, 40, 60);
+  const cv::Rect excess(350, 262, 60, 40), bright(100, 330, 60, 40);
+  cv::Mat fg(480, 480, CV_8UC1, cv::Scalar(255));
+  cv::Mat r8(480, 480, CV_8UC1, cv::Scalar(200)), mask_r(480, 480, CV_8UC1, cv::Scalar(0));
+  r8(band).setTo(120);
+  mask_r(band).setTo(255);
+  cv::Mat a8 = r8.clone(), mask_a = mask_r.clone();
+  a8(gap).setTo(200);    // +80, in R's glue: missing glue
+  a8(lobe).setTo(80);    // −40, in R's glue: not a glue defect
+  a8(excess).setTo(150);  // −50, outside R's glue: excess glue
+  a8(bright).setTo(240);  // +40, outside R's glue: not a glue defect
+  mask_a(gap).setTo(0);
+  mask_a(excess).setTo(255);
+  mask_a(bright).setTo(255);
+  ComparisonConfig plain;
+  plain.soft_blur_px = 1;
+  plain.sign_test = false;  // the published rule
+  ComparisonConfig signed_cfg = plain;
+  signed_cfg.sign_test = true;
+  const Comparison p = compare_with_reference(a8, mask_a, r8, mask_r, fg, plain);
+  const Comparison c = compare_with_reference(a8, mask_a, r8, mask_r, fg, signed_cfg);
+  EXPECT_EQ(p.num_regions, 4);
+  EXPECT_EQ(p.sign_rejected, 0);
+  ASSERT_EQ(c.num_regions, 2);
+  EXPECT_EQ(c.sign_rejected, 2);
+  EXPECT_EQ(cv::countNonZero(c.defect_mask(gap)), gap.area());
+  EXPECT_EQ(cv::countNonZero(c.defect_mask(excess)), excess.area());
+  EXPECT_EQ(cv::countNonZero(c.defect_mask(lobe)), 0);
+  EXPECT_EQ(cv::countNonZero(c.defect_mask(bright)), 0);
+  EXPECT_EQ(cv::countNonZero(c.defect_mask), gap.area() + excess.area());
+  // Labels are renumbered 1…2 with nothing left of the dropped regions.
+  double lo = 0, hi = 0;
+  cv::minMaxLoc(c.labels, &lo, &hi);
+  EXPECT_EQ(hi, 2);
+  EXPECT_EQ(cv::countNonZero(c.labels(lobe)), 0);
 }
 
 // A bead under deep skin: its contrast is 20 levels, so its 60 px gap differs from the reference
