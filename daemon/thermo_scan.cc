@@ -16,10 +16,12 @@ using Clock = std::chrono::steady_clock;
 
 constexpr const char* kReferencePrefix = "thermo-reference:";
 constexpr std::uint32_t kBrickMagic = 0x52544643;  // "CFTR"
-constexpr std::uint32_t kBrickVersion = 1;
+constexpr std::uint32_t kBrickVersion = 2;
 
 // Reference brick: magic, version, viewpoint (u32), pose (16 f64, column-major 4×4), width,
-// height (i32), width × height f32 phase (row-major). Little-endian host layout.
+// height (i32), width × height f32 phase (row-major); version 2 adds a u8 (1: a reflected-heat
+// index follows) and width × height f32 heat index. Little-endian host layout. Version-1
+// bricks (no index) are still read.
 std::vector<std::uint8_t> encode_reference(std::uint32_t viewpoint, const ThermoReference& r) {
   if (r.phase.empty() || r.phase.type() != CV_32FC1) {
     throw std::invalid_argument("thermo reference: phase must be a non-empty CV_32FC1 image");
@@ -38,6 +40,16 @@ std::vector<std::uint8_t> encode_reference(std::uint32_t viewpoint, const Thermo
   put(&w, 4);
   put(&h, 4);
   for (int v = 0; v < h; ++v) put(r.phase.ptr<float>(v), static_cast<std::size_t>(w) * 4);
+  const bool heat = !r.heat_index.empty();
+  if (heat && (r.heat_index.size() != r.phase.size() || r.heat_index.type() != CV_32FC1)) {
+    throw std::invalid_argument(
+        "thermo reference: heat index must be CV_32FC1 of the phase's size");
+  }
+  const std::uint8_t has_heat = heat ? 1 : 0;
+  put(&has_heat, 1);
+  if (heat) {
+    for (int v = 0; v < h; ++v) put(r.heat_index.ptr<float>(v), static_cast<std::size_t>(w) * 4);
+  }
   return out;
 }
 
@@ -54,9 +66,9 @@ ThermoReference decode_reference(std::span<const std::uint8_t> bytes, std::int64
   get(&magic, 4);
   get(&version, 4);
   get(&viewpoint, 4);
-  if (magic != kBrickMagic || version != kBrickVersion) {
+  if (magic != kBrickMagic || version < 1 || version > kBrickVersion) {
     throw store::StoreError("thermo reference brick " + std::to_string(key) +
-                            ": not a version-1 reference (magic/version)");
+                            ": not a version-1 or -2 reference (magic/version)");
   }
   Eigen::Matrix4d m;
   get(m.data(), 16 * sizeof(double));
@@ -70,6 +82,17 @@ ThermoReference decode_reference(std::span<const std::uint8_t> bytes, std::int64
   r.T_part_camera.matrix() = m;
   r.phase.create(h, w, CV_32FC1);
   for (int v = 0; v < h; ++v) get(r.phase.ptr<float>(v), static_cast<std::size_t>(w) * 4);
+  if (version >= 2) {
+    std::uint8_t has_heat = 0;
+    get(&has_heat, 1);
+    if (has_heat > 1) {
+      throw store::StoreError("thermo reference brick " + std::to_string(key) + ": bad heat flag");
+    }
+    if (has_heat) {
+      r.heat_index.create(h, w, CV_32FC1);
+      for (int v = 0; v < h; ++v) get(r.heat_index.ptr<float>(v), static_cast<std::size_t>(w) * 4);
+    }
+  }
   if (at != bytes.size()) {
     throw store::StoreError("thermo reference brick " + std::to_string(key) + ": trailing bytes");
   }
@@ -177,6 +200,10 @@ struct ThermoScanRunner::Impl {
   store::ScanStore* store = nullptr;
   std::unique_ptr<mapping::SurfaceProjector> projector;
   std::unique_ptr<thermo::PptAccumulator> ppt;
+  std::unique_ptr<thermo::HeatIndexAccumulator> heat;
+  // The last frames before the flash (the heat index's baseline), a ring of kBaselineFrames.
+  static constexpr int kBaselineFrames = 8;
+  std::vector<cv::Mat> pre_flash;
 
   ThermoReferenceViews library;   // of the running scan's part type
   ThermoReferenceViews recorded;  // reference mode
@@ -221,6 +248,9 @@ ThermoScanRunner::ThermoScanRunner(const ThermoScanConfig& config, drivers::Came
   m.store = &store;
   m.projector = mapping::make_surface_projector(config.projector, mesh);
   m.ppt = std::make_unique<thermo::PptAccumulator>(m.config.ppt, config.width, config.height);
+  m.heat = std::make_unique<thermo::HeatIndexAccumulator>(config.width, config.height);
+  m.pre_flash.resize(Impl::kBaselineFrames);
+  for (cv::Mat& f : m.pre_flash) f.create(config.height, config.width, CV_16UC1);  // own buffers
 }
 
 ThermoScanRunner::~ThermoScanRunner() = default;
@@ -250,8 +280,9 @@ ThermoViewResult ThermoScanRunner::Impl::record(std::uint32_t viewpoint) {
                drivers::to_string(f.format) + ", expected " + std::to_string(config.width) + "x" +
                std::to_string(config.height) + " Mono16");
   };
-  // Wait for the flash frame.
+  // Wait for the flash frame; the frames before it are the heat index's baseline.
   double last_mean = -1;
+  int pre_seen = 0;
   std::uint64_t last_id = 0;
   bool flash = false;
   for (int k = 0; k < config.max_frames_before_flash && !flash; ++k) {
@@ -269,6 +300,11 @@ ThermoViewResult ThermoScanRunner::Impl::record(std::uint32_t viewpoint) {
     }
     const double mean = sparse_mean(*f);
     if (last_mean >= 0 && mean - last_mean > config.flash_min_rise_counts) flash = true;
+    if (!flash) {
+      const cv::Mat img(f->height, f->width, CV_16UC1, f->pixels.data());
+      img.copyTo(pre_flash[static_cast<std::size_t>(pre_seen % kBaselineFrames)]);
+      ++pre_seen;
+    }
     last_mean = mean;
     last_id = f->frame_id;
   }
@@ -278,8 +314,12 @@ ThermoViewResult ThermoScanRunner::Impl::record(std::uint32_t viewpoint) {
                " frames (mean rise > " + std::to_string(config.flash_min_rise_counts) + " counts)");
     return r;
   }
-  // The N frames after the flash, streamed into the PPT.
+  // The N frames after the flash, streamed into the PPT and the heat index.
   ppt->reset();
+  heat->reset();
+  for (int k = 0; k < std::min(pre_seen, kBaselineFrames); ++k) {
+    heat->add_baseline(pre_flash[static_cast<std::size_t>(k)]);
+  }
   for (int k = 0; k < n; ++k) {
     auto f = camera->next_frame(timeout);
     if (!f) {
@@ -305,8 +345,10 @@ ThermoViewResult ThermoScanRunner::Impl::record(std::uint32_t viewpoint) {
     last_id = f->frame_id;
     const cv::Mat img(f->height, f->width, CV_16UC1, f->pixels.data());
     ppt->add_frame(img);
+    heat->add_frame(img);
   }
   r.phase = ppt->result().phase.at(0).clone();
+  r.heat_index = heat->result();  // empty without a frame before the flash
   ++views_accepted;
   return r;
 }
@@ -316,7 +358,10 @@ void ThermoScanRunner::Impl::store_view(const ThermoViewResult& r) {
   nlohmann::json j = {{"viewpoint", r.viewpoint},
                       {"accepted", r.accepted()},
                       {"reason", r.reason},
-                      {"frames_recorded", r.frames_recorded}};
+                      {"frames_recorded", r.frames_recorded},
+                      {"heat_tested", r.heat_tested},
+                      {"regions_dropped",
+                       {{"sign_test", r.sign_rejected}, {"heat_test", r.heat_rejected}}}};
   nlohmann::json defects_json = nlohmann::json::array();
   for (std::size_t i = 0; i < r.regions.size(); ++i) {
     const auto& d = r.regions[i];
@@ -385,8 +430,14 @@ ThermoViewResult ThermoScanRunner::in_position(std::uint32_t viewpoint,
     const cv::Mat ref_mask = thermo::segment_glue(ref8, geo.foreground, m.config.segmentation);
     const cv::Mat a8 = thermo::phase_to_8bit(r.phase, geo.foreground, m.config.phase);
     const cv::Mat mask = thermo::segment_glue(a8, geo.foreground, m.config.segmentation);
+    const bool heat = !ref->second.heat_index.empty() &&
+                      ref->second.heat_index.size() == r.heat_index.size();
     const thermo::Comparison c = thermo::compare_with_reference(
-        a8, mask, ref8, ref_mask, geo.foreground, m.config.comparison);
+        a8, mask, ref8, ref_mask, geo.foreground, m.config.comparison, {}, {},
+        heat ? r.heat_index : cv::Mat(), heat ? ref->second.heat_index : cv::Mat());
+    r.heat_tested = c.heat_tested;
+    r.sign_rejected = c.sign_rejected;
+    r.heat_rejected = c.heat_rejected;
     r.regions = thermo::measure_regions(c.labels, c.num_regions, geo);
     r.processing_ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
     // Kind: from the glue masks under the region (thermo::classify_regions).
@@ -450,7 +501,7 @@ ThermoViewResult ThermoScanRunner::record_reference(std::uint32_t viewpoint,
     r.viewpoint = viewpoint;
     m.reject(r, ThermoReject::kProcessing, std::string("recording: ") + e.what());
   }
-  if (r.accepted()) m.recorded[viewpoint] = {T_part_camera, r.phase.clone()};
+  if (r.accepted()) m.recorded[viewpoint] = {T_part_camera, r.phase.clone(), r.heat_index.clone()};
   return r;
 }
 

@@ -52,6 +52,7 @@
 #include "geometry/pose.h"
 #include "store/scan_store.h"
 #include "thermo/defects.h"
+#include "thermo/heat_index.h"
 #include "thermo/ppt.h"
 #include "thermo/segmentation.h"
 
@@ -85,7 +86,9 @@ const char* to_string(ThermoReject reason);  // "flash_failed", "no_flash", ...
 
 struct ThermoReference {
   geometry::Pose3 T_part_camera = geometry::Pose3::Identity();
-  cv::Mat phase;  // CV_32FC1, rad
+  cv::Mat phase;       // CV_32FC1, rad
+  cv::Mat heat_index;  // CV_32FC1 (thermo/heat_index.h); empty in a library recorded before it
+                       // (version-1 bricks): the comparison then skips the heat test
 };
 using ThermoReferenceViews = std::map<std::uint32_t, ThermoReference>;
 
@@ -105,6 +108,9 @@ struct ThermoViewResult {
   std::vector<thermo::DefectRegion> regions;
   std::vector<std::string> kinds;  // per region: thermo::to_string(DefectKind)
   cv::Mat phase;                   // the view's phase image (accepted sequences)
+  cv::Mat heat_index;              //   and its reflected-heat index (thermo/heat_index.h)
+  bool heat_tested = false;        // the comparison ran the heat test (the reference has an index)
+  int sign_rejected = 0, heat_rejected = 0;  // regions dropped by the sign and heat tests
   double processing_ms = 0;        // segmentation + comparison + areas
   bool accepted() const { return reject == ThermoReject::kNone; }
 };

@@ -99,6 +99,7 @@ void read_thermo_config(const config::Table& t, ThermoModeConfig& c) {
   q.get("diff_threshold", s.comparison.diff_threshold, Range::between(0, 255));
   q.get("min_region_px", s.comparison.min_region_px, Range::at_least(1));
   q.get("sign_test", s.comparison.sign_test);
+  q.get("heat_test", s.comparison.heat_test);
 
   if (t.has("T_flange_camera")) {
     geometry::Pose3 T = geometry::Pose3::Identity();

@@ -272,13 +272,36 @@ cv::Mat detection_threshold(const cv::Mat& rb, const cv::Mat& mask_r, const cv::
 Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, const cv::Mat& r8,
                                   const cv::Mat& mask_r, const cv::Mat& foreground,
                                   const ComparisonConfig& config,
-                                  const cv::Mat& reference_blurred, const cv::Mat& threshold_map) {
+                                  const cv::Mat& reference_blurred, const cv::Mat& threshold_map,
+                                  const cv::Mat& heat_a, const cv::Mat& heat_r) {
   throw_if(config.validate(), "ComparisonConfig");
   check_pair(a8, foreground, "compare_with_reference (A)");
   check_pair(r8, foreground, "compare_with_reference (R)");
   check_pair(mask_a, foreground, "compare_with_reference (mask A)");
   check_pair(mask_r, foreground, "compare_with_reference (mask R)");
+  const bool heat = config.heat_test && !heat_a.empty() && !heat_r.empty();
+  if (heat && (heat_a.size() != foreground.size() || heat_r.size() != foreground.size() ||
+               heat_a.type() != CV_32FC1 || heat_r.type() != CV_32FC1)) {
+    throw std::invalid_argument(
+        "compare_with_reference: heat indices must be CV_32FC1 of the image size");
+  }
+  // The glue's own polarity in the heat index: R's glue reflects less heat than its skin (mean
+  // h over R's glue mask below the mean over the rest of the foreground). Where the dark mask
+  // holds the higher index, the 8-bit image has the bead bright (the phase contrast turns over
+  // with the skin depth and the frequency): "brighter than R" then means more glue.
+  double heat_polarity = 0;
+  if (heat) {
+    cv::Mat skin;
+    cv::bitwise_and(foreground, ~mask_r, skin);
+    cv::Mat glue;
+    cv::bitwise_and(foreground, mask_r, glue);
+    if (cv::countNonZero(glue) > 0 && cv::countNonZero(skin) > 0) {
+      heat_polarity = cv::mean(heat_r, skin)[0] - cv::mean(heat_r, glue)[0];
+    }
+  }
   Comparison c;
+  c.heat_tested = heat && heat_polarity != 0;
+  c.heat_polarity = heat_polarity > 0 ? 1 : heat_polarity < 0 ? -1 : 0;
   cv::bitwise_or(mask_a, mask_r, c.union_mask);
   cv::bitwise_and(c.union_mask, foreground, c.union_mask);
   const cv::Mat ab = soft_blur(a8, config);
@@ -347,15 +370,19 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
   // those in R's glue mask (weighted by |A − R| so that the region's core decides where it lies,
   // not the flanks a sizing rule adds around it).
   std::vector<std::int64_t> signed_sum, abs_sum, abs_in_r;
-  if (config.sign_test) {
+  std::vector<double> heat_sum;  // Σ (h_A − h_R) per region (heat test)
+  if (config.sign_test || heat) {
     signed_sum.assign(static_cast<std::size_t>(n), 0);
     abs_sum.assign(static_cast<std::size_t>(n), 0);
     abs_in_r.assign(static_cast<std::size_t>(n), 0);
+    heat_sum.assign(static_cast<std::size_t>(n), 0.0);
     for (int r = 0; r < c.labels.rows; ++r) {
       const int* l = c.labels.ptr<int>(r);
       const std::uint8_t* pa = ab.ptr<std::uint8_t>(r);
       const std::uint8_t* pr = rb.ptr<std::uint8_t>(r);
       const std::uint8_t* mr = mask_r.ptr<std::uint8_t>(r);
+      const float* ha = heat ? heat_a.ptr<float>(r) : nullptr;
+      const float* hr = heat ? heat_r.ptr<float>(r) : nullptr;
       for (int u = 0; u < c.labels.cols; ++u) {
         if (!l[u]) continue;
         const auto i = static_cast<std::size_t>(l[u]);
@@ -363,6 +390,7 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
         signed_sum[i] += d;
         abs_sum[i] += std::abs(d);
         if (mr[u]) abs_in_r[i] += std::abs(d);
+        if (heat) heat_sum[i] += static_cast<double>(ha[u]) - static_cast<double>(hr[u]);
       }
     }
   }
@@ -372,14 +400,19 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
   for (int i = 1; i < n; ++i) {
     const int area = stats.at<int>(i, cv::CC_STAT_AREA);
     if (area < config.min_region_px) continue;
+    const auto j = static_cast<std::size_t>(i);
+    const bool less_glue = config.sign_test || heat ? signed_sum[j] > 0 : false;  // brighter
     if (config.sign_test) {
-      const auto j = static_cast<std::size_t>(i);
       const bool in_glue = 2 * abs_in_r[j] >= abs_sum[j];
-      const bool less_glue = signed_sum[j] > 0;  // brighter than R: less of the dark glue
       if (less_glue != in_glue) {
         ++c.sign_rejected;
         continue;
       }
+    }
+    // Less of the dark material: less glue (polarity +1) or less skin, i.e. more glue (−1).
+    if (c.heat_tested && (less_glue == (c.heat_polarity > 0)) != (heat_sum[j] > 0)) {
+      ++c.heat_rejected;
+      continue;
     }
     remap[i] = ++k;
   }
@@ -432,8 +465,12 @@ std::vector<DefectKind> classify_regions(const Comparison& c, const cv::Mat& mas
     const auto& n = counts[k];
     const int best = std::max({n[0], n[1], n[2]});
     if (best == 0) continue;
-    kinds[k] = best == n[0] ? DefectKind::kMissing : best == n[1] ? DefectKind::kExcess
-                                                                    : DefectKind::kWeak;
+    // With the bead bright (heat_polarity −1) the masks hold the skin: skin in R only is glue
+    // in A only.
+    const bool bright_bead = c.heat_polarity < 0;
+    const DefectKind r_only = bright_bead ? DefectKind::kExcess : DefectKind::kMissing;
+    const DefectKind a_only = bright_bead ? DefectKind::kMissing : DefectKind::kExcess;
+    kinds[k] = best == n[0] ? r_only : best == n[1] ? a_only : DefectKind::kWeak;
   }
   return kinds;
 }

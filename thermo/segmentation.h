@@ -115,11 +115,27 @@ struct ComparisonConfig {
   // phase the other way); the ring's lobes on the bead fail the test, real defects pass it.
   // false: the published rule.
   bool sign_test = true;
+  // The heat test (docs/thermography.md, "The heat test"; needs the reflected-heat index of A
+  // and R, heat_index.h, passed to compare_with_reference): a region is kept only where the
+  // index says the same as its phase: brighter than R (less glue) with more reflected heat than
+  // R (Σ over the region of h_A − h_R > 0), darker (more glue) with less. The phase's ring
+  // around a defect has the phase sign of the opposite change, the index has the defect's own
+  // sign there (heat spreads sideways with its sign). The glue's polarity comes from R itself:
+  // its glue mask must hold the lower index (glue reflects less heat than air); where it holds
+  // the higher, the bead is bright in this image and the test reads "brighter" as more glue
+  // (Comparison::heat_polarity). Skipped where either index is missing.
+  bool heat_test = true;
   std::vector<std::string> validate() const;
 };
 
 struct Comparison {
   int sign_rejected = 0;  // regions (≥ min_region_px) dropped by ComparisonConfig::sign_test
+  int heat_rejected = 0;  //   and by ComparisonConfig::heat_test (after the sign test)
+  bool heat_tested = false;  // the heat test ran (enabled, both indices given, R has glue)
+  // +1: R's glue mask has the lower heat index (the glue is dark, as the glue mask assumes);
+  // −1: the higher (the bead is bright in this image: the heat test reads the signs the other
+  // way); 0: not tested.
+  int heat_polarity = 0;
   cv::Mat union_mask;   // CV_8UC1 M = mask(A) ∪ mask(R) (∩ foreground)
   cv::Mat difference;   // CV_8UC1 |blur(A) − blur(R)| (everywhere)
   cv::Mat defect_mask;  // CV_8UC1 255 = defect pixels inside M (rule: ComparisonConfig::sizing)
@@ -129,19 +145,24 @@ struct Comparison {
 
 // Comparison of image A with the reference R of the same view. `reference_blurred` may be the
 // precomputed soft blur of R and `threshold_map` the precomputed detection_threshold() of R
-// (empty: computed here).
+// (empty: computed here). `heat_a`, `heat_r`: the reflected-heat indices of A and R
+// (HeatIndexAccumulator::result(), CV_32FC1 of the image size) for the heat test; empty: no
+// heat test.
 Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, const cv::Mat& r8,
                                   const cv::Mat& mask_r, const cv::Mat& foreground,
                                   const ComparisonConfig& config = {},
                                   const cv::Mat& reference_blurred = {},
-                                  const cv::Mat& threshold_map = {});
+                                  const cv::Mat& threshold_map = {}, const cv::Mat& heat_a = {},
+                                  const cv::Mat& heat_r = {});
 
 // What a defect region is, from the two glue masks under it (the majority of its pixels):
 //   kMissing: glue in the reference, none in the image (missing glue);
 //   kExcess:  glue in the image, none in the reference (glue beyond the reference's bead);
 //   kWeak:    glue in both (the bead is still seen, its signal changed: thin glue, porosity);
 //   kUnknown: in neither mask (a region of the union mask's rim).
-// The sign of A − R is not used: it flips with the frequency and the skin depth.
+// The sign of A − R is not used: it flips with the frequency and the skin depth. Where the
+// heat test found the bead bright in this image (Comparison::heat_polarity −1: the masks hold
+// the skin), missing and excess are swapped.
 enum class DefectKind { kMissing, kExcess, kWeak, kUnknown };
 const char* to_string(DefectKind kind);  // "missing_glue", "excess_glue", "thin_or_porous", "unknown"
 

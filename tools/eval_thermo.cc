@@ -39,6 +39,7 @@
 #include "sim/ir_cell.h"
 #include "thermo/defects.h"
 #include "thermo/frequency_choice.h"
+#include "thermo/heat_index.h"
 #include "thermo/ppt.h"
 #include "thermo/segmentation.h"
 #include "tools/commands.h"
@@ -78,6 +79,7 @@ struct EvalThermoArgs {
   double min_diff_threshold = thermo::ComparisonConfig{}.min_diff_threshold;
   int contrast_window_px = thermo::ComparisonConfig{}.contrast_window_px;
   bool sign_test = thermo::ComparisonConfig{}.sign_test;
+  bool heat_test = thermo::ComparisonConfig{}.heat_test;
 };
 
 struct MeanWorst {
@@ -186,23 +188,32 @@ struct ViewResult {
   cv::Mat phase, o8, mask_usm, mask_otsu, blurred;
 };
 
-// Renders the sequence of `part` at `view` and streams it through the PPT.
+// Renders the sequence of `part` at `view` and streams it through the PPT (and, with `heat`,
+// the reflected-heat index: the frames before the flash as its baseline).
 std::vector<cv::Mat> render_phase(const sim::IrCell& cell, const sim::IrPart& part, int view,
                                   std::uint64_t seed, const thermo::PptConfig& ppt,
-                                  double& ppt_seconds, sim::IrViewTruth* truth) {
+                                  double& ppt_seconds, sim::IrViewTruth* truth,
+                                  cv::Mat* heat = nullptr) {
   sim::IrViewRenderer renderer(cell, part, view, seed);
   if (truth) *truth = renderer.truth();
   thermo::PptConfig c = ppt;
   c.first_frame = renderer.flash_frame() + 1;
   thermo::PptAccumulator acc(c, cell.config().camera.width, cell.config().camera.height);
+  thermo::HeatIndexAccumulator hacc(cell.config().camera.width, cell.config().camera.height);
   cv::Mat frame;
   ppt_seconds = 0;
   for (int k = 0; k < renderer.num_frames(); ++k) {
     renderer.render_frame(k, frame);
+    if (heat) {
+      const int fl = renderer.flash_frame();
+      if (k < fl) hacc.add_baseline(frame);
+      if (k > fl && k <= fl + c.num_frames) hacc.add_frame(frame);
+    }
     const auto t0 = Clock::now();
     acc.add_frame(frame);
     ppt_seconds += ms_since(t0) * 1e-3;
   }
+  if (heat) *heat = hacc.result();
   const auto t0 = Clock::now();
   std::vector<cv::Mat> phase = acc.result().phase;
   ppt_seconds += ms_since(t0) * 1e-3;
@@ -277,6 +288,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   cmp.min_diff_threshold = a.min_diff_threshold;
   cmp.contrast_window_px = a.contrast_window_px;
   cmp.sign_test = a.sign_test;
+  cmp.heat_test = a.heat_test;
   if (!cmp.validate().empty()) throw UsageError("comparison: " + cmp.validate().front());
 
   std::fprintf(stderr, "eval thermo: building parts (1 reference + %d)...\n", a.parts);
@@ -303,6 +315,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   Scores s_usm, s_otsu;
   std::vector<double> ms_image, ppt_s, ms_geometry;
   long sign_rejected = 0;  // regions the sign test dropped (unsharp-mask path)
+  long heat_rejected = 0;  //   and the heat test
   nlohmann::json per = nlohmann::json::array();
   std::map<std::pair<std::size_t, int>, std::array<double, 5>> sweep;
   nlohmann::json choices = nlohmann::json::array();
@@ -328,8 +341,9 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   }
   for (int v = 0; v < a.views; ++v) {
     double pt = 0;
+    cv::Mat ref_heat;
     const std::vector<cv::Mat> ref_phases =
-        render_phase(cell, reference, v, a.seed, ppt, pt, nullptr);
+        render_phase(cell, reference, v, a.seed, ppt, pt, nullptr, &ref_heat);
     std::size_t fsel = 0, fsel_chosen = 0;
     bool invert_chosen = a.invert;
     if (n_candidates > 0) {
@@ -370,7 +384,9 @@ void run_eval_thermo(const EvalThermoArgs& a) {
     ppt_s.push_back(pt);
     for (int p = 0; p < a.parts; ++p) {
       sim::IrViewTruth truth;
-      const std::vector<cv::Mat> phases = render_phase(cell, parts[p], v, a.seed, ppt, pt, &truth);
+      cv::Mat heat;
+      const std::vector<cv::Mat> phases =
+          render_phase(cell, parts[p], v, a.seed, ppt, pt, &truth, &heat);
       const cv::Mat& phase = phases[fsel];
       ppt_s.push_back(pt);
       // Geometry of the view from the robot's reported pose (computed once per viewpoint in a
@@ -424,17 +440,18 @@ void run_eval_thermo(const EvalThermoArgs& a) {
       const auto t0 = Clock::now();
       const cv::Mat o8 = thermo::phase_to_8bit(phase, geo.foreground, pc);
       const cv::Mat mask = thermo::segment_glue(o8, geo.foreground, usm);
-      const thermo::Comparison c =
+      thermo::Comparison c =
           thermo::compare_with_reference(o8, mask, ref8, ref_usm, geo.foreground, cmp, ref_blur,
-                                         thr_usm);
+                                         thr_usm, heat, ref_heat);
       sign_rejected += c.sign_rejected;
+      heat_rejected += c.heat_rejected;
       const auto regions = thermo::measure_regions(c.labels, c.num_regions, geo);
       const auto kinds = thermo::classify_regions(c, mask, ref_usm);
       ms_image.push_back(ms_since(t0));
       const cv::Mat mask_o = thermo::segment_glue(o8, geo.foreground, otsu);
       const thermo::Comparison co =
           thermo::compare_with_reference(o8, mask_o, ref8, ref_otsu, geo.foreground, cmp, ref_blur,
-                                         thr_otsu);
+                                         thr_otsu, heat, ref_heat);
       const auto regions_o = thermo::measure_regions(co.labels, co.num_regions, geo);
 
       cv::Mat gt;
@@ -451,7 +468,8 @@ void run_eval_thermo(const EvalThermoArgs& a) {
             const cv::Mat a8s = thermo::phase_to_8bit(phases[fi], geo.foreground, q);
             const auto cs = thermo::compare_with_reference(
                 a8s, thermo::segment_glue(a8s, geo.foreground, usm), r8s,
-                thermo::segment_glue(r8s, geo.foreground, usm), geo.foreground, cmp);
+                thermo::segment_glue(r8s, geo.foreground, usm), geo.foreground, cmp, {}, {}, heat,
+                ref_heat);
             cv::Mat fp = cs.defect_mask & ~gt, fn = gt & ~cs.defect_mask;
             const double m = std::max(1, cv::countNonZero(cs.union_mask));
             auto& acc = sweep[{fi, inv * 100000 + static_cast<int>(gain)}];
@@ -627,7 +645,8 @@ void run_eval_thermo(const EvalThermoArgs& a) {
           const thermo::GlueSegmentationConfig& sg = mth == 0 ? usm : otsu;
           const thermo::Comparison cvv = thermo::compare_with_reference(
               a8v, thermo::segment_glue(a8v, geo.foreground, sg), r8v,
-              thermo::segment_glue(r8v, geo.foreground, sg), geo.foreground, cv_cmp, rbv);
+              thermo::segment_glue(r8v, geo.foreground, sg), geo.foreground, cv_cmp, rbv, {}, heat,
+              ref_heat);
           const auto rv = thermo::measure_regions(cvv.labels, cvv.num_regions, geo);
           double dm = 0;
           for (const auto& r : rv) dm += r.area_m2 * 1e6;
@@ -727,6 +746,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   doc["comparisons"] = a.parts * a.views;
   doc["ms_per_image"] = mean(ms_image);
   doc["sign_rejected_regions"] = sign_rejected;  // unsharp-mask path, --sign-test
+  doc["heat_rejected_regions"] = heat_rejected;  // unsharp-mask path, --heat-test
   doc["ppt_seconds_per_sequence"] = mean(ppt_s);
   doc["otsu"] = s_otsu.json();
   doc["settings"] = {{"parts", a.parts},
@@ -748,6 +768,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                      {"min_diff_threshold", a.min_diff_threshold},
                      {"contrast_window_px", a.contrast_window_px},
                      {"sign_test", a.sign_test},
+                     {"heat_test", a.heat_test},
                      {"defects", defects_total},
                      {"width", cc.camera.width},
                      {"height", cc.camera.height},
@@ -1093,6 +1114,10 @@ void add_thermo_commands(CLI::App& app) {
   cmd->add_option("--sign-test", a->sign_test,
                   "drop regions whose sign of A - R contradicts where they lie (thermo/"
                   "segmentation.h, ComparisonConfig::sign_test)")
+      ->capture_default_str();
+  cmd->add_option("--heat-test", a->heat_test,
+                  "drop regions whose reflected-heat index contradicts their phase (thermo/"
+                  "heat_index.h, ComparisonConfig::heat_test)")
       ->capture_default_str();
   cmd->add_flag("--variants", a->variants,
                 "also score the fixed and the chosen bin, each with threshold and half-max "

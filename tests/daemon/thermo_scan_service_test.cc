@@ -94,6 +94,7 @@ fy_px = 401
 median_aperture_px = 7
 [thermo.comparison]
 sign_test = false
+heat_test = false
 [[thermo.viewpoint]]
 index = 3
 [thermo.viewpoint.T_part_camera]
@@ -113,6 +114,7 @@ q_wxyz = [1.0, 0.0, 0.0, 0.0]
   EXPECT_DOUBLE_EQ(c.thermo->intrinsics.cx, 159.5);
   EXPECT_EQ(c.thermo->scan.segmentation.median_aperture_px, 7);
   EXPECT_FALSE(c.thermo->scan.comparison.sign_test);  // default true
+  EXPECT_FALSE(c.thermo->scan.comparison.heat_test);  // default true
   ASSERT_EQ(c.thermo->viewpoints.count(3), 1u);
   EXPECT_NEAR(c.thermo->viewpoints.at(3).translation().z(), 0.3, 1e-12);
   EXPECT_FALSE(daemon::parse_daemon_config("").thermo.has_value());

@@ -165,6 +165,64 @@ TEST(ThermoScan, ReferenceLibraryRoundTripsThroughTheStoreNewestVersionWins) {
   EXPECT_FALSE(daemon::load_reference_library(store, "other").has_value());
 }
 
+// Version 2 carries the reflected-heat index; a version-1 brick (phase only, as written before
+// it) is still read, without an index (the comparison then skips the heat test).
+TEST(ThermoScan, ReferenceLibraryKeepsTheHeatIndexAndReadsVersionOneBricks) {
+  store::ScanStore store(temp_db("library-v2"));
+  daemon::ThermoReferenceViews views;
+  daemon::ThermoReference r;
+  r.phase = cv::Mat(6, 8, CV_32FC1, cv::Scalar(-0.25f));
+  r.heat_index = cv::Mat(6, 8, CV_32FC1, cv::Scalar(1.5f));
+  r.heat_index.at<float>(2, 3) = 1.125f;
+  views[4] = r;
+  daemon::save_reference_library(store, "blade", views);
+  auto loaded = daemon::load_reference_library(store, "blade");
+  ASSERT_TRUE(loaded.has_value());
+  ASSERT_FALSE(loaded->at(4).heat_index.empty());
+  EXPECT_FLOAT_EQ(loaded->at(4).heat_index.at<float>(2, 3), 1.125f);
+  EXPECT_FLOAT_EQ(loaded->at(4).heat_index.at<float>(0, 0), 1.5f);
+  r.heat_index = cv::Mat(5, 8, CV_32FC1, cv::Scalar(1.f));  // not the phase's size
+  views[4] = r;
+  EXPECT_THROW(daemon::save_reference_library(store, "blade", views), std::invalid_argument);
+
+  // A version-1 brick: magic "CFTR", version 1, viewpoint, pose, width, height, phase.
+  std::vector<std::uint8_t> v1;
+  auto put = [&](const void* p, std::size_t n) {
+    const auto* b = static_cast<const std::uint8_t*>(p);
+    v1.insert(v1.end(), b, b + n);
+  };
+  const std::uint32_t magic = 0x52544643, version = 1, viewpoint = 7;
+  put(&magic, 4);
+  put(&version, 4);
+  put(&viewpoint, 4);
+  const Eigen::Matrix4d m = Eigen::Matrix4d::Identity();
+  put(m.data(), 16 * sizeof(double));
+  const std::int32_t w = 2, h = 2;
+  put(&w, 4);
+  put(&h, 4);
+  const float phase[4] = {0.5f, -0.5f, 0.25f, 1.0f};
+  put(phase, sizeof phase);
+  store::ScanInfo info;
+  info.part_name = "thermo-reference:old";
+  const std::int64_t id = store.create_scan(info);
+  store.set_state(id, store::ScanState::kScanning);
+  const std::vector<store::BrickView> bricks = {{7, v1}};
+  store.checkpoint(id, bricks);
+  store.close_scan(id, store::ScanState::kDone, "{}");
+  loaded = daemon::load_reference_library(store, "old");
+  ASSERT_TRUE(loaded.has_value());
+  EXPECT_FLOAT_EQ(loaded->at(7).phase.at<float>(1, 1), 1.0f);
+  EXPECT_TRUE(loaded->at(7).heat_index.empty());
+  // Trailing bytes after a version-1 phase are still refused.
+  v1.push_back(0);
+  const std::int64_t bad = store.create_scan(info);
+  store.set_state(bad, store::ScanState::kScanning);
+  const std::vector<store::BrickView> bad_bricks = {{7, v1}};
+  store.checkpoint(bad, bad_bricks);
+  store.close_scan(bad, store::ScanState::kDone, "{}");
+  EXPECT_THROW(daemon::load_reference_library(store, "old"), store::StoreError);
+}
+
 // --- end to end over loopback -----------------------------------------------------------------
 
 std::vector<std::vector<std::uint16_t>> render(const sim::IrCell& cell, const sim::IrPart& part,
@@ -277,6 +335,8 @@ TEST(ThermoScan, EndToEndAgainstTheSimulatedIrCellOverLoopback) {
   runner.begin("thermo-1", "side-blade", {"side-blade #8", "", "", ""});
   r = runner.in_position(0, cell.reported_view_pose(0, 1));
   ASSERT_TRUE(r.accepted()) << r.reason;
+  // The reference was recorded with the frames before its flash: the heat test ran.
+  EXPECT_TRUE(r.heat_tested);
   ASSERT_FALSE(r.regions.empty());
   double total_mm2 = 0;
   bool on_the_defect = false;
@@ -290,10 +350,11 @@ TEST(ThermoScan, EndToEndAgainstTheSimulatedIrCellOverLoopback) {
     std::printf("region %zu: %s %d px %.1f mm², Δs %.1f mm, n %.1f mm\n", i, r.kinds[i].c_str(),
                 reg.area_px, reg.area_m2 * 1e6, ds * 1e3, sn.y() * 1e3);
     if (std::abs(ds) < 0.02 && std::abs(sn.y()) < 0.01) on_the_defect = true;
-    // The kind (printed) comes from the glue masks (thermo::classify_regions, tested in
-    // tests/thermo). This small fast cell (0.5 mm of skin at 0.5 Hz) finds the missing glue as
-    // two regions at its ends that A's mask calls glue and R's does not, so they read as excess
-    // glue (docs/thermography.md, "Defect kinds").
+    // This small fast cell (0.5 mm of skin at 0.5 Hz) shows the bead bright: its glue masks
+    // hold the skin, the missing glue comes out as two regions at its ends that A's mask calls
+    // "glue" and R's does not. The heat index of the reference tells the polarity, and the kind
+    // is read the right way round (thermo::classify_regions, docs/thermography.md).
+    EXPECT_EQ(r.kinds[i], "missing_glue") << i;
   }
   EXPECT_TRUE(on_the_defect) << "no region centred on the missing glue";
   // The true missing area: 40 mm × the bead width (12 ± 3 mm).

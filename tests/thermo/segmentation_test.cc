@@ -259,6 +259,60 @@ TEST(Comparison, TheSignTestKeepsRegionsWhoseSignMatchesWhereTheyLie) {
   EXPECT_EQ(cv::countNonZero(c.labels(lobe)), 0);
 }
 
+// The heat test: a region brighter than R (less glue) must have more reflected heat than R. A
+// gap with more heat passes; a bright patch on the bead with less heat (the phase's ring around
+// a defect) is dropped. The polarity comes from R: where its glue mask holds the higher index,
+// the same signs are read the other way round.
+TEST(Comparison, TheHeatTestKeepsRegionsWhoseHeatIndexAgreesWithTheirPhase) {
+  const cv::Rect band(0, 200, 480, 60), gap(100, 200, 60, 60), ring(300, 200, 40, 60);
+  cv::Mat fg(480, 480, CV_8UC1, cv::Scalar(255));
+  cv::Mat r8(480, 480, CV_8UC1, cv::Scalar(200)), mask_r(480, 480, CV_8UC1, cv::Scalar(0));
+  r8(band).setTo(120);
+  mask_r(band).setTo(255);
+  cv::Mat a8 = r8.clone();
+  a8(gap).setTo(200);
+  a8(ring).setTo(170);
+  cv::Mat heat_r(480, 480, CV_32FC1, cv::Scalar(1.5f));
+  heat_r(band).setTo(1.2f);  // glue reflects less
+  cv::Mat heat_a = heat_r.clone();
+  heat_a(gap) += 0.1;
+  heat_a(ring) -= 0.05;
+  ComparisonConfig cfg;
+  cfg.soft_blur_px = 1;
+  const Comparison without = compare_with_reference(a8, mask_r, r8, mask_r, fg, cfg);
+  EXPECT_EQ(without.num_regions, 2);
+  EXPECT_FALSE(without.heat_tested);
+  const Comparison c =
+      compare_with_reference(a8, mask_r, r8, mask_r, fg, cfg, {}, {}, heat_a, heat_r);
+  EXPECT_TRUE(c.heat_tested);
+  EXPECT_EQ(c.heat_polarity, 1);
+  ASSERT_EQ(c.num_regions, 1);
+  EXPECT_EQ(c.heat_rejected, 1);
+  EXPECT_EQ(cv::countNonZero(c.defect_mask(gap)), gap.area());
+  EXPECT_EQ(cv::countNonZero(c.defect_mask(ring)), 0);
+  // The bead holds the higher index: "brighter" is more glue, so the ring's loss of heat fits
+  // and the gap's gain does not.
+  cv::Mat flipped_r(480, 480, CV_32FC1, cv::Scalar(1.2f));
+  flipped_r(band).setTo(1.5f);
+  cv::Mat flipped_a = flipped_r.clone();
+  flipped_a(gap) += 0.1;
+  flipped_a(ring) -= 0.05;
+  const Comparison f =
+      compare_with_reference(a8, mask_r, r8, mask_r, fg, cfg, {}, {}, flipped_a, flipped_r);
+  EXPECT_EQ(f.heat_polarity, -1);
+  ASSERT_EQ(f.num_regions, 1);
+  EXPECT_EQ(cv::countNonZero(f.defect_mask(ring)), ring.area());
+  // Off: both regions, whatever the indices; indices of another size are refused.
+  ComparisonConfig off = cfg;
+  off.heat_test = false;
+  EXPECT_EQ(compare_with_reference(a8, mask_r, r8, mask_r, fg, off, {}, {}, heat_a, heat_r)
+                .num_regions,
+            2);
+  EXPECT_THROW(compare_with_reference(a8, mask_r, r8, mask_r, fg, cfg, {}, {},
+                                      cv::Mat(10, 10, CV_32FC1, cv::Scalar(1.f)), heat_r),
+               std::invalid_argument);
+}
+
 // A bead under deep skin: its contrast is 20 levels, so its 60 px gap differs from the reference
 // by ≈ 20, under the published threshold 25. The reference-contrast threshold (half of the
 // reference's own 20) finds the gap and nothing else; where the bead is strong (100 levels) and
