@@ -14,7 +14,8 @@
 // from a pool of --pool distinct synthetic cooling frames (64 × 640 KB, larger than the caches)
 // cycled in order, so every add_frame reads a frame from memory as a camera's would arrive; the
 // pool is generated before timing. Reports the median of --repeat runs (wall clock and the
-// process CPU time), seconds per sequence and frames/s.
+// process CPU time), seconds per sequence and frames/s; then the reflected-heat index of the
+// same frames (thermo/heat_index.h, one thread), which the daemon computes beside the PPT.
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
@@ -32,6 +33,7 @@
 #include "bench/benches.h"
 #include "mapping/surface_projector.h"
 #include "thermo/defects.h"
+#include "thermo/heat_index.h"
 #include "thermo/ppt.h"
 #include "thermo/segmentation.h"
 
@@ -134,6 +136,26 @@ int run_ppt(int argc, char** argv) {
                              {"frames_per_s", frames / s},
                              {"phase_centre_rad", checksum}});
     }
+  }
+  {
+    // The reflected-heat index the daemon computes from the same frames (thermo/heat_index.h,
+    // one thread: 8 baseline frames and the sequence).
+    thermo::HeatIndexAccumulator heat(w, h);
+    std::vector<double> wall;
+    double checksum = 0;
+    for (int rep = 0; rep < repeat; ++rep) {
+      heat.reset();
+      const auto t0 = std::chrono::steady_clock::now();
+      for (int k = 0; k < 8; ++k) heat.add_baseline(frame_pool[k % pool]);
+      for (int k = 0; k < frames; ++k) heat.add_frame(frame_pool[k % pool]);
+      const cv::Mat hi = heat.result();
+      wall.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+      checksum = hi.at<float>(h / 2, w / 2);
+    }
+    const double s = median(wall);
+    std::printf("%-9s %7d %12.3f %12s %10.0f\n", "heat", 1, s, "-", frames / s);
+    doc["heat_index"] = {{"threads", 1}, {"seconds_per_sequence", s}, {"frames_per_s", frames / s},
+                         {"index_centre", checksum}};
   }
   if (!json_path.empty()) {
     std::ofstream out(json_path);

@@ -401,16 +401,19 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
     const int area = stats.at<int>(i, cv::CC_STAT_AREA);
     if (area < config.min_region_px) continue;
     const auto j = static_cast<std::size_t>(i);
-    const bool less_glue = config.sign_test || heat ? signed_sum[j] > 0 : false;  // brighter
+    // Brighter than R: less of the dark material the glue masks hold.
+    const bool brighter = config.sign_test || heat ? signed_sum[j] > 0 : false;
     if (config.sign_test) {
-      const bool in_glue = 2 * abs_in_r[j] >= abs_sum[j];
-      if (less_glue != in_glue) {
+      const bool in_mask_r = 2 * abs_in_r[j] >= abs_sum[j];
+      if (brighter != in_mask_r) {
         ++c.sign_rejected;
         continue;
       }
     }
-    // Less of the dark material: less glue (polarity +1) or less skin, i.e. more glue (−1).
-    if (c.heat_tested && (less_glue == (c.heat_polarity > 0)) != (heat_sum[j] > 0)) {
+    // The dark material is the glue (polarity +1) or the skin (−1: brighter is more glue); less
+    // glue must come with more reflected heat.
+    const bool less_glue = brighter == (c.heat_polarity > 0);
+    if (c.heat_tested && less_glue != (heat_sum[j] > 0)) {
       ++c.heat_rejected;
       continue;
     }

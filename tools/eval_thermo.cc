@@ -316,6 +316,8 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   std::vector<double> ms_image, ppt_s, ms_geometry;
   long sign_rejected = 0;  // regions the sign test dropped (unsharp-mask path)
   long heat_rejected = 0;  //   and the heat test
+  long bright_bead = 0;    // comparisons whose reference index says the bead is bright
+  long heat_untested = 0;  // comparisons without the heat test (disabled, or no glue in R)
   nlohmann::json per = nlohmann::json::array();
   std::map<std::pair<std::size_t, int>, std::array<double, 5>> sweep;
   nlohmann::json choices = nlohmann::json::array();
@@ -445,6 +447,8 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                                          thr_usm, heat, ref_heat);
       sign_rejected += c.sign_rejected;
       heat_rejected += c.heat_rejected;
+      bright_bead += c.heat_polarity < 0 ? 1 : 0;
+      heat_untested += c.heat_tested ? 0 : 1;
       const auto regions = thermo::measure_regions(c.labels, c.num_regions, geo);
       const auto kinds = thermo::classify_regions(c, mask, ref_usm);
       ms_image.push_back(ms_since(t0));
@@ -747,6 +751,8 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   doc["ms_per_image"] = mean(ms_image);
   doc["sign_rejected_regions"] = sign_rejected;  // unsharp-mask path, --sign-test
   doc["heat_rejected_regions"] = heat_rejected;  // unsharp-mask path, --heat-test
+  doc["heat_polarity_bright_bead"] = bright_bead;
+  doc["heat_untested"] = heat_untested;
   doc["ppt_seconds_per_sequence"] = mean(ppt_s);
   doc["otsu"] = s_otsu.json();
   doc["settings"] = {{"parts", a.parts},
