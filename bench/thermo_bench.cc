@@ -4,7 +4,9 @@
 // defect regions with their areas on the mesh (view geometry precomputed per viewpoint). One
 // core (cv::setNumThreads(1)); median of --repeat runs. The image: a synthetic glue bead (dark,
 // 30 px, meandering) over an air-backed skin whose phase drifts with depth, noise, a 20 %
-// background border; the part has a 60 px gap in the bead. Acceptance (issue 8): ≤ 30 ms.
+// background border; the part has a 60 px gap in the bead. The comparison runs the sign and
+// the heat tests (ComparisonConfig defaults; synthetic heat indices). Acceptance (issue 8):
+// ≤ 30 ms.
 // Reports wall time and the thread's CPU time (on a loaded machine the wall time includes the
 // time the thread waited for the core).
 //
@@ -223,6 +225,13 @@ int run_thermo_seg(int argc, char** argv) {
   const cv::Mat r8 = thermo::phase_to_8bit(phase_r, geo.foreground);
   const cv::Mat mr = thermo::segment_glue(r8, geo.foreground, sc);
   const cv::Mat rb = thermo::soft_blur(r8, cc);
+  // Reflected-heat indices for the heat test (its cost does not depend on the values): the
+  // reference's bead reflects less, the gap of A more.
+  cv::Mat heat_r(h, w, CV_32FC1, cv::Scalar(1.5f));
+  heat_r.setTo(1.2f, mr);
+  cv::Mat heat_a = heat_r.clone();
+  heat_a.setTo(1.5f, thermo::segment_glue(thermo::phase_to_8bit(phase_a, geo.foreground),
+                                          geo.foreground, sc) == 0);
   std::vector<double> t_all, t_ref_blur, t_seg, t_otsu, cpu_all, t_half, cpu_half;
   auto thread_cpu_ms = [] {
     timespec ts{};
@@ -237,7 +246,8 @@ int run_thermo_seg(int argc, char** argv) {
     const cv::Mat a8 = thermo::phase_to_8bit(phase_a, geo.foreground);
     const cv::Mat ma = thermo::segment_glue(a8, geo.foreground, sc);
     auto t1 = std::chrono::steady_clock::now();
-    const auto c = thermo::compare_with_reference(a8, ma, r8, mr, geo.foreground, cc, rb);
+    const auto c = thermo::compare_with_reference(a8, ma, r8, mr, geo.foreground, cc, rb, {},
+                                                  heat_a, heat_r);
     const auto reg = thermo::measure_regions(c.labels, c.num_regions, geo);
     auto t2 = std::chrono::steady_clock::now();
     cpu_all.push_back(thread_cpu_ms() - c0);
