@@ -110,7 +110,8 @@ struct ComparisonConfig {
   // is dark in O by the glue mask's own definition, so a region brighter than R (A has less of
   // the dark glue: missing, thin or porous glue) must lie mostly in R's glue mask, and a region
   // darker than R (more glue: excess beyond the bead) mostly outside it ("mostly": at least
-  // half of the region's Σ |A − R|, so its core decides, not the flanks a sizing rule adds). The lateral diffusion gives every defect a ring of the opposite sign around it (the
+  // half of the region's Σ |A − R|, so its core decides, not the flanks a sizing rule adds).
+  // The lateral diffusion gives every defect a ring of the opposite sign around it (the
   // defect's extra or missing reflected heat reaches its neighbours late, which moves their
   // phase the other way); the ring's lobes on the bead fail the test, real defects pass it.
   // false: the published rule.

@@ -18,6 +18,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <optional>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
@@ -199,21 +200,20 @@ std::vector<cv::Mat> render_phase(const sim::IrCell& cell, const sim::IrPart& pa
   thermo::PptConfig c = ppt;
   c.first_frame = renderer.flash_frame() + 1;
   thermo::PptAccumulator acc(c, cell.config().camera.width, cell.config().camera.height);
-  thermo::HeatIndexAccumulator hacc(cell.config().camera.width, cell.config().camera.height);
+  std::optional<thermo::HeatIndexAccumulator> hacc;
+  if (heat) hacc.emplace(cell.config().camera.width, cell.config().camera.height);
+  const int fl = renderer.flash_frame();
   cv::Mat frame;
   ppt_seconds = 0;
   for (int k = 0; k < renderer.num_frames(); ++k) {
     renderer.render_frame(k, frame);
-    if (heat) {
-      const int fl = renderer.flash_frame();
-      if (k < fl) hacc.add_baseline(frame);
-      if (k > fl && k <= fl + c.num_frames) hacc.add_frame(frame);
-    }
+    if (hacc && k < fl) hacc->add_baseline(frame);
+    if (hacc && k > fl && k <= fl + c.num_frames) hacc->add_frame(frame);
     const auto t0 = Clock::now();
     acc.add_frame(frame);
     ppt_seconds += ms_since(t0) * 1e-3;
   }
-  if (heat) *heat = hacc.result();
+  if (hacc) *heat = hacc->result();
   const auto t0 = Clock::now();
   std::vector<cv::Mat> phase = acc.result().phase;
   ppt_seconds += ms_since(t0) * 1e-3;
@@ -442,7 +442,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
       const auto t0 = Clock::now();
       const cv::Mat o8 = thermo::phase_to_8bit(phase, geo.foreground, pc);
       const cv::Mat mask = thermo::segment_glue(o8, geo.foreground, usm);
-      thermo::Comparison c =
+      const thermo::Comparison c =
           thermo::compare_with_reference(o8, mask, ref8, ref_usm, geo.foreground, cmp, ref_blur,
                                          thr_usm, heat, ref_heat);
       sign_rejected += c.sign_rejected;
