@@ -15,12 +15,29 @@
 // over a defect and around it, while the PPT phase difference turns over around it (the heat
 // reaches the neighbours late): the phase's ring is told from the defect by the two signs.
 //
-// Thread-compatible value type; no allocation after construction.
+// Time gates (set_gates): the same ratio over a window of frames only, one image per gate:
+//   h_g = mean ΔT over the gate's frames / mean ΔT over the first `early_frames`.
+// Early gates see the interface before the lateral diffusion has spread its signal (σ² ≈ 2α t),
+// late gates see deeper interfaces (docs/thermography.md, "Time-gated sizing").
+//
+// Thread-compatible value type; no allocation after construction (and set_gates).
 #pragma once
 
 #include <opencv2/core.hpp>
+#include <vector>
 
 namespace cfrp::thermo {
+
+// The frames first … last after the flash (1-based: frame k is at t = k·Δt; inclusive).
+struct TimeGate {
+  int first = 1, last = 1;
+};
+
+// `count` consecutive gates, the first starting at first_s after the flash, each `ratio` times
+// longer than the one before (log-spaced: the interface of depth L shows at t ≈ L²/α), at the
+// frame period dt; gates shorter than a frame are widened to one frame. Empty for count < 1 or
+// non-positive arguments.
+std::vector<TimeGate> log_spaced_gates(double first_s, double ratio, int count, double dt_s);
 
 class HeatIndexAccumulator {
  public:
@@ -44,10 +61,21 @@ class HeatIndexAccumulator {
   // Starts a new sequence (keeps the buffers).
   void reset();
 
+  // Replaces the gates (and their sums: call before the first frame of a sequence).
+  void set_gates(const std::vector<TimeGate>& gates);
+  const std::vector<TimeGate>& gates() const { return gates_; }
+  // h_g per gate (CV_32FC1, 0 where not heated as in result()); an empty image for a gate whose
+  // frames have not all been added; empty when not ready().
+  std::vector<cv::Mat> gate_results() const;
+
  private:
+  cv::Mat ratio(const cv::Mat& sum, int n) const;
+
   int width_, height_, early_frames_;
   int baseline_frames_ = 0, frames_ = 0;
   cv::Mat baseline_, early_, total_;  // CV_64FC1 sums of the counts
+  std::vector<TimeGate> gates_;
+  std::vector<cv::Mat> gate_sums_;  // CV_64FC1 per gate
 };
 
 }  // namespace cfrp::thermo

@@ -40,6 +40,7 @@
 #include "sim/ir_cell.h"
 #include "thermo/defects.h"
 #include "thermo/frequency_choice.h"
+#include "thermo/gated_comparison.h"
 #include "thermo/heat_index.h"
 #include "thermo/ppt.h"
 #include "thermo/segmentation.h"
@@ -81,7 +82,105 @@ struct EvalThermoArgs {
   int contrast_window_px = thermo::ComparisonConfig{}.contrast_window_px;
   bool sign_test = thermo::ComparisonConfig{}.sign_test;
   bool heat_test = thermo::ComparisonConfig{}.heat_test;
+  bool gate_study = false;
+  std::string comparison = "gated";  // or "phase" (the published comparison)
+  thermo::GatedComparisonConfig gated;
+  thermo::GateSpec gate_spec;
 };
+
+// Diagnostics (--gate-study): per true defect and time gate, the gated log-ratio difference
+// against the reference and how well half-height thresholds size it.
+void gate_study(int v, int p, const sim::IrViewTruth& truth, const sim::IrPart& part,
+                const std::vector<thermo::TimeGate>& gates, double dt,
+                const std::vector<cv::Mat>& ga, const std::vector<cv::Mat>& gr,
+                const cv::Mat& fg, const cv::Mat& ref_mask) {
+  for (int id : truth.defect_ids) {
+    const cv::Mat lab = truth.defect_label == id + 1;
+    const int n = cv::countNonZero(lab & fg);
+    if (n < 50) continue;
+    const double depth = cv::mean(truth.skin_depth_m, lab)[0] * 1e3;
+    std::fprintf(stderr, "GS v%d p%d id%d %s depth %.2f n %d\n", v, p, id,
+                 sim::to_string(part.defects[id].type), depth, n);
+    cv::Mat near;
+    cv::dilate(lab, near, cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(81, 81)));
+    cv::Mat far = fg & ~near;
+    for (std::size_t g = 0; g < gates.size(); ++g) {
+      if (ga[g].empty() || gr[g].empty()) continue;
+      cv::Mat la, lr, d;
+      cv::log(cv::max(ga[g], 1e-3), la);
+      cv::log(cv::max(gr[g], 1e-3), lr);
+      d = la - lr;
+      d.setTo(0, ~fg);
+      cv::GaussianBlur(d, d, cv::Size(0, 0), 1.5);
+      // noise: MAD over far foreground
+      std::vector<float> vals;
+      for (int r = 0; r < d.rows; r += 2)
+        for (int c = 0; c < d.cols; c += 2)
+          if (far.at<uchar>(r, c)) vals.push_back(d.at<float>(r, c));
+      if (vals.size() < 100) continue;
+      std::nth_element(vals.begin(), vals.begin() + vals.size() / 2, vals.end());
+      const float med = vals[vals.size() / 2];
+      for (auto& x : vals) x = std::abs(x - med);
+      std::nth_element(vals.begin(), vals.begin() + vals.size() / 2, vals.end());
+      const double noise = 1.4826 * vals[vals.size() / 2];
+      const double S = cv::mean(d, lab)[0] - med;
+      const double sg = S >= 0 ? 1 : -1;
+      cv::Mat sd = (d - med) * sg;
+      std::vector<float> dv;
+      for (int r = 0; r < d.rows; ++r)
+        for (int c = 0; c < d.cols; ++c)
+          if (lab.at<uchar>(r, c)) dv.push_back(sd.at<float>(r, c));
+      std::sort(dv.begin(), dv.end());
+      const double peak = dv[dv.size() * 9 / 10];
+      // R's contrast near the defect
+      cv::Mat nr_glue = near & ref_mask & fg, nr_skin = near & ~ref_mask & fg;
+      const double C = cv::countNonZero(nr_glue) > 20 && cv::countNonZero(nr_skin) > 20
+                           ? cv::mean(lr, nr_skin)[0] - cv::mean(lr, nr_glue)[0]
+                           : 0;
+      auto size_at = [&](double thr, double& ratio, double& iou) {
+        cv::Mat over = (sd >= thr) & fg;
+        cv::Mat labels;
+        const int k = cv::connectedComponents(over, labels, 8, CV_32S);
+        std::vector<char> keep(k, 0);
+        for (int r = 0; r < d.rows; ++r)
+          for (int c = 0; c < d.cols; ++c)
+            if (lab.at<uchar>(r, c) && labels.at<int>(r, c) > 0) keep[labels.at<int>(r, c)] = 1;
+        int area = 0, inter = 0;
+        for (int r = 0; r < d.rows; ++r)
+          for (int c = 0; c < d.cols; ++c) {
+            const int l = labels.at<int>(r, c);
+            if (l > 0 && keep[l]) {
+              ++area;
+              if (lab.at<uchar>(r, c)) ++inter;
+            }
+          }
+        ratio = static_cast<double>(area) / n;
+        iou = static_cast<double>(inter) / (area + n - inter);
+      };
+      double r1, i1, r2, i2;
+      if (std::getenv("GS_DUMP") && g == 5) {
+        cv::Mat img;
+        sd.convertTo(img, CV_8U, 100.0 / peak, 128);
+        cv::Mat edge;
+        cv::morphologyEx(lab, edge, cv::MORPH_GRADIENT, cv::Mat());
+        img.setTo(255, edge);
+        cv::Mat half = (sd >= 0.5 * peak) & fg;
+        cv::morphologyEx(half, edge, cv::MORPH_GRADIENT, cv::Mat());
+        img.setTo(0, edge);
+        cv::imwrite(std::string(std::getenv("GS_DUMP")) + "/v" + std::to_string(v) + "p" +
+                        std::to_string(p) + "id" + std::to_string(id) + ".png",
+                    img);
+      }
+      size_at(0.5 * peak, r1, i1);
+      size_at(0.5 * std::abs(C), r2, i2);
+      std::fprintf(stderr,
+                   "GS   t %5.2f-%5.2f S %+.4f noise %.4f snr %6.1f peak %.4f C %+.4f | own "
+                   "%.2f iou %.2f | halfC %.2f iou %.2f\n",
+                   gates[g].first * dt, gates[g].last * dt, S, noise, S / noise, peak * sg, C, r1,
+                   i1, r2, i2);
+    }
+  }
+}
 
 struct MeanWorst {
   std::vector<double> v;
@@ -194,7 +293,9 @@ struct ViewResult {
 std::vector<cv::Mat> render_phase(const sim::IrCell& cell, const sim::IrPart& part, int view,
                                   std::uint64_t seed, const thermo::PptConfig& ppt,
                                   double& ppt_seconds, sim::IrViewTruth* truth,
-                                  cv::Mat* heat = nullptr) {
+                                  cv::Mat* heat = nullptr,
+                                  std::vector<cv::Mat>* gated = nullptr,
+                                  const std::vector<thermo::TimeGate>& gates = {}) {
   sim::IrViewRenderer renderer(cell, part, view, seed);
   if (truth) *truth = renderer.truth();
   thermo::PptConfig c = ppt;
@@ -202,6 +303,7 @@ std::vector<cv::Mat> render_phase(const sim::IrCell& cell, const sim::IrPart& pa
   thermo::PptAccumulator acc(c, cell.config().camera.width, cell.config().camera.height);
   std::optional<thermo::HeatIndexAccumulator> hacc;
   if (heat) hacc.emplace(cell.config().camera.width, cell.config().camera.height);
+  if (hacc && gated) hacc->set_gates(gates);
   const int fl = renderer.flash_frame();
   cv::Mat frame;
   ppt_seconds = 0;
@@ -214,6 +316,7 @@ std::vector<cv::Mat> render_phase(const sim::IrCell& cell, const sim::IrPart& pa
     ppt_seconds += ms_since(t0) * 1e-3;
   }
   if (hacc) *heat = hacc->result();
+  if (hacc && gated) *gated = hacc->gate_results();
   const auto t0 = Clock::now();
   std::vector<cv::Mat> phase = acc.result().phase;
   ppt_seconds += ms_since(t0) * 1e-3;
@@ -312,7 +415,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   };
   std::map<std::tuple<std::size_t, int, std::string>, OracleAcc> oracle;
   cv::setNumThreads(1);  // the per-image figure is for one core
-  Scores s_usm, s_otsu;
+  Scores s_usm, s_otsu, s_phase;
   std::vector<double> ms_image, ppt_s, ms_geometry;
   long sign_rejected = 0;  // regions the sign test dropped (unsharp-mask path)
   long heat_rejected = 0;  //   and the heat test
@@ -344,8 +447,15 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   for (int v = 0; v < a.views; ++v) {
     double pt = 0;
     cv::Mat ref_heat;
+    const double dt_frame = 1.0 / a.fps;
+    const std::vector<thermo::TimeGate> gates =
+        a.gate_study || a.comparison == "gated"
+            ? a.gate_spec.gates(dt_frame)
+                     : std::vector<thermo::TimeGate>{};
+    std::vector<cv::Mat> ref_gated, gated;
+    const std::vector<double> gate_times = a.gate_spec.mean_times_s(dt_frame);
     const std::vector<cv::Mat> ref_phases =
-        render_phase(cell, reference, v, a.seed, ppt, pt, nullptr, &ref_heat);
+        render_phase(cell, reference, v, a.seed, ppt, pt, nullptr, &ref_heat, &ref_gated, gates);
     std::size_t fsel = 0, fsel_chosen = 0;
     bool invert_chosen = a.invert;
     if (n_candidates > 0) {
@@ -388,7 +498,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
       sim::IrViewTruth truth;
       cv::Mat heat;
       const std::vector<cv::Mat> phases =
-          render_phase(cell, parts[p], v, a.seed, ppt, pt, &truth, &heat);
+          render_phase(cell, parts[p], v, a.seed, ppt, pt, &truth, &heat, &gated, gates);
       const cv::Mat& phase = phases[fsel];
       ppt_s.push_back(pt);
       // Geometry of the view from the robot's reported pose (computed once per viewpoint in a
@@ -442,9 +552,34 @@ void run_eval_thermo(const EvalThermoArgs& a) {
       const auto t0 = Clock::now();
       const cv::Mat o8 = thermo::phase_to_8bit(phase, geo.foreground, pc);
       const cv::Mat mask = thermo::segment_glue(o8, geo.foreground, usm);
+      thermo::GatedDiagnostics gdiag;
+      std::vector<cv::Mat> twin_gated;
+      if (a.oracle_twin && a.comparison == "gated") {
+        double ptw = 0;
+        cv::Mat th;
+        render_phase(cell, twins[p], v, a.seed, ppt, ptw, nullptr, &th, &twin_gated, gates);
+      }
       const thermo::Comparison c =
-          thermo::compare_with_reference(o8, mask, ref8, ref_usm, geo.foreground, cmp, ref_blur,
-                                         thr_usm, heat, ref_heat);
+          a.comparison == "gated"
+              ? thermo::compare_gated(gated, twin_gated.empty() ? ref_gated : twin_gated, gate_times, geo.foreground, mask, ref_usm,
+                                      a.gated, &gdiag)
+              : thermo::compare_with_reference(o8, mask, ref8, ref_usm, geo.foreground, cmp,
+                                               ref_blur, thr_usm, heat, ref_heat);
+      if (a.comparison == "gated") {
+        std::fprintf(stderr, "gated v%d p%d: detection gate %d k %.4f %.4f %.4f C %.4f n %.5f\n", v, p,
+                     gdiag.detection_gate, gdiag.k0[std::max(0, gdiag.detection_gate)],
+                     gdiag.k1[std::max(0, gdiag.detection_gate)],
+                     gdiag.k2[std::max(0, gdiag.detection_gate)],
+                     gdiag.detection_gate >= 0 ? gdiag.contrast[gdiag.detection_gate] : 0.0,
+                     gdiag.detection_gate >= 0 ? gdiag.noise[gdiag.detection_gate] : 0.0);
+        for (const auto& r : gdiag.regions) {
+          const int id = truth.defect_label.at<std::uint16_t>(r.peak);
+          std::string by;
+          for (double x : r.peak_over_contrast_by_gate) by += " " + std::to_string(x).substr(0, 5);
+          std::fprintf(stderr, "gated   region peak/C %.3f peak/n %.1f gate %d area %d truth %d |%s\n",
+                       r.peak_over_contrast, r.peak_over_noise, r.sizing_gate, r.area_px, id, by.c_str());
+        }
+      }
       sign_rejected += c.sign_rejected;
       heat_rejected += c.heat_rejected;
       bright_bead += c.heat_polarity < 0 ? 1 : 0;
@@ -457,9 +592,20 @@ void run_eval_thermo(const EvalThermoArgs& a) {
           thermo::compare_with_reference(o8, mask_o, ref8, ref_otsu, geo.foreground, cmp, ref_blur,
                                          thr_otsu, heat, ref_heat);
       const auto regions_o = thermo::measure_regions(co.labels, co.num_regions, geo);
+      // The published comparison (phase images, unsharp mask), scored beside the main one.
+      const thermo::Comparison cp =
+          a.comparison == "phase"
+              ? c
+              : thermo::compare_with_reference(o8, mask, ref8, ref_usm, geo.foreground, cmp,
+                                               ref_blur, thr_usm, heat, ref_heat);
+      const auto regions_p = thermo::measure_regions(cp.labels, cp.num_regions, geo);
 
       cv::Mat gt;
       cv::bitwise_and(truth.defect, geo.foreground, gt);
+      if (a.gate_study) {
+        gate_study(v, p, truth, parts[p], gates, dt_frame, gated, ref_gated, geo.foreground,
+                   ref_usm);
+      }
       const double gt_area_mm2 = thermo::masked_area_m2(gt, truth.footprint_m2) * 1e6;
       // Diagnostics: every (bin, polarity, gain) on the same sequences.
       for (std::size_t fi = 0; fi < phases.size() && !a.sweep_frequencies.empty(); ++fi) {
@@ -633,6 +779,9 @@ void run_eval_thermo(const EvalThermoArgs& a) {
       const nlohmann::json ju = score(c, s_usm, det_mm2, regions, kinds);
       const nlohmann::json jo =
           score(co, s_otsu, det_o_mm2, regions_o, thermo::classify_regions(co, mask_o, ref_otsu));
+      const nlohmann::json jp =
+          score(cp, s_phase, thermo::masked_area_m2(cp.defect_mask, geo.footprint_m2) * 1e6,
+                regions_p, thermo::classify_regions(cp, mask, ref_usm));
       // --variants: the same sequences with the fixed / chosen bin × threshold / half-max sizing.
       for (std::size_t vi = 0; vi < variants.size(); ++vi) {
         Variant& va = variants[vi];
@@ -668,6 +817,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                        {"part", p},
                        {"usm", ju},
                        {"otsu", jo},
+                       {"phase", jp},
                        {"regions", reg},
                        {"defects_in_view", truth.defect_ids.size()}});
       }
@@ -687,6 +837,47 @@ void run_eval_thermo(const EvalThermoArgs& a) {
         write_png(a.dump, tag + "_o8", o8);
         write_png(a.dump, tag + "_mask", mask);
         write_png(a.dump, tag + "_defects", c.defect_mask);
+        if (a.comparison == "gated") {
+          cv::Mat pic = c.difference.clone();
+          cv::Mat edge;
+          cv::morphologyEx(c.defect_mask, edge, cv::MORPH_GRADIENT, cv::Mat());
+          pic.setTo(0, edge);
+          cv::morphologyEx(gt, edge, cv::MORPH_GRADIENT, cv::Mat());
+          pic.setTo(255, edge);
+          write_png(a.dump, tag + "_gated", pic);
+          for (std::size_t k = 0; k < gdiag.regions.size(); ++k) {
+            const auto& r = gdiag.regions[k];
+            cv::Mat q;
+            r.sizing_e.convertTo(q, CV_8U, 100.0 / r.plateau, 100);
+            cv::morphologyEx(c.defect_mask, edge, cv::MORPH_GRADIENT, cv::Mat());
+            q.setTo(0, edge);
+            cv::morphologyEx(gt, edge, cv::MORPH_GRADIENT, cv::Mat());
+            q.setTo(255, edge);
+            const cv::Rect roi = cv::Rect(r.peak.x - 120, r.peak.y - 60, 240, 120) &
+                                 cv::Rect(0, 0, q.cols, q.rows);
+            cv::Mat big;
+            cv::resize(q(roi), big, cv::Size(), 3, 3, cv::INTER_NEAREST);
+            write_png(a.dump, tag + "_r" + std::to_string(k), big);
+            std::ofstream pf(a.dump + "/" + tag + "_r" + std::to_string(k) + ".txt");
+            cv::Point ctr = r.peak;
+            {
+              cv::Mat lab = truth.defect_label == truth.defect_label.at<std::uint16_t>(r.peak);
+              const cv::Moments mo = cv::moments(lab, true);
+              if (mo.m00 > 0) ctr = cv::Point(static_cast<int>(mo.m10 / mo.m00), static_cast<int>(mo.m01 / mo.m00));
+            }
+            pf << "plateau " << r.plateau << " centre " << ctr.x << " " << ctr.y << "\n";
+            for (int dy = -30; dy <= 30; ++dy) {
+              const int y = std::clamp(ctr.y + dy, 0, q.rows - 1);
+              pf << "col " << dy << " " << r.sizing_e.at<float>(y, ctr.x) / r.plateau << " "
+                 << (gt.at<uchar>(y, ctr.x) ? 1 : 0) << " " << (c.defect_mask.at<uchar>(y, ctr.x) ? 1 : 0) << "\n";
+            }
+            for (int dx = -120; dx <= 120; dx += 2) {
+              const int x = std::clamp(ctr.x + dx, 0, q.cols - 1);
+              pf << "row " << dx << " " << r.sizing_e.at<float>(ctr.y, x) / r.plateau << " "
+                 << (gt.at<uchar>(ctr.y, x) ? 1 : 0) << " " << (c.defect_mask.at<uchar>(ctr.y, x) ? 1 : 0) << "\n";
+            }
+          }
+        }
         write_png(a.dump, tag + "_gt", gt);
         write_png(a.dump, tag + "_truth_glue", truth.glue);
       }
@@ -702,7 +893,8 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   }
   // Per-defect breakdown (stderr): where FN and the area error come from.
   for (const auto& [name, sc] : {std::pair<const char*, const Scores*>{"usm", &s_usm},
-                                 std::pair<const char*, const Scores*>{"otsu", &s_otsu}}) {
+                                 std::pair<const char*, const Scores*>{"otsu", &s_otsu},
+                                 std::pair<const char*, const Scores*>{"phase", &s_phase}}) {
     auto line = [&](const std::string& key, const DefectTotals& t) {
       const auto j = t.json();
       std::fprintf(stderr,
@@ -755,6 +947,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
   doc["heat_untested"] = heat_untested;
   doc["ppt_seconds_per_sequence"] = mean(ppt_s);
   doc["otsu"] = s_otsu.json();
+  doc["phase"] = s_phase.json();
   doc["settings"] = {{"parts", a.parts},
                      {"views", a.views},
                      {"seed", a.seed},
@@ -775,6 +968,17 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                      {"contrast_window_px", a.contrast_window_px},
                      {"sign_test", a.sign_test},
                      {"heat_test", a.heat_test},
+                     {"comparison", a.comparison},
+                     {"gates", {{"first_s", a.gate_spec.first_s},
+                                {"ratio", a.gate_spec.ratio},
+                                {"count", a.gate_spec.count}}},
+                     {"gated", {{"detect_snr", a.gated.detect_snr},
+                                {"detect_contrast", a.gated.detect_contrast},
+                                {"size_onset", a.gated.size_onset},
+                                {"size_fraction", a.gated.size_fraction},
+                                {"local_px", a.gated.local_px},
+                                {"local_floor", a.gated.local_floor},
+                                {"work_scale", a.gated.work_scale}}},
                      {"defects", defects_total},
                      {"width", cc.camera.width},
                      {"height", cc.camera.height},
@@ -1133,6 +1337,24 @@ void add_thermo_commands(CLI::App& app) {
   cmd->add_option("--json", a->json, "write the results here");
   cmd->add_option("--dump", a->dump, "write the 8-bit phase images and masks (PNG) here");
   cmd->add_flag("--per-comparison", a->per_comparison, "add every comparison to the JSON");
+  cmd->add_flag("--gate-study", a->gate_study, "diagnostics: time-gated sizing per true defect");
+  cmd->add_option("--comparison", a->comparison,
+                  "gated (default: thermo/gated_comparison.h) or phase (the published "
+                  "comparison of PPT phase images); the other JSON blocks: \"phase\" is always "
+                  "the published comparison, \"otsu\" the same with Otsu segmentation")
+      ->check(CLI::IsMember({"phase", "gated"}));
+  cmd->add_option("--gated-snr", a->gated.detect_snr, "gated: detection |E| ≥ this × noise");
+  cmd->add_option("--gated-contrast", a->gated.detect_contrast,
+                  "gated: detection |E| ≥ this × the bead's contrast");
+  cmd->add_option("--gated-onset", a->gated.size_onset,
+                  "gated: sizing gate, peak ≥ this × the peak at the detection gate");
+  cmd->add_option("--gated-fraction", a->gated.size_fraction, "gated: sizing fraction of the peak");
+  cmd->add_option("--gated-local", a->gated.local_px, "gated: local maximum radius (px)");
+  cmd->add_option("--gated-floor", a->gated.local_floor, "gated: floor × plateau");
+  cmd->add_option("--gated-scale", a->gated.work_scale, "gated: analysis at 1/this size");
+  cmd->add_option("--gate-first", a->gate_spec.first_s, "gated: first gate's start (s)");
+  cmd->add_option("--gate-ratio", a->gate_spec.ratio, "gated: each gate this much longer");
+  cmd->add_option("--gate-count", a->gate_spec.count, "gated: number of gates");
   cmd->add_option("--lateral-scale", a->lateral_scale,
                   "diagnostics: scale the simulated in-plane diffusivities (lateral blur σ² ∝ it)")
       ->capture_default_str();

@@ -1,0 +1,385 @@
+#include "thermo/gated_comparison.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <opencv2/imgproc.hpp>
+#include <stdexcept>
+
+namespace cfrp::thermo {
+namespace {
+
+constexpr int kStride = 4;  // robust statistics on every fourth row and column (of the small image)
+
+// q-quantile (0 … 1) of v (reordered); NaN when empty.
+double quantile(std::vector<float>& v, double q) {
+  if (v.empty()) return std::nan("");
+  const auto k = static_cast<std::size_t>(std::clamp(q, 0.0, 1.0) * (v.size() - 1));
+  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k), v.end());
+  return v[k];
+}
+
+double mad_sigma(std::vector<float> v) {
+  const double m = quantile(v, 0.5);
+  for (auto& x : v) x = static_cast<float>(std::abs(x - m));
+  return 1.4826 * quantile(v, 0.5);
+}
+
+// Least squares d = k0 + k1 · x + k2 · y over the samples with |residual| ≤ 3σ of the previous
+// fit (three passes).
+void robust_fit(const std::vector<float>& x, const std::vector<float>& y,
+                const std::vector<float>& d, double k[3]) {
+  k[0] = k[1] = k[2] = 0;
+  double cut = std::numeric_limits<double>::infinity();
+  for (int it = 0; it < 3; ++it) {
+    cv::Matx33d ata = cv::Matx33d::zeros();
+    cv::Vec3d atb(0, 0, 0);
+    int n = 0;
+    for (std::size_t i = 0; i < x.size(); ++i) {
+      if (std::abs(d[i] - k[0] - k[1] * x[i] - k[2] * y[i]) > cut) continue;
+      const cv::Vec3d a(1.0, x[i], y[i]);
+      ata += a * a.t();
+      atb += a * static_cast<double>(d[i]);
+      ++n;
+    }
+    if (n < 10) return;
+    cv::Vec3d sol;
+    if (!cv::solve(ata, atb, sol, cv::DECOMP_SVD)) return;
+    for (int j = 0; j < 3; ++j) k[j] = sol[j];
+    std::vector<float> r(x.size());
+    for (std::size_t i = 0; i < x.size(); ++i) {
+      r[i] = static_cast<float>(d[i] - k[0] - k[1] * x[i] - k[2] * y[i]);
+    }
+    cut = 3.0 * mad_sigma(std::move(r));
+  }
+}
+
+struct Gate {
+  bool ok = false;
+  cv::Mat e;      // CV_32FC1 residual, smoothed (0 outside valid)
+  double noise = 0, contrast = 0, k[3] = {0, 0, 0};
+};
+
+cv::Mat log_of(const cv::Mat& h) {
+  cv::Mat l;
+  if (!h.empty()) cv::log(cv::max(h, 1e-6), l);
+  return l;
+}
+
+// lr, lr_dt: R's log h at the gate and its derivative over log t; la: A's log h.
+Gate analyse_gate(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& lr_dt, const cv::Mat& valid,
+                  const cv::Mat& glue_r, double smoothing_px) {
+  Gate g;
+  if (la.empty() || lr.empty() || lr_dt.empty()) return g;
+  const cv::Mat d = la - lr;
+  std::vector<float> xs, ys, ds, skin, glue;
+  for (int r = 0; r < d.rows; r += kStride) {
+    const uchar* v = valid.ptr<uchar>(r);
+    const uchar* gm = glue_r.ptr<uchar>(r);
+    const float* pr = lr.ptr<float>(r);
+    const float* pt = lr_dt.ptr<float>(r);
+    const float* pd = d.ptr<float>(r);
+    for (int c = 0; c < d.cols; c += kStride) {
+      if (!v[c]) continue;
+      xs.push_back(pr[c]);
+      ys.push_back(pt[c]);
+      ds.push_back(pd[c]);
+      (gm[c] ? glue : skin).push_back(pr[c]);
+    }
+  }
+  if (xs.size() < 100) return g;
+  robust_fit(xs, ys, ds, g.k);
+  cv::Mat e = d - g.k[0] - g.k[1] * lr - g.k[2] * lr_dt;
+  e.setTo(0, ~valid);
+  if (smoothing_px > 0) {
+    cv::Mat w, ew;
+    valid.convertTo(w, CV_32F, 1.0 / 255);
+    cv::GaussianBlur(e, ew, cv::Size(0, 0), smoothing_px);
+    cv::GaussianBlur(w, w, cv::Size(0, 0), smoothing_px);
+    cv::divide(ew, cv::max(w, 1e-3), e);
+    e.setTo(0, ~valid);
+  }
+  std::vector<float> es;
+  for (int r = 0; r < e.rows; r += kStride) {
+    const uchar* v = valid.ptr<uchar>(r);
+    const float* pe = e.ptr<float>(r);
+    for (int c = 0; c < e.cols; c += kStride) {
+      if (v[c]) es.push_back(pe[c]);
+    }
+  }
+  g.noise = mad_sigma(std::move(es));
+  if (skin.size() >= 100 && glue.size() >= 100) {
+    g.contrast = quantile(skin, 0.5) - quantile(glue, 0.1);
+  }
+  g.e = e;
+  g.ok = g.noise > 0;
+  return g;
+}
+
+}  // namespace
+
+std::vector<std::string> GateSpec::validate() const {
+  std::vector<std::string> e;
+  if (!(first_s > 0)) e.push_back("first_s must be > 0");
+  if (!(ratio > 1)) e.push_back("ratio must be > 1");
+  if (count < 1 || count > 64) e.push_back("count must be in [1, 64]");
+  return e;
+}
+
+std::vector<TimeGate> GateSpec::gates(double dt_s) const {
+  return log_spaced_gates(first_s, ratio, count, dt_s);
+}
+
+std::vector<double> GateSpec::mean_times_s(double dt_s) const {
+  std::vector<double> t;
+  for (const TimeGate& g : gates(dt_s)) t.push_back(0.5 * (g.first + g.last) * dt_s);
+  return t;
+}
+
+const char* to_string(ComparisonMethod m) {
+  return m == ComparisonMethod::kGated ? "gated" : "phase";
+}
+
+std::optional<ComparisonMethod> comparison_method_from_string(const std::string& s) {
+  if (s == "phase") return ComparisonMethod::kPhase;
+  if (s == "gated") return ComparisonMethod::kGated;
+  return std::nullopt;
+}
+
+std::vector<std::string> GatedComparisonConfig::validate() const {
+  std::vector<std::string> e;
+  if (!(smoothing_px >= 0)) e.push_back("smoothing_px must be ≥ 0");
+  if (!(detect_snr > 0)) e.push_back("detect_snr must be > 0");
+  if (!(detect_contrast >= 0)) e.push_back("detect_contrast must be ≥ 0");
+  if (!(size_onset > 0 && size_onset <= 1)) e.push_back("size_onset must be in (0, 1]");
+  if (!(size_fraction > 0 && size_fraction <= 1)) e.push_back("size_fraction must be in (0, 1]");
+  if (min_region_px < 1) e.push_back("min_region_px must be ≥ 1");
+  if (local_px < 0) e.push_back("local_px must be ≥ 0");
+  if (!(local_floor >= 0 && local_floor <= 1)) e.push_back("local_floor must be in [0, 1]");
+  if (work_scale != 1 && work_scale != 2 && work_scale != 4) {
+    e.push_back("work_scale must be 1, 2 or 4");
+  }
+  return e;
+}
+
+Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const std::vector<cv::Mat>& gates_r,
+                         const std::vector<double>& gate_times, const cv::Mat& foreground, const cv::Mat& glue_a, const cv::Mat& glue_r,
+                         const GatedComparisonConfig& config, GatedDiagnostics* diagnostics) {
+  if (const auto errors = config.validate(); !errors.empty()) {
+    std::string msg = "GatedComparisonConfig:";
+    for (const auto& e : errors) msg += " " + e + ";";
+    throw std::invalid_argument(msg);
+  }
+  if (gates_a.size() != gates_r.size() || gates_a.empty() ||
+      gate_times.size() != gates_a.size()) {
+    throw std::invalid_argument(
+        "compare_gated: A, R and the gate times need the same number (≥ 1) of gates");
+  }
+  for (double t : gate_times) {
+    if (!(t > 0)) throw std::invalid_argument("compare_gated: gate times must be > 0");
+  }
+  const cv::Size size = foreground.size();
+  auto check = [&](const cv::Mat& m, int type, const char* what) {
+    if (!m.empty() && (m.type() != type || m.size() != size)) {
+      throw std::invalid_argument(std::string("compare_gated: ") + what +
+                                  " does not match the foreground");
+    }
+  };
+  if (foreground.type() != CV_8UC1) throw std::invalid_argument("compare_gated: foreground");
+  check(glue_a, CV_8UC1, "glue_a");
+  check(glue_r, CV_8UC1, "glue_r");
+  if (glue_a.empty() || glue_r.empty()) throw std::invalid_argument("compare_gated: glue masks");
+  for (std::size_t i = 0; i < gates_a.size(); ++i) {
+    check(gates_a[i], CV_32FC1, "a gate image of A");
+    check(gates_r[i], CV_32FC1, "a gate image of R");
+  }
+
+  Comparison out;
+  out.union_mask = (glue_a | glue_r) & foreground;
+  out.defect_mask = cv::Mat::zeros(size, CV_8UC1);
+  out.difference = cv::Mat(size, CV_8UC1, cv::Scalar(128));
+  out.labels = cv::Mat::zeros(size, CV_32SC1);
+
+  // The analysis runs at 1 / work_scale of the size (the lateral diffusion has blurred every
+  // signal over several pixels); the sizing at the full size.
+  const int ws = config.work_scale;
+  const cv::Size small(std::max(1, size.width / ws), std::max(1, size.height / ws));
+  auto down = [&](const cv::Mat& m) {
+    if (ws == 1 || m.empty()) return m;
+    cv::Mat d;
+    cv::resize(m, d, small, 0, 0, cv::INTER_AREA);
+    return d;
+  };
+  auto down_mask = [&](const cv::Mat& m) {
+    if (ws == 1) return m;
+    cv::Mat d;
+    cv::resize(m, d, small, 0, 0, cv::INTER_AREA);
+    return cv::Mat(d >= 128);
+  };
+  const cv::Mat glue_r_s = down_mask(glue_r);
+  // Valid: heated in every gate of both.
+  // (h is 0 where the early frames were not heated: the same pixels in every gate.)
+  cv::Mat valid;
+  std::vector<cv::Mat> la(gates_a.size()), lr(gates_a.size());
+  for (std::size_t i = 0; i < gates_a.size(); ++i) {
+    if (gates_a[i].empty() || gates_r[i].empty()) continue;
+    const cv::Mat ha = down(gates_a[i]), hr = down(gates_r[i]);
+    if (valid.empty()) {
+      // Every full-size pixel of a small one heated and on the part (an average with the
+      // background is not a measurement).
+      const cv::Mat v = foreground & (gates_a[i] > 0) & (gates_r[i] > 0);
+      if (ws == 1) {
+        valid = v;
+      } else {
+        cv::resize(v, valid, small, 0, 0, cv::INTER_AREA);
+        valid = valid >= 255;
+      }
+    }
+    la[i] = log_of(ha);
+    lr[i] = log_of(hr);
+  }
+  if (valid.empty()) return out;
+  // d log h_R / d log t between the neighbouring gates (a skin thicker by a factor s looks
+  // like R at the times t / s²: the part's skin scale is this derivative's coefficient).
+  std::vector<cv::Mat> lr_dt(gates_a.size());
+  for (std::size_t i = 0; i < gates_a.size(); ++i) {
+    const std::size_t lo = i > 0 && !lr[i - 1].empty() ? i - 1 : i;
+    const std::size_t hi = i + 1 < lr.size() && !lr[i + 1].empty() ? i + 1 : i;
+    if (lo == hi || lr[i].empty()) continue;
+    const double span = std::log(gate_times[hi] / gate_times[lo]);
+    lr_dt[i] = (lr[hi] - lr[lo]) * (1.0 / span);
+  }
+  std::vector<Gate> g(gates_a.size());
+  int gd = -1;
+  double best = 0;
+  for (std::size_t i = 0; i < g.size(); ++i) {
+    g[i] = analyse_gate(la[i], lr[i], lr_dt[i], valid, glue_r_s, config.smoothing_px / ws);
+    if (g[i].ok && g[i].contrast > 0 && g[i].contrast / g[i].noise > best) {
+      best = g[i].contrast / g[i].noise;
+      gd = static_cast<int>(i);
+    }
+  }
+  if (diagnostics) {
+    *diagnostics = {};
+    diagnostics->detection_gate = gd;
+    for (const Gate& x : g) {
+      diagnostics->noise.push_back(x.noise);
+      diagnostics->contrast.push_back(x.contrast);
+      diagnostics->k0.push_back(x.k[0]);
+      diagnostics->k1.push_back(x.k[1]);
+      diagnostics->k2.push_back(x.k[2]);
+    }
+  }
+  if (gd < 0) return out;
+  const Gate& det = g[static_cast<std::size_t>(gd)];
+  {
+    cv::Mat d8;
+    det.e.convertTo(d8, CV_8U, 100.0 / det.contrast, 128);
+    cv::resize(d8, out.difference, size, 0, 0, cv::INTER_LINEAR);
+  }
+
+  // Detection (small size).
+  const double tau =
+      std::max(config.detect_snr * det.noise, config.detect_contrast * det.contrast);
+  const cv::Mat cand = (cv::abs(det.e) >= tau) & valid;
+  cv::Mat lab, stats, cent;
+  const int n = cv::connectedComponentsWithStats(cand, lab, stats, cent, 8, CV_32S);
+  const int min_small = std::max(1, config.min_region_px / (ws * ws));
+  const cv::Mat ellipse = cv::getStructuringElement(
+      cv::MORPH_ELLIPSE, cv::Size(2 * config.local_px + 1, 2 * config.local_px + 1));
+  for (int k = 1; k < n; ++k) {
+    if (stats.at<int>(k, cv::CC_STAT_AREA) < min_small) continue;
+    const cv::Rect bb(stats.at<int>(k, cv::CC_STAT_LEFT), stats.at<int>(k, cv::CC_STAT_TOP),
+                      stats.at<int>(k, cv::CC_STAT_WIDTH), stats.at<int>(k, cv::CC_STAT_HEIGHT));
+    cv::Mat comp = cv::Mat::zeros(small, CV_8UC1);
+    comp(bb).setTo(255, lab(bb) == k);
+    const double sign = cv::mean(det.e(bb), comp(bb))[0] >= 0 ? 1.0 : -1.0;
+    auto peak_in = [&](const cv::Mat& e, const cv::Mat& where, cv::Point* at) {
+      double mn = 0, mx = 0;
+      cv::Point pmn, pmx;
+      cv::minMaxLoc(e(bb), &mn, &mx, &pmn, &pmx, where(bb));
+      if (at) *at = (sign > 0 ? pmx : pmn) + bb.tl();
+      return sign > 0 ? mx : -mn;
+    };
+    const double pd = peak_in(det.e, comp, nullptr);
+    int gs = gd;
+    for (int i = 0; i < gd; ++i) {
+      if (!g[static_cast<std::size_t>(i)].ok) continue;
+      const double p = peak_in(g[static_cast<std::size_t>(i)].e, comp, nullptr);
+      if (p >= config.size_onset * pd &&
+          p >= config.detect_snr * g[static_cast<std::size_t>(i)].noise) {
+        gs = i;
+        break;
+      }
+    }
+    // Sizing at the full size, in the region's box (its detection extent and a margin).
+    const int margin_s = (2 * config.local_px) / ws + 2;
+    const cv::Rect box_s =
+        cv::Rect(stats.at<int>(k, cv::CC_STAT_LEFT) - margin_s,
+                 stats.at<int>(k, cv::CC_STAT_TOP) - margin_s,
+                 stats.at<int>(k, cv::CC_STAT_WIDTH) + 2 * margin_s,
+                 stats.at<int>(k, cv::CC_STAT_HEIGHT) + 2 * margin_s) &
+        cv::Rect(0, 0, small.width, small.height);
+    const cv::Rect box = cv::Rect(box_s.x * ws, box_s.y * ws, box_s.width * ws,
+                                  box_s.height * ws) &
+                         cv::Rect(0, 0, size.width, size.height);
+    cv::Mat se, comp_box;
+    const cv::Mat es = g[static_cast<std::size_t>(gs)].e(box_s) * sign;
+    if (ws == 1) {
+      se = es;
+      comp_box = comp(box_s);
+    } else {
+      cv::resize(es, se, box.size(), 0, 0, cv::INTER_LINEAR);
+      cv::resize(comp(box_s), comp_box, box.size(), 0, 0, cv::INTER_NEAREST);
+    }
+    const cv::Mat fg = foreground(box);
+    double p0 = 0;
+    cv::Point at;
+    cv::minMaxLoc(se, nullptr, &p0, nullptr, &at, comp_box & fg);
+    if (!(p0 > 0)) continue;
+    auto component_at = [&](const cv::Mat& over) {
+      cv::Mat l2;
+      cv::connectedComponents(over, l2, 8, CV_32S);
+      const int id = l2.at<int>(at);
+      return id > 0 ? cv::Mat(l2 == id) : cv::Mat(cv::Mat::zeros(se.size(), CV_8UC1));
+    };
+    // The region at half its maximum, then its plateau: the upper quartile inside it (robust
+    // to a noise peak).
+    const cv::Mat r0 = component_at((se >= config.size_fraction * p0) & fg);
+    std::vector<float> vals;
+    for (int r = 0; r < se.rows; ++r) {
+      const uchar* m = r0.ptr<uchar>(r);
+      const float* pe = se.ptr<float>(r);
+      for (int c = 0; c < se.cols; ++c) {
+        if (m[c]) vals.push_back(pe[c]);
+      }
+    }
+    const double plateau = vals.empty() ? p0 : quantile(vals, 0.75);
+    cv::Mat sized;
+    if (config.local_px > 0) {
+      // Half of the local maximum (within local_px): a defect whose signal changes along it
+      // (its width, depth or pores) keeps its weaker end; never below floor × the plateau.
+      cv::Mat local;
+      cv::dilate(se, local, ellipse);
+      sized = component_at((se >= config.size_fraction * local) &
+                           (se >= config.local_floor * plateau) & fg);
+    } else {
+      sized = component_at((se >= config.size_fraction * plateau) & fg);
+    }
+    cv::Mat dst = out.defect_mask(box);
+    dst |= sized;
+    if (diagnostics) {
+      diagnostics->regions.push_back({pd / det.contrast, pd / det.noise, gs,
+                                      cv::countNonZero(sized), at + box.tl(), se.clone(), plateau,
+                                      {}});
+      for (const Gate& x : g) {
+        diagnostics->regions.back().peak_over_contrast_by_gate.push_back(
+            x.ok && x.contrast > 0 ? peak_in(x.e, comp, nullptr) / x.contrast : 0.0);
+      }
+    }
+  }
+  out.num_regions = cv::connectedComponents(out.defect_mask, out.labels, 8, CV_32S) - 1;
+  return out;
+}
+
+}  // namespace cfrp::thermo

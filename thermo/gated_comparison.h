@@ -1,0 +1,112 @@
+// Comparison of a sequence with its reference in time gates (docs/thermography.md, "The gated
+// comparison"): defects found and sized before the lateral diffusion has spread them.
+//
+// Why: the PPT phase at 0.04 Hz is dominated by the late frames, when the heat reflected by the
+// glue has spread sideways by σ = √(2 α t) ≈ 10–14 mm, more than the 12 mm bead; deep defects
+// fall under the threshold and the found ones are sized by their blurred core. A gate of frames
+// early after the flash sees the same interface with a blur of 2–4 mm.
+//
+// Input: the gate images of A and R (HeatIndexAccumulator::set_gates / gate_results, the same
+// gates for both) and each gate's mean time after the flash. h_g = mean ΔT over the gate / mean
+// ΔT over the first frames, so flash energy and emissivity cancel. Per gate g:
+//
+//   D_g = log h_A,g − log h_R,g        (a defect changes the heat its interface sends back)
+//   E_g = D_g − (k0 + k1 · log h_R,g + k2 · ∂ log h_R / ∂ log t)
+//                                      (robust fit over the view, 3σ trimmed: a skin thicker
+//                                       by a factor s responds like R at t / s², k2 ≈ −2 (s−1);
+//                                       k0, k1: an offset and a scale of the contrast. That is
+//                                       the part, not a defect)
+//   n_g = 1.4826 · MAD of E_g          (the noise, over the view)
+//   C_g = R's own bead contrast: median log h_R over its skin − the lowest decile inside its
+//         glue mask
+//
+// Detection, at the gate g_d where R's bead is best seen (C_g / n_g largest): the connected
+// regions of |E| ≥ max(detect_snr · n, detect_contrast · C) with ≥ min_region_px pixels.
+// Sizing, per region: the earliest gate ≤ g_d where the region's peak |E| is at least
+// size_onset × its peak at g_d and detect_snr × that gate's noise (the signal is there, the blur
+// is the smallest). There the region is the pixels connected to its peak with |E| (its sign) ≥
+// size_fraction × the largest |E| within local_px, and ≥ local_floor × the region's plateau
+// (the upper quartile of its half-maximum region): the half-maximum rule, which puts the edge of
+// a blurred step at the step, applied locally so that a defect whose signal changes along it
+// (width, depth, pores) keeps its weaker end.
+//
+// The statistics and the detection run on images reduced by work_scale (area average; a small
+// pixel is valid only where all its full-size pixels are); the sizing runs at the full size in
+// each region's box (bilinear up-sampling of E).
+//
+// Thread-safe free function.
+#pragma once
+
+#include <opencv2/core.hpp>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "thermo/heat_index.h"
+#include "thermo/segmentation.h"
+
+namespace cfrp::thermo {
+
+// Pixel sizes are of the full-size image.
+struct GatedComparisonConfig {
+  double smoothing_px = 1.5;     // Gaussian σ on E
+  double detect_snr = 8.0;       // detection: |E| ≥ this × n (and sizing gate: peak ≥ this × n)
+  double detect_contrast = 0.2;  //   and |E| ≥ this × C (the bead's own contrast)
+  double size_onset = 0.25;      // sizing gate: peak ≥ this × the peak at the detection gate, (0, 1]
+  double size_fraction = 0.5;    // sizing: fraction of the local maximum, (0, 1]
+  int local_px = 12;             // radius of the local maximum (0: the region's plateau)
+  double local_floor = 0.25;     // never where |E| < this × the region's plateau, [0, 1]
+  int min_region_px = 30;        // detected regions smaller than this are dropped
+  int work_scale = 2;            // statistics and detection at 1/this of the size (1, 2, 4)
+  std::vector<std::string> validate() const;
+};
+
+// The gates of the comparison: log-spaced (log_spaced_gates) from first_s, each `ratio` times
+// longer, `count` of them. The defaults reach 0.2 · 1.5¹¹ = 17 s: a bead under 1.5 mm of skin
+// shows at L²/α ≈ 5.6 s.
+struct GateSpec {
+  double first_s = 0.2, ratio = 1.5;
+  int count = 11;
+  std::vector<std::string> validate() const;
+  // The gates at frame period dt and their mean times after the flash.
+  std::vector<TimeGate> gates(double dt_s) const;
+  std::vector<double> mean_times_s(double dt_s) const;
+};
+
+// Which comparison a scan runs: the published one of PPT phase images (segmentation.h,
+// compare_with_reference) or the gated one (compare_gated).
+enum class ComparisonMethod { kPhase, kGated };
+const char* to_string(ComparisonMethod m);  // "phase", "gated"
+// nullopt for an unknown name.
+std::optional<ComparisonMethod> comparison_method_from_string(const std::string& s);
+
+// What the comparison saw (for the evaluation and the logs).
+struct GatedDiagnostics {
+  int detection_gate = -1;
+  std::vector<double> noise, contrast, k0, k1, k2;  // per gate
+  // Per detected region (in detection order): peak |E| / C and / n at the detection gate, the
+  // sizing gate and the pixels it was sized to.
+  struct Region {
+    double peak_over_contrast = 0, peak_over_noise = 0;
+    int sizing_gate = -1, area_px = 0;
+    cv::Point peak;
+    cv::Mat sizing_e;  // sign × E at the sizing gate (CV_32FC1)
+    double plateau = 0;
+    std::vector<double> peak_over_contrast_by_gate;
+  };
+  std::vector<Region> regions;
+};
+
+// The defect regions of A against R. `gates_a`, `gates_r`: CV_32FC1 gate images of the image
+// size (0 = not heated; an empty image: a gate not recorded, skipped); `gate_times`: > 0, one
+// per gate; `glue_a`, `glue_r`: the glue masks (segment_glue of the phase images). The result
+// fills Comparison::defect_mask, labels, num_regions, union_mask (glue_a ∪ glue_r ∩ foreground,
+// for the metrics and classify_regions) and difference (128 + 100 · E / C at the detection
+// gate, 8-bit, for pictures). Throws std::invalid_argument for an invalid config, mismatched
+// images or gate counts.
+Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const std::vector<cv::Mat>& gates_r,
+                         const std::vector<double>& gate_times, const cv::Mat& foreground, const cv::Mat& glue_a, const cv::Mat& glue_r,
+                         const GatedComparisonConfig& config = {},
+                         GatedDiagnostics* diagnostics = nullptr);
+
+}  // namespace cfrp::thermo
