@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <nlohmann/json.hpp>
 #include <stdexcept>
@@ -16,12 +18,14 @@ using Clock = std::chrono::steady_clock;
 
 constexpr const char* kReferencePrefix = "thermo-reference:";
 constexpr std::uint32_t kBrickMagic = 0x52544643;  // "CFTR"
-constexpr std::uint32_t kBrickVersion = 2;
+constexpr std::uint32_t kBrickVersion = 3;
+constexpr std::uint32_t kMaxGates = 64;
 
 // Reference brick: magic, version, viewpoint (u32), pose (16 f64, column-major 4×4), width,
 // height (i32), width × height f32 phase (row-major); version 2 adds a u8 (1: a reflected-heat
-// index follows) and width × height f32 heat index. Little-endian host layout. Version-1
-// bricks (no index) are still read.
+// index follows) and width × height f32 heat index; version 3 adds the gate count (u32) and per
+// gate its first and last frame (i32) and width × height f32 image. Little-endian host layout.
+// Bricks of versions 1 and 2 are still read.
 std::vector<std::uint8_t> encode_reference(std::uint32_t viewpoint, const ThermoReference& r) {
   if (r.phase.empty() || r.phase.type() != CV_32FC1) {
     throw std::invalid_argument("thermo reference: phase must be a non-empty CV_32FC1 image");
@@ -50,6 +54,21 @@ std::vector<std::uint8_t> encode_reference(std::uint32_t viewpoint, const Thermo
   if (heat) {
     for (int v = 0; v < h; ++v) put(r.heat_index.ptr<float>(v), static_cast<std::size_t>(w) * 4);
   }
+  if (r.gates.size() != r.gate_frames.size() || r.gates.size() > kMaxGates) {
+    throw std::invalid_argument("thermo reference: one gate image per gate, at most 64");
+  }
+  const auto ng = static_cast<std::uint32_t>(r.gates.size());
+  put(&ng, 4);
+  for (std::size_t i = 0; i < r.gates.size(); ++i) {
+    const cv::Mat& g = r.gates[i];
+    if (g.size() != r.phase.size() || g.type() != CV_32FC1) {
+      throw std::invalid_argument("thermo reference: gate images must be CV_32FC1 of the phase's size");
+    }
+    const std::int32_t first = r.gate_frames[i].first, last = r.gate_frames[i].last;
+    put(&first, 4);
+    put(&last, 4);
+    for (int v = 0; v < h; ++v) put(g.ptr<float>(v), static_cast<std::size_t>(w) * 4);
+  }
   return out;
 }
 
@@ -68,7 +87,7 @@ ThermoReference decode_reference(std::span<const std::uint8_t> bytes, std::int64
   get(&viewpoint, 4);
   if (magic != kBrickMagic || version < 1 || version > kBrickVersion) {
     throw store::StoreError("thermo reference brick " + std::to_string(key) +
-                            ": not a version-1 or -2 reference (magic/version)");
+                            ": not a version-1 … 3 reference (magic/version)");
   }
   Eigen::Matrix4d m;
   get(m.data(), 16 * sizeof(double));
@@ -91,6 +110,25 @@ ThermoReference decode_reference(std::span<const std::uint8_t> bytes, std::int64
     if (has_heat) {
       r.heat_index.create(h, w, CV_32FC1);
       for (int v = 0; v < h; ++v) get(r.heat_index.ptr<float>(v), static_cast<std::size_t>(w) * 4);
+    }
+  }
+  if (version >= 3) {
+    std::uint32_t ng = 0;
+    get(&ng, 4);
+    if (ng > kMaxGates) {
+      throw store::StoreError("thermo reference brick " + std::to_string(key) + ": bad gate count");
+    }
+    for (std::uint32_t i = 0; i < ng; ++i) {
+      std::int32_t first = 0, last = 0;
+      get(&first, 4);
+      get(&last, 4);
+      if (first < 1 || last < first) {
+        throw store::StoreError("thermo reference brick " + std::to_string(key) + ": bad gate");
+      }
+      r.gate_frames.push_back({first, last});
+      cv::Mat g(h, w, CV_32FC1);
+      for (int v = 0; v < h; ++v) get(g.ptr<float>(v), static_cast<std::size_t>(w) * 4);
+      r.gates.push_back(g);
     }
   }
   if (at != bytes.size()) {
@@ -152,6 +190,8 @@ std::vector<std::string> ThermoScanConfig::validate() const {
   for (const auto& s : phase.validate()) e.push_back("thermo.phase: " + s);
   for (const auto& s : segmentation.validate()) e.push_back("thermo.segmentation: " + s);
   for (const auto& s : comparison.validate()) e.push_back("thermo.comparison: " + s);
+  for (const auto& s : gates.validate()) e.push_back("thermo.gates: " + s);
+  for (const auto& s : gated.validate()) e.push_back("thermo.gated: " + s);
   return e;
 }
 
@@ -249,6 +289,7 @@ ThermoScanRunner::ThermoScanRunner(const ThermoScanConfig& config, drivers::Came
   m.projector = mapping::make_surface_projector(config.projector, mesh);
   m.ppt = std::make_unique<thermo::PptAccumulator>(m.config.ppt, config.width, config.height);
   m.heat = std::make_unique<thermo::HeatIndexAccumulator>(config.width, config.height);
+  m.heat->set_gates(config.gates.gates(config.ppt.frame_period_s));
   m.pre_flash.resize(Impl::kBaselineFrames);
   for (cv::Mat& f : m.pre_flash) f.create(config.height, config.width, CV_16UC1);  // own buffers
 }
@@ -349,6 +390,8 @@ ThermoViewResult ThermoScanRunner::Impl::record(std::uint32_t viewpoint) {
   }
   r.phase = ppt->result().phase.at(0).clone();
   r.heat_index = heat->result();  // empty without a frame before the flash
+  r.gates = heat->gate_results();  //   as are the gate images; those past the N frames are
+  while (!r.gates.empty() && r.gates.back().empty()) r.gates.pop_back();  // not compared
   ++views_accepted;
   return r;
 }
@@ -359,6 +402,7 @@ void ThermoScanRunner::Impl::store_view(const ThermoViewResult& r) {
                       {"accepted", r.accepted()},
                       {"reason", r.reason},
                       {"frames_recorded", r.frames_recorded},
+                      {"comparison", r.comparison},
                       {"heat_tested", r.heat_tested},
                       {"regions_dropped",
                        {{"sign_test", r.sign_rejected}, {"heat_test", r.heat_rejected}}}};
@@ -430,11 +474,33 @@ ThermoViewResult ThermoScanRunner::in_position(std::uint32_t viewpoint,
     const cv::Mat ref_mask = thermo::segment_glue(ref8, geo.foreground, m.config.segmentation);
     const cv::Mat a8 = thermo::phase_to_8bit(r.phase, geo.foreground, m.config.phase);
     const cv::Mat mask = thermo::segment_glue(a8, geo.foreground, m.config.segmentation);
-    const bool heat = !ref->second.heat_index.empty() &&
-                      ref->second.heat_index.size() == r.heat_index.size();
-    const thermo::Comparison c = thermo::compare_with_reference(
-        a8, mask, ref8, ref_mask, geo.foreground, m.config.comparison, {}, {},
-        heat ? r.heat_index : cv::Mat(), heat ? ref->second.heat_index : cv::Mat());
+    const ThermoReference& rf = ref->second;
+    const bool heat = !rf.heat_index.empty() && rf.heat_index.size() == r.heat_index.size();
+    // The gated comparison where the reference has the same gates (a library recorded with
+    // other gates, or before them, runs the phase comparison).
+    const std::vector<thermo::TimeGate> used(
+        m.heat->gates().begin(),
+        m.heat->gates().begin() + static_cast<std::ptrdiff_t>(r.gates.size()));
+    const bool gated = m.config.method == thermo::ComparisonMethod::kGated && !r.gates.empty() &&
+                       rf.gate_frames == used && rf.gates.front().size() == r.phase.size();
+    std::vector<double> times = m.config.gates.mean_times_s(m.config.ppt.frame_period_s);
+    times.resize(r.gates.size());
+    thermo::GatedDiagnostics gdiag;
+    const thermo::Comparison c =
+        gated ? thermo::compare_gated(r.gates, rf.gates, times, geo.foreground, mask, ref_mask,
+                                      m.config.gated, &gdiag)
+              : thermo::compare_with_reference(a8, mask, ref8, ref_mask, geo.foreground,
+                                               m.config.comparison, {}, {},
+                                               heat ? r.heat_index : cv::Mat(),
+                                               heat ? rf.heat_index : cv::Mat());
+    r.comparison = gated ? "gated" : "phase";
+    if (gated && std::getenv("GATED_DEBUG")) {
+      std::fprintf(stderr, "GD gd %d\n", gdiag.detection_gate);
+      for (std::size_t i = 0; i < gdiag.noise.size(); ++i)
+        std::fprintf(stderr, "GD gate %zu n %.5f C %.4f k %.4f %.4f %.4f\n", i, gdiag.noise[i], gdiag.contrast[i], gdiag.k0[i], gdiag.k1[i], gdiag.k2[i]);
+      for (const auto& x : gdiag.regions)
+        std::fprintf(stderr, "GD region (%d,%d) %d px peak/C %.3f peak/n %.1f gate %d\n", x.peak.x, x.peak.y, x.area_px, x.peak_over_contrast, x.peak_over_noise, x.sizing_gate);
+    }
     r.heat_tested = c.heat_tested;
     r.sign_rejected = c.sign_rejected;
     r.heat_rejected = c.heat_rejected;
@@ -501,7 +567,14 @@ ThermoViewResult ThermoScanRunner::record_reference(std::uint32_t viewpoint,
     r.viewpoint = viewpoint;
     m.reject(r, ThermoReject::kProcessing, std::string("recording: ") + e.what());
   }
-  if (r.accepted()) m.recorded[viewpoint] = {T_part_camera, r.phase.clone(), r.heat_index.clone()};
+  if (r.accepted()) {
+    ThermoReference ref{T_part_camera, r.phase.clone(), r.heat_index.clone(), {}, {}};
+    for (std::size_t i = 0; i < r.gates.size(); ++i) {
+      ref.gate_frames.push_back(m.heat->gates()[i]);
+      ref.gates.push_back(r.gates[i].clone());
+    }
+    m.recorded[viewpoint] = std::move(ref);
+  }
   return r;
 }
 

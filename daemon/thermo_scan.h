@@ -19,8 +19,8 @@
 //   kNoReference   the reference library has no view for this part type and viewpoint
 //   kProcessing    the pose or geometry was refused (projector status in the reason)
 //
-// Reference library: per part type and viewpoint, the defect-free phase image (CV_32FC1) and the
-// camera pose in the part frame, stored in the scan store as a scan of part_name
+// Reference library: per part type and viewpoint, the defect-free phase image (CV_32FC1), its
+// reflected-heat index and time-gate images, and the camera pose in the part frame, stored in the scan store as a scan of part_name
 // "thermo-reference:<part type>" in state done, one brick per viewpoint (key = viewpoint; binary,
 // versioned: see thermo_scan.cc). A new version of a part type's library is a new scan; the
 // newest done one is read.
@@ -52,6 +52,7 @@
 #include "geometry/pose.h"
 #include "store/scan_store.h"
 #include "thermo/defects.h"
+#include "thermo/gated_comparison.h"
 #include "thermo/heat_index.h"
 #include "thermo/ppt.h"
 #include "thermo/segmentation.h"
@@ -68,6 +69,13 @@ struct ThermoScanConfig {
   thermo::PhaseImageConfig phase;
   thermo::GlueSegmentationConfig segmentation;
   thermo::ComparisonConfig comparison;
+  // Which comparison runs (thermo/gated_comparison.h): the gated one compares the gates that end
+  // within the N frames and needs the reference's images of the same gates; a view whose
+  // reference has other gates or none (a library recorded before them) runs the phase
+  // comparison (ThermoViewResult::comparison and the view's brick say which ran).
+  thermo::ComparisonMethod method = thermo::ComparisonMethod::kGated;
+  thermo::GateSpec gates;
+  thermo::GatedComparisonConfig gated;
   std::string projector = "raster";  // SurfaceProjector backend of the view geometry
   std::vector<std::string> validate() const;
 };
@@ -89,6 +97,10 @@ struct ThermoReference {
   cv::Mat phase;       // CV_32FC1, rad
   cv::Mat heat_index;  // CV_32FC1 (thermo/heat_index.h); empty in a library recorded before it
                        // (version-1 bricks): the comparison then skips the heat test
+  // The time gates (HeatIndexAccumulator::set_gates) and their images (CV_32FC1); empty in a
+  // library recorded before them (bricks of version < 3): its views run the phase comparison.
+  std::vector<thermo::TimeGate> gate_frames;
+  std::vector<cv::Mat> gates;
 };
 using ThermoReferenceViews = std::map<std::uint32_t, ThermoReference>;
 
@@ -109,6 +121,9 @@ struct ThermoViewResult {
   std::vector<std::string> kinds;  // per region: thermo::to_string(DefectKind)
   cv::Mat phase;                   // the view's phase image (accepted sequences)
   cv::Mat heat_index;              //   and its reflected-heat index (thermo/heat_index.h)
+  std::vector<cv::Mat> gates;      //   and its gate images (ThermoScanConfig::gates; those that
+                                   //   end within the N frames)
+  std::string comparison;          // the comparison that ran: "phase" or "gated"
   bool heat_tested = false;        // the comparison ran the heat test (the reference has an index)
   int sign_rejected = 0, heat_rejected = 0;  // regions dropped by the sign and heat tests
   double processing_ms = 0;        // segmentation + comparison + areas

@@ -100,6 +100,23 @@ void read_thermo_config(const config::Table& t, ThermoModeConfig& c) {
   q.get("min_region_px", s.comparison.min_region_px, Range::at_least(1));
   q.get("sign_test", s.comparison.sign_test);
   q.get("heat_test", s.comparison.heat_test);
+  q.get_enum("method", s.method,
+             {{"gated", thermo::ComparisonMethod::kGated},
+              {"phase", thermo::ComparisonMethod::kPhase}});
+  const config::Table gt = t.table("gates");
+  gt.get("first_s", s.gates.first_s, Range::above(0));
+  gt.get("ratio", s.gates.ratio, Range::above(1));
+  gt.get("count", s.gates.count, Range::between(1, 64));
+  const config::Table gd = t.table("gated");
+  gd.get("smoothing_px", s.gated.smoothing_px, Range::at_least(0));
+  gd.get("detect_snr", s.gated.detect_snr, Range::above(0));
+  gd.get("detect_contrast", s.gated.detect_contrast, Range::at_least(0));
+  gd.get("size_onset", s.gated.size_onset, Range::between(0, 1));
+  gd.get("size_fraction", s.gated.size_fraction, Range::between(0, 1));
+  gd.get("local_px", s.gated.local_px, Range::between(0, 1000));
+  gd.get("local_floor", s.gated.local_floor, Range::between(0, 1));
+  gd.get("min_region_px", s.gated.min_region_px, Range::at_least(1));
+  gd.get("work_scale", s.gated.work_scale, Range::between(1, 4));
 
   if (t.has("T_flange_camera")) {
     geometry::Pose3 T = geometry::Pose3::Identity();

@@ -26,11 +26,23 @@ double mad_sigma(std::vector<float> v) {
 }
 
 // Least squares d = k0 + k1 · x + k2 · y over the samples with |residual| ≤ 3σ of the previous
-// fit (three passes).
+// fit; the first cut is around the median of d (k1 = k2 = 0), so a large defect (far from the
+// majority) never enters the fit.
 void robust_fit(const std::vector<float>& x, const std::vector<float>& y,
                 const std::vector<float>& d, double k[3]) {
-  k[0] = k[1] = k[2] = 0;
-  double cut = std::numeric_limits<double>::infinity();
+  k[1] = k[2] = 0;
+  {
+    std::vector<float> dd = d;
+    k[0] = quantile(dd, 0.5);
+  }
+  auto residuals = [&] {
+    std::vector<float> r(x.size());
+    for (std::size_t i = 0; i < x.size(); ++i) {
+      r[i] = static_cast<float>(d[i] - k[0] - k[1] * x[i] - k[2] * y[i]);
+    }
+    return r;
+  };
+  double cut = 3.0 * mad_sigma(residuals());
   for (int it = 0; it < 3; ++it) {
     cv::Matx33d ata = cv::Matx33d::zeros();
     cv::Vec3d atb(0, 0, 0);
@@ -46,11 +58,7 @@ void robust_fit(const std::vector<float>& x, const std::vector<float>& y,
     cv::Vec3d sol;
     if (!cv::solve(ata, atb, sol, cv::DECOMP_SVD)) return;
     for (int j = 0; j < 3; ++j) k[j] = sol[j];
-    std::vector<float> r(x.size());
-    for (std::size_t i = 0; i < x.size(); ++i) {
-      r[i] = static_cast<float>(d[i] - k[0] - k[1] * x[i] - k[2] * y[i]);
-    }
-    cut = 3.0 * mad_sigma(std::move(r));
+    cut = 3.0 * mad_sigma(residuals());
   }
 }
 
@@ -68,14 +76,26 @@ cv::Mat log_of(const cv::Mat& h) {
 
 // lr, lr_dt: R's log h at the gate and its derivative over log t; la: A's log h.
 Gate analyse_gate(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& lr_dt, const cv::Mat& valid,
-                  const cv::Mat& glue_r, double smoothing_px) {
+                  double smoothing_px, double bead_scale_px) {
   Gate g;
   if (la.empty() || lr.empty() || lr_dt.empty()) return g;
   const cv::Mat d = la - lr;
-  std::vector<float> xs, ys, ds, skin, glue;
+  // R's bead in this gate: log h_R less its wide neighbourhood (glue reflects less heat: a
+  // trough), so the contrast does not depend on the phase image's segmentation or polarity.
+  cv::Mat hp;
+  {
+    cv::Mat w, lb, wb;
+    valid.convertTo(w, CV_32F, 1.0 / 255);
+    cv::Mat lw = lr.mul(w);
+    cv::GaussianBlur(lw, lb, cv::Size(0, 0), bead_scale_px);
+    cv::GaussianBlur(w, wb, cv::Size(0, 0), bead_scale_px);
+    cv::divide(lb, cv::max(wb, 1e-3), lb);
+    hp = lr - lb;
+  }
+  std::vector<float> xs, ys, ds, hps;
   for (int r = 0; r < d.rows; r += kStride) {
     const uchar* v = valid.ptr<uchar>(r);
-    const uchar* gm = glue_r.ptr<uchar>(r);
+    const float* ph = hp.ptr<float>(r);
     const float* pr = lr.ptr<float>(r);
     const float* pt = lr_dt.ptr<float>(r);
     const float* pd = d.ptr<float>(r);
@@ -84,7 +104,7 @@ Gate analyse_gate(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& lr_dt, co
       xs.push_back(pr[c]);
       ys.push_back(pt[c]);
       ds.push_back(pd[c]);
-      (gm[c] ? glue : skin).push_back(pr[c]);
+      hps.push_back(ph[c]);
     }
   }
   if (xs.size() < 100) return g;
@@ -108,9 +128,7 @@ Gate analyse_gate(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& lr_dt, co
     }
   }
   g.noise = mad_sigma(std::move(es));
-  if (skin.size() >= 100 && glue.size() >= 100) {
-    g.contrast = quantile(skin, 0.5) - quantile(glue, 0.1);
-  }
+  g.contrast = quantile(hps, 0.5) - quantile(hps, 0.02);
   g.e = e;
   g.ok = g.noise > 0;
   return g;
@@ -155,6 +173,8 @@ std::vector<std::string> GatedComparisonConfig::validate() const {
   if (!(size_fraction > 0 && size_fraction <= 1)) e.push_back("size_fraction must be in (0, 1]");
   if (min_region_px < 1) e.push_back("min_region_px must be ≥ 1");
   if (local_px < 0) e.push_back("local_px must be ≥ 0");
+  if (!(bead_scale_px > 0)) e.push_back("bead_scale_px must be > 0");
+  if (!(missing_contrast > 0)) e.push_back("missing_contrast must be > 0");
   if (!(local_floor >= 0 && local_floor <= 1)) e.push_back("local_floor must be in [0, 1]");
   if (work_scale != 1 && work_scale != 2 && work_scale != 4) {
     e.push_back("work_scale must be 1, 2 or 4");
@@ -210,13 +230,6 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const std::vector<
     cv::resize(m, d, small, 0, 0, cv::INTER_AREA);
     return d;
   };
-  auto down_mask = [&](const cv::Mat& m) {
-    if (ws == 1) return m;
-    cv::Mat d;
-    cv::resize(m, d, small, 0, 0, cv::INTER_AREA);
-    return cv::Mat(d >= 128);
-  };
-  const cv::Mat glue_r_s = down_mask(glue_r);
   // Valid: heated in every gate of both.
   // (h is 0 where the early frames were not heated: the same pixels in every gate.)
   cv::Mat valid;
@@ -253,7 +266,8 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const std::vector<
   int gd = -1;
   double best = 0;
   for (std::size_t i = 0; i < g.size(); ++i) {
-    g[i] = analyse_gate(la[i], lr[i], lr_dt[i], valid, glue_r_s, config.smoothing_px / ws);
+    g[i] = analyse_gate(la[i], lr[i], lr_dt[i], valid, config.smoothing_px / ws,
+                        config.bead_scale_px / ws);
     if (g[i].ok && g[i].contrast > 0 && g[i].contrast / g[i].noise > best) {
       best = g[i].contrast / g[i].noise;
       gd = static_cast<int>(i);
@@ -285,6 +299,7 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const std::vector<
   cv::Mat lab, stats, cent;
   const int n = cv::connectedComponentsWithStats(cand, lab, stats, cent, 8, CV_32S);
   const int min_small = std::max(1, config.min_region_px / (ws * ws));
+  std::vector<std::pair<cv::Point, DefectKind>> peaks;  // per sized region
   const cv::Mat ellipse = cv::getStructuringElement(
       cv::MORPH_ELLIPSE, cv::Size(2 * config.local_px + 1, 2 * config.local_px + 1));
   for (int k = 1; k < n; ++k) {
@@ -368,6 +383,12 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const std::vector<
     }
     cv::Mat dst = out.defect_mask(box);
     dst |= sized;
+    // Kind from the physics, not the masks: more reflected heat than R is less glue (missing
+    // where it reaches the bead's contrast, else thin or porous), less is more glue.
+    const DefectKind kind = sign < 0 ? DefectKind::kExcess
+                            : pd >= config.missing_contrast * det.contrast ? DefectKind::kMissing
+                                                                          : DefectKind::kWeak;
+    peaks.push_back({at + box.tl(), kind});
     if (diagnostics) {
       diagnostics->regions.push_back({pd / det.contrast, pd / det.noise, gs,
                                       cv::countNonZero(sized), at + box.tl(), se.clone(), plateau,
@@ -379,6 +400,13 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const std::vector<
     }
   }
   out.num_regions = cv::connectedComponents(out.defect_mask, out.labels, 8, CV_32S) - 1;
+  out.region_kinds.assign(static_cast<std::size_t>(out.num_regions) + 1, DefectKind::kUnknown);
+  for (const auto& [at, kind] : peaks) {
+    const int l = out.labels.at<int>(at);
+    if (l > 0 && out.region_kinds[static_cast<std::size_t>(l)] == DefectKind::kUnknown) {
+      out.region_kinds[static_cast<std::size_t>(l)] = kind;
+    }
+  }
   return out;
 }
 

@@ -17,8 +17,9 @@
 //                                       k0, k1: an offset and a scale of the contrast. That is
 //                                       the part, not a defect)
 //   n_g = 1.4826 · MAD of E_g          (the noise, over the view)
-//   C_g = R's own bead contrast: median log h_R over its skin − the lowest decile inside its
-//         glue mask
+//   C_g = R's own bead contrast: of log h_R less its Gaussian neighbourhood (σ bead_scale_px:
+//         the glue, which reflects less heat, is a trough), the median − the 2nd percentile
+//         (from the gates alone: no phase segmentation or polarity enters)
 //
 // Detection, at the gate g_d where R's bead is best seen (C_g / n_g largest): the connected
 // regions of |E| ≥ max(detect_snr · n, detect_contrast · C) with ≥ min_region_px pixels.
@@ -55,6 +56,8 @@ struct GatedComparisonConfig {
   double size_onset = 0.25;      // sizing gate: peak ≥ this × the peak at the detection gate, (0, 1]
   double size_fraction = 0.5;    // sizing: fraction of the local maximum, (0, 1]
   int local_px = 12;             // radius of the local maximum (0: the region's plateau)
+  double bead_scale_px = 40;     // σ of the neighbourhood for R's bead contrast C
+  double missing_contrast = 0.6; // kind: a region brighter by ≥ this × C is missing glue
   double local_floor = 0.25;     // never where |E| < this × the region's plateau, [0, 1]
   int min_region_px = 30;        // detected regions smaller than this are dropped
   int work_scale = 2;            // statistics and detection at 1/this of the size (1, 2, 4)
@@ -99,10 +102,13 @@ struct GatedDiagnostics {
 
 // The defect regions of A against R. `gates_a`, `gates_r`: CV_32FC1 gate images of the image
 // size (0 = not heated; an empty image: a gate not recorded, skipped); `gate_times`: > 0, one
-// per gate; `glue_a`, `glue_r`: the glue masks (segment_glue of the phase images). The result
+// per gate; `glue_a`, `glue_r`: the glue masks (segment_glue of the phase images: for
+// union_mask only). The result
 // fills Comparison::defect_mask, labels, num_regions, union_mask (glue_a ∪ glue_r ∩ foreground,
 // for the metrics and classify_regions) and difference (128 + 100 · E / C at the detection
-// gate, 8-bit, for pictures). Throws std::invalid_argument for an invalid config, mismatched
+// gate, 8-bit, for pictures) and region_kinds (from the sign of E: less reflected heat than R is
+// excess glue; more is missing glue where its peak reaches missing_contrast · C, else thin or
+// porous). Throws std::invalid_argument for an invalid config, mismatched
 // images or gate counts.
 Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const std::vector<cv::Mat>& gates_r,
                          const std::vector<double>& gate_times, const cv::Mat& foreground, const cv::Mat& glue_a, const cv::Mat& glue_r,

@@ -31,6 +31,7 @@ namespace cfrp::thermo {
 // The frames first … last after the flash (1-based: frame k is at t = k·Δt; inclusive).
 struct TimeGate {
   int first = 1, last = 1;
+  bool operator==(const TimeGate&) const = default;
 };
 
 // `count` consecutive gates, the first starting at first_s after the flash, each `ratio` times

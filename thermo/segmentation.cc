@@ -445,6 +445,7 @@ const char* to_string(DefectKind kind) {
 
 std::vector<DefectKind> classify_regions(const Comparison& c, const cv::Mat& mask_a,
                                          const cv::Mat& mask_r) {
+  if (!c.region_kinds.empty()) return c.region_kinds;
   if (mask_a.size() != c.labels.size() || mask_r.size() != c.labels.size() ||
       mask_a.type() != CV_8UC1 || mask_r.type() != CV_8UC1) {
     throw std::invalid_argument("classify_regions: masks must be CV_8UC1 of the labels' size");

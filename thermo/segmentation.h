@@ -129,6 +129,15 @@ struct ComparisonConfig {
   std::vector<std::string> validate() const;
 };
 
+// What a defect region is, from the two glue masks under it (the majority of its pixels):
+//   kMissing: glue in the reference, none in the image (missing glue);
+//   kExcess:  glue in the image, none in the reference (glue beyond the reference's bead);
+//   kWeak:    glue in both (the bead is still seen, its signal changed: thin glue, porosity);
+//   kUnknown: in neither mask (a region of the union mask's rim).
+// The sign of A − R is not used: it flips with the frequency and the skin depth. Where the
+// heat test found the bead bright in this image (Comparison::heat_polarity −1: the masks hold
+// the skin), missing and excess are swapped.
+enum class DefectKind { kMissing, kExcess, kWeak, kUnknown };
 struct Comparison {
   int sign_rejected = 0;  // regions (≥ min_region_px) dropped by ComparisonConfig::sign_test
   int heat_rejected = 0;  //   and by ComparisonConfig::heat_test (after the sign test)
@@ -142,6 +151,9 @@ struct Comparison {
   cv::Mat defect_mask;  // CV_8UC1 255 = defect pixels inside M (rule: ComparisonConfig::sizing)
   cv::Mat labels;       // CV_32SC1 connected regions of defect_mask (0 = none)
   int num_regions = 0;
+  // Per region 0 … num_regions (0 unused) where the comparison knows the kind itself
+  // (compare_gated); empty: classify_regions reads it from the glue masks.
+  std::vector<DefectKind> region_kinds;
 };
 
 // Comparison of image A with the reference R of the same view. `reference_blurred` may be the
@@ -156,18 +168,10 @@ Comparison compare_with_reference(const cv::Mat& a8, const cv::Mat& mask_a, cons
                                   const cv::Mat& threshold_map = {}, const cv::Mat& heat_a = {},
                                   const cv::Mat& heat_r = {});
 
-// What a defect region is, from the two glue masks under it (the majority of its pixels):
-//   kMissing: glue in the reference, none in the image (missing glue);
-//   kExcess:  glue in the image, none in the reference (glue beyond the reference's bead);
-//   kWeak:    glue in both (the bead is still seen, its signal changed: thin glue, porosity);
-//   kUnknown: in neither mask (a region of the union mask's rim).
-// The sign of A − R is not used: it flips with the frequency and the skin depth. Where the
-// heat test found the bead bright in this image (Comparison::heat_polarity −1: the masks hold
-// the skin), missing and excess are swapped.
-enum class DefectKind { kMissing, kExcess, kWeak, kUnknown };
 const char* to_string(DefectKind kind);  // "missing_glue", "excess_glue", "thin_or_porous", "unknown"
 
-// One kind per region 1 … c.num_regions (index 0 unused: kUnknown).
+// One kind per region 1 … c.num_regions (index 0 unused: kUnknown); c.region_kinds where the
+// comparison gave them.
 std::vector<DefectKind> classify_regions(const Comparison& c, const cv::Mat& mask_a,
                                          const cv::Mat& mask_r);
 

@@ -335,8 +335,9 @@ TEST(ThermoScan, EndToEndAgainstTheSimulatedIrCellOverLoopback) {
   runner.begin("thermo-1", "side-blade", {"side-blade #8", "", "", ""});
   r = runner.in_position(0, cell.reported_view_pose(0, 1));
   ASSERT_TRUE(r.accepted()) << r.reason;
-  // The reference was recorded with the frames before its flash: the heat test ran.
-  EXPECT_TRUE(r.heat_tested);
+  // The reference library holds the gate images of the same gates (the 5 of the default gates
+  // that end within the 2 s): the gated comparison ran.
+  EXPECT_EQ(r.comparison, "gated");
   ASSERT_FALSE(r.regions.empty());
   double total_mm2 = 0;
   bool on_the_defect = false;

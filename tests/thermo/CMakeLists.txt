@@ -4,3 +4,4 @@ cfrp_test(thermo_segmentation_test SOURCES segmentation_test.cc DEPS cfrp_thermo
 cfrp_test(thermo_heat_index_test SOURCES heat_index_test.cc DEPS cfrp_thermo)
 cfrp_test(thermo_ir_cell_test SOURCES ir_cell_test.cc DEPS cfrp_thermo cfrp_sim_ir)
 cfrp_test(thermo_defect_report_test SOURCES defect_report_test.cc DEPS cfrp_thermo)
+cfrp_test(thermo_gated_comparison_test SOURCES gated_comparison_test.cc DEPS cfrp_thermo)

@@ -1,0 +1,135 @@
+// thermo::compare_gated (thermo/gated_comparison.h) on synthetic gate images: a bead under the
+// skin whose reflected heat builds up and spreads sideways with the time after the flash.
+#include "thermo/gated_comparison.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <opencv2/imgproc.hpp>
+#include <stdexcept>
+#include <vector>
+
+namespace cfrp::thermo {
+namespace {
+
+constexpr int kW = 240, kH = 160;
+constexpr double kDt = 0.01;  // 100 Hz
+
+// Interface map: 1 = air-backed skin (reflects), 0 = glue. A horizontal bead of rows 70 … 89.
+cv::Mat bead(int first_row = 70, int rows = 20) {
+  cv::Mat m(kH, kW, CV_32FC1, cv::Scalar(1.f));
+  m.rowRange(first_row, first_row + rows).setTo(0.f);
+  return m;
+}
+
+// h_g of a part: 1 + a(t) · blur_σ(t)(interface), a(t) = exp(−τ / t) (the interface shows at
+// t ≈ τ; a thicker skin, τ · s²), σ² = 2 α t in px² (lateral diffusion), 0.2 % noise.
+std::vector<cv::Mat> gate_images(const cv::Mat& interface, const GateSpec& spec, double tau_s,
+                                 std::uint64_t seed) {
+  cv::RNG rng(seed);
+  std::vector<cv::Mat> out;
+  for (double t : spec.mean_times_s(kDt)) {
+    cv::Mat blurred;
+    const double sigma = std::sqrt(2.0 * 12.0 * t);  // α = 12 px²/s
+    cv::GaussianBlur(interface, blurred, cv::Size(0, 0), sigma, sigma, cv::BORDER_REPLICATE);
+    cv::Mat noise(kH, kW, CV_32FC1);
+    rng.fill(noise, cv::RNG::NORMAL, 0.0, 0.002);
+    out.push_back(1.0 + std::exp(-tau_s / t) * blurred + noise);
+  }
+  return out;
+}
+
+struct Fixture {
+  GateSpec spec{0.1, 1.5, 9};
+  cv::Mat fg = cv::Mat(kH, kW, CV_8UC1, cv::Scalar(255));
+  cv::Mat glue = bead() < 0.5f;
+  std::vector<double> times = spec.mean_times_s(kDt);
+};
+
+TEST(GatedComparison, SizesAMissingStretchOfTheBeadAtItsTrueArea) {
+  Fixture f;
+  const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 0.6, 1);
+  cv::Mat with_gap = bead();
+  with_gap(cv::Rect(90, 70, 50, 20)).setTo(1.f);  // 50 × 20 px of glue missing
+  const std::vector<cv::Mat> a = gate_images(with_gap, f.spec, 0.6, 2);
+  GatedDiagnostics diag;
+  const Comparison c = compare_gated(a, r, f.times, f.fg, f.glue, f.glue, {}, &diag);
+  ASSERT_EQ(c.num_regions, 1);
+  const double area = cv::countNonZero(c.defect_mask);
+  EXPECT_NEAR(area, 1000.0, 150.0);
+  // The region lies on the gap, and was sized at an earlier (sharper) gate than it was found.
+  EXPECT_EQ(c.defect_mask.at<std::uint8_t>(80, 115), 255);
+  EXPECT_EQ(c.defect_mask.at<std::uint8_t>(80, 60), 0);
+  ASSERT_EQ(diag.regions.size(), 1u);
+  EXPECT_LT(diag.regions[0].sizing_gate, diag.detection_gate);
+}
+
+TEST(GatedComparison, AThickerSkinOrAnotherNoiseDrawIsNotADefect) {
+  Fixture f;
+  const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 0.6, 3);
+  // The same part type with 4 % more skin: every interface shows later (τ · 1.04²).
+  const std::vector<cv::Mat> thicker = gate_images(bead(), f.spec, 0.6 * 1.04 * 1.04, 4);
+  GatedDiagnostics diag;
+  const Comparison c = compare_gated(thicker, r, f.times, f.fg, f.glue, f.glue, {}, &diag);
+  EXPECT_EQ(c.num_regions, 0);
+  // The fit took the skin scale (here k1 and k2 are collinear: the model's log h and its time
+  // derivative are both ∝ the blurred interface).
+  ASSERT_GE(diag.detection_gate, 0);
+  const auto gd = static_cast<std::size_t>(diag.detection_gate);
+  EXPECT_GT(std::abs(diag.k1[gd]) + std::abs(diag.k2[gd]), 0.01);
+  const Comparison same =
+      compare_gated(gate_images(bead(), f.spec, 0.6, 5), r, f.times, f.fg, f.glue, f.glue);
+  EXPECT_EQ(same.num_regions, 0);
+}
+
+TEST(GatedComparison, ExcessGlueBesideTheBeadHasTheOtherSignAndIsFound) {
+  Fixture f;
+  const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 0.6, 6);
+  cv::Mat wider = bead();
+  wider(cv::Rect(60, 90, 80, 12)).setTo(0.f);  // glue 12 px beyond the bead's edge
+  const Comparison c =
+      compare_gated(gate_images(wider, f.spec, 0.6, 7), r, f.times, f.fg, f.glue, f.glue);
+  ASSERT_EQ(c.num_regions, 1);
+  EXPECT_NEAR(cv::countNonZero(c.defect_mask), 960.0, 200.0);
+  EXPECT_EQ(c.defect_mask.at<std::uint8_t>(96, 100), 255);
+}
+
+TEST(GatedComparison, RejectsMismatchedInputsAndBadConfigs) {
+  Fixture f;
+  const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 0.6, 8);
+  std::vector<cv::Mat> fewer(r.begin(), r.end() - 1);
+  EXPECT_THROW(compare_gated(fewer, r, f.times, f.fg, f.glue, f.glue), std::invalid_argument);
+  std::vector<double> bad_times = f.times;
+  bad_times[0] = 0;
+  EXPECT_THROW(compare_gated(r, r, bad_times, f.fg, f.glue, f.glue), std::invalid_argument);
+  std::vector<cv::Mat> small = r;
+  small[2] = cv::Mat(10, 10, CV_32FC1, cv::Scalar(1.f));
+  EXPECT_THROW(compare_gated(small, r, f.times, f.fg, f.glue, f.glue), std::invalid_argument);
+  GatedComparisonConfig bad;
+  bad.work_scale = 3;
+  bad.size_fraction = 0;
+  EXPECT_EQ(bad.validate().size(), 2u);
+  EXPECT_THROW(compare_gated(r, r, f.times, f.fg, f.glue, f.glue, bad), std::invalid_argument);
+  EXPECT_FALSE(comparison_method_from_string("fft").has_value());
+  EXPECT_EQ(*comparison_method_from_string("gated"), ComparisonMethod::kGated);
+}
+
+TEST(GateSpec, GatesAreConsecutiveLogSpacedAndValidated) {
+  const GateSpec spec{0.2, 1.5, 6};
+  const std::vector<TimeGate> g = spec.gates(1.0 / 60);
+  ASSERT_EQ(g.size(), 6u);
+  EXPECT_EQ(g[0].first, 12);  // 0.2 s at 60 Hz
+  for (std::size_t i = 1; i < g.size(); ++i) {
+    EXPECT_EQ(g[i].first, g[i - 1].last + 1);
+    const double len0 = g[i - 1].last - g[i - 1].first + 1, len1 = g[i].last - g[i].first + 1;
+    EXPECT_NEAR(len1 / len0, 1.5, 0.2);
+  }
+  const std::vector<double> t = spec.mean_times_s(1.0 / 60);
+  EXPECT_NEAR(t[0], 0.5 * (12 + 17) / 60.0, 1e-12);
+  EXPECT_EQ((GateSpec{0, 1.5, 3}.validate().size()), 1u);
+  EXPECT_EQ((GateSpec{0.1, 1.0, 0}.validate().size()), 2u);
+  EXPECT_TRUE(log_spaced_gates(0.1, 0.5, 3, 0.01).empty());
+}
+
+}  // namespace
+}  // namespace cfrp::thermo
