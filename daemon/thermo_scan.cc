@@ -3,8 +3,6 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <cstdio>
-#include <cstdlib>
 #include <cstring>
 #include <nlohmann/json.hpp>
 #include <stdexcept>
@@ -485,22 +483,14 @@ ThermoViewResult ThermoScanRunner::in_position(std::uint32_t viewpoint,
                        rf.gate_frames == used && rf.gates.front().size() == r.phase.size();
     std::vector<double> times = m.config.gates.mean_times_s(m.config.ppt.frame_period_s);
     times.resize(r.gates.size());
-    thermo::GatedDiagnostics gdiag;
     const thermo::Comparison c =
         gated ? thermo::compare_gated(r.gates, rf.gates, times, geo.foreground, mask, ref_mask,
-                                      m.config.gated, &gdiag)
+                                      m.config.gated)
               : thermo::compare_with_reference(a8, mask, ref8, ref_mask, geo.foreground,
                                                m.config.comparison, {}, {},
                                                heat ? r.heat_index : cv::Mat(),
                                                heat ? rf.heat_index : cv::Mat());
     r.comparison = gated ? "gated" : "phase";
-    if (gated && std::getenv("GATED_DEBUG")) {
-      std::fprintf(stderr, "GD gd %d\n", gdiag.detection_gate);
-      for (std::size_t i = 0; i < gdiag.noise.size(); ++i)
-        std::fprintf(stderr, "GD gate %zu n %.5f C %.4f k %.4f %.4f %.4f\n", i, gdiag.noise[i], gdiag.contrast[i], gdiag.k0[i], gdiag.k1[i], gdiag.k2[i]);
-      for (const auto& x : gdiag.regions)
-        std::fprintf(stderr, "GD region (%d,%d) %d px peak/C %.3f peak/n %.1f gate %d\n", x.peak.x, x.peak.y, x.area_px, x.peak_over_contrast, x.peak_over_noise, x.sizing_gate);
-    }
     r.heat_tested = c.heat_tested;
     r.sign_rejected = c.sign_rejected;
     r.heat_rejected = c.heat_rejected;

@@ -391,12 +391,7 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const std::vector<
     peaks.push_back({at + box.tl(), kind});
     if (diagnostics) {
       diagnostics->regions.push_back({pd / det.contrast, pd / det.noise, gs,
-                                      cv::countNonZero(sized), at + box.tl(), se.clone(), plateau,
-                                      {}});
-      for (const Gate& x : g) {
-        diagnostics->regions.back().peak_over_contrast_by_gate.push_back(
-            x.ok && x.contrast > 0 ? peak_in(x.e, comp, nullptr) / x.contrast : 0.0);
-      }
+                                      cv::countNonZero(sized), at + box.tl()});
     }
   }
   out.num_regions = cv::connectedComponents(out.defect_mask, out.labels, 8, CV_32S) - 1;

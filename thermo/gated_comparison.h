@@ -88,14 +88,11 @@ struct GatedDiagnostics {
   int detection_gate = -1;
   std::vector<double> noise, contrast, k0, k1, k2;  // per gate
   // Per detected region (in detection order): peak |E| / C and / n at the detection gate, the
-  // sizing gate and the pixels it was sized to.
+  // sizing gate, the pixels it was sized to and its peak there (full-size pixel).
   struct Region {
     double peak_over_contrast = 0, peak_over_noise = 0;
     int sizing_gate = -1, area_px = 0;
     cv::Point peak;
-    cv::Mat sizing_e;  // sign × E at the sizing gate (CV_32FC1)
-    double plateau = 0;
-    std::vector<double> peak_over_contrast_by_gate;
   };
   std::vector<Region> regions;
 };

@@ -82,105 +82,11 @@ struct EvalThermoArgs {
   int contrast_window_px = thermo::ComparisonConfig{}.contrast_window_px;
   bool sign_test = thermo::ComparisonConfig{}.sign_test;
   bool heat_test = thermo::ComparisonConfig{}.heat_test;
-  bool gate_study = false;
   std::string comparison = "gated";  // or "phase" (the published comparison)
   thermo::GatedComparisonConfig gated;
   thermo::GateSpec gate_spec;
 };
 
-// Diagnostics (--gate-study): per true defect and time gate, the gated log-ratio difference
-// against the reference and how well half-height thresholds size it.
-void gate_study(int v, int p, const sim::IrViewTruth& truth, const sim::IrPart& part,
-                const std::vector<thermo::TimeGate>& gates, double dt,
-                const std::vector<cv::Mat>& ga, const std::vector<cv::Mat>& gr,
-                const cv::Mat& fg, const cv::Mat& ref_mask) {
-  for (int id : truth.defect_ids) {
-    const cv::Mat lab = truth.defect_label == id + 1;
-    const int n = cv::countNonZero(lab & fg);
-    if (n < 50) continue;
-    const double depth = cv::mean(truth.skin_depth_m, lab)[0] * 1e3;
-    std::fprintf(stderr, "GS v%d p%d id%d %s depth %.2f n %d\n", v, p, id,
-                 sim::to_string(part.defects[id].type), depth, n);
-    cv::Mat near;
-    cv::dilate(lab, near, cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(81, 81)));
-    cv::Mat far = fg & ~near;
-    for (std::size_t g = 0; g < gates.size(); ++g) {
-      if (ga[g].empty() || gr[g].empty()) continue;
-      cv::Mat la, lr, d;
-      cv::log(cv::max(ga[g], 1e-3), la);
-      cv::log(cv::max(gr[g], 1e-3), lr);
-      d = la - lr;
-      d.setTo(0, ~fg);
-      cv::GaussianBlur(d, d, cv::Size(0, 0), 1.5);
-      // noise: MAD over far foreground
-      std::vector<float> vals;
-      for (int r = 0; r < d.rows; r += 2)
-        for (int c = 0; c < d.cols; c += 2)
-          if (far.at<uchar>(r, c)) vals.push_back(d.at<float>(r, c));
-      if (vals.size() < 100) continue;
-      std::nth_element(vals.begin(), vals.begin() + vals.size() / 2, vals.end());
-      const float med = vals[vals.size() / 2];
-      for (auto& x : vals) x = std::abs(x - med);
-      std::nth_element(vals.begin(), vals.begin() + vals.size() / 2, vals.end());
-      const double noise = 1.4826 * vals[vals.size() / 2];
-      const double S = cv::mean(d, lab)[0] - med;
-      const double sg = S >= 0 ? 1 : -1;
-      cv::Mat sd = (d - med) * sg;
-      std::vector<float> dv;
-      for (int r = 0; r < d.rows; ++r)
-        for (int c = 0; c < d.cols; ++c)
-          if (lab.at<uchar>(r, c)) dv.push_back(sd.at<float>(r, c));
-      std::sort(dv.begin(), dv.end());
-      const double peak = dv[dv.size() * 9 / 10];
-      // R's contrast near the defect
-      cv::Mat nr_glue = near & ref_mask & fg, nr_skin = near & ~ref_mask & fg;
-      const double C = cv::countNonZero(nr_glue) > 20 && cv::countNonZero(nr_skin) > 20
-                           ? cv::mean(lr, nr_skin)[0] - cv::mean(lr, nr_glue)[0]
-                           : 0;
-      auto size_at = [&](double thr, double& ratio, double& iou) {
-        cv::Mat over = (sd >= thr) & fg;
-        cv::Mat labels;
-        const int k = cv::connectedComponents(over, labels, 8, CV_32S);
-        std::vector<char> keep(k, 0);
-        for (int r = 0; r < d.rows; ++r)
-          for (int c = 0; c < d.cols; ++c)
-            if (lab.at<uchar>(r, c) && labels.at<int>(r, c) > 0) keep[labels.at<int>(r, c)] = 1;
-        int area = 0, inter = 0;
-        for (int r = 0; r < d.rows; ++r)
-          for (int c = 0; c < d.cols; ++c) {
-            const int l = labels.at<int>(r, c);
-            if (l > 0 && keep[l]) {
-              ++area;
-              if (lab.at<uchar>(r, c)) ++inter;
-            }
-          }
-        ratio = static_cast<double>(area) / n;
-        iou = static_cast<double>(inter) / (area + n - inter);
-      };
-      double r1, i1, r2, i2;
-      if (std::getenv("GS_DUMP") && g == 5) {
-        cv::Mat img;
-        sd.convertTo(img, CV_8U, 100.0 / peak, 128);
-        cv::Mat edge;
-        cv::morphologyEx(lab, edge, cv::MORPH_GRADIENT, cv::Mat());
-        img.setTo(255, edge);
-        cv::Mat half = (sd >= 0.5 * peak) & fg;
-        cv::morphologyEx(half, edge, cv::MORPH_GRADIENT, cv::Mat());
-        img.setTo(0, edge);
-        cv::imwrite(std::string(std::getenv("GS_DUMP")) + "/v" + std::to_string(v) + "p" +
-                        std::to_string(p) + "id" + std::to_string(id) + ".png",
-                    img);
-      }
-      size_at(0.5 * peak, r1, i1);
-      size_at(0.5 * std::abs(C), r2, i2);
-      std::fprintf(stderr,
-                   "GS   t %5.2f-%5.2f S %+.4f noise %.4f snr %6.1f peak %.4f C %+.4f | own "
-                   "%.2f iou %.2f | halfC %.2f iou %.2f\n",
-                   gates[g].first * dt, gates[g].last * dt, S, noise, S / noise, peak * sg, C, r1,
-                   i1, r2, i2);
-    }
-  }
-}
 
 struct MeanWorst {
   std::vector<double> v;
@@ -449,8 +355,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
     cv::Mat ref_heat;
     const double dt_frame = 1.0 / a.fps;
     const std::vector<thermo::TimeGate> gates =
-        a.gate_study || a.comparison == "gated"
-            ? a.gate_spec.gates(dt_frame)
+        a.comparison == "gated" ? a.gate_spec.gates(dt_frame)
                      : std::vector<thermo::TimeGate>{};
     std::vector<cv::Mat> ref_gated, gated;
     const std::vector<double> gate_times = a.gate_spec.mean_times_s(dt_frame);
@@ -566,18 +471,21 @@ void run_eval_thermo(const EvalThermoArgs& a) {
               : thermo::compare_with_reference(o8, mask, ref8, ref_usm, geo.foreground, cmp,
                                                ref_blur, thr_usm, heat, ref_heat);
       if (a.comparison == "gated") {
-        std::fprintf(stderr, "gated v%d p%d: detection gate %d k %.4f %.4f %.4f C %.4f n %.5f\n", v, p,
-                     gdiag.detection_gate, gdiag.k0[std::max(0, gdiag.detection_gate)],
-                     gdiag.k1[std::max(0, gdiag.detection_gate)],
-                     gdiag.k2[std::max(0, gdiag.detection_gate)],
-                     gdiag.detection_gate >= 0 ? gdiag.contrast[gdiag.detection_gate] : 0.0,
-                     gdiag.detection_gate >= 0 ? gdiag.noise[gdiag.detection_gate] : 0.0);
+        const auto gd = static_cast<std::size_t>(std::max(0, gdiag.detection_gate));
+        if (gdiag.detection_gate >= 0) {
+          std::fprintf(stderr,
+                       "gated view %d part %d: detection gate %d, C %.4f, noise %.5f, fit k %.4f "
+                       "%.4f %.4f\n",
+                       v, p, gdiag.detection_gate, gdiag.contrast[gd], gdiag.noise[gd],
+                       gdiag.k0[gd], gdiag.k1[gd], gdiag.k2[gd]);
+        }
         for (const auto& r : gdiag.regions) {
           const int id = truth.defect_label.at<std::uint16_t>(r.peak);
-          std::string by;
-          for (double x : r.peak_over_contrast_by_gate) by += " " + std::to_string(x).substr(0, 5);
-          std::fprintf(stderr, "gated   region peak/C %.3f peak/n %.1f gate %d area %d truth %d |%s\n",
-                       r.peak_over_contrast, r.peak_over_noise, r.sizing_gate, r.area_px, id, by.c_str());
+          std::fprintf(stderr,
+                       "gated   region at (%d, %d): peak/C %.3f, peak/n %.1f, sized at gate %d to "
+                       "%d px; true defect %d\n",
+                       r.peak.x, r.peak.y, r.peak_over_contrast, r.peak_over_noise, r.sizing_gate,
+                       r.area_px, id - 1);
         }
       }
       sign_rejected += c.sign_rejected;
@@ -602,10 +510,6 @@ void run_eval_thermo(const EvalThermoArgs& a) {
 
       cv::Mat gt;
       cv::bitwise_and(truth.defect, geo.foreground, gt);
-      if (a.gate_study) {
-        gate_study(v, p, truth, parts[p], gates, dt_frame, gated, ref_gated, geo.foreground,
-                   ref_usm);
-      }
       const double gt_area_mm2 = thermo::masked_area_m2(gt, truth.footprint_m2) * 1e6;
       // Diagnostics: every (bin, polarity, gain) on the same sequences.
       for (std::size_t fi = 0; fi < phases.size() && !a.sweep_frequencies.empty(); ++fi) {
@@ -845,38 +749,6 @@ void run_eval_thermo(const EvalThermoArgs& a) {
           cv::morphologyEx(gt, edge, cv::MORPH_GRADIENT, cv::Mat());
           pic.setTo(255, edge);
           write_png(a.dump, tag + "_gated", pic);
-          for (std::size_t k = 0; k < gdiag.regions.size(); ++k) {
-            const auto& r = gdiag.regions[k];
-            cv::Mat q;
-            r.sizing_e.convertTo(q, CV_8U, 100.0 / r.plateau, 100);
-            cv::morphologyEx(c.defect_mask, edge, cv::MORPH_GRADIENT, cv::Mat());
-            q.setTo(0, edge);
-            cv::morphologyEx(gt, edge, cv::MORPH_GRADIENT, cv::Mat());
-            q.setTo(255, edge);
-            const cv::Rect roi = cv::Rect(r.peak.x - 120, r.peak.y - 60, 240, 120) &
-                                 cv::Rect(0, 0, q.cols, q.rows);
-            cv::Mat big;
-            cv::resize(q(roi), big, cv::Size(), 3, 3, cv::INTER_NEAREST);
-            write_png(a.dump, tag + "_r" + std::to_string(k), big);
-            std::ofstream pf(a.dump + "/" + tag + "_r" + std::to_string(k) + ".txt");
-            cv::Point ctr = r.peak;
-            {
-              cv::Mat lab = truth.defect_label == truth.defect_label.at<std::uint16_t>(r.peak);
-              const cv::Moments mo = cv::moments(lab, true);
-              if (mo.m00 > 0) ctr = cv::Point(static_cast<int>(mo.m10 / mo.m00), static_cast<int>(mo.m01 / mo.m00));
-            }
-            pf << "plateau " << r.plateau << " centre " << ctr.x << " " << ctr.y << "\n";
-            for (int dy = -30; dy <= 30; ++dy) {
-              const int y = std::clamp(ctr.y + dy, 0, q.rows - 1);
-              pf << "col " << dy << " " << r.sizing_e.at<float>(y, ctr.x) / r.plateau << " "
-                 << (gt.at<uchar>(y, ctr.x) ? 1 : 0) << " " << (c.defect_mask.at<uchar>(y, ctr.x) ? 1 : 0) << "\n";
-            }
-            for (int dx = -120; dx <= 120; dx += 2) {
-              const int x = std::clamp(ctr.x + dx, 0, q.cols - 1);
-              pf << "row " << dx << " " << r.sizing_e.at<float>(ctr.y, x) / r.plateau << " "
-                 << (gt.at<uchar>(ctr.y, x) ? 1 : 0) << " " << (c.defect_mask.at<uchar>(ctr.y, x) ? 1 : 0) << "\n";
-            }
-          }
         }
         write_png(a.dump, tag + "_gt", gt);
         write_png(a.dump, tag + "_truth_glue", truth.glue);
@@ -1337,7 +1209,6 @@ void add_thermo_commands(CLI::App& app) {
   cmd->add_option("--json", a->json, "write the results here");
   cmd->add_option("--dump", a->dump, "write the 8-bit phase images and masks (PNG) here");
   cmd->add_flag("--per-comparison", a->per_comparison, "add every comparison to the JSON");
-  cmd->add_flag("--gate-study", a->gate_study, "diagnostics: time-gated sizing per true defect");
   cmd->add_option("--comparison", a->comparison,
                   "gated (default: thermo/gated_comparison.h) or phase (the published "
                   "comparison of PPT phase images); the other JSON blocks: \"phase\" is always "

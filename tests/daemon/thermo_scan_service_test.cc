@@ -95,6 +95,13 @@ median_aperture_px = 7
 [thermo.comparison]
 sign_test = false
 heat_test = false
+method = "phase"
+[thermo.gates]
+first_s = 0.1
+count = 8
+[thermo.gated]
+detect_snr = 10.0
+local_px = 6
 [[thermo.viewpoint]]
 index = 3
 [thermo.viewpoint.T_part_camera]
@@ -115,6 +122,12 @@ q_wxyz = [1.0, 0.0, 0.0, 0.0]
   EXPECT_EQ(c.thermo->scan.segmentation.median_aperture_px, 7);
   EXPECT_FALSE(c.thermo->scan.comparison.sign_test);  // default true
   EXPECT_FALSE(c.thermo->scan.comparison.heat_test);  // default true
+  EXPECT_EQ(c.thermo->scan.method, thermo::ComparisonMethod::kPhase);  // default gated
+  EXPECT_DOUBLE_EQ(c.thermo->scan.gates.first_s, 0.1);
+  EXPECT_EQ(c.thermo->scan.gates.count, 8);
+  EXPECT_DOUBLE_EQ(c.thermo->scan.gates.ratio, 1.5);  // default
+  EXPECT_DOUBLE_EQ(c.thermo->scan.gated.detect_snr, 10.0);
+  EXPECT_EQ(c.thermo->scan.gated.local_px, 6);
   ASSERT_EQ(c.thermo->viewpoints.count(3), 1u);
   EXPECT_NEAR(c.thermo->viewpoints.at(3).translation().z(), 0.3, 1e-12);
   EXPECT_FALSE(daemon::parse_daemon_config("").thermo.has_value());
@@ -147,6 +160,10 @@ frequencies_hz = [40.0]
 pixel_format = "Mono8"
 [thermo.intrinsics]
 fy_px = 400
+[thermo.comparison]
+method = "fourier"
+[thermo.gates]
+ratio = 0.5
 )";
   try {
     daemon::parse_daemon_config(bad, "bad.toml");
@@ -155,6 +172,8 @@ fy_px = 400
     const std::string m = e.what();
     EXPECT_NE(m.find("Mono16 or Mono12"), std::string::npos) << m;
     EXPECT_NE(m.find("fx_px"), std::string::npos) << m;
+    EXPECT_NE(m.find("fourier"), std::string::npos) << m;
+    EXPECT_NE(m.find("ratio"), std::string::npos) << m;
     EXPECT_NE(m.find("transport = \"modbus\""), std::string::npos) << m;
     EXPECT_NE(m.find("needs 'thermography'"), std::string::npos) << m;
     EXPECT_NE(m.find("thermo.ppt"), std::string::npos)

@@ -167,7 +167,7 @@ TEST(ThermoScan, ReferenceLibraryRoundTripsThroughTheStoreNewestVersionWins) {
 
 // Version 2 carries the reflected-heat index; a version-1 brick (phase only, as written before
 // it) is still read, without an index (the comparison then skips the heat test).
-TEST(ThermoScan, ReferenceLibraryKeepsTheHeatIndexAndReadsVersionOneBricks) {
+TEST(ThermoScan, ReferenceLibraryKeepsTheHeatIndexAndGatesAndReadsVersionOneBricks) {
   store::ScanStore store(temp_db("library-v2"));
   daemon::ThermoReferenceViews views;
   daemon::ThermoReference r;
@@ -181,6 +181,27 @@ TEST(ThermoScan, ReferenceLibraryKeepsTheHeatIndexAndReadsVersionOneBricks) {
   ASSERT_FALSE(loaded->at(4).heat_index.empty());
   EXPECT_FLOAT_EQ(loaded->at(4).heat_index.at<float>(2, 3), 1.125f);
   EXPECT_FLOAT_EQ(loaded->at(4).heat_index.at<float>(0, 0), 1.5f);
+  EXPECT_TRUE(loaded->at(4).gates.empty());
+  // Version 3: the gate images and their frames.
+  r.gate_frames = {{12, 17}, {18, 26}};
+  r.gates = {cv::Mat(6, 8, CV_32FC1, cv::Scalar(0.5f)), cv::Mat(6, 8, CV_32FC1, cv::Scalar(0.25f))};
+  r.gates[1].at<float>(5, 7) = 0.75f;
+  views[4] = r;
+  daemon::save_reference_library(store, "blade", views);
+  loaded = daemon::load_reference_library(store, "blade");
+  ASSERT_EQ(loaded->at(4).gates.size(), 2u);
+  EXPECT_EQ(loaded->at(4).gate_frames, r.gate_frames);
+  EXPECT_FLOAT_EQ(loaded->at(4).gates[1].at<float>(5, 7), 0.75f);
+  EXPECT_FLOAT_EQ(loaded->at(4).gates[0].at<float>(0, 0), 0.5f);
+  EXPECT_FLOAT_EQ(loaded->at(4).heat_index.at<float>(2, 3), 1.125f);
+  r.gates.pop_back();  // one image for two gates
+  views[4] = r;
+  EXPECT_THROW(daemon::save_reference_library(store, "blade", views), std::invalid_argument);
+  r.gates = {cv::Mat(6, 8, CV_32FC1), cv::Mat(6, 7, CV_32FC1)};  // not the phase's size
+  views[4] = r;
+  EXPECT_THROW(daemon::save_reference_library(store, "blade", views), std::invalid_argument);
+  r.gates.clear();
+  r.gate_frames.clear();
   r.heat_index = cv::Mat(5, 8, CV_32FC1, cv::Scalar(1.f));  // not the phase's size
   views[4] = r;
   EXPECT_THROW(daemon::save_reference_library(store, "blade", views), std::invalid_argument);

@@ -60,6 +60,10 @@ TEST(GatedComparison, SizesAMissingStretchOfTheBeadAtItsTrueArea) {
   // The region lies on the gap, and was sized at an earlier (sharper) gate than it was found.
   EXPECT_EQ(c.defect_mask.at<std::uint8_t>(80, 115), 255);
   EXPECT_EQ(c.defect_mask.at<std::uint8_t>(80, 60), 0);
+  // More reflected heat than R, by about the bead's own contrast: missing glue.
+  ASSERT_EQ(c.region_kinds.size(), 2u);
+  EXPECT_EQ(c.region_kinds[1], DefectKind::kMissing);
+  EXPECT_EQ(classify_regions(c, f.glue, f.glue)[1], DefectKind::kMissing);
   ASSERT_EQ(diag.regions.size(), 1u);
   EXPECT_LT(diag.regions[0].sizing_gate, diag.detection_gate);
 }
@@ -92,6 +96,8 @@ TEST(GatedComparison, ExcessGlueBesideTheBeadHasTheOtherSignAndIsFound) {
   ASSERT_EQ(c.num_regions, 1);
   EXPECT_NEAR(cv::countNonZero(c.defect_mask), 960.0, 200.0);
   EXPECT_EQ(c.defect_mask.at<std::uint8_t>(96, 100), 255);
+  ASSERT_EQ(c.region_kinds.size(), 2u);
+  EXPECT_EQ(c.region_kinds[1], DefectKind::kExcess);
 }
 
 TEST(GatedComparison, RejectsMismatchedInputsAndBadConfigs) {

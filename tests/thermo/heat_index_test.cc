@@ -86,5 +86,28 @@ TEST(HeatIndex, NeedsABaselineAndRefusesFramesOfAnotherSize) {
   EXPECT_THROW(HeatIndexAccumulator(4, 1, 0), std::invalid_argument);
 }
 
+TEST(HeatIndex, TimeGatesTakeTheRatioOverTheirOwnFramesOnly) {
+  // ΔT = 1000 counts in frames 1–4, 100 in 5–9, 10 after: the early mean (2 frames) is 1000.
+  HeatIndexAccumulator acc(2, 1, 2);
+  acc.set_gates({{1, 4}, {5, 9}, {10, 12}, {11, 30}});
+  ASSERT_EQ(acc.gates().size(), 4u);
+  acc.add_baseline(cv::Mat(1, 2, CV_16UC1, cv::Scalar(5000)));
+  for (int k = 1; k <= 20; ++k) {
+    const int dt = k <= 4 ? 1000 : k <= 9 ? 100 : 10;
+    acc.add_frame(cv::Mat(1, 2, CV_16UC1, cv::Scalar(5000 + dt)));
+  }
+  const std::vector<cv::Mat> g = acc.gate_results();
+  ASSERT_EQ(g.size(), 4u);
+  EXPECT_FLOAT_EQ(g[0].at<float>(0, 1), 1.0f);
+  EXPECT_FLOAT_EQ(g[1].at<float>(0, 0), 0.1f);
+  EXPECT_FLOAT_EQ(g[2].at<float>(0, 1), 0.01f);
+  EXPECT_TRUE(g[3].empty());  // frames 21–30 never came
+  // reset() clears the gates' sums too.
+  acc.reset();
+  acc.add_baseline(cv::Mat(1, 2, CV_16UC1, cv::Scalar(5000)));
+  for (int k = 1; k <= 12; ++k) acc.add_frame(cv::Mat(1, 2, CV_16UC1, cv::Scalar(5500)));
+  EXPECT_FLOAT_EQ(acc.gate_results()[1].at<float>(0, 0), 1.0f);
+}
+
 }  // namespace
 }  // namespace cfrp::thermo
