@@ -6,7 +6,10 @@
 // 30 px, meandering) over an air-backed skin whose phase drifts with depth, noise, a 20 %
 // background border; the part has a 60 px gap in the bead. The comparison runs the sign and
 // the heat tests (ComparisonConfig defaults; synthetic heat indices). Acceptance (issue 8):
-// ≤ 30 ms.
+// ≤ 30 ms. The gated comparison (thermo/gated_comparison.h, the default of the daemon and the
+// evaluation) is timed the same way: phase → 8-bit → segmentation → compare_gated on the
+// default 11 gates (synthetic gate images of the same bead and gap: the interface shows with
+// exp(−τ/t) and spreads with σ² = 2αt) → areas.
 // Reports wall time and the thread's CPU time (on a loaded machine the wall time includes the
 // time the thread waited for the core).
 //
@@ -35,6 +38,7 @@
 #include "bench/benches.h"
 #include "mapping/surface_projector.h"
 #include "thermo/defects.h"
+#include "thermo/gated_comparison.h"
 #include "thermo/heat_index.h"
 #include "thermo/ppt.h"
 #include "thermo/segmentation.h"
@@ -232,7 +236,37 @@ int run_thermo_seg(int argc, char** argv) {
   cv::Mat heat_a = heat_r.clone();
   heat_a.setTo(1.5f, thermo::segment_glue(thermo::phase_to_8bit(phase_a, geo.foreground),
                                           geo.foreground, sc) == 0);
-  std::vector<double> t_all, t_ref_blur, t_seg, t_otsu, cpu_all, t_half, cpu_half;
+  // Gate images: 1 + exp(−0.6 s / t) · blur_σ(t)(interface), σ² = 2 · 12 px²/s · t, 0.2 % noise.
+  const thermo::GateSpec spec;
+  const double dt = 1.0 / 60;
+  const std::vector<double> times = spec.mean_times_s(dt);
+  auto make_gates = [&](bool gap, std::uint64_t seed) {
+    cv::Mat interface(h, w, CV_32FC1);
+    for (int v = 0; v < h; ++v) {
+      for (int u = 0; u < w; ++u) {
+        const bool bead =
+            std::abs(v - 256 - 12 * std::sin(u / 90.0)) < 15 && !(gap && u >= 300 && u < 360);
+        interface.at<float>(v, u) = bead ? 0.f : 1.f;
+      }
+    }
+    cv::RNG grng(seed);
+    std::vector<cv::Mat> out;
+    for (double t : times) {
+      cv::Mat b, n(h, w, CV_32FC1);
+      const double sigma = std::sqrt(2 * 12.0 * t);
+      cv::GaussianBlur(interface, b, cv::Size(0, 0), sigma, sigma, cv::BORDER_REPLICATE);
+      grng.fill(n, cv::RNG::NORMAL, 0.0, 0.002);
+      cv::Mat g = 1.0 + std::exp(-0.6 / t) * b + n;
+      g.setTo(0, geo.foreground == 0);
+      out.push_back(g);
+    }
+    return out;
+  };
+  const std::vector<cv::Mat> gates_r = make_gates(false, 1), gates_a = make_gates(true, 2);
+  std::vector<double> t_all, t_ref_blur, t_seg, t_otsu, cpu_all, t_half, cpu_half, t_gated,
+      cpu_gated;
+  int regions_gated = 0;
+  double area_gated_mm2 = 0;
   auto thread_cpu_ms = [] {
     timespec ts{};
     clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
@@ -266,6 +300,18 @@ int run_thermo_seg(int argc, char** argv) {
     const auto t6 = std::chrono::steady_clock::now();
     cpu_half.push_back(thread_cpu_ms() - c5);
     (void)regh;
+    // The gated comparison: segmentation + compare_gated + areas (the kinds come with it).
+    const double c7 = thread_cpu_ms();
+    const auto t7 = std::chrono::steady_clock::now();
+    const cv::Mat ag = thermo::phase_to_8bit(phase_a, geo.foreground);
+    const cv::Mat mg = thermo::segment_glue(ag, geo.foreground, sc);
+    const auto cg = thermo::compare_gated(gates_a, gates_r, times, geo.foreground, mg, mr);
+    const auto regg = thermo::measure_regions(cg.labels, cg.num_regions, geo);
+    const auto t8 = std::chrono::steady_clock::now();
+    cpu_gated.push_back(thread_cpu_ms() - c7);
+    regions_gated = cg.num_regions;
+    area_gated_mm2 = 0;
+    for (const auto& r : regg) area_gated_mm2 += r.area_m2 * 1e6;
     auto ms = [](auto a, auto b) {
       return std::chrono::duration<double, std::milli>(b - a).count();
     };
@@ -274,6 +320,7 @@ int run_thermo_seg(int argc, char** argv) {
     t_ref_blur.push_back(ms(t0, t1) + ms(t2, t3));
     t_otsu.push_back(ms(t3, t4));
     t_half.push_back(ms(t5, t6));
+    t_gated.push_back(ms(t7, t8));
     regions = c.num_regions;
     area_mm2 = 0;
     for (const auto& r : reg) area_mm2 += r.area_m2 * 1e6;
@@ -292,7 +339,12 @@ int run_thermo_seg(int argc, char** argv) {
                               {"ms_per_image_half_max", median(t_half)},
                               {"cpu_ms_per_image_half_max", median(cpu_half)},
                               {"regions", regions},
-                              {"defect_area_mm2", area_mm2}};
+                              {"defect_area_mm2", area_mm2},
+                              {"ms_per_image_gated", median(t_gated)},
+                              {"cpu_ms_per_image_gated", median(cpu_gated)},
+                              {"gates", spec.count},
+                              {"regions_gated", regions_gated},
+                              {"defect_area_mm2_gated", area_gated_mm2}};
   std::printf("%s\n", doc.dump(2).c_str());
   if (!json_path.empty()) {
     std::ofstream out(json_path);

@@ -82,14 +82,19 @@ Gate analyse_gate(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& lr_dt, co
   const cv::Mat d = la - lr;
   // R's bead in this gate: log h_R less its wide neighbourhood (glue reflects less heat: a
   // trough), so the contrast does not depend on the phase image's segmentation or polarity.
+  // (The neighbourhood is smooth at σ: computed at a quarter of the size, up-sampled.)
   cv::Mat hp;
   {
-    cv::Mat w, lb, wb;
+    cv::Mat w, lw, lb, wb;
     valid.convertTo(w, CV_32F, 1.0 / 255);
-    cv::Mat lw = lr.mul(w);
-    cv::GaussianBlur(lw, lb, cv::Size(0, 0), bead_scale_px);
-    cv::GaussianBlur(w, wb, cv::Size(0, 0), bead_scale_px);
+    lw = lr.mul(w);
+    const cv::Size q(std::max(1, lr.cols / 4), std::max(1, lr.rows / 4));
+    cv::resize(lw, lb, q, 0, 0, cv::INTER_AREA);
+    cv::resize(w, wb, q, 0, 0, cv::INTER_AREA);
+    cv::GaussianBlur(lb, lb, cv::Size(0, 0), bead_scale_px / 4);
+    cv::GaussianBlur(wb, wb, cv::Size(0, 0), bead_scale_px / 4);
     cv::divide(lb, cv::max(wb, 1e-3), lb);
+    cv::resize(lb, lb, lr.size(), 0, 0, cv::INTER_LINEAR);
     hp = lr - lb;
   }
   std::vector<float> xs, ys, ds, hps;

@@ -1223,6 +1223,8 @@ void add_thermo_commands(CLI::App& app) {
   cmd->add_option("--gated-local", a->gated.local_px, "gated: local maximum radius (px)");
   cmd->add_option("--gated-floor", a->gated.local_floor, "gated: floor × plateau");
   cmd->add_option("--gated-scale", a->gated.work_scale, "gated: analysis at 1/this size");
+  cmd->add_option("--gated-missing", a->gated.missing_contrast,
+                  "gated: kind missing_glue where the peak ≥ this × the bead's contrast");
   cmd->add_option("--gate-first", a->gate_spec.first_s, "gated: first gate's start (s)");
   cmd->add_option("--gate-ratio", a->gate_spec.ratio, "gated: each gate this much longer");
   cmd->add_option("--gate-count", a->gate_spec.count, "gated: number of gates");
