@@ -57,7 +57,8 @@ struct GatedComparisonConfig {
   double size_fraction = 0.5;    // sizing: fraction of the local maximum, (0, 1]
   int local_px = 12;             // radius of the local maximum (0: the region's plateau)
   double bead_scale_px = 40;     // σ of the neighbourhood for R's bead contrast C
-  double missing_contrast = 0.6; // kind: a region brighter by ≥ this × C is missing glue
+  double missing_contrast = 0.75;  // kind: missing glue where the peak ≥ this × C (air: ≈ C,
+                                  // thin glue ≈ ½ C)
   double local_floor = 0.25;     // never where |E| < this × the region's plateau, [0, 1]
   int min_region_px = 30;        // detected regions smaller than this are dropped
   int work_scale = 2;            // statistics and detection at 1/this of the size (1, 2, 4)
