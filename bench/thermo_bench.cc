@@ -263,6 +263,8 @@ int run_thermo_seg(int argc, char** argv) {
     return out;
   };
   const std::vector<cv::Mat> gates_r = make_gates(false, 1), gates_a = make_gates(true, 2);
+  // R's side once per reference view (like its masks and blur above).
+  const thermo::GatedReference prepared = thermo::prepare_gated_reference(gates_r, times);
   std::vector<double> t_all, t_ref_blur, t_seg, t_otsu, cpu_all, t_half, cpu_half, t_gated,
       cpu_gated;
   int regions_gated = 0;
@@ -305,7 +307,7 @@ int run_thermo_seg(int argc, char** argv) {
     const auto t7 = std::chrono::steady_clock::now();
     const cv::Mat ag = thermo::phase_to_8bit(phase_a, geo.foreground);
     const cv::Mat mg = thermo::segment_glue(ag, geo.foreground, sc);
-    const auto cg = thermo::compare_gated(gates_a, gates_r, times, geo.foreground, mg, mr);
+    const auto cg = thermo::compare_gated(gates_a, prepared, geo.foreground, mg, mr);
     const auto regg = thermo::measure_regions(cg.labels, cg.num_regions, geo);
     const auto t8 = std::chrono::steady_clock::now();
     cpu_gated.push_back(thread_cpu_ms() - c7);

@@ -244,6 +244,7 @@ struct ThermoScanRunner::Impl {
   std::vector<cv::Mat> pre_flash;
 
   ThermoReferenceViews library;   // of the running scan's part type
+  std::map<std::uint32_t, thermo::GatedReference> prepared;  // its gated side, per viewpoint
   ThermoReferenceViews recorded;  // reference mode
   std::string scan_id, part_type;
   std::optional<std::int64_t> store_scan;
@@ -431,6 +432,7 @@ std::int64_t ThermoScanRunner::begin(const std::string& scan_id, const std::stri
   Impl& m = *impl_;
   auto lib = load_reference_library(*m.store, part_type);
   m.library = lib ? std::move(*lib) : ThermoReferenceViews{};
+  m.prepared.clear();
   m.part_type = part_type;
   m.views_accepted = m.views_total = 0;
   m.store_scan = m.store->create_scan(info);
@@ -483,9 +485,12 @@ ThermoViewResult ThermoScanRunner::in_position(std::uint32_t viewpoint,
                        rf.gate_frames == used && rf.gates.front().size() == r.phase.size();
     std::vector<double> times = m.config.gates.mean_times_s(m.config.ppt.frame_period_s);
     times.resize(r.gates.size());
+    if (gated && !m.prepared.count(viewpoint)) {
+      m.prepared[viewpoint] = thermo::prepare_gated_reference(rf.gates, times, m.config.gated);
+    }
     const thermo::Comparison c =
-        gated ? thermo::compare_gated(r.gates, rf.gates, times, geo.foreground, mask, ref_mask,
-                                      m.config.gated)
+        gated ? thermo::compare_gated(r.gates, m.prepared.at(viewpoint), geo.foreground, mask,
+                                      ref_mask, m.config.gated)
               : thermo::compare_with_reference(a8, mask, ref8, ref_mask, geo.foreground,
                                                m.config.comparison, {}, {},
                                                heat ? r.heat_index : cv::Mat(),

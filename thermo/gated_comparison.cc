@@ -74,29 +74,30 @@ cv::Mat log_of(const cv::Mat& h) {
   return l;
 }
 
-// lr, lr_dt: R's log h at the gate and its derivative over log t; la: A's log h.
-Gate analyse_gate(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& lr_dt, const cv::Mat& valid,
-                  double smoothing_px, double bead_scale_px) {
+// R's bead in a gate: log h_R less its wide neighbourhood (glue reflects less heat: a trough),
+// so the contrast does not depend on the phase image's segmentation or polarity. The
+// neighbourhood is smooth at σ: computed at a quarter of the size, up-sampled.
+cv::Mat bead_trough(const cv::Mat& lr, const cv::Mat& heated, double bead_scale_px) {
+  cv::Mat w, lw, lb, wb;
+  heated.convertTo(w, CV_32F, 1.0 / 255);
+  lw = lr.mul(w);
+  const cv::Size q(std::max(1, lr.cols / 4), std::max(1, lr.rows / 4));
+  cv::resize(lw, lb, q, 0, 0, cv::INTER_AREA);
+  cv::resize(w, wb, q, 0, 0, cv::INTER_AREA);
+  cv::GaussianBlur(lb, lb, cv::Size(0, 0), bead_scale_px / 4);
+  cv::GaussianBlur(wb, wb, cv::Size(0, 0), bead_scale_px / 4);
+  cv::divide(lb, cv::max(wb, 1e-3), lb);
+  cv::resize(lb, lb, lr.size(), 0, 0, cv::INTER_LINEAR);
+  return lr - lb;
+}
+
+// lr, lr_dt, hp: R's log h at the gate, its derivative over log t and its bead trough; la: A's
+// log h.
+Gate analyse_gate(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& lr_dt, const cv::Mat& hp,
+                  const cv::Mat& valid, double smoothing_px) {
   Gate g;
   if (la.empty() || lr.empty() || lr_dt.empty()) return g;
   const cv::Mat d = la - lr;
-  // R's bead in this gate: log h_R less its wide neighbourhood (glue reflects less heat: a
-  // trough), so the contrast does not depend on the phase image's segmentation or polarity.
-  // (The neighbourhood is smooth at σ: computed at a quarter of the size, up-sampled.)
-  cv::Mat hp;
-  {
-    cv::Mat w, lw, lb, wb;
-    valid.convertTo(w, CV_32F, 1.0 / 255);
-    lw = lr.mul(w);
-    const cv::Size q(std::max(1, lr.cols / 4), std::max(1, lr.rows / 4));
-    cv::resize(lw, lb, q, 0, 0, cv::INTER_AREA);
-    cv::resize(w, wb, q, 0, 0, cv::INTER_AREA);
-    cv::GaussianBlur(lb, lb, cv::Size(0, 0), bead_scale_px / 4);
-    cv::GaussianBlur(wb, wb, cv::Size(0, 0), bead_scale_px / 4);
-    cv::divide(lb, cv::max(wb, 1e-3), lb);
-    cv::resize(lb, lb, lr.size(), 0, 0, cv::INTER_LINEAR);
-    hp = lr - lb;
-  }
   std::vector<float> xs, ys, ds, hps;
   for (int r = 0; r < d.rows; r += kStride) {
     const uchar* v = valid.ptr<uchar>(r);
@@ -187,21 +188,83 @@ std::vector<std::string> GatedComparisonConfig::validate() const {
   return e;
 }
 
+GatedReference prepare_gated_reference(const std::vector<cv::Mat>& gates_r,
+                                      const std::vector<double>& gate_times,
+                                      const GatedComparisonConfig& config) {
+  if (const auto errors = config.validate(); !errors.empty()) {
+    std::string msg = "GatedComparisonConfig:";
+    for (const auto& e : errors) msg += " " + e + ";";
+    throw std::invalid_argument(msg);
+  }
+  if (gates_r.empty() || gate_times.size() != gates_r.size()) {
+    throw std::invalid_argument(
+        "prepare_gated_reference: R and the gate times need the same number (≥ 1) of gates");
+  }
+  for (double t : gate_times) {
+    if (!(t > 0)) throw std::invalid_argument("prepare_gated_reference: gate times must be > 0");
+  }
+  GatedReference ref;
+  for (const cv::Mat& m : gates_r) {
+    if (m.empty()) continue;
+    if (m.type() != CV_32FC1 || (!ref.size.empty() && m.size() != ref.size)) {
+      throw std::invalid_argument("prepare_gated_reference: gate images must be CV_32FC1 of one size");
+    }
+    ref.size = m.size();
+  }
+  ref.work_scale = config.work_scale;
+  ref.times = gate_times;
+  const std::size_t n = gates_r.size();
+  ref.log_h.resize(n);
+  ref.log_h_dt.resize(n);
+  ref.trough.resize(n);
+  if (ref.size.empty()) return ref;
+  const int ws = config.work_scale;
+  const cv::Size small(std::max(1, ref.size.width / ws), std::max(1, ref.size.height / ws));
+  cv::Mat heated_small;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (gates_r[i].empty()) continue;
+    cv::Mat hr = gates_r[i];
+    if (ws > 1) cv::resize(gates_r[i], hr, small, 0, 0, cv::INTER_AREA);
+    if (ref.heated.empty()) {
+      ref.heated = gates_r[i] > 0;
+      heated_small = hr > 0;
+    }
+    ref.log_h[i] = log_of(hr);
+  }
+  // d log h_R / d log t between the neighbouring gates (a skin thicker by a factor s looks
+  // like R at the times t / s²: the part's skin scale is this derivative's coefficient).
+  for (std::size_t i = 0; i < n; ++i) {
+    const std::size_t lo = i > 0 && !ref.log_h[i - 1].empty() ? i - 1 : i;
+    const std::size_t hi = i + 1 < n && !ref.log_h[i + 1].empty() ? i + 1 : i;
+    if (lo == hi || ref.log_h[i].empty()) continue;
+    const double span = std::log(gate_times[hi] / gate_times[lo]);
+    ref.log_h_dt[i] = (ref.log_h[hi] - ref.log_h[lo]) * (1.0 / span);
+    ref.trough[i] = bead_trough(ref.log_h[i], heated_small, config.bead_scale_px / ws);
+  }
+  return ref;
+}
+
 Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const std::vector<cv::Mat>& gates_r,
-                         const std::vector<double>& gate_times, const cv::Mat& foreground, const cv::Mat& glue_a, const cv::Mat& glue_r,
+                         const std::vector<double>& gate_times, const cv::Mat& foreground,
+                         const cv::Mat& glue_a, const cv::Mat& glue_r,
+                         const GatedComparisonConfig& config, GatedDiagnostics* diagnostics) {
+  return compare_gated(gates_a, prepare_gated_reference(gates_r, gate_times, config), foreground,
+                       glue_a, glue_r, config, diagnostics);
+}
+
+Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReference& ref,
+                         const cv::Mat& foreground, const cv::Mat& glue_a, const cv::Mat& glue_r,
                          const GatedComparisonConfig& config, GatedDiagnostics* diagnostics) {
   if (const auto errors = config.validate(); !errors.empty()) {
     std::string msg = "GatedComparisonConfig:";
     for (const auto& e : errors) msg += " " + e + ";";
     throw std::invalid_argument(msg);
   }
-  if (gates_a.size() != gates_r.size() || gates_a.empty() ||
-      gate_times.size() != gates_a.size()) {
-    throw std::invalid_argument(
-        "compare_gated: A, R and the gate times need the same number (≥ 1) of gates");
+  if (gates_a.size() != ref.log_h.size() || gates_a.empty()) {
+    throw std::invalid_argument("compare_gated: A and R need the same number (≥ 1) of gates");
   }
-  for (double t : gate_times) {
-    if (!(t > 0)) throw std::invalid_argument("compare_gated: gate times must be > 0");
+  if (ref.work_scale != config.work_scale) {
+    throw std::invalid_argument("compare_gated: the reference was prepared at another work_scale");
   }
   const cv::Size size = foreground.size();
   auto check = [&](const cv::Mat& m, int type, const char* what) {
@@ -214,38 +277,33 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const std::vector<
   check(glue_a, CV_8UC1, "glue_a");
   check(glue_r, CV_8UC1, "glue_r");
   if (glue_a.empty() || glue_r.empty()) throw std::invalid_argument("compare_gated: glue masks");
-  for (std::size_t i = 0; i < gates_a.size(); ++i) {
-    check(gates_a[i], CV_32FC1, "a gate image of A");
-    check(gates_r[i], CV_32FC1, "a gate image of R");
+  if (!ref.size.empty() && ref.size != size) {
+    throw std::invalid_argument("compare_gated: the reference's gate images are of another size");
   }
+  for (std::size_t i = 0; i < gates_a.size(); ++i) check(gates_a[i], CV_32FC1, "a gate image of A");
 
   Comparison out;
   out.union_mask = (glue_a | glue_r) & foreground;
   out.defect_mask = cv::Mat::zeros(size, CV_8UC1);
   out.difference = cv::Mat(size, CV_8UC1, cv::Scalar(128));
   out.labels = cv::Mat::zeros(size, CV_32SC1);
+  if (ref.size.empty()) return out;
 
   // The analysis runs at 1 / work_scale of the size (the lateral diffusion has blurred every
   // signal over several pixels); the sizing at the full size.
   const int ws = config.work_scale;
   const cv::Size small(std::max(1, size.width / ws), std::max(1, size.height / ws));
-  auto down = [&](const cv::Mat& m) {
-    if (ws == 1 || m.empty()) return m;
-    cv::Mat d;
-    cv::resize(m, d, small, 0, 0, cv::INTER_AREA);
-    return d;
-  };
-  // Valid: heated in every gate of both.
-  // (h is 0 where the early frames were not heated: the same pixels in every gate.)
+  // Valid: on the part and heated in A and R (h is 0 where the early frames were not heated:
+  // the same pixels in every gate); a small pixel only where all its full-size pixels are (an
+  // average with the background is not a measurement).
   cv::Mat valid;
-  std::vector<cv::Mat> la(gates_a.size()), lr(gates_a.size());
+  std::vector<cv::Mat> la(gates_a.size());
   for (std::size_t i = 0; i < gates_a.size(); ++i) {
-    if (gates_a[i].empty() || gates_r[i].empty()) continue;
-    const cv::Mat ha = down(gates_a[i]), hr = down(gates_r[i]);
+    if (gates_a[i].empty() || ref.log_h[i].empty()) continue;
+    cv::Mat ha = gates_a[i];
+    if (ws > 1) cv::resize(gates_a[i], ha, small, 0, 0, cv::INTER_AREA);
     if (valid.empty()) {
-      // Every full-size pixel of a small one heated and on the part (an average with the
-      // background is not a measurement).
-      const cv::Mat v = foreground & (gates_a[i] > 0) & (gates_r[i] > 0);
+      const cv::Mat v = foreground & (gates_a[i] > 0) & ref.heated;
       if (ws == 1) {
         valid = v;
       } else {
@@ -254,25 +312,15 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const std::vector<
       }
     }
     la[i] = log_of(ha);
-    lr[i] = log_of(hr);
   }
   if (valid.empty()) return out;
-  // d log h_R / d log t between the neighbouring gates (a skin thicker by a factor s looks
-  // like R at the times t / s²: the part's skin scale is this derivative's coefficient).
-  std::vector<cv::Mat> lr_dt(gates_a.size());
-  for (std::size_t i = 0; i < gates_a.size(); ++i) {
-    const std::size_t lo = i > 0 && !lr[i - 1].empty() ? i - 1 : i;
-    const std::size_t hi = i + 1 < lr.size() && !lr[i + 1].empty() ? i + 1 : i;
-    if (lo == hi || lr[i].empty()) continue;
-    const double span = std::log(gate_times[hi] / gate_times[lo]);
-    lr_dt[i] = (lr[hi] - lr[lo]) * (1.0 / span);
-  }
+  const std::vector<cv::Mat>& lr = ref.log_h;
   std::vector<Gate> g(gates_a.size());
   int gd = -1;
   double best = 0;
   for (std::size_t i = 0; i < g.size(); ++i) {
-    g[i] = analyse_gate(la[i], lr[i], lr_dt[i], valid, config.smoothing_px / ws,
-                        config.bead_scale_px / ws);
+    g[i] = analyse_gate(la[i], lr[i], ref.log_h_dt[i], ref.trough[i], valid,
+                        config.smoothing_px / ws);
     if (g[i].ok && g[i].contrast > 0 && g[i].contrast / g[i].noise > best) {
       best = g[i].contrast / g[i].noise;
       gd = static_cast<int>(i);

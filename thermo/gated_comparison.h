@@ -35,7 +35,8 @@
 // pixel is valid only where all its full-size pixels are); the sizing runs at the full size in
 // each region's box (bilinear up-sampling of E).
 //
-// Thread-safe free function.
+// Thread-safe free functions. R's side (its logs, their time derivative, its bead trough) can be
+// prepared once per reference view (prepare_gated_reference) and compared with many images.
 #pragma once
 
 #include <opencv2/core.hpp>
@@ -108,6 +109,24 @@ struct GatedDiagnostics {
 // excess glue; more is missing glue where its peak reaches missing_contrast · C, else thin or
 // porous). Throws std::invalid_argument for an invalid config, mismatched
 // images or gate counts.
+// R's side of the comparison at config.work_scale (value type).
+struct GatedReference {
+  cv::Size size;        // of the full-size gate images (empty: no gate recorded)
+  int work_scale = 0;
+  cv::Mat heated;       // CV_8UC1 full size: h_R > 0
+  std::vector<cv::Mat> log_h, log_h_dt, trough;  // per gate, reduced (empty: not recorded)
+  std::vector<double> times;
+};
+// Throws std::invalid_argument for an invalid config, mismatched images or gate times.
+GatedReference prepare_gated_reference(const std::vector<cv::Mat>& gates_r,
+                                      const std::vector<double>& gate_times,
+                                      const GatedComparisonConfig& config = {});
+
+Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReference& reference,
+                         const cv::Mat& foreground, const cv::Mat& glue_a, const cv::Mat& glue_r,
+                         const GatedComparisonConfig& config = {},
+                         GatedDiagnostics* diagnostics = nullptr);
+// The same, preparing R's side here.
 Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const std::vector<cv::Mat>& gates_r,
                          const std::vector<double>& gate_times, const cv::Mat& foreground, const cv::Mat& glue_a, const cv::Mat& glue_r,
                          const GatedComparisonConfig& config = {},

@@ -361,6 +361,10 @@ void run_eval_thermo(const EvalThermoArgs& a) {
     const std::vector<double> gate_times = a.gate_spec.mean_times_s(dt_frame);
     const std::vector<cv::Mat> ref_phases =
         render_phase(cell, reference, v, a.seed, ppt, pt, nullptr, &ref_heat, &ref_gated, gates);
+    // R's side of the gated comparison, once per view (the reference library's data).
+    const thermo::GatedReference ref_prepared =
+        a.comparison == "gated" ? thermo::prepare_gated_reference(ref_gated, gate_times, a.gated)
+                                : thermo::GatedReference{};
     std::size_t fsel = 0, fsel_chosen = 0;
     bool invert_chosen = a.invert;
     if (n_candidates > 0) {
@@ -466,8 +470,11 @@ void run_eval_thermo(const EvalThermoArgs& a) {
       }
       const thermo::Comparison c =
           a.comparison == "gated"
-              ? thermo::compare_gated(gated, twin_gated.empty() ? ref_gated : twin_gated, gate_times, geo.foreground, mask, ref_usm,
-                                      a.gated, &gdiag)
+              ? (twin_gated.empty()
+                     ? thermo::compare_gated(gated, ref_prepared, geo.foreground, mask, ref_usm,
+                                             a.gated, &gdiag)
+                     : thermo::compare_gated(gated, twin_gated, gate_times, geo.foreground, mask,
+                                             ref_usm, a.gated, &gdiag))
               : thermo::compare_with_reference(o8, mask, ref8, ref_usm, geo.foreground, cmp,
                                                ref_blur, thr_usm, heat, ref_heat);
       if (a.comparison == "gated") {
