@@ -434,6 +434,8 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
     } else {
       sized = component_at((se >= config.size_fraction * plateau) & fg);
     }
+    const int sized_px = cv::countNonZero(sized);
+    if (sized_px < config.min_region_px) continue;  // what is left at the sharp gate is noise
     cv::Mat dst = out.defect_mask(box);
     dst |= sized;
     // Kind from the physics, not the masks: more reflected heat than R is less glue (missing
@@ -443,8 +445,8 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
                                                                           : DefectKind::kWeak;
     peaks.push_back({at + box.tl(), kind});
     if (diagnostics) {
-      diagnostics->regions.push_back({pd / det.contrast, pd / det.noise, gs,
-                                      cv::countNonZero(sized), at + box.tl()});
+      diagnostics->regions.push_back({pd / det.contrast, pd / det.noise, gs, sized_px,
+                                      at + box.tl()});
     }
   }
   out.num_regions = cv::connectedComponents(out.defect_mask, out.labels, 8, CV_32S) - 1;

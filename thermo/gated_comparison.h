@@ -61,7 +61,7 @@ struct GatedComparisonConfig {
   double missing_contrast = 0.75;  // kind: missing glue where the peak ≥ this × C (air: ≈ C,
                                   // thin glue ≈ ½ C)
   double local_floor = 0.25;     // never where |E| < this × the region's plateau, [0, 1]
-  int min_region_px = 30;        // detected regions smaller than this are dropped
+  int min_region_px = 30;        // regions smaller than this (detected or sized) are dropped
   int work_scale = 2;            // statistics and detection at 1/this of the size (1, 2, 4)
   std::vector<std::string> validate() const;
 };

@@ -372,10 +372,9 @@ TEST(ThermoScan, EndToEndAgainstTheSimulatedIrCellOverLoopback) {
     std::printf("region %zu: %s %d px %.1f mm², Δs %.1f mm, n %.1f mm\n", i, r.kinds[i].c_str(),
                 reg.area_px, reg.area_m2 * 1e6, ds * 1e3, sn.y() * 1e3);
     if (std::abs(ds) < 0.02 && std::abs(sn.y()) < 0.01) on_the_defect = true;
-    // This small fast cell (0.5 mm of skin at 0.5 Hz) shows the bead bright: its glue masks
-    // hold the skin, the missing glue comes out as two regions at its ends that A's mask calls
-    // "glue" and R's does not. The heat index of the reference tells the polarity, and the kind
-    // is read the right way round (thermo::classify_regions, docs/thermography.md).
+    // The gated comparison reads the kind from the sign of the reflected heat (more than R:
+    // less glue), so the polarity of this small fast cell's phase image (0.5 mm of skin at
+    // 0.5 Hz: the bead bright, its glue masks holding the skin) does not enter.
     EXPECT_EQ(r.kinds[i], "missing_glue") << i;
   }
   EXPECT_TRUE(on_the_defect) << "no region centred on the missing glue";
