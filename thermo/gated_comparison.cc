@@ -226,8 +226,15 @@ GatedReference prepare_gated_reference(const std::vector<cv::Mat>& gates_r,
     cv::Mat hr = gates_r[i];
     if (ws > 1) cv::resize(gates_r[i], hr, small, 0, 0, cv::INTER_AREA);
     if (ref.heated.empty()) {
+      // (A small pixel is heated where all its full-size pixels are: an average with the
+      // background is not a measurement.)
       ref.heated = gates_r[i] > 0;
-      heated_small = hr > 0;
+      if (ws == 1) {
+        heated_small = ref.heated;
+      } else {
+        cv::resize(ref.heated, heated_small, small, 0, 0, cv::INTER_AREA);
+        heated_small = heated_small >= 255;
+      }
     }
     ref.log_h[i] = log_of(hr);
   }
