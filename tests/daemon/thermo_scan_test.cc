@@ -305,6 +305,8 @@ TEST(ThermoScan, EndToEndAgainstTheSimulatedIrCellOverLoopback) {
   sc.width = w;
   sc.height = h;
   sc.frame_rate_hz = fps;
+  sc.sequential = true;  // contiguous sequences even when the machine is loaded (a real camera
+                         // never skips an exposure; the gates would see the skip)
   auto server = std::make_unique<sim::GvCameraServer>(sc, render(cell, reference, 0));
   server->start();
   drivers::CameraConfig cc;
