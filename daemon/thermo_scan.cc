@@ -495,7 +495,8 @@ ThermoViewResult ThermoScanRunner::in_position(std::uint32_t viewpoint,
                                                m.config.comparison, {}, {},
                                                heat ? r.heat_index : cv::Mat(),
                                                heat ? rf.heat_index : cv::Mat());
-    r.comparison = gated ? "gated" : "phase";
+    r.comparison = thermo::to_string(gated ? thermo::ComparisonMethod::kGated
+                                           : thermo::ComparisonMethod::kPhase);
     r.heat_tested = c.heat_tested;
     r.sign_rejected = c.sign_rejected;
     r.heat_rejected = c.heat_rejected;

@@ -164,12 +164,6 @@ const char* to_string(ComparisonMethod m) {
   return m == ComparisonMethod::kGated ? "gated" : "phase";
 }
 
-std::optional<ComparisonMethod> comparison_method_from_string(const std::string& s) {
-  if (s == "phase") return ComparisonMethod::kPhase;
-  if (s == "gated") return ComparisonMethod::kGated;
-  return std::nullopt;
-}
-
 std::vector<std::string> GatedComparisonConfig::validate() const {
   std::vector<std::string> e;
   if (!(smoothing_px >= 0)) e.push_back("smoothing_px must be ≥ 0");

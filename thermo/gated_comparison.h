@@ -40,7 +40,6 @@
 #pragma once
 
 #include <opencv2/core.hpp>
-#include <optional>
 #include <string>
 #include <vector>
 
@@ -82,8 +81,6 @@ struct GateSpec {
 // compare_with_reference) or the gated one (compare_gated).
 enum class ComparisonMethod { kPhase, kGated };
 const char* to_string(ComparisonMethod m);  // "phase", "gated"
-// nullopt for an unknown name.
-std::optional<ComparisonMethod> comparison_method_from_string(const std::string& s);
 
 // What the comparison saw (for the evaluation and the logs).
 struct GatedDiagnostics {

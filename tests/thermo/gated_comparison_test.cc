@@ -116,8 +116,8 @@ TEST(GatedComparison, RejectsMismatchedInputsAndBadConfigs) {
   bad.size_fraction = 0;
   EXPECT_EQ(bad.validate().size(), 2u);
   EXPECT_THROW(compare_gated(r, r, f.times, f.fg, f.glue, f.glue, bad), std::invalid_argument);
-  EXPECT_FALSE(comparison_method_from_string("fft").has_value());
-  EXPECT_EQ(*comparison_method_from_string("gated"), ComparisonMethod::kGated);
+  EXPECT_STREQ(to_string(ComparisonMethod::kGated), "gated");
+  EXPECT_STREQ(to_string(ComparisonMethod::kPhase), "phase");
 }
 
 TEST(GateSpec, GatesAreConsecutiveLogSpacedAndValidated) {
