@@ -483,10 +483,9 @@ ThermoViewResult ThermoScanRunner::in_position(std::uint32_t viewpoint,
         m.heat->gates().begin() + static_cast<std::ptrdiff_t>(r.gates.size()));
     const bool gated = m.config.method == thermo::ComparisonMethod::kGated && !r.gates.empty() &&
                        rf.gate_frames == used && rf.gates.front().size() == r.phase.size();
-    std::vector<double> times = m.config.gates.mean_times_s(m.config.ppt.frame_period_s);
-    times.resize(r.gates.size());
     if (gated && !m.prepared.count(viewpoint)) {
-      m.prepared[viewpoint] = thermo::prepare_gated_reference(rf.gates, times, m.config.gated);
+      m.prepared[viewpoint] = thermo::prepare_gated_reference(
+          rf.gates, thermo::mean_times_s(used, m.config.ppt.frame_period_s), m.config.gated);
     }
     const thermo::Comparison c =
         gated ? thermo::compare_gated(r.gates, m.prepared.at(viewpoint), geo.foreground, mask,

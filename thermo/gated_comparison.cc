@@ -9,6 +9,23 @@
 namespace cfrp::thermo {
 namespace {
 
+void throw_if_invalid(const GatedComparisonConfig& config) {
+  const auto errors = config.validate();
+  if (errors.empty()) return;
+  std::string msg = "GatedComparisonConfig:";
+  for (const auto& e : errors) msg += " " + e + ";";
+  throw std::invalid_argument(msg);
+}
+
+// Normalised convolution: Gaussian(x · w) / Gaussian(w), w the weights (CV_32FC1 in [0, 1]).
+cv::Mat normalised_blur(const cv::Mat& x, const cv::Mat& w, double sigma) {
+  cv::Mat xb, wb;
+  cv::GaussianBlur(x.mul(w), xb, cv::Size(0, 0), sigma);
+  cv::GaussianBlur(w, wb, cv::Size(0, 0), sigma);
+  cv::divide(xb, cv::max(wb, 1e-3), xb);
+  return xb;
+}
+
 constexpr int kStride = 4;  // robust statistics on every fourth row and column (of the small image)
 
 // q-quantile (0 … 1) of v (reordered); NaN when empty.
@@ -78,17 +95,16 @@ cv::Mat log_of(const cv::Mat& h) {
 // so the contrast does not depend on the phase image's segmentation or polarity. The
 // neighbourhood is smooth at σ: computed at a quarter of the size, up-sampled.
 cv::Mat bead_trough(const cv::Mat& lr, const cv::Mat& heated, double bead_scale_px) {
-  cv::Mat w, lw, lb, wb;
+  cv::Mat w, lq, wq;
   heated.convertTo(w, CV_32F, 1.0 / 255);
-  lw = lr.mul(w);
   const cv::Size q(std::max(1, lr.cols / 4), std::max(1, lr.rows / 4));
-  cv::resize(lw, lb, q, 0, 0, cv::INTER_AREA);
-  cv::resize(w, wb, q, 0, 0, cv::INTER_AREA);
-  cv::GaussianBlur(lb, lb, cv::Size(0, 0), bead_scale_px / 4);
-  cv::GaussianBlur(wb, wb, cv::Size(0, 0), bead_scale_px / 4);
-  cv::divide(lb, cv::max(wb, 1e-3), lb);
-  cv::resize(lb, lb, lr.size(), 0, 0, cv::INTER_LINEAR);
-  return lr - lb;
+  cv::resize(lr.mul(w), lq, q, 0, 0, cv::INTER_AREA);  // Σ lr·w and Σ w per quarter pixel
+  cv::resize(w, wq, q, 0, 0, cv::INTER_AREA);
+  cv::Mat local;
+  cv::divide(lq, cv::max(wq, 1e-3), lq);  // their ratio, re-weighted by wq in the blur
+  cv::resize(normalised_blur(lq, wq, bead_scale_px / 4), local, lr.size(), 0, 0,
+             cv::INTER_LINEAR);
+  return lr - local;
 }
 
 // lr, lr_dt, hp: R's log h at the gate, its derivative over log t and its bead trough; la: A's
@@ -118,11 +134,9 @@ Gate analyse_gate(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& lr_dt, co
   cv::Mat e = d - g.k[0] - g.k[1] * lr - g.k[2] * lr_dt;
   e.setTo(0, ~valid);
   if (smoothing_px > 0) {
-    cv::Mat w, ew;
+    cv::Mat w;
     valid.convertTo(w, CV_32F, 1.0 / 255);
-    cv::GaussianBlur(e, ew, cv::Size(0, 0), smoothing_px);
-    cv::GaussianBlur(w, w, cv::Size(0, 0), smoothing_px);
-    cv::divide(ew, cv::max(w, 1e-3), e);
+    e = normalised_blur(e, w, smoothing_px);
     e.setTo(0, ~valid);
   }
   std::vector<float> es;
@@ -155,9 +169,7 @@ std::vector<TimeGate> GateSpec::gates(double dt_s) const {
 }
 
 std::vector<double> GateSpec::mean_times_s(double dt_s) const {
-  std::vector<double> t;
-  for (const TimeGate& g : gates(dt_s)) t.push_back(0.5 * (g.first + g.last) * dt_s);
-  return t;
+  return thermo::mean_times_s(gates(dt_s), dt_s);
 }
 
 const char* to_string(ComparisonMethod m) {
@@ -185,11 +197,7 @@ std::vector<std::string> GatedComparisonConfig::validate() const {
 GatedReference prepare_gated_reference(const std::vector<cv::Mat>& gates_r,
                                       const std::vector<double>& gate_times,
                                       const GatedComparisonConfig& config) {
-  if (const auto errors = config.validate(); !errors.empty()) {
-    std::string msg = "GatedComparisonConfig:";
-    for (const auto& e : errors) msg += " " + e + ";";
-    throw std::invalid_argument(msg);
-  }
+  throw_if_invalid(config);
   if (gates_r.empty() || gate_times.size() != gates_r.size()) {
     throw std::invalid_argument(
         "prepare_gated_reference: R and the gate times need the same number (≥ 1) of gates");
@@ -206,7 +214,6 @@ GatedReference prepare_gated_reference(const std::vector<cv::Mat>& gates_r,
     ref.size = m.size();
   }
   ref.work_scale = config.work_scale;
-  ref.times = gate_times;
   const std::size_t n = gates_r.size();
   ref.log_h.resize(n);
   ref.log_h_dt.resize(n);
@@ -256,11 +263,7 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const std::vector<
 Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReference& ref,
                          const cv::Mat& foreground, const cv::Mat& glue_a, const cv::Mat& glue_r,
                          const GatedComparisonConfig& config, GatedDiagnostics* diagnostics) {
-  if (const auto errors = config.validate(); !errors.empty()) {
-    std::string msg = "GatedComparisonConfig:";
-    for (const auto& e : errors) msg += " " + e + ";";
-    throw std::invalid_argument(msg);
-  }
+  throw_if_invalid(config);
   if (gates_a.size() != ref.log_h.size() || gates_a.empty()) {
     throw std::invalid_argument("compare_gated: A and R need the same number (≥ 1) of gates");
   }

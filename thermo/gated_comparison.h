@@ -112,7 +112,6 @@ struct GatedReference {
   int work_scale = 0;
   cv::Mat heated;       // CV_8UC1 full size: h_R > 0
   std::vector<cv::Mat> log_h, log_h_dt, trough;  // per gate, reduced (empty: not recorded)
-  std::vector<double> times;
 };
 // Throws std::invalid_argument for an invalid config, mismatched images or gate times.
 GatedReference prepare_gated_reference(const std::vector<cv::Mat>& gates_r,

@@ -24,6 +24,12 @@ std::vector<TimeGate> log_spaced_gates(double first_s, double ratio, int count, 
   return gates;
 }
 
+std::vector<double> mean_times_s(const std::vector<TimeGate>& gates, double dt_s) {
+  std::vector<double> t;
+  for (const TimeGate& g : gates) t.push_back(0.5 * (g.first + g.last) * dt_s);
+  return t;
+}
+
 HeatIndexAccumulator::HeatIndexAccumulator(int width, int height, int early_frames)
     : width_(width), height_(height), early_frames_(early_frames) {
   if (width < 1 || height < 1) throw std::invalid_argument("HeatIndexAccumulator: bad image size");

@@ -39,6 +39,8 @@ struct TimeGate {
 // frame period dt; gates shorter than a frame are widened to one frame. Empty for count < 1 or
 // non-positive arguments.
 std::vector<TimeGate> log_spaced_gates(double first_s, double ratio, int count, double dt_s);
+// Each gate's mean time after the flash, (first + last) / 2 · dt.
+std::vector<double> mean_times_s(const std::vector<TimeGate>& gates, double dt_s);
 
 class HeatIndexAccumulator {
  public:
