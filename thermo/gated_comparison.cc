@@ -5,6 +5,9 @@
 #include <limits>
 #include <opencv2/imgproc.hpp>
 #include <stdexcept>
+#include <cstdio>
+#include <cstdlib>
+#include <opencv2/imgcodecs.hpp>
 
 namespace cfrp::thermo {
 namespace {
@@ -107,6 +110,154 @@ cv::Mat bead_trough(const cv::Mat& lr, const cv::Mat& heated, double bead_scale_
   return lr - local;
 }
 
+// R's glue bead at the full size from its troughs (reduced by ws): per small pixel, the
+// earliest gate where the trough's local depth (local maximum − local minimum within r) is
+// established (≥ ¼ of its largest over the gates and ≥ 8 × that gate's noise), so each stretch
+// of the bead is outlined when its blur is the smallest; there the bead is where the trough is
+// below the middle of its local range. Also the unit normal across the bead (structure tensor).
+void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_small,
+                     cv::Size size, double r_small, cv::Mat* bead, cv::Mat* across) {
+  const cv::Size small = heated_small.size();
+  const int kr = std::max(1, static_cast<int>(std::lround(r_small)));
+  const cv::Mat disk = cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * kr + 1, 2 * kr + 1));
+  std::vector<cv::Mat> mid(trough.size()), depth(trough.size());
+  std::vector<double> noise(trough.size(), 0);
+  cv::Mat best = cv::Mat::zeros(small, CV_32FC1);
+  for (std::size_t i = 0; i < trough.size(); ++i) {
+    if (trough[i].empty()) continue;
+    cv::Mat t = trough[i].clone(), bt, hp, ok = heated_small.clone();
+    {
+      // A pixel at the edge of the heated area (h ≈ 0, log h far below) is no valley: out of
+      // the plausible range it is treated like the background, which is never a valley's
+      // side (the lowest plausible value).
+      std::vector<float> v;
+      for (int r = 0; r < t.rows; r += kStride) {
+        const uchar* m = heated_small.ptr<uchar>(r);
+        const float* p = t.ptr<float>(r);
+        for (int c = 0; c < t.cols; c += kStride) {
+          if (m[c]) v.push_back(p[c]);
+        }
+      }
+      if (v.size() < 100) continue;
+      const double lo = quantile(v, 0.005), hi = quantile(v, 0.995);
+      const double floor_value = lo - 0.5 * (hi - lo), ceiling = hi + 0.5 * (hi - lo);
+      ok &= (t >= floor_value) & (t <= ceiling);
+      t.setTo(floor_value, ~ok);
+    }
+    // The black top-hat: a valley narrower than the disk (the bead), not a wide low area (the
+    // part's body) or a step.
+    cv::morphologyEx(t, bt, cv::MORPH_BLACKHAT, disk, cv::Point(-1, -1), 1, cv::BORDER_REPLICATE);
+    bt.setTo(0, ~ok);
+    cv::dilate(bt, depth[i], disk);
+    mid[i] = bt;
+    cv::GaussianBlur(t, hp, cv::Size(0, 0), 2.0);
+    hp = (t - hp) * (1 / 0.85);  // (the high pass keeps 0.85 of white noise's σ)
+    std::vector<float> v;
+    for (int r = 0; r < t.rows; r += kStride) {
+      const uchar* m = ok.ptr<uchar>(r);
+      const float* p = hp.ptr<float>(r);
+      for (int c = 0; c < t.cols; c += kStride) {
+        if (m[c]) v.push_back(p[c]);
+      }
+    }
+    noise[i] = v.size() > 100 ? mad_sigma(std::move(v)) : 0;
+    best = cv::max(best, depth[i]);
+  }
+  cv::Mat z(small, CV_32FC1, cv::Scalar(1.f));  // (trough − middle) / depth at the chosen gate
+  for (int r = 0; r < small.height; ++r) {
+    const uchar* m = heated_small.ptr<uchar>(r);
+    const float* b = best.ptr<float>(r);
+    float* pz = z.ptr<float>(r);
+    for (int c = 0; c < small.width; ++c) {
+      if (!m[c]) continue;
+      for (std::size_t i = 0; i < trough.size(); ++i) {
+        if (trough[i].empty() || !(noise[i] > 0)) continue;
+        const float d = depth[i].at<float>(r, c);
+        if (d < 0.25f * b[c] || d < 8 * noise[i]) continue;
+        pz[c] = 0.5f - mid[i].at<float>(r, c) / d;
+        break;
+      }
+    }
+  }
+  if (const char* col = std::getenv("CFRP_BEADCOL")) {
+    const int c = std::atoi(col) / (size.width / small.width);
+    for (int r = 0; r < small.height; ++r) {
+      std::fprintf(stderr, "BEAD r %d z %.2f", r, z.at<float>(r, c));
+      for (std::size_t i = 0; i < trough.size(); ++i) {
+        if (trough[i].empty()) continue;
+        std::fprintf(stderr, " | g%zu T %.4f bt %.4f d %.4f", i, trough[i].at<float>(r, c), mid[i].at<float>(r, c), depth[i].at<float>(r, c));
+      }
+      std::fprintf(stderr, "\n");
+    }
+    for (std::size_t i = 0; i < trough.size(); ++i) std::fprintf(stderr, "BEADNOISE %zu %.5f\n", i, noise[i]);
+  }
+  cv::Mat zf, heated_full;
+  cv::resize(z, zf, size, 0, 0, cv::INTER_LINEAR);
+  cv::resize(heated_small, heated_full, size, 0, 0, cv::INTER_NEAREST);
+  *bead = (zf < 0) & heated_full;
+  {
+    // The bead is a long band: what is much smaller than its largest piece is a valley of the
+    // noise or of the part's shape.
+    cv::Mat lab, stats, cent;
+    const int n = cv::connectedComponentsWithStats(*bead, lab, stats, cent, 8, CV_32S);
+    int largest = 0;
+    for (int k = 1; k < n; ++k) largest = std::max(largest, stats.at<int>(k, cv::CC_STAT_AREA));
+    std::vector<uchar> keep(static_cast<std::size_t>(n), 0);
+    for (int k = 1; k < n; ++k) keep[k] = stats.at<int>(k, cv::CC_STAT_AREA) * 10 >= largest;
+    for (int r = 0; r < size.height; ++r) {
+      const int* l = lab.ptr<int>(r);
+      uchar* b = bead->ptr<uchar>(r);
+      for (int c = 0; c < size.width; ++c) b[c] = keep[static_cast<std::size_t>(l[c])] ? b[c] : 0;
+    }
+  }
+  // Across the bead: the dominant gradient direction of the smoothed bead indicator, averaged
+  // over about the bead's half width.
+  cv::Mat b, gx, gy;
+  bead->convertTo(b, CV_32F, 1.0 / 255);
+  cv::GaussianBlur(b, b, cv::Size(0, 0), 3.0);
+  cv::Sobel(b, gx, CV_32F, 1, 0);
+  cv::Sobel(b, gy, CV_32F, 0, 1);
+  cv::Mat jxx = gx.mul(gx), jyy = gy.mul(gy), jxy = gx.mul(gy);
+  const double rho = 0.5 * r_small * size.width / std::max(1, small.width);
+  for (cv::Mat* j : {&jxx, &jyy, &jxy}) cv::GaussianBlur(*j, *j, cv::Size(0, 0), rho);
+  across->create(size, CV_32FC2);
+  for (int r = 0; r < size.height; ++r) {
+    const float* a = jxx.ptr<float>(r);
+    const float* d = jyy.ptr<float>(r);
+    const float* x = jxy.ptr<float>(r);
+    cv::Vec2f* o = across->ptr<cv::Vec2f>(r);
+    for (int c = 0; c < size.width; ++c) {
+      const double th = 0.5 * std::atan2(2.0 * x[c], a[c] - d[c]);
+      o[c] = cv::Vec2f(static_cast<float>(std::cos(th)), static_cast<float>(std::sin(th)));
+    }
+  }
+}
+
+// Per bead pixel of the box, the largest se along its chord across the bead (0 off the bead):
+// a defect of the glue in the bead fills the bead's width, so only its extent along the bead
+// is measured.
+cv::Mat chord_max(const cv::Mat& se, const cv::Mat& bead, const cv::Mat& across) {
+  cv::Mat v = cv::Mat::zeros(se.size(), CV_32FC1);
+  const int w = se.cols, h = se.rows;
+  for (int r = 0; r < h; ++r) {
+    for (int c = 0; c < w; ++c) {
+      if (!bead.at<uchar>(r, c)) continue;
+      const cv::Vec2f n = across.at<cv::Vec2f>(r, c);
+      float m = se.at<float>(r, c);
+      for (int s : {-1, 1}) {
+        for (int k = 1; k < 96; ++k) {
+          const int x = static_cast<int>(std::lround(c + s * k * n[0]));
+          const int y = static_cast<int>(std::lround(r + s * k * n[1]));
+          if (x < 0 || y < 0 || x >= w || y >= h || !bead.at<uchar>(y, x)) break;
+          m = std::max(m, se.at<float>(y, x));
+        }
+      }
+      v.at<float>(r, c) = m;
+    }
+  }
+  return v;
+}
+
 // lr, lr_dt, hp: R's log h at the gate, its derivative over log t and its bead trough; la: A's
 // log h.
 Gate analyse_gate(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& lr_dt, const cv::Mat& hp,
@@ -152,6 +303,36 @@ Gate analyse_gate(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& lr_dt, co
   g.e = e;
   g.ok = g.noise > 0;
   return g;
+}
+
+// Among the regions connected to `at` where se ≥ f · level (f from 0.2 to 0.95), the one
+// whose indicator, blurred by a Gaussian of σ, best explains se over `w` with a free amplitude
+// (least squares): the edge of a blurred step of any width, not only of a wide one.
+cv::Mat fit_blurred_region(const cv::Mat& se, const cv::Mat& level, const cv::Mat& mask,
+                           cv::Point at, double sigma) {
+  cv::Mat w;
+  mask.convertTo(w, CV_32F, 1.0 / 255);
+  cv::Mat best;
+  double best_r = std::numeric_limits<double>::infinity();
+  for (double f = 0.2; f <= 0.951; f += 0.05) {
+    cv::Mat l2;
+    cv::connectedComponents((se >= f * level) & mask, l2, 8, CV_32S);
+    const int id = l2.at<int>(at);
+    if (id <= 0) break;
+    cv::Mat s, m;
+    cv::Mat(l2 == id).convertTo(s, CV_32F, 1.0 / 255);
+    cv::GaussianBlur(s, m, cv::Size(0, 0), sigma, sigma, cv::BORDER_CONSTANT);
+    const double mm = m.dot(m.mul(w)), em = se.dot(m.mul(w));
+    if (!(mm > 0)) continue;
+    const double a = em / mm;
+    cv::Mat r = se - a * m;
+    const double res = r.dot(r.mul(w));
+    if (res < best_r) {
+      best_r = res;
+      best = l2 == id;
+    }
+  }
+  return best;
 }
 
 }  // namespace
@@ -214,6 +395,7 @@ GatedReference prepare_gated_reference(const std::vector<cv::Mat>& gates_r,
     ref.size = m.size();
   }
   ref.work_scale = config.work_scale;
+  ref.times = gate_times;
   const std::size_t n = gates_r.size();
   ref.log_h.resize(n);
   ref.log_h_dt.resize(n);
@@ -249,6 +431,8 @@ GatedReference prepare_gated_reference(const std::vector<cv::Mat>& gates_r,
     ref.log_h_dt[i] = (ref.log_h[hi] - ref.log_h[lo]) * (1.0 / span);
     ref.trough[i] = bead_trough(ref.log_h[i], heated_small, config.bead_scale_px / ws);
   }
+  bead_from_gates(ref.trough, heated_small, ref.size, config.bead_scale_px / ws, &ref.bead,
+                  &ref.across);
   return ref;
 }
 
@@ -428,7 +612,15 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
     }
     const double plateau = vals.empty() ? p0 : quantile(vals, 0.75);
     cv::Mat sized;
-    if (config.local_px > 0) {
+    if (config.diffusivity_px2_s > 0) {
+      cv::Mat local, level;
+      cv::dilate(se, local, ellipse);
+      level = cv::max(local, 2 * config.local_floor * plateau);
+      const double sigma = std::sqrt(2 * config.diffusivity_px2_s *
+                                     ref.times[static_cast<std::size_t>(gs)]);
+      sized = fit_blurred_region(se, level, fg, at, sigma);
+      if (sized.empty()) continue;
+    } else if (config.local_px > 0) {
       // Half of the local maximum (within local_px): a defect whose signal changes along it
       // (its width, depth or pores) keeps its weaker end; never below floor × the plateau.
       cv::Mat local;
@@ -437,6 +629,65 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
                            (se >= config.local_floor * plateau) & fg);
     } else {
       sized = component_at((se >= config.size_fraction * plateau) & fg);
+    }
+    if (config.bead_sizing && !ref.bead.empty()) {
+      const cv::Mat bead = ref.bead(box);
+      if (sign > 0) {
+        const int in_bead = cv::countNonZero(sized & bead);
+        if (in_bead >= cv::countNonZero(sized) / 2) {
+          const cv::Mat v = chord_max(se, bead & fg, ref.across(box));
+          double v0 = 0;
+          cv::Point vat;
+          cv::minMaxLoc(v, nullptr, &v0, nullptr, &vat, sized & bead);
+          std::vector<float> vv;
+          for (int r = 0; r < v.rows; ++r) {
+            for (int c = 0; c < v.cols; ++c) {
+              if (sized.at<uchar>(r, c) && bead.at<uchar>(r, c)) vv.push_back(v.at<float>(r, c));
+            }
+          }
+          const double vplateau = vv.empty() ? v0 : quantile(vv, 0.75);
+          cv::Mat vlocal;
+          cv::dilate(v, vlocal, ellipse);
+          cv::Mat l2;
+          cv::connectedComponents((v >= config.size_fraction * vlocal) &
+                                      (v >= config.local_floor * vplateau) & bead & fg,
+                                  l2, 8, CV_32S);
+          const int id = l2.at<int>(vat);
+          if (id > 0) sized = l2 == id;
+        }
+      } else {
+        cv::Mat outside = sized & ~bead;
+        cv::Mat l2;
+        cv::connectedComponents(outside, l2, 8, CV_32S);
+        double mx = 0;
+        cv::Point pat;
+        cv::minMaxLoc(se, nullptr, &mx, nullptr, &pat, outside);
+        if (mx > 0 && l2.at<int>(pat) > 0) sized = l2 == l2.at<int>(pat);
+      }
+    }
+    if (config.close_px > 0) {
+      const cv::Mat d = cv::getStructuringElement(
+          cv::MORPH_ELLIPSE, cv::Size(2 * config.close_px + 1, 2 * config.close_px + 1));
+      cv::morphologyEx(sized, sized, cv::MORPH_CLOSE, d, cv::Point(-1, -1), 1,
+                       cv::BORDER_CONSTANT, 0);
+      sized &= fg;
+    }
+    if (std::getenv("CFRP_DBG")) {
+      std::string line = "AREAS at " + std::to_string((at + box.tl()).x) + "," + std::to_string((at + box.tl()).y) + " gs " + std::to_string(gs) + " gd " + std::to_string(gd) + ":";
+      for (int gi = gs; gi < static_cast<int>(g.size()); ++gi) {
+        if (!g[static_cast<std::size_t>(gi)].ok) continue;
+        cv::Mat se2;
+        cv::resize(g[static_cast<std::size_t>(gi)].e(box_s) * sign, se2, box.size(), 0, 0, cv::INTER_LINEAR);
+        double q0 = 0; cv::Point at2;
+        cv::minMaxLoc(se2, nullptr, &q0, nullptr, &at2, comp_box & fg);
+        cv::Mat loc2; cv::dilate(se2, loc2, ellipse);
+        cv::Mat l2; cv::connectedComponents((se2 >= 0.5 * loc2) & (se2 >= 0.25 * q0) & fg, l2, 8, CV_32S);
+        const int id2 = l2.at<int>(at2);
+        const int n2 = id2 > 0 ? cv::countNonZero(l2 == id2) : 0;
+        char buf[64]; std::snprintf(buf, sizeof buf, " %.2f:%d", ref.times[static_cast<std::size_t>(gi)], n2);
+        line += buf;
+      }
+      std::fprintf(stderr, "%s\n", line.c_str());
     }
     const int sized_px = cv::countNonZero(sized);
     if (sized_px < config.min_region_px) continue;  // what is left at the sharp gate is noise

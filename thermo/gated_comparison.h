@@ -62,6 +62,9 @@ struct GatedComparisonConfig {
   double local_floor = 0.25;     // never where |E| < this × the region's plateau, [0, 1]
   int min_region_px = 30;        // regions smaller than this (detected or sized) are dropped
   int work_scale = 2;            // statistics and detection at 1/this of the size (1, 2, 4)
+  int close_px = 0;              // EXPERIMENT: closing radius of the sized region
+  int bead_sizing = 1;           // EXPERIMENT
+  double diffusivity_px2_s = 0;  // EXPERIMENT: lateral diffusivity (px²/s) for model sizing
   std::vector<std::string> validate() const;
 };
 
@@ -110,8 +113,11 @@ struct GatedDiagnostics {
 struct GatedReference {
   cv::Size size;        // of the full-size gate images (empty: no gate recorded)
   int work_scale = 0;
+  std::vector<double> times;  // each gate's mean time after the flash (s)
   cv::Mat heated;       // CV_8UC1 full size: h_R > 0
   std::vector<cv::Mat> log_h, log_h_dt, trough;  // per gate, reduced (empty: not recorded)
+  cv::Mat bead;    // CV_8UC1 full size: R's glue bead, from its gates (bead_from_gates)
+  cv::Mat across;  // CV_32FC2 full size: the unit normal across the bead
 };
 // Throws std::invalid_argument for an invalid config, mismatched images or gate times.
 GatedReference prepare_gated_reference(const std::vector<cv::Mat>& gates_r,

@@ -744,6 +744,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
           write_png(a.dump, "v" + std::to_string(v) + "_ref_o8", ref8);
           write_png(a.dump, "v" + std::to_string(v) + "_ref_mask", ref_usm);
           write_png(a.dump, "v" + std::to_string(v) + "_ref_otsu", ref_otsu);
+          if (!ref_prepared.bead.empty()) write_png(a.dump, "v" + std::to_string(v) + "_ref_bead", ref_prepared.bead);
         }
         write_png(a.dump, tag + "_o8", o8);
         write_png(a.dump, tag + "_mask", mask);
@@ -1229,6 +1230,9 @@ void add_thermo_commands(CLI::App& app) {
   cmd->add_option("--gated-fraction", a->gated.size_fraction, "gated: sizing fraction of the peak");
   cmd->add_option("--gated-local", a->gated.local_px, "gated: local maximum radius (px)");
   cmd->add_option("--gated-floor", a->gated.local_floor, "gated: floor × plateau");
+  cmd->add_option("--gated-bead", a->gated.bead_sizing, "gated: EXPERIMENT");
+  cmd->add_option("--gated-close", a->gated.close_px, "gated: EXPERIMENT");
+  cmd->add_option("--gated-diffusivity", a->gated.diffusivity_px2_s, "gated: EXPERIMENT px²/s");
   cmd->add_option("--gated-scale", a->gated.work_scale, "gated: analysis at 1/this size");
   cmd->add_option("--gated-missing", a->gated.missing_contrast,
                   "gated: kind missing_glue where the peak ≥ this × the bead's contrast");
