@@ -110,127 +110,127 @@ cv::Mat bead_trough(const cv::Mat& lr, const cv::Mat& heated, double bead_scale_
   return lr - local;
 }
 
-// R's glue bead at the full size from its troughs (reduced by ws): per small pixel, the
-// earliest gate where the trough's local depth (local maximum − local minimum within r) is
-// established (≥ ¼ of its largest over the gates and ≥ 8 × that gate's noise), so each stretch
-// of the bead is outlined when its blur is the smallest; there the bead is where the trough is
-// below the middle of its local range. Also the unit normal across the bead (structure tensor).
+// The components of `mask` of at least 1/10 of its largest (the bead is a long band: what is
+// much smaller is a valley of the noise or of the part's shape).
+cv::Mat keep_large_components(const cv::Mat& mask) {
+  cv::Mat lab, stats, cent;
+  const int n = cv::connectedComponentsWithStats(mask, lab, stats, cent, 8, CV_32S);
+  int largest = 0;
+  for (int k = 1; k < n; ++k) largest = std::max(largest, stats.at<int>(k, cv::CC_STAT_AREA));
+  std::vector<uchar> keep(static_cast<std::size_t>(n), 0);
+  for (int k = 1; k < n; ++k) keep[k] = stats.at<int>(k, cv::CC_STAT_AREA) * 10 >= largest ? 255 : 0;
+  cv::Mat out(mask.size(), CV_8UC1);
+  for (int r = 0; r < mask.rows; ++r) {
+    const int* l = lab.ptr<int>(r);
+    uchar* o = out.ptr<uchar>(r);
+    for (int c = 0; c < mask.cols; ++c) o[c] = keep[static_cast<std::size_t>(l[c])];
+  }
+  return out;
+}
+
+// The unit normal across a band (CV_32FC2): the dominant gradient direction of the smoothed
+// indicator (structure tensor, integrated over rho).
+cv::Mat across_band(const cv::Mat& band, double rho) {
+  cv::Mat b, gx, gy;
+  band.convertTo(b, CV_32F, 1.0 / 255);
+  cv::GaussianBlur(b, b, cv::Size(0, 0), std::max(1.0, rho / 4));
+  cv::Sobel(b, gx, CV_32F, 1, 0);
+  cv::Sobel(b, gy, CV_32F, 0, 1);
+  cv::Mat jxx = gx.mul(gx), jyy = gy.mul(gy), jxy = gx.mul(gy);
+  for (cv::Mat* j : {&jxx, &jyy, &jxy}) cv::GaussianBlur(*j, *j, cv::Size(0, 0), rho);
+  cv::Mat n(band.size(), CV_32FC2);
+  for (int r = 0; r < band.rows; ++r) {
+    const float* a = jxx.ptr<float>(r);
+    const float* d = jyy.ptr<float>(r);
+    const float* x = jxy.ptr<float>(r);
+    cv::Vec2f* o = n.ptr<cv::Vec2f>(r);
+    for (int c = 0; c < band.cols; ++c) {
+      const double th = 0.5 * std::atan2(2.0 * x[c], a[c] - d[c]);
+      o[c] = cv::Vec2f(static_cast<float>(std::cos(th)), static_cast<float>(std::sin(th)));
+    }
+  }
+  return n;
+}
+
+// R's glue bead at the full size from its troughs (reduced), and the unit normal across it.
+// 1. Per gate, the valleys: the black top-hat of the trough with a disk of radius r (a valley
+//    narrower than the disk, the bead; not a wide low area, the part's body, nor a step). A
+//    pixel at the edge of the heated area (h ≈ 0) is out of the plausible range and treated
+//    like the background, which is never a valley's side.
+// 2. Per pixel, the earliest gate where the valley's depth (its top-hat's local maximum) is
+//    established: ≥ ¼ of its largest over the gates and ≥ 8 × that gate's noise. Each stretch of
+//    the bead is outlined when its blur is the smallest (a shallow bead early, a deep one late).
+// 3. The bead there: where the top-hat is above half the valley's depth (the edge of a blurred
+//    step; where the two rims differ, as the flange's outer part and the body do, the edge on
+//    the higher rim's side comes out inside by a part of the difference).
 void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_small,
-                     cv::Size size, double r_small, cv::Mat* bead, cv::Mat* across) {
+                     cv::Size size, double r_small, cv::Mat* bead, cv::Mat* across,
+                     std::vector<cv::Mat>* valley_depth) {
   const cv::Size small = heated_small.size();
   const int kr = std::max(1, static_cast<int>(std::lround(r_small)));
-  const cv::Mat disk = cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * kr + 1, 2 * kr + 1));
-  std::vector<cv::Mat> mid(trough.size()), depth(trough.size());
-  std::vector<double> noise(trough.size(), 0);
+  const cv::Mat disk =
+      cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * kr + 1, 2 * kr + 1));
+  const std::size_t n = trough.size();
+  std::vector<cv::Mat> t(n), tophat(n), depth(n);
+  std::vector<double> noise(n, 0);
   cv::Mat best = cv::Mat::zeros(small, CV_32FC1);
-  for (std::size_t i = 0; i < trough.size(); ++i) {
+  for (std::size_t i = 0; i < n; ++i) {
     if (trough[i].empty()) continue;
-    cv::Mat t = trough[i].clone(), bt, hp, ok = heated_small.clone();
-    {
-      // A pixel at the edge of the heated area (h ≈ 0, log h far below) is no valley: out of
-      // the plausible range it is treated like the background, which is never a valley's
-      // side (the lowest plausible value).
-      std::vector<float> v;
-      for (int r = 0; r < t.rows; r += kStride) {
-        const uchar* m = heated_small.ptr<uchar>(r);
-        const float* p = t.ptr<float>(r);
-        for (int c = 0; c < t.cols; c += kStride) {
-          if (m[c]) v.push_back(p[c]);
-        }
-      }
-      if (v.size() < 100) continue;
-      const double lo = quantile(v, 0.005), hi = quantile(v, 0.995);
-      const double floor_value = lo - 0.5 * (hi - lo), ceiling = hi + 0.5 * (hi - lo);
-      ok &= (t >= floor_value) & (t <= ceiling);
-      t.setTo(floor_value, ~ok);
-    }
-    // The black top-hat: a valley narrower than the disk (the bead), not a wide low area (the
-    // part's body) or a step.
-    cv::morphologyEx(t, bt, cv::MORPH_BLACKHAT, disk, cv::Point(-1, -1), 1, cv::BORDER_REPLICATE);
-    bt.setTo(0, ~ok);
-    cv::dilate(bt, depth[i], disk);
-    mid[i] = bt;
-    cv::GaussianBlur(t, hp, cv::Size(0, 0), 2.0);
-    hp = (t - hp) * (1 / 0.85);  // (the high pass keeps 0.85 of white noise's σ)
     std::vector<float> v;
-    for (int r = 0; r < t.rows; r += kStride) {
+    for (int r = 0; r < small.height; r += kStride) {
+      const uchar* m = heated_small.ptr<uchar>(r);
+      const float* p = trough[i].ptr<float>(r);
+      for (int c = 0; c < small.width; c += kStride) {
+        if (m[c]) v.push_back(p[c]);
+      }
+    }
+    if (v.size() < 100) continue;
+    const double lo = quantile(v, 0.005), hi = quantile(v, 0.995);
+    const double floor_value = lo - 0.5 * (hi - lo), ceiling = hi + 0.5 * (hi - lo);
+    const cv::Mat ok = heated_small & (trough[i] >= floor_value) & (trough[i] <= ceiling);
+    t[i] = trough[i].clone();
+    t[i].setTo(floor_value, ~ok);
+    cv::morphologyEx(t[i], tophat[i], cv::MORPH_BLACKHAT, disk, cv::Point(-1, -1), 1,
+                     cv::BORDER_REPLICATE);
+    tophat[i].setTo(0, ~ok);
+    cv::dilate(tophat[i], depth[i], disk);
+    cv::Mat hp;
+    cv::GaussianBlur(t[i], hp, cv::Size(0, 0), 2.0);
+    hp = (t[i] - hp) * (1 / 0.85);  // (this high pass keeps 0.85 of white noise's σ)
+    v.clear();
+    for (int r = 0; r < small.height; r += kStride) {
       const uchar* m = ok.ptr<uchar>(r);
       const float* p = hp.ptr<float>(r);
-      for (int c = 0; c < t.cols; c += kStride) {
+      for (int c = 0; c < small.width; c += kStride) {
         if (m[c]) v.push_back(p[c]);
       }
     }
     noise[i] = v.size() > 100 ? mad_sigma(std::move(v)) : 0;
     best = cv::max(best, depth[i]);
   }
-  cv::Mat z(small, CV_32FC1, cv::Scalar(1.f));  // (trough − middle) / depth at the chosen gate
+  // Per pixel: ½ − top-hat / depth at its gate (< 0 in the bead).
+  cv::Mat z(small, CV_32FC1, cv::Scalar(1.f));
   for (int r = 0; r < small.height; ++r) {
     const uchar* m = heated_small.ptr<uchar>(r);
     const float* b = best.ptr<float>(r);
     float* pz = z.ptr<float>(r);
     for (int c = 0; c < small.width; ++c) {
       if (!m[c]) continue;
-      for (std::size_t i = 0; i < trough.size(); ++i) {
-        if (trough[i].empty() || !(noise[i] > 0)) continue;
+      for (std::size_t i = 0; i < n; ++i) {
+        if (t[i].empty() || !(noise[i] > 0)) continue;
         const float d = depth[i].at<float>(r, c);
         if (d < 0.25f * b[c] || d < 8 * noise[i]) continue;
-        pz[c] = 0.5f - mid[i].at<float>(r, c) / d;
+        pz[c] = 0.5f - tophat[i].at<float>(r, c) / d;
         break;
       }
     }
   }
-  if (const char* col = std::getenv("CFRP_BEADCOL")) {
-    const int c = std::atoi(col) / (size.width / small.width);
-    for (int r = 0; r < small.height; ++r) {
-      std::fprintf(stderr, "BEAD r %d z %.2f", r, z.at<float>(r, c));
-      for (std::size_t i = 0; i < trough.size(); ++i) {
-        if (trough[i].empty()) continue;
-        std::fprintf(stderr, " | g%zu T %.4f bt %.4f d %.4f", i, trough[i].at<float>(r, c), mid[i].at<float>(r, c), depth[i].at<float>(r, c));
-      }
-      std::fprintf(stderr, "\n");
-    }
-    for (std::size_t i = 0; i < trough.size(); ++i) std::fprintf(stderr, "BEADNOISE %zu %.5f\n", i, noise[i]);
-  }
   cv::Mat zf, heated_full;
   cv::resize(z, zf, size, 0, 0, cv::INTER_LINEAR);
   cv::resize(heated_small, heated_full, size, 0, 0, cv::INTER_NEAREST);
-  *bead = (zf < 0) & heated_full;
-  {
-    // The bead is a long band: what is much smaller than its largest piece is a valley of the
-    // noise or of the part's shape.
-    cv::Mat lab, stats, cent;
-    const int n = cv::connectedComponentsWithStats(*bead, lab, stats, cent, 8, CV_32S);
-    int largest = 0;
-    for (int k = 1; k < n; ++k) largest = std::max(largest, stats.at<int>(k, cv::CC_STAT_AREA));
-    std::vector<uchar> keep(static_cast<std::size_t>(n), 0);
-    for (int k = 1; k < n; ++k) keep[k] = stats.at<int>(k, cv::CC_STAT_AREA) * 10 >= largest;
-    for (int r = 0; r < size.height; ++r) {
-      const int* l = lab.ptr<int>(r);
-      uchar* b = bead->ptr<uchar>(r);
-      for (int c = 0; c < size.width; ++c) b[c] = keep[static_cast<std::size_t>(l[c])] ? b[c] : 0;
-    }
-  }
-  // Across the bead: the dominant gradient direction of the smoothed bead indicator, averaged
-  // over about the bead's half width.
-  cv::Mat b, gx, gy;
-  bead->convertTo(b, CV_32F, 1.0 / 255);
-  cv::GaussianBlur(b, b, cv::Size(0, 0), 3.0);
-  cv::Sobel(b, gx, CV_32F, 1, 0);
-  cv::Sobel(b, gy, CV_32F, 0, 1);
-  cv::Mat jxx = gx.mul(gx), jyy = gy.mul(gy), jxy = gx.mul(gy);
-  const double rho = 0.5 * r_small * size.width / std::max(1, small.width);
-  for (cv::Mat* j : {&jxx, &jyy, &jxy}) cv::GaussianBlur(*j, *j, cv::Size(0, 0), rho);
-  across->create(size, CV_32FC2);
-  for (int r = 0; r < size.height; ++r) {
-    const float* a = jxx.ptr<float>(r);
-    const float* d = jyy.ptr<float>(r);
-    const float* x = jxy.ptr<float>(r);
-    cv::Vec2f* o = across->ptr<cv::Vec2f>(r);
-    for (int c = 0; c < size.width; ++c) {
-      const double th = 0.5 * std::atan2(2.0 * x[c], a[c] - d[c]);
-      o[c] = cv::Vec2f(static_cast<float>(std::cos(th)), static_cast<float>(std::sin(th)));
-    }
-  }
+  *bead = keep_large_components((zf < 0) & heated_full);
+  *across = across_band(*bead, 0.5 * r_small * size.width / std::max(1, small.width));
+  *valley_depth = depth;
 }
 
 // Per bead pixel of the box, the largest se along its chord across the bead (0 off the bead):
@@ -432,7 +432,7 @@ GatedReference prepare_gated_reference(const std::vector<cv::Mat>& gates_r,
     ref.trough[i] = bead_trough(ref.log_h[i], heated_small, config.bead_scale_px / ws);
   }
   bead_from_gates(ref.trough, heated_small, ref.size, config.bead_scale_px / ws, &ref.bead,
-                  &ref.across);
+                  &ref.across, &ref.valley_depth);
   return ref;
 }
 
@@ -656,13 +656,33 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
           if (id > 0) sized = l2 == id;
         }
       } else {
-        cv::Mat outside = sized & ~bead;
+        // Excess glue lies beside R's bead, and the blur spreads it the same way to both
+        // sides: what spilled onto the bead (where no excess can be) spilled as far outwards.
+        // The region is its part off the bead less that spill, taken from its outer side
+        // (the pixels farthest from the bead).
+        const int spill = cv::countNonZero(sized & bead);
+        const cv::Mat outside = sized & ~bead;
         cv::Mat l2;
         cv::connectedComponents(outside, l2, 8, CV_32S);
         double mx = 0;
         cv::Point pat;
         cv::minMaxLoc(se, nullptr, &mx, nullptr, &pat, outside);
-        if (mx > 0 && l2.at<int>(pat) > 0) sized = l2 == l2.at<int>(pat);
+        if (mx > 0 && l2.at<int>(pat) > 0) {
+          sized = l2 == l2.at<int>(pat);
+          const int keep = cv::countNonZero(sized) - spill;
+          if (spill > 0 && keep > 0) {
+            cv::Mat dist;
+            cv::distanceTransform(~bead, dist, cv::DIST_L2, 3);
+            std::vector<float> d;
+            for (int r = 0; r < sized.rows; ++r) {
+              for (int c = 0; c < sized.cols; ++c) {
+                if (sized.at<uchar>(r, c)) d.push_back(dist.at<float>(r, c));
+              }
+            }
+            std::nth_element(d.begin(), d.begin() + (keep - 1), d.end());
+            sized &= dist <= d[static_cast<std::size_t>(keep - 1)];
+          }
+        }
       }
     }
     if (config.close_px > 0) {

@@ -118,6 +118,7 @@ struct GatedReference {
   std::vector<cv::Mat> log_h, log_h_dt, trough;  // per gate, reduced (empty: not recorded)
   cv::Mat bead;    // CV_8UC1 full size: R's glue bead, from its gates (bead_from_gates)
   cv::Mat across;  // CV_32FC2 full size: the unit normal across the bead
+  std::vector<cv::Mat> valley_depth;  // per gate, reduced: the depth of R's bead valley
 };
 // Throws std::invalid_argument for an invalid config, mismatched images or gate times.
 GatedReference prepare_gated_reference(const std::vector<cv::Mat>& gates_r,
