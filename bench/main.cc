@@ -6,6 +6,7 @@
 #include <string>
 
 #include "bench/benches.h"
+#include "thermo/image_memory.h"
 
 namespace cfrp::bench {
 
@@ -75,6 +76,7 @@ void usage() {
 }  // namespace
 
 int main(int argc, char** argv) {
+  cfrp::thermo::keep_image_buffers();  // as the daemon does (thermo/image_memory.h)
   if (argc < 2 || std::strcmp(argv[1], "--help") == 0 || std::strcmp(argv[1], "-h") == 0) {
     usage();
     return argc < 2 ? 2 : 0;

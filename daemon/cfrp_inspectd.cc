@@ -9,8 +9,10 @@
 #include "config/config_error.h"
 #include "daemon/daemon_config.h"
 #include "daemon/service.h"
+#include "thermo/image_memory.h"
 
 int main(int argc, char** argv) {
+  cfrp::thermo::keep_image_buffers();  // freed image buffers serve the next image
   CLI::App app{"cfrp-inspectd: CFRP inspection service (fibre mapping) of one robot work-cell"};
   std::string config_path = "/etc/cfrp-inspect/cfrp-inspect.toml";
   std::string check;

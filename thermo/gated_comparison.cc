@@ -5,9 +5,6 @@
 #include <limits>
 #include <opencv2/imgproc.hpp>
 #include <stdexcept>
-#include <cstdio>
-#include <cstdlib>
-#include <opencv2/imgcodecs.hpp>
 
 namespace cfrp::thermo {
 namespace {
@@ -39,11 +36,13 @@ double quantile(std::vector<float>& v, double q) {
   return v[k];
 }
 
-double mad_sigma(std::vector<float> v) {
+// 1.4826 · the median absolute deviation of v (reordered, overwritten).
+double mad_sigma_in_place(std::vector<float>& v) {
   const double m = quantile(v, 0.5);
   for (auto& x : v) x = static_cast<float>(std::abs(x - m));
   return 1.4826 * quantile(v, 0.5);
 }
+
 
 // Least squares d = k0 + k1 · x + k2 · y over the samples with |residual| ≤ 3σ of the previous
 // fit; the first cut is around the median of d (k1 = k2 = 0), so a large defect (far from the
@@ -51,34 +50,40 @@ double mad_sigma(std::vector<float> v) {
 void robust_fit(const std::vector<float>& x, const std::vector<float>& y,
                 const std::vector<float>& d, double k[3]) {
   k[1] = k[2] = 0;
-  {
-    std::vector<float> dd = d;
-    k[0] = quantile(dd, 0.5);
-  }
-  auto residuals = [&] {
-    std::vector<float> r(x.size());
+  std::vector<float> r = d;  // the residuals of the current fit (scratch for the quantiles)
+  k[0] = quantile(r, 0.5);
+  auto cut_of_residuals = [&] {
     for (std::size_t i = 0; i < x.size(); ++i) {
       r[i] = static_cast<float>(d[i] - k[0] - k[1] * x[i] - k[2] * y[i]);
     }
-    return r;
+    return 3.0 * mad_sigma_in_place(r);
   };
-  double cut = 3.0 * mad_sigma(residuals());
+  double cut = cut_of_residuals();
   for (int it = 0; it < 3; ++it) {
-    cv::Matx33d ata = cv::Matx33d::zeros();
-    cv::Vec3d atb(0, 0, 0);
+    // The normal equations of the samples within the cut: Σ a aᵀ (symmetric) and Σ a d.
+    double s1 = 0, sx = 0, sy = 0, sxx = 0, sxy = 0, syy = 0, sd = 0, sxd = 0, syd = 0;
     int n = 0;
     for (std::size_t i = 0; i < x.size(); ++i) {
-      if (std::abs(d[i] - k[0] - k[1] * x[i] - k[2] * y[i]) > cut) continue;
-      const cv::Vec3d a(1.0, x[i], y[i]);
-      ata += a * a.t();
-      atb += a * static_cast<double>(d[i]);
+      const double xi = x[i], yi = y[i], di = d[i];
+      if (std::abs(di - k[0] - k[1] * xi - k[2] * yi) > cut) continue;
+      s1 += 1;
+      sx += xi;
+      sy += yi;
+      sxx += xi * xi;
+      sxy += xi * yi;
+      syy += yi * yi;
+      sd += di;
+      sxd += xi * di;
+      syd += yi * di;
       ++n;
     }
     if (n < 10) return;
+    const cv::Matx33d ata(s1, sx, sy, sx, sxx, sxy, sy, sxy, syy);
+    const cv::Vec3d atb(sd, sxd, syd);
     cv::Vec3d sol;
     if (!cv::solve(ata, atb, sol, cv::DECOMP_SVD)) return;
     for (int j = 0; j < 3; ++j) k[j] = sol[j];
-    cut = 3.0 * mad_sigma(residuals());
+    cut = cut_of_residuals();
   }
 }
 
@@ -156,7 +161,9 @@ cv::Mat across_band(const cv::Mat& band, double rho) {
 // 1. Per gate, the valleys: the black top-hat of the trough with a disk of radius r (a valley
 //    narrower than the disk, the bead; not a wide low area, the part's body, nor a step). A
 //    pixel at the edge of the heated area (h ≈ 0) is out of the plausible range and treated
-//    like the background, which is never a valley's side.
+//    like the background, which is never a valley's side. (Beyond the image the trough is
+//    taken as at its border, so that a bead that runs out of the image keeps its rims; a
+//    slope down to the border within about 2 × r of it is then taken for half a valley.)
 // 2. Per pixel, the earliest gate where the valley's depth (its top-hat's local maximum) is
 //    established: ≥ ¼ of its largest over the gates and ≥ 8 × that gate's noise. Each stretch of
 //    the bead is outlined when its blur is the smallest (a shallow bead early, a deep one late).
@@ -164,8 +171,7 @@ cv::Mat across_band(const cv::Mat& band, double rho) {
 //    step; where the two rims differ, as the flange's outer part and the body do, the edge on
 //    the higher rim's side comes out inside by a part of the difference).
 void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_small,
-                     cv::Size size, double r_small, cv::Mat* bead, cv::Mat* across,
-                     std::vector<cv::Mat>* valley_depth) {
+                     cv::Size size, double r_small, cv::Mat* bead, cv::Mat* across) {
   const cv::Size small = heated_small.size();
   const int kr = std::max(1, static_cast<int>(std::lround(r_small)));
   const cv::Mat disk =
@@ -205,7 +211,7 @@ void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_s
         if (m[c]) v.push_back(p[c]);
       }
     }
-    noise[i] = v.size() > 100 ? mad_sigma(std::move(v)) : 0;
+    noise[i] = v.size() > 100 ? mad_sigma_in_place(v) : 0;
     best = cv::max(best, depth[i]);
   }
   // Per pixel: ½ − top-hat / depth at its gate (< 0 in the bead).
@@ -230,7 +236,19 @@ void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_s
   cv::resize(heated_small, heated_full, size, 0, 0, cv::INTER_NEAREST);
   *bead = keep_large_components((zf < 0) & heated_full);
   *across = across_band(*bead, 0.5 * r_small * size.width / std::max(1, small.width));
-  *valley_depth = depth;
+}
+
+// The values of f (CV_32FC1) where mask (CV_8UC1) is set.
+std::vector<float> values_in(const cv::Mat& f, const cv::Mat& mask) {
+  std::vector<float> v;
+  for (int r = 0; r < f.rows; ++r) {
+    const uchar* m = mask.ptr<uchar>(r);
+    const float* p = f.ptr<float>(r);
+    for (int c = 0; c < f.cols; ++c) {
+      if (m[c]) v.push_back(p[c]);
+    }
+  }
+  return v;
 }
 
 // Per bead pixel of the box, the largest se along its chord across the bead (0 off the bead):
@@ -258,39 +276,122 @@ cv::Mat chord_max(const cv::Mat& se, const cv::Mat& bead, const cv::Mat& across)
   return v;
 }
 
+// Less glue in the bead (missing, thin, porous): a defect of the bead fills its width, and
+// the blur or the pores' layout make a rule across it unreliable; only the extent along the
+// bead is measured, on the chord maxima (chord_max), with the half of the local maximum rule.
+// `sized` (the half-maximum region) is kept where less than half of it lies on the bead.
+cv::Mat size_along_bead(const cv::Mat& se, const cv::Mat& sized, const cv::Mat& bead,
+                        const cv::Mat& across, const cv::Mat& ellipse,
+                        const GatedComparisonConfig& config) {
+  const cv::Mat on = sized & bead;
+  if (cv::countNonZero(on) * 2 < cv::countNonZero(sized)) return sized;
+  const cv::Mat v = chord_max(se, bead, across);
+  double v0 = 0;
+  cv::Point at;
+  cv::minMaxLoc(v, nullptr, &v0, nullptr, &at, on);
+  std::vector<float> vals = values_in(v, on);
+  const double plateau = vals.empty() ? v0 : quantile(vals, 0.75);
+  cv::Mat local, lab;
+  cv::dilate(v, local, ellipse);
+  cv::connectedComponents(
+      (v >= config.size_fraction * local) & (v >= config.local_floor * plateau) & bead, lab, 8,
+      CV_32S);
+  const int id = lab.at<int>(at);
+  return id > 0 ? cv::Mat(lab == id) : sized;
+}
+
+// Excess glue lies beside R's bead, and the blur spreads it the same way to both sides: what
+// spilled onto the bead (where no excess can be) spilled as far outwards. The region is its
+// part off the bead (connected to its peak there) less that spill, taken from its outer side
+// (the pixels farthest from the bead).
+cv::Mat size_beside_bead(const cv::Mat& se, const cv::Mat& sized, const cv::Mat& bead) {
+  const cv::Mat outside = sized & ~bead;
+  double mx = 0;
+  cv::Point at;
+  cv::minMaxLoc(se, nullptr, &mx, nullptr, &at, outside);
+  cv::Mat lab;
+  cv::connectedComponents(outside, lab, 8, CV_32S);
+  if (!(mx > 0) || lab.at<int>(at) <= 0) return sized;
+  cv::Mat out = lab == lab.at<int>(at);
+  const int spill = cv::countNonZero(sized & bead);
+  const int keep = cv::countNonZero(out) - spill;
+  if (spill > 0 && keep > 0) {
+    cv::Mat dist;
+    cv::distanceTransform(~bead, dist, cv::DIST_L2, 3);
+    std::vector<float> d = values_in(dist, out);
+    std::nth_element(d.begin(), d.begin() + (keep - 1), d.end());
+    out &= dist <= d[static_cast<std::size_t>(keep - 1)];
+  }
+  return out;
+}
+
+// The smoothing of E inside the valid pixels (a normalised convolution; the weights are the
+// same for every gate): E_s = G_σ ⊛ (E · w) · inv_wb, inv_wb = 1 / max(G_σ ⊛ w, 10⁻³) on the
+// valid pixels, 0 elsewhere.
+struct Smoothing {
+  double sigma = 0;  // 0: none (inv_wb: the valid pixels as 1 / 0)
+  cv::Mat inv_wb;    // CV_32FC1
+};
+
+Smoothing make_smoothing(const cv::Mat& valid, double sigma) {
+  Smoothing s;
+  s.sigma = sigma;
+  valid.convertTo(s.inv_wb, CV_32F, 1.0 / 255);
+  if (sigma > 0) {
+    cv::Mat wb;
+    cv::GaussianBlur(s.inv_wb, wb, cv::Size(0, 0), sigma);
+    cv::divide(1.0, cv::max(wb, 1e-3), wb);
+    s.inv_wb = wb.mul(s.inv_wb);
+  }
+  return s;
+}
+
 // lr, lr_dt, hp: R's log h at the gate, its derivative over log t and its bead trough; la: A's
-// log h.
+// log h. One pass for the fit's samples, one for E (0 outside valid), the blur, one for the
+// normalisation.
 Gate analyse_gate(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& lr_dt, const cv::Mat& hp,
-                  const cv::Mat& valid, double smoothing_px) {
+                  const cv::Mat& valid, const Smoothing& smoothing) {
   Gate g;
   if (la.empty() || lr.empty() || lr_dt.empty()) return g;
-  const cv::Mat d = la - lr;
   std::vector<float> xs, ys, ds, hps;
-  for (int r = 0; r < d.rows; r += kStride) {
+  const std::size_t expected =
+      static_cast<std::size_t>((la.rows / kStride + 1) * (la.cols / kStride + 1));
+  for (auto* v : {&xs, &ys, &ds, &hps}) v->reserve(expected);
+  for (int r = 0; r < la.rows; r += kStride) {
     const uchar* v = valid.ptr<uchar>(r);
     const float* ph = hp.ptr<float>(r);
     const float* pr = lr.ptr<float>(r);
     const float* pt = lr_dt.ptr<float>(r);
-    const float* pd = d.ptr<float>(r);
-    for (int c = 0; c < d.cols; c += kStride) {
+    const float* pa = la.ptr<float>(r);
+    for (int c = 0; c < la.cols; c += kStride) {
       if (!v[c]) continue;
       xs.push_back(pr[c]);
       ys.push_back(pt[c]);
-      ds.push_back(pd[c]);
+      ds.push_back(pa[c] - pr[c]);
       hps.push_back(ph[c]);
     }
   }
   if (xs.size() < 100) return g;
   robust_fit(xs, ys, ds, g.k);
-  cv::Mat e = d - g.k[0] - g.k[1] * lr - g.k[2] * lr_dt;
-  e.setTo(0, ~valid);
-  if (smoothing_px > 0) {
-    cv::Mat w;
-    valid.convertTo(w, CV_32F, 1.0 / 255);
-    e = normalised_blur(e, w, smoothing_px);
-    e.setTo(0, ~valid);
+  cv::Mat e(la.size(), CV_32FC1);
+  const float k0 = static_cast<float>(g.k[0]), k1 = static_cast<float>(g.k[1]),
+              k2 = static_cast<float>(g.k[2]);
+  for (int r = 0; r < la.rows; ++r) {
+    const uchar* v = valid.ptr<uchar>(r);
+    const float* pr = lr.ptr<float>(r);
+    const float* pt = lr_dt.ptr<float>(r);
+    const float* pa = la.ptr<float>(r);
+    float* pe = e.ptr<float>(r);
+    for (int c = 0; c < la.cols; ++c) {
+      pe[c] = v[c] ? (pa[c] - pr[c]) - k0 - k1 * pr[c] - k2 * pt[c] : 0.f;
+    }
+  }
+  if (smoothing.sigma > 0) {
+    cv::GaussianBlur(e, e, cv::Size(0, 0), smoothing.sigma);
+    cv::multiply(e, smoothing.inv_wb, e);
   }
   std::vector<float> es;
+  es.reserve(expected);
   for (int r = 0; r < e.rows; r += kStride) {
     const uchar* v = valid.ptr<uchar>(r);
     const float* pe = e.ptr<float>(r);
@@ -298,41 +399,11 @@ Gate analyse_gate(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& lr_dt, co
       if (v[c]) es.push_back(pe[c]);
     }
   }
-  g.noise = mad_sigma(std::move(es));
+  g.noise = mad_sigma_in_place(es);
   g.contrast = quantile(hps, 0.5) - quantile(hps, 0.02);
   g.e = e;
   g.ok = g.noise > 0;
   return g;
-}
-
-// Among the regions connected to `at` where se ≥ f · level (f from 0.2 to 0.95), the one
-// whose indicator, blurred by a Gaussian of σ, best explains se over `w` with a free amplitude
-// (least squares): the edge of a blurred step of any width, not only of a wide one.
-cv::Mat fit_blurred_region(const cv::Mat& se, const cv::Mat& level, const cv::Mat& mask,
-                           cv::Point at, double sigma) {
-  cv::Mat w;
-  mask.convertTo(w, CV_32F, 1.0 / 255);
-  cv::Mat best;
-  double best_r = std::numeric_limits<double>::infinity();
-  for (double f = 0.2; f <= 0.951; f += 0.05) {
-    cv::Mat l2;
-    cv::connectedComponents((se >= f * level) & mask, l2, 8, CV_32S);
-    const int id = l2.at<int>(at);
-    if (id <= 0) break;
-    cv::Mat s, m;
-    cv::Mat(l2 == id).convertTo(s, CV_32F, 1.0 / 255);
-    cv::GaussianBlur(s, m, cv::Size(0, 0), sigma, sigma, cv::BORDER_CONSTANT);
-    const double mm = m.dot(m.mul(w)), em = se.dot(m.mul(w));
-    if (!(mm > 0)) continue;
-    const double a = em / mm;
-    cv::Mat r = se - a * m;
-    const double res = r.dot(r.mul(w));
-    if (res < best_r) {
-      best_r = res;
-      best = l2 == id;
-    }
-  }
-  return best;
 }
 
 }  // namespace
@@ -432,7 +503,7 @@ GatedReference prepare_gated_reference(const std::vector<cv::Mat>& gates_r,
     ref.trough[i] = bead_trough(ref.log_h[i], heated_small, config.bead_scale_px / ws);
   }
   bead_from_gates(ref.trough, heated_small, ref.size, config.bead_scale_px / ws, &ref.bead,
-                  &ref.across, &ref.valley_depth);
+                  &ref.across);
   return ref;
 }
 
@@ -506,9 +577,9 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
   std::vector<Gate> g(gates_a.size());
   int gd = -1;
   double best = 0;
+  const Smoothing smoothing = make_smoothing(valid, config.smoothing_px / ws);
   for (std::size_t i = 0; i < g.size(); ++i) {
-    g[i] = analyse_gate(la[i], lr[i], ref.log_h_dt[i], ref.trough[i], valid,
-                        config.smoothing_px / ws);
+    g[i] = analyse_gate(la[i], lr[i], ref.log_h_dt[i], ref.trough[i], valid, smoothing);
     if (g[i].ok && g[i].contrast > 0 && g[i].contrast / g[i].noise > best) {
       best = g[i].contrast / g[i].noise;
       gd = static_cast<int>(i);
@@ -601,26 +672,10 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
     };
     // The region at half its maximum, then its plateau: the upper quartile inside it (robust
     // to a noise peak).
-    const cv::Mat r0 = component_at((se >= config.size_fraction * p0) & fg);
-    std::vector<float> vals;
-    for (int r = 0; r < se.rows; ++r) {
-      const uchar* m = r0.ptr<uchar>(r);
-      const float* pe = se.ptr<float>(r);
-      for (int c = 0; c < se.cols; ++c) {
-        if (m[c]) vals.push_back(pe[c]);
-      }
-    }
+    std::vector<float> vals = values_in(se, component_at((se >= config.size_fraction * p0) & fg));
     const double plateau = vals.empty() ? p0 : quantile(vals, 0.75);
     cv::Mat sized;
-    if (config.diffusivity_px2_s > 0) {
-      cv::Mat local, level;
-      cv::dilate(se, local, ellipse);
-      level = cv::max(local, 2 * config.local_floor * plateau);
-      const double sigma = std::sqrt(2 * config.diffusivity_px2_s *
-                                     ref.times[static_cast<std::size_t>(gs)]);
-      sized = fit_blurred_region(se, level, fg, at, sigma);
-      if (sized.empty()) continue;
-    } else if (config.local_px > 0) {
+    if (config.local_px > 0) {
       // Half of the local maximum (within local_px): a defect whose signal changes along it
       // (its width, depth or pores) keeps its weaker end; never below floor × the plateau.
       cv::Mat local;
@@ -630,84 +685,13 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
     } else {
       sized = component_at((se >= config.size_fraction * plateau) & fg);
     }
-    if (config.bead_sizing && !ref.bead.empty()) {
-      const cv::Mat bead = ref.bead(box);
-      if (sign > 0) {
-        const int in_bead = cv::countNonZero(sized & bead);
-        if (in_bead >= cv::countNonZero(sized) / 2) {
-          const cv::Mat v = chord_max(se, bead & fg, ref.across(box));
-          double v0 = 0;
-          cv::Point vat;
-          cv::minMaxLoc(v, nullptr, &v0, nullptr, &vat, sized & bead);
-          std::vector<float> vv;
-          for (int r = 0; r < v.rows; ++r) {
-            for (int c = 0; c < v.cols; ++c) {
-              if (sized.at<uchar>(r, c) && bead.at<uchar>(r, c)) vv.push_back(v.at<float>(r, c));
-            }
-          }
-          const double vplateau = vv.empty() ? v0 : quantile(vv, 0.75);
-          cv::Mat vlocal;
-          cv::dilate(v, vlocal, ellipse);
-          cv::Mat l2;
-          cv::connectedComponents((v >= config.size_fraction * vlocal) &
-                                      (v >= config.local_floor * vplateau) & bead & fg,
-                                  l2, 8, CV_32S);
-          const int id = l2.at<int>(vat);
-          if (id > 0) sized = l2 == id;
-        }
-      } else {
-        // Excess glue lies beside R's bead, and the blur spreads it the same way to both
-        // sides: what spilled onto the bead (where no excess can be) spilled as far outwards.
-        // The region is its part off the bead less that spill, taken from its outer side
-        // (the pixels farthest from the bead).
-        const int spill = cv::countNonZero(sized & bead);
-        const cv::Mat outside = sized & ~bead;
-        cv::Mat l2;
-        cv::connectedComponents(outside, l2, 8, CV_32S);
-        double mx = 0;
-        cv::Point pat;
-        cv::minMaxLoc(se, nullptr, &mx, nullptr, &pat, outside);
-        if (mx > 0 && l2.at<int>(pat) > 0) {
-          sized = l2 == l2.at<int>(pat);
-          const int keep = cv::countNonZero(sized) - spill;
-          if (spill > 0 && keep > 0) {
-            cv::Mat dist;
-            cv::distanceTransform(~bead, dist, cv::DIST_L2, 3);
-            std::vector<float> d;
-            for (int r = 0; r < sized.rows; ++r) {
-              for (int c = 0; c < sized.cols; ++c) {
-                if (sized.at<uchar>(r, c)) d.push_back(dist.at<float>(r, c));
-              }
-            }
-            std::nth_element(d.begin(), d.begin() + (keep - 1), d.end());
-            sized &= dist <= d[static_cast<std::size_t>(keep - 1)];
-          }
-        }
-      }
+    if (config.bead_relative && !ref.bead.empty()) {
+      const cv::Mat bead = ref.bead(box) & fg;
+      sized = sign > 0 ? size_along_bead(se, sized, bead, ref.across(box), ellipse, config)
+                       : size_beside_bead(se, sized, bead);
     }
-    if (config.close_px > 0) {
-      const cv::Mat d = cv::getStructuringElement(
-          cv::MORPH_ELLIPSE, cv::Size(2 * config.close_px + 1, 2 * config.close_px + 1));
-      cv::morphologyEx(sized, sized, cv::MORPH_CLOSE, d, cv::Point(-1, -1), 1,
-                       cv::BORDER_CONSTANT, 0);
-      sized &= fg;
-    }
-    if (std::getenv("CFRP_DBG")) {
-      std::string line = "AREAS at " + std::to_string((at + box.tl()).x) + "," + std::to_string((at + box.tl()).y) + " gs " + std::to_string(gs) + " gd " + std::to_string(gd) + ":";
-      for (int gi = gs; gi < static_cast<int>(g.size()); ++gi) {
-        if (!g[static_cast<std::size_t>(gi)].ok) continue;
-        cv::Mat se2;
-        cv::resize(g[static_cast<std::size_t>(gi)].e(box_s) * sign, se2, box.size(), 0, 0, cv::INTER_LINEAR);
-        double q0 = 0; cv::Point at2;
-        cv::minMaxLoc(se2, nullptr, &q0, nullptr, &at2, comp_box & fg);
-        cv::Mat loc2; cv::dilate(se2, loc2, ellipse);
-        cv::Mat l2; cv::connectedComponents((se2 >= 0.5 * loc2) & (se2 >= 0.25 * q0) & fg, l2, 8, CV_32S);
-        const int id2 = l2.at<int>(at2);
-        const int n2 = id2 > 0 ? cv::countNonZero(l2 == id2) : 0;
-        char buf[64]; std::snprintf(buf, sizeof buf, " %.2f:%d", ref.times[static_cast<std::size_t>(gi)], n2);
-        line += buf;
-      }
-      std::fprintf(stderr, "%s\n", line.c_str());
+    if (!sized.at<uchar>(at)) {  // the kind's label point: the region's own peak
+      cv::minMaxLoc(se, nullptr, nullptr, nullptr, &at, sized);
     }
     const int sized_px = cv::countNonZero(sized);
     if (sized_px < config.min_region_px) continue;  // what is left at the sharp gate is noise

@@ -31,6 +31,19 @@
 // a blurred step at the step, applied locally so that a defect whose signal changes along it
 // (width, depth, pores) keeps its weaker end.
 //
+// Sizing against R's bead (bead_relative, the default). R's bead is outlined once per reference
+// view from its own gates (GatedReference::bead: per pixel, at the earliest gate where its
+// valley is established, where the valley is deeper than half of its depth; `across`: the
+// unit normal across it). Then, by the sign of E:
+//   less glue (missing, thin, porous: E > 0) lies in the bead and fills its width; where at
+//     least half of the half-maximum region lies on the bead, only its extent along the bead is
+//     measured: per bead pixel the largest E on its chord across the bead, then the same local
+//     half-maximum rule on these chord maxima, over the bead's whole width. A porous stretch's
+//     signal follows its pores; its chord maxima follow the stretch.
+//   more glue (excess: E < 0) lies beside the bead; its part on the bead is what the blur
+//     spilled there, and a symmetric blur spills as much outwards: the region is its part off
+//     the bead less that many pixels, taken from its outer side (farthest from the bead).
+//
 // The statistics and the detection run on images reduced by work_scale (area average; a small
 // pixel is valid only where all its full-size pixels are); the sizing runs at the full size in
 // each region's box (bilinear up-sampling of E).
@@ -62,9 +75,7 @@ struct GatedComparisonConfig {
   double local_floor = 0.25;     // never where |E| < this × the region's plateau, [0, 1]
   int min_region_px = 30;        // regions smaller than this (detected or sized) are dropped
   int work_scale = 2;            // statistics and detection at 1/this of the size (1, 2, 4)
-  int close_px = 0;              // EXPERIMENT: closing radius of the sized region
-  int bead_sizing = 1;           // EXPERIMENT
-  double diffusivity_px2_s = 0;  // EXPERIMENT: lateral diffusivity (px²/s) for model sizing
+  bool bead_relative = true;     // size against R's bead (bead_from_gates): see above
   std::vector<std::string> validate() const;
 };
 
@@ -118,7 +129,6 @@ struct GatedReference {
   std::vector<cv::Mat> log_h, log_h_dt, trough;  // per gate, reduced (empty: not recorded)
   cv::Mat bead;    // CV_8UC1 full size: R's glue bead, from its gates (bead_from_gates)
   cv::Mat across;  // CV_32FC2 full size: the unit normal across the bead
-  std::vector<cv::Mat> valley_depth;  // per gate, reduced: the depth of R's bead valley
 };
 // Throws std::invalid_argument for an invalid config, mismatched images or gate times.
 GatedReference prepare_gated_reference(const std::vector<cv::Mat>& gates_r,

@@ -359,8 +359,10 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                      : std::vector<thermo::TimeGate>{};
     std::vector<cv::Mat> ref_gated, gated;
     const std::vector<double> gate_times = a.gate_spec.mean_times_s(dt_frame);
-    const std::vector<cv::Mat> ref_phases =
-        render_phase(cell, reference, v, a.seed, ppt, pt, nullptr, &ref_heat, &ref_gated, gates);
+    sim::IrViewTruth ref_truth;  // (written with --dump only: R's own glue, to score its bead)
+    const std::vector<cv::Mat> ref_phases = render_phase(
+        cell, reference, v, a.seed, ppt, pt, a.dump.empty() ? nullptr : &ref_truth, &ref_heat,
+        &ref_gated, gates);
     // R's side of the gated comparison, once per view (the reference library's data).
     const thermo::GatedReference ref_prepared =
         a.comparison == "gated" ? thermo::prepare_gated_reference(ref_gated, gate_times, a.gated)
@@ -744,7 +746,10 @@ void run_eval_thermo(const EvalThermoArgs& a) {
           write_png(a.dump, "v" + std::to_string(v) + "_ref_o8", ref8);
           write_png(a.dump, "v" + std::to_string(v) + "_ref_mask", ref_usm);
           write_png(a.dump, "v" + std::to_string(v) + "_ref_otsu", ref_otsu);
-          if (!ref_prepared.bead.empty()) write_png(a.dump, "v" + std::to_string(v) + "_ref_bead", ref_prepared.bead);
+          if (!ref_prepared.bead.empty()) {
+            write_png(a.dump, "v" + std::to_string(v) + "_ref_bead", ref_prepared.bead);
+          }
+          write_png(a.dump, "v" + std::to_string(v) + "_ref_truth_glue", ref_truth.glue);
         }
         write_png(a.dump, tag + "_o8", o8);
         write_png(a.dump, tag + "_mask", mask);
@@ -858,7 +863,8 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                                 {"size_fraction", a.gated.size_fraction},
                                 {"local_px", a.gated.local_px},
                                 {"local_floor", a.gated.local_floor},
-                                {"work_scale", a.gated.work_scale}}},
+                                {"work_scale", a.gated.work_scale},
+                                {"bead_relative", a.gated.bead_relative}}},
                      {"defects", defects_total},
                      {"width", cc.camera.width},
                      {"height", cc.camera.height},
@@ -1230,9 +1236,8 @@ void add_thermo_commands(CLI::App& app) {
   cmd->add_option("--gated-fraction", a->gated.size_fraction, "gated: sizing fraction of the peak");
   cmd->add_option("--gated-local", a->gated.local_px, "gated: local maximum radius (px)");
   cmd->add_option("--gated-floor", a->gated.local_floor, "gated: floor × plateau");
-  cmd->add_option("--gated-bead", a->gated.bead_sizing, "gated: EXPERIMENT");
-  cmd->add_option("--gated-close", a->gated.close_px, "gated: EXPERIMENT");
-  cmd->add_option("--gated-diffusivity", a->gated.diffusivity_px2_s, "gated: EXPERIMENT px²/s");
+  cmd->add_option("--gated-bead-relative", a->gated.bead_relative,
+                  "gated: size against R's bead (true|false)");
   cmd->add_option("--gated-scale", a->gated.work_scale, "gated: analysis at 1/this size");
   cmd->add_option("--gated-missing", a->gated.missing_contrast,
                   "gated: kind missing_glue where the peak ≥ this × the bead's contrast");

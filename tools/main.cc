@@ -4,10 +4,12 @@
 #include <exception>
 
 #include "config/config_error.h"
+#include "thermo/image_memory.h"
 #include "tools/calib_commands.h"
 #include "tools/commands.h"
 
 int main(int argc, char** argv) {
+  cfrp::thermo::keep_image_buffers();  // as the daemon does (thermo/image_memory.h)
   CLI::App app{"cfrp-inspect: CFRP inspection tools (simulated work-cell, evaluation, reports)"};
   app.require_subcommand(1);
   cfrp::tools::add_sim_commands(app);

@@ -100,6 +100,79 @@ TEST(GatedComparison, ExcessGlueBesideTheBeadHasTheOtherSignAndIsFound) {
   EXPECT_EQ(c.region_kinds[1], DefectKind::kExcess);
 }
 
+TEST(GatedComparison, OutlinesRsBeadFromItsGates) {
+  Fixture f;
+  // (The image is 160 rows: a neighbourhood of σ 20 px, not the 40 px of a 640 × 512 view, so
+  // that R's trough is flat again before the image's border.)
+  GatedComparisonConfig config;
+  config.bead_scale_px = 20;
+  const GatedReference ref =
+      prepare_gated_reference(gate_images(bead(), f.spec, 0.6, 9), f.times, config);
+  ASSERT_EQ(ref.bead.size(), f.fg.size());
+  // The bead's width (20 rows) within a pixel at each edge, along its whole length.
+  for (int c = 20; c < kW - 20; c += 20) {
+    const int rows = cv::countNonZero(ref.bead.col(c));
+    EXPECT_NEAR(rows, 20, 3) << "column " << c;
+    EXPECT_EQ(ref.bead.at<std::uint8_t>(80, c), 255);
+    EXPECT_EQ(ref.bead.at<std::uint8_t>(60, c), 0);
+    EXPECT_EQ(ref.bead.at<std::uint8_t>(100, c), 0);
+  }
+  // Across it: vertical.
+  EXPECT_GT(std::abs(ref.across.at<cv::Vec2f>(80, 120)[1]), 0.95f);
+}
+
+TEST(GatedComparison, APorousStretchIsSizedAcrossTheWholeBead) {
+  Fixture f;
+  const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 0.6, 10);
+  // 50 px of the bead with air pores of radius 1–2 px (smaller than the blur of the gates that
+  // show them, as in the simulated IR cell), drawn as the cell draws them: uniform over the
+  // stretch until their areas sum to 0.45 of it (a void fraction of ≈ 0.35).
+  cv::Mat porous = bead();
+  cv::RNG rng(11);
+  for (double covered = 0; covered < 0.45 * 50 * 20;) {
+    const int radius = rng.uniform(1, 3);
+    cv::circle(porous, cv::Point(rng.uniform(90, 140), rng.uniform(70, 90)), radius,
+               cv::Scalar(1.f), cv::FILLED);
+    covered += CV_PI * radius * radius;
+  }
+  porous.colRange(0, 90).setTo(0.f, bead().colRange(0, 90) < 0.5f);  // (nothing outside)
+  porous.colRange(140, kW).setTo(0.f, bead().colRange(140, kW) < 0.5f);
+  const std::vector<cv::Mat> a = gate_images(porous, f.spec, 0.6, 12);
+  GatedComparisonConfig plain;
+  plain.bead_relative = false;
+  const Comparison c = compare_gated(a, r, f.times, f.fg, f.glue, f.glue);
+  const Comparison c0 = compare_gated(a, r, f.times, f.fg, f.glue, f.glue, plain);
+  ASSERT_EQ(c.num_regions, 1);
+  ASSERT_EQ(c0.num_regions, 1);
+  // The stretch is 50 × 20 px: against R's bead its whole width; by its signal alone, the
+  // pores' blurred cores.
+  const double area = cv::countNonZero(c.defect_mask), area0 = cv::countNonZero(c0.defect_mask);
+  EXPECT_NEAR(area, 1000.0, 150.0);
+  EXPECT_LT(area0, area);
+  EXPECT_EQ(c.region_kinds[1], DefectKind::kWeak);
+}
+
+TEST(GatedComparison, ExcessGlueIsSizedLessItsSpillOntoTheBead) {
+  Fixture f;
+  f.spec = GateSpec{0.4, 1.5, 8};  // the earliest gate already blurs by σ ≈ 3.5 px
+  f.times = f.spec.mean_times_s(kDt);
+  const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 1.5, 13);
+  cv::Mat wider = bead();
+  wider(cv::Rect(60, 90, 80, 6)).setTo(0.f);  // a narrow strip: 6 px beyond the bead's edge
+  const std::vector<cv::Mat> a = gate_images(wider, f.spec, 1.5, 14);
+  GatedComparisonConfig plain;
+  plain.bead_relative = false;
+  const Comparison c = compare_gated(a, r, f.times, f.fg, f.glue, f.glue);
+  const Comparison c0 = compare_gated(a, r, f.times, f.fg, f.glue, f.glue, plain);
+  ASSERT_EQ(c.num_regions, 1);
+  ASSERT_EQ(c0.num_regions, 1);
+  const double area = cv::countNonZero(c.defect_mask), area0 = cv::countNonZero(c0.defect_mask);
+  EXPECT_NEAR(area, 480.0, 100.0);
+  EXPECT_GT(area0, area + 100);  // half of the blurred peak spreads both ways
+  EXPECT_EQ(c.defect_mask.at<std::uint8_t>(80, 100), 0);  // nothing on the bead
+  EXPECT_EQ(c.region_kinds[1], DefectKind::kExcess);
+}
+
 TEST(GatedComparison, RejectsMismatchedInputsAndBadConfigs) {
   Fixture f;
   const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 0.6, 8);
