@@ -157,6 +157,45 @@ cv::Mat across_band(const cv::Mat& band, double rho) {
   return n;
 }
 
+// Step 4 of bead_from_gates: per pixel near the first outline (z < 0), along its chord across
+// it (kr pixels each way at its gate t[gate_of]): the floor (the lowest value) and this side's
+// own rim (the highest value on the side that does not pass the floor), and z = (t − ½ (floor +
+// rim)) / (rim − floor), < 0 below the half level of its own side. Elsewhere 1.
+cv::Mat half_level_per_side(const std::vector<cv::Mat>& t, const cv::Mat& gate_of,
+                            const cv::Mat& z, const cv::Mat& heated_small, int kr) {
+  const cv::Mat first = keep_large_components((z < 0) & heated_small);
+  const cv::Mat nrm = across_band(first, 0.5 * kr);
+  cv::Mat near;
+  cv::dilate(first, near,
+             cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * (kr / 2) + 1, 2 * (kr / 2) + 1)));
+  cv::Mat out(z.size(), CV_32FC1, cv::Scalar(1.f));
+  for (int r = 0; r < z.rows; ++r) {
+    for (int c = 0; c < z.cols; ++c) {
+      const int gi = gate_of.at<int>(r, c);
+      if (gi < 0 || !near.at<uchar>(r, c)) continue;
+      const cv::Mat& ti = t[static_cast<std::size_t>(gi)];
+      const cv::Vec2f n = nrm.at<cv::Vec2f>(r, c);
+      const float v0 = ti.at<float>(r, c);
+      float lo[2] = {v0, v0}, hi[2] = {v0, v0};  // along −n, +n
+      for (int side = 0; side < 2; ++side) {
+        const int s = side == 0 ? -1 : 1;
+        for (int k = 1; k <= kr; ++k) {
+          const int x = static_cast<int>(std::lround(c + s * k * n[0]));
+          const int y = static_cast<int>(std::lround(r + s * k * n[1]));
+          if (x < 0 || y < 0 || x >= z.cols || y >= z.rows) break;
+          const float v = ti.at<float>(y, x);
+          lo[side] = std::min(lo[side], v);
+          hi[side] = std::max(hi[side], v);
+        }
+      }
+      const float floor_v = std::min(lo[0], lo[1]);
+      const float rim = hi[lo[0] <= lo[1] ? 1 : 0];
+      if (rim - floor_v > 0) out.at<float>(r, c) = (v0 - 0.5f * (floor_v + rim)) / (rim - floor_v);
+    }
+  }
+  return out;
+}
+
 // R's glue bead at the full size from its troughs (reduced), and the unit normal across it.
 // 1. Per gate, the valleys: the black top-hat of the trough with a disk of radius r (a valley
 //    narrower than the disk, the bead; not a wide low area, the part's body, nor a step). A
@@ -170,6 +209,12 @@ cv::Mat across_band(const cv::Mat& band, double rho) {
 // 3. The bead there: where the top-hat is above half the valley's depth (the edge of a blurred
 //    step; where the two rims differ, as the flange's outer part and the body do, the edge on
 //    the higher rim's side comes out inside by a part of the difference).
+// 4. Per side: along the chord across that outline, below the half level between the floor
+//    and this side's own rim (half_level_per_side). The bead is the union of the two outlines:
+//    each comes out inside in its own cases (3 on the higher rim's side; 4 where the chord
+//    takes the other rim for its own), and neither comes out much outside. Against the
+//    simulated cell's true glue (eval thermo --dump, 17 views): IoU 0.896 (3), 0.925 (4),
+//    0.942 (the union).
 void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_small,
                      cv::Size size, double r_small, cv::Mat* bead, cv::Mat* across) {
   const cv::Size small = heated_small.size();
@@ -216,6 +261,7 @@ void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_s
   }
   // Per pixel: ½ − top-hat / depth at its gate (< 0 in the bead).
   cv::Mat z(small, CV_32FC1, cv::Scalar(1.f));
+  cv::Mat gate_of(small, CV_32SC1, cv::Scalar(-1));
   for (int r = 0; r < small.height; ++r) {
     const uchar* m = heated_small.ptr<uchar>(r);
     const float* b = best.ptr<float>(r);
@@ -227,10 +273,12 @@ void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_s
         const float d = depth[i].at<float>(r, c);
         if (d < 0.25f * b[c] || d < 8 * noise[i]) continue;
         pz[c] = 0.5f - tophat[i].at<float>(r, c) / d;
+        gate_of.at<int>(r, c) = static_cast<int>(i);
         break;
       }
     }
   }
+  z = cv::min(z, half_level_per_side(t, gate_of, z, heated_small, kr));
   cv::Mat zf, heated_full;
   cv::resize(z, zf, size, 0, 0, cv::INTER_LINEAR);
   cv::resize(heated_small, heated_full, size, 0, 0, cv::INTER_NEAREST);
@@ -276,12 +324,35 @@ cv::Mat chord_max(const cv::Mat& se, const cv::Mat& bead, const cv::Mat& across)
   return v;
 }
 
+// The union of the labelled components (CV_32S, 0 = none) that meet `where` (CV_8UC1).
+cv::Mat components_meeting(const cv::Mat& labels, const cv::Mat& where) {
+  double n = 0;
+  cv::minMaxLoc(labels, nullptr, &n);
+  std::vector<uchar> hit(static_cast<std::size_t>(n) + 1, 0);
+  for (int r = 0; r < labels.rows; ++r) {
+    const int* l = labels.ptr<int>(r);
+    const uchar* w = where.ptr<uchar>(r);
+    for (int c = 0; c < labels.cols; ++c) {
+      if (w[c] && l[c] > 0) hit[static_cast<std::size_t>(l[c])] = 255;
+    }
+  }
+  cv::Mat out(labels.size(), CV_8UC1);
+  for (int r = 0; r < labels.rows; ++r) {
+    const int* l = labels.ptr<int>(r);
+    uchar* o = out.ptr<uchar>(r);
+    for (int c = 0; c < labels.cols; ++c) o[c] = l[c] > 0 ? hit[static_cast<std::size_t>(l[c])] : 0;
+  }
+  return out;
+}
+
 // Less glue in the bead (missing, thin, porous): a defect of the bead fills its width, and
 // the blur or the pores' layout make a rule across it unreliable; only the extent along the
-// bead is measured, on the chord maxima (chord_max), with the half of the local maximum rule.
+// bead is measured, on the chord maxima (chord_max), with the half of the local maximum rule:
+// its components at the peak and wherever they meet the `detected` region (a stretch that the
+// detection saw whole can dip below the rule between pores at the sharper sizing gate).
 // `sized` (the half-maximum region) is kept where less than half of it lies on the bead.
 cv::Mat size_along_bead(const cv::Mat& se, const cv::Mat& sized, const cv::Mat& bead,
-                        const cv::Mat& across, const cv::Mat& ellipse,
+                        const cv::Mat& across, const cv::Mat& ellipse, const cv::Mat& detected,
                         const GatedComparisonConfig& config) {
   const cv::Mat on = sized & bead;
   if (cv::countNonZero(on) * 2 < cv::countNonZero(sized)) return sized;
@@ -297,7 +368,8 @@ cv::Mat size_along_bead(const cv::Mat& se, const cv::Mat& sized, const cv::Mat& 
       (v >= config.size_fraction * local) & (v >= config.local_floor * plateau) & bead, lab, 8,
       CV_32S);
   const int id = lab.at<int>(at);
-  return id > 0 ? cv::Mat(lab == id) : sized;
+  if (id <= 0) return sized;
+  return components_meeting(lab, detected | (lab == id));
 }
 
 // Excess glue lies beside R's bead, and the blur spreads it the same way to both sides: what
@@ -687,7 +759,7 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
     }
     if (config.bead_relative && !ref.bead.empty()) {
       const cv::Mat bead = ref.bead(box) & fg;
-      sized = sign > 0 ? size_along_bead(se, sized, bead, ref.across(box), ellipse, config)
+      sized = sign > 0 ? size_along_bead(se, sized, bead, ref.across(box), ellipse, comp_box, config)
                        : size_beside_bead(se, sized, bead);
     }
     if (!sized.at<uchar>(at)) {  // the kind's label point: the region's own peak
