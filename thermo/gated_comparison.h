@@ -33,13 +33,15 @@
 //
 // Sizing against R's bead (bead_relative, the default). R's bead is outlined once per reference
 // view from its own gates (GatedReference::bead: per pixel, at the earliest gate where its
-// valley is established, where the valley is deeper than half of its depth; `across`: the
-// unit normal across it). Then, by the sign of E:
+// valley is established, below half of the valley's depth or below the half level between
+// the floor and its own side's rim; `across`: the unit normal across it). Then, by the sign
+// of E:
 //   less glue (missing, thin, porous: E > 0) lies in the bead and fills its width; where at
 //     least half of the half-maximum region lies on the bead, only its extent along the bead is
 //     measured: per bead pixel the largest E on its chord across the bead, then the same local
-//     half-maximum rule on these chord maxima, over the bead's whole width. A porous stretch's
-//     signal follows its pores; its chord maxima follow the stretch.
+//     half-maximum rule on these chord maxima, over the bead's whole width (the parts at the
+//     peak and wherever they meet the detected region). A porous stretch's signal follows its
+//     pores; its chord maxima follow the stretch.
 //   more glue (excess: E < 0) lies beside the bead; its part on the bead is what the blur
 //     spilled there, and a symmetric blur spills as much outwards: the region is its part off
 //     the bead less that many pixels, taken from its outer side (farthest from the bead).
