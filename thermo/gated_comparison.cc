@@ -28,6 +28,20 @@ cv::Mat normalised_blur(const cv::Mat& x, const cv::Mat& w, double sigma) {
 
 constexpr int kStride = 4;  // robust statistics on every fourth row and column (of the small image)
 
+// The values of f (CV_32FC1) on the kStride grid where mask (CV_8UC1) is set.
+std::vector<float> strided_values_in(const cv::Mat& f, const cv::Mat& mask) {
+  std::vector<float> v;
+  v.reserve(static_cast<std::size_t>((f.rows / kStride + 1) * (f.cols / kStride + 1)));
+  for (int r = 0; r < f.rows; r += kStride) {
+    const uchar* m = mask.ptr<uchar>(r);
+    const float* p = f.ptr<float>(r);
+    for (int c = 0; c < f.cols; c += kStride) {
+      if (m[c]) v.push_back(p[c]);
+    }
+  }
+  return v;
+}
+
 // q-quantile (0 … 1) of v (reordered); NaN when empty.
 double quantile(std::vector<float>& v, double q) {
   if (v.empty()) return std::nan("");
@@ -227,14 +241,7 @@ void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_s
   cv::Mat best = cv::Mat::zeros(small, CV_32FC1);
   for (std::size_t i = 0; i < n; ++i) {
     if (trough[i].empty()) continue;
-    std::vector<float> v;
-    for (int r = 0; r < small.height; r += kStride) {
-      const uchar* m = heated_small.ptr<uchar>(r);
-      const float* p = trough[i].ptr<float>(r);
-      for (int c = 0; c < small.width; c += kStride) {
-        if (m[c]) v.push_back(p[c]);
-      }
-    }
+    std::vector<float> v = strided_values_in(trough[i], heated_small);
     if (v.size() < 100) continue;
     const double lo = quantile(v, 0.005), hi = quantile(v, 0.995);
     const double floor_value = lo - 0.5 * (hi - lo), ceiling = hi + 0.5 * (hi - lo);
@@ -248,14 +255,7 @@ void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_s
     cv::Mat hp;
     cv::GaussianBlur(t[i], hp, cv::Size(0, 0), 2.0);
     hp = (t[i] - hp) * (1 / 0.85);  // (this high pass keeps 0.85 of white noise's σ)
-    v.clear();
-    for (int r = 0; r < small.height; r += kStride) {
-      const uchar* m = ok.ptr<uchar>(r);
-      const float* p = hp.ptr<float>(r);
-      for (int c = 0; c < small.width; c += kStride) {
-        if (m[c]) v.push_back(p[c]);
-      }
-    }
+    v = strided_values_in(hp, ok);
     noise[i] = v.size() > 100 ? mad_sigma_in_place(v) : 0;
     best = cv::max(best, depth[i]);
   }
@@ -302,6 +302,8 @@ std::vector<float> values_in(const cv::Mat& f, const cv::Mat& mask) {
 // Per bead pixel of the box, the largest se along its chord across the bead (0 off the bead):
 // a defect of the glue in the bead fills the bead's width, so only its extent along the bead
 // is measured.
+constexpr int kMaxChordPx = 96;  // each way: more than any bead's width
+
 cv::Mat chord_max(const cv::Mat& se, const cv::Mat& bead, const cv::Mat& across) {
   cv::Mat v = cv::Mat::zeros(se.size(), CV_32FC1);
   const int w = se.cols, h = se.rows;
@@ -311,7 +313,7 @@ cv::Mat chord_max(const cv::Mat& se, const cv::Mat& bead, const cv::Mat& across)
       const cv::Vec2f n = across.at<cv::Vec2f>(r, c);
       float m = se.at<float>(r, c);
       for (int s : {-1, 1}) {
-        for (int k = 1; k < 96; ++k) {
+        for (int k = 1; k < kMaxChordPx; ++k) {
           const int x = static_cast<int>(std::lround(c + s * k * n[0]));
           const int y = static_cast<int>(std::lround(r + s * k * n[1]));
           if (x < 0 || y < 0 || x >= w || y >= h || !bead.at<uchar>(y, x)) break;
@@ -462,15 +464,7 @@ Gate analyse_gate(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& lr_dt, co
     cv::GaussianBlur(e, e, cv::Size(0, 0), smoothing.sigma);
     cv::multiply(e, smoothing.inv_wb, e);
   }
-  std::vector<float> es;
-  es.reserve(expected);
-  for (int r = 0; r < e.rows; r += kStride) {
-    const uchar* v = valid.ptr<uchar>(r);
-    const float* pe = e.ptr<float>(r);
-    for (int c = 0; c < e.cols; c += kStride) {
-      if (v[c]) es.push_back(pe[c]);
-    }
-  }
+  std::vector<float> es = strided_values_in(e, valid);
   g.noise = mad_sigma_in_place(es);
   g.contrast = quantile(hps, 0.5) - quantile(hps, 0.02);
   g.e = e;
