@@ -229,8 +229,11 @@ cv::Mat half_level_per_side(const std::vector<cv::Mat>& t, const cv::Mat& gate_o
 //    takes the other rim for its own), and neither comes out much outside. Against the
 //    simulated cell's true glue (eval thermo --dump, 17 views): IoU 0.896 (3), 0.925 (4),
 //    0.942 (the union).
+// 5. Per gate, the blur σ of the bead's edge (blur_px): a step of height D blurred by σ has the
+//    largest slope D / (√(2π) σ); the median over the outline's boundary pixels.
 void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_small,
-                     cv::Size size, double r_small, cv::Mat* bead, cv::Mat* across) {
+                     cv::Size size, double r_small, cv::Mat* bead, cv::Mat* across,
+                     std::vector<double>* blur_px) {
   const cv::Size small = heated_small.size();
   const int kr = std::max(1, static_cast<int>(std::lround(r_small)));
   const cv::Mat disk =
@@ -279,6 +282,34 @@ void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_s
     }
   }
   z = cv::min(z, half_level_per_side(t, gate_of, z, heated_small, kr));
+  // Per gate, the blur σ at the bead's edge: a step of height D blurred by σ has the largest
+  // slope D / (√(2π) σ); the median over the outline's boundary pixels (full-size px).
+  blur_px->assign(n, 0.0);
+  {
+    const cv::Mat b = keep_large_components((z < 0) & heated_small);
+    cv::Mat inner;
+    cv::erode(b, inner, cv::Mat());
+    const cv::Mat edge = b & ~inner;
+    const double scale = static_cast<double>(size.width) / std::max(1, small.width);
+    for (std::size_t i = 0; i < n; ++i) {
+      if (t[i].empty() || !(noise[i] > 0)) continue;
+      cv::Mat gx, gy;
+      cv::Sobel(t[i], gx, CV_32F, 1, 0, 3, 1.0 / 8);
+      cv::Sobel(t[i], gy, CV_32F, 0, 1, 3, 1.0 / 8);
+      std::vector<float> sig;
+      for (int r = 0; r < small.height; ++r) {
+        const uchar* e = edge.ptr<uchar>(r);
+        for (int c = 0; c < small.width; ++c) {
+          if (!e[c]) continue;
+          const float d = depth[i].at<float>(r, c);
+          const float g = std::hypot(gx.at<float>(r, c), gy.at<float>(r, c));
+          if (d < 8 * noise[i] || !(g > 0)) continue;
+          sig.push_back(static_cast<float>(d / (std::sqrt(2 * CV_PI) * g)));
+        }
+      }
+      if (sig.size() >= 20) (*blur_px)[i] = quantile(sig, 0.5) * scale;
+    }
+  }
   cv::Mat zf, heated_full;
   cv::resize(z, zf, size, 0, 0, cv::INTER_LINEAR);
   cv::resize(heated_small, heated_full, size, 0, 0, cv::INTER_NEAREST);
@@ -569,7 +600,7 @@ GatedReference prepare_gated_reference(const std::vector<cv::Mat>& gates_r,
     ref.trough[i] = bead_trough(ref.log_h[i], heated_small, config.bead_scale_px / ws);
   }
   bead_from_gates(ref.trough, heated_small, ref.size, config.bead_scale_px / ws, &ref.bead,
-                  &ref.across);
+                  &ref.across, &ref.blur_px);
   return ref;
 }
 
@@ -678,7 +709,7 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
   const int n = cv::connectedComponentsWithStats(cand, lab, stats, cent, 8, CV_32S);
   const int min_small = std::max(1, config.min_region_px / (ws * ws));
   std::vector<std::pair<cv::Point, DefectKind>> peaks;  // per sized region
-  const cv::Mat ellipse = cv::getStructuringElement(
+  const cv::Mat ellipse0 = cv::getStructuringElement(
       cv::MORPH_ELLIPSE, cv::Size(2 * config.local_px + 1, 2 * config.local_px + 1));
   for (int k = 1; k < n; ++k) {
     if (stats.at<int>(k, cv::CC_STAT_AREA) < min_small) continue;
@@ -705,8 +736,21 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
         break;
       }
     }
+    // The local maximum's radius: local_px, or twice the blur of R's bead edge at the sizing
+    // gate where that is more (at a blurred step's edge the local maximum then reaches 98 % of
+    // its plateau, Φ(2), and the half-maximum rule puts the edge at the step).
+    int local_px = config.local_px;
+    if (config.bead_relative && local_px > 0 && static_cast<std::size_t>(gs) < ref.blur_px.size()) {
+      local_px = std::max(
+          local_px, static_cast<int>(std::lround(2 * ref.blur_px[static_cast<std::size_t>(gs)])));
+    }
+    const cv::Mat ellipse =
+        local_px == config.local_px
+            ? ellipse0
+            : cv::getStructuringElement(cv::MORPH_ELLIPSE,
+                                        cv::Size(2 * local_px + 1, 2 * local_px + 1));
     // Sizing at the full size, in the region's box (its detection extent and a margin).
-    const int margin_s = (2 * config.local_px) / ws + 2;
+    const int margin_s = (2 * local_px) / ws + 2;
     const cv::Rect box_s =
         cv::Rect(stats.at<int>(k, cv::CC_STAT_LEFT) - margin_s,
                  stats.at<int>(k, cv::CC_STAT_TOP) - margin_s,

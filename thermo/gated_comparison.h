@@ -42,6 +42,9 @@
 //     half-maximum rule on these chord maxima, over the bead's whole width (the parts at the
 //     peak and wherever they meet the detected region). A porous stretch's signal follows its
 //     pores; its chord maxima follow the stretch.
+//   The local maximum's radius follows the sizing gate's blur (GatedReference::blur_px, measured
+//     on R's bead edges): at least twice it, so that at a blurred step's edge it reaches the
+//     plateau.
 //   more glue (excess: E < 0) lies beside the bead; its part on the bead is what the blur
 //     spilled there, and a symmetric blur spills as much outwards: the region is its part off
 //     the bead less that many pixels, taken from its outer side (farthest from the bead).
@@ -70,7 +73,9 @@ struct GatedComparisonConfig {
   double detect_contrast = 0.2;  //   and |E| ≥ this × C (the bead's own contrast)
   double size_onset = 0.25;      // sizing gate: peak ≥ this × the peak at the detection gate, (0, 1]
   double size_fraction = 0.5;    // sizing: fraction of the local maximum, (0, 1]
-  int local_px = 12;             // radius of the local maximum (0: the region's plateau)
+  int local_px = 12;             // radius of the local maximum (0: the region's plateau); with
+                                 // bead_relative, twice R's bead-edge blur at the sizing gate
+                                 // where that is more
   double bead_scale_px = 40;     // σ of the neighbourhood for R's bead contrast C
   double missing_contrast = 0.75;  // kind: missing glue where the peak ≥ this × C (air: ≈ C,
                                   // thin glue ≈ ½ C)
@@ -131,6 +136,7 @@ struct GatedReference {
   std::vector<cv::Mat> log_h, log_h_dt, trough;  // per gate, reduced (empty: not recorded)
   cv::Mat bead;    // CV_8UC1 full size: R's glue bead, from its gates (bead_from_gates)
   cv::Mat across;  // CV_32FC2 full size: the unit normal across the bead
+  std::vector<double> blur_px;  // per gate: the blur σ of the bead's edge (full-size px; 0: unknown)
 };
 // Throws std::invalid_argument for an invalid config, mismatched images or gate times.
 GatedReference prepare_gated_reference(const std::vector<cv::Mat>& gates_r,

@@ -119,6 +119,14 @@ TEST(GatedComparison, OutlinesRsBeadFromItsGates) {
   }
   // Across it: vertical.
   EXPECT_GT(std::abs(ref.across.at<cv::Vec2f>(80, 120)[1]), 0.95f);
+  // The blur of its edge per gate: σ = √(2 α t) (α = 12 px²/s) within 20 % where it is
+  // between the half-size pixel's own blur and half the bead's half-width; growing with t.
+  ASSERT_EQ(ref.blur_px.size(), f.times.size());
+  for (std::size_t i = 2; i <= 5; ++i) {
+    const double sigma = std::sqrt(24.0 * f.times[i]);
+    EXPECT_NEAR(ref.blur_px[i], sigma, 0.2 * sigma) << "gate " << i;
+  }
+  for (std::size_t i = 2; i < f.times.size(); ++i) EXPECT_GT(ref.blur_px[i], ref.blur_px[i - 1]);
 }
 
 TEST(GatedComparison, APorousStretchIsSizedAcrossTheWholeBead) {
