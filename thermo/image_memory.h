@@ -2,9 +2,9 @@
 //
 // Every comparison allocates a few dozen image-sized buffers (0.3–1.3 MB each) and frees them
 // when it returns. glibc serves allocations above its mmap threshold with fresh mappings and
-// gives trimmed heap memory back to the kernel, so each image would touch new pages: on the
-// cell PC's virtual machines a page fault costs ~10 µs, and the gated comparison of one
-// 640×512 view spent a third of its time (≈ 10 of 34 ms, cfrp-bench thermo-seg) in them.
+// gives trimmed heap memory back to the kernel, so each image would touch new pages. On the
+// virtual machine this was measured on, a page fault cost ≈ 10 µs, and the gated comparison of
+// one 640×512 view spent a third of its time in them (cfrp-bench thermo-seg: 34 → 24 ms).
 // keep_image_buffers() raises both thresholds so that freed buffers are reused by the next
 // image: call it once at the start of a process that processes images repeatedly (the
 // daemon, the benchmarks, the evaluations). The memory kept is what the largest image step
