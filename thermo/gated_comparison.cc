@@ -210,6 +210,38 @@ cv::Mat half_level_per_side(const std::vector<cv::Mat>& t, const cv::Mat& gate_o
   return out;
 }
 
+// Step 5 of bead_from_gates: per gate, the blur σ of the outline's edge in full-size pixels
+// (`scale` per small pixel). A step of height D (the valley's depth) blurred by σ has the
+// largest slope D / (√(2π) σ); the median over the outline's boundary pixels where the depth is
+// established (≥ 8 × the gate's noise); 0 with fewer than 20 of them.
+std::vector<double> edge_blur_px(const std::vector<cv::Mat>& t, const std::vector<cv::Mat>& depth,
+                                 const std::vector<double>& noise, const cv::Mat& outline,
+                                 double scale) {
+  std::vector<double> out(t.size(), 0.0);
+  cv::Mat inner;
+  cv::erode(outline, inner, cv::Mat());
+  const cv::Mat edge = outline & ~inner;
+  for (std::size_t i = 0; i < t.size(); ++i) {
+    if (t[i].empty() || !(noise[i] > 0)) continue;
+    cv::Mat gx, gy;
+    cv::Sobel(t[i], gx, CV_32F, 1, 0, 3, 1.0 / 8);
+    cv::Sobel(t[i], gy, CV_32F, 0, 1, 3, 1.0 / 8);
+    std::vector<float> sigma;
+    for (int r = 0; r < edge.rows; ++r) {
+      const uchar* e = edge.ptr<uchar>(r);
+      for (int c = 0; c < edge.cols; ++c) {
+        if (!e[c]) continue;
+        const float d = depth[i].at<float>(r, c);
+        const float g = std::hypot(gx.at<float>(r, c), gy.at<float>(r, c));
+        if (d < 8 * noise[i] || !(g > 0)) continue;
+        sigma.push_back(static_cast<float>(d / (std::sqrt(2 * CV_PI) * g)));
+      }
+    }
+    if (sigma.size() >= 20) out[i] = quantile(sigma, 0.5) * scale;
+  }
+  return out;
+}
+
 // R's glue bead at the full size from its troughs (reduced), and the unit normal across it.
 // 1. Per gate, the valleys: the black top-hat of the trough with a disk of radius r (a valley
 //    narrower than the disk, the bead; not a wide low area, the part's body, nor a step). A
@@ -229,8 +261,7 @@ cv::Mat half_level_per_side(const std::vector<cv::Mat>& t, const cv::Mat& gate_o
 //    takes the other rim for its own), and neither comes out much outside. Against the
 //    simulated cell's true glue (eval thermo --dump, 17 views): IoU 0.896 (3), 0.925 (4),
 //    0.942 (the union).
-// 5. Per gate, the blur σ of the bead's edge (blur_px): a step of height D blurred by σ has the
-//    largest slope D / (√(2π) σ); the median over the outline's boundary pixels.
+// 5. Per gate, the blur σ of the bead's edge (edge_blur_px).
 void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_small,
                      cv::Size size, double r_small, cv::Mat* bead, cv::Mat* across,
                      std::vector<double>* blur_px) {
@@ -282,34 +313,8 @@ void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_s
     }
   }
   z = cv::min(z, half_level_per_side(t, gate_of, z, heated_small, kr));
-  // Per gate, the blur σ at the bead's edge: a step of height D blurred by σ has the largest
-  // slope D / (√(2π) σ); the median over the outline's boundary pixels (full-size px).
-  blur_px->assign(n, 0.0);
-  {
-    const cv::Mat b = keep_large_components((z < 0) & heated_small);
-    cv::Mat inner;
-    cv::erode(b, inner, cv::Mat());
-    const cv::Mat edge = b & ~inner;
-    const double scale = static_cast<double>(size.width) / std::max(1, small.width);
-    for (std::size_t i = 0; i < n; ++i) {
-      if (t[i].empty() || !(noise[i] > 0)) continue;
-      cv::Mat gx, gy;
-      cv::Sobel(t[i], gx, CV_32F, 1, 0, 3, 1.0 / 8);
-      cv::Sobel(t[i], gy, CV_32F, 0, 1, 3, 1.0 / 8);
-      std::vector<float> sig;
-      for (int r = 0; r < small.height; ++r) {
-        const uchar* e = edge.ptr<uchar>(r);
-        for (int c = 0; c < small.width; ++c) {
-          if (!e[c]) continue;
-          const float d = depth[i].at<float>(r, c);
-          const float g = std::hypot(gx.at<float>(r, c), gy.at<float>(r, c));
-          if (d < 8 * noise[i] || !(g > 0)) continue;
-          sig.push_back(static_cast<float>(d / (std::sqrt(2 * CV_PI) * g)));
-        }
-      }
-      if (sig.size() >= 20) (*blur_px)[i] = quantile(sig, 0.5) * scale;
-    }
-  }
+  *blur_px = edge_blur_px(t, depth, noise, keep_large_components((z < 0) & heated_small),
+                          static_cast<double>(size.width) / std::max(1, small.width));
   cv::Mat zf, heated_full;
   cv::resize(z, zf, size, 0, 0, cv::INTER_LINEAR);
   cv::resize(heated_small, heated_full, size, 0, 0, cv::INTER_NEAREST);
@@ -709,7 +714,7 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
   const int n = cv::connectedComponentsWithStats(cand, lab, stats, cent, 8, CV_32S);
   const int min_small = std::max(1, config.min_region_px / (ws * ws));
   std::vector<std::pair<cv::Point, DefectKind>> peaks;  // per sized region
-  const cv::Mat ellipse0 = cv::getStructuringElement(
+  const cv::Mat ellipse_min = cv::getStructuringElement(
       cv::MORPH_ELLIPSE, cv::Size(2 * config.local_px + 1, 2 * config.local_px + 1));
   for (int k = 1; k < n; ++k) {
     if (stats.at<int>(k, cv::CC_STAT_AREA) < min_small) continue;
@@ -746,7 +751,7 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
     }
     const cv::Mat ellipse =
         local_px == config.local_px
-            ? ellipse0
+            ? ellipse_min
             : cv::getStructuringElement(cv::MORPH_ELLIPSE,
                                         cv::Size(2 * local_px + 1, 2 * local_px + 1));
     // Sizing at the full size, in the region's box (its detection extent and a margin).

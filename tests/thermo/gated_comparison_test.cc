@@ -46,6 +46,26 @@ struct Fixture {
   std::vector<double> times = spec.mean_times_s(kDt);
 };
 
+// The defect areas (px) of A against R with the defaults (sized against R's bead) and with
+// bead_relative = false; each comparison must find one region.
+struct Areas {
+  Comparison relative;
+  double relative_px = 0, plain_px = 0;
+};
+Areas areas_with_and_without_bead(const std::vector<cv::Mat>& a, const std::vector<cv::Mat>& r,
+                                  const Fixture& f) {
+  GatedComparisonConfig plain;
+  plain.bead_relative = false;
+  Areas out;
+  out.relative = compare_gated(a, r, f.times, f.fg, f.glue, f.glue);
+  const Comparison c0 = compare_gated(a, r, f.times, f.fg, f.glue, f.glue, plain);
+  EXPECT_EQ(out.relative.num_regions, 1);
+  EXPECT_EQ(c0.num_regions, 1);
+  out.relative_px = cv::countNonZero(out.relative.defect_mask);
+  out.plain_px = cv::countNonZero(c0.defect_mask);
+  return out;
+}
+
 TEST(GatedComparison, SizesAMissingStretchOfTheBeadAtItsTrueArea) {
   Fixture f;
   const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 0.6, 1);
@@ -145,19 +165,13 @@ TEST(GatedComparison, APorousStretchIsSizedAcrossTheWholeBead) {
   }
   porous.colRange(0, 90).setTo(0.f, bead().colRange(0, 90) < 0.5f);  // (nothing outside)
   porous.colRange(140, kW).setTo(0.f, bead().colRange(140, kW) < 0.5f);
-  const std::vector<cv::Mat> a = gate_images(porous, f.spec, 0.6, 12);
-  GatedComparisonConfig plain;
-  plain.bead_relative = false;
-  const Comparison c = compare_gated(a, r, f.times, f.fg, f.glue, f.glue);
-  const Comparison c0 = compare_gated(a, r, f.times, f.fg, f.glue, f.glue, plain);
-  ASSERT_EQ(c.num_regions, 1);
-  ASSERT_EQ(c0.num_regions, 1);
+  const Areas s = areas_with_and_without_bead(gate_images(porous, f.spec, 0.6, 12), r, f);
+  ASSERT_EQ(s.relative.num_regions, 1);
   // The stretch is 50 × 20 px: against R's bead its whole width; by its signal alone, the
   // pores' blurred cores.
-  const double area = cv::countNonZero(c.defect_mask), area0 = cv::countNonZero(c0.defect_mask);
-  EXPECT_NEAR(area, 1000.0, 150.0);
-  EXPECT_LT(area0, area);
-  EXPECT_EQ(c.region_kinds[1], DefectKind::kWeak);
+  EXPECT_NEAR(s.relative_px, 1000.0, 150.0);
+  EXPECT_LT(s.plain_px, s.relative_px);
+  EXPECT_EQ(s.relative.region_kinds[1], DefectKind::kWeak);
 }
 
 TEST(GatedComparison, ExcessGlueIsSizedLessItsSpillOntoTheBead) {
@@ -167,18 +181,12 @@ TEST(GatedComparison, ExcessGlueIsSizedLessItsSpillOntoTheBead) {
   const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 1.5, 13);
   cv::Mat wider = bead();
   wider(cv::Rect(60, 90, 80, 6)).setTo(0.f);  // a narrow strip: 6 px beyond the bead's edge
-  const std::vector<cv::Mat> a = gate_images(wider, f.spec, 1.5, 14);
-  GatedComparisonConfig plain;
-  plain.bead_relative = false;
-  const Comparison c = compare_gated(a, r, f.times, f.fg, f.glue, f.glue);
-  const Comparison c0 = compare_gated(a, r, f.times, f.fg, f.glue, f.glue, plain);
-  ASSERT_EQ(c.num_regions, 1);
-  ASSERT_EQ(c0.num_regions, 1);
-  const double area = cv::countNonZero(c.defect_mask), area0 = cv::countNonZero(c0.defect_mask);
-  EXPECT_NEAR(area, 480.0, 100.0);
-  EXPECT_GT(area0, area + 100);  // half of the blurred peak spreads both ways
-  EXPECT_EQ(c.defect_mask.at<std::uint8_t>(80, 100), 0);  // nothing on the bead
-  EXPECT_EQ(c.region_kinds[1], DefectKind::kExcess);
+  const Areas s = areas_with_and_without_bead(gate_images(wider, f.spec, 1.5, 14), r, f);
+  ASSERT_EQ(s.relative.num_regions, 1);
+  EXPECT_NEAR(s.relative_px, 480.0, 100.0);
+  EXPECT_GT(s.plain_px, s.relative_px + 100);  // half of the blurred peak spreads both ways
+  EXPECT_EQ(s.relative.defect_mask.at<std::uint8_t>(80, 100), 0);  // nothing on the bead
+  EXPECT_EQ(s.relative.region_kinds[1], DefectKind::kExcess);
 }
 
 TEST(GatedComparison, RejectsMismatchedInputsAndBadConfigs) {
