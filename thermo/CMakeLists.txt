@@ -1,6 +1,7 @@
 # thermo: pulsed phase thermography, foreground, glue segmentation, comparison, defect areas.
 cfrp_module(cfrp_thermo
-  SOURCES ppt.cc heat_index.cc gated_comparison.cc segmentation.cc defects.cc frequency_choice.cc
+  SOURCES ppt.cc heat_index.cc gated_comparison.cc bead_profile.cc segmentation.cc defects.cc
+          frequency_choice.cc
           image_memory.cc
   DEPS cfrp_geometry cfrp_mapping ${OpenCV_LIBS} Threads::Threads)
 # The PPT inner loop (u16 → float, two multiply-adds per pixel and bin) must vectorise.

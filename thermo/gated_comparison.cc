@@ -6,6 +6,8 @@
 #include <opencv2/imgproc.hpp>
 #include <stdexcept>
 
+#include "thermo/bead_profile.h"
+
 namespace cfrp::thermo {
 namespace {
 
@@ -210,7 +212,73 @@ cv::Mat half_level_per_side(const std::vector<cv::Mat>& t, const cv::Mat& gate_o
   return out;
 }
 
-// Step 5 of bead_from_gates: per gate, the blur σ of the outline's edge in full-size pixels
+// Step 5 of bead_from_gates: per pixel near the outline of z (< 0), along its chord across
+// the outline at its gate t[gate_of], the band's edges by a fit of the blurred band
+// (fit_blurred_band, from the outline's own crossings of the chord). Where it succeeds, z becomes
+// the signed distance to the nearer edge (small px, < 0 inside: bilinear up-sampling puts the
+// edge between pixels); elsewhere z is kept.
+cv::Mat fitted_band(const std::vector<cv::Mat>& t, const cv::Mat& gate_of, const cv::Mat& z,
+                    const cv::Mat& heated_small, int kr) {
+  const cv::Mat first = keep_large_components((z < 0) & heated_small);
+  const cv::Mat nrm = across_band(first, 0.5 * kr);
+  cv::Mat near;
+  cv::dilate(first, near, cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(7, 7)));
+  cv::Mat out = z.clone();
+  std::vector<float> samples;
+  const int w = z.cols, h = z.rows;
+  auto inside = [&](int k, const cv::Vec2f& n, int r, int c) {
+    const int x = static_cast<int>(std::lround(c + k * n[0]));
+    const int y = static_cast<int>(std::lround(r + k * n[1]));
+    return x >= 0 && y >= 0 && x < w && y < h && first.at<uchar>(y, x) != 0;
+  };
+  for (int r = 0; r < h; ++r) {
+    for (int c = 0; c < w; ++c) {
+      const int gi = gate_of.at<int>(r, c);
+      if (gi < 0 || !near.at<uchar>(r, c)) continue;
+      const cv::Mat& ti = t[static_cast<std::size_t>(gi)];
+      const cv::Vec2f n = nrm.at<cv::Vec2f>(r, c);
+      // The outline's run on the chord nearest to the pixel.
+      int k0 = 0;
+      while (k0 <= 3 && !inside(k0, n, r, c) && !inside(-k0, n, r, c)) ++k0;
+      if (k0 > 3) continue;
+      if (!inside(k0, n, r, c)) k0 = -k0;
+      int lo = k0, hi = k0;
+      while (lo > -kr && inside(lo - 1, n, r, c)) --lo;
+      while (hi < kr && inside(hi + 1, n, r, c)) ++hi;
+      const double a0 = lo - 0.5, b0 = hi + 0.5;
+      const double margin = std::max(6.0, 0.75 * (b0 - a0));
+      const int k_first = static_cast<int>(std::ceil(a0 - margin));
+      const int k_last = static_cast<int>(std::floor(b0 + margin));
+      samples.clear();
+      int start = k_first;
+      for (int k = k_first; k <= k_last; ++k) {
+        const float x = c + k * n[0], y = r + k * n[1];
+        const int xi = static_cast<int>(std::floor(x)), yi = static_cast<int>(std::floor(y));
+        const bool ok = xi >= 0 && yi >= 0 && xi + 1 < w && yi + 1 < h &&
+                        heated_small.at<uchar>(yi, xi) && heated_small.at<uchar>(yi, xi + 1) &&
+                        heated_small.at<uchar>(yi + 1, xi) &&
+                        heated_small.at<uchar>(yi + 1, xi + 1);
+        if (!ok) {  // the chord leaves the heated image: its part on the pixel's side
+          if (k < lo) {
+            samples.clear();
+            start = k + 1;
+            continue;
+          }
+          break;
+        }
+        const float fx = x - xi, fy = y - yi;
+        samples.push_back((1 - fy) * ((1 - fx) * ti.at<float>(yi, xi) + fx * ti.at<float>(yi, xi + 1)) +
+                          fy * ((1 - fx) * ti.at<float>(yi + 1, xi) + fx * ti.at<float>(yi + 1, xi + 1)));
+      }
+      const BandFit f = fit_blurred_band(samples, start, a0, b0, std::max(1.0, 0.25 * (b0 - a0)));
+      if (!f.ok) continue;
+      out.at<float>(r, c) = static_cast<float>(std::max(f.a, -f.b));
+    }
+  }
+  return out;
+}
+
+// Step 6 of bead_from_gates: per gate, the blur σ of the outline's edge in full-size pixels
 // (`scale` per small pixel). A step of height D (the valley's depth) blurred by σ has the
 // largest slope D / (√(2π) σ); the median over the outline's boundary pixels where the depth is
 // established (≥ 8 × the gate's noise); 0 with fewer than 20 of them.
@@ -243,6 +311,8 @@ std::vector<double> edge_blur_px(const std::vector<cv::Mat>& t, const std::vecto
 }
 
 // R's glue bead at the full size from its troughs (reduced), and the unit normal across it.
+// The troughs are taken as h relative to its neighbourhood (exp of the log trough): the lateral
+// diffusion blurs h, so a blurred edge lies at the half level of h, not of log h.
 // 1. Per gate, the valleys: the black top-hat of the trough with a disk of radius r (a valley
 //    narrower than the disk, the bead; not a wide low area, the part's body, nor a step). A
 //    pixel at the edge of the heated area (h ≈ 0) is out of the plausible range and treated
@@ -256,12 +326,17 @@ std::vector<double> edge_blur_px(const std::vector<cv::Mat>& t, const std::vecto
 //    step; where the two rims differ, as the flange's outer part and the body do, the edge on
 //    the higher rim's side comes out inside by a part of the difference).
 // 4. Per side: along the chord across that outline, below the half level between the floor
-//    and this side's own rim (half_level_per_side). The bead is the union of the two outlines:
+//    and this side's own rim (half_level_per_side). The first outline is the union of 3 and 4:
 //    each comes out inside in its own cases (3 on the higher rim's side; 4 where the chord
-//    takes the other rim for its own), and neither comes out much outside. Against the
-//    simulated cell's true glue (eval thermo --dump, 17 views): IoU 0.896 (3), 0.925 (4),
-//    0.942 (the union).
-// 5. Per gate, the blur σ of the bead's edge (edge_blur_px).
+//    takes the other rim for its own).
+// 5. The edges by a fit of the blurred band on each pixel's chord (fitted_band), from the first
+//    outline's crossings: a half level sits at the edges only where the blur lets the profile
+//    reach its floor, and a deep bead seen late (σ a third of its width) came out wide, a
+//    shallow one seen early at a low signal-to-noise ratio narrow. Against the simulated cell's
+//    true glue (eval thermo --dump, seed 1, 17 views): IoU 0.942 for the union of 3 and 4 in
+//    log h, 0.947 in h, 0.961 with the fit; the width per view within −2.8 … +0.5 % (−6.8 …
+//    +4.2 % before).
+// 6. Per gate, the blur σ of the bead's edge (edge_blur_px).
 void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_small,
                      cv::Size size, double r_small, cv::Mat* bead, cv::Mat* across,
                      std::vector<double>* blur_px) {
@@ -282,6 +357,7 @@ void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_s
     const cv::Mat ok = heated_small & (trough[i] >= floor_value) & (trough[i] <= ceiling);
     t[i] = trough[i].clone();
     t[i].setTo(floor_value, ~ok);
+    cv::exp(t[i], t[i]);  // h relative to its neighbourhood: the diffusion blurs h, not log h
     cv::morphologyEx(t[i], tophat[i], cv::MORPH_BLACKHAT, disk, cv::Point(-1, -1), 1,
                      cv::BORDER_REPLICATE);
     tophat[i].setTo(0, ~ok);
@@ -313,6 +389,7 @@ void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_s
     }
   }
   z = cv::min(z, half_level_per_side(t, gate_of, z, heated_small, kr));
+  z = fitted_band(t, gate_of, z, heated_small, kr);
   *blur_px = edge_blur_px(t, depth, noise, keep_large_components((z < 0) & heated_small),
                           static_cast<double>(size.width) / std::max(1, small.width));
   cv::Mat zf, heated_full;
@@ -320,6 +397,17 @@ void bead_from_gates(const std::vector<cv::Mat>& trough, const cv::Mat& heated_s
   cv::resize(heated_small, heated_full, size, 0, 0, cv::INTER_NEAREST);
   *bead = keep_large_components((zf < 0) & heated_full);
   *across = across_band(*bead, 0.5 * r_small * size.width / std::max(1, small.width));
+}
+
+// The lateral diffusion blurs the heat, not its logarithm: a blurred step's edge lies at the half
+// level of h, not of log h. E (of the sign s) as the relative change of h it stands for,
+// s · (exp(s · E) − 1): more heat for s = +1, less for s = −1, ≥ 0 where E (of its sign) is.
+// A fraction of it is that fraction of the change in h.
+cv::Mat relative_change(const cv::Mat& se, double sign) {
+  cv::Mat out;
+  cv::exp(se * sign, out);
+  out = (out - 1.0) * sign;
+  return out;
 }
 
 // The values of f (CV_32FC1) where mask (CV_8UC1) is set.
@@ -774,6 +862,7 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
       cv::resize(es, se, box.size(), 0, 0, cv::INTER_LINEAR);
       cv::resize(comp(box_s), comp_box, box.size(), 0, 0, cv::INTER_NEAREST);
     }
+    se = relative_change(se, sign);
     const cv::Mat fg = foreground(box);
     double p0 = 0;
     cv::Point at;

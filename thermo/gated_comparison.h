@@ -31,11 +31,16 @@
 // a blurred step at the step, applied locally so that a defect whose signal changes along it
 // (width, depth, pores) keeps its weaker end.
 //
+// The sizing's fractions are of the change in h that E stands for (exp(E) − 1, or 1 − exp(E)
+// for less heat): the lateral diffusion blurs h, not log h, so a blurred edge lies at the half
+// level of h.
+//
 // Sizing against R's bead (bead_relative, the default). R's bead is outlined once per reference
 // view from its own gates (GatedReference::bead: per pixel, at the earliest gate where its
-// valley is established, below half of the valley's depth or below the half level between
-// the floor and its own side's rim; `across`: the unit normal across it). Then, by the sign
-// of E:
+// valley is established, a first outline below half of the valley's depth or below the half
+// level between the floor and its own side's rim; then its edges by a fit of the blurred band
+// on each chord across it, bead_profile.h; `across`: the unit normal across it). Then, by the
+// sign of E:
 //   less glue (missing, thin, porous: E > 0) lies in the bead and fills its width; where at
 //     least half of the half-maximum region lies on the bead, only its extent along the bead is
 //     measured: per bead pixel the largest E on its chord across the bead, then the same local
