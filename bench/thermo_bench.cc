@@ -263,8 +263,13 @@ int run_thermo_seg(int argc, char** argv) {
     return out;
   };
   const std::vector<cv::Mat> gates_r = make_gates(false, 1), gates_a = make_gates(true, 2);
-  // R's side once per reference view (like its masks and blur above).
+  // R's side once per reference view (like its masks and blur above); its cost, with the
+  // bead's outline, is per reference view and scan, not per image.
+  const auto t_prep0 = std::chrono::steady_clock::now();
   const thermo::GatedReference prepared = thermo::prepare_gated_reference(gates_r, times);
+  const double ms_prepare = std::chrono::duration<double, std::milli>(
+                                std::chrono::steady_clock::now() - t_prep0)
+                                .count();
   std::vector<double> t_all, t_ref_blur, t_seg, t_otsu, cpu_all, t_half, cpu_half, t_gated,
       cpu_gated;
   int regions_gated = 0;
@@ -344,6 +349,7 @@ int run_thermo_seg(int argc, char** argv) {
                               {"defect_area_mm2", area_mm2},
                               {"ms_per_image_gated", median(t_gated)},
                               {"cpu_ms_per_image_gated", median(cpu_gated)},
+                              {"ms_prepare_gated_reference", ms_prepare},
                               {"gates", spec.count},
                               {"regions_gated", regions_gated},
                               {"defect_area_mm2_gated", area_gated_mm2}};
