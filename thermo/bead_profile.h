@@ -1,5 +1,5 @@
-// The profile across a glue bead in one gate image (docs/thermography.md, "The bead's edges by a
-// fit"): the glue reflects less heat than the air-backed skin beside it, and the lateral
+// The profile across a glue bead in one gate image (docs/thermography.md, "R's bead by a fit,
+// in h"): the glue reflects less heat than the air-backed skin beside it, and the lateral
 // diffusion blurs the heat (h, not log h). Along a chord across the bead, at the offset n (px):
 //
 //   h(n) = r0 + r1 · n − D · [Φ((n − a) / σ) − Φ((n − b) / σ)]
@@ -7,8 +7,8 @@
 // a band [a, b] of depth D blurred by σ on a linear background (the two rims may differ). The
 // half level between the profile's floor and its rims lies at the band's edges only where the
 // floor is reached (b − a ≫ σ); a deep bead seen late, with σ a third of its width, comes out
-// wider that way. The fit recovers a and b whatever b − a / σ is, as long as the profile shows a
-// flattened floor (b − a ≳ 2.5 σ).
+// wider that way. The fit recovers a and b also where the floor is not reached, as long as the
+// profile still shows a flattened floor (b − a ≳ 2.5 σ).
 //
 // Thread-safe free function.
 #pragma once
