@@ -90,12 +90,16 @@ BandFit fit_blurred_band(const std::vector<float>& h, double n_first, double a0,
     }
     Params next = p + step;
     next[5] = std::max(next[5], 0.05);
-    const double c = evaluate(h, n_first, next, nullptr, nullptr);
+    cv::Matx<double, kParams, kParams> next_jtj;
+    Params next_jtr;
+    const double c = evaluate(h, n_first, next, &next_jtj, &next_jtr);
     if (c < cost) {
       converged = std::abs(step[3]) < 1e-3 && std::abs(step[4]) < 1e-3 &&
                   std::abs(step[5]) < 1e-3;
       p = next;
-      cost = evaluate(h, n_first, p, &jtj, &jtr);
+      cost = c;
+      jtj = next_jtj;
+      jtr = next_jtr;
       lambda = std::max(lambda / 3, 1e-9);
     } else {
       lambda *= 4;

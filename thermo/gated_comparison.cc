@@ -173,6 +173,14 @@ cv::Mat across_band(const cv::Mat& band, double rho) {
   return n;
 }
 
+// The pixel `step` pixels along the unit vector n from (r, c), rounded; false where it leaves
+// an image of `size` (the chords across the bead).
+bool chord_pixel(int r, int c, const cv::Vec2f& n, int step, cv::Size size, cv::Point* p) {
+  p->x = static_cast<int>(std::lround(c + step * n[0]));
+  p->y = static_cast<int>(std::lround(r + step * n[1]));
+  return p->x >= 0 && p->y >= 0 && p->x < size.width && p->y < size.height;
+}
+
 // Step 4 of bead_from_gates: per pixel near the first outline (z < 0), along its chord across
 // it (kr pixels each way at its gate t[gate_of]): the floor (the lowest value) and this side's
 // own rim (the highest value on the side that does not pass the floor), and z = (t − ½ (floor +
@@ -196,10 +204,9 @@ cv::Mat half_level_per_side(const std::vector<cv::Mat>& t, const cv::Mat& gate_o
       for (int side = 0; side < 2; ++side) {
         const int s = side == 0 ? -1 : 1;
         for (int k = 1; k <= kr; ++k) {
-          const int x = static_cast<int>(std::lround(c + s * k * n[0]));
-          const int y = static_cast<int>(std::lround(r + s * k * n[1]));
-          if (x < 0 || y < 0 || x >= z.cols || y >= z.rows) break;
-          const float v = ti.at<float>(y, x);
+          cv::Point q;
+          if (!chord_pixel(r, c, n, s * k, z.size(), &q)) break;
+          const float v = ti.at<float>(q);
           lo[side] = std::min(lo[side], v);
           hi[side] = std::max(hi[side], v);
         }
@@ -227,9 +234,8 @@ cv::Mat fitted_band(const std::vector<cv::Mat>& t, const cv::Mat& gate_of, const
   std::vector<float> samples;
   const int w = z.cols, h = z.rows;
   auto inside = [&](int k, const cv::Vec2f& n, int r, int c) {
-    const int x = static_cast<int>(std::lround(c + k * n[0]));
-    const int y = static_cast<int>(std::lround(r + k * n[1]));
-    return x >= 0 && y >= 0 && x < w && y < h && first.at<uchar>(y, x) != 0;
+    cv::Point q;
+    return chord_pixel(r, c, n, k, z.size(), &q) && first.at<uchar>(q) != 0;
   };
   for (int r = 0; r < h; ++r) {
     for (int c = 0; c < w; ++c) {
@@ -438,10 +444,9 @@ cv::Mat chord_max(const cv::Mat& se, const cv::Mat& bead, const cv::Mat& across)
       float m = se.at<float>(r, c);
       for (int s : {-1, 1}) {
         for (int k = 1; k < kMaxChordPx; ++k) {
-          const int x = static_cast<int>(std::lround(c + s * k * n[0]));
-          const int y = static_cast<int>(std::lround(r + s * k * n[1]));
-          if (x < 0 || y < 0 || x >= w || y >= h || !bead.at<uchar>(y, x)) break;
-          m = std::max(m, se.at<float>(y, x));
+          cv::Point q;
+          if (!chord_pixel(r, c, n, s * k, se.size(), &q) || !bead.at<uchar>(q)) break;
+          m = std::max(m, se.at<float>(q));
         }
       }
       v.at<float>(r, c) = m;
