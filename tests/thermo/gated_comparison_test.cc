@@ -174,6 +174,33 @@ TEST(GatedComparison, APorousStretchIsSizedAcrossTheWholeBead) {
   EXPECT_EQ(s.relative.region_kinds[1], DefectKind::kWeak);
 }
 
+TEST(GatedComparison, APorousStretchWithAGapBetweenItsPoresIsOneRegion) {
+  Fixture f;
+  const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 0.6, 10);
+  // 60 px of the bead, porous at both ends (columns 90 … 116 and 124 … 149, void fraction ≈ 0.5)
+  // with 8 px of whole glue between: the detection, blurred, sees one stretch; the sharper
+  // sizing gate sees two.
+  cv::Mat porous = bead();
+  cv::RNG rng(21);
+  for (const auto& [c0, c1] : {std::pair{90, 116}, std::pair{124, 149}}) {
+    for (double covered = 0; covered < 0.6 * (c1 - c0) * 20;) {
+      const int radius = rng.uniform(1, 3);
+      cv::circle(porous, cv::Point(rng.uniform(c0 + radius, c1 - radius), rng.uniform(70, 90)),
+                 radius, cv::Scalar(1.f), cv::FILLED);
+      covered += CV_PI * radius * radius;
+    }
+  }
+  const Comparison c = compare_gated(gate_images(porous, f.spec, 0.6, 22), r, f.times, f.fg,
+                                     f.glue, f.glue);
+  ASSERT_EQ(c.num_regions, 1);
+  // Along the bead's middle row, every column of the stretch's inner part is in the region,
+  // the gap too.
+  for (int col = 95; col < 145; ++col) {
+    EXPECT_NE(c.defect_mask.at<std::uint8_t>(80, col), 0) << "column " << col;
+  }
+  EXPECT_NEAR(cv::countNonZero(c.defect_mask), 1200.0, 200.0);
+}
+
 TEST(GatedComparison, ExcessGlueIsSizedLessItsSpillOntoTheBead) {
   Fixture f;
   f.spec = GateSpec{0.4, 1.5, 8};  // the earliest gate already blurs by σ ≈ 3.5 px
