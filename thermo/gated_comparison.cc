@@ -503,8 +503,8 @@ cv::Mat size_along_bead(const cv::Mat& se, const cv::Mat& sized, const cv::Mat& 
   // Its components at the peak and wherever they meet the detected region (a stretch that the
   // detection saw whole can dip below the rule between pores at the sharper sizing gate).
   const cv::Mat pieces = components_meeting(lab, detected | (lab == id));
-  // One stretch is one defect: the bead in a gap no longer than half the local maximum's radius
-  // between its pieces of its own level (their largest chord maximum at least size_fraction ×
+  // One stretch is one defect: the bead in a gap up to about the local maximum's radius (a
+  // closing with half of it) between its pieces of its own level (their largest chord maximum at least size_fraction ×
   // the plateau), where the detection saw it, belongs to it (eval thermo: seed 3 view 9 part 2,
   // a porous stretch in two pieces, −25 → −14 %). A weaker piece is another signal beside the
   // stretch: it is kept as it is, not joined (seed 3 view 15 part 3: joined, +8 → +59 %).

@@ -45,7 +45,7 @@
 //     least half of the half-maximum region lies on the bead, only its extent along the bead is
 //     measured: per bead pixel the largest E on its chord across the bead, then the same local
 //     half-maximum rule on these chord maxima, over the bead's whole width (the parts at the
-//     peak and wherever they meet the detected region; the gaps of up to half the local
+//     peak and wherever they meet the detected region; the gaps of up to about the local
 //     maximum's radius between the parts of the stretch's level, closed). A porous stretch's
 //     signal follows its pores; its chord maxima follow the stretch.
 //   The local maximum's radius follows the sizing gate's blur (GatedReference::blur_px, measured
