@@ -504,17 +504,33 @@ cv::Mat size_along_bead(const cv::Mat& se, const cv::Mat& sized, const cv::Mat& 
   // detection saw whole can dip below the rule between pores at the sharper sizing gate).
   const cv::Mat pieces = components_meeting(lab, detected | (lab == id));
   // One stretch is one defect: the bead in a gap up to about the local maximum's radius (a
-  // closing with half of it) between its pieces of its own level (their largest chord maximum at least size_fraction ×
-  // the plateau), where the detection saw it, belongs to it (eval thermo: seed 3 view 9 part 2,
-  // a porous stretch in two pieces, −25 → −14 %). A weaker piece is another signal beside the
-  // stretch: it is kept as it is, not joined (seed 3 view 15 part 3: joined, +8 → +59 %).
-  cv::Mat level = cv::Mat::zeros(pieces.size(), CV_8UC1), pl;
-  const int np = cv::connectedComponents(pieces, pl, 8, CV_32S);
-  for (int k = 1; k < np; ++k) {
-    const cv::Mat mk = pl == k;
-    double mx = 0;
-    cv::minMaxLoc(v, nullptr, &mx, nullptr, nullptr, mk);
-    if (mx >= config.size_fraction * plateau || mk.at<uchar>(at)) level |= mk;
+  // closing with half of it) between its pieces of its own level (their largest chord maximum
+  // at least size_fraction × the plateau), where the detection saw it, belongs to it (eval
+  // thermo: seed 3 view 9 part 2, a porous stretch in two pieces, −25 → −14 %). A weaker piece
+  // is another signal beside the stretch: it is kept as it is, not joined (seed 3 view 15 part 3:
+  // joined, +8 → +59 %). The pieces are components of `lab`: their maxima in one pass.
+  double n_labels = 0;
+  cv::minMaxLoc(lab, nullptr, &n_labels);
+  std::vector<float> peak(static_cast<std::size_t>(n_labels) + 1, 0.f);
+  for (int r = 0; r < lab.rows; ++r) {
+    const int* l = lab.ptr<int>(r);
+    const float* pv = v.ptr<float>(r);
+    for (int c = 0; c < lab.cols; ++c) {
+      float& m = peak[static_cast<std::size_t>(l[c])];
+      m = std::max(m, pv[c]);
+    }
+  }
+  cv::Mat level = cv::Mat::zeros(pieces.size(), CV_8UC1);
+  for (int r = 0; r < lab.rows; ++r) {
+    const int* l = lab.ptr<int>(r);
+    const uchar* in = pieces.ptr<uchar>(r);
+    uchar* o = level.ptr<uchar>(r);
+    for (int c = 0; c < lab.cols; ++c) {
+      if (in[c] && (l[c] == id || peak[static_cast<std::size_t>(l[c])] >=
+                                      config.size_fraction * plateau)) {
+        o[c] = 255;
+      }
+    }
   }
   const int rc = std::max(2, ellipse.cols / 4);
   cv::Mat closed;
