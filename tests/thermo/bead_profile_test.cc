@@ -13,16 +13,22 @@ namespace {
 
 double cdf(double u) { return 0.5 * std::erfc(-u / std::sqrt(2.0)); }
 
-// Samples at n = n_first … n_first + count − 1 of r0 + r1 n − D [Φ((n−a)/σ) − Φ((n−b)/σ)] + noise.
+double pdf(double u) { return std::exp(-0.5 * u * u) / std::sqrt(2.0 * M_PI); }
+
+// Samples at n = n_first … n_first + count − 1 of r0 + r1 n − [D B(n) + D1 T(n)] + noise: a band
+// whose depth is D + D1 · n, blurred (B = Φ((n−a)/σ) − Φ((n−b)/σ), T = n B + σ (φ((n−a)/σ) −
+// φ((n−b)/σ))).
 std::vector<float> band(double n_first, int count, double a, double b, double depth, double sigma,
-                        double r0, double r1, double noise, unsigned seed) {
+                        double r0, double r1, double noise, unsigned seed, double depth_slope = 0) {
   std::mt19937 rng(seed);
   std::normal_distribution<double> nd(0.0, noise);
   std::vector<float> h;
   for (int i = 0; i < count; ++i) {
     const double n = n_first + i;
-    h.push_back(static_cast<float>(r0 + r1 * n - depth * (cdf((n - a) / sigma) - cdf((n - b) / sigma)) +
-                                   nd(rng)));
+    const double ua = (n - a) / sigma, ub = (n - b) / sigma;
+    const double blurred = cdf(ua) - cdf(ub);
+    const double tilt = n * blurred + sigma * (pdf(ua) - pdf(ub));
+    h.push_back(static_cast<float>(r0 + r1 * n - depth * blurred - depth_slope * tilt + nd(rng)));
   }
   return h;
 }
@@ -50,16 +56,42 @@ TEST(BeadProfile, FindsTheEdgesOfABandWhoseFloorTheBlurDoesNotReach) {
     const std::vector<float> h = band(-22, 45, a, b, 0.06, sigma, 1.0, 0.0, 0.002, seed);
     const BandFit f = fit_blurred_band(h, -22, -8.5, 8.5, 2.0);
     ASSERT_TRUE(f.ok) << "seed " << seed;
-    // One chord at a signal-to-noise ratio of 30: the width trades against the blur.
-    EXPECT_NEAR(f.a, a, 1.2) << "seed " << seed;
-    EXPECT_NEAR(f.b, b, 1.2) << "seed " << seed;
-    EXPECT_NEAR(f.b + f.a, 0.0, 0.7) << "seed " << seed;
+    // One chord at a signal-to-noise ratio of 30: the width trades against the blur, the centre
+    // against the depth's slope.
+    EXPECT_NEAR(f.a, a, 1.5) << "seed " << seed;
+    EXPECT_NEAR(f.b, b, 1.5) << "seed " << seed;
+    EXPECT_NEAR(f.b + f.a, 0.0, 1.5) << "seed " << seed;
     width_sum += f.b - f.a;
   }
   // Over the chords of a stretch, the fit's width is unbiased; the half level of the observed
   // floor comes out wider.
   EXPECT_NEAR(width_sum / kDraws, b - a, 0.3);
   EXPECT_GT(half_level_width(band(-22, 45, a, b, 0.06, sigma, 1.0, 0.0, 0.0, 1)), b - a + 0.8);
+}
+
+TEST(BeadProfile, FollowsADepthThatChangesAcrossTheBand) {
+  // The skin over the bead thickens across it: the depth is 20 % more at one edge than at the
+  // centre and 20 % less at the other. A band of one depth fitted to it takes its edges 0.5 px
+  // towards the deeper side (measured: a −5.87, b +6.92 at σ = 4).
+  const double a = -6.5, b = 6.5, sigma = 4.0, depth = 0.06, slope = 0.2 * depth / 6.5;
+  const BandFit exact = fit_blurred_band(band(-22, 45, a, b, depth, sigma, 1.0, 5e-4, 0.0, 1, slope),
+                                         -22, -8.5, 8.5, 2.0);
+  ASSERT_TRUE(exact.ok);
+  EXPECT_NEAR(exact.a, a, 0.05);
+  EXPECT_NEAR(exact.b, b, 0.05);
+  EXPECT_NEAR(exact.depth_slope, slope, 0.05 * slope);
+  // With noise (signal-to-noise 30), over 20 chords: the centre and the width unbiased.
+  double centre_sum = 0, width_sum = 0;
+  constexpr int kDraws = 20;
+  for (unsigned seed = 1; seed <= kDraws; ++seed) {
+    const BandFit f = fit_blurred_band(band(-22, 45, a, b, depth, sigma, 1.0, 5e-4, 0.002, seed, slope),
+                                       -22, -8.5, 8.5, 2.0);
+    ASSERT_TRUE(f.ok) << "seed " << seed;
+    centre_sum += 0.5 * (f.a + f.b);
+    width_sum += f.b - f.a;
+  }
+  EXPECT_NEAR(centre_sum / kDraws, 0.0, 0.2);
+  EXPECT_NEAR(width_sum / kDraws, b - a, 0.3);
 }
 
 TEST(BeadProfile, TakesTheTwoRimsApartByTheBackgroundSlope) {
