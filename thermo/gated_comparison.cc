@@ -476,6 +476,107 @@ cv::Mat components_meeting(const cv::Mat& labels, const cv::Mat& where) {
   return out;
 }
 
+// A stretch that runs out of the image: its plateau lies beyond the image's edge, and the half
+// of the local maximum (at the edge, below the plateau) puts its end in view too far out (eval
+// thermo: seed 2 view 12 part 3, 8 px of a missing stretch in view at a blur of ≈ 10 px, +43 %).
+// Along the bead, the chord maxima v there are P · Φ(±(u − u0) / σ) for a blurred end at u0:
+// P and u0 by least squares (P in closed form per u0, u0 on a 0.1 px grid), with σ the blur of
+// R's bead edge at the sizing gate (`sigma`, full-size px). The stretch's end becomes u0. Kept
+// as it was where it does not touch the edge, touches it at both ends, or the fit puts u0
+// beyond the samples.
+cv::Mat end_at_frame(const cv::Mat& v, const cv::Mat& stretch, const cv::Mat& bead,
+                     const cv::Mat& across, const cv::Mat& frame, cv::Point at, double sigma) {
+  if (!(sigma > 0) || !bead.at<uchar>(at) || cv::countNonZero(stretch & frame) == 0) {
+    return stretch;
+  }
+  const cv::Vec2f n = across.at<cv::Vec2f>(at);
+  const double tx = -n[1], ty = n[0];  // along the bead at the peak
+  auto along = [&](int r, int c) { return (c - at.x) * tx + (r - at.y) * ty; };
+  // Which way the edge lies along the bead, and the stretch's extent that way.
+  double lo = 1e9, hi = -1e9, edge_lo = 1e9, edge_hi = -1e9;
+  for (int r = 0; r < stretch.rows; ++r) {
+    for (int c = 0; c < stretch.cols; ++c) {
+      if (!stretch.at<uchar>(r, c)) continue;
+      const double u = along(r, c);
+      lo = std::min(lo, u);
+      hi = std::max(hi, u);
+      if (frame.at<uchar>(r, c)) {
+        edge_lo = std::min(edge_lo, u);
+        edge_hi = std::max(edge_hi, u);
+      }
+    }
+  }
+  const double span = hi - lo;
+  const bool to_hi = edge_hi > hi - 0.25 * span, to_lo = edge_lo < lo + 0.25 * span;
+  if (to_hi == to_lo) return stretch;  // both ends out of view, or the edge beside it
+  const double s = to_hi ? 1.0 : -1.0;
+  const double end = to_hi ? lo : hi;  // the end in view, along s
+  // The bead it lies on (its component at the peak), its chord maxima in 1 px bins along s · u
+  // from 3 σ before the end up to the edge.
+  cv::Mat lab;
+  cv::connectedComponents(bead, lab, 8, CV_32S);
+  const int id = lab.at<int>(at);
+  const double first = s * end - 3 * sigma;
+  const int bins = static_cast<int>(std::ceil(s * (to_hi ? hi : lo) - first)) + 2;
+  if (bins < 4) return stretch;
+  std::vector<double> sum(static_cast<std::size_t>(bins), 0.0);
+  std::vector<int> count(static_cast<std::size_t>(bins), 0);
+  for (int r = 0; r < lab.rows; ++r) {
+    for (int c = 0; c < lab.cols; ++c) {
+      if (lab.at<int>(r, c) != id) continue;
+      const long k = std::lround(s * along(r, c) - first);
+      if (k < 0 || k >= bins) continue;
+      sum[static_cast<std::size_t>(k)] += v.at<float>(r, c);
+      ++count[static_cast<std::size_t>(k)];
+    }
+  }
+  std::vector<double> x, y;
+  for (int k = 0; k < bins; ++k) {
+    if (count[static_cast<std::size_t>(k)] == 0) continue;
+    x.push_back(first + k);
+    y.push_back(sum[static_cast<std::size_t>(k)] / count[static_cast<std::size_t>(k)]);
+  }
+  if (x.size() < 4) return stretch;
+  double best = std::numeric_limits<double>::infinity(), u0 = 0;
+  for (double e = first; e <= x.back(); e += 0.1) {
+    double sy = 0, ss = 0;
+    for (std::size_t i = 0; i < x.size(); ++i) {
+      const double f = 0.5 * std::erfc(-(x[i] - e) / sigma * M_SQRT1_2);
+      sy += f * y[i];
+      ss += f * f;
+    }
+    if (!(ss > 0)) continue;
+    const double p = sy / ss;
+    double cost = 0;
+    for (std::size_t i = 0; i < x.size(); ++i) {
+      const double d = y[i] - p * 0.5 * std::erfc(-(x[i] - e) / sigma * M_SQRT1_2);
+      cost += d * d;
+    }
+    if (p > 0 && cost < best) {
+      best = cost;
+      u0 = e;
+    }
+  }
+  if (!(best < std::numeric_limits<double>::infinity()) || u0 <= first || u0 >= x.back()) {
+    return stretch;
+  }
+  // The stretch from u0 to the edge, on its bead, near where it was found.
+  cv::Mat near;
+  cv::dilate(stretch, near,
+             cv::getStructuringElement(cv::MORPH_ELLIPSE,
+                                       cv::Size(2 * static_cast<int>(std::ceil(3 * sigma)) + 1,
+                                                2 * static_cast<int>(std::ceil(3 * sigma)) + 1)));
+  cv::Mat out = cv::Mat::zeros(stretch.size(), CV_8UC1);
+  for (int r = 0; r < out.rows; ++r) {
+    for (int c = 0; c < out.cols; ++c) {
+      if (lab.at<int>(r, c) == id && near.at<uchar>(r, c) && s * along(r, c) >= u0) {
+        out.at<uchar>(r, c) = 255;
+      }
+    }
+  }
+  return out;
+}
+
 // Less glue in the bead (missing, thin, porous): a defect of the bead fills its width, and
 // the blur or the pores' layout make a rule across it unreliable; only the extent along the
 // bead is measured, on the chord maxima (chord_max), with the half of the local maximum rule:
@@ -484,7 +585,7 @@ cv::Mat components_meeting(const cv::Mat& labels, const cv::Mat& where) {
 // half of it lies on the bead.
 cv::Mat size_along_bead(const cv::Mat& se, const cv::Mat& sized, const cv::Mat& bead,
                         const cv::Mat& across, const cv::Mat& ellipse, const cv::Mat& detected,
-                        const GatedComparisonConfig& config) {
+                        const cv::Mat& frame, double sigma, const GatedComparisonConfig& config) {
   const cv::Mat on = sized & bead;
   if (cv::countNonZero(on) * 2 < cv::countNonZero(sized)) return sized;
   const cv::Mat v = chord_max(se, bead, across);
@@ -536,7 +637,8 @@ cv::Mat size_along_bead(const cv::Mat& se, const cv::Mat& sized, const cv::Mat& 
   cv::Mat closed;
   cv::morphologyEx(level, closed, cv::MORPH_CLOSE,
                    cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * rc + 1, 2 * rc + 1)));
-  return (closed & bead & detected) | pieces;
+  const cv::Mat stretch = (closed & bead & detected) | pieces;
+  return end_at_frame(v, stretch, bead, across, frame, at, sigma);
 }
 
 // Excess glue lies beside R's bead, and the blur spreads it the same way to both sides: what
@@ -932,7 +1034,22 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
     }
     if (config.bead_relative && !ref.bead.empty()) {
       const cv::Mat bead = ref.bead(box) & fg;
-      sized = sign > 0 ? size_along_bead(se, sized, bead, ref.across(box), ellipse, comp_box, config)
+      // The image's edge in the box, for a missing stretch that runs out of view (end_at_frame:
+      // its chord maxima follow a blurred step. Those of thin and porous stretches vary along
+      // them with the glue left: with the rule, 3 of their 5 border-cut stretches of seeds 1–3
+      // came out further off).
+      cv::Mat frame = cv::Mat::zeros(box.size(), CV_8UC1);
+      if (sign > 0 && pd >= config.missing_contrast * det.contrast) {
+        if (box.x == 0) frame.col(0).setTo(255);
+        if (box.y == 0) frame.row(0).setTo(255);
+        if (box.br().x == size.width) frame.col(box.width - 1).setTo(255);
+        if (box.br().y == size.height) frame.row(box.height - 1).setTo(255);
+      }
+      const double blur = static_cast<std::size_t>(gs) < ref.blur_px.size()
+                              ? ref.blur_px[static_cast<std::size_t>(gs)]
+                              : 0.0;
+      sized = sign > 0 ? size_along_bead(se, sized, bead, ref.across(box), ellipse, comp_box,
+                                         frame, blur, config)
                        : size_beside_bead(se, sized, bead);
     }
     if (!sized.at<uchar>(at)) {  // the kind's label point: the region's own peak

@@ -88,6 +88,24 @@ TEST(GatedComparison, SizesAMissingStretchOfTheBeadAtItsTrueArea) {
   EXPECT_LT(diag.regions[0].sizing_gate, diag.detection_gate);
 }
 
+TEST(GatedComparison, AStretchThatRunsOutOfTheImageEndsWhereItDoesInView) {
+  // 6 columns of a missing stretch in view at the right edge, under a skin that shows late
+  // (sized at a blur σ ≈ 5 px); beyond the edge the images continue it (the blur replicates the
+  // border). Its plateau is not in view: the half of the local maximum at the edge put its end
+  // 2 columns out (160 px for 120).
+  Fixture f;
+  const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 3.0, 1);
+  cv::Mat cut = bead();
+  cut(cv::Rect(kW - 6, 70, 6, 20)).setTo(1.f);
+  const std::vector<cv::Mat> a = gate_images(cut, f.spec, 3.0, 2);
+  const Comparison c = compare_gated(a, r, f.times, f.fg, f.glue, f.glue);
+  ASSERT_EQ(c.num_regions, 1);
+  ASSERT_EQ(c.region_kinds.size(), 2u);
+  EXPECT_EQ(c.region_kinds[1], DefectKind::kMissing);
+  EXPECT_NEAR(cv::countNonZero(c.defect_mask), 120.0, 25.0);
+  EXPECT_EQ(c.defect_mask.at<std::uint8_t>(80, kW - 1), 255);
+}
+
 TEST(GatedComparison, AThickerSkinOrAnotherNoiseDrawIsNotADefect) {
   Fixture f;
   const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 0.6, 3);
