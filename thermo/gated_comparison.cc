@@ -538,20 +538,18 @@ cv::Mat end_at_frame(const cv::Mat& v, const cv::Mat& stretch, const cv::Mat& be
   }
   if (x.size() < 4) return stretch;
   double best = std::numeric_limits<double>::infinity(), u0 = 0;
+  std::vector<double> f(x.size());
   for (double e = first; e <= x.back(); e += 0.1) {
-    double sy = 0, ss = 0;
+    double sy = 0, ss = 0, yy = 0;
     for (std::size_t i = 0; i < x.size(); ++i) {
-      const double f = 0.5 * std::erfc(-(x[i] - e) / sigma * M_SQRT1_2);
-      sy += f * y[i];
-      ss += f * f;
+      f[i] = 0.5 * std::erfc(-(x[i] - e) / sigma * M_SQRT1_2);
+      sy += f[i] * y[i];
+      ss += f[i] * f[i];
+      yy += y[i] * y[i];
     }
     if (!(ss > 0)) continue;
     const double p = sy / ss;
-    double cost = 0;
-    for (std::size_t i = 0; i < x.size(); ++i) {
-      const double d = y[i] - p * 0.5 * std::erfc(-(x[i] - e) / sigma * M_SQRT1_2);
-      cost += d * d;
-    }
+    const double cost = yy - p * sy;  // Σ (y − p f)² at the least-squares p
     if (p > 0 && cost < best) {
       best = cost;
       u0 = e;

@@ -50,7 +50,8 @@
 //     signal follows its pores; its chord maxima follow the stretch.
 //   The local maximum's radius follows the sizing gate's blur (GatedReference::blur_px, measured
 //     on R's bead edges): at least twice it, so that at a blurred step's edge it reaches the
-//     plateau.
+//     plateau. A missing stretch that runs out of the image (its plateau beyond the edge) ends
+//     where a blurred step of that blur, fitted to its chord maxima along the bead, puts it.
 //   more glue (excess: E < 0) lies beside the bead; its part on the bead is what the blur
 //     spilled there, and a symmetric blur spills as much outwards: the region is its part off
 //     the bead less that many pixels, taken from its outer side (farthest from the bead).
