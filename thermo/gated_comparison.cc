@@ -1034,7 +1034,7 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
       const cv::Mat bead = ref.bead(box) & fg;
       // The image's edge in the box, for a missing stretch that runs out of view (end_at_frame:
       // its chord maxima follow a blurred step. Those of thin and porous stretches vary along
-      // them with the glue left: with the rule, 3 of their 5 border-cut stretches of seeds 1–3
+      // them with the glue left: with the rule, 3 of their 4 border-cut stretches of seeds 1–3
       // came out further off).
       cv::Mat frame = cv::Mat::zeros(box.size(), CV_8UC1);
       if (sign > 0 && pd >= config.missing_contrast * det.contrast) {
