@@ -538,14 +538,14 @@ cv::Mat end_at_frame(const cv::Mat& v, const cv::Mat& stretch, const cv::Mat& be
   }
   if (x.size() < 4) return stretch;
   double best = std::numeric_limits<double>::infinity(), u0 = 0;
-  std::vector<double> f(x.size());
+  double yy = 0;
+  for (double yi : y) yy += yi * yi;
   for (double e = first; e <= x.back(); e += 0.1) {
-    double sy = 0, ss = 0, yy = 0;
+    double sy = 0, ss = 0;
     for (std::size_t i = 0; i < x.size(); ++i) {
-      f[i] = 0.5 * std::erfc(-(x[i] - e) / sigma * M_SQRT1_2);
-      sy += f[i] * y[i];
-      ss += f[i] * f[i];
-      yy += y[i] * y[i];
+      const double f = 0.5 * std::erfc(-(x[i] - e) / sigma * M_SQRT1_2);
+      sy += f * y[i];
+      ss += f * f;
     }
     if (!(ss > 0)) continue;
     const double p = sy / ss;
@@ -970,13 +970,20 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
         break;
       }
     }
+    // Kind from the physics, not the masks: more reflected heat than R is less glue (missing
+    // where it reaches the bead's contrast, else thin or porous), less is more glue.
+    const DefectKind kind = sign < 0 ? DefectKind::kExcess
+                            : pd >= config.missing_contrast * det.contrast ? DefectKind::kMissing
+                                                                          : DefectKind::kWeak;
     // The local maximum's radius: local_px, or twice the blur of R's bead edge at the sizing
     // gate where that is more (at a blurred step's edge the local maximum then reaches 98 % of
     // its plateau, Φ(2), and the half-maximum rule puts the edge at the step).
+    const double blur = static_cast<std::size_t>(gs) < ref.blur_px.size()
+                            ? ref.blur_px[static_cast<std::size_t>(gs)]
+                            : 0.0;
     int local_px = config.local_px;
-    if (config.bead_relative && local_px > 0 && static_cast<std::size_t>(gs) < ref.blur_px.size()) {
-      local_px = std::max(
-          local_px, static_cast<int>(std::lround(2 * ref.blur_px[static_cast<std::size_t>(gs)])));
+    if (config.bead_relative && local_px > 0) {
+      local_px = std::max(local_px, static_cast<int>(std::lround(2 * blur)));
     }
     const cv::Mat ellipse =
         local_px == config.local_px
@@ -1037,15 +1044,12 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
       // them with the glue left: with the rule, 3 of their 4 border-cut stretches of seeds 1–3
       // came out further off).
       cv::Mat frame = cv::Mat::zeros(box.size(), CV_8UC1);
-      if (sign > 0 && pd >= config.missing_contrast * det.contrast) {
+      if (kind == DefectKind::kMissing) {
         if (box.x == 0) frame.col(0).setTo(255);
         if (box.y == 0) frame.row(0).setTo(255);
         if (box.br().x == size.width) frame.col(box.width - 1).setTo(255);
         if (box.br().y == size.height) frame.row(box.height - 1).setTo(255);
       }
-      const double blur = static_cast<std::size_t>(gs) < ref.blur_px.size()
-                              ? ref.blur_px[static_cast<std::size_t>(gs)]
-                              : 0.0;
       sized = sign > 0 ? size_along_bead(se, sized, bead, ref.across(box), ellipse, comp_box,
                                          frame, blur, config)
                        : size_beside_bead(se, sized, bead);
@@ -1057,11 +1061,6 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
     if (sized_px < config.min_region_px) continue;  // what is left at the sharp gate is noise
     cv::Mat dst = out.defect_mask(box);
     dst |= sized;
-    // Kind from the physics, not the masks: more reflected heat than R is less glue (missing
-    // where it reaches the bead's contrast, else thin or porous), less is more glue.
-    const DefectKind kind = sign < 0 ? DefectKind::kExcess
-                            : pd >= config.missing_contrast * det.contrast ? DefectKind::kMissing
-                                                                          : DefectKind::kWeak;
     peaks.push_back({at + box.tl(), kind});
     if (diagnostics) {
       diagnostics->regions.push_back({pd / det.contrast, pd / det.noise, gs, sized_px,
