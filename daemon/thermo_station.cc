@@ -118,6 +118,7 @@ void read_thermo_config(const config::Table& t, ThermoModeConfig& c) {
   gd.get("min_region_px", s.gated.min_region_px, Range::at_least(1));
   gd.get("work_scale", s.gated.work_scale, Range::between(1, 4));
   gd.get("bead_relative", s.gated.bead_relative);
+  gd.get("fit_missing_ends", s.gated.fit_missing_ends);
 
   if (t.has("T_flange_camera")) {
     geometry::Pose3 T = geometry::Pose3::Identity();

@@ -575,6 +575,139 @@ cv::Mat end_at_frame(const cv::Mat& v, const cv::Mat& stretch, const cv::Mat& be
   return out;
 }
 
+// A missing stretch in view: its ends by a fit of a blurred box to its chord maxima along the
+// bead, P · (Φ((u − u0) / σa) − Φ((u − u1) / σa)), with the blur along the bead σa fitted too
+// (the lateral diffusion need not be the same along the bead as across it, where `sigma` was
+// measured). A stretch shorter than a few blurs does not reach its plateau, and the half of its
+// local maximum then puts its ends too far out. On a straight piece of bead only (the normal
+// across it within 15° over the stretch); otherwise, or where the fit fails, the stretch as it is.
+cv::Mat refit_stretch_ends(const cv::Mat& v, const cv::Mat& stretch, const cv::Mat& bead,
+                           const cv::Mat& across, const cv::Mat& frame, cv::Point at,
+                           double sigma) {
+  if (!(sigma > 0) || !bead.at<uchar>(at) || cv::countNonZero(stretch & frame) > 0) return stretch;
+  const cv::Vec2f n = across.at<cv::Vec2f>(at);
+  const double tx = -n[1], ty = n[0];
+  double lo = 1e9, hi = -1e9, plo = 1e9, phi = -1e9, straight = 0;
+  int count = 0;
+  for (int r = 0; r < stretch.rows; ++r) {
+    for (int c = 0; c < stretch.cols; ++c) {
+      if (!stretch.at<uchar>(r, c)) continue;
+      const double u = (c - at.x) * tx + (r - at.y) * ty, w = (c - at.x) * n[0] + (r - at.y) * n[1];
+      lo = std::min(lo, u);
+      hi = std::max(hi, u);
+      plo = std::min(plo, w);
+      phi = std::max(phi, w);
+      straight += std::abs(across.at<cv::Vec2f>(r, c).dot(n));
+      ++count;
+    }
+  }
+  if (count == 0 || straight / count < std::cos(15.0 * CV_PI / 180)) return stretch;
+  cv::Mat lab;
+  cv::connectedComponents(bead, lab, 8, CV_32S);
+  const int id = lab.at<int>(at);
+  const double reach = 4 * sigma;
+  const double first = lo - reach;
+  const int bins = static_cast<int>(std::ceil(hi + reach - first)) + 1;
+  std::vector<double> sum(static_cast<std::size_t>(bins), 0.0);
+  std::vector<int> cnt(static_cast<std::size_t>(bins), 0);
+  auto on_piece = [&](int r, int c, double* u) {
+    if (lab.at<int>(r, c) != id) return false;
+    const double w = (c - at.x) * n[0] + (r - at.y) * n[1];
+    if (w < plo - 3 || w > phi + 3) return false;
+    *u = (c - at.x) * tx + (r - at.y) * ty;
+    return true;
+  };
+  for (int r = 0; r < lab.rows; ++r) {
+    for (int c = 0; c < lab.cols; ++c) {
+      double u = 0;
+      if (!on_piece(r, c, &u)) continue;
+      const long k = std::lround(u - first);
+      if (k < 0 || k >= bins) continue;
+      sum[static_cast<std::size_t>(k)] += v.at<float>(r, c);
+      ++cnt[static_cast<std::size_t>(k)];
+    }
+  }
+  std::vector<double> x, y;
+  for (int k = 0; k < bins; ++k) {
+    if (cnt[static_cast<std::size_t>(k)] == 0) continue;
+    x.push_back(first + k);
+    y.push_back(sum[static_cast<std::size_t>(k)] / cnt[static_cast<std::size_t>(k)]);
+  }
+  // Both tails must be in the box: the fit needs the signal's fall on each side.
+  if (x.size() < 8 || x.front() > lo - 1.5 * sigma || x.back() < hi + 1.5 * sigma) return stretch;
+  // Least squares over (u0, u1, σa) on a grid, coarse (1 px, 0.2 σ) then fine (0.25 px, 0.05 σ)
+  // about the best; (P, Q) in closed form at each.
+  double yy = 0;
+  for (double yi : y) yy += yi * yi;
+  const double mid = 0.5 * (lo + hi);
+  struct Best {
+    double cost = std::numeric_limits<double>::infinity(), u0 = 0, u1 = 0, sa = 0;
+  } best;
+  std::vector<double> f0, f1;
+  auto search = [&](double u0_lo, double u0_hi, double u1_lo, double u1_hi, double du,
+                    double sa_lo, double sa_hi, double dsa) {
+    const int n0 = static_cast<int>(std::floor((u0_hi - u0_lo) / du + 1e-9)) + 1;
+    const int n1 = static_cast<int>(std::floor((u1_hi - u1_lo) / du + 1e-9)) + 1;
+    const std::size_t nx = x.size();
+    for (double sa = sa_lo; sa <= sa_hi + 1e-9; sa += dsa) {
+      if (!(sa > 0)) continue;
+      f0.assign(static_cast<std::size_t>(n0) * nx, 0.0);
+      f1.assign(static_cast<std::size_t>(n1) * nx, 0.0);
+      for (int i = 0; i < n0; ++i) {
+        for (std::size_t k = 0; k < nx; ++k) {
+          f0[static_cast<std::size_t>(i) * nx + k] =
+              0.5 * std::erfc(-(x[k] - (u0_lo + i * du)) / sa * M_SQRT1_2);
+        }
+      }
+      for (int j = 0; j < n1; ++j) {
+        for (std::size_t k = 0; k < nx; ++k) {
+          f1[static_cast<std::size_t>(j) * nx + k] =
+              0.5 * std::erfc(-(x[k] - (u1_lo + j * du)) / sa * M_SQRT1_2);
+        }
+      }
+      for (int i = 0; i < n0; ++i) {
+        const double* a0 = &f0[static_cast<std::size_t>(i) * nx];
+        for (int j = 0; j < n1; ++j) {
+          const double* a1 = &f1[static_cast<std::size_t>(j) * nx];
+          // (P + Q (u − mid)) · box: a plateau that slopes along the stretch (its depth
+          // changes along it).
+          double sy = 0, ss = 0, syx = 0, ssx = 0, ssxx = 0;
+          for (std::size_t k = 0; k < nx; ++k) {
+            const double f = a0[k] - a1[k], xm = x[k] - mid, ff = f * f;
+            sy += f * y[k];
+            ss += ff;
+            syx += f * y[k] * xm;
+            ssx += ff * xm;
+            ssxx += ff * xm * xm;
+          }
+          const double det = ss * ssxx - ssx * ssx;
+          if (!(ss > 0) || !(det > 1e-12 * ss * ssxx)) continue;
+          const double P = (sy * ssxx - syx * ssx) / det, Q = (ss * syx - ssx * sy) / det;
+          const double cost = yy - (P * sy + Q * syx);
+          if (P > 0 && cost < best.cost) best = {cost, u0_lo + i * du, u1_lo + j * du, sa};
+        }
+      }
+    }
+  };
+  const double span = 2.5 * sigma;
+  search(lo - 0.5 - span, lo - 0.5 + span, hi + 0.5 - span, hi + 0.5 + span, 1.0, 0.8 * sigma,
+         2.4 * sigma, 0.2 * sigma);
+  if (!std::isfinite(best.cost)) return stretch;
+  const Best coarse = best;
+  search(coarse.u0 - 1, coarse.u0 + 1, coarse.u1 - 1, coarse.u1 + 1, 0.25, coarse.sa - 0.2 * sigma,
+         coarse.sa + 0.2 * sigma, 0.05 * sigma);
+  const double b0 = best.u0, b1 = best.u1;
+  if (b1 - b0 < 2) return stretch;
+  cv::Mat out = cv::Mat::zeros(stretch.size(), CV_8UC1);
+  for (int r = 0; r < out.rows; ++r) {
+    for (int c = 0; c < out.cols; ++c) {
+      double u = 0;
+      if (on_piece(r, c, &u) && u >= b0 && u <= b1) out.at<uchar>(r, c) = 255;
+    }
+  }
+  return out;
+}
+
 // Less glue in the bead (missing, thin, porous): a defect of the bead fills its width, and
 // the blur or the pores' layout make a rule across it unreliable; only the extent along the
 // bead is measured, on the chord maxima (chord_max), with the half of the local maximum rule:
@@ -583,7 +716,8 @@ cv::Mat end_at_frame(const cv::Mat& v, const cv::Mat& stretch, const cv::Mat& be
 // half of it lies on the bead.
 cv::Mat size_along_bead(const cv::Mat& se, const cv::Mat& sized, const cv::Mat& bead,
                         const cv::Mat& across, const cv::Mat& ellipse, const cv::Mat& detected,
-                        const cv::Mat& frame, double sigma, const GatedComparisonConfig& config) {
+                        const cv::Mat& frame, double sigma, bool missing,
+                        const GatedComparisonConfig& config) {
   const cv::Mat on = sized & bead;
   if (cv::countNonZero(on) * 2 < cv::countNonZero(sized)) return sized;
   const cv::Mat v = chord_max(se, bead, across);
@@ -636,6 +770,10 @@ cv::Mat size_along_bead(const cv::Mat& se, const cv::Mat& sized, const cv::Mat& 
   cv::morphologyEx(level, closed, cv::MORPH_CLOSE,
                    cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * rc + 1, 2 * rc + 1)));
   const cv::Mat stretch = (closed & bead & detected) | pieces;
+  if (missing && config.fit_missing_ends) {
+    const cv::Mat whole = refit_stretch_ends(v, stretch, bead, across, frame, at, sigma);
+    if (whole.data != stretch.data) return whole;
+  }
   return end_at_frame(v, stretch, bead, across, frame, at, sigma);
 }
 
@@ -1051,7 +1189,7 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
         if (box.br().y == size.height) frame.row(box.height - 1).setTo(255);
       }
       sized = sign > 0 ? size_along_bead(se, sized, bead, ref.across(box), ellipse, comp_box,
-                                         frame, blur, config)
+                                         frame, blur, kind == DefectKind::kMissing, config)
                        : size_beside_bead(se, sized, bead);
     }
     if (!sized.at<uchar>(at)) {  // the kind's label point: the region's own peak

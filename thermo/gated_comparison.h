@@ -52,6 +52,12 @@
 //     on R's bead edges): at least twice it, so that at a blurred step's edge it reaches the
 //     plateau. A missing stretch that runs out of the image (its plateau beyond the edge) ends
 //     where a blurred step of that blur, fitted to its chord maxima along the bead, puts it.
+//     A missing stretch in view (fit_missing_ends) ends where a blurred box fitted to its chord
+//     maxima along the bead puts its ends, with the blur along the bead fitted as well (the
+//     lateral diffusion of a fibre composite is not the same along the bead as across it) and a
+//     plateau that may slope; on a straight piece of bead (the normal within 15°) whose box holds
+//     the signal's fall on both sides. A stretch a few blurs long does not reach its plateau,
+//     and half of its local maximum put its ends too far out.
 //   more glue (excess: E < 0) lies beside the bead; its part on the bead is what the blur
 //     spilled there, and a symmetric blur spills as much outwards: the region is its part off
 //     the bead less that many pixels, taken from its outer side (farthest from the bead).
@@ -90,6 +96,8 @@ struct GatedComparisonConfig {
   int min_region_px = 30;        // regions smaller than this (detected or sized) are dropped
   int work_scale = 2;            // statistics and detection at 1/this of the size (1, 2, 4)
   bool bead_relative = true;     // size against R's bead (bead_from_gates): see above
+  bool fit_missing_ends = true;  // with bead_relative: a missing stretch's ends by a fit of a
+                                 // blurred box along the bead, its blur there fitted too
   std::vector<std::string> validate() const;
 };
 

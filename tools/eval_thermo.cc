@@ -864,7 +864,8 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                                 {"local_px", a.gated.local_px},
                                 {"local_floor", a.gated.local_floor},
                                 {"work_scale", a.gated.work_scale},
-                                {"bead_relative", a.gated.bead_relative}}},
+                                {"bead_relative", a.gated.bead_relative},
+                                {"fit_missing_ends", a.gated.fit_missing_ends}}},
                      {"defects", defects_total},
                      {"width", cc.camera.width},
                      {"height", cc.camera.height},
@@ -1238,6 +1239,9 @@ void add_thermo_commands(CLI::App& app) {
   cmd->add_option("--gated-floor", a->gated.local_floor, "gated: floor × plateau");
   cmd->add_option("--gated-bead-relative", a->gated.bead_relative,
                   "gated: size against R's bead (true|false)");
+  cmd->add_option("--gated-fit-missing-ends", a->gated.fit_missing_ends,
+                  "gated: a missing stretch's ends by a blurred box fitted along the bead "
+                  "(true|false)");
   cmd->add_option("--gated-scale", a->gated.work_scale, "gated: analysis at 1/this size");
   cmd->add_option("--gated-missing", a->gated.missing_contrast,
                   "gated: kind missing_glue where the peak ≥ this × the bead's contrast");

@@ -103,6 +103,7 @@ count = 8
 detect_snr = 10.0
 local_px = 6
 bead_relative = false
+fit_missing_ends = false
 [[thermo.viewpoint]]
 index = 3
 [thermo.viewpoint.T_part_camera]
@@ -130,6 +131,7 @@ q_wxyz = [1.0, 0.0, 0.0, 0.0]
   EXPECT_DOUBLE_EQ(c.thermo->scan.gated.detect_snr, 10.0);
   EXPECT_EQ(c.thermo->scan.gated.local_px, 6);
   EXPECT_FALSE(c.thermo->scan.gated.bead_relative);
+  EXPECT_FALSE(c.thermo->scan.gated.fit_missing_ends);
   ASSERT_EQ(c.thermo->viewpoints.count(3), 1u);
   EXPECT_NEAR(c.thermo->viewpoints.at(3).translation().z(), 0.3, 1e-12);
   EXPECT_FALSE(daemon::parse_daemon_config("").thermo.has_value());

@@ -24,14 +24,16 @@ cv::Mat bead(int first_row = 70, int rows = 20) {
 
 // h_g of a part: 1 + a(t) · blur_σ(t)(interface), a(t) = exp(−τ / t) (the interface shows at
 // t ≈ τ; a thicker skin, τ · s²), σ² = 2 α t in px² (lateral diffusion), 0.2 % noise.
+// `along`: the blur along x (the bead) over the blur across it (an anisotropic composite).
 std::vector<cv::Mat> gate_images(const cv::Mat& interface, const GateSpec& spec, double tau_s,
-                                 std::uint64_t seed) {
+                                 std::uint64_t seed, double along = 1.0) {
   cv::RNG rng(seed);
   std::vector<cv::Mat> out;
   for (double t : spec.mean_times_s(kDt)) {
     cv::Mat blurred;
     const double sigma = std::sqrt(2.0 * 12.0 * t);  // α = 12 px²/s
-    cv::GaussianBlur(interface, blurred, cv::Size(0, 0), sigma, sigma, cv::BORDER_REPLICATE);
+    cv::GaussianBlur(interface, blurred, cv::Size(0, 0), along * sigma, sigma,
+                     cv::BORDER_REPLICATE);
     cv::Mat noise(kH, kW, CV_32FC1);
     rng.fill(noise, cv::RNG::NORMAL, 0.0, 0.002);
     out.push_back(1.0 + std::exp(-tau_s / t) * blurred + noise);
@@ -104,6 +106,36 @@ TEST(GatedComparison, AStretchThatRunsOutOfTheImageEndsWhereItDoesInView) {
   EXPECT_EQ(c.region_kinds[1], DefectKind::kMissing);
   EXPECT_NEAR(cv::countNonZero(c.defect_mask), 120.0, 25.0);
   EXPECT_EQ(c.defect_mask.at<std::uint8_t>(80, kW - 1), 255);
+}
+
+TEST(GatedComparison, AShortMissingStretchEndsWhereItDoesWhenTheBlurAlongTheBeadIsLarger) {
+  // 30 columns of a missing stretch under a skin that shows late, the lateral diffusion along
+  // the bead 1.6 times that across it (2.56 × the diffusivity). R's bead edge gives the blur
+  // across; half of the local maximum within twice that put both ends too far out (+13 %).
+  // The blurred box fitted along the bead, with its own blur, puts them at the stretch's ends;
+  // where the blur is the same both ways, both rules are right.
+  Fixture f;
+  GatedComparisonConfig local;
+  local.fit_missing_ends = false;
+  cv::Mat gap = bead();
+  gap(cv::Rect(100, 70, 30, 20)).setTo(1.f);  // 600 px
+  for (double along : {1.6, 1.0}) {
+    SCOPED_TRACE(along);
+    const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 3.0, 1, along);
+    const std::vector<cv::Mat> a = gate_images(gap, f.spec, 3.0, 2, along);
+    const Comparison c = compare_gated(a, r, f.times, f.fg, f.glue, f.glue);
+    const Comparison c0 = compare_gated(a, r, f.times, f.fg, f.glue, f.glue, local);
+    ASSERT_EQ(c.num_regions, 1);
+    ASSERT_EQ(c0.num_regions, 1);
+    ASSERT_EQ(c.region_kinds.size(), 2u);
+    EXPECT_EQ(c.region_kinds[1], DefectKind::kMissing);
+    EXPECT_NEAR(cv::countNonZero(c.defect_mask), 600.0, 30.0);
+    if (along > 1) {
+      EXPECT_GT(cv::countNonZero(c0.defect_mask), 650);
+    } else {
+      EXPECT_NEAR(cv::countNonZero(c0.defect_mask), 600.0, 45.0);
+    }
+  }
 }
 
 TEST(GatedComparison, AThickerSkinOrAnotherNoiseDrawIsNotADefect) {
