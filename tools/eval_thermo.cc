@@ -468,7 +468,7 @@ void run_eval_thermo(const EvalThermoArgs& a) {
       if (a.oracle_twin && a.comparison == "gated") {
         double ptw = 0;
         cv::Mat th;
-        render_phase(cell, twins[p], v, a.seed, ppt, ptw, nullptr, &th, &twin_gated, gates);
+        render_phase(cell, twins[p], v, a.seed + 7777, ppt, ptw, nullptr, &th, &twin_gated, gates);
       }
       const thermo::Comparison c =
           a.comparison == "gated"
