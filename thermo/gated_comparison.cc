@@ -712,8 +712,11 @@ cv::Mat refit_stretch_ends(const cv::Mat& v, const cv::Mat& stretch, const cv::M
 // the blur or the pores' layout make a rule across it unreliable; only the extent along the
 // bead is measured, on the chord maxima (chord_max), with the half of the local maximum rule:
 // its components at the peak and wherever they meet the `detected` region, and the gaps between
-// those of the stretch's level closed. `sized` (the half-maximum region) is kept where less than
-// half of it lies on the bead.
+// those of the stretch's level closed. A missing stretch (`missing`) then has its ends refitted
+// (refit_stretch_ends, with config.fit_missing_ends) where it is in view, or its end in view by
+// end_at_frame where it runs out of the image (`frame`: the image's edge in the box, empty of
+// pixels for the other kinds). `sized` (the half-maximum region) is kept where less than half
+// of it lies on the bead.
 cv::Mat size_along_bead(const cv::Mat& se, const cv::Mat& sized, const cv::Mat& bead,
                         const cv::Mat& across, const cv::Mat& ellipse, const cv::Mat& detected,
                         const cv::Mat& frame, double sigma, bool missing,
