@@ -476,6 +476,33 @@ cv::Mat components_meeting(const cv::Mat& labels, const cv::Mat& where) {
   return out;
 }
 
+// The mean of v (the chord maxima) in 1 px bins of a coordinate u along the bead: bin k holds the
+// pixels where where(r, c, &u) is true and u rounds to first + k, k < bins; the bins that hold
+// any, as (x, y) = (first + k, the mean).
+template <typename Where>
+void binned_along(const cv::Mat& v, double first, int bins, Where where, std::vector<double>* x,
+                  std::vector<double>* y) {
+  std::vector<double> sum(static_cast<std::size_t>(std::max(bins, 0)), 0.0);
+  std::vector<int> count(sum.size(), 0);
+  for (int r = 0; r < v.rows; ++r) {
+    for (int c = 0; c < v.cols; ++c) {
+      double u = 0;
+      if (!where(r, c, &u)) continue;
+      const long k = std::lround(u - first);
+      if (k < 0 || k >= bins) continue;
+      sum[static_cast<std::size_t>(k)] += v.at<float>(r, c);
+      ++count[static_cast<std::size_t>(k)];
+    }
+  }
+  x->clear();
+  y->clear();
+  for (std::size_t k = 0; k < sum.size(); ++k) {
+    if (count[k] == 0) continue;
+    x->push_back(first + static_cast<double>(k));
+    y->push_back(sum[k] / count[k]);
+  }
+}
+
 // A stretch that runs out of the image: its plateau lies beyond the image's edge, and the half
 // of the local maximum (at the edge, below the plateau) puts its end in view too far out (eval
 // thermo: seed 2 view 12 part 3, 8 px of a missing stretch in view at a blur of ≈ 10 px, +43 %).
@@ -519,23 +546,14 @@ cv::Mat end_at_frame(const cv::Mat& v, const cv::Mat& stretch, const cv::Mat& be
   const double first = s * end - 3 * sigma;
   const int bins = static_cast<int>(std::ceil(s * (to_hi ? hi : lo) - first)) + 2;
   if (bins < 4) return stretch;
-  std::vector<double> sum(static_cast<std::size_t>(bins), 0.0);
-  std::vector<int> count(static_cast<std::size_t>(bins), 0);
-  for (int r = 0; r < lab.rows; ++r) {
-    for (int c = 0; c < lab.cols; ++c) {
-      if (lab.at<int>(r, c) != id) continue;
-      const long k = std::lround(s * along(r, c) - first);
-      if (k < 0 || k >= bins) continue;
-      sum[static_cast<std::size_t>(k)] += v.at<float>(r, c);
-      ++count[static_cast<std::size_t>(k)];
-    }
-  }
   std::vector<double> x, y;
-  for (int k = 0; k < bins; ++k) {
-    if (count[static_cast<std::size_t>(k)] == 0) continue;
-    x.push_back(first + k);
-    y.push_back(sum[static_cast<std::size_t>(k)] / count[static_cast<std::size_t>(k)]);
-  }
+  binned_along(v, first, bins,
+               [&](int r, int c, double* u) {
+                 if (lab.at<int>(r, c) != id) return false;
+                 *u = s * along(r, c);
+                 return true;
+               },
+               &x, &y);
   if (x.size() < 4) return stretch;
   double best = std::numeric_limits<double>::infinity(), u0 = 0;
   double yy = 0;
@@ -608,8 +626,6 @@ cv::Mat refit_stretch_ends(const cv::Mat& v, const cv::Mat& stretch, const cv::M
   const double reach = 4 * sigma;
   const double first = lo - reach;
   const int bins = static_cast<int>(std::ceil(hi + reach - first)) + 1;
-  std::vector<double> sum(static_cast<std::size_t>(bins), 0.0);
-  std::vector<int> cnt(static_cast<std::size_t>(bins), 0);
   auto on_piece = [&](int r, int c, double* u) {
     if (lab.at<int>(r, c) != id) return false;
     const double w = (c - at.x) * n[0] + (r - at.y) * n[1];
@@ -617,22 +633,8 @@ cv::Mat refit_stretch_ends(const cv::Mat& v, const cv::Mat& stretch, const cv::M
     *u = (c - at.x) * tx + (r - at.y) * ty;
     return true;
   };
-  for (int r = 0; r < lab.rows; ++r) {
-    for (int c = 0; c < lab.cols; ++c) {
-      double u = 0;
-      if (!on_piece(r, c, &u)) continue;
-      const long k = std::lround(u - first);
-      if (k < 0 || k >= bins) continue;
-      sum[static_cast<std::size_t>(k)] += v.at<float>(r, c);
-      ++cnt[static_cast<std::size_t>(k)];
-    }
-  }
   std::vector<double> x, y;
-  for (int k = 0; k < bins; ++k) {
-    if (cnt[static_cast<std::size_t>(k)] == 0) continue;
-    x.push_back(first + k);
-    y.push_back(sum[static_cast<std::size_t>(k)] / cnt[static_cast<std::size_t>(k)]);
-  }
+  binned_along(v, first, bins, on_piece, &x, &y);
   // Both tails must be in the box: the fit needs the signal's fall on each side.
   if (x.size() < 8 || x.front() > lo - 1.5 * sigma || x.back() < hi + 1.5 * sigma) return stretch;
   // Least squares over (u0, u1, σa) on a grid, coarse (1 px, 0.2 σ) then fine (0.25 px, 0.05 σ)
