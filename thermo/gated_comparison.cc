@@ -593,16 +593,15 @@ cv::Mat end_at_frame(const cv::Mat& v, const cv::Mat& stretch, const cv::Mat& be
   return out;
 }
 
-// A missing stretch in view: its ends by a fit of a blurred box to its chord maxima along the
+// A missing stretch in view (not at the image's edge): its ends by a fit of a blurred box to its chord maxima along the
 // bead, P · (Φ((u − u0) / σa) − Φ((u − u1) / σa)), with the blur along the bead σa fitted too
 // (the lateral diffusion need not be the same along the bead as across it, where `sigma` was
 // measured). A stretch shorter than a few blurs does not reach its plateau, and the half of its
 // local maximum then puts its ends too far out. On a straight piece of bead only (the normal
 // across it within 15° over the stretch); otherwise, or where the fit fails, the stretch as it is.
 cv::Mat refit_stretch_ends(const cv::Mat& v, const cv::Mat& stretch, const cv::Mat& bead,
-                           const cv::Mat& across, const cv::Mat& frame, cv::Point at,
-                           double sigma) {
-  if (!(sigma > 0) || !bead.at<uchar>(at) || cv::countNonZero(stretch & frame) > 0) return stretch;
+                           const cv::Mat& across, cv::Point at, double sigma) {
+  if (!(sigma > 0) || !bead.at<uchar>(at)) return stretch;
   const cv::Vec2f n = across.at<cv::Vec2f>(at);
   const double tx = -n[1], ty = n[0];
   double lo = 1e9, hi = -1e9, plo = 1e9, phi = -1e9, straight = 0;
@@ -775,11 +774,11 @@ cv::Mat size_along_bead(const cv::Mat& se, const cv::Mat& sized, const cv::Mat& 
   cv::morphologyEx(level, closed, cv::MORPH_CLOSE,
                    cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * rc + 1, 2 * rc + 1)));
   const cv::Mat stretch = (closed & bead & detected) | pieces;
-  if (missing && config.fit_missing_ends) {
-    const cv::Mat whole = refit_stretch_ends(v, stretch, bead, across, frame, at, sigma);
-    if (whole.data != stretch.data) return whole;
+  if (cv::countNonZero(stretch & frame) > 0) {
+    return end_at_frame(v, stretch, bead, across, frame, at, sigma);
   }
-  return end_at_frame(v, stretch, bead, across, frame, at, sigma);
+  return missing && config.fit_missing_ends ? refit_stretch_ends(v, stretch, bead, across, at, sigma)
+                                            : stretch;
 }
 
 // Excess glue lies beside R's bead, and the blur spreads it the same way to both sides: what

@@ -468,6 +468,8 @@ void run_eval_thermo(const EvalThermoArgs& a) {
       if (a.oracle_twin && a.comparison == "gated") {
         double ptw = 0;
         cv::Mat th;
+        // The twin's own noise draw (with A's, E is exactly 0 off the defects: no noise to
+        // measure, nothing detected).
         render_phase(cell, twins[p], v, a.seed + 7777, ppt, ptw, nullptr, &th, &twin_gated, gates);
       }
       const thermo::Comparison c =
