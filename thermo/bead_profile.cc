@@ -10,7 +10,6 @@ namespace {
 constexpr int kParams = 7;  // r0, r1, D, a, b, σ, D1
 using Params = cv::Vec<double, kParams>;
 
-double normal_cdf(double u) { return 0.5 * std::erfc(-u * M_SQRT1_2); }
 double normal_pdf(double u) { return std::exp(-0.5 * u * u) * (0.5 * M_2_SQRTPI * M_SQRT1_2); }
 
 // The sum of squared residuals, and (when jtj is set) the normal equations JᵀJ and Jᵀr. The

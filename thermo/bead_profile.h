@@ -18,9 +18,13 @@
 // Thread-safe free function.
 #pragma once
 
+#include <cmath>
 #include <vector>
 
 namespace cfrp::thermo {
+
+// Φ, the standard normal distribution function (a blurred step's profile).
+inline double normal_cdf(double u) { return 0.5 * std::erfc(-u * M_SQRT1_2); }
 
 struct BandFit {
   bool ok = false;

@@ -561,7 +561,7 @@ cv::Mat end_at_frame(const cv::Mat& v, const cv::Mat& stretch, const cv::Mat& be
   for (double e = first; e <= x.back(); e += 0.1) {
     double sy = 0, ss = 0;
     for (std::size_t i = 0; i < x.size(); ++i) {
-      const double f = 0.5 * std::erfc(-(x[i] - e) / sigma * M_SQRT1_2);
+      const double f = normal_cdf((x[i] - e) / sigma);
       sy += f * y[i];
       ss += f * f;
     }
@@ -652,20 +652,17 @@ cv::Mat refit_stretch_ends(const cv::Mat& v, const cv::Mat& stretch, const cv::M
     const std::size_t nx = x.size();
     for (double sa = sa_lo; sa <= sa_hi + 1e-9; sa += dsa) {
       if (!(sa > 0)) continue;
-      f0.assign(static_cast<std::size_t>(n0) * nx, 0.0);
-      f1.assign(static_cast<std::size_t>(n1) * nx, 0.0);
-      for (int i = 0; i < n0; ++i) {
-        for (std::size_t k = 0; k < nx; ++k) {
-          f0[static_cast<std::size_t>(i) * nx + k] =
-              0.5 * std::erfc(-(x[k] - (u0_lo + i * du)) / sa * M_SQRT1_2);
+      // Per end on its grid (end0 + i · du), the blurred step Φ((x − end) / σa) at the samples.
+      auto steps = [&](double end0, int ends, std::vector<double>* f) {
+        f->assign(static_cast<std::size_t>(ends) * nx, 0.0);
+        for (int i = 0; i < ends; ++i) {
+          for (std::size_t k = 0; k < nx; ++k) {
+            (*f)[static_cast<std::size_t>(i) * nx + k] = normal_cdf((x[k] - (end0 + i * du)) / sa);
+          }
         }
-      }
-      for (int j = 0; j < n1; ++j) {
-        for (std::size_t k = 0; k < nx; ++k) {
-          f1[static_cast<std::size_t>(j) * nx + k] =
-              0.5 * std::erfc(-(x[k] - (u1_lo + j * du)) / sa * M_SQRT1_2);
-        }
-      }
+      };
+      steps(u0_lo, n0, &f0);
+      steps(u1_lo, n1, &f1);
       for (int i = 0; i < n0; ++i) {
         const double* a0 = &f0[static_cast<std::size_t>(i) * nx];
         for (int j = 0; j < n1; ++j) {
