@@ -119,6 +119,7 @@ void read_thermo_config(const config::Table& t, ThermoModeConfig& c) {
   gd.get("work_scale", s.gated.work_scale, Range::between(1, 4));
   gd.get("bead_relative", s.gated.bead_relative);
   gd.get("fit_missing_ends", s.gated.fit_missing_ends);
+  gd.get("fit_a_bands", s.gated.fit_a_bands);
 
   if (t.has("T_flange_camera")) {
     geometry::Pose3 T = geometry::Pose3::Identity();

@@ -11,6 +11,7 @@
 namespace cfrp::thermo {
 namespace {
 
+
 void throw_if_invalid(const GatedComparisonConfig& config) {
   const auto errors = config.validate();
   if (errors.empty()) return;
@@ -803,6 +804,280 @@ cv::Mat size_beside_bead(const cv::Mat& se, const cv::Mat& sized, const cv::Mat&
   return out;
 }
 
+// A's own bead against R's, by fits of the blurred band (fit_blurred_band) on the same chords
+// across the bead in A and in R, at one gate (their log h, reduced by ws; `tl`: the box's
+// corner at full size). A chord starts at one of R's edge pixels (p, in the box) and runs along
+// n out of R's bead; R's bead spans `inside` pixels along −n, A's band is guessed `beyond`
+// pixels past R's edge. On a chord, R's band [a_R, b_R] and A's [a_A, b_A] (n's offsets).
+struct Chord {
+  cv::Point p;
+  cv::Vec2f n;
+  int inside = 0, beyond = 0, group = 0;
+};
+struct ChordFit {
+  double a_r = 0, b_r = 0, a_a = 0, b_a = 0;
+  double r_offset = 0;  // R's fitted edges against its outline: |a_R − a0| + |b_R − b0|
+  int group = 0;
+};
+
+std::vector<ChordFit> fit_chords(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& valid,
+                                 int ws, cv::Point tl, const std::vector<Chord>& chords,
+                                 double sigma) {
+  std::vector<ChordFit> out;
+  const double margin = std::max(6.0, 3.0 * sigma);
+  std::vector<float> ha, hr;
+  // h at full-size pixel coordinates (x, y) from the reduced log h, bilinear; false off `valid`.
+  auto sample = [&](double x, double y, float* va, float* vr) {
+    const double xs = (x + 0.5) / ws - 0.5, ys = (y + 0.5) / ws - 0.5;
+    const int xi = static_cast<int>(std::floor(xs)), yi = static_cast<int>(std::floor(ys));
+    if (xi < 0 || yi < 0 || xi + 1 >= la.cols || yi + 1 >= la.rows) return false;
+    if (!valid.at<uchar>(yi, xi) || !valid.at<uchar>(yi, xi + 1) || !valid.at<uchar>(yi + 1, xi) ||
+        !valid.at<uchar>(yi + 1, xi + 1)) {
+      return false;
+    }
+    const float fx = static_cast<float>(xs - xi), fy = static_cast<float>(ys - yi);
+    auto bil = [&](const cv::Mat& m) {
+      return (1 - fy) * ((1 - fx) * m.at<float>(yi, xi) + fx * m.at<float>(yi, xi + 1)) +
+             fy * ((1 - fx) * m.at<float>(yi + 1, xi) + fx * m.at<float>(yi + 1, xi + 1));
+    };
+    *va = std::exp(bil(la));
+    *vr = std::exp(bil(lr));
+    return true;
+  };
+  for (const Chord& ch : chords) {
+    const double a0 = -ch.inside + 0.5, b_r0 = 0.5, b_a0 = ch.beyond + 0.5;
+    const int k_first = static_cast<int>(std::floor(a0 - margin));
+    const int k_last = static_cast<int>(std::ceil(std::max(b_r0, b_a0) + margin));
+    ha.clear();
+    hr.clear();
+    int start = k_first;
+    for (int k = k_first; k <= k_last; ++k) {
+      const double x = tl.x + ch.p.x + k * ch.n[0], y = tl.y + ch.p.y + k * ch.n[1];
+      float va = 0, vr = 0;
+      if (!sample(x, y, &va, &vr)) {
+        if (k < a0) {  // off the part before the band: its part on the bead's side
+          ha.clear();
+          hr.clear();
+          start = k + 1;
+          continue;
+        }
+        break;
+      }
+      ha.push_back(va);
+      hr.push_back(vr);
+    }
+    const BandFit fr = fit_blurred_band(hr, start, a0, b_r0, std::max(1.0, sigma));
+    if (!fr.ok) continue;
+    const BandFit fa = fit_blurred_band(ha, start, a0, b_a0, std::max(1.0, sigma));
+    if (!fa.ok) continue;
+    out.push_back({fr.a, fr.b, fa.a, fa.b, std::abs(fr.a - a0) + std::abs(fr.b - b_r0), ch.group});
+  }
+  return out;
+}
+
+// The chord fits at the gate where R's fitted bands agree best with R's outline (the median of
+// r_offset), of the gates up to `last` where at least half of the chords were fitted.
+std::vector<ChordFit> fit_chords_best_gate(const std::vector<cv::Mat>& la,
+                                           const std::vector<cv::Mat>& lr, const cv::Mat& valid,
+                                           int ws, cv::Point tl, const std::vector<Chord>& chords,
+                                           const std::vector<double>& blur_px, int last) {
+  std::vector<ChordFit> best;
+  double best_offset = 0;
+  for (int gi = 0; gi <= last; ++gi) {
+    const auto i = static_cast<std::size_t>(gi);
+    if (la[i].empty() || lr[i].empty() || i >= blur_px.size() || !(blur_px[i] > 0)) continue;
+    std::vector<ChordFit> f = fit_chords(la[i], lr[i], valid, ws, tl, chords, blur_px[i]);
+    if (f.size() < 5 || 2 * f.size() < chords.size()) continue;
+    std::vector<float> off;
+    for (const ChordFit& c : f) off.push_back(static_cast<float>(c.r_offset));
+    const double o = quantile(off, 0.5);
+    if (best.empty() || o < best_offset) {
+      best = std::move(f);
+      best_offset = o;
+    }
+  }
+  return best;
+}
+
+// R's edge pixels (in `bead`, a 4-neighbour off it) that `where` holds, as chords out of the bead:
+// n (across) turned to leave the bead, `inside` the bead's pixels along −n.
+std::vector<Chord> chords_out_of(const cv::Mat& where, const cv::Mat& bead, const cv::Mat& across) {
+  std::vector<Chord> out;
+  for (int r = 0; r < bead.rows; ++r) {
+    for (int c = 0; c < bead.cols; ++c) {
+      if (!where.at<uchar>(r, c) || !bead.at<uchar>(r, c)) continue;
+      cv::Vec2f n = across.at<cv::Vec2f>(r, c);
+      cv::Point q;
+      auto off_bead = [&](int k) {
+        return chord_pixel(r, c, n, k, bead.size(), &q) && !bead.at<uchar>(q);
+      };
+      if (!off_bead(1)) {
+        n = -n;
+        if (!off_bead(1)) continue;
+      }
+      Chord ch{{c, r}, n, 0, 0, 0};
+      while (ch.inside < kMaxChordPx && chord_pixel(r, c, n, -(ch.inside + 1), bead.size(), &q) &&
+             bead.at<uchar>(q)) {
+        ++ch.inside;
+      }
+      if (ch.inside >= 4) out.push_back(ch);
+    }
+  }
+  return out;
+}
+
+// The distance from R's edge, signed (< 0 on the bead) and smoothed (σ 2 px): R's outline is
+// ragged by a pixel or two, and the nearest point of a ragged edge is on its spikes. With, per
+// pixel, the label of its nearest edge pixel (lab_out's label of a bead pixel; on the bead,
+// through the nearest pixel off it) and, per label, that pixel.
+struct EdgeDistance {
+  cv::Mat sd;                   // CV_32FC1
+  cv::Mat edge;                 // CV_32SC1: the label of the nearest edge pixel
+  std::vector<cv::Point> at;    // per label
+};
+
+EdgeDistance edge_distance(const cv::Mat& bead) {
+  EdgeDistance e;
+  cv::Mat dist_out, lab_out, dist_in, lab_in;
+  cv::distanceTransform(~bead, dist_out, lab_out, cv::DIST_L2, 5, cv::DIST_LABEL_PIXEL);
+  cv::distanceTransform(bead, dist_in, lab_in, cv::DIST_L2, 5, cv::DIST_LABEL_PIXEL);
+  const std::size_t n = static_cast<std::size_t>(bead.total()) + 2;
+  std::vector<int> edge_of(n, 0);  // lab_in → lab_out
+  e.at.assign(n, cv::Point(-1, -1));
+  for (int r = 0; r < bead.rows; ++r) {
+    for (int c = 0; c < bead.cols; ++c) {
+      if (bead.at<uchar>(r, c)) {
+        e.at[static_cast<std::size_t>(lab_out.at<int>(r, c))] = {c, r};
+      } else {
+        edge_of[static_cast<std::size_t>(lab_in.at<int>(r, c))] = lab_out.at<int>(r, c);
+      }
+    }
+  }
+  e.sd.create(bead.size(), CV_32FC1);
+  e.edge.create(bead.size(), CV_32SC1);
+  for (int r = 0; r < bead.rows; ++r) {
+    for (int c = 0; c < bead.cols; ++c) {
+      const bool on = bead.at<uchar>(r, c) != 0;
+      e.sd.at<float>(r, c) = on ? -(dist_in.at<float>(r, c) - 0.5f) : dist_out.at<float>(r, c) - 0.5f;
+      e.edge.at<int>(r, c) = on ? edge_of[static_cast<std::size_t>(lab_in.at<int>(r, c))]
+                                : lab_out.at<int>(r, c);
+    }
+  }
+  cv::GaussianBlur(e.sd, e.sd, cv::Size(0, 0), 2.0);
+  return e;
+}
+
+// Excess glue. The bead's width changes about its path, the same for every part: A's bead
+// begins the strip as far beyond R's edge as A's edge on the bead's other side lies beyond R's
+// there. On a chord from R's bead towards the strip, A's band is its bead and the strip, so the
+// strip is (b_R + a_R − a_A, b_A]; the medians over the chords of the strip's middle (where it is
+// at least 3/5 of its usual width in `strip`, the region by size_beside_bead) give both edges
+// relative to R's edge: inner = a_R − a_A, outer = b_A − b_R (full-size px). The strip is then
+// the pixels at a distance from R's edge in (inner, outer] whose nearest edge pixel is the
+// nearest of some pixel of `strip` (its extent along the bead). Empty where the fits fail.
+cv::Mat excess_by_bands(const std::vector<cv::Mat>& la, const std::vector<cv::Mat>& lr,
+                        const cv::Mat& valid, int ws, cv::Point tl, const cv::Mat& bead,
+                        const cv::Mat& across, const cv::Mat& strip,
+                        const std::vector<double>& blur_px, int last) {
+  cv::Mat near_strip;
+  cv::dilate(strip, near_strip, cv::Mat());
+  std::vector<Chord> all = chords_out_of(near_strip, bead, across), chords;
+  std::vector<float> widths;
+  for (Chord& ch : all) {
+    cv::Point q;
+    while (ch.beyond < kMaxChordPx &&
+           chord_pixel(ch.p.y, ch.p.x, ch.n, ch.beyond + 1, strip.size(), &q) && strip.at<uchar>(q)) {
+      ++ch.beyond;
+    }
+    if (ch.beyond > 0) widths.push_back(static_cast<float>(ch.beyond));
+  }
+  if (widths.size() < 8) return {};
+  const double usual = quantile(widths, 0.9);
+  for (const Chord& ch : all) {
+    if (ch.beyond >= 0.6 * usual) chords.push_back(ch);
+  }
+  const std::vector<ChordFit> f = fit_chords_best_gate(la, lr, valid, ws, tl, chords, blur_px, last);
+  std::vector<float> inner, outer;
+  for (const ChordFit& c : f) {
+    if (!(c.b_a > c.b_r)) continue;
+    inner.push_back(static_cast<float>(c.a_r - c.a_a));
+    outer.push_back(static_cast<float>(c.b_a - c.b_r));
+  }
+  if (inner.size() < 5) return {};
+  const double in = quantile(inner, 0.5), out_edge = quantile(outer, 0.5);
+  if (!(out_edge > in)) return {};
+  const EdgeDistance e = edge_distance(bead);
+  std::vector<char> beside(e.at.size(), 0);
+  for (int r = 0; r < bead.rows; ++r) {
+    for (int c = 0; c < bead.cols; ++c) {
+      if (strip.at<uchar>(r, c) && !bead.at<uchar>(r, c)) {
+        beside[static_cast<std::size_t>(e.edge.at<int>(r, c))] = 1;
+      }
+    }
+  }
+  cv::Mat out = cv::Mat::zeros(strip.size(), CV_8UC1);
+  for (int r = 0; r < bead.rows; ++r) {
+    for (int c = 0; c < bead.cols; ++c) {
+      const double d = e.sd.at<float>(r, c);
+      if (d > in && d <= out_edge && beside[static_cast<std::size_t>(e.edge.at<int>(r, c))]) {
+        out.at<uchar>(r, c) = 255;
+      }
+    }
+  }
+  return out;
+}
+
+// Less glue in the bead (thin or porous glue, whose band A still shows): the stretch fills A's
+// bead, not R's. On each side of the bead (a connected run of R's edge pixels beside the
+// stretch), A's edge lies the median of b_A − b_R beyond R's (full-size px, < 0 inside); the
+// stretch is widened to it, or narrowed. A side with too few fitted chords is kept as it was.
+cv::Mat weak_by_bands(const std::vector<cv::Mat>& la, const std::vector<cv::Mat>& lr,
+                      const cv::Mat& valid, int ws, cv::Point tl, const cv::Mat& bead,
+                      const cv::Mat& across, const cv::Mat& stretch,
+                      const std::vector<double>& blur_px, int last) {
+  cv::Mat off;
+  cv::dilate(~bead, off, cv::getStructuringElement(cv::MORPH_CROSS, cv::Size(3, 3)));
+  const cv::Mat edge = stretch & bead & off;
+  cv::Mat sides;
+  const int n_sides = cv::connectedComponents(edge, sides, 8, CV_32S) - 1;
+  if (n_sides < 1) return stretch;
+  std::vector<Chord> chords = chords_out_of(edge, bead, across);
+  for (Chord& ch : chords) ch.group = sides.at<int>(ch.p);
+  const std::vector<ChordFit> f = fit_chords_best_gate(la, lr, valid, ws, tl, chords, blur_px, last);
+  std::vector<std::vector<float>> shift(static_cast<std::size_t>(n_sides) + 1);
+  std::vector<int> tried(static_cast<std::size_t>(n_sides) + 1, 0);
+  for (const Chord& ch : chords) ++tried[static_cast<std::size_t>(ch.group)];
+  for (const ChordFit& c : f) shift[static_cast<std::size_t>(c.group)].push_back(static_cast<float>(c.b_a - c.b_r));
+  std::vector<double> by_side(static_cast<std::size_t>(n_sides) + 1, 0.0);
+  std::vector<char> ok(static_cast<std::size_t>(n_sides) + 1, 0);
+  bool any = false;
+  for (int k = 1; k <= n_sides; ++k) {
+    auto& v = shift[static_cast<std::size_t>(k)];
+    if (v.size() < 5 || 2 * v.size() < static_cast<std::size_t>(tried[static_cast<std::size_t>(k)])) continue;
+    by_side[static_cast<std::size_t>(k)] = quantile(v, 0.5);
+    ok[static_cast<std::size_t>(k)] = 1;
+    any = true;
+  }
+  if (!any) return stretch;
+  const EdgeDistance e = edge_distance(bead);
+  cv::Mat out = stretch.clone();
+  for (int r = 0; r < bead.rows; ++r) {
+    for (int c = 0; c < bead.cols; ++c) {
+      const cv::Point p0 = e.at[static_cast<std::size_t>(e.edge.at<int>(r, c))];
+      if (p0.x < 0) continue;
+      const int k = sides.at<int>(p0);
+      if (k <= 0 || !ok[static_cast<std::size_t>(k)]) continue;
+      const double d = e.sd.at<float>(r, c), s = by_side[static_cast<std::size_t>(k)];
+      if (bead.at<uchar>(r, c)) {
+        if (s < 0 && d > s && stretch.at<uchar>(r, c)) out.at<uchar>(r, c) = 0;
+      } else if (d <= s) {
+        out.at<uchar>(r, c) = 255;
+      }
+    }
+  }
+  return out;
+}
+
 // The smoothing of E inside the valid pixels (a normalised convolution; the weights are the
 // same for every gate): E_s = G_σ ⊛ (E · w) · inv_wb, inv_wb = 1 / max(G_σ ⊛ w, 10⁻³) on the
 // valid pixels, 0 elsewhere.
@@ -1192,6 +1467,14 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
       sized = sign > 0 ? size_along_bead(se, sized, bead, ref.across(box), ellipse, comp_box,
                                          frame, blur, kind == DefectKind::kMissing, config)
                        : size_beside_bead(se, sized, bead);
+      if (sign < 0 && config.fit_a_bands) {
+        const cv::Mat refit = excess_by_bands(la, lr, valid, ws, box.tl(), bead, ref.across(box),
+                                              sized, ref.blur_px, gs);
+        if (!refit.empty() && cv::countNonZero(refit & fg) >= config.min_region_px) sized = refit & fg;
+      } else if (sign > 0 && kind != DefectKind::kMissing && config.fit_a_bands) {
+        sized = weak_by_bands(la, lr, valid, ws, box.tl(), bead, ref.across(box), sized,
+                              ref.blur_px, gs) & fg;
+      }
     }
     if (!sized.at<uchar>(at)) {  // the kind's label point: the region's own peak
       cv::minMaxLoc(se, nullptr, nullptr, nullptr, &at, sized);

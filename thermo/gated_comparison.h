@@ -98,6 +98,8 @@ struct GatedComparisonConfig {
   bool bead_relative = true;     // size against R's bead (bead_from_gates): see above
   bool fit_missing_ends = true;  // with bead_relative: a missing stretch's ends by a fit of a
                                  // blurred box along the bead, its blur there fitted too
+  bool fit_a_bands = true;       // with bead_relative: excess strips and thin or porous stretches
+                                 // sized to A's own bead, by band fits on chords in A and R
   std::vector<std::string> validate() const;
 };
 

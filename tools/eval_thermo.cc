@@ -867,7 +867,8 @@ void run_eval_thermo(const EvalThermoArgs& a) {
                                 {"local_floor", a.gated.local_floor},
                                 {"work_scale", a.gated.work_scale},
                                 {"bead_relative", a.gated.bead_relative},
-                                {"fit_missing_ends", a.gated.fit_missing_ends}}},
+                                {"fit_missing_ends", a.gated.fit_missing_ends},
+                                {"fit_a_bands", a.gated.fit_a_bands}}},
                      {"defects", defects_total},
                      {"width", cc.camera.width},
                      {"height", cc.camera.height},
@@ -1244,6 +1245,9 @@ void add_thermo_commands(CLI::App& app) {
   cmd->add_option("--gated-fit-missing-ends", a->gated.fit_missing_ends,
                   "gated: a missing stretch's ends by a blurred box fitted along the bead "
                   "(true|false)");
+  cmd->add_option("--gated-fit-a-bands", a->gated.fit_a_bands,
+                  "gated: excess strips and thin or porous stretches sized to A's own bead by "
+                  "band fits across it in A and R (true|false)");
   cmd->add_option("--gated-scale", a->gated.work_scale, "gated: analysis at 1/this size");
   cmd->add_option("--gated-missing", a->gated.missing_contrast,
                   "gated: kind missing_glue where the peak ≥ this × the bead's contrast");

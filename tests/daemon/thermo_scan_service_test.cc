@@ -104,6 +104,7 @@ detect_snr = 10.0
 local_px = 6
 bead_relative = false
 fit_missing_ends = false
+fit_a_bands = false
 [[thermo.viewpoint]]
 index = 3
 [thermo.viewpoint.T_part_camera]
@@ -132,6 +133,7 @@ q_wxyz = [1.0, 0.0, 0.0, 0.0]
   EXPECT_EQ(c.thermo->scan.gated.local_px, 6);
   EXPECT_FALSE(c.thermo->scan.gated.bead_relative);
   EXPECT_FALSE(c.thermo->scan.gated.fit_missing_ends);
+  EXPECT_FALSE(c.thermo->scan.gated.fit_a_bands);
   ASSERT_EQ(c.thermo->viewpoints.count(3), 1u);
   EXPECT_NEAR(c.thermo->viewpoints.at(3).translation().z(), 0.3, 1e-12);
   EXPECT_FALSE(daemon::parse_daemon_config("").thermo.has_value());
