@@ -266,6 +266,54 @@ TEST(GatedComparison, ExcessGlueIsSizedLessItsSpillOntoTheBead) {
   EXPECT_EQ(s.relative.region_kinds[1], DefectKind::kExcess);
 }
 
+// The part's own bead differs from R's (its width about the same path): A's band, fitted on
+// the same chords across the bead as R's, tells where A's bead is.
+Areas areas_with_and_without_a_bands(const std::vector<cv::Mat>& a, const std::vector<cv::Mat>& r,
+                                     const Fixture& f) {
+  GatedComparisonConfig r_only;
+  r_only.fit_a_bands = false;
+  Areas out;
+  out.relative = compare_gated(a, r, f.times, f.fg, f.glue, f.glue);
+  const Comparison c0 = compare_gated(a, r, f.times, f.fg, f.glue, f.glue, r_only);
+  EXPECT_EQ(out.relative.num_regions, 1);
+  EXPECT_EQ(c0.num_regions, 1);
+  out.relative_px = cv::countNonZero(out.relative.defect_mask);
+  out.plain_px = cv::countNonZero(c0.defect_mask);
+  return out;
+}
+
+TEST(GatedComparison, AnExcessStripBeginsAtTheEdgeOfTheSamePartsBead) {
+  Fixture f;
+  f.spec = GateSpec{0.4, 1.5, 8};
+  f.times = f.spec.mean_times_s(kDt);
+  const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 1.5, 13);
+  // A's bead is rows 71 … 88 (R's 70 … 89); its excess strip, 10 px beyond A's edge, rows
+  // 89 … 98 over 80 columns: 800 px, of which 720 lie beyond R's edge (sized against R's bead
+  // alone: 705 px).
+  cv::Mat a = bead(71, 18);
+  a(cv::Rect(60, 89, 80, 10)).setTo(0.f);
+  const Areas s = areas_with_and_without_a_bands(gate_images(a, f.spec, 1.5, 14), r, f);
+  ASSERT_EQ(s.relative.num_regions, 1);
+  EXPECT_EQ(s.relative.region_kinds[1], DefectKind::kExcess);
+  EXPECT_NEAR(s.relative_px, 800.0, 40.0);
+  EXPECT_LT(std::abs(s.relative_px - 800.0) + 40, std::abs(s.plain_px - 800.0));
+}
+
+TEST(GatedComparison, AThinStretchFillsTheSamePartsBead) {
+  Fixture f;
+  const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 0.6, 10);
+  // Where A's bead is thin glue, which reflects half of what air does, over 60 columns, it is
+  // rows 69 … 90 (R's 70 … 89): 60 × 22 = 1320 px, of which 1200 lie on R's bead (sized against
+  // R's bead alone: 1200 px).
+  cv::Mat a = bead();
+  a(cv::Rect(90, 69, 60, 22)).setTo(0.5f);
+  const Areas s = areas_with_and_without_a_bands(gate_images(a, f.spec, 0.6, 12), r, f);
+  ASSERT_EQ(s.relative.num_regions, 1);
+  EXPECT_EQ(s.relative.region_kinds[1], DefectKind::kWeak);
+  EXPECT_NEAR(s.relative_px, 1320.0, 60.0);
+  EXPECT_LT(std::abs(s.relative_px - 1320.0) + 60, std::abs(s.plain_px - 1320.0));
+}
+
 TEST(GatedComparison, RejectsMismatchedInputsAndBadConfigs) {
   Fixture f;
   const std::vector<cv::Mat> r = gate_images(bead(), f.spec, 0.6, 8);
