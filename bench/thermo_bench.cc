@@ -8,8 +8,9 @@
 // the heat tests (ComparisonConfig defaults; synthetic heat indices). Acceptance (issue 8):
 // ≤ 30 ms. The gated comparison (thermo/gated_comparison.h, the default of the daemon and the
 // evaluation) is timed the same way: phase → 8-bit → segmentation → compare_gated on the
-// default 11 gates (synthetic gate images of the same bead and gap: the interface shows with
-// exp(−τ/t) and spreads with σ² = 2αt) → areas.
+// default 11 gates (synthetic gate images of the same bead and gap, and beside the gap an
+// excess strip and a thin stretch, whose sizing fits the bands across the bead in A and R: the
+// interface shows with exp(−τ/t) and spreads with σ² = 2αt) → areas.
 // Reports wall time and the thread's CPU time (on a loaded machine the wall time includes the
 // time the thread waited for the core).
 //
@@ -244,9 +245,13 @@ int run_thermo_seg(int argc, char** argv) {
     cv::Mat interface(h, w, CV_32FC1);
     for (int v = 0; v < h; ++v) {
       for (int u = 0; u < w; ++u) {
-        const bool bead =
-            std::abs(v - 256 - 12 * std::sin(u / 90.0)) < 15 && !(gap && u >= 300 && u < 360);
-        interface.at<float>(v, u) = bead ? 0.f : 1.f;
+        const double n = v - 256 - 12 * std::sin(u / 90.0);  // across the bead
+        const bool bead = std::abs(n) < 15 && !(gap && u >= 300 && u < 360);
+        // A's defects beside the gap: an excess strip 10 px beyond the bead's lower edge and a
+        // stretch of thin glue (reflecting half of what air does).
+        const bool excess = gap && u >= 440 && u < 520 && n >= 15 && n < 25;
+        const bool thin = gap && u >= 120 && u < 180 && std::abs(n) < 15;
+        interface.at<float>(v, u) = thin ? 0.5f : (bead || excess) ? 0.f : 1.f;
       }
     }
     cv::RNG grng(seed);

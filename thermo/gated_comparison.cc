@@ -12,6 +12,7 @@ namespace cfrp::thermo {
 namespace {
 
 
+
 void throw_if_invalid(const GatedComparisonConfig& config) {
   const auto errors = config.validate();
   if (errors.empty()) return;
@@ -816,6 +817,7 @@ struct Chord {
 };
 struct ChordFit {
   double a_r = 0, b_r = 0, a_a = 0, b_a = 0;
+  double depth_ratio = 0;  // A's band's depth over R's
   double r_offset = 0;  // R's fitted edges against its outline: |a_R − a0| + |b_R − b0|
   int group = 0;
 };
@@ -870,20 +872,31 @@ std::vector<ChordFit> fit_chords(const cv::Mat& la, const cv::Mat& lr, const cv:
     if (!fr.ok) continue;
     const BandFit fa = fit_blurred_band(ha, start, a0, b_a0, std::max(1.0, sigma));
     if (!fa.ok) continue;
-    out.push_back({fr.a, fr.b, fa.a, fa.b, std::abs(fr.a - a0) + std::abs(fr.b - b_r0), ch.group});
+    out.push_back({fr.a, fr.b, fa.a, fa.b, fa.depth / fr.depth,
+                   std::abs(fr.a - a0) + std::abs(fr.b - b_r0), ch.group});
   }
   return out;
 }
 
+// At most 48 of the chords, evenly spread (neighbouring chords are nearly the same).
+std::vector<Chord> spread(const std::vector<Chord>& all) {
+  constexpr std::size_t kMax = 48;
+  const std::size_t stride = std::max<std::size_t>(1, (all.size() + kMax - 1) / kMax);
+  std::vector<Chord> out;
+  for (std::size_t i = 0; i < all.size(); i += stride) out.push_back(all[i]);
+  return out;
+}
+
 // The chord fits at the gate where R's fitted bands agree best with R's outline (the median of
-// r_offset), of the gates up to `last` where at least half of the chords were fitted.
+// r_offset), of the three gates up to `last` where at least half of the chords were fitted (in
+// eval thermo, seeds 1–3, the best of all earlier gates was always `last` or the one before).
 std::vector<ChordFit> fit_chords_best_gate(const std::vector<cv::Mat>& la,
                                            const std::vector<cv::Mat>& lr, const cv::Mat& valid,
                                            int ws, cv::Point tl, const std::vector<Chord>& chords,
                                            const std::vector<double>& blur_px, int last) {
   std::vector<ChordFit> best;
   double best_offset = 0;
-  for (int gi = 0; gi <= last; ++gi) {
+  for (int gi = std::max(0, last - 2); gi <= last; ++gi) {
     const auto i = static_cast<std::size_t>(gi);
     if (la[i].empty() || lr[i].empty() || i >= blur_px.size() || !(blur_px[i] > 0)) continue;
     std::vector<ChordFit> f = fit_chords(la[i], lr[i], valid, ws, tl, chords, blur_px[i]);
@@ -996,6 +1009,7 @@ cv::Mat excess_by_bands(const std::vector<cv::Mat>& la, const std::vector<cv::Ma
   for (const Chord& ch : all) {
     if (ch.beyond >= 0.6 * usual) chords.push_back(ch);
   }
+  chords = spread(chords);
   const std::vector<ChordFit> f = fit_chords_best_gate(la, lr, valid, ws, tl, chords, blur_px, last);
   std::vector<float> inner, outer;
   for (const ChordFit& c : f) {
@@ -1027,10 +1041,20 @@ cv::Mat excess_by_bands(const std::vector<cv::Mat>& la, const std::vector<cv::Ma
   return out;
 }
 
-// Less glue in the bead (thin or porous glue, whose band A still shows): the stretch fills A's
-// bead, not R's. On each side of the bead (a connected run of R's edge pixels beside the
-// stretch), A's edge lies the median of b_A − b_R beyond R's (full-size px, < 0 inside); the
-// stretch is widened to it, or narrowed. A side with too few fitted chords is kept as it was.
+// A shows a band where the depth of its band is at least this fraction of R's: thin glue (Γ 0.6
+// against 0.25 for glue and 0.98 for air in the simulated cell) gives about (0.98 − 0.6) /
+// (0.98 − 0.25) ≈ 0.5 (eval thermo, seeds 1–3: medians 0.39–0.67), air under a missing stretch
+// none (0–0.22, from the blur at its ends).
+constexpr double kMinBandDepth = 0.3;
+
+// Less glue in the bead: the stretch fills A's bead, not R's. Where A still shows a band (thin or
+// porous glue: the median over the stretch's chords of A's band's depth over R's, 0 where not
+// fitted, is at least kMinBandDepth; under a missing stretch there is air and R's width stays),
+// on each side of the bead (a connected run of R's edge pixels beside the stretch) A's edge lies
+// the median of b_A − b_R beyond R's (full-size px, < 0 inside, over the chords whose band is
+// that deep); the stretch is widened to it, or narrowed. A side with fewer than half of its
+// chords fitted is kept as it was. The kind (missing or weak, from E's peak) does not enter:
+// thin glue over a shallow bead reaches the missing kind's contrast.
 cv::Mat weak_by_bands(const std::vector<cv::Mat>& la, const std::vector<cv::Mat>& lr,
                       const cv::Mat& valid, int ws, cv::Point tl, const cv::Mat& bead,
                       const cv::Mat& across, const cv::Mat& stretch,
@@ -1041,13 +1065,22 @@ cv::Mat weak_by_bands(const std::vector<cv::Mat>& la, const std::vector<cv::Mat>
   cv::Mat sides;
   const int n_sides = cv::connectedComponents(edge, sides, 8, CV_32S) - 1;
   if (n_sides < 1) return stretch;
-  std::vector<Chord> chords = chords_out_of(edge, bead, across);
+  std::vector<Chord> chords = spread(chords_out_of(edge, bead, across));
   for (Chord& ch : chords) ch.group = sides.at<int>(ch.p);
   const std::vector<ChordFit> f = fit_chords_best_gate(la, lr, valid, ws, tl, chords, blur_px, last);
+  // Whether A shows a band in the stretch: the median over its chords (0 where not fitted) of
+  // A's band's depth over R's.
+  std::vector<float> ratio(chords.size(), 0.f);
+  for (std::size_t i = 0; i < f.size(); ++i) ratio[i] = static_cast<float>(f[i].depth_ratio);
+  if (ratio.empty() || quantile(ratio, 0.5) < kMinBandDepth) return stretch;
   std::vector<std::vector<float>> shift(static_cast<std::size_t>(n_sides) + 1);
   std::vector<int> tried(static_cast<std::size_t>(n_sides) + 1, 0);
   for (const Chord& ch : chords) ++tried[static_cast<std::size_t>(ch.group)];
-  for (const ChordFit& c : f) shift[static_cast<std::size_t>(c.group)].push_back(static_cast<float>(c.b_a - c.b_r));
+  for (const ChordFit& c : f) {
+    if (c.depth_ratio >= kMinBandDepth) {
+      shift[static_cast<std::size_t>(c.group)].push_back(static_cast<float>(c.b_a - c.b_r));
+    }
+  }
   std::vector<double> by_side(static_cast<std::size_t>(n_sides) + 1, 0.0);
   std::vector<char> ok(static_cast<std::size_t>(n_sides) + 1, 0);
   bool any = false;
@@ -1471,7 +1504,7 @@ Comparison compare_gated(const std::vector<cv::Mat>& gates_a, const GatedReferen
         const cv::Mat refit = excess_by_bands(la, lr, valid, ws, box.tl(), bead, ref.across(box),
                                               sized, ref.blur_px, gs);
         if (!refit.empty() && cv::countNonZero(refit & fg) >= config.min_region_px) sized = refit & fg;
-      } else if (sign > 0 && kind != DefectKind::kMissing && config.fit_a_bands) {
+      } else if (sign > 0 && config.fit_a_bands) {
         sized = weak_by_bands(la, lr, valid, ws, box.tl(), bead, ref.across(box), sized,
                               ref.blur_px, gs) & fg;
       }

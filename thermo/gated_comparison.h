@@ -61,6 +61,19 @@
 //   more glue (excess: E < 0) lies beside the bead; its part on the bead is what the blur
 //     spilled there, and a symmetric blur spills as much outwards: the region is its part off
 //     the bead less that many pixels, taken from its outer side (farthest from the bead).
+// A's own bead (fit_a_bands, the default). The bead's width differs from part to part (about
+// the same path: the dispenser's), so a defect sized against R's bead takes R's width for A's.
+// Where A's bead still shows (excess glue beside it, thin or porous glue in it), the band of
+// the blurred bead (bead_profile.h) is fitted on the same chords across it in A and in R, at
+// the gate up to the sizing gate where R's fitted band agrees best with R's outline:
+//   excess: A's band is its bead and the strip. The strip begins as far beyond R's edge as A's
+//     edge on the other side lies beyond R's there, and ends at A's band's edge: both from the
+//     medians over the strip's chords, the strip is then painted at those distances from R's
+//     (smoothed) edge, over its extent along the bead;
+//   less glue: where A still shows a band in the stretch (thin or porous glue: A's band at
+//     least 0.3 as deep as R's, over the median chord), each side of the stretch moves to A's
+//     edge (the median of b_A − b_R over that side's chords). Under a missing stretch A has
+//     air, no band: it keeps R's width.
 //
 // The statistics and the detection run on images reduced by work_scale (area average; a small
 // pixel is valid only where all its full-size pixels are); the sizing runs at the full size in
