@@ -822,6 +822,32 @@ struct ChordFit {
   int group = 0;
 };
 
+// Whether a chord's profile dips below the line through its ends' quarters by at least 4 × its
+// noise (1.4826 · the MAD of its steps / √2): the test of a fitted band (its depth ≥ 4 × the
+// residuals), made before the fit, which under air fails slowly.
+bool dips_above_noise(const std::vector<float>& h) {
+  const std::size_t m = h.size();
+  if (m < 8) return false;
+  const std::size_t q = std::max<std::size_t>(2, m / 4);
+  double lo = 0, hi = 0;
+  for (std::size_t i = 0; i < q; ++i) {
+    lo += h[i];
+    hi += h[m - 1 - i];
+  }
+  lo /= static_cast<double>(q);
+  hi /= static_cast<double>(q);
+  const double n_lo = 0.5 * static_cast<double>(q - 1), n_hi = static_cast<double>(m - 1) - n_lo;
+  double dip = 0;
+  std::vector<float> steps(m - 1);
+  for (std::size_t i = 0; i < m; ++i) {
+    const double line = lo + (hi - lo) * (static_cast<double>(i) - n_lo) / (n_hi - n_lo);
+    dip = std::max(dip, line - h[i]);
+    if (i + 1 < m) steps[i] = std::abs(h[i + 1] - h[i]);
+  }
+  const double noise = 1.4826 * quantile(steps, 0.5) * M_SQRT1_2;
+  return dip >= 4 * noise;
+}
+
 std::vector<ChordFit> fit_chords(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& valid,
                                  int ws, cv::Point tl, const std::vector<Chord>& chords,
                                  double sigma) {
@@ -846,18 +872,20 @@ std::vector<ChordFit> fit_chords(const cv::Mat& la, const cv::Mat& lr, const cv:
     *vr = std::exp(bil(lr));
     return true;
   };
+  // Samples every ws pixels (the reduced images' pixel): offsets and fits in units of ws.
+  const double u = ws;
   for (const Chord& ch : chords) {
     const double a0 = -ch.inside + 0.5, b_r0 = 0.5, b_a0 = ch.beyond + 0.5;
-    const int k_first = static_cast<int>(std::floor(a0 - margin));
-    const int k_last = static_cast<int>(std::ceil(std::max(b_r0, b_a0) + margin));
+    const int k_first = static_cast<int>(std::floor((a0 - margin) / u));
+    const int k_last = static_cast<int>(std::ceil((std::max(b_r0, b_a0) + margin) / u));
     ha.clear();
     hr.clear();
     int start = k_first;
     for (int k = k_first; k <= k_last; ++k) {
-      const double x = tl.x + ch.p.x + k * ch.n[0], y = tl.y + ch.p.y + k * ch.n[1];
+      const double x = tl.x + ch.p.x + k * u * ch.n[0], y = tl.y + ch.p.y + k * u * ch.n[1];
       float va = 0, vr = 0;
       if (!sample(x, y, &va, &vr)) {
-        if (k < a0) {  // off the part before the band: its part on the bead's side
+        if (k * u < a0) {  // off the part before the band: its part on the bead's side
           ha.clear();
           hr.clear();
           start = k + 1;
@@ -868,35 +896,35 @@ std::vector<ChordFit> fit_chords(const cv::Mat& la, const cv::Mat& lr, const cv:
       ha.push_back(va);
       hr.push_back(vr);
     }
-    const BandFit fr = fit_blurred_band(hr, start, a0, b_r0, std::max(1.0, sigma));
-    if (!fr.ok) continue;
-    const BandFit fa = fit_blurred_band(ha, start, a0, b_a0, std::max(1.0, sigma));
+    const double s0 = std::max(1.0, sigma) / u;
+    const BandFit fr = fit_blurred_band(hr, start, a0 / u, b_r0 / u, s0);
+    if (!fr.ok || !dips_above_noise(ha)) continue;
+    const BandFit fa = fit_blurred_band(ha, start, a0 / u, b_a0 / u, s0);
     if (!fa.ok) continue;
-    out.push_back({fr.a, fr.b, fa.a, fa.b, fa.depth / fr.depth,
-                   std::abs(fr.a - a0) + std::abs(fr.b - b_r0), ch.group});
+    out.push_back({fr.a * u, fr.b * u, fa.a * u, fa.b * u, fa.depth / fr.depth,
+                   std::abs(fr.a * u - a0) + std::abs(fr.b * u - b_r0), ch.group});
   }
   return out;
 }
 
-// At most 48 of the chords, evenly spread (neighbouring chords are nearly the same).
-std::vector<Chord> spread(const std::vector<Chord>& all) {
-  constexpr std::size_t kMax = 48;
-  const std::size_t stride = std::max<std::size_t>(1, (all.size() + kMax - 1) / kMax);
+// At most `most` of the chords, evenly spread (neighbouring chords are nearly the same).
+std::vector<Chord> spread(const std::vector<Chord>& all, std::size_t most = 24) {
+  const std::size_t stride = std::max<std::size_t>(1, (all.size() + most - 1) / most);
   std::vector<Chord> out;
   for (std::size_t i = 0; i < all.size(); i += stride) out.push_back(all[i]);
   return out;
 }
 
 // The chord fits at the gate where R's fitted bands agree best with R's outline (the median of
-// r_offset), of the three gates up to `last` where at least half of the chords were fitted (in
-// eval thermo, seeds 1–3, the best of all earlier gates was always `last` or the one before).
+// r_offset), of `last` and the gate before it, where at least half of the chords were fitted (in
+// eval thermo, seeds 1–3, the best of all gates up to `last` was always one of these two).
 std::vector<ChordFit> fit_chords_best_gate(const std::vector<cv::Mat>& la,
                                            const std::vector<cv::Mat>& lr, const cv::Mat& valid,
                                            int ws, cv::Point tl, const std::vector<Chord>& chords,
                                            const std::vector<double>& blur_px, int last) {
   std::vector<ChordFit> best;
   double best_offset = 0;
-  for (int gi = std::max(0, last - 2); gi <= last; ++gi) {
+  for (int gi = std::max(0, last - 1); gi <= last; ++gi) {
     const auto i = static_cast<std::size_t>(gi);
     if (la[i].empty() || lr[i].empty() || i >= blur_px.size() || !(blur_px[i] > 0)) continue;
     std::vector<ChordFit> f = fit_chords(la[i], lr[i], valid, ws, tl, chords, blur_px[i]);
@@ -1067,12 +1095,26 @@ cv::Mat weak_by_bands(const std::vector<cv::Mat>& la, const std::vector<cv::Mat>
   if (n_sides < 1) return stretch;
   std::vector<Chord> chords = spread(chords_out_of(edge, bead, across));
   for (Chord& ch : chords) ch.group = sides.at<int>(ch.p);
-  const std::vector<ChordFit> f = fit_chords_best_gate(la, lr, valid, ws, tl, chords, blur_px, last);
   // Whether A shows a band in the stretch: the median over its chords (0 where not fitted) of
-  // A's band's depth over R's.
-  std::vector<float> ratio(chords.size(), 0.f);
-  for (std::size_t i = 0; i < f.size(); ++i) ratio[i] = static_cast<float>(f[i].depth_ratio);
-  if (ratio.empty() || quantile(ratio, 0.5) < kMinBandDepth) return stretch;
+  // A's band's depth over R's; first on 9 of them at the sizing gate (under air the fits fail,
+  // slowly), then on all at the chosen gate.
+  auto shows_band = [&](const std::vector<ChordFit>& fits, std::size_t n) {
+    std::vector<float> ratio(n, 0.f);
+    for (std::size_t i = 0; i < fits.size() && i < n; ++i) {
+      ratio[i] = static_cast<float>(fits[i].depth_ratio);
+    }
+    return n > 0 && quantile(ratio, 0.5) >= kMinBandDepth;
+  };
+  {
+    const auto gi = static_cast<std::size_t>(last);
+    const std::vector<Chord> few = spread(chords, 9);
+    if (gi >= blur_px.size() || la[gi].empty() || lr[gi].empty() ||
+        !shows_band(fit_chords(la[gi], lr[gi], valid, ws, tl, few, blur_px[gi]), few.size())) {
+      return stretch;
+    }
+  }
+  const std::vector<ChordFit> f = fit_chords_best_gate(la, lr, valid, ws, tl, chords, blur_px, last);
+  if (!shows_band(f, chords.size())) return stretch;
   std::vector<std::vector<float>> shift(static_cast<std::size_t>(n_sides) + 1);
   std::vector<int> tried(static_cast<std::size_t>(n_sides) + 1, 0);
   for (const Chord& ch : chords) ++tried[static_cast<std::size_t>(ch.group)];
