@@ -55,13 +55,11 @@ double evaluate(const std::vector<float>& h, double n_first, double m, const Par
 
 }  // namespace
 
-BandFit fit_blurred_band(const std::vector<float>& h, double n_first, double a0, double b0,
-                         double sigma0) {
-  BandFit out;
+BandGuess guess_band(const std::vector<float>& h, double n_first) {
+  BandGuess g;
   const int m = static_cast<int>(h.size());
+  if (m < 4) return g;
   const double n_last = n_first + m - 1;
-  if (m < 8 || !(b0 > a0) || !(sigma0 > 0)) return out;
-  // The guess: the background through the mean of each end's quarter, the depth below it.
   const int q = std::max(2, m / 4);
   double lo = 0, hi = 0;
   for (int i = 0; i < q; ++i) {
@@ -71,15 +69,26 @@ BandFit fit_blurred_band(const std::vector<float>& h, double n_first, double a0,
   lo /= q;
   hi /= q;
   const double n_lo = n_first + 0.5 * (q - 1), n_hi = n_last - 0.5 * (q - 1);
-  Params p;
-  p[1] = (hi - lo) / (n_hi - n_lo);
-  p[0] = lo - p[1] * n_lo;
-  double floor_depth = 0;
+  g.r1 = (hi - lo) / (n_hi - n_lo);
+  g.r0 = lo - g.r1 * n_lo;
   for (int i = 0; i < m; ++i) {
     const double n = n_first + i;
-    floor_depth = std::max(floor_depth, p[0] + p[1] * n - h[static_cast<std::size_t>(i)]);
+    g.depth = std::max(g.depth, g.r0 + g.r1 * n - h[static_cast<std::size_t>(i)]);
   }
-  p[2] = floor_depth;
+  return g;
+}
+
+BandFit fit_blurred_band(const std::vector<float>& h, double n_first, double a0, double b0,
+                         double sigma0) {
+  BandFit out;
+  const int m = static_cast<int>(h.size());
+  const double n_last = n_first + m - 1;
+  if (m < 8 || !(b0 > a0) || !(sigma0 > 0)) return out;
+  const BandGuess g = guess_band(h, n_first);
+  Params p;
+  p[0] = g.r0;
+  p[1] = g.r1;
+  p[2] = g.depth;
   p[3] = a0;
   p[4] = b0;
   p[5] = sigma0;

@@ -36,6 +36,13 @@ struct BandFit {
   double rms = 0;           // of the residuals
 };
 
+// The first guess of a band on the samples h[i] at n = n_first + i (at least 4): the background
+// r0 + r1 · n through the mean of each end's quarter, and the largest dip below it.
+struct BandGuess {
+  double r0 = 0, r1 = 0, depth = 0;
+};
+BandGuess guess_band(const std::vector<float>& h, double n_first);
+
 // Least squares (Levenberg–Marquardt) of the model on the samples h[i] at n = n_first + i,
 // from the guess [a0, b0] (the band's edges by another rule) and sigma0. ok: converged, D > 0,
 // D ≥ 4 × the residuals' rms, the depth > 0 at both edges, a < b with both at least a sample

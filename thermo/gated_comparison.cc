@@ -11,8 +11,6 @@
 namespace cfrp::thermo {
 namespace {
 
-
-
 void throw_if_invalid(const GatedComparisonConfig& config) {
   const auto errors = config.validate();
   if (errors.empty()) return;
@@ -828,24 +826,10 @@ struct ChordFit {
 bool dips_above_noise(const std::vector<float>& h) {
   const std::size_t m = h.size();
   if (m < 8) return false;
-  const std::size_t q = std::max<std::size_t>(2, m / 4);
-  double lo = 0, hi = 0;
-  for (std::size_t i = 0; i < q; ++i) {
-    lo += h[i];
-    hi += h[m - 1 - i];
-  }
-  lo /= static_cast<double>(q);
-  hi /= static_cast<double>(q);
-  const double n_lo = 0.5 * static_cast<double>(q - 1), n_hi = static_cast<double>(m - 1) - n_lo;
-  double dip = 0;
   std::vector<float> steps(m - 1);
-  for (std::size_t i = 0; i < m; ++i) {
-    const double line = lo + (hi - lo) * (static_cast<double>(i) - n_lo) / (n_hi - n_lo);
-    dip = std::max(dip, line - h[i]);
-    if (i + 1 < m) steps[i] = std::abs(h[i + 1] - h[i]);
-  }
+  for (std::size_t i = 0; i + 1 < m; ++i) steps[i] = std::abs(h[i + 1] - h[i]);
   const double noise = 1.4826 * quantile(steps, 0.5) * M_SQRT1_2;
-  return dip >= 4 * noise;
+  return guess_band(h, 0.0).depth >= 4 * noise;
 }
 
 std::vector<ChordFit> fit_chords(const cv::Mat& la, const cv::Mat& lr, const cv::Mat& valid,

@@ -48,24 +48,37 @@ struct Fixture {
   std::vector<double> times = spec.mean_times_s(kDt);
 };
 
-// The defect areas (px) of A against R with the defaults (sized against R's bead) and with
-// bead_relative = false; each comparison must find one region.
+// The defect areas (px) of A against R with the defaults (`relative`: sized against R's bead,
+// and to A's own bead where A shows it) and with `other` (`plain_px`); each comparison must find
+// one region.
 struct Areas {
   Comparison relative;
   double relative_px = 0, plain_px = 0;
 };
-Areas areas_with_and_without_bead(const std::vector<cv::Mat>& a, const std::vector<cv::Mat>& r,
-                                  const Fixture& f) {
-  GatedComparisonConfig plain;
-  plain.bead_relative = false;
+Areas areas_against(const std::vector<cv::Mat>& a, const std::vector<cv::Mat>& r,
+                    const Fixture& f, const GatedComparisonConfig& other) {
   Areas out;
   out.relative = compare_gated(a, r, f.times, f.fg, f.glue, f.glue);
-  const Comparison c0 = compare_gated(a, r, f.times, f.fg, f.glue, f.glue, plain);
+  const Comparison c0 = compare_gated(a, r, f.times, f.fg, f.glue, f.glue, other);
   EXPECT_EQ(out.relative.num_regions, 1);
   EXPECT_EQ(c0.num_regions, 1);
   out.relative_px = cv::countNonZero(out.relative.defect_mask);
   out.plain_px = cv::countNonZero(c0.defect_mask);
   return out;
+}
+// The same against bead_relative = false.
+Areas areas_with_and_without_bead(const std::vector<cv::Mat>& a, const std::vector<cv::Mat>& r,
+                                  const Fixture& f) {
+  GatedComparisonConfig plain;
+  plain.bead_relative = false;
+  return areas_against(a, r, f, plain);
+}
+// The same against fit_a_bands = false (sized against R's bead alone).
+Areas areas_with_and_without_a_bands(const std::vector<cv::Mat>& a, const std::vector<cv::Mat>& r,
+                                     const Fixture& f) {
+  GatedComparisonConfig r_only;
+  r_only.fit_a_bands = false;
+  return areas_against(a, r, f, r_only);
 }
 
 TEST(GatedComparison, SizesAMissingStretchOfTheBeadAtItsTrueArea) {
@@ -268,20 +281,6 @@ TEST(GatedComparison, ExcessGlueIsSizedLessItsSpillOntoTheBead) {
 
 // The part's own bead differs from R's (its width about the same path): A's band, fitted on
 // the same chords across the bead as R's, tells where A's bead is.
-Areas areas_with_and_without_a_bands(const std::vector<cv::Mat>& a, const std::vector<cv::Mat>& r,
-                                     const Fixture& f) {
-  GatedComparisonConfig r_only;
-  r_only.fit_a_bands = false;
-  Areas out;
-  out.relative = compare_gated(a, r, f.times, f.fg, f.glue, f.glue);
-  const Comparison c0 = compare_gated(a, r, f.times, f.fg, f.glue, f.glue, r_only);
-  EXPECT_EQ(out.relative.num_regions, 1);
-  EXPECT_EQ(c0.num_regions, 1);
-  out.relative_px = cv::countNonZero(out.relative.defect_mask);
-  out.plain_px = cv::countNonZero(c0.defect_mask);
-  return out;
-}
-
 TEST(GatedComparison, AnExcessStripBeginsAtTheEdgeOfTheSamePartsBead) {
   Fixture f;
   f.spec = GateSpec{0.4, 1.5, 8};
