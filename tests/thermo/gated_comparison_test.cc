@@ -280,7 +280,15 @@ TEST(GatedComparison, ExcessGlueIsSizedLessItsSpillOntoTheBead) {
 }
 
 // The part's own bead differs from R's (its width about the same path): A's band, fitted on
-// the same chords across the bead as R's, tells where A's bead is.
+// the same chords across the bead as R's, tells where A's bead is. One region of `kind`, its
+// area within `tol` of the true `px`, and nearer to it by more than `tol` than R's bead alone.
+void expect_the_parts_own_area(const Areas& s, DefectKind kind, double px, double tol) {
+  ASSERT_EQ(s.relative.num_regions, 1);
+  EXPECT_EQ(s.relative.region_kinds[1], kind);
+  EXPECT_NEAR(s.relative_px, px, tol);
+  EXPECT_LT(std::abs(s.relative_px - px) + tol, std::abs(s.plain_px - px));
+}
+
 TEST(GatedComparison, AnExcessStripBeginsAtTheEdgeOfTheSamePartsBead) {
   Fixture f;
   f.spec = GateSpec{0.4, 1.5, 8};
@@ -291,11 +299,8 @@ TEST(GatedComparison, AnExcessStripBeginsAtTheEdgeOfTheSamePartsBead) {
   // alone: 705 px).
   cv::Mat a = bead(71, 18);
   a(cv::Rect(60, 89, 80, 10)).setTo(0.f);
-  const Areas s = areas_with_and_without_a_bands(gate_images(a, f.spec, 1.5, 14), r, f);
-  ASSERT_EQ(s.relative.num_regions, 1);
-  EXPECT_EQ(s.relative.region_kinds[1], DefectKind::kExcess);
-  EXPECT_NEAR(s.relative_px, 800.0, 40.0);
-  EXPECT_LT(std::abs(s.relative_px - 800.0) + 40, std::abs(s.plain_px - 800.0));
+  expect_the_parts_own_area(areas_with_and_without_a_bands(gate_images(a, f.spec, 1.5, 14), r, f),
+                            DefectKind::kExcess, 800.0, 40.0);
 }
 
 TEST(GatedComparison, AThinStretchFillsTheSamePartsBead) {
@@ -306,11 +311,8 @@ TEST(GatedComparison, AThinStretchFillsTheSamePartsBead) {
   // R's bead alone: 1200 px).
   cv::Mat a = bead();
   a(cv::Rect(90, 69, 60, 22)).setTo(0.5f);
-  const Areas s = areas_with_and_without_a_bands(gate_images(a, f.spec, 0.6, 12), r, f);
-  ASSERT_EQ(s.relative.num_regions, 1);
-  EXPECT_EQ(s.relative.region_kinds[1], DefectKind::kWeak);
-  EXPECT_NEAR(s.relative_px, 1320.0, 60.0);
-  EXPECT_LT(std::abs(s.relative_px - 1320.0) + 60, std::abs(s.plain_px - 1320.0));
+  expect_the_parts_own_area(areas_with_and_without_a_bands(gate_images(a, f.spec, 0.6, 12), r, f),
+                            DefectKind::kWeak, 1320.0, 60.0);
 }
 
 TEST(GatedComparison, RejectsMismatchedInputsAndBadConfigs) {
